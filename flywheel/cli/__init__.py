@@ -1,0 +1,1 @@
+"""The `flywheel` command line: thin argparse layers over library operations."""

@@ -1,0 +1,208 @@
+"""`flywheel datasets ...`: the versioned dataset store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
+from flywheel.errors import IntegrityError
+from flywheel.cli.parsing import add_command, add_group
+
+
+def register(subparsers, common) -> None:
+    _, verbs = add_group(subparsers, "datasets", help="manage versioned datasets",
+                         example="flywheel datasets show D_uni@v2 --json", common=common)
+
+    def verb(name, help, example, handler, json_output=False):
+        parser = add_command(verbs, name, help=help, example=example, common=common, json_output=json_output)
+        parser.set_defaults(handler=handler)
+        return parser
+
+    add = verb("add", "validate a LeRobot v3.0 dataset folder and register it as NAME's next version",
+               "flywheel datasets add D_uni ./recordings/d_uni -m 'first 100 demos' --tag baseline", run_add, True)
+    add.add_argument("name", metavar="NAME")
+    add.add_argument("path", metavar="PATH", type=Path)
+    add.add_argument("-m", "--message", default="", help="why this version exists")
+    add.add_argument("--tag", action="append", default=[], metavar="TAG", help="tag the new version (repeatable)")
+
+    verb("list", "list datasets with their latest version", "flywheel datasets list --json", run_list, True)
+
+    show = verb("show", "describe one version", "flywheel datasets show D_uni@v2", run_show, True)
+    show.add_argument("reference", metavar="REF", help="NAME, NAME@v3, NAME@<id prefix> or NAME@<tag>")
+
+    log = verb("log", "the versions of a dataset, newest first", "flywheel datasets log D_uni", run_log, True)
+    log.add_argument("name", metavar="NAME")
+
+    tag = verb("tag", "point a tag at a version (tags move; versions never change)",
+               "flywheel datasets tag D_uni@v2 baseline", run_tag, True)
+    tag.add_argument("reference", metavar="REF")
+    tag.add_argument("tag", metavar="TAG")
+
+    untag = verb("untag", "remove a tag", "flywheel datasets untag D_uni baseline", run_untag, True)
+    untag.add_argument("name", metavar="NAME")
+    untag.add_argument("tag", metavar="TAG")
+
+    path = verb("path", "print the folder of a version, to hand to LeRobot",
+                "lerobot-train --dataset.root=$(flywheel datasets path D_uni) --dataset.repo_id=local/D_uni ...", run_path)
+    path.add_argument("reference", metavar="REF")
+
+    export = verb("export", "copy a version to a plain, self-contained LeRobot dataset folder",
+                  "flywheel datasets export D_uni@v2 /tmp/d_uni_v2", run_export, True)
+    export.add_argument("reference", metavar="REF")
+    export.add_argument("directory", metavar="DIR", type=Path)
+
+    verify = verb("verify", "re-hash versions; list changed, missing or extra files (non-zero exit on any)",
+                  "flywheel datasets verify D_uni", run_verify, True)
+    verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
+
+    rm = verb("rm", "remove a version that is untagged and no other version's parent",
+              "flywheel datasets rm D_uni@v1 && flywheel datasets gc", run_rm, True)
+    rm.add_argument("reference", metavar="REF")
+
+    verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
+         "flywheel datasets gc --json", run_gc, True)
+
+
+def run_add(ctx: Context) -> int:
+    from flywheel.store.add import add_dataset
+
+    result = add_dataset(ctx.store, ctx.args.name, ctx.args.path, message=ctx.args.message,
+                         tags=ctx.args.tag, user=ctx.config.user)
+    version = result.version
+    data = {"created": result.created, **version_json(version, ctx.store.path(version))}
+
+    def human() -> None:
+        if result.created:
+            print(f"added {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
+                  f"{version.summary.frames} frames, {human_bytes(version.bytes)}")
+        else:
+            print(f"unchanged: {ctx.args.path} is identical to {version.key} ({version.id[:SHORT_ID]}); nothing added")
+
+    ctx.emit(data, human)
+    return 0
+
+
+def run_list(ctx: Context) -> int:
+    store = ctx.store
+    latest = {}
+    counts: dict[str, int] = {}
+    for version in store.versions():
+        latest[version.name] = version
+        counts[version.name] = counts.get(version.name, 0) + 1
+    data = [{"name": name, "versions": counts[name], "latest": version_json(v, store.path(v))} for name, v in latest.items()]
+
+    def human() -> None:
+        if not latest:
+            print(f"no datasets in {store.root}; add one with `flywheel datasets add NAME PATH`")
+            return
+        rows = [(name, f"v{v.seq}", str(counts[name]), str(v.summary.episodes), str(v.summary.frames),
+                 human_bytes(v.bytes), ",".join(v.tags) or "-", v.lineage.created) for name, v in latest.items()]
+        print(table(rows, ("NAME", "LATEST", "VERSIONS", "EPISODES", "FRAMES", "SIZE", "TAGS", "CREATED")))
+
+    ctx.emit(data, human)
+    return 0
+
+
+def run_show(ctx: Context) -> int:
+    version = ctx.store.resolve(ctx.args.reference)
+    path = ctx.store.path(version)
+    ctx.emit(version_json(version, path), lambda: print(describe_version(version, path)))
+    return 0
+
+
+def run_log(ctx: Context) -> int:
+    store = ctx.store
+    versions = list(reversed(store.versions(ctx.args.name)))
+
+    def human() -> None:
+        for v in versions:
+            tags = f"  ({', '.join(v.tags)})" if v.tags else ""
+            parents = ", ".join(str(p.key) for p in v.parents)
+            print(f"{v.key.label}  {v.id[:SHORT_ID]}  {v.lineage.created}  {v.lineage.user}  "
+                  f"{v.lineage.operation}{tags}")
+            if parents:
+                print(f"    parents: {parents}")
+            if v.lineage.message:
+                print(f"    {v.lineage.message}")
+
+    ctx.emit([version_json(v, store.path(v)) for v in versions], human)
+    return 0
+
+
+def run_tag(ctx: Context) -> int:
+    from flywheel.store.tag import tag_version
+
+    version, previous = tag_version(ctx.store, ctx.args.reference, ctx.args.tag)
+    moved = f" (moved from {previous.key})" if previous else ""
+    ctx.emit({"tag": ctx.args.tag, "version": str(version.key), "id": version.id,
+              "moved_from": str(previous.key) if previous else None},
+             lambda: print(f"tagged {version.key} as {ctx.args.tag}{moved}"))
+    return 0
+
+
+def run_untag(ctx: Context) -> int:
+    from flywheel.store.tag import untag
+
+    version = untag(ctx.store, ctx.args.name, ctx.args.tag)
+    ctx.emit({"tag": ctx.args.tag, "version": str(version.key)},
+             lambda: print(f"removed tag {ctx.args.tag} from {version.key}"))
+    return 0
+
+
+def run_path(ctx: Context) -> int:
+    print(ctx.store.path(ctx.store.resolve(ctx.args.reference)))
+    return 0
+
+
+def run_export(ctx: Context) -> int:
+    from flywheel.store.export import export_version
+
+    destination = export_version(ctx.store, ctx.args.reference, ctx.args.directory)
+    ctx.emit({"reference": ctx.args.reference, "path": str(destination)},
+             lambda: print(f"exported {ctx.args.reference} to {destination}"))
+    return 0
+
+
+def run_verify(ctx: Context) -> int:
+    from flywheel.store.verify import verify
+
+    report = verify(ctx.store, ctx.args.references)
+    data = {
+        "ok": report.ok,
+        "versions": report.versions,
+        "files": report.files,
+        "bytes": report.bytes,
+        "problems": [{"version": p.version, "kind": p.kind, "path": p.path, "detail": p.detail} for p in report.problems],
+    }
+
+    def human() -> None:
+        for p in report.problems:
+            detail = f": {p.detail}" if p.detail else ""
+            print(f"{p.kind:10s} {p.version}  {p.path}{detail}")
+        state = "ok" if report.ok else f"{len(report.problems)} problem(s)"
+        print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}: {state}")
+
+    ctx.emit(data, human)
+    if not report.ok:
+        raise IntegrityError(f"verify found {len(report.problems)} problem(s) in {ctx.store.root}", ) from None
+    return 0
+
+
+def run_rm(ctx: Context) -> int:
+    from flywheel.store.remove import remove_version
+
+    version = remove_version(ctx.store, ctx.args.reference)
+    ctx.emit({"removed": str(version.key), "id": version.id},
+             lambda: print(f"removed {version.key}; `flywheel datasets gc` frees bytes no other version uses"))
+    return 0
+
+
+def run_gc(ctx: Context) -> int:
+    from flywheel.store.remove import collect_garbage
+
+    report = collect_garbage(ctx.store)
+    ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers},
+             lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s); "
+                           f"removed {report.leftovers} leftover(s)"))
+    return 0

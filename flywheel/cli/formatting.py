@@ -1,0 +1,80 @@
+"""Turning records into JSON-ready dicts and terminal text."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from flywheel.store.records import Version
+
+SHORT_ID = 12
+
+
+def human_bytes(count: int) -> str:
+    size = float(count)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if size < 1024 or unit == "TiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    raise AssertionError("unreachable")
+
+
+def version_json(version: Version, path: Path) -> dict[str, Any]:
+    """The `datasets show --json` record."""
+    summary = version.summary
+    return {
+        "name": version.name,
+        "version": version.key.label,
+        "seq": version.seq,
+        "id": version.id,
+        "episodes": summary.episodes,
+        "frames": summary.frames,
+        "fps": summary.fps,
+        "features": {key: info.to_json() for key, info in summary.features.items()},
+        "tasks": list(summary.tasks),
+        "bytes": version.bytes,
+        "files": version.files,
+        "path": str(path),
+        "parents": [{"ref": str(parent.key), "id": parent.id} for parent in version.parents],
+        "operation": {"name": version.lineage.operation, "params": version.lineage.params},
+        "tags": list(version.tags),
+        "created": version.lineage.created,
+        "user": version.lineage.user,
+        "message": version.lineage.message,
+        "flywheel_version": version.lineage.flywheel_version,
+        "codebase_version": summary.codebase_version,
+        "robot_type": summary.robot_type,
+    }
+
+
+def table(rows: Sequence[Sequence[str]], headers: Sequence[str]) -> str:
+    """Left-aligned columns separated by two spaces."""
+    widths = [max(len(str(cell)) for cell in column) for column in zip(headers, *rows)]
+    lines = ["  ".join(str(cell).ljust(width) for cell, width in zip(row, widths)).rstrip() for row in (headers, *rows)]
+    return "\n".join(lines)
+
+
+def describe_version(version: Version, path: Path) -> str:
+    """Multi-line human description used by `datasets show`."""
+    summary = version.summary
+    params = " ".join(f"{k}={v}" for k, v in sorted(version.lineage.params.items()))
+    parents = ", ".join(f"{p.key} ({p.id[:SHORT_ID]})" for p in version.parents) or "-"
+    lines = [
+        f"{version.key}  id {version.id[:SHORT_ID]}",
+        f"  episodes {summary.episodes}   frames {summary.frames}   fps {summary.fps:g}   "
+        f"size {human_bytes(version.bytes)} in {version.files} files",
+        f"  created  {version.lineage.created} by {version.lineage.user} (flywheel {version.lineage.flywheel_version})",
+        f"  operation {version.lineage.operation} {params}".rstrip(),
+        f"  parents  {parents}",
+        f"  tags     {', '.join(version.tags) or '-'}",
+        f"  message  {version.lineage.message or '-'}",
+        f"  path     {path}",
+        "  tasks",
+        *(f"    [{index}] {task}" for index, task in enumerate(summary.tasks)),
+        "  features",
+    ]
+    width = max(len(key) for key in summary.features)
+    for key, info in summary.features.items():
+        lines.append(f"    {key.ljust(width)}  {info.dtype} {tuple(info.shape)}")
+    return "\n".join(lines)

@@ -1,0 +1,79 @@
+"""Entry point: build the parser, dispatch, and map every Flywheel error to its exit code (here only)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from flywheel import __version__
+from flywheel.cli.commands import config as config_command
+from flywheel.cli.commands import datasets as datasets_command
+from flywheel.cli.commands import demo as demo_command
+from flywheel.cli.commands import init as init_command
+from flywheel.cli.context import Context
+from flywheel.cli.parsing import common_options
+from flywheel.errors import (
+    ConflictError,
+    FlywheelError,
+    IntegrityError,
+    InvalidDatasetError,
+    NotFoundError,
+    UsageError,
+    WorkspaceError,
+)
+
+# the one place exit codes are chosen; argparse itself exits 2 on malformed command lines
+EXIT_CODES: dict[type[FlywheelError], int] = {
+    UsageError: 2,
+    WorkspaceError: 3,
+    NotFoundError: 4,
+    InvalidDatasetError: 5,
+    ConflictError: 6,
+    IntegrityError: 7,
+}
+GENERIC_ERROR = 1
+INTERRUPTED = 130
+COMMANDS = (init_command, config_command, datasets_command, demo_command)
+
+
+def exit_code(error: FlywheelError) -> int:
+    for cls in type(error).__mro__:
+        if cls in EXIT_CODES:
+            return EXIT_CODES[cls]
+    return GENERIC_ERROR
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = common_options()
+    parser = argparse.ArgumentParser(
+        prog="flywheel",
+        description="Flywheel: versioned robot-learning datasets, collection, training and evaluation.",
+        epilog="example:\n  flywheel datasets add D_uni ./my_lerobot_dataset -m 'first batch'",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        parents=[common],
+    )
+    parser.add_argument("--version", action="version", version=f"flywheel {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for command in COMMANDS:
+        command.register(subparsers, common)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    ctx = Context(args)
+    try:
+        return args.handler(ctx)
+    except FlywheelError as error:
+        if getattr(args, "debug", False):
+            raise
+        print(f"flywheel: error: {error}", file=sys.stderr)
+        return exit_code(error)
+    except KeyboardInterrupt:
+        print("flywheel: interrupted", file=sys.stderr)
+        return INTERRUPTED
+    except BrokenPipeError:
+        return GENERIC_ERROR
+    finally:
+        ctx.close()

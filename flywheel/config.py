@@ -1,0 +1,159 @@
+"""The effective configuration: flywheel.toml, overridden by FLYWHEEL_* variables, overridden by flags."""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flywheel.errors import WorkspaceError
+
+CONFIG_FILE = "flywheel.toml"
+WORKSPACE_ENV = "FLYWHEEL_WORKSPACE"
+DEFAULTS: dict[str, Any] = {
+    "store.path": "datasets",
+    "policies.path": "policies",
+    "user.name": "",
+    "ui.progress": True,
+}
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off", ""}
+
+
+def env_name(key: str) -> str:
+    """`store.path` -> `FLYWHEEL_STORE_PATH`."""
+    return "FLYWHEEL_" + key.replace(".", "_").upper()
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One configuration value and where it came from."""
+
+    key: str
+    value: Any
+    origin: str
+
+
+@dataclass(frozen=True)
+class Config:
+    """A workspace and its effective settings."""
+
+    workspace: Path
+    settings: Mapping[str, Setting]
+
+    def value(self, key: str) -> Any:
+        return self.settings[key].value
+
+    def _path(self, key: str) -> Path:
+        path = Path(os.path.expanduser(str(self.value(key))))
+        return path if path.is_absolute() else self.workspace / path
+
+    @property
+    def store_root(self) -> Path:
+        return self._path("store.path")
+
+    @property
+    def policies_root(self) -> Path:
+        return self._path("policies.path")
+
+    @property
+    def user(self) -> str:
+        return str(self.value("user.name"))
+
+    @property
+    def progress(self) -> bool:
+        return bool(self.value("ui.progress"))
+
+
+def find_workspace(start: Path) -> Path | None:
+    """The nearest folder at or above `start` holding a flywheel.toml, like git finds .git."""
+    start = start.absolute()
+    for folder in (start, *start.parents):
+        if (folder / CONFIG_FILE).is_file():
+            return folder
+    return None
+
+
+def locate_workspace(explicit: str | None, *, env: Mapping[str, str], cwd: Path) -> Path:
+    """`--workspace`, else $FLYWHEEL_WORKSPACE, else the nearest flywheel.toml upwards."""
+    chosen = explicit or env.get(WORKSPACE_ENV)
+    if chosen:
+        folder = Path(chosen).expanduser().absolute()
+        if not (folder / CONFIG_FILE).is_file():
+            source = "--workspace" if explicit else WORKSPACE_ENV
+            raise WorkspaceError(f"{folder}: no {CONFIG_FILE} there (from {source}); run `flywheel init {folder}` first")
+        return folder
+    found = find_workspace(cwd)
+    if found is None:
+        raise WorkspaceError(
+            f"no {CONFIG_FILE} in {cwd.absolute()} or any parent; run `flywheel init` or pass --workspace DIR"
+        )
+    return found
+
+
+def load_config(workspace: Path, *, env: Mapping[str, str], overrides: Mapping[str, Any] | None = None) -> Config:
+    """Combine defaults, the workspace's flywheel.toml, the environment and command-line overrides."""
+    settings = {key: Setting(key, value, "default") for key, value in DEFAULTS.items()}
+    config_path = workspace / CONFIG_FILE
+    for key, value in _read_file(config_path).items():
+        settings[key] = Setting(key, _coerce(key, value, origin=str(config_path)), str(config_path))
+    for key in DEFAULTS:
+        name = env_name(key)
+        if name in env:
+            settings[key] = Setting(key, _coerce(key, env[name], origin=name), f"env {name}")
+    for key, (value, flag) in (overrides or {}).items():
+        settings[key] = Setting(key, _coerce(key, value, origin=flag), f"flag {flag}")
+    return Config(workspace=workspace, settings=settings)
+
+
+def _read_file(path: Path) -> dict[str, Any]:
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise WorkspaceError(f"{path}: invalid TOML ({error}); fix or recreate it with `flywheel init`") from None
+    flat: dict[str, Any] = {}
+    for section, table in data.items():
+        if not isinstance(table, dict):
+            raise WorkspaceError(f"{path}: '{section}' must be a [section]; known settings: {', '.join(DEFAULTS)}")
+        for name, value in table.items():
+            key = f"{section}.{name}"
+            if key not in DEFAULTS:
+                raise WorkspaceError(f"{path}: unknown setting {key!r}; known settings: {', '.join(DEFAULTS)}")
+            flat[key] = value
+    return flat
+
+
+def _coerce(key: str, value: Any, *, origin: str) -> Any:
+    default = DEFAULTS[key]
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        text = str(value).strip().lower()
+        if text in _TRUE:
+            return True
+        if text in _FALSE:
+            return False
+        raise WorkspaceError(f"{origin}: {key} must be true or false, not {value!r}")
+    if not isinstance(value, str):
+        raise WorkspaceError(f"{origin}: {key} must be a string, not {value!r}")
+    return value
+
+
+def default_config_text() -> str:
+    """The flywheel.toml that `flywheel init` writes."""
+    return (
+        "# Flywheel workspace. Every setting can be overridden by FLYWHEEL_<SECTION>_<KEY> and by flags.\n"
+        "[store]\n"
+        'path = "datasets"      # the versioned dataset store (relative to this file)\n\n'
+        "[policies]\n"
+        'path = "policies"      # trained policies\n\n'
+        "[user]\n"
+        'name = ""              # recorded in lineage; empty means the login name\n\n'
+        "[ui]\n"
+        "progress = true        # progress bars on a terminal\n"
+    )

@@ -1,0 +1,102 @@
+"""The demo: everything Flywheel can do so far, end to end on generated data."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from flywheel.cli.formatting import describe_version, human_bytes
+from flywheel.config import CONFIG_FILE, load_config
+from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+from flywheel.store.add import add_dataset
+from flywheel.store.export import export_version
+from flywheel.store.store import Store
+from flywheel.store.tag import tag_version
+from flywheel.store.verify import verify
+from flywheel.workspace import init_workspace
+
+Log = Callable[[str], None]
+
+
+def run_demo(directory: Path | None, *, log: Log = print, progress: bool = True) -> dict[str, Any]:
+    """Run the demo in `directory` (a workspace, created if needed) or in a temporary one."""
+    if directory is not None:
+        return _run(Path(directory).absolute(), log=log, progress=progress)
+    with tempfile.TemporaryDirectory(prefix="flywheel-demo-") as scratch:
+        return _run(Path(scratch) / "workspace", log=log, progress=progress)
+
+
+def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
+    if not (workspace / CONFIG_FILE).exists():
+        init_workspace(workspace)
+        log(f"== created workspace {workspace}")
+    else:
+        log(f"== using workspace {workspace}")
+    config = load_config(workspace, env={})
+    sources = workspace / ".demo-sources"
+    shutil.rmtree(sources, ignore_errors=True)
+    specs = {
+        "D_lstm": SampleSpec(episodes=2, frames_per_episode=15, seed=1, cameras=("wrist",)),
+        "D_uni-1": SampleSpec(episodes=2, frames_per_episode=12, seed=2, cameras=("left", "wrist")),
+        "D_uni-2": SampleSpec(episodes=3, frames_per_episode=12, seed=3, cameras=("left", "wrist")),
+    }
+    log("== recording sample LeRobot v3.0 datasets (data contract of DESIGN.md §3)")
+    with quiet_native_stderr():
+        folders = {label: create_sample_dataset(sources / label, spec, repo_id=f"demo/{label}") for label, spec in specs.items()}
+    with Store.open(config.store_root, progress=progress) as store:
+        log("== registering versions")
+        lstm = add_dataset(store, "D_lstm", folders["D_lstm"], message="force-control sample", user="demo").version
+        uni1 = add_dataset(store, "D_uni", folders["D_uni-1"], message="first shared-autonomy batch",
+                           tags=["baseline"], user="demo").version
+        uni2 = add_dataset(store, "D_uni", folders["D_uni-2"], message="second batch", user="demo").version
+        for version in (lstm, uni1, uni2):
+            log(f"   added {version.key} ({version.id[:12]}): {version.summary.episodes} episodes, {version.summary.frames} frames")
+        again = add_dataset(store, "D_uni", folders["D_uni-1"], user="demo")
+        log(f"   adding the first batch again: {'new version' if again.created else f'unchanged, still {again.version.key}'}")
+        tag_version(store, "D_uni@v2", "latest-good")
+        log("\n== flywheel datasets show D_uni@baseline")
+        log(describe_version(store.resolve("D_uni@baseline"), store.path(uni1)))
+        log("\n== flywheel datasets log D_uni")
+        for version in reversed(store.versions("D_uni")):
+            log(f"   {version.key.label}  {version.id[:12]}  {version.lineage.operation}  {version.lineage.message}  {list(version.tags)}")
+        report = verify(store)
+        log(f"\n== flywheel datasets verify: {len(report.versions)} versions, {report.files} files, "
+            f"{'ok' if report.ok else report.problems}")
+        exported = export_version(store, "D_uni@latest-good", workspace / ".demo-export")
+        frames = _load_with_lerobot(store.path(uni2), exported)
+        log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
+        logical = sum(v.bytes for v in store.versions())
+        physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
+        log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
+    shutil.rmtree(sources, ignore_errors=True)
+    shutil.rmtree(exported, ignore_errors=True)
+    return {
+        "workspace": str(workspace),
+        "versions": [str(v.key) for v in (lstm, uni1, uni2)],
+        "verify_ok": report.ok,
+        "result": "ok" if report.ok else "verify failed",
+    }
+
+
+def _load_with_lerobot(stored: Path, exported: Path) -> int:
+    """Load both folders with LeRobotDataset and check they yield the same frames."""
+    import warnings
+
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    warnings.filterwarnings("ignore", message="The video decoding and encoding capabilities of torchvision")
+
+    first = LeRobotDataset("demo/D_uni", root=stored, video_backend="pyav")
+    second = LeRobotDataset("demo/D_uni", root=exported, video_backend="pyav")
+    if len(first) != len(second):
+        raise AssertionError(f"{stored} and {exported} differ in length")
+    for index in (0, len(first) - 1):
+        a, b = first[index], second[index]
+        for key, value in a.items():
+            if isinstance(value, torch.Tensor) and not torch.equal(value, b[key]):
+                raise AssertionError(f"frame {index} feature {key} differs between {stored} and {exported}")
+    return len(first)

@@ -1,0 +1,212 @@
+"""Checking that a folder is a complete LeRobot v3.0 dataset, and summarising it for the catalog.
+
+LeRobot (and through it pandas and PyAV) is imported inside the functions: commands that only read
+the catalog never pay for it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from flywheel.errors import InvalidDatasetError
+from flywheel.store.records import DatasetSummary, FeatureInfo
+
+SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
+INFO = "meta/info.json"
+TASKS = "meta/tasks.parquet"
+EPISODES_DIR = "meta/episodes"
+REQUIRED_INFO_FIELDS = ("fps", "features", "total_episodes", "total_frames", "data_path")
+# a stream may end up to one frame short of the last timestamp it holds
+_DURATION_SLACK_FRAMES = 1.5
+
+
+class _Paths:
+    """Names files for messages as the user knows them, even while checking a staged copy."""
+
+    def __init__(self, root: Path, shown_as: Path | None) -> None:
+        self.root = root
+        self.shown = shown_as or root
+
+    def show(self, relative: str) -> str:
+        return str(self.shown / relative)
+
+
+def read_info(root: Path, *, shown_as: Path | None = None) -> dict[str, Any]:
+    """Load and sanity-check `meta/info.json`; cheap, so `add` runs it before copying anything."""
+    paths = _Paths(root, shown_as)
+    info_path = root / INFO
+    if not root.is_dir():
+        raise InvalidDatasetError(f"{paths.shown}: not a folder; give the root folder of a LeRobot v3.0 dataset")
+    if not info_path.is_file():
+        raise InvalidDatasetError(f"{paths.show(INFO)}: missing; is {paths.shown} the root of a LeRobot v3.0 dataset?")
+    try:
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InvalidDatasetError(f"{paths.show(INFO)}: unreadable JSON ({error})") from None
+    if not isinstance(info, dict):
+        raise InvalidDatasetError(f"{paths.show(INFO)}: expected a JSON object")
+    version = info.get("codebase_version")
+    if version not in SUPPORTED_CODEBASE_VERSIONS:
+        raise InvalidDatasetError(
+            f"{paths.show(INFO)}: codebase_version {version!r} is not supported (need v3.0); convert older "
+            "datasets with `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`"
+        )
+    for field in REQUIRED_INFO_FIELDS:
+        if field not in info:
+            raise InvalidDatasetError(f"{paths.show(INFO)}: field {field!r} is missing")
+    if not isinstance(info["features"], dict) or not info["features"]:
+        raise InvalidDatasetError(f"{paths.show(INFO)}: field 'features' must be a non-empty object")
+    if not any((root / EPISODES_DIR).glob("*/*.parquet")):
+        raise InvalidDatasetError(
+            f"{paths.show(EPISODES_DIR)}: no episode metadata; the dataset was not finalized "
+            "(call LeRobotDataset.finalize() after the last save_episode())"
+        )
+    return info
+
+
+def inspect_dataset(root: Path, *, shown_as: Path | None = None) -> DatasetSummary:
+    """Validate every file a LeRobot loader will read and return the catalog's summary of the dataset."""
+    info = read_info(root, shown_as=shown_as)
+    paths = _Paths(root, shown_as)
+    tasks = _read_tasks(paths, info)
+    episodes = _read_episodes(paths, info)
+    _check_data_files(paths, info, episodes)
+    for key, feature in info["features"].items():
+        if feature.get("dtype") == "video":
+            _check_video_files(paths, info, episodes, key)
+    return DatasetSummary(
+        codebase_version=info["codebase_version"],
+        fps=info["fps"],
+        episodes=int(info["total_episodes"]),
+        frames=int(info["total_frames"]),
+        features={key: FeatureInfo(f["dtype"], tuple(f["shape"])) for key, f in info["features"].items()},
+        tasks=tuple(tasks),
+        robot_type=info.get("robot_type"),
+    )
+
+
+def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None):
+    import pandas as pd
+
+    try:
+        return pd.read_parquet(paths.root / relative, columns=columns)
+    except FileNotFoundError:
+        raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
+    except Exception as error:  # noqa: BLE001 - any reader failure means the file is unusable
+        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({_first_line(error)})") from None
+
+
+def _read_tasks(paths: _Paths, info: dict[str, Any]) -> list[str]:
+    frame = _read_parquet(paths, TASKS)
+    if "task_index" not in frame.columns:
+        raise InvalidDatasetError(f"{paths.show(TASKS)}: column 'task_index' is missing")
+    tasks = [str(task) for task in frame.sort_values("task_index").index]
+    expected = info.get("total_tasks")
+    if expected is not None and expected != len(tasks):
+        raise InvalidDatasetError(
+            f"{paths.show(INFO)}: total_tasks is {expected} but {paths.show(TASKS)} holds {len(tasks)} tasks"
+        )
+    return tasks
+
+
+def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
+    """All episode rows (without their statistics columns), ordered by episode index."""
+    import pandas as pd
+
+    frames = []
+    for path in sorted((paths.root / EPISODES_DIR).glob("*/*.parquet")):
+        relative = path.relative_to(paths.root).as_posix()
+        frame = _read_parquet(paths, relative)
+        frames.append(frame[[c for c in frame.columns if not c.startswith("stats/")]])
+    episodes = pd.concat(frames, ignore_index=True).sort_values("episode_index").to_dict("records")
+    for column in ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index"):
+        if episodes and column not in episodes[0]:
+            raise InvalidDatasetError(f"{paths.show(EPISODES_DIR)}: column {column!r} is missing")
+    indices = [int(e["episode_index"]) for e in episodes]
+    if indices != list(range(len(indices))):
+        raise InvalidDatasetError(f"{paths.show(EPISODES_DIR)}: episode indices are not 0..{len(indices) - 1} without gaps")
+    if len(episodes) != info["total_episodes"]:
+        raise InvalidDatasetError(
+            f"{paths.show(INFO)}: total_episodes is {info['total_episodes']} but {paths.show(EPISODES_DIR)} "
+            f"lists {len(episodes)} episodes"
+        )
+    frames_total = sum(int(e["length"]) for e in episodes)
+    if frames_total != info["total_frames"]:
+        raise InvalidDatasetError(
+            f"{paths.show(INFO)}: total_frames is {info['total_frames']} but the episodes hold {frames_total} frames"
+        )
+    for episode in episodes:
+        span = int(episode["dataset_to_index"]) - int(episode["dataset_from_index"])
+        if span != int(episode["length"]):
+            raise InvalidDatasetError(
+                f"{paths.show(EPISODES_DIR)}: episode {episode['episode_index']} has length {episode['length']} "
+                f"but spans {span} frames"
+            )
+    return episodes
+
+
+def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]]) -> None:
+    from lerobot.datasets.utils import get_parquet_num_frames
+
+    expected: dict[str, int] = defaultdict(int)
+    for episode in episodes:
+        relative = info["data_path"].format(
+            chunk_index=int(episode["data/chunk_index"]), file_index=int(episode["data/file_index"])
+        )
+        expected[relative] += int(episode["length"])
+    for relative, frames in sorted(expected.items()):
+        path = paths.root / relative
+        if not path.is_file():
+            raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
+        try:
+            rows = get_parquet_num_frames(path)
+        except Exception as error:  # noqa: BLE001
+            raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({_first_line(error)})") from None
+        if rows != frames:
+            raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
+    data_dir = paths.root / info["data_path"].split("/", 1)[0]
+    for path in sorted(data_dir.glob("**/*.parquet")):
+        relative = path.relative_to(paths.root).as_posix()
+        if relative not in expected:
+            # LeRobot loads every parquet file under data/, so a stray one would corrupt the dataset
+            raise InvalidDatasetError(f"{paths.show(relative)}: not referenced by any episode; remove it")
+
+
+def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str) -> None:
+    if "video_path" not in info or not info["video_path"]:
+        raise InvalidDatasetError(f"{paths.show(INFO)}: feature {key!r} is a video but 'video_path' is missing")
+    prefix = f"videos/{key}/"
+    needed: dict[str, float] = defaultdict(float)
+    for episode in episodes:
+        try:
+            chunk, file, end = (episode[prefix + "chunk_index"], episode[prefix + "file_index"], episode[prefix + "to_timestamp"])
+        except KeyError:
+            raise InvalidDatasetError(f"{paths.show(EPISODES_DIR)}: no video columns for {key!r}") from None
+        relative = info["video_path"].format(video_key=key, chunk_index=int(chunk), file_index=int(file))
+        needed[relative] = max(needed[relative], float(end))
+    for relative, end in sorted(needed.items()):
+        duration = _video_duration(paths, relative)
+        if duration + _DURATION_SLACK_FRAMES / float(info["fps"]) < end:
+            raise InvalidDatasetError(
+                f"{paths.show(relative)}: lasts {duration:.3f} s but episodes need it up to {end:.3f} s (truncated?)"
+            )
+
+
+def _video_duration(paths: _Paths, relative: str) -> float:
+    from lerobot.datasets.video_utils import get_video_duration_in_s
+
+    path = paths.root / relative
+    if not path.is_file():
+        raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
+    try:
+        return get_video_duration_in_s(path)
+    except Exception as error:  # noqa: BLE001
+        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({_first_line(error)})") from None
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return text[0] if text else type(error).__name__

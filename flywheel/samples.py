@@ -1,0 +1,109 @@
+"""Small, real LeRobot v3.0 datasets following the data contract (DESIGN.md §3), for the demo and tests."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+HAND_JOINTS = (
+    "thumb_bend", "thumb_rot1", "thumb_rot2",
+    "index_abd", "index_j1", "index_j2",
+    "middle_j1", "middle_j2", "ring_j1", "ring_j2", "little_j1", "little_j2",
+)
+FINGERTIPS = ("thumb", "index", "middle", "ring", "little")
+PICK_AND_PLACE = "pick up the object on the table and place it in the box"
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Shape of a generated dataset; `seed` fixes every value."""
+
+    episodes: int = 2
+    frames_per_episode: int = 12
+    fps: int = 30
+    image_size: int = 32
+    cameras: tuple[str, ...] = ("wrist",)
+    seed: int = 0
+    task: str = PICK_AND_PLACE
+
+
+def contract_features(*, image_size: int, cameras: tuple[str, ...]) -> dict[str, dict]:
+    """LeRobot feature specs for the arm-hand data contract."""
+    joint_names = list(ARM_JOINTS + HAND_JOINTS)
+    features: dict[str, dict] = {
+        "observation.state": {"dtype": "float32", "shape": (18,), "names": joint_names},
+        "observation.effort": {"dtype": "float32", "shape": (12,), "names": list(HAND_JOINTS)},
+        "observation.tactile.force": {"dtype": "float32", "shape": (5, 3), "names": None},
+        "action": {"dtype": "float32", "shape": (18,), "names": joint_names},
+        "intervention": {"dtype": "int64", "shape": (1,), "names": None},
+    }
+    for camera in cameras:
+        features[f"observation.images.{camera}"] = {
+            "dtype": "video",
+            "shape": (image_size, image_size, 3),
+            "names": ["height", "width", "channels"],
+        }
+    return features
+
+
+def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_id: str = "flywheel/sample") -> Path:
+    """Write and finalize a LeRobot v3.0 dataset at `root` (which must not exist); returns `root`."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    rng = np.random.default_rng(spec.seed)
+    dataset = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=spec.fps,
+        features=contract_features(image_size=spec.image_size, cameras=spec.cameras),
+        root=root,
+        robot_type="ur3e_xhand",
+        use_videos=True,
+        video_backend="pyav",
+    )
+    for _ in range(spec.episodes):
+        state = rng.uniform(-1.0, 1.0, size=18).astype(np.float32)
+        for frame_index in range(spec.frames_per_episode):
+            state = (state + rng.normal(0.0, 0.02, size=18)).astype(np.float32)
+            frame = {
+                "observation.state": state,
+                "observation.effort": rng.normal(0.0, 0.5, size=12).astype(np.float32),
+                "observation.tactile.force": rng.uniform(0.0, 15.0, size=(5, 3)).astype(np.float32),
+                "action": (state + rng.normal(0.0, 0.01, size=18)).astype(np.float32),
+                "intervention": np.array([int(frame_index % 5 == 0)], dtype=np.int64),
+                "task": spec.task,
+            }
+            for camera in spec.cameras:
+                frame[f"observation.images.{camera}"] = _camera_frame(rng, spec.image_size, frame_index)
+            dataset.add_frame(frame)
+        dataset.save_episode()
+    dataset.finalize()
+    return Path(root)
+
+
+def _camera_frame(rng: np.random.Generator, size: int, frame_index: int) -> np.ndarray:
+    """A smooth moving gradient plus noise: compressible like a camera image, different every frame."""
+    ys, xs = np.mgrid[0:size, 0:size]
+    base = np.stack([(xs * 4 + frame_index * 3) % 256, (ys * 4) % 256, ((xs + ys) * 2) % 256], axis=-1)
+    noise = rng.integers(0, 16, size=(size, size, 3))
+    return np.clip(base + noise, 0, 255).astype(np.uint8)
+
+
+@contextmanager
+def quiet_native_stderr() -> Iterator[None]:
+    """Silence what native encoders print straight to fd 2 (SVT-AV1's banner); Python errors still raise."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)

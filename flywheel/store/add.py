@@ -1,0 +1,59 @@
+"""`datasets add`: register an existing LeRobot v3.0 folder as the next version of a dataset."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from flywheel.errors import InvalidDatasetError
+from flywheel.lerobot_format import inspect_dataset, read_info
+from flywheel.progress import progress_bar
+from flywheel.store.manifest import walk_files
+from flywheel.store.records import Lineage
+from flywheel.store.refs import validate_name, validate_tag
+from flywheel.store.staging import CommitResult, commit, staging
+from flywheel.store.store import Store
+from flywheel.store.tag import tag_version
+
+
+def add_dataset(
+    store: Store,
+    name: str,
+    source: Path,
+    *,
+    message: str = "",
+    tags: Sequence[str] = (),
+    user: str = "",
+) -> CommitResult:
+    """Copy `source` into the store (each distinct file body once), validate the copy, commit it."""
+    validate_name(name)
+    for tag in tags:
+        validate_tag(tag)
+    source = Path(source).absolute()
+    read_info(source)  # fail fast, before copying gigabytes of video
+    try:
+        relatives = list(walk_files(source))
+        total = sum((source / r).stat().st_size for r in relatives)
+    except OSError as error:
+        raise InvalidDatasetError(f"{source}: {error}") from None
+    with staging(store) as area:
+        with progress_bar(total=total, description=f"adding {name}", enabled=store.progress) as advance:
+            for relative in relatives:
+                try:
+                    area.ingest(source / relative, relative, advance=advance)
+                except OSError as error:
+                    raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
+        # validate the bytes we keep, not the source, which may change under us
+        summary = inspect_dataset(area.path, shown_as=source)
+        result = commit(
+            store,
+            area,
+            name,
+            summary=summary,
+            lineage=Lineage(operation="add", params={"source": str(source)}, message=message, user=user),
+        )
+    for tag in tags:
+        tag_version(store, str(result.version.key), tag)
+    if tags:
+        result = CommitResult(store.resolve(str(result.version.key)), result.created)
+    return result

@@ -1,0 +1,80 @@
+"""Where a store keeps things on disk, and the process-level locks that order its writers.
+
+    <root>/NAME/v<seq>/          a registered version: a complete LeRobot dataset folder of read-only links
+    <root>/.flywheel/catalog.sqlite
+    <root>/.flywheel/objects/ab/cdef…   content-addressed file bodies, one per distinct sha256
+    <root>/.flywheel/staging/<uuid>/    versions being built; invisible until renamed into place
+    <root>/.flywheel/trash/             folders on their way out
+    <root>/.flywheel/lock               shared by writers, exclusive for recovery and garbage collection
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from flywheel.store.records import VersionKey
+
+READ_ONLY_FILE = 0o444
+
+
+@dataclass(frozen=True)
+class StoreLayout:
+    """The paths of one store rooted at `root` (a workspace's `datasets/` by default)."""
+
+    root: Path
+
+    @property
+    def meta(self) -> Path:
+        return self.root / ".flywheel"
+
+    @property
+    def catalog(self) -> Path:
+        return self.meta / "catalog.sqlite"
+
+    @property
+    def objects(self) -> Path:
+        return self.meta / "objects"
+
+    @property
+    def staging(self) -> Path:
+        return self.meta / "staging"
+
+    @property
+    def trash(self) -> Path:
+        return self.meta / "trash"
+
+    @property
+    def lock(self) -> Path:
+        return self.meta / "lock"
+
+    def object_path(self, sha256: str) -> Path:
+        return self.objects / sha256[:2] / sha256[2:]
+
+    def version_path(self, key: VersionKey) -> Path:
+        return self.root / key.name / key.label
+
+    def create(self) -> None:
+        for folder in (self.objects, self.staging, self.trash):
+            folder.mkdir(parents=True, exist_ok=True)
+        self.lock.touch(exist_ok=True)
+
+
+@contextmanager
+def store_lock(layout: StoreLayout, *, exclusive: bool, blocking: bool = True) -> Iterator[bool]:
+    """Hold the store lock; yields False (holding nothing) when non-blocking and it is taken."""
+    fd = os.open(layout.lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
+        try:
+            fcntl.flock(fd, mode if blocking else mode | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)  # closing releases the lock, also when the process is killed

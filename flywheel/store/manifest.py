@@ -1,0 +1,64 @@
+"""Content hashes of files and the manifest whose hash identifies a version."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import BinaryIO, NamedTuple
+
+CHUNK = 1 << 20
+
+
+class FileEntry(NamedTuple):
+    """One file of a version: its path inside the dataset folder, sha256 and size."""
+
+    path: str
+    sha256: str
+    size: int
+
+
+def hash_stream(stream: BinaryIO, *, sink: BinaryIO | None = None, progress: Callable[[int], None] | None = None) -> tuple[str, int]:
+    """sha256 and size of a stream, optionally copying the bytes to `sink` in the same pass."""
+    digest = hashlib.sha256()
+    size = 0
+    while chunk := stream.read(CHUNK):
+        digest.update(chunk)
+        if sink is not None:
+            sink.write(chunk)
+        size += len(chunk)
+        if progress is not None:
+            progress(len(chunk))
+    return digest.hexdigest(), size
+
+
+def hash_file(path: Path, *, progress: Callable[[int], None] | None = None) -> tuple[str, int]:
+    """sha256 and size of one file."""
+    with open(path, "rb") as stream:
+        return hash_stream(stream, progress=progress)
+
+
+def walk_files(root: Path) -> Iterator[str]:
+    """Every regular file under `root`, as sorted POSIX paths relative to it; links are refused."""
+    for directory, subdirs, files in os.walk(root):
+        subdirs.sort()
+        for name in sorted(files):
+            full = Path(directory) / name
+            relative = full.relative_to(root).as_posix()
+            if "\n" in relative or "\r" in relative:
+                raise OSError(f"{full!r}: file names with line breaks cannot be stored")
+            if full.is_symlink() or not full.is_file():
+                raise OSError(f"{full}: not a regular file (links and special files cannot be stored)")
+            yield relative
+
+
+def manifest_text(entries: Iterable[FileEntry]) -> str:
+    """Canonical text of a manifest: one `sha256 size path` line per file, sorted by path."""
+    lines = [f"{entry.sha256} {entry.size} {entry.path}\n" for entry in sorted(entries, key=lambda e: e.path)]
+    return "".join(lines)
+
+
+def version_id(entries: Iterable[FileEntry]) -> str:
+    """The version id: sha256 of the canonical manifest text."""
+    return hashlib.sha256(manifest_text(entries).encode("utf-8")).hexdigest()

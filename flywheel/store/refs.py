@@ -1,0 +1,68 @@
+"""Dataset names, tags and references (`NAME`, `NAME@v3`, `NAME@<id prefix>`, `NAME@<tag>`)."""
+
+from __future__ import annotations
+
+import re
+from typing import NamedTuple
+
+from flywheel.errors import UsageError
+
+MAX_NAME_LENGTH = 100
+MIN_ID_PREFIX = 4
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
+_SEQUENCE = re.compile(r"v([0-9]+)")
+_HEX = re.compile(r"[0-9a-f]+")
+
+
+class Reference(NamedTuple):
+    """A parsed reference; `selector` is None for the latest version."""
+
+    name: str
+    selector: str | None
+
+    def __str__(self) -> str:
+        return self.name if self.selector is None else f"{self.name}@{self.selector}"
+
+
+def validate_name(name: str, *, what: str = "dataset name") -> str:
+    """Return `name` if it is a safe store name (letters, digits, `_ . -`, not starting with a symbol)."""
+    if not name:
+        raise UsageError(f"empty {what}: use letters, digits, '_', '.' or '-', e.g. D_uni")
+    if len(name) > MAX_NAME_LENGTH:
+        raise UsageError(f"{what} {name[:20]!r}... is longer than {MAX_NAME_LENGTH} characters")
+    if not _NAME.fullmatch(name):
+        raise UsageError(
+            f"invalid {what} {name!r}: use letters, digits, '_', '.' or '-' and start with a letter or digit"
+        )
+    return name
+
+
+def validate_tag(tag: str) -> str:
+    """Return `tag` if usable as a tag: a valid name that cannot be read as a sequence number."""
+    validate_name(tag, what="tag")
+    if _SEQUENCE.fullmatch(tag):
+        raise UsageError(f"invalid tag {tag!r}: 'v<number>' is reserved for version numbers")
+    return tag
+
+
+def parse_reference(text: str) -> Reference:
+    """Parse `NAME[@SELECTOR]`; the selector is checked for syntax only."""
+    name, sep, selector = text.partition("@")
+    validate_name(name)
+    if not sep:
+        return Reference(name, None)
+    if not selector:
+        raise UsageError(f"empty version in reference {text!r}: use NAME@v3, NAME@<id prefix> or NAME@<tag>")
+    validate_name(selector, what="version selector")
+    return Reference(name, selector)
+
+
+def sequence_number(selector: str) -> int | None:
+    """The number in a `v<number>` selector, or None when the selector is something else."""
+    match = _SEQUENCE.fullmatch(selector)
+    return int(match.group(1)) if match else None
+
+
+def looks_like_id_prefix(selector: str) -> bool:
+    """Whether the selector could be a prefix of a version id (lower-case hex, long enough)."""
+    return len(selector) >= MIN_ID_PREFIX and bool(_HEX.fullmatch(selector))

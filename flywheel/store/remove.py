@@ -1,0 +1,73 @@
+"""`datasets rm` and `datasets gc`: remove leaf versions, then free the bodies no version uses."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from dataclasses import dataclass
+
+from flywheel.errors import ConflictError
+from flywheel.store.layout import store_lock
+from flywheel.store.records import Version
+from flywheel.store.recovery import recover
+from flywheel.store.store import Store
+
+
+def remove_version(store: Store, reference: str) -> Version:
+    """Remove one version that is neither tagged nor a parent of another version."""
+    version = store.resolve(reference)
+    if version.tags:
+        tags = ", ".join(version.tags)
+        raise ConflictError(
+            f"{version.key} is tagged ({tags}); untag it first: flywheel datasets untag {version.name} {version.tags[0]}"
+        )
+    with store_lock(store.layout, exclusive=False):
+        with store.catalog.transaction():
+            children = store.catalog.children(version.key)
+            if children:
+                raise ConflictError(
+                    f"{version.key} is a parent of {', '.join(map(str, children))}; remove those first"
+                )
+            store.catalog.delete_version(version.key)
+        # after the commit: a crash here leaves an uncatalogued folder, which recovery removes
+        folder = store.path(version)
+        if folder.exists():
+            doomed = store.layout.trash / uuid.uuid4().hex
+            os.rename(folder, doomed)
+            shutil.rmtree(doomed, ignore_errors=True)
+        try:
+            folder.parent.rmdir()  # the name's folder, once its last version is gone
+        except OSError:
+            pass
+    return version
+
+
+@dataclass(frozen=True)
+class GcReport:
+    """What garbage collection removed."""
+
+    objects: int
+    bytes: int
+    leftovers: int
+
+
+def collect_garbage(store: Store) -> GcReport:
+    """Delete stored bodies that no catalogued version uses, and crashed writers' leftovers."""
+    with store_lock(store.layout, exclusive=True):
+        recovered = recover(store)
+        used = store.catalog.referenced_hashes()
+        count = freed = 0
+        for bucket in sorted(store.layout.objects.iterdir()):
+            for stored in sorted(bucket.iterdir()):
+                if bucket.name + stored.name in used:
+                    continue
+                size = stored.stat().st_size
+                stored.unlink()
+                count += 1
+                freed += size
+            try:
+                bucket.rmdir()
+            except OSError:
+                pass
+    return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans))

@@ -1,0 +1,183 @@
+"""Building a version: stage files into a private folder, then commit it atomically.
+
+A version becomes visible in one step: its staged folder is renamed into place and its catalog row
+inserted inside a single write transaction. A crash before the commit leaves only a staged folder or
+an uncatalogued version folder, which recovery removes; readers never see either.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from flywheel import __version__
+from flywheel.progress import Advance, progress_bar
+from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
+from flywheel.store.manifest import FileEntry, hash_file, hash_stream, version_id, walk_files
+from flywheel.store.records import DatasetSummary, Lineage, Version, VersionKey
+from flywheel.store.recovery import recover_if_alone
+from flywheel.store.store import Store
+
+CRASH_ENV = "FLYWHEEL_TEST_CRASH_AT"
+
+
+def crashpoint(name: str) -> None:
+    """Die like `kill -9` here when the crash-test hook names this point (used by the crash tests)."""
+    if os.environ.get(CRASH_ENV) == name:
+        os.kill(os.getpid(), 9)
+
+
+@dataclass
+class StagingArea:
+    """A private folder where one version is assembled; file bodies go to the object store as they land."""
+
+    layout: StoreLayout
+    path: Path
+    known: dict[str, FileEntry] = field(default_factory=dict)
+
+    def ingest(self, source: Path, relative: str, *, advance: Advance | None = None) -> FileEntry:
+        """Copy one file into the version (hashing in the same pass) and store its body once."""
+        target = self._target(relative)
+        with open(source, "rb") as reader, open(target, "xb") as writer:
+            sha256, size = hash_stream(reader, sink=writer, progress=advance)
+        crashpoint("ingest")
+        self._adopt(target, sha256, size)
+        return self._remember(relative, sha256, size)
+
+    def link(self, entry: FileEntry, relative: str | None = None) -> FileEntry:
+        """Place an already stored body into the version without reading it (how derived versions share bytes)."""
+        target = self._target(relative or entry.path)
+        os.link(self.layout.object_path(entry.sha256), target)
+        return self._remember(relative or entry.path, entry.sha256, entry.size)
+
+    def finish(self, *, advance: Advance | None = None) -> list[FileEntry]:
+        """Hash and store every file written into the folder directly; the complete, sorted manifest."""
+        entries = []
+        for relative in walk_files(self.path):
+            entry = self.known.get(relative)
+            if entry is None:
+                target = self.path / relative
+                sha256, size = hash_file(target, progress=advance)
+                self._adopt(target, sha256, size)
+                entry = self._remember(relative, sha256, size)
+            entries.append(entry)
+        return entries
+
+    def _target(self, relative: str) -> Path:
+        target = (self.path / relative).resolve()
+        if not target.is_relative_to(self.path.resolve()):
+            raise ValueError(f"{relative!r} points outside the version folder")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return target
+
+    def _remember(self, relative: str, sha256: str, size: int) -> FileEntry:
+        entry = FileEntry(relative, sha256, size)
+        self.known[relative] = entry
+        return entry
+
+    def _adopt(self, staged: Path, sha256: str, size: int) -> None:
+        """Make `staged` and the object for `sha256` one file: new bytes become the object, known bytes are shared."""
+        os.chmod(staged, READ_ONLY_FILE)
+        stored = self.layout.object_path(sha256)
+        stored.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(staged, stored)
+            return
+        except FileExistsError:
+            pass
+        spare = staged.with_name(f".{staged.name}.{uuid.uuid4().hex}")
+        if stored.stat().st_size != size:
+            # a damaged object (written to through a version): the fresh, verified copy replaces it
+            os.link(staged, spare)
+            os.replace(spare, stored)
+            return
+        os.link(stored, spare)
+        os.replace(spare, staged)
+
+
+@contextmanager
+def staging(store: Store) -> Iterator[StagingArea]:
+    """A staging area under the shared store lock; whatever is left uncommitted is removed on exit.
+
+    Commit inside this block: recovery, which needs the lock exclusively, then never mistakes a
+    version being committed for a crashed writer's leftover.
+    """
+    recover_if_alone(store)
+    with store_lock(store.layout, exclusive=False):
+        area = StagingArea(layout=store.layout, path=store.layout.staging / uuid.uuid4().hex)
+        area.path.mkdir(parents=True)
+        try:
+            yield area
+        finally:
+            if area.path.exists():
+                shutil.rmtree(area.path, ignore_errors=True)
+
+
+@dataclass(frozen=True)
+class CommitResult:
+    """The committed version; `created` is False when identical content already was that name's version."""
+
+    version: Version
+    created: bool
+
+
+def commit(
+    store: Store,
+    area: StagingArea,
+    name: str,
+    *,
+    summary: DatasetSummary,
+    lineage: Lineage,
+    parents: Sequence[Version] = (),
+) -> CommitResult:
+    """Register the staged folder as the next version of `name`, atomically."""
+    with progress_bar(total=None, description="hashing", enabled=store.progress) as advance:
+        entries = area.finish(advance=advance)
+    vid = version_id(entries)
+    existing = store.catalog.by_id(name, vid)
+    if existing is not None:
+        return CommitResult(existing, created=False)
+    stamped = Lineage(
+        operation=lineage.operation,
+        params=lineage.params,
+        message=lineage.message,
+        user=lineage.user or _user(),
+        created=lineage.created or datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        flywheel_version=lineage.flywheel_version or __version__,
+    )
+    (store.root / name).mkdir(exist_ok=True)
+    with store.catalog.transaction():
+        key = VersionKey(name, store.catalog.next_seq(name))
+        destination = store.layout.version_path(key)
+        if destination.exists():
+            # left by a writer killed between rename and commit; uncatalogued, so nobody reads it
+            os.rename(destination, store.layout.trash / uuid.uuid4().hex)
+        os.rename(area.path, destination)
+        try:
+            crashpoint("after-rename")
+            store.catalog.insert_version(
+                key, version_id=vid, summary=summary, lineage=stamped, entries=entries,
+                parents=[parent.key for parent in parents],
+            )
+        except BaseException:
+            os.rename(destination, area.path)
+            raise
+    crashpoint("after-commit")
+    version = store.catalog.by_seq(name, key.seq)
+    assert version is not None
+    return CommitResult(version, created=True)
+
+
+def _user() -> str:
+    import getpass
+
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return "unknown"

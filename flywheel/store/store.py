@@ -1,0 +1,83 @@
+"""The versioned dataset store: open it, resolve references, read versions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flywheel.errors import NotFoundError, UsageError
+from flywheel.store.catalog import Catalog
+from flywheel.store.layout import StoreLayout
+from flywheel.store.records import Version, VersionKey
+from flywheel.store.refs import Reference, looks_like_id_prefix, parse_reference, sequence_number
+
+
+@dataclass
+class Store:
+    """A store rooted at a folder: its layout plus an open catalog connection."""
+
+    layout: StoreLayout
+    catalog: Catalog
+    progress: bool = field(default=False)
+
+    @classmethod
+    def open(cls, root: Path, *, progress: bool = False) -> Store:
+        """Open the store at `root`, creating its folders and catalog on first use."""
+        layout = StoreLayout(Path(root).resolve())
+        if layout.root.exists() and not layout.root.is_dir():
+            raise UsageError(f"{layout.root}: the dataset store path is a file, not a folder")
+        layout.create()
+        return cls(layout=layout, catalog=Catalog(layout.catalog), progress=progress)
+
+    def close(self) -> None:
+        self.catalog.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+    @property
+    def root(self) -> Path:
+        return self.layout.root
+
+    def path(self, version: Version | VersionKey) -> Path:
+        """The folder to hand to LeRobot for a version."""
+        key = version.key if isinstance(version, Version) else version
+        return self.layout.version_path(key)
+
+    def resolve(self, text: str | Reference) -> Version:
+        """The version a reference names: `NAME`, `NAME@v3`, `NAME@<tag>` or `NAME@<id prefix>`."""
+        ref = parse_reference(text) if isinstance(text, str) else text
+        latest = self.catalog.latest(ref.name)
+        if latest is None:
+            raise NotFoundError(f"no dataset named {ref.name!r} in {self.root}; `flywheel datasets list` shows the names")
+        if ref.selector is None:
+            return latest
+        seq = sequence_number(ref.selector)
+        if seq is not None:
+            found = self.catalog.by_seq(ref.name, seq)
+            if found is None:
+                raise NotFoundError(f"{ref.name} has no version v{seq} (latest is v{latest.seq}); see `flywheel datasets log {ref.name}`")
+            return found
+        tagged = self.catalog.by_tag(ref.name, ref.selector)
+        if tagged is not None:
+            return tagged
+        if looks_like_id_prefix(ref.selector):
+            matches = self.catalog.by_id_prefix(ref.name, ref.selector)
+            if len(matches) == 1:
+                return matches[0]
+            if len(matches) > 1:
+                labels = ", ".join(f"v{m.seq}" for m in matches)
+                raise UsageError(f"{ref}: id prefix {ref.selector!r} matches {labels}; give more characters")
+        raise NotFoundError(
+            f"{ref}: no version, tag or id prefix {ref.selector!r} in {ref.name}; see `flywheel datasets log {ref.name}`"
+        )
+
+    def versions(self, name: str | None = None) -> list[Version]:
+        if name is not None:
+            parse_reference(name)  # validates the name
+            if self.catalog.latest(name) is None:
+                raise NotFoundError(f"no dataset named {name!r} in {self.root}; `flywheel datasets list` shows the names")
+        return self.catalog.versions(name)

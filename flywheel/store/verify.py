@@ -1,0 +1,82 @@
+"""`datasets verify`: re-hash stored versions and list every changed, missing or extra file."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from flywheel.progress import progress_bar
+from flywheel.store.manifest import hash_file, walk_files
+from flywheel.store.records import Version
+from flywheel.store.store import Store
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One discrepancy between a version's folder and its manifest."""
+
+    version: str  # NAME@vN
+    kind: str  # changed | missing | extra | unreadable
+    path: str
+    detail: str = ""
+
+
+@dataclass
+class VerifyReport:
+    """What verify checked and what it found."""
+
+    versions: list[str] = field(default_factory=list)
+    files: int = 0
+    bytes: int = 0
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def verify(store: Store, references: Sequence[str] = ()) -> VerifyReport:
+    """Check the named versions (every version when none is named) against the catalog."""
+    versions = [store.resolve(ref) for ref in references] if references else store.catalog.versions()
+    report = VerifyReport()
+    total = sum(version.bytes for version in versions)
+    digests: dict[tuple[int, int], tuple[str, int]] = {}  # versions share inodes: hash each body once
+    with progress_bar(total=total, description="verifying", enabled=store.progress) as advance:
+        for version in versions:
+            _verify_version(store, version, report, digests, advance)
+    return report
+
+
+def _verify_version(store: Store, version: Version, report: VerifyReport, digests, advance) -> None:
+    label = str(version.key)
+    report.versions.append(label)
+    folder = store.path(version)
+    expected = {entry.path: entry for entry in store.catalog.files(version.key)}
+    try:
+        present = set(walk_files(folder)) if folder.is_dir() else set()
+    except OSError as error:
+        report.problems.append(Problem(label, "unreadable", folder.as_posix(), str(error)))
+        return
+    for relative in sorted(present - expected.keys()):
+        report.problems.append(Problem(label, "extra", relative, "not in the manifest"))
+    for relative, entry in sorted(expected.items()):
+        if relative not in present:
+            report.problems.append(Problem(label, "missing", relative))
+            continue
+        path = folder / relative
+        try:
+            stat = os.stat(path)
+            inode = (stat.st_dev, stat.st_ino)
+            if inode not in digests:
+                digests[inode] = hash_file(path, progress=advance)
+            sha256, size = digests[inode]
+        except OSError as error:
+            report.problems.append(Problem(label, "unreadable", relative, error.strerror or str(error)))
+            continue
+        report.files += 1
+        report.bytes += size
+        if sha256 != entry.sha256 or size != entry.size:
+            report.problems.append(
+                Problem(label, "changed", relative, f"sha256 {sha256[:12]} size {size}, expected {entry.sha256[:12]} size {entry.size}")
+            )
