@@ -196,13 +196,27 @@ def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[
 
 
 def _video_duration(paths: _Paths, relative: str) -> float:
-    from lerobot.datasets.video_utils import get_video_duration_in_s
+    """Seconds of video actually present: the end of the last packet, found by demuxing (no decoding),
+    so a truncated file whose header still claims the full length is caught."""
+    import av
 
     path = paths.root / relative
     if not path.is_file():
         raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
     try:
-        return get_video_duration_in_s(path)
+        with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise InvalidDatasetError(f"{paths.show(relative)}: holds no video stream")
+            stream = container.streams.video[0]
+            end = 0.0
+            for packet in container.demux(stream):
+                if packet.pts is None or packet.size == 0:
+                    continue
+                finish = (packet.pts + (packet.duration or 0)) * packet.time_base
+                end = max(end, float(finish))
+            return end
+    except InvalidDatasetError:
+        raise
     except Exception as error:  # noqa: BLE001
         raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({_first_line(error)})") from None
 

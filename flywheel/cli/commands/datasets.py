@@ -70,7 +70,7 @@ def run_add(ctx: Context) -> int:
     result = add_dataset(ctx.store, ctx.args.name, ctx.args.path, message=ctx.args.message,
                          tags=ctx.args.tag, user=ctx.config.user)
     version = result.version
-    data = {"created": result.created, **version_json(version, ctx.store.path(version))}
+    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created}
 
     def human() -> None:
         if result.created:

@@ -1,0 +1,102 @@
+import os
+import stat
+
+import numpy as np
+import pytest
+import torch
+
+from flywheel.errors import NotFoundError, UsageError
+from flywheel.store.add import add_dataset
+from flywheel.store.manifest import walk_files
+
+
+def _load(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("test/loaded", root=root, video_backend="pyav")
+
+
+def test_registered_version_loads_with_lerobot_and_yields_the_source_frames(store, sample_source):
+    version = add_dataset(store, "D_uni", sample_source, message="first").version
+    stored, original = _load(store.path(version)), _load(sample_source)
+    assert len(stored) == len(original) == 20
+    assert stored.meta.video_keys == ["observation.images.wrist"]
+    for index in range(len(original)):
+        a, b = stored[index], original[index]
+        assert a.keys() == b.keys()
+        for key, value in b.items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(a[key], value), (index, key)
+            else:
+                assert a[key] == value
+
+
+def test_catalog_summary_describes_the_dataset(store, sample_source):
+    version = add_dataset(store, "D_uni", sample_source, message="first", user="alice").version
+    assert (version.name, version.seq) == ("D_uni", 1)
+    assert len(version.id) == 64
+    assert version.summary.episodes == 2 and version.summary.frames == 20 and version.summary.fps == 30
+    assert version.summary.features["observation.state"].shape == (18,)
+    assert version.summary.features["observation.images.wrist"].dtype == "video"
+    assert version.summary.tasks == ("pick up the object on the table and place it in the box",)
+    assert version.lineage.operation == "add" and version.lineage.params["source"] == str(sample_source)
+    assert version.lineage.user == "alice" and version.lineage.message == "first"
+    assert version.lineage.created and version.lineage.flywheel_version
+    assert version.bytes == sum((sample_source / p).stat().st_size for p in walk_files(sample_source))
+
+
+def test_versions_are_numbered_per_name_and_identical_content_is_not_a_new_version(store, sample_source, other_source):
+    first = add_dataset(store, "D_uni", sample_source)
+    second = add_dataset(store, "D_uni", other_source)
+    again = add_dataset(store, "D_uni", sample_source)
+    elsewhere = add_dataset(store, "D_hand", sample_source)
+    assert (first.version.seq, second.version.seq) == (1, 2)
+    assert not again.created and again.version.key == first.version.key
+    assert elsewhere.created and elsewhere.version.seq == 1 and elsewhere.version.id == first.version.id
+
+
+def test_identical_files_are_stored_once_and_are_read_only(store, sample_source, tmp_path, variant):
+    source_b = variant(sample_source, tmp_path / "b", "second copy")
+    a = add_dataset(store, "D_uni", sample_source).version
+    b = add_dataset(store, "D_uni", source_b).version
+    shared = "videos/observation.images.wrist/chunk-000/file-000.mp4"
+    stat_a, stat_b = os.stat(store.path(a) / shared), os.stat(store.path(b) / shared)
+    assert (stat_a.st_dev, stat_a.st_ino) == (stat_b.st_dev, stat_b.st_ino)
+    objects = [p for p in store.layout.objects.rglob("*") if p.is_file()]
+    assert len(objects) == a.files + 1  # b adds only NOTES.txt
+    for path in walk_files(store.path(b)):
+        mode = os.stat(store.path(b) / path).st_mode
+        assert not mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH), path
+
+
+def test_tags_on_add_and_every_reference_form(store, sample_source, other_source):
+    v1 = add_dataset(store, "D_uni", sample_source, tags=["baseline"]).version
+    v2 = add_dataset(store, "D_uni", other_source).version
+    assert store.resolve("D_uni").key == v2.key
+    assert store.resolve("D_uni@v1").key == v1.key
+    assert store.resolve("D_uni@baseline").key == v1.key
+    assert store.resolve(f"D_uni@{v2.id[:8]}").key == v2.key
+    assert store.resolve(f"D_uni@{v1.id}").key == v1.key
+    with pytest.raises(NotFoundError, match="no version v9"):
+        store.resolve("D_uni@v9")
+    with pytest.raises(NotFoundError, match="no dataset named"):
+        store.resolve("D_nope")
+    with pytest.raises(NotFoundError):
+        store.resolve("D_uni@ffffffffffff" if not v1.id.startswith("ffff") else "D_uni@000000000000")
+
+
+@pytest.mark.parametrize("name", ["../escape", "/abs", "", "a/b", ".flywheel"])
+def test_unsafe_names_write_nothing(store, sample_source, name, tmp_path):
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    with pytest.raises(UsageError):
+        add_dataset(store, name, sample_source)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_files_written_after_registration_do_not_reach_the_store(store, source_copy):
+    version = add_dataset(store, "D_uni", source_copy).version
+    (source_copy / "meta" / "info.json").write_text("{}")
+    np.save(source_copy / "extra.npy", np.zeros(3))
+    from flywheel.store.verify import verify
+
+    assert verify(store, [str(version.key)]).ok

@@ -1,0 +1,132 @@
+"""Tags, verify, rm, gc and export on a store holding real versions."""
+
+import os
+
+import pytest
+
+from flywheel.errors import ConflictError, NotFoundError, UsageError
+from flywheel.store.add import add_dataset
+from flywheel.store.export import export_version
+from flywheel.store.manifest import walk_files
+from flywheel.store.records import Lineage
+from flywheel.store.remove import collect_garbage, remove_version
+from flywheel.store.staging import commit, staging
+from flywheel.store.tag import tag_version, untag
+from flywheel.store.verify import verify
+
+VIDEO = "videos/observation.images.wrist/chunk-000/file-000.mp4"
+
+
+def derive(store, parent, name, note):
+    """A child version sharing every file of `parent` plus one note, as dataset operations build them."""
+    with staging(store) as area:
+        for entry in store.catalog.files(parent.key):
+            area.link(entry)
+        (area.path / "NOTES.txt").write_text(note)
+        return commit(store, area, name, summary=parent.summary, lineage=Lineage("derive", {"note": note}),
+                      parents=[parent]).version
+
+
+def test_tags_move_and_versions_do_not(store, sample_source, other_source):
+    v1 = add_dataset(store, "D_uni", sample_source).version
+    v2 = add_dataset(store, "D_uni", other_source).version
+    tagged, previous = tag_version(store, "D_uni@v1", "best")
+    assert tagged.tags == ("best",) and previous is None
+    moved, previous = tag_version(store, "D_uni@v2", "best")
+    assert moved.key == v2.key and previous.key == v1.key
+    assert store.resolve("D_uni@best").id == v2.id
+    assert store.resolve("D_uni@v1").id == v1.id
+    assert untag(store, "D_uni", "best").key == v2.key
+    with pytest.raises(NotFoundError):
+        store.resolve("D_uni@best")
+    with pytest.raises(UsageError):
+        tag_version(store, "D_uni@v1", "v7")
+
+
+def test_derived_versions_record_lineage_and_share_bytes(store, sample_source):
+    parent = add_dataset(store, "D_uni", sample_source).version
+    child = derive(store, parent, "D_orient", "orientation recoveries")
+    assert [p.key for p in child.parents] == [parent.key]
+    assert child.parents[0].id == parent.id
+    assert child.lineage.operation == "derive" and child.lineage.params == {"note": "orientation recoveries"}
+    assert os.stat(store.path(child) / VIDEO).st_ino == os.stat(store.path(parent) / VIDEO).st_ino
+
+
+def test_verify_passes_on_a_clean_store_and_lists_every_problem(store, sample_source, other_source):
+    v1 = add_dataset(store, "D_uni", sample_source).version
+    add_dataset(store, "D_uni", other_source)
+    assert verify(store).ok
+    folder = store.path(v1)
+    changed = folder / "meta" / "stats.json"
+    os.chmod(changed, 0o644)
+    changed.write_text("{}")
+    (folder / "meta" / "tasks.parquet").unlink()
+    (folder / "surprise.txt").write_text("hello")
+    report = verify(store, ["D_uni@v1"])
+    found = {(p.kind, p.path) for p in report.problems}
+    assert found == {("changed", "meta/stats.json"), ("missing", "meta/tasks.parquet"), ("extra", "surprise.txt")}
+    assert verify(store, ["D_uni@v2"]).ok
+
+
+def test_rm_refuses_tagged_versions_and_parents(store, sample_source):
+    parent = add_dataset(store, "D_uni", sample_source, tags=["keep"]).version
+    child = derive(store, parent, "D_orient", "x")
+    with pytest.raises(ConflictError, match="tagged"):
+        remove_version(store, "D_uni@v1")
+    untag(store, "D_uni", "keep")
+    with pytest.raises(ConflictError, match="parent of D_orient@v1"):
+        remove_version(store, "D_uni@v1")
+    remove_version(store, str(child.key))
+    remove_version(store, "D_uni@v1")
+    assert store.catalog.versions() == []
+    assert verify(store).ok
+
+
+def test_gc_frees_only_bytes_no_version_uses(store, sample_source, tmp_path, variant):
+    a = add_dataset(store, "D_uni", variant(sample_source, tmp_path / "a", "a", extra_bytes=4096)).version
+    b = add_dataset(store, "D_uni", variant(sample_source, tmp_path / "b", "b", extra_bytes=8192)).version
+    remove_version(store, str(a.key))
+    report = collect_garbage(store)
+    assert report.objects == 2  # a's NOTES.txt and blob.bin; everything else b still uses
+    assert report.bytes == 4096 + 1
+    assert verify(store).ok
+    assert collect_garbage(store).objects == 0
+    remove_version(store, str(b.key))
+    assert collect_garbage(store).bytes == b.bytes
+    assert not [p for p in store.layout.objects.rglob("*") if p.is_file()]
+
+
+def test_export_is_a_plain_writable_copy_that_lerobot_loads(store, sample_source, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    version = add_dataset(store, "D_uni", sample_source).version
+    destination = export_version(store, "D_uni", tmp_path / "exported")
+    assert sorted(walk_files(destination)) == sorted(walk_files(sample_source))
+    video = destination / VIDEO
+    assert os.stat(video).st_ino != os.stat(store.path(version) / VIDEO).st_ino
+    assert os.access(video, os.W_OK) and os.stat(video).st_mode & 0o200
+    assert len(LeRobotDataset("test/exported", root=destination, video_backend="pyav")) == 20
+    with pytest.raises(ConflictError, match="not an empty folder"):
+        export_version(store, "D_uni", destination)
+
+
+def test_export_refuses_to_copy_damaged_bytes(store, sample_source, tmp_path):
+    from flywheel.errors import IntegrityError
+
+    version = add_dataset(store, "D_uni", sample_source).version
+    stats = store.path(version) / "meta" / "stats.json"
+    os.chmod(stats, 0o644)
+    stats.write_text("{}")
+    with pytest.raises(IntegrityError, match="verify"):
+        export_version(store, "D_uni", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_a_damaged_object_is_replaced_by_a_fresh_copy_on_the_next_add(store, sample_source, tmp_path, variant):
+    version = add_dataset(store, "D_uni", sample_source).version
+    stats = store.path(version) / "meta" / "stats.json"
+    os.chmod(stats, 0o644)
+    stats.write_text("{}")
+    add_dataset(store, "D_uni", variant(sample_source, tmp_path / "again", "again"))
+    assert verify(store, ["D_uni@v2"]).ok

@@ -1,0 +1,67 @@
+import hashlib
+import io
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flywheel.store.manifest import FileEntry, hash_stream, manifest_text, version_id, walk_files
+
+paths = st.from_regex(r"[a-z]{1,8}(/[a-z0-9_.\-]{1,8}){0,3}", fullmatch=True)
+entries = st.lists(
+    st.builds(FileEntry, paths, st.from_regex(r"[0-9a-f]{64}", fullmatch=True), st.integers(0, 2**40)),
+    unique_by=lambda e: e.path, min_size=1, max_size=20,
+)
+
+
+@given(entries=entries, data=st.data())
+def test_version_id_does_not_depend_on_order(entries, data):
+    shuffled = data.draw(st.permutations(entries))
+    assert version_id(shuffled) == version_id(entries)
+
+
+@given(entries=entries, data=st.data())
+def test_any_change_to_one_file_changes_the_id(entries, data):
+    index = data.draw(st.integers(0, len(entries) - 1))
+    entry = entries[index]
+    changed = data.draw(st.sampled_from([
+        entry._replace(size=entry.size + 1),
+        entry._replace(sha256=("0" if entry.sha256[0] != "0" else "1") + entry.sha256[1:]),
+        entry._replace(path=entry.path + "x"),
+    ]))
+    altered = [*entries[:index], changed, *entries[index + 1:]]
+    if len({e.path for e in altered}) == len(altered):
+        assert version_id(altered) != version_id(entries)
+
+
+@given(entries=entries)
+def test_dropping_a_file_changes_the_id(entries):
+    if len(entries) > 1:
+        assert version_id(entries[1:]) != version_id(entries)
+
+
+@given(entries=entries)
+def test_manifest_text_has_one_line_per_file(entries):
+    assert manifest_text(entries).count("\n") == len(entries)
+
+
+@given(body=st.binary(max_size=3 * 2**20))
+def test_hash_stream_hashes_and_copies_exactly(body):
+    sink = io.BytesIO()
+    sha256, size = hash_stream(io.BytesIO(body), sink=sink)
+    assert sha256 == hashlib.sha256(body).hexdigest()
+    assert size == len(body)
+    assert sink.getvalue() == body
+
+
+def test_walk_files_is_sorted_and_refuses_links(tmp_path):
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "z.txt").write_text("z")
+    (tmp_path / "a.txt").write_text("a")
+    assert list(walk_files(tmp_path)) == ["a.txt", "b/z.txt"]
+    (tmp_path / "link").symlink_to(tmp_path / "a.txt")
+    try:
+        list(walk_files(tmp_path))
+    except OSError as error:
+        assert "link" in str(error)
+    else:
+        raise AssertionError("a symlink was accepted")

@@ -1,0 +1,27 @@
+"""The README's promises: the demo runs end to end, and CI runs exactly the README's test command."""
+
+import json
+import re
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
+    done = flywheel_process("demo", str(tmp_path / "demo-ws"), "--json", "--quiet")
+    assert done.returncode == 0, done.stderr[-2000:]
+    summary = json.loads(done.stdout)
+    assert summary["verify_ok"] is True
+    assert summary["versions"] == ["D_lstm@v1", "D_uni@v1", "D_uni@v2"]
+    assert (tmp_path / "demo-ws" / "datasets" / "D_uni" / "v2" / "meta" / "info.json").is_file()
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    readme = (REPO / "README.md").read_text()
+    ci_lines = [line for line in (REPO / ".ci" / "run").read_text().splitlines() if line and not line.startswith(("#", "set ", "cd "))]
+    assert len(ci_lines) == 1
+    blocks = re.findall(r"```(?:bash|sh)?\n(.*?)```", readme, flags=re.S)
+    commands = [line for block in blocks for line in block.splitlines() if line.startswith("python3.11 -m venv")]
+    assert len(commands) == 2, commands
+    assert ci_lines[0] in commands
+    assert any(command.endswith("flywheel demo") for command in commands)

@@ -1,0 +1,67 @@
+"""Validation on `add`: every way a folder can fail to be a complete LeRobot v3.0 dataset."""
+
+import json
+import shutil
+
+import pytest
+
+from flywheel.errors import InvalidDatasetError
+from flywheel.store.add import add_dataset
+
+VIDEO = "videos/observation.images.wrist/chunk-000/file-000.mp4"
+DATA = "data/chunk-000/file-000.parquet"
+
+
+def _edit_info(root, **changes):
+    path = root / "meta" / "info.json"
+    info = json.loads(path.read_text())
+    info.update(changes)
+    path.write_text(json.dumps(info))
+
+
+def _truncate(path, keep=0.5):
+    body = path.read_bytes()
+    path.write_bytes(body[: int(len(body) * keep)])
+
+
+DAMAGE = {
+    "no info.json": (lambda r: (r / "meta/info.json").unlink(), "meta/info.json: missing"),
+    "info.json not JSON": (lambda r: (r / "meta/info.json").write_text("{oops"), "meta/info.json: unreadable JSON"),
+    "old codebase": (lambda r: _edit_info(r, codebase_version="v2.1"), "codebase_version 'v2.1' is not supported"),
+    "no fps": (lambda r: _edit_info(r, fps=None) or _drop_info_field(r, "fps"), "field 'fps' is missing"),
+    "not finalized": (lambda r: shutil.rmtree(r / "meta/episodes"), "not finalized"),
+    "missing parquet": (lambda r: (r / DATA).unlink(), f"{DATA}: missing"),
+    "unreadable parquet": (lambda r: _truncate(r / DATA), f"{DATA}: unreadable parquet"),
+    "stray parquet": (lambda r: shutil.copy(r / DATA, r / "data/chunk-000/file-001.parquet"), "not referenced by any episode"),
+    "missing video": (lambda r: (r / VIDEO).unlink(), f"{VIDEO}: missing"),
+    "truncated video": (lambda r: _truncate(r / VIDEO, 0.3), VIDEO),
+    "frame count": (lambda r: _edit_info(r, total_frames=999), "total_frames is 999 but the episodes hold 20"),
+    "episode count": (lambda r: _edit_info(r, total_episodes=5), "total_episodes is 5"),
+    "task count": (lambda r: _edit_info(r, total_tasks=3), "total_tasks is 3"),
+}
+
+
+def _drop_info_field(root, field):
+    path = root / "meta" / "info.json"
+    info = json.loads(path.read_text())
+    info.pop(field)
+    path.write_text(json.dumps(info))
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGE))
+def test_invalid_folders_are_refused_naming_the_file_and_nothing_is_registered(store, source_copy, case):
+    damage, expected = DAMAGE[case]
+    damage(source_copy)
+    with pytest.raises(InvalidDatasetError) as caught:
+        add_dataset(store, "D_uni", source_copy)
+    message = str(caught.value)
+    assert expected in message
+    assert str(source_copy) in message and "\n" not in message
+    assert store.catalog.versions() == []
+    assert not (store.root / "D_uni").exists() or not any((store.root / "D_uni").iterdir())
+    assert list(store.layout.staging.iterdir()) == []
+
+
+def test_a_missing_folder_is_refused(store, tmp_path):
+    with pytest.raises(InvalidDatasetError, match="not a folder"):
+        add_dataset(store, "D_uni", tmp_path / "nowhere")
