@@ -6,19 +6,25 @@ the catalog never pay for it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections import defaultdict
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
-from flywheel.store.records import DatasetSummary, FeatureInfo
+from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
 
 SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
 INFO = "meta/info.json"
 TASKS = "meta/tasks.parquet"
 EPISODES_DIR = "meta/episodes"
 REQUIRED_INFO_FIELDS = ("fps", "features", "total_episodes", "total_frames", "data_path")
+POSITIONAL_COLUMNS = {"index", "episode_index", "task_index"}
+_TIME_EPSILON = 1e-4
 # a stream may end up to one frame short of the last timestamp it holds
 _DURATION_SLACK_FRAMES = 1.5
 
@@ -67,17 +73,44 @@ def read_info(root: Path, *, shown_as: Path | None = None) -> dict[str, Any]:
     return info
 
 
-def inspect_dataset(root: Path, *, shown_as: Path | None = None) -> DatasetSummary:
-    """Validate every file a LeRobot loader will read and return the catalog's summary of the dataset."""
+@dataclass(frozen=True)
+class DatasetScan:
+    """A validated dataset: the catalog's summary and one record per episode."""
+
+    summary: DatasetSummary
+    episodes: list[EpisodeRecord]
+
+
+def inspect_dataset(
+    root: Path, *, shown_as: Path | None = None, content_hashes: Mapping[int, str] | None = None
+) -> DatasetScan:
+    """Validate every file a LeRobot loader will read; summarise the dataset and its episodes.
+
+    Content hashes (over each episode's data rows and video packets) are computed unless the caller
+    already knows them, as dataset operations do for episodes whose bytes they carried over unchanged.
+    """
     info = read_info(root, shown_as=shown_as)
     paths = _Paths(root, shown_as)
     tasks = _read_tasks(paths, info)
     episodes = _read_episodes(paths, info)
-    _check_data_files(paths, info, episodes)
+    digests = {int(e["episode_index"]): hashlib.sha256() for e in episodes}
+    hashing = content_hashes is None
+    _check_data_files(paths, info, episodes, digests if hashing else None)
     for key, feature in info["features"].items():
         if feature.get("dtype") == "video":
-            _check_video_files(paths, info, episodes, key)
-    return DatasetSummary(
+            _check_video_files(paths, info, episodes, key, digests if hashing else None)
+    metadata = read_metadata(root, shown_as=shown_as)
+    records = [
+        EpisodeRecord(
+            index=int(e["episode_index"]),
+            length=int(e["length"]),
+            tasks=tuple(str(t) for t in e["tasks"]),
+            content_hash=digests[int(e["episode_index"])].hexdigest() if hashing else content_hashes[int(e["episode_index"])],
+            metadata=metadata.get(int(e["episode_index"]), default_metadata()),
+        )
+        for e in episodes
+    ]
+    summary = DatasetSummary(
         codebase_version=info["codebase_version"],
         fps=info["fps"],
         episodes=int(info["total_episodes"]),
@@ -86,6 +119,7 @@ def inspect_dataset(root: Path, *, shown_as: Path | None = None) -> DatasetSumma
         tasks=tuple(tasks),
         robot_type=info.get("robot_type"),
     )
+    return DatasetScan(summary, records)
 
 
 def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None):
@@ -148,7 +182,7 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
     return episodes
 
 
-def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]]) -> None:
+def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests) -> None:
     from lerobot.datasets.utils import get_parquet_num_frames
 
     expected: dict[str, int] = defaultdict(int)
@@ -167,6 +201,8 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
             raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({_first_line(error)})") from None
         if rows != frames:
             raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
+        if digests is not None:
+            _hash_data_rows(paths, relative, digests)
     data_dir = paths.root / info["data_path"].split("/", 1)[0]
     for path in sorted(data_dir.glob("**/*.parquet")):
         relative = path.relative_to(paths.root).as_posix()
@@ -175,11 +211,38 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
             raise InvalidDatasetError(f"{paths.show(relative)}: not referenced by any episode; remove it")
 
 
-def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str) -> None:
+def _hash_data_rows(paths: _Paths, relative: str, digests) -> None:
+    """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order."""
+    frame = _read_parquet(paths, relative)
+    columns = sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS)
+    for episode_index, rows in frame.groupby("episode_index", sort=True):
+        digest = digests.get(int(episode_index))
+        if digest is None:
+            continue
+        for column in columns:
+            digest.update(column.encode())
+            digest.update(_column_bytes(rows[column].to_numpy()))
+
+
+def _column_bytes(values) -> bytes:
+    return _dense(values).tobytes()
+
+
+def _dense(values):
+    """A numeric array from what pandas reads for list columns (object arrays of arrays, nested)."""
+    import numpy as np
+
+    if isinstance(values, np.ndarray) and values.dtype == object:
+        return np.stack([_dense(value) for value in values])
+    return np.ascontiguousarray(values)
+
+
+def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str, digests) -> None:
     if "video_path" not in info or not info["video_path"]:
         raise InvalidDatasetError(f"{paths.show(INFO)}: feature {key!r} is a video but 'video_path' is missing")
     prefix = f"videos/{key}/"
     needed: dict[str, float] = defaultdict(float)
+    spans: dict[str, list[tuple[int, float, float]]] = defaultdict(list)
     for episode in episodes:
         try:
             chunk, file, end = (episode[prefix + "chunk_index"], episode[prefix + "file_index"], episode[prefix + "to_timestamp"])
@@ -187,17 +250,23 @@ def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[
             raise InvalidDatasetError(f"{paths.show(EPISODES_DIR)}: no video columns for {key!r}") from None
         relative = info["video_path"].format(video_key=key, chunk_index=int(chunk), file_index=int(file))
         needed[relative] = max(needed[relative], float(end))
+        spans[relative].append((int(episode["episode_index"]), float(episode[prefix + "from_timestamp"]), float(end)))
     for relative, end in sorted(needed.items()):
-        duration = _video_duration(paths, relative)
+        if digests is None:
+            if not (paths.root / relative).is_file():
+                raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
+            continue
+        duration = _video_duration(paths, relative, spans[relative], digests)
         if duration + _DURATION_SLACK_FRAMES / float(info["fps"]) < end:
             raise InvalidDatasetError(
                 f"{paths.show(relative)}: lasts {duration:.3f} s but episodes need it up to {end:.3f} s (truncated?)"
             )
 
 
-def _video_duration(paths: _Paths, relative: str) -> float:
+def _video_duration(paths: _Paths, relative: str, spans, digests) -> float:
     """Seconds of video actually present: the end of the last packet, found by demuxing (no decoding),
-    so a truncated file whose header still claims the full length is caught."""
+    so a truncated file whose header still claims the full length is caught. Each packet's bytes also
+    go into the digest of the episode whose time span holds it."""
     import av
 
     path = paths.root / relative
@@ -212,8 +281,13 @@ def _video_duration(paths: _Paths, relative: str) -> float:
             for packet in container.demux(stream):
                 if packet.pts is None or packet.size == 0:
                     continue
+                start = float(packet.pts * packet.time_base)
                 finish = (packet.pts + (packet.duration or 0)) * packet.time_base
                 end = max(end, float(finish))
+                for episode_index, first, last in spans:
+                    if first - _TIME_EPSILON <= start < last - _TIME_EPSILON:
+                        digests[episode_index].update(bytes(packet))
+                        break
             return end
     except InvalidDatasetError:
         raise

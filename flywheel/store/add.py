@@ -11,7 +11,7 @@ from flywheel.progress import progress_bar
 from flywheel.store.manifest import walk_files
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name, validate_tag
-from flywheel.store.staging import CommitResult, commit, staging
+from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
 from flywheel.store.tag import tag_version
 
@@ -44,12 +44,14 @@ def add_dataset(
                 except OSError as error:
                     raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
         # validate the bytes we keep, not the source, which may change under us
-        summary = inspect_dataset(area.path, shown_as=source)
+        scan = inspect_dataset(area.path, shown_as=source)
+        rewrite_metadata(area, scan.episodes)
         result = commit(
             store,
             area,
             name,
-            summary=summary,
+            summary=scan.summary,
+            episodes=scan.episodes,
             lineage=Lineage(operation="add", params={"source": str(source)}, message=message, user=user),
         )
     for tag in tags:

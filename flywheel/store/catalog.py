@@ -10,7 +10,7 @@ from pathlib import Path
 
 from flywheel.errors import ConflictError, NotFoundError
 from flywheel.store.manifest import FileEntry
-from flywheel.store.records import DatasetSummary, Lineage, ParentRef, Version, VersionKey
+from flywheel.store.records import DatasetSummary, EpisodeRecord, Lineage, ParentRef, Version, VersionKey
 
 SCHEMA_VERSION = 1
 SCHEMA = """
@@ -46,6 +46,16 @@ CREATE TABLE IF NOT EXISTS files (
     PRIMARY KEY (version, path)
 );
 CREATE INDEX IF NOT EXISTS files_by_hash ON files (sha256);
+CREATE TABLE IF NOT EXISTS episodes (
+    version INTEGER NOT NULL REFERENCES versions (pk) ON DELETE CASCADE,
+    episode_index INTEGER NOT NULL,
+    length INTEGER NOT NULL,
+    tasks TEXT NOT NULL,
+    content_hash TEXT NOT NULL,
+    metadata TEXT NOT NULL,
+    PRIMARY KEY (version, episode_index)
+);
+CREATE INDEX IF NOT EXISTS episodes_by_hash ON episodes (content_hash);
 CREATE TABLE IF NOT EXISTS tags (
     name TEXT NOT NULL,
     tag TEXT NOT NULL,
@@ -147,6 +157,14 @@ class Catalog:
         )
         return [FileEntry(*row) for row in rows]
 
+    def episodes(self, key: VersionKey) -> list[EpisodeRecord]:
+        rows = self._db.execute(
+            "SELECT e.episode_index, e.length, e.tasks, e.content_hash, e.metadata FROM episodes e "
+            "JOIN versions v ON v.pk = e.version WHERE v.name = ? AND v.seq = ? ORDER BY e.episode_index",
+            (key.name, key.seq),
+        )
+        return [EpisodeRecord(row[0], row[1], tuple(json.loads(row[2])), row[3], json.loads(row[4])) for row in rows]
+
     def children(self, key: VersionKey) -> list[VersionKey]:
         rows = self._db.execute(
             "SELECT c.name, c.seq FROM parents p JOIN versions c ON c.pk = p.child "
@@ -200,6 +218,7 @@ class Catalog:
         lineage: Lineage,
         entries: Sequence[FileEntry],
         parents: Sequence[VersionKey],
+        episodes: Sequence[EpisodeRecord] = (),
     ) -> None:
         cursor = self._db.execute(
             f"INSERT INTO versions ({_VERSION_COLUMNS.split(', ', 1)[1]}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -222,6 +241,11 @@ class Catalog:
         self._db.executemany(
             "INSERT INTO files (version, path, sha256, size) VALUES (?, ?, ?, ?)",
             [(pk, e.path, e.sha256, e.size) for e in entries],
+        )
+        self._db.executemany(
+            "INSERT INTO episodes (version, episode_index, length, tasks, content_hash, metadata) VALUES (?, ?, ?, ?, ?, ?)",
+            [(pk, e.index, e.length, json.dumps(list(e.tasks)), e.content_hash, json.dumps(e.metadata, sort_keys=True))
+             for e in episodes],
         )
         for position, parent in enumerate(parents):
             self._db.execute(

@@ -107,3 +107,34 @@ class Version:
     @property
     def seq(self) -> int:
         return self.key.seq
+
+
+STANDARD_EPISODE_FIELDS = (
+    "source", "mode", "operator", "object", "object_set", "scene", "seed", "success", "embodiment",
+    "source_file", "source_hash", "failure_frames", "recovery_frames",
+)
+BUILTIN_EPISODE_FIELDS = ("episode_index", "length", "task", "content_hash")
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode of a version: LeRobot's own columns that queries need, its content hash and metadata."""
+
+    index: int
+    length: int
+    tasks: tuple[str, ...]
+    content_hash: str
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def task(self) -> str | None:
+        return self.tasks[0] if self.tasks else None
+
+    def fields(self) -> dict[str, Any]:
+        """What `--where` sees: metadata plus episode_index, length, task and content_hash."""
+        return {**self.metadata, "episode_index": self.index, "length": self.length, "task": self.task,
+                "content_hash": self.content_hash}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"episode_index": self.index, "length": self.length, "tasks": list(self.tasks),
+                "content_hash": self.content_hash, "metadata": self.metadata}

@@ -20,7 +20,7 @@ from flywheel import __version__
 from flywheel.progress import Advance, progress_bar
 from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
 from flywheel.store.manifest import FileEntry, hash_file, hash_stream, version_id, walk_files
-from flywheel.store.records import DatasetSummary, Lineage, Version, VersionKey
+from flywheel.store.records import DatasetSummary, EpisodeRecord, Lineage, Version, VersionKey
 from flywheel.store.recovery import recover_if_alone
 from flywheel.store.store import Store
 
@@ -133,6 +133,7 @@ def commit(
     name: str,
     *,
     summary: DatasetSummary,
+    episodes: Sequence[EpisodeRecord],
     lineage: Lineage,
     parents: Sequence[Version] = (),
 ) -> CommitResult:
@@ -163,7 +164,7 @@ def commit(
             crashpoint("after-rename")
             store.catalog.insert_version(
                 key, version_id=vid, summary=summary, lineage=stamped, entries=entries,
-                parents=[parent.key for parent in parents],
+                parents=[parent.key for parent in parents], episodes=episodes,
             )
         except BaseException:
             os.rename(destination, area.path)
@@ -172,6 +173,17 @@ def commit(
     version = store.catalog.by_seq(name, key.seq)
     assert version is not None
     return CommitResult(version, created=True)
+
+
+def rewrite_metadata(area: StagingArea, episodes: Sequence[EpisodeRecord]) -> None:
+    """(Re)write the staged version's episode metadata file from `episodes`."""
+    from flywheel.episode_meta import METADATA_FILE, write_metadata
+
+    staged = area.path / METADATA_FILE
+    if staged.exists():
+        staged.unlink()  # a link to a stored body: replace, never write through it
+        area.known.pop(METADATA_FILE, None)
+    write_metadata(area.path, episodes)
 
 
 def _user() -> str:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from flywheel.episode_meta import METADATA_FILE
 from flywheel.errors import NotFoundError, UsageError
 from flywheel.store.add import add_dataset
 from flywheel.store.manifest import walk_files
@@ -42,7 +43,24 @@ def test_catalog_summary_describes_the_dataset(store, sample_source):
     assert version.lineage.operation == "add" and version.lineage.params["source"] == str(sample_source)
     assert version.lineage.user == "alice" and version.lineage.message == "first"
     assert version.lineage.created and version.lineage.flywheel_version
-    assert version.bytes == sum((sample_source / p).stat().st_size for p in walk_files(sample_source))
+    metadata_file = store.path(version) / METADATA_FILE
+    assert version.bytes == metadata_file.stat().st_size + sum(
+        (sample_source / p).stat().st_size for p in walk_files(sample_source))
+
+
+def test_episodes_are_indexed_with_content_hashes_and_default_metadata(store, sample_source, other_source):
+    version = add_dataset(store, "D_uni", sample_source).version
+    episodes = store.catalog.episodes(version.key)
+    assert [(e.index, e.length) for e in episodes] == [(0, 10), (1, 10)]
+    assert all(len(e.content_hash) == 64 for e in episodes)
+    assert episodes[0].content_hash != episodes[1].content_hash
+    assert episodes[0].metadata == {"source": "external", "success": None}
+    assert episodes[0].task == version.summary.tasks[0]
+    # the same episodes registered elsewhere hash the same; different ones do not
+    again = store.catalog.episodes(add_dataset(store, "D_copy", sample_source).version.key)
+    other = store.catalog.episodes(add_dataset(store, "D_other", other_source).version.key)
+    assert [e.content_hash for e in again] == [e.content_hash for e in episodes]
+    assert not {e.content_hash for e in other} & {e.content_hash for e in episodes}
 
 
 def test_versions_are_numbered_per_name_and_identical_content_is_not_a_new_version(store, sample_source, other_source):

@@ -4,6 +4,7 @@ import os
 
 import pytest
 
+from flywheel.episode_meta import METADATA_FILE
 from flywheel.errors import ConflictError, NotFoundError, UsageError
 from flywheel.store.add import add_dataset
 from flywheel.store.export import export_version
@@ -23,7 +24,8 @@ def derive(store, parent, name, note):
         for entry in store.catalog.files(parent.key):
             area.link(entry)
         (area.path / "NOTES.txt").write_text(note)
-        return commit(store, area, name, summary=parent.summary, lineage=Lineage("derive", {"note": note}),
+        return commit(store, area, name, summary=parent.summary, episodes=store.catalog.episodes(parent.key),
+                      lineage=Lineage("derive", {"note": note}),
                       parents=[parent]).version
 
 
@@ -101,7 +103,7 @@ def test_export_is_a_plain_writable_copy_that_lerobot_loads(store, sample_source
 
     version = add_dataset(store, "D_uni", sample_source).version
     destination = export_version(store, "D_uni", tmp_path / "exported")
-    assert sorted(walk_files(destination)) == sorted(walk_files(sample_source))
+    assert sorted(walk_files(destination)) == sorted([*walk_files(sample_source), METADATA_FILE])
     video = destination / VIDEO
     assert os.stat(video).st_ino != os.stat(store.path(version) / VIDEO).st_ino
     assert os.access(video, os.W_OK) and os.stat(video).st_mode & 0o200

@@ -1,0 +1,263 @@
+"""A small, safe expression language over episode fields (`--where`), parsed here and never eval()'d.
+
+    expr  := term ('or' term)*          term := factor ('and' factor)*
+    factor:= 'not' factor | compare     compare := operand [(== | != | < | <= | > | >=) operand
+                                                         | ['not'] 'in' '[' literal, ... ']']
+    operand := literal | FIELD | '(' expr ')'
+    literal := number | 'string' | "string" | true | false | null | unknown
+"""
+
+from __future__ import annotations
+
+import operator
+import re
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass
+from typing import Any, Union
+
+from flywheel.errors import UsageError
+
+_TOKEN = re.compile(
+    r"""\s*(?:
+        (?P<number>-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)
+      | (?P<string>'(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*")
+      | (?P<op>==|!=|<=|>=|<|>|=|\(|\)|\[|\]|,)
+      | (?P<word>[A-Za-z_][A-Za-z0-9_.]*)
+    )""",
+    re.VERBOSE,
+)
+_KEYWORDS = {"and", "or", "not", "in", "true", "false", "null", "unknown"}
+_CONSTANTS = {"true": True, "false": False, "null": None, "unknown": None}
+COMPARISONS: dict[str, Callable[[Any, Any], bool]] = {
+    "==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
+}
+
+
+@dataclass(frozen=True)
+class Literal:
+    value: Any
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+
+
+@dataclass(frozen=True)
+class Compare:
+    op: str
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
+class Member:
+    item: Node
+    options: tuple[Any, ...]
+    negated: bool = False
+
+
+@dataclass(frozen=True)
+class Not:
+    operand: Node
+
+
+@dataclass(frozen=True)
+class Bool:
+    op: str  # and | or
+    operands: tuple[Node, ...]
+
+
+Node = Union[Literal, Field, Compare, Member, Not, Bool]
+
+
+def _tokens(text: str) -> list[tuple[str, Any, int]]:
+    found, position = [], 0
+    while position < len(text):
+        if text[position:].strip() == "":
+            break
+        match = _TOKEN.match(text, position)
+        if match is None:
+            raise UsageError(f"--where {text!r}: unexpected character {text[position:].strip()[0]!r} at {position}")
+        kind = match.lastgroup
+        raw = match.group(kind)
+        start = match.start(kind)
+        if kind == "number":
+            found.append(("literal", float(raw) if any(c in raw for c in ".eE") else int(raw), start))
+        elif kind == "string":
+            found.append(("literal", re.sub(r"\\(.)", r"\1", raw[1:-1]), start))
+        elif kind == "word" and raw in _CONSTANTS:
+            found.append(("literal", _CONSTANTS[raw], start))
+        elif kind == "word" and raw in _KEYWORDS:
+            found.append(("keyword", raw, start))
+        elif kind == "word":
+            found.append(("field", raw, start))
+        else:
+            found.append(("op", "==" if raw == "=" else raw, start))
+        position = match.end()
+    return found
+
+
+class _Parser:
+    def __init__(self, text: str) -> None:
+        self.text = text
+        self.tokens = _tokens(text)
+        self.at = 0
+
+    def fail(self, expected: str) -> UsageError:
+        if self.at < len(self.tokens):
+            _, value, position = self.tokens[self.at]
+            return UsageError(f"--where {self.text!r}: expected {expected} at {position}, found {value!r}")
+        return UsageError(f"--where {self.text!r}: expected {expected} at the end")
+
+    def peek(self, kind: str, value: Any = None) -> bool:
+        if self.at >= len(self.tokens):
+            return False
+        token_kind, token_value, _ = self.tokens[self.at]
+        return token_kind == kind and (value is None or token_value == value)
+
+    def take(self, kind: str, value: Any = None, expected: str = "") -> Any:
+        if not self.peek(kind, value):
+            raise self.fail(expected or repr(value) or kind)
+        self.at += 1
+        return self.tokens[self.at - 1][1]
+
+    def parse(self) -> Node:
+        if not self.tokens:
+            raise UsageError("--where: empty expression; e.g. --where \"success == true and length > 30\"")
+        node = self.disjunction()
+        if self.at != len(self.tokens):
+            raise self.fail("'and', 'or' or the end")
+        return node
+
+    def disjunction(self) -> Node:
+        operands = [self.conjunction()]
+        while self.peek("keyword", "or"):
+            self.at += 1
+            operands.append(self.conjunction())
+        return operands[0] if len(operands) == 1 else Bool("or", tuple(operands))
+
+    def conjunction(self) -> Node:
+        operands = [self.negation()]
+        while self.peek("keyword", "and"):
+            self.at += 1
+            operands.append(self.negation())
+        return operands[0] if len(operands) == 1 else Bool("and", tuple(operands))
+
+    def negation(self) -> Node:
+        if self.peek("keyword", "not"):
+            self.at += 1
+            return Not(self.negation())
+        return self.comparison()
+
+    def comparison(self) -> Node:
+        left = self.operand()
+        if self.at < len(self.tokens) and self.tokens[self.at][0] == "op" and self.tokens[self.at][1] in COMPARISONS:
+            op = self.take("op")
+            return Compare(op, left, self.operand())
+        negated = False
+        if self.peek("keyword", "not") and self.at + 1 < len(self.tokens) and self.tokens[self.at + 1][1] == "in":
+            self.at += 1
+            negated = True
+        if self.peek("keyword", "in"):
+            self.at += 1
+            return Member(left, self.options(), negated)
+        if negated:
+            raise self.fail("'in'")
+        return left
+
+    def options(self) -> tuple[Any, ...]:
+        closing = {"[": "]", "(": ")"}
+        if not (self.peek("op", "[") or self.peek("op", "(")):
+            raise self.fail("'[' starting a list")
+        close = closing[self.take("op")]
+        values = []
+        while True:
+            values.append(self.take("literal", expected="a literal in the list"))
+            if self.peek("op", ","):
+                self.at += 1
+                continue
+            self.take("op", close, expected=repr(close))
+            return tuple(values)
+
+    def operand(self) -> Node:
+        if self.peek("literal"):
+            return Literal(self.take("literal"))
+        if self.peek("field"):
+            return Field(self.take("field"))
+        if self.peek("op", "("):
+            self.at += 1
+            node = self.disjunction()
+            self.take("op", ")", expected="')'")
+            return node
+        raise self.fail("a field, a literal or '('")
+
+
+def parse(text: str) -> Node:
+    """Parse an expression; raises UsageError naming the position of the first problem."""
+    return _Parser(text).parse()
+
+
+def fields(node: Node) -> set[str]:
+    """Every field name the expression reads."""
+    if isinstance(node, Field):
+        return {node.name}
+    if isinstance(node, Compare):
+        return fields(node.left) | fields(node.right)
+    if isinstance(node, Member):
+        return fields(node.item)
+    if isinstance(node, Not):
+        return fields(node.operand)
+    if isinstance(node, Bool):
+        return set().union(*(fields(o) for o in node.operands))
+    return set()
+
+
+def check_fields(node: Node, known: Collection[str], *, text: str) -> None:
+    """Refuse unknown fields, listing the known ones."""
+    unknown = sorted(fields(node) - set(known))
+    if unknown:
+        raise UsageError(f"--where {text!r}: unknown field {unknown[0]!r}; known fields: {', '.join(sorted(known))}")
+
+
+def evaluate(node: Node, row: Mapping[str, Any]) -> Any:
+    """The value of `node` for one episode's fields (missing fields read as null)."""
+    if isinstance(node, Literal):
+        return node.value
+    if isinstance(node, Field):
+        return row.get(node.name)
+    if isinstance(node, Not):
+        return not _truth(evaluate(node.operand, row))
+    if isinstance(node, Bool):
+        results = (_truth(evaluate(o, row)) for o in node.operands)
+        return all(results) if node.op == "and" else any(results)
+    if isinstance(node, Member):
+        value = evaluate(node.item, row)
+        return any(_equal(value, option) for option in node.options) != node.negated
+    left, right = evaluate(node.left, row), evaluate(node.right, row)
+    if node.op in ("==", "!="):
+        return _equal(left, right) == (node.op == "==")
+    if isinstance(left, bool) != isinstance(right, bool):
+        return False
+    try:
+        return bool(COMPARISONS[node.op](left, right))
+    except TypeError:  # null or mixed types do not order: the comparison is simply false
+        return False
+
+
+def _equal(left: Any, right: Any) -> bool:
+    """Equality where true is not 1 and false is not 0."""
+    if isinstance(left, bool) != isinstance(right, bool):
+        return False
+    return left == right
+
+
+def _truth(value: Any) -> bool:
+    return value is True or (not isinstance(value, bool) and value is not None and bool(value))
+
+
+def compile_where(text: str, known: Collection[str]) -> Callable[[Mapping[str, Any]], bool]:
+    """Parse, check fields and return a predicate over episode rows."""
+    node = parse(text)
+    check_fields(node, known, text=text)
+    return lambda row: _truth(evaluate(node, row))

@@ -1,0 +1,64 @@
+"""Per-episode metadata kept inside each version (`meta/episode_metadata.jsonl`), so exports keep it."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from flywheel.errors import InvalidDatasetError
+from flywheel.store.records import STANDARD_EPISODE_FIELDS, EpisodeRecord
+
+METADATA_FILE = "meta/episode_metadata.jsonl"
+RESERVED = {"episode_index", "length", "task", "tasks", "content_hash"}
+
+
+def read_metadata(root: Path, *, shown_as: Path | None = None) -> dict[int, dict[str, Any]]:
+    """Metadata by episode index; empty when the dataset has none (a plain LeRobot dataset)."""
+    path = root / METADATA_FILE
+    if not path.is_file():
+        return {}
+    shown = (shown_as or root) / METADATA_FILE
+    found: dict[int, dict[str, Any]] = {}
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            found[int(row["episode_index"])] = dict(row.get("metadata", {}))
+        except (ValueError, KeyError, TypeError) as error:
+            raise InvalidDatasetError(f"{shown}:{number}: invalid episode metadata line ({error})") from None
+    return found
+
+
+def write_metadata(root: Path, episodes: Sequence[EpisodeRecord]) -> None:
+    """Write the metadata file for `episodes` (sorted by index, keys sorted, so identical input gives identical bytes)."""
+    path = root / METADATA_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [
+        json.dumps({"episode_index": e.index, "content_hash": e.content_hash, "metadata": e.metadata}, sort_keys=True)
+        for e in sorted(episodes, key=lambda e: e.index)
+    ]
+    path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+
+
+def default_metadata() -> dict[str, Any]:
+    """What an episode of a plain LeRobot dataset is known to be."""
+    return {"source": "external", "success": None}
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """`key=value` from the command line; values are JSON when they parse (true, 3, null), else strings."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise InvalidDatasetError(f"{text!r}: expected key=value, e.g. success=true or operator=alice")
+    if key in RESERVED:
+        raise InvalidDatasetError(f"{key!r} is computed from the data and cannot be set; known fields: "
+                                  f"{', '.join(STANDARD_EPISODE_FIELDS)}")
+    try:
+        value = json.loads(raw)
+    except ValueError:
+        value = raw
+    return key, value
