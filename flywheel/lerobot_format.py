@@ -17,6 +17,7 @@ from typing import Any
 from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
 from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
+from flywheel.tables import dense, read_parquet
 
 SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
 INFO = "meta/info.json"
@@ -123,10 +124,8 @@ def inspect_dataset(
 
 
 def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None):
-    import pandas as pd
-
     try:
-        return pd.read_parquet(paths.root / relative, columns=columns)
+        return read_parquet(paths.root / relative, columns=columns)
     except FileNotFoundError:
         raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
     except Exception as error:  # noqa: BLE001 - any reader failure means the file is unusable
@@ -221,20 +220,7 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> None:
             continue
         for column in columns:
             digest.update(column.encode())
-            digest.update(_column_bytes(rows[column].to_numpy()))
-
-
-def _column_bytes(values) -> bytes:
-    return _dense(values).tobytes()
-
-
-def _dense(values):
-    """A numeric array from what pandas reads for list columns (object arrays of arrays, nested)."""
-    import numpy as np
-
-    if isinstance(values, np.ndarray) and values.dtype == object:
-        return np.stack([_dense(value) for value in values])
-    return np.ascontiguousarray(values)
+            digest.update(dense(rows[column].to_numpy()).tobytes())
 
 
 def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str, digests) -> None:

@@ -1,0 +1,59 @@
+"""The shared path of every dataset operation: write picked episodes, validate, commit with lineage."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+from flywheel.algebra.expr import compile_where
+from flywheel.algebra.source import SourceVersion
+from flywheel.algebra.writer import EpisodePick, write_dataset
+from flywheel.lerobot_format import inspect_dataset
+from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage
+from flywheel.store.refs import validate_name
+from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
+from flywheel.store.store import Store
+
+
+def known_fields(sources: Sequence[SourceVersion]) -> set[str]:
+    """Fields a `--where` may use over these sources: standard, built-in and any free-form keys present."""
+    found = set(STANDARD_EPISODE_FIELDS) | set(BUILTIN_EPISODE_FIELDS)
+    for source in sources:
+        for record in source.records.values():
+            found.update(record.metadata)
+    return found
+
+
+def matching(sources: Sequence[SourceVersion], where: str | None) -> list[tuple[SourceVersion, EpisodeRecord]]:
+    """Every (source, episode) in order, kept when `where` holds (all when it is None)."""
+    keep = compile_where(where, known_fields(sources)) if where else (lambda _row: True)
+    return [(s, r) for s in sources for r in sorted(s.records.values(), key=lambda r: r.index) if keep(r.fields())]
+
+
+def derive_version(
+    store: Store,
+    name: str,
+    picks: Sequence[EpisodePick],
+    *,
+    operation: str,
+    params: dict[str, Any],
+    message: str = "",
+    user: str = "",
+    fps: float | None = None,
+    frame_step: int = 1,
+) -> CommitResult:
+    """Build a version of `name` from `picks`; its parents are every source version the picks read."""
+    validate_name(name)
+    parents = list({id(p.source): p.source.version for p in picks}.values())
+    with staging(store) as area:
+        written = write_dataset(area, picks, fps=fps, frame_step=frame_step)
+        carried = written.content_hashes
+        known = dict(enumerate(carried)) if all(h is not None for h in carried) else None
+        scan = inspect_dataset(area.path, content_hashes=known)
+        episodes = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(scan.episodes)]
+        rewrite_metadata(area, episodes)
+        return commit(
+            store, area, name, summary=scan.summary, episodes=episodes,
+            lineage=Lineage(operation=operation, params=params, message=message, user=user), parents=parents,
+        )

@@ -1,0 +1,83 @@
+"""A stored version opened for reading by dataset operations: its info, episodes, tasks and manifest."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from flywheel.store.manifest import FileEntry
+from flywheel.store.records import EpisodeRecord, Version
+from flywheel.store.store import Store
+
+
+@dataclass
+class SourceVersion:
+    """One input of an operation; reading is lazy so that metadata-only work stays cheap."""
+
+    store: Store
+    version: Version
+
+    @property
+    def root(self) -> Path:
+        return self.store.path(self.version)
+
+    @cached_property
+    def info(self) -> dict[str, Any]:
+        return json.loads((self.root / "meta" / "info.json").read_text(encoding="utf-8"))
+
+    @cached_property
+    def records(self) -> dict[int, EpisodeRecord]:
+        return {record.index: record for record in self.store.catalog.episodes(self.version.key)}
+
+    @cached_property
+    def files(self) -> dict[str, FileEntry]:
+        return {entry.path: entry for entry in self.store.catalog.files(self.version.key)}
+
+    @cached_property
+    def episodes(self) -> dict[int, dict[str, Any]]:
+        """LeRobot's episode rows (statistics columns included), by episode index."""
+        import pandas as pd
+
+        from flywheel.tables import read_parquet
+
+        frames = [read_parquet(path) for path in sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))]
+        rows = pd.concat(frames, ignore_index=True).to_dict("records")
+        return {int(row["episode_index"]): row for row in rows}
+
+    @cached_property
+    def tasks(self) -> list[str]:
+        return list(self.version.summary.tasks)
+
+    @property
+    def video_keys(self) -> list[str]:
+        return [key for key, f in self.info["features"].items() if f["dtype"] == "video"]
+
+    def data_path(self, episode: int) -> str:
+        row = self.episodes[episode]
+        return self.info["data_path"].format(chunk_index=int(row["data/chunk_index"]), file_index=int(row["data/file_index"]))
+
+    def video_path(self, key: str, episode: int) -> str:
+        row = self.episodes[episode]
+        return self.info["video_path"].format(
+            video_key=key, chunk_index=int(row[f"videos/{key}/chunk_index"]), file_index=int(row[f"videos/{key}/file_index"])
+        )
+
+    def video_span(self, key: str, episode: int) -> tuple[float, float]:
+        row = self.episodes[episode]
+        return float(row[f"videos/{key}/from_timestamp"]), float(row[f"videos/{key}/to_timestamp"])
+
+    def episode_stats(self, episode: int) -> dict[str, dict[str, Any]]:
+        """The per-episode statistics LeRobot stored, as {feature: {stat: value}}."""
+        stats: dict[str, dict[str, Any]] = {}
+        for column, value in self.episodes[episode].items():
+            if column.startswith("stats/"):
+                feature, _, stat = column[len("stats/"):].rpartition("/")
+                stats.setdefault(feature, {})[stat] = value
+        return stats
+
+
+def open_sources(store: Store, references: list[str]) -> list[SourceVersion]:
+    return [SourceVersion(store, store.resolve(reference)) for reference in references]

@@ -1,0 +1,235 @@
+"""Writing a new LeRobot v3.0 dataset from picked episodes of stored versions, without re-encoding video.
+
+Data rows are re-indexed and rewritten (they are small); a video file whose episodes are all kept,
+untrimmed, is linked from the object store (no bytes copied); otherwise the kept spans are
+stream-copied into a new file. Statistics are recomputed from the output (see `stats`).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flywheel.algebra import stats as S
+from flywheel.algebra.compat import check_compatible
+from flywheel.algebra.source import SourceVersion
+from flywheel.algebra.video import Span, remux_spans
+from flywheel.errors import UsageError
+from flywheel.store.staging import StagingArea
+from flywheel.tables import dense, read_parquet
+
+CHUNK_FILE = "chunk-{chunk:03d}/file-{file:03d}"
+
+
+@dataclass(frozen=True)
+class EpisodePick:
+    """One output episode: a source episode, optionally cut to frames [start, end), with its metadata."""
+
+    source: SourceVersion
+    episode: int
+    frames: tuple[int, int] | None = None
+    metadata: dict[str, Any] | None = None
+
+    @property
+    def length(self) -> int:
+        full = self.source.records[self.episode].length
+        return full if self.frames is None else self.frames[1] - self.frames[0]
+
+    @property
+    def unchanged(self) -> bool:
+        return self.frames is None
+
+
+@dataclass
+class _Output:
+    """What is known about each output episode while the dataset is written."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    numeric: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class WrittenDataset:
+    """The new episodes' metadata and content hashes (None where the content changed)."""
+
+    metadata: list[dict[str, Any]]
+    content_hashes: list[str | None]
+
+
+def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float | None = None,
+                  frame_step: int = 1) -> WrittenDataset:
+    """Write the picked episodes, in order, as a complete dataset into the staging area."""
+    if not picks:
+        raise UsageError("the result would hold no episodes; nothing was created")
+    sources = list({id(p.source): p.source for p in picks}.values())
+    check_compatible(sources)
+    info = copy.deepcopy(sources[0].info)
+    out_fps = fps or info["fps"]
+    tasks = _task_table(picks)
+    output = _Output(rows=[{} for _ in picks])
+    _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
+    for key in sources[0].video_keys:
+        _write_video(area, picks, info, key, output)
+    _write_meta(area, picks, info, tasks, output, out_fps=out_fps)
+    return WrittenDataset(
+        metadata=[dict(p.metadata if p.metadata is not None else p.source.records[p.episode].metadata) for p in picks],
+        content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
+                        for p in picks],
+    )
+
+
+def _task_table(picks: Sequence[EpisodePick]) -> list[str]:
+    tasks: list[str] = []
+    for pick in picks:
+        for task in pick.source.tasks:
+            if task not in tasks:
+                tasks.append(task)
+    return tasks
+
+
+def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int) -> None:
+    import pandas as pd
+
+    numeric = S.numeric_features(info["features"])
+    pending: list[pd.DataFrame] = []
+    file_index, next_index = 0, 0
+    cache: dict[tuple[int, str], pd.DataFrame] = {}
+    for new_index, pick in enumerate(picks):
+        source_file = pick.source.data_path(pick.episode)
+        group = (id(pick.source), source_file)
+        if group not in cache:
+            if pending:  # one output file per run of episodes from the same source file
+                _flush_data(area, info, pending, file_index)
+                file_index, pending = file_index + 1, []
+            cache.clear()
+            cache[group] = read_parquet(pick.source.root / source_file)
+        frame = _episode_rows(cache[group], pick, frame_step)
+        mapping = {i: tasks.index(t) for i, t in enumerate(pick.source.tasks)}
+        frame["task_index"] = frame["task_index"].map(mapping).astype("int64")
+        frame["episode_index"] = new_index
+        frame["frame_index"] = np.arange(len(frame), dtype=np.int64)
+        frame["timestamp"] = (np.arange(len(frame)) / out_fps).astype(np.float32)
+        frame["index"] = np.arange(next_index, next_index + len(frame), dtype=np.int64)
+        output.rows[new_index].update({
+            "data/chunk_index": file_index // info["chunks_size"], "data/file_index": file_index % info["chunks_size"],
+            "dataset_from_index": next_index, "dataset_to_index": next_index + len(frame), "length": len(frame),
+        })
+        next_index += len(frame)
+        for key in numeric:
+            values = dense(frame[key].to_numpy())
+            output.numeric.setdefault(key, []).append(values)
+            for stat, value in S.numeric_stats(values).items():
+                output.rows[new_index][f"stats/{key}/{stat}"] = value
+        pending.append(frame)
+    _flush_data(area, info, pending, file_index)
+
+
+def _episode_rows(frame, pick: EpisodePick, frame_step: int):
+    rows = frame[frame["episode_index"] == pick.episode]
+    if pick.frames is not None:
+        start, end = pick.frames
+        rows = rows.iloc[start:end]
+    if frame_step > 1:
+        rows = rows.iloc[::frame_step]
+    return rows.reset_index(drop=True).copy()
+
+
+def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
+    import datasets
+    import pandas as pd
+    from lerobot.datasets.utils import get_hf_features_from_features
+
+    chunk, number = divmod(file_index, info["chunks_size"])
+    relative = info["data_path"].format(chunk_index=chunk, file_index=number)
+    path = area.path / relative
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pd.concat(frames, ignore_index=True)
+    # LeRobot keys its scalar encoding on tuple shapes, as its own load_info produces them
+    features = get_hf_features_from_features({k: {**f, "shape": tuple(f["shape"])} for k, f in info["features"].items()})
+    columns = {name: table[name].tolist() for name in features}
+    datasets.Dataset.from_dict(columns, features=features, split="train").to_parquet(str(path))
+
+
+def _video_runs(picks: Sequence[EpisodePick], key: str) -> list[list[int]]:
+    """Consecutive picks that read the same source video file."""
+    runs: list[list[int]] = []
+    previous = None
+    for index, pick in enumerate(picks):
+        here = (id(pick.source), pick.source.video_path(key, pick.episode))
+        if here != previous:
+            runs.append([])
+            previous = here
+        runs[-1].append(index)
+    return runs
+
+
+def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> None:
+    fps = float(info["fps"])
+    for file_index, run in enumerate(_video_runs(picks, key)):
+        chunk, number = divmod(file_index, info["chunks_size"])
+        relative = info["video_path"].format(video_key=key, chunk_index=chunk, file_index=number)
+        first = picks[run[0]]
+        source_relative = first.source.video_path(key, first.episode)
+        in_file = {e for e in first.source.episodes if first.source.video_path(key, e) == source_relative}
+        whole = {picks[i].episode for i in run} == in_file and all(picks[i].unchanged for i in run)
+        if whole and len(run) == len(in_file):
+            area.link(first.source.files[source_relative], relative)  # every episode kept: share the bytes
+            placed = [first.source.video_span(key, picks[i].episode) for i in run]
+        else:
+            spans = []
+            for i in run:
+                start, end = picks[i].source.video_span(key, picks[i].episode)
+                if picks[i].frames is not None:
+                    start, end = start + picks[i].frames[0] / fps, start + picks[i].frames[1] / fps
+                spans.append(Span(picks[i].source.root / source_relative, start, end))
+            placed = [(p.start, p.end) for p in remux_spans(spans, area.path / relative)]
+        for i, (start, end) in zip(run, placed):
+            output.rows[i].update({
+                f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": number,
+                f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end,
+            })
+            output.rows[i].update({f"stats/{key}/{k}": v for k, v in _video_episode_stats(picks[i], key, start, end,
+                                                                                          area.path / relative).items()})
+
+
+def _video_episode_stats(pick: EpisodePick, key: str, start: float, end: float, path: Path) -> dict[str, Any]:
+    if pick.unchanged:
+        return S.as_image_stats(pick.source.episode_stats(pick.episode)[key])
+    from flywheel.algebra.decode import decode_range
+
+    return S.video_stats_from_frames(decode_range(path, start, pick.length, fps=float(pick.source.info["fps"])))
+
+
+def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_fps: float) -> None:
+    import datasets
+    import pandas as pd
+    from lerobot.datasets.utils import write_info, write_stats, write_tasks
+
+    for index, (pick, row) in enumerate(zip(picks, output.rows)):
+        row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks),
+                    "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    columns = _episode_columns(output.rows)
+    path = area.path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    datasets.Dataset.from_dict(columns).to_parquet(str(path))
+    write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), area.path)
+    global_stats = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in output.numeric.items()}
+    for key in (k for k, f in info["features"].items() if f["dtype"] == "video"):
+        global_stats[key] = S.pooled([S.as_image_stats({s.split("/")[-1]: v for s, v in row.items()
+                                                        if s.startswith(f"stats/{key}/")}) for row in output.rows])
+    write_stats(global_stats, area.path)
+    info.update({"fps": out_fps, "total_episodes": len(picks), "total_frames": sum(r["length"] for r in output.rows),
+                 "total_tasks": len(tasks), "splits": {"train": f"0:{len(picks)}"}})
+    write_info(info, area.path)
+
+
+def _episode_columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
+    order = ["episode_index", "tasks", "length"]
+    names = order + sorted({k for row in rows for k in row} - set(order))
+    return {name: [np.asarray(row[name]).tolist() if isinstance(row[name], np.ndarray) else row[name] for row in rows]
+            for name in names}
