@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from flywheel.errors import InvalidDatasetError
+from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.records import STANDARD_EPISODE_FIELDS, EpisodeRecord
 
 METADATA_FILE = "meta/episode_metadata.jsonl"
@@ -53,9 +53,9 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise InvalidDatasetError(f"{text!r}: expected key=value, e.g. success=true or operator=alice")
+        raise UsageError(f"{text!r}: expected key=value, e.g. success=true or operator=alice")
     if key in RESERVED:
-        raise InvalidDatasetError(f"{key!r} is computed from the data and cannot be set; known fields: "
+        raise UsageError(f"{key!r} is computed from the data and cannot be set; known fields: "
                                   f"{', '.join(STANDARD_EPISODE_FIELDS)}")
     try:
         value = json.loads(raw)

@@ -1,8 +1,8 @@
 """Reading LeRobot's parquet files into pandas the same way whether or not HF `datasets` is loaded.
 
-Once `datasets` is imported it turns fixed-shape array columns (e.g. a (5, 3) tactile feature) into
-its own pandas extension dtype, which pandas cannot filter; those columns become plain object columns
-of numpy arrays here, as they are without `datasets`.
+Multi-dimensional features (e.g. a (5, 3) tactile feature) come back either as HF `datasets`'
+pandas extension dtype (once `datasets` is imported; pandas cannot filter it) or as nested object
+arrays; both become object columns holding one dense numpy array per row.
 """
 
 from __future__ import annotations
@@ -17,9 +17,18 @@ def read_parquet(path: Path, columns: list[str] | None = None):
 
     frame = pd.read_parquet(path, columns=columns)
     for name in frame.columns:
-        if is_extension_array_dtype(frame[name].dtype) and type(frame[name].dtype).__module__.startswith("datasets"):
-            frame[name] = pd.Series(list(np.asarray(frame[name].array)), index=frame.index, dtype=object)
+        column = frame[name]
+        if is_extension_array_dtype(column.dtype) and type(column.dtype).__module__.startswith("datasets"):
+            frame[name] = pd.Series(list(np.asarray(column.array)), index=frame.index, dtype=object)
+        elif column.dtype == object and len(column) and _nested(column.iloc[0]):
+            frame[name] = pd.Series([dense(value) for value in column], index=frame.index, dtype=object)
     return frame
+
+
+def _nested(value) -> bool:
+    import numpy as np
+
+    return isinstance(value, np.ndarray) and value.dtype == object
 
 
 def dense(values):

@@ -86,3 +86,13 @@ def _run_flywheel(*args: str, cwd: Path | None = None, env: dict[str, str] | Non
 @pytest.fixture
 def flywheel_process():
     return _run_flywheel
+
+
+@pytest.fixture
+def algebra_store(store, sample_source, other_source):
+    """A store holding D_a (2 episodes x 10 frames) and D_b (3 episodes x 8 frames), same schema."""
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_a", sample_source)
+    add_dataset(store, "D_b", other_source)
+    return store

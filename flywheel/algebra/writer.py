@@ -69,7 +69,7 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
     sources = list({id(p.source): p.source for p in picks}.values())
     check_compatible(sources)
     info = copy.deepcopy(sources[0].info)
-    out_fps = fps or info["fps"]
+    out_fps = info["fps"] if fps is None else (int(fps) if float(fps).is_integer() else fps)
     tasks = _task_table(picks)
     output = _Output(rows=[{} for _ in picks])
     _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
@@ -141,6 +141,8 @@ def _episode_rows(frame, pick: EpisodePick, frame_step: int):
 
 def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
     import datasets
+
+    datasets.disable_progress_bars()
     import pandas as pd
     from lerobot.datasets.utils import get_hf_features_from_features
 
@@ -213,6 +215,7 @@ def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_f
     for index, (pick, row) in enumerate(zip(picks, output.rows)):
         row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks),
                     "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    datasets.disable_progress_bars()
     columns = _episode_columns(output.rows)
     path = area.path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)

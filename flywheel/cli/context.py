@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from flywheel.config import Config, load_config, locate_workspace
+from flywheel.errors import WorkspaceError
 from flywheel.store.store import Store
 
 
@@ -34,7 +35,12 @@ class Context:
 
     @cached_property
     def config(self) -> Config:
-        workspace = locate_workspace(getattr(self.args, "workspace", None), env=self.env, cwd=Path.cwd())
+        try:
+            workspace = locate_workspace(getattr(self.args, "workspace", None), env=self.env, cwd=Path.cwd())
+        except WorkspaceError:
+            if not getattr(self.args, "store", None):
+                raise
+            workspace = Path.cwd()  # an explicit --store needs no workspace: defaults apply to the rest
         return load_config(workspace, env=self.env, overrides=self.overrides())
 
     def overrides(self) -> dict[str, tuple[Any, str]]:

@@ -7,9 +7,11 @@ import sys
 from collections.abc import Sequence
 
 from flywheel import __version__
+from flywheel.cli.commands import algebra as algebra_command
 from flywheel.cli.commands import config as config_command
 from flywheel.cli.commands import datasets as datasets_command
 from flywheel.cli.commands import demo as demo_command
+from flywheel.cli.commands import episodes as episodes_command
 from flywheel.cli.commands import init as init_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
@@ -34,7 +36,7 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 }
 GENERIC_ERROR = 1
 INTERRUPTED = 130
-COMMANDS = (init_command, config_command, datasets_command, demo_command)
+COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:
@@ -61,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(episodes_command.normalise_argv(list(sys.argv[1:] if argv is None else argv)))
     ctx = Context(args)
     try:
         return args.handler(ctx)

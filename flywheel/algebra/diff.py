@@ -1,0 +1,93 @@
+"""`flywheel diff`: what changed between two versions — episodes (by content hash), schema, statistics."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+from flywheel.algebra.compat import VIDEO_PROPERTIES
+from flywheel.algebra.source import SourceVersion
+from flywheel.store.store import Store
+
+COMPARED_STATS = ("mean", "std", "min", "max")
+
+
+@dataclass
+class DiffReport:
+    left: str
+    right: str
+    added: list[int] = field(default_factory=list)  # episode indices in `right`
+    removed: list[int] = field(default_factory=list)  # episode indices in `left`
+    common: int = 0
+    schema: list[str] = field(default_factory=list)
+    stats: dict[str, dict[str, Any]] = field(default_factory=dict)  # feature -> stat -> right - left
+
+    def to_json(self) -> dict[str, Any]:
+        return {"left": self.left, "right": self.right, "added": self.added, "removed": self.removed,
+                "common": self.common, "schema": self.schema, "stats": self.stats}
+
+
+def diff_versions(store: Store, left_ref: str, right_ref: str) -> DiffReport:
+    left, right = SourceVersion(store, store.resolve(left_ref)), SourceVersion(store, store.resolve(right_ref))
+    report = DiffReport(str(left.version.key), str(right.version.key))
+    _episodes(left, right, report)
+    report.schema = _schema(left, right)
+    report.stats = _stats(left, right)
+    return report
+
+
+def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> None:
+    left_counts = Counter(r.content_hash for r in left.records.values())
+    right_counts = Counter(r.content_hash for r in right.records.values())
+    budget = left_counts.copy()
+    for index in sorted(right.records):
+        digest = right.records[index].content_hash
+        if budget[digest] > 0:
+            budget[digest] -= 1
+            report.common += 1
+        else:
+            report.added.append(index)
+    budget = right_counts.copy()
+    for index in sorted(left.records):
+        digest = left.records[index].content_hash
+        if budget[digest] > 0:
+            budget[digest] -= 1
+        else:
+            report.removed.append(index)
+
+
+def _schema(left: SourceVersion, right: SourceVersion) -> list[str]:
+    changes = []
+    if float(left.info["fps"]) != float(right.info["fps"]):
+        changes.append(f"fps {left.info['fps']} -> {right.info['fps']}")
+    fl, fr = left.info["features"], right.info["features"]
+    for name in sorted(set(fl) - set(fr)):
+        changes.append(f"feature {name} removed")
+    for name in sorted(set(fr) - set(fl)):
+        changes.append(f"feature {name} added ({fr[name]['dtype']} {tuple(fr[name]['shape'])})")
+    for name in sorted(set(fl) & set(fr)):
+        a, b = fl[name], fr[name]
+        if a["dtype"] != b["dtype"] or list(a["shape"]) != list(b["shape"]):
+            changes.append(f"feature {name}: {a['dtype']} {tuple(a['shape'])} -> {b['dtype']} {tuple(b['shape'])}")
+        for prop in VIDEO_PROPERTIES if a["dtype"] == "video" == b["dtype"] else ():
+            if a.get("info", {}).get(prop) != b.get("info", {}).get(prop):
+                changes.append(f"feature {name}: {prop} {a['info'].get(prop)} -> {b['info'].get(prop)}")
+    return changes
+
+
+def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any]]:
+    import numpy as np
+
+    sl, sr = (json.loads((s.root / "meta" / "stats.json").read_text()) for s in (left, right))
+    deltas: dict[str, dict[str, Any]] = {}
+    for feature in sorted(set(sl) & set(sr)):
+        entry: dict[str, Any] = {"count": [int(np.sum(sl[feature]["count"])), int(np.sum(sr[feature]["count"]))]}
+        for stat in COMPARED_STATS:
+            a, b = np.asarray(sl[feature].get(stat), dtype=float), np.asarray(sr[feature].get(stat), dtype=float)
+            if a.shape == b.shape:
+                delta = b - a
+                entry[stat] = {"max_abs_delta": float(np.max(np.abs(delta))) if delta.size else 0.0}
+        deltas[feature] = entry
+    return deltas

@@ -1,0 +1,162 @@
+"""`flywheel merge | filter | split | trim | resample | diff`: dataset algebra, each creating new versions."""
+
+from __future__ import annotations
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import SHORT_ID, human_bytes, version_json
+from flywheel.cli.parsing import add_command
+
+
+def register(subparsers, common) -> None:
+    def command(name, help, example, handler, json_output=True):
+        parser = add_command(subparsers, name, help=help, example=example, common=common, json_output=json_output)
+        parser.set_defaults(handler=handler)
+        return parser
+
+    merge = command("merge", "union of versions into a new version (identical episodes kept once)",
+                    "flywheel merge D_uni D_orient --into D_uni_orient --where 'success == true'", run_merge)
+    merge.add_argument("references", metavar="REF", nargs="+")
+    merge.add_argument("--into", required=True, metavar="NAME")
+    merge.add_argument("--where", metavar="EXPR", help="keep only episodes for which EXPR holds")
+    merge.add_argument("--keep-duplicates", action="store_true", help="keep episodes whose content is identical")
+    _message(merge)
+
+    filter_ = command("filter", "the episodes of a version for which an expression holds",
+                      "flywheel filter D_uni --where 'success == true and length > 30' --into D_uni_ok", run_filter)
+    filter_.add_argument("reference", metavar="REF")
+    filter_.add_argument("--where", required=True, metavar="EXPR")
+    filter_.add_argument("--into", required=True, metavar="NAME")
+    _message(filter_)
+
+    split = command("split", "deterministic episode-level split into named parts",
+                    "flywheel split D_uni --into D_train=0.8 --into D_val=0.2 --seed 0 --stratify object", run_split)
+    split.add_argument("reference", metavar="REF")
+    split.add_argument("--into", required=True, action="append", metavar="NAME=FRACTION", dest="parts")
+    split.add_argument("--seed", type=int, default=0)
+    split.add_argument("--stratify", metavar="FIELD", help="keep each value of FIELD in the same proportions")
+    _message(split)
+
+    trim = command("trim", "cut frames from episodes (others kept as they are)",
+                   "flywheel trim D_uni --episode 3 --frames 10:250 --into D_uni_trimmed", run_trim)
+    trim.add_argument("reference", metavar="REF")
+    trim.add_argument("--episode", type=int, action="append", required=True, metavar="N",
+                      help="episode to cut (repeatable; pair each with a --frames)")
+    trim.add_argument("--frames", action="append", required=True, metavar="START:END",
+                      help="frames to keep, END exclusive; one for all episodes or one per --episode")
+    trim.add_argument("--into", required=True, metavar="NAME")
+    _message(trim)
+
+    resample = command("resample", "lower the frame rate by keeping every k-th frame",
+                       "flywheel resample D_uni --fps 15 --into D_uni_15hz", run_resample)
+    resample.add_argument("reference", metavar="REF")
+    resample.add_argument("--fps", type=float, required=True)
+    resample.add_argument("--into", required=True, metavar="NAME")
+    _message(resample)
+
+    diff = command("diff", "episodes added and removed (by content), schema changes, statistics deltas",
+                   "flywheel diff D_uni@v1 D_uni@v2 --json", run_diff)
+    diff.add_argument("left", metavar="REF")
+    diff.add_argument("right", metavar="REF")
+
+
+def _message(parser) -> None:
+    parser.add_argument("-m", "--message", default="", help="why this version exists")
+
+
+def _created(ctx: Context, result, extra: dict | None = None, note: str = "") -> None:
+    version = result.version
+    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created, **(extra or {})}
+    verb = "created" if result.created else "unchanged, identical to"
+
+    def human() -> None:
+        print(f"{verb} {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
+              f"{version.summary.frames} frames, {human_bytes(version.bytes)}{note}")
+
+    ctx.emit(data, human)
+
+
+def run_merge(ctx: Context) -> int:
+    from flywheel.algebra.merge import merge_versions
+
+    args = ctx.args
+    merged = merge_versions(ctx.store, args.references, into=args.into, where=args.where,
+                            keep_duplicates=args.keep_duplicates, message=args.message, user=ctx.config.user)
+    skipped = [{"version": v, "episode": e, "duplicate_of": d} for v, e, d in merged.skipped]
+    note = f"; skipped {len(skipped)} duplicate episode(s)" if skipped else ""
+    _created(ctx, merged.commit, {"skipped_duplicates": skipped}, note)
+    if skipped and not ctx.json and not ctx.quiet:
+        for item in skipped:
+            print(f"  skipped {item['version']} episode {item['episode']}: same content as {item['duplicate_of']}")
+    return 0
+
+
+def run_filter(ctx: Context) -> int:
+    from flywheel.algebra.filter import filter_version
+
+    args = ctx.args
+    _created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
+                                 message=args.message, user=ctx.config.user))
+    return 0
+
+
+def run_split(ctx: Context) -> int:
+    from flywheel.algebra.split import parse_part, split_version
+
+    args = ctx.args
+    results = split_version(ctx.store, args.reference, parts=[parse_part(p) for p in args.parts], seed=args.seed,
+                            stratify=args.stratify, message=args.message, user=ctx.config.user)
+    data = [{**version_json(r.version, ctx.store.path(r.version)), "new_version": r.created} for r in results]
+
+    def human() -> None:
+        for r in results:
+            print(f"created {r.version.key} ({r.version.id[:SHORT_ID]}): {r.version.summary.episodes} episodes, "
+                  f"{r.version.summary.frames} frames")
+
+    ctx.emit(data, human)
+    return 0
+
+
+def run_trim(ctx: Context) -> int:
+    from flywheel.algebra.trim import parse_range, trim_version
+    from flywheel.errors import UsageError
+
+    args = ctx.args
+    ranges = [parse_range(text) for text in args.frames]
+    if len(ranges) == 1:
+        ranges = ranges * len(args.episode)
+    if len(ranges) != len(args.episode):
+        raise UsageError(f"{len(args.episode)} --episode but {len(args.frames)} --frames; give one --frames or one per --episode")
+    _created(ctx, trim_version(ctx.store, args.reference, cuts=dict(zip(args.episode, ranges)), into=args.into,
+                               message=args.message, user=ctx.config.user))
+    return 0
+
+
+def run_resample(ctx: Context) -> int:
+    from flywheel.algebra.resample import resample_version
+
+    args = ctx.args
+    _created(ctx, resample_version(ctx.store, args.reference, fps=args.fps, into=args.into,
+                                   message=args.message, user=ctx.config.user))
+    return 0
+
+
+def run_diff(ctx: Context) -> int:
+    from flywheel.algebra.diff import diff_versions
+
+    report = diff_versions(ctx.store, ctx.args.left, ctx.args.right)
+
+    def human() -> None:
+        print(f"{report.left} -> {report.right}: {report.common} episodes in common, "
+              f"{len(report.added)} added, {len(report.removed)} removed")
+        if report.added:
+            print(f"  added (episodes of {report.right}): {', '.join(map(str, report.added))}")
+        if report.removed:
+            print(f"  removed (episodes of {report.left}): {', '.join(map(str, report.removed))}")
+        for change in report.schema:
+            print(f"  schema: {change}")
+        for feature, entry in report.stats.items():
+            worst = max((v["max_abs_delta"] for k, v in entry.items() if k != "count"), default=0.0)
+            print(f"  stats {feature}: frames {entry['count'][0]} -> {entry['count'][1]}, largest change {worst:.4g}")
+
+    ctx.emit(report.to_json(), human)
+    return 0

@@ -1,0 +1,71 @@
+"""`flywheel episodes [list] REF [--where EXPR]` and `flywheel episodes set REF --episode N key=value ...`."""
+
+from __future__ import annotations
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import SHORT_ID, table, version_json
+from flywheel.cli.parsing import add_command, add_group
+
+VERBS = ("list", "set")
+
+
+def register(subparsers, common) -> None:
+    _, verbs = add_group(subparsers, "episodes", help="list episodes with their metadata, or edit it into a new version",
+                         example="flywheel episodes D_uni --where 'success == false' --json", common=common)
+    listing = add_command(verbs, "list", help="episodes of a version (`flywheel episodes REF` is short for this)",
+                          example="flywheel episodes list D_uni --where \"mode == 'teleop' and length > 30\"",
+                          common=common, json_output=True)
+    listing.add_argument("reference", metavar="REF")
+    listing.add_argument("--where", metavar="EXPR")
+    listing.set_defaults(handler=run_list)
+    edit = add_command(verbs, "set", help="new version with edited episode metadata (e.g. relabel success)",
+                       example="flywheel episodes set D_uni --episode 4 success=false reviewer=alice",
+                       common=common, json_output=True)
+    edit.add_argument("reference", metavar="REF")
+    edit.add_argument("--episode", type=int, action="append", required=True, metavar="N")
+    edit.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    edit.add_argument("--into", metavar="NAME", help="record under another name (default: the same dataset)")
+    edit.add_argument("-m", "--message", default="")
+    edit.set_defaults(handler=run_set)
+
+
+def normalise_argv(argv: list[str]) -> list[str]:
+    """Let `flywheel episodes REF ...` mean `flywheel episodes list REF ...`."""
+    if "episodes" in argv:
+        at = argv.index("episodes")
+        rest = argv[at + 1:]
+        if rest and rest[0] not in VERBS and not rest[0].startswith("-"):
+            return [*argv[:at + 1], "list", *rest]
+    return argv
+
+
+def run_list(ctx: Context) -> int:
+    from flywheel.algebra.episodes import list_episodes
+
+    records = list_episodes(ctx.store, ctx.args.reference, where=ctx.args.where)
+
+    def human() -> None:
+        keys = sorted({k for r in records for k in r.metadata})
+        rows = [(str(r.index), str(r.length), r.content_hash[:SHORT_ID], *(_cell(r.metadata.get(k)) for k in keys),
+                 r.task or "") for r in records]
+        print(table(rows, ("EPISODE", "LENGTH", "CONTENT", *(k.upper() for k in keys), "TASK")))
+
+    ctx.emit([r.to_json() for r in records], human)
+    return 0
+
+
+def _cell(value) -> str:
+    return "-" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def run_set(ctx: Context) -> int:
+    from flywheel.algebra.episodes import set_metadata
+    from flywheel.episode_meta import parse_assignment
+
+    values = dict(parse_assignment(text) for text in ctx.args.assignments)
+    result = set_metadata(ctx.store, ctx.args.reference, episodes=ctx.args.episode, values=values, into=ctx.args.into,
+                          message=ctx.args.message, user=ctx.config.user)
+    version = result.version
+    ctx.emit({**version_json(version, ctx.store.path(version)), "new_version": result.created},
+             lambda: print(f"created {version.key} ({version.id[:SHORT_ID]}) with edited metadata"))
+    return 0

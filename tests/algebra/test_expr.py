@@ -1,0 +1,103 @@
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flywheel.algebra.expr import Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate, parse
+from flywheel.errors import UsageError
+
+FIELDS = ["success", "length", "object", "mode", "seed"]
+literals = st.one_of(st.booleans(), st.none(), st.integers(-1000, 1000),
+                     st.text(alphabet="abcxyz _-", max_size=6))
+rows = st.fixed_dictionaries({
+    "success": st.one_of(st.booleans(), st.none()), "length": st.integers(0, 100),
+    "object": st.sampled_from(["mug", "duck", "box", None]), "mode": st.sampled_from(["teleop", "policy"]),
+    "seed": st.integers(0, 5),
+})
+
+
+def render(value) -> str:
+    if value is True:
+        return "true"
+    if value is False:
+        return "false"
+    if value is None:
+        return "null"
+    if isinstance(value, str):
+        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return str(value)
+
+
+def exprs():
+    leaf = st.one_of(
+        st.builds(lambda f, op, v: (f"{f} {op} {render(v)}", Compare(op, Field(f), Literal(v))),
+                  st.sampled_from(FIELDS), st.sampled_from(["==", "!=", "<", "<=", ">", ">="]), literals),
+        st.builds(lambda f, vs, neg: (f"{f} {'not in' if neg else 'in'} [{', '.join(map(render, vs))}]",
+                                      Member(Field(f), tuple(vs), neg)),
+                  st.sampled_from(FIELDS), st.lists(literals, min_size=1, max_size=3), st.booleans()),
+    )
+
+    def extend(children):
+        return st.one_of(
+            st.builds(lambda a: (f"not ({a[0]})", Not(a[1])), children),
+            st.builds(lambda a, b, op: (f"({a[0]}) {op} ({b[0]})", Bool(op, (a[1], b[1]))), children, children,
+                      st.sampled_from(["and", "or"])),
+        )
+
+    return st.recursive(leaf, extend, max_leaves=8)
+
+
+def reference(node, row):
+    """An independent evaluator over the AST, for comparison."""
+    if isinstance(node, Compare):
+        left, right = row.get(node.left.name), node.right.value
+        if node.op in ("==", "!="):
+            equal = type(left) is type(right) or (not isinstance(left, bool) and not isinstance(right, bool)
+                                                   and isinstance(left, (int, float)) and isinstance(right, (int, float)))
+            equal = equal and left == right
+            return equal if node.op == "==" else not equal
+        if isinstance(left, bool) or isinstance(right, bool):
+            return False
+        try:
+            return {"<": left < right, "<=": left <= right, ">": left > right, ">=": left >= right}[node.op]
+        except TypeError:
+            return False
+    if isinstance(node, Member):
+        value = row.get(node.item.name)
+        found = any(reference(Compare("==", node.item, Literal(option)), row) for option in node.options)
+        return found != node.negated
+    if isinstance(node, Not):
+        return not reference(node.operand, row)
+    results = [reference(child, row) for child in node.operands]
+    return all(results) if node.op == "and" else any(results)
+
+
+@given(pair=exprs())
+def test_rendered_expressions_parse_back_to_the_same_tree(pair):
+    text, tree = pair
+    assert parse(text) == tree
+
+
+@given(pair=exprs(), row=rows)
+def test_evaluation_matches_an_independent_evaluator(pair, row):
+    text, tree = pair
+    assert compile_where(text, FIELDS)(row) == reference(tree, row)
+
+
+@pytest.mark.parametrize("text", ["", "success ==", "length > > 3", "(success", "object in mug", "foo(1)",
+                                  "length = = 2", "__import__('os')", "length > 3 extra", "a not 3"])
+def test_malformed_expressions_are_refused_with_a_position(text):
+    with pytest.raises(UsageError) as caught:
+        compile_where(text, FIELDS + ["a", "foo"])
+    assert "--where" in str(caught.value)
+
+
+def test_unknown_fields_list_the_known_ones():
+    with pytest.raises(UsageError, match="unknown field 'sucess'; known fields: length, mode, object, seed, success"):
+        compile_where("sucess == true", FIELDS)
+
+
+def test_true_is_not_one_and_missing_fields_are_null():
+    assert not evaluate(parse("seed == true"), {"seed": 1})
+    assert evaluate(parse("object == null"), {})
+    assert evaluate(parse("length >= 30 and task == 'pick'"), {"length": 30, "task": "pick"})
+    assert not evaluate(parse("length > 'x'"), {"length": 3})

@@ -1,0 +1,260 @@
+"""Every dataset operation: content, lineage, statistics from scratch, pixel-identical video, errors."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from flywheel.algebra.diff import diff_versions
+from flywheel.algebra.episodes import list_episodes, set_metadata
+from flywheel.algebra.filter import filter_version
+from flywheel.algebra.merge import merge_versions
+from flywheel.algebra.resample import resample_version
+from flywheel.algebra.split import Part, split_version
+from flywheel.algebra.trim import trim_version
+from flywheel.errors import ConflictError, UsageError
+from flywheel.store.verify import verify
+
+VIDEO_KEY = "observation.images.wrist"
+COMPARED = ("observation.state", "action", "observation.effort", "observation.tactile.force", "intervention",
+            VIDEO_KEY, "task")
+
+
+def load(store, ref):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("test/x", root=store.path(store.resolve(ref)), video_backend="pyav")
+
+
+def episode(dataset, index, frames=None):
+    row = dataset.meta.episodes[index]
+    start, length = row["dataset_from_index"], row["length"]
+    picked = range(length) if frames is None else range(*frames)
+    return [dataset[start + i] for i in picked]
+
+
+def assert_same_frames(got, expected):
+    assert len(got) == len(expected)
+    for a, b in zip(got, expected):
+        for key in COMPARED:
+            if isinstance(b[key], torch.Tensor):
+                assert torch.equal(a[key], b[key]), key
+            else:
+                assert a[key] == b[key], key
+
+
+def assert_stats_from_scratch(store, ref):
+    """stats.json and every episode's stats equal LeRobot's own computation over the output's frames."""
+    from lerobot.datasets.compute_stats import aggregate_feature_stats, get_feature_stats
+
+    import pandas as pd
+
+    from flywheel.tables import read_parquet
+
+    dataset = load(store, ref)
+    stored = json.loads((dataset.root / "meta" / "stats.json").read_text())
+    rows = pd.concat([read_parquet(p) for p in sorted((dataset.root / "meta" / "episodes").glob("*/*.parquet"))])
+    rows = rows.sort_values("episode_index").to_dict("records")
+    table = dataset.hf_dataset.with_format("numpy")
+    for key, feature in dataset.meta.features.items():
+        if feature["dtype"] in ("video", "image", "string"):
+            continue
+        values = np.asarray(table[key])
+        expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
+        for stat, value in expected.items():
+            np.testing.assert_allclose(np.asarray(stored[key][stat]).reshape(np.shape(value)), value, rtol=1e-5,
+                                       atol=1e-6, err_msg=f"{ref} {key} {stat}")
+        episodes = np.asarray(table["episode_index"])
+        for index in range(dataset.meta.total_episodes):
+            part = values[episodes == index]
+            per_episode = get_feature_stats(part, axis=0, keepdims=part.ndim == 1)
+            row = rows[index]
+            for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
+                np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),
+                                           per_episode[stat], rtol=1e-5, atol=1e-6)
+    per_episode_video = [
+        {s: np.asarray(rows[i][f"stats/{VIDEO_KEY}/{s}"], dtype=float).reshape(-1 if s == "count" else (-1, 1, 1))
+         for s in ("mean", "std", "min", "max", "count")}
+        for i in range(dataset.meta.total_episodes)
+    ]
+    pooled = aggregate_feature_stats(per_episode_video)
+    for stat in ("mean", "std", "min", "max"):
+        np.testing.assert_allclose(np.asarray(stored[VIDEO_KEY][stat]).reshape(-1), pooled[stat].reshape(-1), rtol=1e-6)
+
+
+def assert_video_stats_from_scratch(store, ref, index):
+    """A changed episode's video statistics equal LeRobot's sampling of its decoded frames."""
+    from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
+
+    from flywheel.tables import read_parquet
+
+    frames = np.stack([(f[VIDEO_KEY].numpy() * 255).round().astype(np.uint8) for f in episode(load(store, ref), index)])
+    sampled = np.stack([auto_downsample_height_width(frames[i]) for i in sample_indices(len(frames))])
+    expected = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
+    row = read_parquet(store.path(store.resolve(ref)) / "meta/episodes/chunk-000/file-000.parquet").iloc[index]
+    for stat in ("mean", "std", "min", "max"):
+        np.testing.assert_allclose(np.asarray(row[f"stats/{VIDEO_KEY}/{stat}"], dtype=float).reshape(-1),
+                                   (expected[stat] / 255.0).reshape(-1), rtol=1e-4, atol=1e-4)
+
+
+def test_merge_unions_renumbers_and_shares_video_bytes(algebra_store):
+    store = algebra_store
+    merged = merge_versions(store, ["D_a", "D_b"], into="D_ab", message="union")
+    version = merged.commit.version
+    assert (version.summary.episodes, version.summary.frames) == (5, 44)
+    assert [p.key for p in version.parents] == [store.resolve("D_a").key, store.resolve("D_b").key]
+    assert version.lineage.operation == "merge" and version.lineage.params["sources"] == ["D_a@v1", "D_b@v1"]
+    out, a, b = load(store, "D_ab"), load(store, "D_a"), load(store, "D_b")
+    for index, (src, src_index) in enumerate([(a, 0), (a, 1), (b, 0), (b, 1), (b, 2)]):
+        assert_same_frames(episode(out, index), episode(src, src_index))
+    assert [int(out[i]["index"]) for i in range(len(out))] == list(range(44))
+    for name in ("D_a", "D_b"):
+        source_video = store.path(store.resolve(name)) / f"videos/{VIDEO_KEY}/chunk-000/file-000.mp4"
+        inodes = {os.stat(p).st_ino for p in (store.path(version) / "videos" / VIDEO_KEY).rglob("*.mp4")}
+        assert os.stat(source_video).st_ino in inodes  # linked, not copied
+    assert_stats_from_scratch(store, "D_ab")
+    assert verify(store).ok
+
+
+def test_merge_keeps_identical_episodes_once_unless_asked(algebra_store):
+    merged = merge_versions(algebra_store, ["D_a", "D_b", "D_a"], into="D_dup")
+    assert merged.commit.version.summary.episodes == 5
+    assert [(v, e) for v, e, _ in merged.skipped] == [("D_a@v1", 0), ("D_a@v1", 1)]
+    kept = merge_versions(algebra_store, ["D_a", "D_a"], into="D_twice", keep_duplicates=True)
+    assert kept.commit.version.summary.episodes == 4 and not kept.skipped
+
+
+def test_merge_refuses_incompatible_inputs_naming_the_difference(algebra_store, tmp_path):
+    from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+    from flywheel.store.add import add_dataset
+
+    with quiet_native_stderr():
+        other_fps = create_sample_dataset(tmp_path / "fps15", SampleSpec(episodes=1, frames_per_episode=5, fps=15))
+        bigger = create_sample_dataset(tmp_path / "big", SampleSpec(episodes=1, frames_per_episode=5, image_size=48))
+    add_dataset(algebra_store, "D_15", other_fps)
+    add_dataset(algebra_store, "D_48", bigger)
+    with pytest.raises(ConflictError, match="fps 30 vs 15"):
+        merge_versions(algebra_store, ["D_a", "D_15"], into="D_bad")
+    with pytest.raises(ConflictError, match="shape"):
+        merge_versions(algebra_store, ["D_a", "D_48"], into="D_bad")
+    assert "D_bad" not in algebra_store.catalog.names()
+
+
+def test_filter_drops_episodes_by_remuxing_video_pixel_identically(algebra_store):
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "operator": "alice"})
+    result = filter_version(store, "D_b", where="success == true and operator == 'alice'", into="D_ok")
+    assert result.version.summary.episodes == 2
+    out, b = load(store, "D_ok"), load(store, "D_b")
+    assert_same_frames(episode(out, 0), episode(b, 0))
+    assert_same_frames(episode(out, 1), episode(b, 2))
+    assert [e.metadata["operator"] for e in list_episodes(store, "D_ok")] == ["alice", "alice"]
+    assert_stats_from_scratch(store, "D_ok")
+
+
+def test_filter_true_is_the_identity_on_content(algebra_store):
+    same = filter_version(algebra_store, "D_a", where="true", into="D_same").version
+    original = algebra_store.catalog.episodes(algebra_store.resolve("D_a").key)
+    assert [e.content_hash for e in algebra_store.catalog.episodes(same.key)] == [e.content_hash for e in original]
+    assert_same_frames(episode(load(algebra_store, "D_same"), 1), episode(load(algebra_store, "D_a"), 1))
+
+
+@pytest.mark.parametrize("where, error", [("length >", "expected"), ("colour == 'red'", "unknown field 'colour'"),
+                                          ("length > 1000", "matches no episode")])
+def test_bad_or_empty_filters_create_nothing(algebra_store, where, error):
+    with pytest.raises(UsageError, match=error):
+        filter_version(algebra_store, "D_a", where=where, into="D_none")
+    assert "D_none" not in algebra_store.catalog.names()
+    assert list(algebra_store.layout.staging.iterdir()) == []
+
+
+def test_split_is_deterministic_and_merge_recovers_the_episodes(algebra_store):
+    store = algebra_store
+    merge_versions(store, ["D_a", "D_b"], into="D_all")
+    first = split_version(store, "D_all", parts=[Part("D_train", 0.6), Part("D_val", 0.4)], seed=7)
+    assert [r.version.summary.episodes for r in first] == [3, 2]
+    again = split_version(store, "D_all", parts=[Part("D_train", 0.6), Part("D_val", 0.4)], seed=7)
+    assert [r.created for r in again] == [False, False]  # same seed, same content: same versions
+    hashes = lambda ref: sorted(e.content_hash for e in store.catalog.episodes(store.resolve(ref).key))
+    assert sorted(hashes("D_train") + hashes("D_val")) == hashes("D_all")
+    rejoined = merge_versions(store, ["D_train", "D_val"], into="D_rejoined").commit.version
+    assert hashes(str(rejoined.key)) == hashes("D_all")
+    assert_stats_from_scratch(store, "D_val")
+
+
+def test_split_stratifies_and_refuses_bad_fractions(algebra_store):
+    store = algebra_store
+    merge_versions(store, ["D_a", "D_b"], into="D_all")
+    set_metadata(store, "D_all", episodes=[0, 1], values={"object": "mug"})
+    set_metadata(store, "D_all", episodes=[2, 3, 4], values={"object": "duck"})
+    parts = split_version(store, "D_all", parts=[Part("D_s1", 0.5), Part("D_s2", 0.5)], seed=1, stratify="object")
+    objects = [sorted(e.metadata["object"] for e in store.catalog.episodes(r.version.key)) for r in parts]
+    assert all("mug" in found and "duck" in found for found in objects)
+    with pytest.raises(UsageError, match="more than 1"):
+        split_version(store, "D_all", parts=[Part("D_x", 0.7), Part("D_y", 0.7)])
+    with pytest.raises(UsageError, match="unknown field"):
+        split_version(store, "D_all", parts=[Part("D_x", 0.5)], stratify="colour")
+
+
+def test_trim_cuts_frames_pixel_identically_and_recomputes_stats(algebra_store):
+    store = algebra_store
+    result = trim_version(store, "D_b", cuts={1: (3, 7)}, into="D_trim")
+    assert result.version.summary.frames == 8 + 4 + 8
+    out, b = load(store, "D_trim"), load(store, "D_b")
+    assert_same_frames(episode(out, 1), episode(b, 1, frames=(3, 7)))
+    assert_same_frames(episode(out, 0), episode(b, 0))
+    assert_same_frames(episode(out, 2), episode(b, 2))
+    assert [int(f["frame_index"]) for f in episode(out, 1)] == [0, 1, 2, 3]
+    assert_stats_from_scratch(store, "D_trim")
+    assert_video_stats_from_scratch(store, "D_trim", 1)
+    trimmed_hash = store.catalog.episodes(result.version.key)[1].content_hash
+    assert trimmed_hash != store.catalog.episodes(store.resolve("D_b").key)[1].content_hash
+
+
+@pytest.mark.parametrize("cut, error", [((5, 5), "leaves no frames"), ((0, 99), "past its end")])
+def test_bad_frame_ranges_are_refused(algebra_store, cut, error):
+    with pytest.raises(UsageError, match=error):
+        trim_version(algebra_store, "D_b", cuts={0: cut}, into="D_t")
+
+
+def test_resample_decimates_and_keeps_frames_at_the_same_times(algebra_store):
+    store = algebra_store
+    result = resample_version(store, "D_a", fps=15, into="D_15hz")
+    assert result.version.summary.fps == 15 and result.version.summary.frames == 10
+    out, a = load(store, "D_15hz"), load(store, "D_a")
+    assert_same_frames(episode(out, 0), episode(a, 0)[::2])
+    with pytest.raises(UsageError, match="does not divide"):
+        resample_version(store, "D_a", fps=7, into="D_7")
+    with pytest.raises(UsageError, match="only lowering"):
+        resample_version(store, "D_a", fps=60, into="D_60")
+
+
+def test_diff_reports_episodes_schema_and_stats(algebra_store):
+    store = algebra_store
+    merge_versions(store, ["D_a", "D_b"], into="D_ab")
+    report = diff_versions(store, "D_a", "D_ab")
+    assert (report.common, report.added, report.removed) == (2, [2, 3, 4], [])
+    assert report.schema == []
+    assert report.stats["observation.state"]["count"] == [20, 44]
+    back = diff_versions(store, "D_ab", "D_b")
+    assert back.removed == [0, 1] and back.added == []
+
+
+def test_episode_metadata_edits_make_a_new_version_sharing_every_other_file(algebra_store):
+    store = algebra_store
+    before = store.resolve("D_a")
+    after = set_metadata(store, "D_a", episodes=[1], values={"success": False, "reviewer": "bob"}).version
+    assert after.key.seq == 2 and [p.key for p in after.parents] == [before.key]
+    records = store.catalog.episodes(after.key)
+    assert records[1].metadata == {"source": "external", "success": False, "reviewer": "bob"}
+    assert records[0].metadata == {"source": "external", "success": None}
+    assert [e.index for e in list_episodes(store, "D_a", where="reviewer == 'bob'")] == [1]
+    same = os.stat(store.path(before) / "data/chunk-000/file-000.parquet").st_ino
+    assert os.stat(store.path(after) / "data/chunk-000/file-000.parquet").st_ino == same
+    exported_meta = (store.path(after) / "meta" / "episode_metadata.jsonl").read_text()
+    assert '"reviewer": "bob"' in exported_meta
+    # metadata survives later operations
+    kept = filter_version(store, "D_a", where="success == false", into="D_failed").version
+    assert store.catalog.episodes(kept.key)[0].metadata["reviewer"] == "bob"
