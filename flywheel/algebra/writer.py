@@ -23,7 +23,7 @@ from flywheel.errors import UsageError
 from flywheel.store.staging import StagingArea
 from flywheel.tables import dense, read_parquet
 
-CHUNK_FILE = "chunk-{chunk:03d}/file-{file:03d}"
+RENUMBERED = ("episode_index", "index", "task_index")
 
 
 @dataclass(frozen=True)
@@ -120,10 +120,13 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             "dataset_from_index": next_index, "dataset_to_index": next_index + len(frame), "length": len(frame),
         })
         next_index += len(frame)
+        carried = pick.source.episode_stats(pick.episode) if pick.unchanged and frame_step == 1 else {}
         for key in numeric:
             values = dense(frame[key].to_numpy())
             output.numeric.setdefault(key, []).append(values)
-            for stat, value in S.numeric_stats(values).items():
+            # an unchanged episode's frames keep their statistics; renumbered columns get new ones
+            episode_stats = carried.get(key) if key not in RENUMBERED else None
+            for stat, value in (episode_stats or S.numeric_stats(values)).items():
                 output.rows[new_index][f"stats/{key}/{stat}"] = value
         pending.append(frame)
     _flush_data(area, info, pending, file_index)
@@ -140,21 +143,28 @@ def _episode_rows(frame, pick: EpisodePick, frame_step: int):
 
 
 def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
-    import datasets
-
-    datasets.disable_progress_bars()
     import pandas as pd
-    from lerobot.datasets.utils import get_hf_features_from_features
 
     chunk, number = divmod(file_index, info["chunks_size"])
     relative = info["data_path"].format(chunk_index=chunk, file_index=number)
     path = area.path / relative
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = pd.concat(frames, ignore_index=True)
-    # LeRobot keys its scalar encoding on tuple shapes, as its own load_info produces them
-    features = get_hf_features_from_features({k: {**f, "shape": tuple(f["shape"])} for k, f in info["features"].items()})
-    columns = {name: table[name].tolist() for name in features}
-    datasets.Dataset.from_dict(columns, features=features, split="train").to_parquet(str(path))
+    table = pd.concat(frames, ignore_index=True)[list(_stored_columns(info))]
+    write_table(table, path)
+
+
+def _stored_columns(info) -> list[str]:
+    """Data-file columns in LeRobot's order (video frames live in the video files)."""
+    return [key for key, feature in info["features"].items() if feature["dtype"] != "video"]
+
+
+def write_table(table, path: Path) -> None:
+    """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists."""
+    for name in table.columns:
+        column = table[name]
+        if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
+            table[name] = [value.tolist() for value in column]
+    table.to_parquet(path, index=False)
 
 
 def _video_runs(picks: Sequence[EpisodePick], key: str) -> list[list[int]]:
@@ -208,18 +218,15 @@ def _video_episode_stats(pick: EpisodePick, key: str, start: float, end: float, 
 
 
 def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_fps: float) -> None:
-    import datasets
     import pandas as pd
     from lerobot.datasets.utils import write_info, write_stats, write_tasks
 
     for index, (pick, row) in enumerate(zip(picks, output.rows)):
         row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks),
                     "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-    datasets.disable_progress_bars()
-    columns = _episode_columns(output.rows)
     path = area.path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
-    datasets.Dataset.from_dict(columns).to_parquet(str(path))
+    write_table(pd.DataFrame(_episode_columns(output.rows)), path)
     write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), area.path)
     global_stats = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in output.numeric.items()}
     for key in (k for k, f in info["features"].items() if f["dtype"] == "video"):
@@ -234,5 +241,11 @@ def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_f
 def _episode_columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
     order = ["episode_index", "tasks", "length"]
     names = order + sorted({k for row in rows for k in row} - set(order))
-    return {name: [np.asarray(row[name]).tolist() if isinstance(row[name], np.ndarray) else row[name] for row in rows]
-            for name in names}
+    return {name: [_cell(name, row[name]) for row in rows] for name in names}
+
+
+def _cell(name: str, value: Any) -> Any:
+    """Statistics in one dtype per column (carried and recomputed ones differ in precision)."""
+    if name.startswith("stats/"):
+        return dense(np.asarray(value)).astype(np.int64 if name.endswith("/count") else np.float64)
+    return dense(value) if isinstance(value, np.ndarray) else value
