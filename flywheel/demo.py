@@ -42,6 +42,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "D_lstm": SampleSpec(episodes=2, frames_per_episode=15, seed=1, cameras=("wrist",)),
         "D_uni-1": SampleSpec(episodes=2, frames_per_episode=12, seed=2, cameras=("left", "wrist")),
         "D_uni-2": SampleSpec(episodes=3, frames_per_episode=12, seed=3, cameras=("left", "wrist")),
+        "D_orient": SampleSpec(episodes=2, frames_per_episode=10, seed=4, cameras=("left", "wrist")),
     }
     log("== recording sample LeRobot v3.0 datasets (data contract of DESIGN.md §3)")
     with quiet_native_stderr():
@@ -68,6 +69,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         exported = export_version(store, "D_uni@latest-good", workspace / ".demo-export")
         frames = _load_with_lerobot(store.path(uni2), exported)
         log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
+        algebra = _algebra_tour(store, folders["D_orient"], log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -76,9 +78,35 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     return {
         "workspace": str(workspace),
         "versions": [str(v.key) for v in (lstm, uni1, uni2)],
+        "derived": algebra,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
     }
+
+
+def _algebra_tour(store: Store, orient_source: Path, *, log: Log) -> list[str]:
+    """Episode metadata, merge, filter and diff: the union the flywheel retrains on each iteration."""
+    from flywheel.algebra.diff import diff_versions
+    from flywheel.algebra.episodes import set_metadata
+    from flywheel.algebra.filter import filter_version
+    from flywheel.algebra.merge import merge_versions
+
+    orient = add_dataset(store, "D_orient", orient_source, message="orientation recoveries", user="demo").version
+    set_metadata(store, "D_orient", episodes=[0, 1], values={"mode": "corrective", "success": True}, user="demo")
+    labelled = set_metadata(store, "D_uni", episodes=[0, 2], values={"mode": "shared-autonomy", "success": True},
+                            user="demo").version
+    set_metadata(store, "D_uni", episodes=[1], values={"mode": "shared-autonomy", "success": False}, user="demo")
+    log(f"\n== flywheel episodes set: labelled {labelled.key} and {orient.name} (success, mode)")
+    merged = merge_versions(store, ["D_uni", "D_orient", "D_uni"], into="D_uni_orient", user="demo",
+                            message="iteration 1 training set: D_uni + D_orient")
+    union = merged.commit.version
+    log(f"== flywheel merge D_uni D_orient D_uni --into D_uni_orient: {union.key}, {union.summary.episodes} episodes "
+        f"({len(merged.skipped)} duplicate episodes kept once); parents {', '.join(str(p.key) for p in union.parents)}")
+    kept = filter_version(store, "D_uni_orient", where="success == true", into="D_uni_orient_ok", user="demo").version
+    log(f"== flywheel filter D_uni_orient --where 'success == true': {kept.key}, {kept.summary.episodes} episodes")
+    report = diff_versions(store, "D_uni_orient", "D_uni_orient_ok")
+    log(f"== flywheel diff: {report.common} in common, {len(report.removed)} removed, {len(report.added)} added")
+    return [str(union.key), str(kept.key)]
 
 
 def _load_with_lerobot(stored: Path, exported: Path) -> int:

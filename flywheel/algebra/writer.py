@@ -23,7 +23,6 @@ from flywheel.errors import UsageError
 from flywheel.store.staging import StagingArea
 from flywheel.tables import dense, read_parquet
 
-RENUMBERED = ("episode_index", "index", "task_index")
 
 
 @dataclass(frozen=True)
@@ -92,54 +91,79 @@ def _task_table(picks: Sequence[EpisodePick]) -> list[str]:
     return tasks
 
 
+def _runs(picks: Sequence[EpisodePick], locate) -> list[list[int]]:
+    """Indices of consecutive picks that read the same source file (`locate` names it)."""
+    runs: list[list[int]] = []
+    previous = None
+    for index, pick in enumerate(picks):
+        here = (id(pick.source), locate(pick))
+        if here != previous:
+            runs.append([])
+            previous = here
+        runs[-1].append(index)
+    return runs
+
+
 def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int) -> None:
-    import pandas as pd
-
+    """Rewrite the data rows, one output file per run of picks from one source file; columns stay arrays."""
     numeric = S.numeric_features(info["features"])
-    pending: list[pd.DataFrame] = []
-    file_index, next_index = 0, 0
-    cache: dict[tuple[int, str], pd.DataFrame] = {}
-    for new_index, pick in enumerate(picks):
-        source_file = pick.source.data_path(pick.episode)
-        group = (id(pick.source), source_file)
-        if group not in cache:
-            if pending:  # one output file per run of episodes from the same source file
-                _flush_data(area, info, pending, file_index)
-                file_index, pending = file_index + 1, []
-            cache.clear()
-            cache[group] = read_parquet(pick.source.root / source_file)
-        frame = _episode_rows(cache[group], pick, frame_step)
-        mapping = {i: tasks.index(t) for i, t in enumerate(pick.source.tasks)}
-        frame["task_index"] = frame["task_index"].map(mapping).astype("int64")
-        frame["episode_index"] = new_index
-        frame["frame_index"] = np.arange(len(frame), dtype=np.int64)
-        frame["timestamp"] = (np.arange(len(frame)) / out_fps).astype(np.float32)
+    next_index = 0
+    for file_index, run in enumerate(_runs(picks, lambda p: p.source.data_path(p.episode))):
+        source = picks[run[0]].source
+        table = read_parquet(source.root / source.data_path(picks[run[0]].episode))
+        codes = table["episode_index"].to_numpy()
+        selections = [_positions(codes, picks[i], frame_step) for i in run]
+        lengths = np.array([len(s) for s in selections])
+        chosen = np.concatenate(selections)
+        frame = table.iloc[chosen].reset_index(drop=True)
+        task_of = np.array([tasks.index(t) for t in source.tasks], dtype=np.int64)
+        frame["task_index"] = task_of[frame["task_index"].to_numpy()]
+        frame["episode_index"] = np.repeat(np.array(run, dtype=np.int64), lengths)
+        frame["frame_index"] = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
+        frame["timestamp"] = (frame["frame_index"].to_numpy() / out_fps).astype(np.float32)
         frame["index"] = np.arange(next_index, next_index + len(frame), dtype=np.int64)
-        output.rows[new_index].update({
-            "data/chunk_index": file_index // info["chunks_size"], "data/file_index": file_index % info["chunks_size"],
-            "dataset_from_index": next_index, "dataset_to_index": next_index + len(frame), "length": len(frame),
-        })
-        next_index += len(frame)
-        carried = pick.source.episode_stats(pick.episode) if pick.unchanged and frame_step == 1 else {}
+        values = {key: dense(frame[key].to_numpy()) for key in numeric}
         for key in numeric:
-            values = dense(frame[key].to_numpy())
-            output.numeric.setdefault(key, []).append(values)
-            # an unchanged episode's frames keep their statistics; renumbered columns get new ones
-            episode_stats = carried.get(key) if key not in RENUMBERED else None
-            for stat, value in (episode_stats or S.numeric_stats(values)).items():
-                output.rows[new_index][f"stats/{key}/{stat}"] = value
-        pending.append(frame)
-    _flush_data(area, info, pending, file_index)
+            output.numeric.setdefault(key, []).append(values[key])
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        identity_tasks = bool(np.array_equal(task_of, np.arange(len(task_of))))
+        for slot, i in enumerate(run):
+            row = output.rows[i]
+            row.update({"data/chunk_index": file_index // info["chunks_size"],
+                        "data/file_index": file_index % info["chunks_size"],
+                        "dataset_from_index": next_index + int(offsets[slot]),
+                        "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
+            part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
+            for key, stats in _episode_stats(picks[i], i, row, part, frame_step, identity_tasks).items():
+                row.update({f"stats/{key}/{stat}": value for stat, value in stats.items()})
+        next_index += len(frame)
+        _flush_data(area, info, [frame], file_index)
 
 
-def _episode_rows(frame, pick: EpisodePick, frame_step: int):
-    rows = frame[frame["episode_index"] == pick.episode]
+def _positions(codes: np.ndarray, pick: EpisodePick, frame_step: int) -> np.ndarray:
+    positions = np.flatnonzero(codes == pick.episode)
     if pick.frames is not None:
-        start, end = pick.frames
-        rows = rows.iloc[start:end]
-    if frame_step > 1:
-        rows = rows.iloc[::frame_step]
-    return rows.reset_index(drop=True).copy()
+        positions = positions[pick.frames[0]:pick.frames[1]]
+    return positions[::frame_step]
+
+
+def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int, identity_tasks: bool):
+    """Per-episode statistics: an unchanged episode keeps its own (renumbered columns shifted, which moves every
+    location statistic by the same amount and leaves the spread); anything else is computed from its frames."""
+    carried = pick.source.episode_stats(pick.episode) if pick.unchanged and frame_step == 1 else {}
+    source_row = pick.source.episodes[pick.episode]
+    shifts = {"index": row["dataset_from_index"] - int(source_row["dataset_from_index"]),
+              "episode_index": new_index - pick.episode, "task_index": 0 if identity_tasks else None}
+    found = {}
+    for key, values in part.items():
+        stats = carried.get(key)
+        shift = shifts.get(key, 0)
+        if stats is None or shift is None:
+            found[key] = S.numeric_stats(values)
+        else:
+            found[key] = {stat: (value if stat in ("std", "count") else dense(np.asarray(value)) + shift)
+                          for stat, value in stats.items()}
+    return found
 
 
 def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
@@ -167,22 +191,9 @@ def write_table(table, path: Path) -> None:
     table.to_parquet(path, index=False)
 
 
-def _video_runs(picks: Sequence[EpisodePick], key: str) -> list[list[int]]:
-    """Consecutive picks that read the same source video file."""
-    runs: list[list[int]] = []
-    previous = None
-    for index, pick in enumerate(picks):
-        here = (id(pick.source), pick.source.video_path(key, pick.episode))
-        if here != previous:
-            runs.append([])
-            previous = here
-        runs[-1].append(index)
-    return runs
-
-
 def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> None:
     fps = float(info["fps"])
-    for file_index, run in enumerate(_video_runs(picks, key)):
+    for file_index, run in enumerate(_runs(picks, lambda p: p.source.video_path(key, p.episode))):
         chunk, number = divmod(file_index, info["chunks_size"])
         relative = info["video_path"].format(video_key=key, chunk_index=chunk, file_index=number)
         first = picks[run[0]]

@@ -225,6 +225,7 @@ def test_resample_decimates_and_keeps_frames_at_the_same_times(algebra_store):
     assert result.version.summary.fps == 15 and result.version.summary.frames == 10
     out, a = load(store, "D_15hz"), load(store, "D_a")
     assert_same_frames(episode(out, 0), episode(a, 0)[::2])
+    assert_stats_from_scratch(store, "D_15hz")
     with pytest.raises(UsageError, match="does not divide"):
         resample_version(store, "D_a", fps=7, into="D_7")
     with pytest.raises(UsageError, match="only lowering"):
