@@ -96,3 +96,16 @@ def algebra_store(store, sample_source, other_source):
     add_dataset(store, "D_a", sample_source)
     add_dataset(store, "D_b", other_source)
     return store
+
+
+@pytest.fixture
+def cli(capsys):
+    """Run `flywheel ARGS...` in this process; returns (exit code, stdout, stderr)."""
+    from flywheel.cli.main import main
+
+    def run(*args: str) -> tuple[int, str, str]:
+        code = main(list(args))
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run

@@ -2,48 +2,42 @@
 
 import json
 
-from flywheel.cli.main import EXIT_CODES, main
+from flywheel.cli.main import EXIT_CODES
 from flywheel.errors import ConflictError, UsageError
 
 
-def run(capsys, *args):
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def test_algebra_commands_end_to_end(capsys, workspace, sample_source, other_source):
-    assert run(capsys, "datasets", "add", "D_a", str(sample_source))[0] == 0
-    assert run(capsys, "datasets", "add", "D_b", str(other_source))[0] == 0
-    code, out, _ = run(capsys, "merge", "D_a", "D_b", "D_a", "--into", "D_ab", "--json")
+def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source):
+    assert cli("datasets", "add", "D_a", str(sample_source))[0] == 0
+    assert cli("datasets", "add", "D_b", str(other_source))[0] == 0
+    code, out, _ = cli("merge", "D_a", "D_b", "D_a", "--into", "D_ab", "--json")
     merged = json.loads(out)
     assert code == 0 and merged["episodes"] == 5 and len(merged["skipped_duplicates"]) == 2
     assert merged["operation"]["name"] == "merge" and [p["ref"] for p in merged["parents"]] == ["D_a@v1", "D_b@v1"]
-    code, out, _ = run(capsys, "episodes", "set", "D_ab", "--episode", "0", "--episode", "3", "success=true", "operator=ana")
+    code, out, _ = cli("episodes", "set", "D_ab", "--episode", "0", "--episode", "3", "success=true", "operator=ana")
     assert code == 0 and "D_ab@v2" in out
-    code, out, _ = run(capsys, "episodes", "D_ab", "--where", "success == true", "--json")
+    code, out, _ = cli("episodes", "D_ab", "--where", "success == true", "--json")
     assert [e["episode_index"] for e in json.loads(out)] == [0, 3]
-    assert "OPERATOR" in run(capsys, "episodes", "D_ab")[1]
-    code, out, _ = run(capsys, "filter", "D_ab", "--where", "operator == 'ana'", "--into", "D_ana")
+    assert "OPERATOR" in cli("episodes", "D_ab")[1]
+    code, out, _ = cli("filter", "D_ab", "--where", "operator == 'ana'", "--into", "D_ana")
     assert code == 0 and "created D_ana@v1" in out and "2 episodes" in out
-    code, out, _ = run(capsys, "split", "D_ab", "--into", "D_tr=0.6", "--into", "D_va=0.4", "--seed", "1", "--json")
+    code, out, _ = cli("split", "D_ab", "--into", "D_tr=0.6", "--into", "D_va=0.4", "--seed", "1", "--json")
     assert [p["episodes"] for p in json.loads(out)] == [3, 2]
-    code, out, _ = run(capsys, "trim", "D_ab", "--episode", "1", "--frames", "2:6", "--into", "D_cut", "--json")
+    code, out, _ = cli("trim", "D_ab", "--episode", "1", "--frames", "2:6", "--into", "D_cut", "--json")
     assert json.loads(out)["frames"] == 44 - 10 + 4
-    code, out, _ = run(capsys, "resample", "D_a", "--fps", "10", "--into", "D_10", "--json")
+    code, out, _ = cli("resample", "D_a", "--fps", "10", "--into", "D_10", "--json")
     assert json.loads(out)["fps"] == 10
-    code, out, _ = run(capsys, "diff", "D_a", "D_ab", "--json")
+    code, out, _ = cli("diff", "D_a", "D_ab", "--json")
     assert json.loads(out)["added"] == [2, 3, 4]
-    assert "3 added" in run(capsys, "diff", "D_a", "D_ab")[1]
+    assert "3 added" in cli("diff", "D_a", "D_ab")[1]
 
 
-def test_algebra_errors_are_one_line_and_create_nothing(capsys, workspace, sample_source, tmp_path):
+def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_source, tmp_path):
     from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 
     with quiet_native_stderr():
         slow = create_sample_dataset(tmp_path / "slow", SampleSpec(episodes=1, frames_per_episode=4, fps=10))
-    run(capsys, "datasets", "add", "D_a", str(sample_source))
-    run(capsys, "datasets", "add", "D_slow", str(slow))
+    cli("datasets", "add", "D_a", str(sample_source))
+    cli("datasets", "add", "D_slow", str(slow))
     cases = [
         (["merge", "D_a", "D_slow", "--into", "D_x"], ConflictError, "fps 30 vs 10"),
         (["filter", "D_a", "--where", "length >", "--into", "D_x"], UsageError, "expected"),
@@ -54,8 +48,8 @@ def test_algebra_errors_are_one_line_and_create_nothing(capsys, workspace, sampl
         (["episodes", "set", "D_a", "--episode", "0", "length=3"], UsageError, "cannot be set"),
     ]
     for args, error, fragment in cases:
-        code, _, err = run(capsys, *args)
+        code, _, err = cli(*args)
         assert code == EXIT_CODES[error], args
         assert fragment in err and err.count("\n") == 1, (args, err)
-    assert json.loads(run(capsys, "datasets", "list", "--json")[1])[0]["name"] == "D_a"
-    assert "D_x" not in run(capsys, "datasets", "list")[1]
+    assert json.loads(cli("datasets", "list", "--json")[1])[0]["name"] == "D_a"
+    assert "D_x" not in cli("datasets", "list")[1]

@@ -11,12 +11,6 @@ from flywheel.cli.main import EXIT_CODES, build_parser, main
 from flywheel.errors import IntegrityError, InvalidDatasetError, NotFoundError, UsageError, WorkspaceError
 
 
-def run(capsys, *args):
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def _walk_parsers(parser, path=()):
     yield path, parser
     for action in parser._actions:
@@ -42,11 +36,11 @@ def test_version(capsys):
     assert capsys.readouterr().out.startswith("flywheel 0.")
 
 
-def test_add_show_log_list_path_as_json(capsys, workspace, sample_source, other_source):
-    code, out, _ = run(capsys, "datasets", "add", "D_uni", str(sample_source), "-m", "first", "--tag", "base", "--json")
+def test_add_show_log_list_path_as_json(cli, workspace, sample_source, other_source):
+    code, out, _ = cli("datasets", "add", "D_uni", str(sample_source), "-m", "first", "--tag", "base", "--json")
     assert code == 0 and json.loads(out)["new_version"] is True
-    assert run(capsys, "datasets", "add", "D_uni", str(other_source), "--quiet")[0] == 0
-    code, out, _ = run(capsys, "datasets", "show", "D_uni@base", "--json")
+    assert cli("datasets", "add", "D_uni", str(other_source), "--quiet")[0] == 0
+    code, out, _ = cli("datasets", "show", "D_uni@base", "--json")
     shown = json.loads(out)
     for field in ("name", "version", "id", "episodes", "frames", "fps", "features", "tasks", "bytes", "path",
                   "parents", "operation", "tags", "created"):
@@ -54,22 +48,22 @@ def test_add_show_log_list_path_as_json(capsys, workspace, sample_source, other_
     assert (shown["name"], shown["version"], shown["episodes"], shown["frames"], shown["fps"]) == ("D_uni", "v1", 2, 20, 30)
     assert shown["features"]["observation.tactile.force"] == {"dtype": "float32", "shape": [5, 3]}
     assert shown["operation"]["name"] == "add" and shown["tags"] == ["base"] and shown["parents"] == []
-    code, out, _ = run(capsys, "datasets", "log", "D_uni", "--json")
+    code, out, _ = cli("datasets", "log", "D_uni", "--json")
     assert [v["version"] for v in json.loads(out)] == ["v2", "v1"]
-    code, out, _ = run(capsys, "datasets", "list", "--json")
+    code, out, _ = cli("datasets", "list", "--json")
     assert [(d["name"], d["versions"], d["latest"]["version"]) for d in json.loads(out)] == [("D_uni", 2, "v2")]
-    code, out, _ = run(capsys, "datasets", "path", f"D_uni@{shown['id'][:10]}")
+    code, out, _ = cli("datasets", "path", f"D_uni@{shown['id'][:10]}")
     assert out.strip() == shown["path"] == str(workspace / "datasets" / "D_uni" / "v1")
-    code, out, _ = run(capsys, "datasets", "show", "D_uni")
+    code, out, _ = cli("datasets", "show", "D_uni")
     assert "D_uni@v2" in out and "observation.state" in out
 
 
-def test_human_output_of_list_and_log(capsys, workspace, sample_source):
-    assert "no datasets" in run(capsys, "datasets", "list")[1]
-    run(capsys, "datasets", "add", "D_hand", str(sample_source), "-m", "hello")
-    code, out, _ = run(capsys, "datasets", "list")
+def test_human_output_of_list_and_log(cli, workspace, sample_source):
+    assert "no datasets" in cli("datasets", "list")[1]
+    cli("datasets", "add", "D_hand", str(sample_source), "-m", "hello")
+    code, out, _ = cli("datasets", "list")
     assert out.splitlines()[0].split()[:3] == ["NAME", "LATEST", "VERSIONS"] and "D_hand" in out
-    assert "hello" in run(capsys, "datasets", "log", "D_hand")[1]
+    assert "hello" in cli("datasets", "log", "D_hand")[1]
 
 
 @pytest.mark.parametrize(
@@ -81,79 +75,79 @@ def test_human_output_of_list_and_log(capsys, workspace, sample_source):
         (["datasets", "log", ""], UsageError, "empty dataset name"),
     ],
 )
-def test_errors_are_one_line_with_their_exit_code(capsys, workspace, args, error, fragment):
-    code, out, err = run(capsys, *args)
+def test_errors_are_one_line_with_their_exit_code(cli, workspace, args, error, fragment):
+    code, out, err = cli(*args)
     assert code == EXIT_CODES[error]
     assert err.count("\n") == 1 and fragment in err and err.startswith("flywheel: error: ")
 
 
-def test_verify_exit_code_reports_damage(capsys, workspace, sample_source):
-    run(capsys, "datasets", "add", "D_uni", str(sample_source))
-    code, out, _ = run(capsys, "datasets", "verify", "--json")
+def test_verify_exit_code_reports_damage(cli, workspace, sample_source):
+    cli("datasets", "add", "D_uni", str(sample_source))
+    code, out, _ = cli("datasets", "verify", "--json")
     assert code == 0 and json.loads(out)["ok"] is True
     stats = workspace / "datasets" / "D_uni" / "v1" / "meta" / "stats.json"
     os.chmod(stats, 0o644)
     stats.write_text("{}")
-    code, out, err = run(capsys, "datasets", "verify", "D_uni", "--json")
+    code, out, err = cli("datasets", "verify", "D_uni", "--json")
     assert code == EXIT_CODES[IntegrityError]
     assert json.loads(out)["problems"][0] == {"version": "D_uni@v1", "kind": "changed", "path": "meta/stats.json",
                                              "detail": json.loads(out)["problems"][0]["detail"]}
 
 
-def test_rm_gc_export_tag_untag(capsys, workspace, sample_source, tmp_path):
-    run(capsys, "datasets", "add", "D_uni", str(sample_source), "--tag", "keep")
-    assert run(capsys, "datasets", "rm", "D_uni@v1")[0] == 6
-    assert run(capsys, "datasets", "untag", "D_uni", "keep")[0] == 0
-    assert run(capsys, "datasets", "tag", "D_uni", "again", "--json")[0] == 0
-    assert run(capsys, "datasets", "export", "D_uni@again", str(tmp_path / "out"))[0] == 0
+def test_rm_gc_export_tag_untag(cli, workspace, sample_source, tmp_path):
+    cli("datasets", "add", "D_uni", str(sample_source), "--tag", "keep")
+    assert cli("datasets", "rm", "D_uni@v1")[0] == 6
+    assert cli("datasets", "untag", "D_uni", "keep")[0] == 0
+    assert cli("datasets", "tag", "D_uni", "again", "--json")[0] == 0
+    assert cli("datasets", "export", "D_uni@again", str(tmp_path / "out"))[0] == 0
     assert (tmp_path / "out" / "meta" / "info.json").is_file()
-    run(capsys, "datasets", "untag", "D_uni", "again")
-    assert run(capsys, "datasets", "rm", "D_uni@v1")[0] == 0
-    code, out, _ = run(capsys, "datasets", "gc", "--json")
+    cli("datasets", "untag", "D_uni", "again")
+    assert cli("datasets", "rm", "D_uni@v1")[0] == 0
+    code, out, _ = cli("datasets", "gc", "--json")
     assert code == 0 and json.loads(out)["objects"] > 0
 
 
-def test_workspace_is_found_upwards_from_env_or_flag(capsys, workspace, tmp_path, monkeypatch):
+def test_workspace_is_found_upwards_from_env_or_flag(cli, workspace, tmp_path, monkeypatch):
     nested = workspace / "a" / "b"
     nested.mkdir(parents=True)
     monkeypatch.chdir(nested)
-    code, out, _ = run(capsys, "config", "--json")
+    code, out, _ = cli("config", "--json")
     assert json.loads(out)["workspace"] == str(workspace)
     monkeypatch.chdir(tmp_path)
-    assert run(capsys, "config")[0] == EXIT_CODES[WorkspaceError]
+    assert cli("config")[0] == EXIT_CODES[WorkspaceError]
     monkeypatch.setenv("FLYWHEEL_WORKSPACE", str(workspace))
-    assert json.loads(run(capsys, "config", "--json")[1])["workspace"] == str(workspace)
+    assert json.loads(cli("config", "--json")[1])["workspace"] == str(workspace)
     monkeypatch.delenv("FLYWHEEL_WORKSPACE")
-    assert json.loads(run(capsys, "--workspace", str(workspace), "config", "--json")[1])["workspace"] == str(workspace)
-    assert json.loads(run(capsys, "config", "--workspace", str(workspace), "--json")[1])["workspace"] == str(workspace)
+    assert json.loads(cli("--workspace", str(workspace), "config", "--json")[1])["workspace"] == str(workspace)
+    assert json.loads(cli("config", "--workspace", str(workspace), "--json")[1])["workspace"] == str(workspace)
 
 
-def test_config_precedence_file_then_env_then_flags(capsys, workspace, monkeypatch):
+def test_config_precedence_file_then_env_then_flags(cli, workspace, monkeypatch):
     (workspace / "flywheel.toml").write_text('[store]\npath = "from_file"\n[user]\nname = "filer"\n')
-    settings = json.loads(run(capsys, "config", "--json")[1])["settings"]
+    settings = json.loads(cli("config", "--json")[1])["settings"]
     assert settings["store.path"] == {"value": "from_file", "origin": str(workspace / "flywheel.toml")}
     assert settings["policies.path"]["origin"] == "default"
     monkeypatch.setenv("FLYWHEEL_STORE_PATH", "from_env")
     monkeypatch.setenv("FLYWHEEL_UI_PROGRESS", "0")
-    settings = json.loads(run(capsys, "config", "--json")[1])["settings"]
+    settings = json.loads(cli("config", "--json")[1])["settings"]
     assert settings["store.path"] == {"value": "from_env", "origin": "env FLYWHEEL_STORE_PATH"}
     assert settings["ui.progress"]["value"] is False
-    data = json.loads(run(capsys, "config", "--store", "/tmp/flag_store", "--json")[1])
+    data = json.loads(cli("config", "--store", "/tmp/flag_store", "--json")[1])
     assert data["settings"]["store.path"]["origin"] == "flag --store"
     assert data["resolved"]["store"] == "/tmp/flag_store"
 
 
-def test_bad_config_is_named(capsys, workspace):
+def test_bad_config_is_named(cli, workspace):
     (workspace / "flywheel.toml").write_text("[store]\npth = 1\n")
-    code, _, err = run(capsys, "config")
+    code, _, err = cli("config")
     assert code == EXIT_CODES[WorkspaceError] and "unknown setting 'store.pth'" in err
 
 
-def test_init_refuses_an_existing_workspace(capsys, tmp_path):
-    assert run(capsys, "init", str(tmp_path / "w"))[0] == 0
+def test_init_refuses_an_existing_workspace(cli, tmp_path):
+    assert cli("init", str(tmp_path / "w"))[0] == 0
     for folder in ("datasets", "policies"):
         assert (tmp_path / "w" / folder).is_dir()
-    code, _, err = run(capsys, "init", str(tmp_path / "w"))
+    code, _, err = cli("init", str(tmp_path / "w"))
     assert code == 6 and "already a Flywheel workspace" in err
 
 
