@@ -123,9 +123,9 @@ def inspect_dataset(
     return DatasetScan(summary, records)
 
 
-def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None):
+def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None, *, dense_rows: bool = True):
     try:
-        return read_parquet(paths.root / relative, columns=columns)
+        return read_parquet(paths.root / relative, columns=columns, dense_rows=dense_rows)
     except FileNotFoundError:
         raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
     except Exception as error:  # noqa: BLE001 - any reader failure means the file is unusable
@@ -152,7 +152,7 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
     frames = []
     for path in sorted((paths.root / EPISODES_DIR).glob("*/*.parquet")):
         relative = path.relative_to(paths.root).as_posix()
-        frame = _read_parquet(paths, relative)
+        frame = _read_parquet(paths, relative, dense_rows=False)  # statistics are not read here
         frames.append(frame[[c for c in frame.columns if not c.startswith("stats/")]])
     episodes = pd.concat(frames, ignore_index=True).sort_values("episode_index").to_dict("records")
     for column in ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index"):

@@ -10,7 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def read_parquet(path: Path, columns: list[str] | None = None):
+def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bool = True):
+    """A parquet file as pandas; with `dense_rows`, nested object cells become dense arrays (costly per row)."""
     import numpy as np
     import pandas as pd
     from pandas.api.types import is_extension_array_dtype
@@ -20,7 +21,7 @@ def read_parquet(path: Path, columns: list[str] | None = None):
         column = frame[name]
         if is_extension_array_dtype(column.dtype) and type(column.dtype).__module__.startswith("datasets"):
             frame[name] = pd.Series(list(np.asarray(column.array)), index=frame.index, dtype=object)
-        elif column.dtype == object and len(column) and _nested(column.iloc[0]):
+        elif dense_rows and column.dtype == object and len(column) and _nested(column.iloc[0]):
             frame[name] = pd.Series([dense(value) for value in column], index=frame.index, dtype=object)
     return frame
 
@@ -36,5 +37,7 @@ def dense(values):
     import numpy as np
 
     if isinstance(values, np.ndarray) and values.dtype == object:
+        if len(values) and isinstance(values[0], np.ndarray) and values[0].dtype != object:
+            return np.stack(values)  # rows of plain arrays: one stack, no per-row recursion
         return np.stack([dense(value) for value in values])
     return np.ascontiguousarray(values)

@@ -237,7 +237,7 @@ def evaluate(node: Node, row: Mapping[str, Any]) -> Any:
     left, right = evaluate(node.left, row), evaluate(node.right, row)
     if node.op in ("==", "!="):
         return _equal(left, right) == (node.op == "==")
-    if isinstance(left, bool) != isinstance(right, bool):
+    if isinstance(left, bool) or isinstance(right, bool):  # true and false have no order
         return False
     try:
         return bool(COMPARISONS[node.op](left, right))

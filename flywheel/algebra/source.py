@@ -43,7 +43,7 @@ class SourceVersion:
 
         from flywheel.tables import read_parquet
 
-        frames = [read_parquet(path) for path in sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))]
+        frames = [read_parquet(path, dense_rows=False) for path in sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))]
         rows = pd.concat(frames, ignore_index=True).to_dict("records")
         return {int(row["episode_index"]): row for row in rows}
 
@@ -71,12 +71,19 @@ class SourceVersion:
 
     def episode_stats(self, episode: int) -> dict[str, dict[str, Any]]:
         """The per-episode statistics LeRobot stored, as {feature: {stat: value}}."""
-        stats: dict[str, dict[str, Any]] = {}
-        for column, value in self.episodes[episode].items():
-            if column.startswith("stats/"):
-                feature, _, stat = column[len("stats/"):].rpartition("/")
-                stats.setdefault(feature, {})[stat] = value
-        return stats
+        return self._all_stats[episode]
+
+    @cached_property
+    def _all_stats(self) -> dict[int, dict[str, dict[str, Any]]]:
+        columns = [(c, *c[len("stats/"):].rpartition("/")[::2]) for c in next(iter(self.episodes.values()), {})
+                   if c.startswith("stats/")]
+        found: dict[int, dict[str, dict[str, Any]]] = {}
+        for index, row in self.episodes.items():
+            stats: dict[str, dict[str, Any]] = {}
+            for column, feature, stat in columns:
+                stats.setdefault(feature, {})[stat] = row[column]
+            found[index] = stats
+        return found
 
 
 def open_sources(store: Store, references: list[str]) -> list[SourceVersion]:

@@ -258,5 +258,7 @@ def _episode_columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
 def _cell(name: str, value: Any) -> Any:
     """Statistics in one dtype per column (carried and recomputed ones differ in precision)."""
     if name.startswith("stats/"):
-        return dense(np.asarray(value)).astype(np.int64 if name.endswith("/count") else np.float64)
+        dtype = np.int64 if name.endswith("/count") else np.float64
+        array = np.asarray(value)
+        return (dense(array) if array.dtype == object else array).astype(dtype, copy=False)
     return dense(value) if isinstance(value, np.ndarray) else value
