@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -13,28 +13,21 @@ from flywheel.store.records import EpisodeRecord, Version
 from flywheel.store.store import Store
 
 
-@dataclass
-class SourceVersion:
-    """One input of an operation; reading is lazy so that metadata-only work stays cheap."""
+class DatasetSource:
+    """One input of an operation, read lazily so that metadata-only work stays cheap.
 
-    store: Store
-    version: Version
+    Subclasses say where the dataset lives (`root`), what its episodes are (`records`), which of its
+    files are already in the object store (`files`) and how to name it in messages (`label`).
+    """
 
-    @property
-    def root(self) -> Path:
-        return self.store.path(self.version)
+    root: Path
+    label: str
+    records: dict[int, EpisodeRecord]
+    files: dict[str, FileEntry]
 
     @cached_property
     def info(self) -> dict[str, Any]:
         return json.loads((self.root / "meta" / "info.json").read_text(encoding="utf-8"))
-
-    @cached_property
-    def records(self) -> dict[int, EpisodeRecord]:
-        return {record.index: record for record in self.store.catalog.episodes(self.version.key)}
-
-    @cached_property
-    def files(self) -> dict[str, FileEntry]:
-        return {entry.path: entry for entry in self.store.catalog.files(self.version.key)}
 
     @cached_property
     def episodes(self) -> dict[int, dict[str, Any]]:
@@ -49,7 +42,10 @@ class SourceVersion:
 
     @cached_property
     def tasks(self) -> list[str]:
-        return list(self.version.summary.tasks)
+        from flywheel.tables import read_parquet
+
+        frame = read_parquet(self.root / "meta" / "tasks.parquet")
+        return [str(task) for task in frame.sort_values("task_index").index]
 
     @property
     def video_keys(self) -> list[str]:
@@ -86,5 +82,39 @@ class SourceVersion:
         return found
 
 
-def open_sources(store: Store, references: list[str]) -> list[SourceVersion]:
-    return [SourceVersion(store, store.resolve(reference)) for reference in references]
+@dataclass
+class SourceVersion(DatasetSource):
+    """A registered version."""
+
+    store: Store
+    version: Version
+
+    @property
+    def root(self) -> Path:
+        return self.store.path(self.version)
+
+    @property
+    def label(self) -> str:
+        return str(self.version.key)
+
+    @cached_property
+    def tasks(self) -> list[str]:
+        return list(self.version.summary.tasks)
+
+    @cached_property
+    def records(self) -> dict[int, EpisodeRecord]:
+        return {record.index: record for record in self.store.catalog.episodes(self.version.key)}
+
+    @cached_property
+    def files(self) -> dict[str, FileEntry]:
+        return {entry.path: entry for entry in self.store.catalog.files(self.version.key)}
+
+
+@dataclass
+class FolderSource(DatasetSource):
+    """A complete dataset folder not (yet) registered, e.g. freshly imported episodes in a staging area."""
+
+    root: Path
+    label: str
+    records: dict[int, EpisodeRecord]
+    files: dict[str, FileEntry] = field(default_factory=dict)

@@ -17,7 +17,7 @@ import numpy as np
 
 from flywheel.algebra import stats as S
 from flywheel.algebra.compat import check_compatible
-from flywheel.algebra.source import SourceVersion
+from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.errors import UsageError
 from flywheel.store.staging import StagingArea
@@ -29,7 +29,7 @@ from flywheel.tables import dense, read_parquet
 class EpisodePick:
     """One output episode: a source episode, optionally cut to frames [start, end), with its metadata."""
 
-    source: SourceVersion
+    source: DatasetSource
     episode: int
     frames: tuple[int, int] | None = None
     metadata: dict[str, Any] | None = None
@@ -201,7 +201,8 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> N
         in_file = {e for e in first.source.episodes if first.source.video_path(key, e) == source_relative}
         whole = {picks[i].episode for i in run} == in_file and all(picks[i].unchanged for i in run)
         if whole and len(run) == len(in_file):
-            area.link(first.source.files[source_relative], relative)  # every episode kept: share the bytes
+            # every episode kept: share the bytes (a stored version's file is a link to its object)
+            area.link_file(first.source.root / source_relative, relative, first.source.files.get(source_relative))
             placed = [first.source.video_span(key, picks[i].episode) for i in run]
         else:
             spans = []

@@ -56,6 +56,12 @@ class StagingArea:
         os.link(self.layout.object_path(entry.sha256), target)
         return self._remember(relative or entry.path, entry.sha256, entry.size)
 
+    def link_file(self, path: Path, relative: str, entry: FileEntry | None = None) -> None:
+        """Place an existing file into the version by hard link; `entry` when its body is already stored."""
+        os.link(path, self._target(relative))
+        if entry is not None:
+            self._remember(relative, entry.sha256, entry.size)
+
     def finish(self, *, advance: Advance | None = None) -> list[FileEntry]:
         """Hash and store every file written into the folder directly; the complete, sorted manifest."""
         entries = []

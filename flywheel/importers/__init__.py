@@ -1,0 +1,1 @@
+"""Importing real robot recordings (ROS 1 bags, ROS 2 bags, MCAP files) as dataset versions."""

@@ -1,0 +1,128 @@
+"""Aligning message streams onto the dataset's frame grid, streaming (memory bounded by the lag between topics).
+
+Each source is a `Track` of recent (time, value) samples. A tick is emitted once every track holds a
+sample at or after it; then samples no later tick can use are dropped. The grid starts where every
+track has its first sample (leading frames without data are dropped) and ends at the last tick every
+track still covers (trailing ones dropped).
+"""
+
+from __future__ import annotations
+
+from bisect import insort
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flywheel.errors import InvalidDatasetError
+
+
+class GapError(InvalidDatasetError):
+    """A required feature has no sample young enough for a tick inside the episode."""
+
+
+@dataclass
+class Track:
+    """Samples of one source of one feature."""
+
+    feature: str
+    topic: str
+    sync: str
+    max_age: float
+    samples: list[tuple[float, Any]] = field(default_factory=list)
+    seen: bool = False
+    last_time: float | None = None
+
+    def push(self, time: float, value: Any) -> None:
+        if self.last_time is not None and time < self.last_time - self.max_age:
+            raise InvalidDatasetError(f"topic {self.topic}: time goes backwards at {time:.6f} s "
+                                      f"(previous sample at {self.last_time:.6f} s)")
+        self.last_time = time if self.last_time is None else max(self.last_time, time)
+        insort(self.samples, (time, value), key=lambda s: s[0])
+        self.seen = True
+
+    @property
+    def first(self) -> float:
+        return self.samples[0][0]
+
+    def covers(self, tick: float) -> bool:
+        return bool(self.samples) and self.samples[-1][0] >= tick
+
+    def value(self, tick: float, where: str) -> Any:
+        before = [s for s in self.samples if s[0] <= tick + 1e-9]
+        after = [s for s in self.samples if s[0] >= tick - 1e-9]
+        if self.sync == "hold":
+            chosen = before[-1] if before else None
+        elif self.sync == "nearest":
+            candidates = [c for c in (before[-1] if before else None, after[0] if after else None) if c]
+            chosen = min(candidates, key=lambda s: abs(s[0] - tick)) if candidates else None
+        else:
+            return self._interpolate(before, after, tick, where)
+        if chosen is None or abs(tick - chosen[0]) > self.max_age:
+            raise GapError(f"{where}: topic {self.topic} has no sample within {self.max_age:g} s of t={tick:.3f} s "
+                           f"(feature {self.feature})")
+        return chosen[1]
+
+    def _interpolate(self, before, after, tick: float, where: str) -> Any:
+        if not before or not after or tick - before[-1][0] > self.max_age or after[0][0] - tick > self.max_age:
+            raise GapError(f"{where}: topic {self.topic} has no samples within {self.max_age:g} s around "
+                           f"t={tick:.3f} s to interpolate (feature {self.feature})")
+        (t0, v0), (t1, v1) = before[-1], after[0]
+        if t1 == t0:
+            return v0
+        weight = (tick - t0) / (t1 - t0)
+        return (np.asarray(v0) * (1 - weight) + np.asarray(v1) * weight).astype(np.float32)
+
+    def prune(self, tick: float) -> None:
+        """Forget samples strictly older than the newest one at or before `tick`."""
+        keep = 0
+        for index, (time, _) in enumerate(self.samples):
+            if time <= tick:
+                keep = index
+        del self.samples[:keep]
+
+
+@dataclass
+class Aligner:
+    """Turns pushed samples into frames on a grid of `fps`."""
+
+    tracks: Sequence[Track]
+    fps: float
+    where: str
+    start: float | None = None
+    next_tick: int = 0
+
+    def push(self, track: Track, time: float, value: Any) -> Iterator[tuple[float, list[Any]]]:
+        track.push(time, value)
+        yield from self._ready()
+
+    def _ready(self) -> Iterator[tuple[float, list[Any]]]:
+        if self.start is None:
+            if not all(t.samples for t in self.tracks):
+                return
+            self.start = max(t.first for t in self.tracks)
+        while True:
+            tick = self.start + self.next_tick / self.fps
+            if not all(t.covers(tick) for t in self.tracks):
+                return
+            yield tick, [t.value(tick, self.where) for t in self.tracks]
+            self.next_tick += 1
+            for t in self.tracks:
+                t.prune(tick)
+
+    def finish(self) -> Iterator[tuple[float, list[Any]]]:
+        """Ticks still due once the stream ended, while every track still has a valid sample for them."""
+        yield from self._ready()
+        if self.start is None:
+            return
+        while True:
+            tick = self.start + self.next_tick / self.fps
+            if tick > max(t.samples[-1][0] for t in self.tracks) + 1e-9:
+                return  # never past the end of the recording
+            try:
+                values = [t.value(tick, self.where) for t in self.tracks]
+            except GapError:
+                return  # trailing frames without data are dropped
+            yield tick, values
+            self.next_tick += 1

@@ -1,0 +1,124 @@
+"""Turning one decoded message into a feature value: a numeric vector or an RGB image."""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+
+from flywheel.errors import InvalidDatasetError
+from flywheel.importers.mapping import Source
+
+JOINT_FIELDS = ("position", "velocity", "effort")
+
+
+def is_image_type(msgtype: str) -> bool:
+    return msgtype.replace("/msg/", "/") in ("sensor_msgs/Image", "sensor_msgs/CompressedImage")
+
+
+def stamp_ns(message: Any) -> int | None:
+    """The header stamp in ns, when the message has one."""
+    header = getattr(message, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is None:
+        return None
+    seconds = getattr(stamp, "sec", getattr(stamp, "secs", None))
+    nanos = getattr(stamp, "nanosec", getattr(stamp, "nsecs", 0))
+    return None if seconds is None else int(seconds) * 1_000_000_000 + int(nanos)
+
+
+def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.ndarray:
+    """The value of `source` in `message`: float32 vector, or uint8 (H, W, 3) for image types."""
+    kind = msgtype.replace("/msg/", "/")
+    if kind == "sensor_msgs/Image":
+        return _raw_image(message, where=where)
+    if kind == "sensor_msgs/CompressedImage":
+        return _compressed_image(message, where=where)
+    if kind == "sensor_msgs/JointState" and source.field in JOINT_FIELDS:
+        return _joints(message, source, where=where)
+    if not source.field:
+        raise InvalidDatasetError(f"{where}: {msgtype} needs a 'field' (e.g. field = \"data\")")
+    value = message
+    for part in source.field.split("."):
+        if isinstance(value, dict) and part in value:
+            value = value[part]
+        elif hasattr(value, part):
+            value = getattr(value, part)
+        else:
+            raise InvalidDatasetError(f"{where}: {msgtype} has no field {source.field!r} "
+                                      f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
+    return _numbers(value, where=f"{where} field {source.field!r}")
+
+
+def _fields(value: Any) -> list[str]:
+    if isinstance(value, dict):
+        return sorted(value)
+    names = (getattr(value, "__dataclass_fields__", None) or getattr(value, "__slots__", None)
+             or getattr(value, "__dict__", None) or {})
+    return sorted(n for n in names if not n.startswith("_"))
+
+
+def _numbers(value: Any, *, where: str) -> np.ndarray:
+    if isinstance(value, (bool, int, float, np.number, np.bool_)):
+        return np.array([value], dtype=np.float32)
+    if isinstance(value, (bytes, bytearray)):
+        return np.frombuffer(value, dtype=np.uint8).astype(np.float32)
+    if isinstance(value, (list, tuple, np.ndarray)):
+        try:
+            return np.asarray(value, dtype=np.float32).reshape(-1)
+        except (TypeError, ValueError):
+            raise InvalidDatasetError(f"{where}: holds non-numeric values") from None
+    for layout in (("x", "y", "z", "w"), ("x", "y", "z")):
+        if all(hasattr(value, axis) for axis in layout):
+            return np.array([getattr(value, axis) for axis in layout], dtype=np.float32)
+    raise InvalidDatasetError(f"{where}: is {type(value).__name__}, not numbers; point 'field' at a numeric field")
+
+
+def _joints(message: Any, source: Source, *, where: str) -> np.ndarray:
+    values = np.asarray(getattr(message, source.field), dtype=np.float32)
+    if source.names is None:
+        return values
+    names = list(message.name)
+    missing = [n for n in source.names if n not in names]
+    if missing:
+        raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
+    if len(values) != len(names):
+        raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {source.field} values")
+    return values[[names.index(n) for n in source.names]]
+
+
+def _raw_image(message: Any, *, where: str) -> np.ndarray:
+    height, width, encoding = int(message.height), int(message.width), str(message.encoding)
+    data = np.frombuffer(bytes(message.data), dtype=np.uint8)
+    step = int(getattr(message, "step", 0)) or width * {"mono8": 1}.get(encoding, 3)
+    channels = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(encoding)
+    if channels is None:
+        raise InvalidDatasetError(f"{where}: image encoding {encoding!r} is not supported (rgb8, bgr8, mono8)")
+    if data.size < step * height:
+        raise InvalidDatasetError(f"{where}: image data holds {data.size} bytes, needs {step * height}")
+    rows = data[: step * height].reshape(height, step)[:, : width * channels]
+    image = rows.reshape(height, width, channels)
+    if encoding == "bgr8":
+        image = image[:, :, ::-1]
+    if channels == 1:
+        image = np.repeat(image, 3, axis=2)
+    return np.ascontiguousarray(image)
+
+
+def _compressed_image(message: Any, *, where: str) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(bytes(message.data))) as picture:
+            return np.asarray(picture.convert("RGB"))
+    except (UnidentifiedImageError, OSError) as error:
+        raise InvalidDatasetError(f"{where}: cannot decode {getattr(message, 'format', '?')} image ({error})") from None
+
+
+def resized(image: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+    if size is None or image.shape[:2] == tuple(size):
+        return image
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(image).resize((size[1], size[0]), Image.BILINEAR))

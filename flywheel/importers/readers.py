@@ -1,0 +1,186 @@
+"""Recordings behind one small interface, each decoded by its real library (rosbags, mcap).
+
+A `Recording` lists its topics and streams `BagMessage`s in log-time order; `open_recording` picks
+the reader from a registry by what the path is.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Collection, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, NamedTuple, Protocol
+
+from flywheel.errors import InvalidDatasetError
+
+
+class BagMessage(NamedTuple):
+    """One decoded message: topic, type name, recording (log) time in ns and the message object."""
+
+    topic: str
+    msgtype: str
+    log_ns: int
+    message: Any
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    topic: str
+    msgtype: str
+    count: int
+
+
+class Recording(Protocol):
+    path: Path
+
+    def topics(self) -> dict[str, TopicSummary]: ...
+
+    def close(self) -> None: ...
+
+    def times(self, topics: Collection[str] = ()) -> Iterator[tuple[str, int]]: ...
+
+    def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]: ...
+
+
+def _fail(path: Path, error: BaseException, what: str = "unreadable recording") -> InvalidDatasetError:
+    text = str(error).strip().splitlines()
+    return InvalidDatasetError(f"{path}: {what} ({text[0] if text else type(error).__name__})")
+
+
+class RosbagsRecording:
+    """A ROS 1 `.bag` file or a ROS 2 bag folder (sqlite3 or mcap storage), through rosbags' AnyReader."""
+
+    def __init__(self, path: Path) -> None:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = path
+        store = Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE
+        try:
+            self._reader = AnyReader([path], default_typestore=get_typestore(store))
+            self._reader.open()
+        except Exception as error:  # noqa: BLE001 - every reader failure means the same to the user
+            raise _fail(path, error) from None
+
+    def close(self) -> None:
+        self._reader.close()
+
+    def topics(self) -> dict[str, TopicSummary]:
+        return {c.topic: TopicSummary(c.topic, c.msgtype, sum(x.msgcount for x in self._reader.connections
+                                                              if x.topic == c.topic))
+                for c in self._reader.connections}
+
+    def _connections(self, topics: Collection[str]):
+        return [c for c in self._reader.connections if not topics or c.topic in topics]
+
+    def times(self, topics: Collection[str] = ()) -> Iterator[tuple[str, int]]:
+        try:
+            for connection, timestamp, _ in self._reader.messages(connections=self._connections(topics)):
+                yield connection.topic, timestamp
+        except Exception as error:  # noqa: BLE001
+            raise _fail(self.path, error) from None
+
+    def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
+        try:
+            for connection, timestamp, raw in self._reader.messages(connections=self._connections(topics)):
+                yield BagMessage(connection.topic, connection.msgtype, timestamp,
+                                 self._reader.deserialize(raw, connection.msgtype))
+        except InvalidDatasetError:
+            raise
+        except Exception as error:  # noqa: BLE001
+            raise _fail(self.path, error) from None
+
+
+class McapRecording:
+    """An MCAP file through the mcap reader, decoding ROS 2 (CDR) and JSON messages."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.reader import make_reader
+
+        self.path = path
+        try:
+            self._stream = open(path, "rb")
+            self._reader = make_reader(self._stream, decoder_factories=[_ros2_factory(), JsonDecoderFactory()])
+            self._summary = self._reader.get_summary()
+        except Exception as error:  # noqa: BLE001
+            raise _fail(path, error) from None
+        if self._summary is None:
+            raise InvalidDatasetError(f"{path}: MCAP file has no summary (truncated?); re-record or run `mcap recover`")
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def topics(self) -> dict[str, TopicSummary]:
+        counts = self._summary.statistics.channel_message_counts if self._summary.statistics else {}
+        return {c.topic: TopicSummary(c.topic, self._summary.schemas[c.schema_id].name if c.schema_id else "",
+                                      counts.get(c.id, 0))
+                for c in self._summary.channels.values()}
+
+    def times(self, topics: Collection[str] = ()) -> Iterator[tuple[str, int]]:
+        try:
+            for _, channel, message in self._reader.iter_messages(topics=list(topics) or None, log_time_order=True):
+                yield channel.topic, message.log_time
+        except Exception as error:  # noqa: BLE001
+            raise _fail(self.path, error) from None
+
+    def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
+        try:
+            for schema, channel, message, decoded in self._reader.iter_decoded_messages(
+                    topics=list(topics) or None, log_time_order=True):
+                yield BagMessage(channel.topic, schema.name if schema else "", message.log_time, decoded)
+        except Exception as error:  # noqa: BLE001
+            raise _fail(self.path, error) from None
+
+
+def _ros2_factory():
+    from mcap_ros2.decoder import DecoderFactory
+
+    return DecoderFactory()
+
+
+class JsonDecoderFactory:
+    """Decodes JSON-encoded MCAP channels into attribute-accessible objects."""
+
+    def decoder_for(self, message_encoding: str, schema) -> Callable[[bytes], Any] | None:
+        if message_encoding != "json":
+            return None
+        return lambda data: json.loads(data, object_hook=lambda d: SimpleNamespace(**d))
+
+
+READERS: list[tuple[Callable[[Path], bool], Callable[[Path], Recording]]] = [
+    (lambda p: p.is_file() and p.suffix == ".bag", RosbagsRecording),
+    (lambda p: p.is_dir() and (p / "metadata.yaml").is_file(), RosbagsRecording),
+    (lambda p: p.is_file() and p.suffix == ".mcap", McapRecording),
+]
+
+
+def open_recording(path: Path) -> Recording:
+    """The reader for a `.bag` file, a ROS 2 bag folder or an `.mcap` file."""
+    path = Path(path)
+    if not path.exists():
+        raise InvalidDatasetError(f"{path}: no such file or folder")
+    for accepts, factory in READERS:
+        if accepts(path):
+            return factory(path)
+    raise InvalidDatasetError(f"{path}: not a ROS 1 bag (.bag), ROS 2 bag folder (with metadata.yaml) or MCAP file (.mcap)")
+
+
+def expand_paths(patterns: list[str]) -> list[Path]:
+    """Files, folders (their recordings) and globs, in sorted order."""
+    import glob
+
+    found: list[Path] = []
+    for pattern in patterns:
+        matches = [Path(p) for p in sorted(glob.glob(pattern))] or [Path(pattern)]
+        for match in matches:
+            if match.is_dir() and not (match / "metadata.yaml").is_file():
+                inner = sorted([*match.glob("*.bag"), *match.glob("*.mcap"),
+                                *(d for d in match.iterdir() if (d / "metadata.yaml").is_file())])
+                if not inner:
+                    raise InvalidDatasetError(f"{match}: folder holds no .bag, .mcap or ROS 2 bag folder")
+                found.extend(inner)
+            else:
+                found.append(match)
+    return found

@@ -1,0 +1,224 @@
+"""`flywheel import`: recordings -> aligned frames -> a new dataset version (appended to NAME if it exists)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flywheel.errors import InvalidDatasetError, UsageError
+from flywheel.importers.align import Aligner, Track
+from flywheel.importers.episodes import EpisodeWriter
+from flywheel.importers.extract import extract, is_image_type, resized, stamp_ns
+from flywheel.importers.mapping import ImportMapping
+from flywheel.importers.readers import Recording, expand_paths, open_recording
+from flywheel.lerobot_format import inspect_dataset
+from flywheel.store.manifest import hash_file
+from flywheel.store.records import Lineage
+from flywheel.store.refs import validate_name
+from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
+from flywheel.store.store import Store
+
+
+@dataclass
+class ImportReport:
+    commit: CommitResult | None = None
+    episodes: int = 0
+    imported: list[str] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (file, why)
+    bad: list[tuple[str, str]] = field(default_factory=list)  # (file, error)
+
+
+@dataclass(frozen=True)
+class Splitting:
+    on_topic: str | None = None
+    gap_s: float | None = None
+
+
+def recording_hash(path: Path) -> str:
+    """sha256 of a file, or of a ROS 2 bag folder's files in order."""
+    if path.is_file():
+        return hash_file(path)[0]
+    digest = hashlib.sha256()
+    for member in sorted(p for p in path.rglob("*") if p.is_file()):
+        digest.update(member.relative_to(path).as_posix().encode())
+        digest.update(hash_file(member)[0].encode())
+    return digest.hexdigest()
+
+
+def import_recordings(
+    store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
+    skip_bad: bool = False, message: str = "", user: str = "",
+) -> ImportReport:
+    validate_name(into)
+    if splitting.on_topic and splitting.gap_s:
+        raise UsageError("give --split-on or --split-gap, not both")
+    report = ImportReport()
+    latest = store.catalog.latest(into)
+    known = {r.metadata.get("source_hash"): r.metadata.get("source_file")
+             for r in (store.catalog.episodes(latest.key) if latest else [])}
+    mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
+    with staging(store) as area:
+        area.path.rmdir()  # LeRobot creates the dataset folder itself
+        writer = EpisodeWriter(area.path, mapping, image_features=set())
+        for path in expand_paths(list(patterns)):
+            digest = recording_hash(path)
+            if digest in known:
+                report.skipped.append((str(path), f"already imported into {latest.key} (from {known[digest]})"))
+                continue
+            try:
+                _import_file(path, digest, mapping, mapping_hash, writer, splitting)
+                report.imported.append(str(path))
+            except InvalidDatasetError as error:
+                writer.discard()
+                if not skip_bad:
+                    raise
+                report.bad.append((str(path), str(error)))
+            known[digest] = str(path)
+        report.episodes = writer.finalize()
+        if report.episodes == 0:
+            if report.skipped and not report.bad:
+                return report
+            raise UsageError("no episode could be imported; nothing was created"
+                             + (f" ({len(report.bad)} bad file(s))" if report.bad else ""))
+        report.commit = _register(store, area, writer, latest, into=into, mapping=mapping, message=message, user=user,
+                                  params={"files": report.imported, "skipped": len(report.skipped),
+                                          "bad": [b[0] for b in report.bad], "mapping": mapping.text})
+    return report
+
+
+def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, message, user, params) -> CommitResult:
+    scan = inspect_dataset(area.path)
+    episodes = [dataclasses.replace(e, metadata=writer.metadata[i]) for i, e in enumerate(scan.episodes)]
+    lineage = Lineage(operation="import", params=params, message=message, user=user)
+    if latest is None:
+        rewrite_metadata(area, episodes)
+        return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage)
+    from flywheel.algebra.source import FolderSource, SourceVersion
+    from flywheel.algebra.writer import EpisodePick, write_dataset
+
+    previous = SourceVersion(store, latest)
+    fresh = FolderSource(root=area.path, label="the imported recordings", records={e.index: e for e in episodes})
+    picks = [EpisodePick(previous, i) for i in sorted(previous.records)] + [EpisodePick(fresh, e.index) for e in episodes]
+    with staging(store) as combined:
+        written = write_dataset(combined, picks)
+        joined = inspect_dataset(combined.path, content_hashes=dict(enumerate(written.content_hashes)))
+        records = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(joined.episodes)]
+        rewrite_metadata(combined, records)
+        return commit(store, combined, into, summary=joined.summary, episodes=records, lineage=lineage,
+                      parents=[latest])
+
+
+def _import_file(path: Path, digest: str, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
+                 splitting: Splitting) -> None:
+    recording = open_recording(path)
+    try:
+        _check_topics(path, recording, mapping, splitting)
+        before = len(writer.metadata)
+        _stream(path, recording, mapping, writer, splitting,
+                metadata={"source": "import", "source_file": str(path), "source_hash": digest,
+                          "mapping_hash": mapping_hash, "success": None})
+        if len(writer.metadata) == before:
+            raise InvalidDatasetError(f"{path}: no frame where every mapped feature has a sample; check the topics")
+    finally:
+        recording.close()
+
+
+def _check_topics(path: Path, recording: Recording, mapping: ImportMapping, splitting: Splitting) -> None:
+    topics = recording.topics()
+    for spec in mapping.features:
+        for source in spec.sources:
+            if source.topic not in topics:
+                raise InvalidDatasetError(f"{path}: topic {source.topic!r} (feature {spec.name}) is not in the "
+                                          f"recording; it has {', '.join(sorted(topics))}")
+        kinds = {is_image_type(topics[s.topic].msgtype) for s in spec.sources}
+        if len(kinds) > 1 or (True in kinds and len(spec.sources) > 1):
+            raise InvalidDatasetError(f"{path}: feature {spec.name} mixes image and numeric topics or several cameras")
+    if splitting.on_topic and splitting.on_topic not in topics:
+        raise InvalidDatasetError(f"{path}: --split-on topic {splitting.on_topic!r} is not in the recording")
+
+
+def _stream(path: Path, recording: Recording, mapping: ImportMapping, writer: EpisodeWriter, splitting: Splitting,
+            *, metadata: dict[str, Any]) -> None:
+    topics = recording.topics()
+    for spec in mapping.features:
+        if is_image_type(topics[spec.sources[0].topic].msgtype):
+            writer.image_features.add(spec.name)
+    tracks = [(spec, source) for spec in mapping.features for source in spec.sources]
+    wanted = set(mapping.topics) | ({splitting.on_topic} if splitting.on_topic else set())
+    state = _EpisodeState(path, mapping, tracks, writer, metadata)
+    origin = last_log = None
+    for message in recording.messages(wanted):
+        origin = message.log_ns if origin is None else origin
+        if splitting.on_topic == message.topic or (
+                splitting.gap_s and last_log is not None and (message.log_ns - last_log) / 1e9 > splitting.gap_s):
+            state.close()
+        last_log = message.log_ns
+        if message.topic == splitting.on_topic:
+            continue
+        state.push(message, origin)
+    state.close()
+
+
+class _EpisodeState:
+    """The aligner and bookkeeping of the episode being imported from one file."""
+
+    def __init__(self, path, mapping, tracks, writer: EpisodeWriter, metadata) -> None:
+        self.path, self.mapping, self.pairs, self.writer, self.metadata = path, mapping, tracks, writer, metadata
+        self.number = 0
+        self._reset()
+
+    def _reset(self) -> None:
+        self.tracks = [Track(spec.name, source.topic, spec.sync, spec.max_age) for spec, source in self.pairs]
+        self.aligner = Aligner(self.tracks, self.mapping.fps, where=str(self.path))
+        self.first_tick = None
+
+    def push(self, message, origin: int) -> None:
+        for (spec, source), track in zip(self.pairs, self.tracks):
+            if source.topic != message.topic:
+                continue
+            where = f"{self.path}: topic {message.topic} at {(message.log_ns - origin) / 1e9:.3f} s"
+            value = extract(message.message, message.msgtype, source, where=where)
+            if spec.name in self.writer.image_features:
+                value = resized(value, spec.resize)
+            header = stamp_ns(message.message) if spec.stamp == "header" else None
+            time = ((header if header is not None else message.log_ns) - origin) / 1e9
+            for tick, values in self.aligner.push(track, time, value):
+                self._emit(tick, values)
+
+    def _emit(self, tick: float, values: list) -> None:
+        self.first_tick = tick if self.first_tick is None else self.first_tick
+        frame: dict[str, list] = {}
+        for (spec, _), value in zip(self.pairs, values):
+            frame.setdefault(spec.name, []).append(value)
+        assembled = {}
+        for spec in self.mapping.features:
+            parts = frame[spec.name]
+            if spec.name in self.writer.image_features:
+                assembled[spec.name] = parts[0]
+                continue
+            vector = np.concatenate(parts).astype(np.float32)
+            if spec.shape is not None:
+                if int(np.prod(spec.shape)) != vector.size:
+                    raise InvalidDatasetError(f"{self.path}: feature {spec.name} has {vector.size} values, "
+                                              f"shape {list(spec.shape)} needs {int(np.prod(spec.shape))}")
+                vector = vector.reshape(spec.shape)
+            assembled[spec.name] = vector
+        try:
+            self.writer.add(assembled)
+        except ValueError as error:  # LeRobot's frame validation: shapes or dtypes changed mid-recording
+            raise InvalidDatasetError(f"{self.path}: frame at t={tick:.3f} s does not fit the dataset "
+                                      f"({str(error).strip().splitlines()[0]})") from None
+
+    def close(self) -> None:
+        for tick, values in self.aligner.finish():
+            self._emit(tick, values)
+        if self.writer.end_episode({**self.metadata, "episode_in_file": self.number,
+                                    "source_start_s": self.first_tick}):
+            self.number += 1
+        self._reset()

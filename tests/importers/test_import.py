@@ -1,0 +1,113 @@
+"""Importing recordings written by the real writers: values round-trip, images match, errors are named."""
+
+import numpy as np
+import pytest
+
+from flywheel.errors import InvalidDatasetError, UsageError
+from flywheel.importers.info import recording_info
+from flywheel.importers.mapping import load_mapping
+from flywheel.importers.run import Splitting, import_recordings
+from flywheel.store.verify import verify
+
+FORMATS = ["ros1", "ros2-sqlite3", "ros2-mcap", "mcap"]
+
+
+def load(store, ref):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("test/imported", root=store.path(store.resolve(ref)), video_backend="pyav")
+
+
+@pytest.mark.parametrize("kind", FORMATS)
+def test_import_round_trips_values_and_images(kind, store, tmp_path, recordings, mapping_file, truth):
+    bag = recordings[kind](tmp_path / f"scene{truth.suffix[kind]}")
+    report = import_recordings(store, [str(bag)], load_mapping(mapping_file()), into="D_real")
+    version = report.commit.version
+    assert report.episodes == 1 and version.summary.fps == 30
+    dataset = load(store, "D_real")
+    assert len(dataset) == 31  # 0 .. 1 s at 30 fps, the grid starting at the first common sample
+    assert dataset.meta.features["observation.state"]["names"] == [
+        "shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3", "thumb", "index", "middle"]
+    for index in (0, 7, 30):
+        frame = dataset[index]
+        tick_ns = truth.start_ns + round(index * 1e9 / 30)
+        held_ns = truth.start_ns + (tick_ns - truth.start_ns) // 10_000_000 * 10_000_000  # latest 100 Hz sample
+        state = frame["observation.state"].numpy()
+        np.testing.assert_array_equal(state[:6], truth.arm(held_ns).astype(np.float32))
+        seconds = (held_ns - truth.start_ns) / 1e9
+        np.testing.assert_array_equal(state[6:], np.array([1.0, 2.0, 3.0], dtype=np.float32) + np.float32(seconds))
+        np.testing.assert_array_equal(frame["observation.tactile.force"].numpy(), truth.tactile(held_ns).reshape(5, 3))
+        image = (frame["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
+        expected = truth.camera(truth.start_ns + index * 33_333_333).astype(float)
+        assert np.abs(image - expected).mean() < 6  # lossy AV1, but the same picture
+    episode = store.catalog.episodes(version.key)[0]
+    assert episode.metadata["source"] == "import" and episode.metadata["source_file"] == str(bag)
+    assert len(episode.metadata["source_hash"]) == 64 and episode.metadata["mapping_hash"]
+    assert verify(store).ok
+
+
+def test_compressed_images_and_reimport_skip(store, tmp_path, recordings, mapping_file, truth):
+    bag = recordings["ros2-sqlite3"](tmp_path / "compressed", compressed=True)
+    mapping = load_mapping(mapping_file("/wrist/image/compressed"))
+    first = import_recordings(store, [str(bag)], mapping, into="D_real")
+    frame = load(store, "D_real")[3]
+    image = (frame["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
+    assert np.abs(image - truth.camera(truth.start_ns + 3 * 33_333_333)).mean() < 6
+    again = import_recordings(store, [str(bag)], mapping, into="D_real")
+    assert again.commit is None and again.skipped and "already imported into D_real@v1" in again.skipped[0][1]
+    other = recordings["mcap"](tmp_path / "more.mcap", compressed=True)
+    appended = import_recordings(store, [str(other)], mapping, into="D_real").commit.version
+    assert appended.seq == 2 and appended.summary.episodes == 2
+    assert [p.key for p in appended.parents] == [first.commit.version.key]
+
+
+def test_split_gap_makes_episodes_and_gaps_inside_fail(store, tmp_path, recordings, mapping_file):
+    bag = recordings["mcap"](tmp_path / "gappy.mcap", skip_arm_between=(0.4, 0.6))
+    mapping = load_mapping(mapping_file())
+    with pytest.raises(InvalidDatasetError, match=r"gappy.mcap: topic /arm/joint_states has no sample within 0.05 s "
+                                                  r"of t=0.467 s \(feature observation.state\)"):
+        import_recordings(store, [str(bag)], mapping, into="D_gap")
+    assert store.catalog.versions() == [] and list(store.layout.staging.iterdir()) == []
+    silent = recordings["mcap"](tmp_path / "silent.mcap", silence_between=(0.4, 0.6))
+    report = import_recordings(store, [str(silent)], mapping, into="D_gap", splitting=Splitting(gap_s=0.1))
+    assert report.episodes == 2
+    lengths = [e.length for e in store.catalog.episodes(report.commit.version.key)]
+    assert lengths == [12, 12]  # 0 .. 0.367 s, then from the first camera frame after the silence (0.633 s) to 1 s
+
+
+def test_skip_bad_lands_good_files_and_lists_bad_ones(store, tmp_path, recordings, mapping_file):
+    good = recordings["mcap"](tmp_path / "good.mcap")
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    mapping = load_mapping(mapping_file())
+    with pytest.raises(InvalidDatasetError, match="truncated.mcap"):
+        import_recordings(store, [str(good), str(truncated)], mapping, into="D_mixed")
+    assert store.catalog.versions() == []
+    report = import_recordings(store, [str(good), str(truncated)], mapping, into="D_mixed", skip_bad=True)
+    assert report.episodes == 1 and [b[0] for b in report.bad] == [str(truncated)]
+
+
+def test_mapping_problems_name_the_topic_or_key(store, tmp_path, recordings, mapping_file):
+    bag = recordings["ros1"](tmp_path / "scene.bag")
+    missing_topic = mapping_file("/no/such/camera")
+    with pytest.raises(InvalidDatasetError, match="topic '/no/such/camera'.*not in the recording"):
+        import_recordings(store, [str(bag)], load_mapping(missing_topic), into="D_x")
+    bad_field = mapping_file(text='fps = 30\n[features."action"]\nsources = [{ topic = "/wrist/wrench", field = "wrench.oops" }]\n')
+    with pytest.raises(InvalidDatasetError, match="no field 'wrench.oops'"):
+        import_recordings(store, [str(bag)], load_mapping(bad_field), into="D_x")
+    for text, fragment in [("fps = 0\n", "'fps' must be"), ('fps = 30\n[features."a"]\nsync = "hold"\n', "'sources'"),
+                           ('fps = 30\n[features."a"]\nsources = [{ topic = "/t" }]\nsync = "cubic"\n', "sync 'cubic'")]:
+        with pytest.raises(UsageError, match=fragment):
+            load_mapping(mapping_file(text=text))
+
+
+@pytest.mark.parametrize("kind", FORMATS)
+def test_bag_info_counts_rates_and_gaps(kind, tmp_path, recordings, truth):
+    bag = recordings[kind](tmp_path / f"info{truth.suffix[kind]}", skip_arm_between=(0.4, 0.6))
+    info = recording_info(bag).to_json()
+    topics = {t["topic"]: t for t in info["topics"]}
+    assert topics["/hand/tactile"]["count"] == 101 and abs(topics["/hand/tactile"]["rate_hz"] - 100) < 0.01
+    assert topics["/wrist/image"]["type"].endswith("Image") and topics["/wrist/image"]["count"] == 31
+    gap = topics["/arm/joint_states"]["largest_gaps"][0]
+    assert abs(gap["seconds"] - 0.21) < 1e-6 and abs(gap["at"] - 0.39) < 1e-6
+    assert abs(info["duration"] - 1.0) < 1e-6
