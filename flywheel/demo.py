@@ -70,6 +70,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         frames = _load_with_lerobot(store.path(uni2), exported)
         log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
         algebra = _algebra_tour(store, folders["D_orient"], log=log)
+        imported = _import_tour(store, sources, log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -79,6 +80,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "workspace": str(workspace),
         "versions": [str(v.key) for v in (lstm, uni1, uni2)],
         "derived": algebra,
+        "imported": imported,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
     }
@@ -107,6 +109,28 @@ def _algebra_tour(store: Store, orient_source: Path, *, log: Log) -> list[str]:
     report = diff_versions(store, "D_uni_orient", "D_uni_orient_ok")
     log(f"== flywheel diff: {report.common} in common, {len(report.removed)} removed, {len(report.added)} added")
     return [str(union.key), str(kept.key)]
+
+
+def _import_tour(store: Store, scratch: Path, *, log: Log) -> str:
+    """Write an MCAP recording with the real writer, inspect it and import it as D_real."""
+    from flywheel.importers.info import recording_info
+    from flywheel.importers.mapping import load_mapping
+    from flywheel.importers.run import import_recordings
+    from flywheel.sample_recordings import sample_mapping, write_mcap
+
+    recording = write_mcap(scratch / "run_001.mcap")
+    mapping_path = scratch / "ur3e_xhand.toml"
+    mapping_path.write_text(sample_mapping())
+    info = recording_info(recording)
+    log(f"\n== flywheel bag info {recording.name}: {sum(t.count for t in info.topics)} messages on "
+        f"{len(info.topics)} topics over {(info.end_ns - info.start_ns) / 1e9:.2f} s")
+    with quiet_native_stderr():
+        report = import_recordings(store, [str(recording)], load_mapping(mapping_path), into="D_real", user="demo")
+    version = report.commit.version
+    log(f"== flywheel import {recording.name} --mapping {mapping_path.name} --into D_real: {version.key}, "
+        f"{version.summary.frames} frames at {version.summary.fps:g} fps, features "
+        f"{', '.join(k for k in version.summary.features if k.startswith('observation'))}")
+    return str(version.key)
 
 
 def _load_with_lerobot(stored: Path, exported: Path) -> int:

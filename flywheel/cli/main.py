@@ -12,6 +12,7 @@ from flywheel.cli.commands import config as config_command
 from flywheel.cli.commands import datasets as datasets_command
 from flywheel.cli.commands import demo as demo_command
 from flywheel.cli.commands import episodes as episodes_command
+from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
@@ -36,7 +37,8 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 }
 GENERIC_ERROR = 1
 INTERRUPTED = 130
-COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, demo_command)
+COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command,
+            demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:

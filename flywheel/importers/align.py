@@ -34,9 +34,9 @@ class Track:
     seen: bool = False
     last_time: float | None = None
 
-    def push(self, time: float, value: Any) -> None:
+    def push(self, time: float, value: Any, *, where: str) -> None:
         if self.last_time is not None and time < self.last_time - self.max_age:
-            raise InvalidDatasetError(f"topic {self.topic}: time goes backwards at {time:.6f} s "
+            raise InvalidDatasetError(f"{where}: topic {self.topic}: time goes backwards at {time:.6f} s "
                                       f"(previous sample at {self.last_time:.6f} s)")
         self.last_time = time if self.last_time is None else max(self.last_time, time)
         insort(self.samples, (time, value), key=lambda s: s[0])
@@ -94,7 +94,7 @@ class Aligner:
     next_tick: int = 0
 
     def push(self, track: Track, time: float, value: Any) -> Iterator[tuple[float, list[Any]]]:
-        track.push(time, value)
+        track.push(time, value, where=self.where)
         yield from self._ready()
 
     def _ready(self) -> Iterator[tuple[float, list[Any]]]:

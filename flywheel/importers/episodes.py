@@ -8,7 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from flywheel.errors import InvalidDatasetError
 from flywheel.importers.mapping import FeatureMapping, ImportMapping
+
+MIN_VIDEO_SIDE = 32
 
 
 @dataclass
@@ -22,9 +25,9 @@ class EpisodeWriter:
     frames: int = 0
     metadata: list[dict[str, Any]] = field(default_factory=list)
 
-    def add(self, values: dict[str, np.ndarray]) -> None:
+    def add(self, values: dict[str, np.ndarray], *, where: str) -> None:
         if self.dataset is None:
-            self.dataset = self._create(values)
+            self.dataset = self._create(values, where=where)
         frame = {name: value for name, value in values.items()}
         frame["task"] = self.mapping.task
         self.dataset.add_frame(frame)
@@ -49,16 +52,21 @@ class EpisodeWriter:
             self.dataset.finalize()
         return len(self.metadata)
 
-    def _create(self, values: dict[str, np.ndarray]):
+    def _create(self, values: dict[str, np.ndarray], *, where: str):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        features = {spec.name: self._feature(spec, values[spec.name]) for spec in self.mapping.features}
+        features = {spec.name: self._feature(spec, values[spec.name], where=where) for spec in self.mapping.features}
         fps = int(self.mapping.fps) if float(self.mapping.fps).is_integer() else self.mapping.fps
         return LeRobotDataset.create(repo_id="flywheel/import", fps=fps, features=features, root=self.root,
                                      use_videos=True, streaming_encoding=bool(self.image_features))
 
-    def _feature(self, spec: FeatureMapping, value: np.ndarray) -> dict[str, Any]:
+    def _feature(self, spec: FeatureMapping, value: np.ndarray, *, where: str) -> dict[str, Any]:
         if spec.name in self.image_features:
+            if min(value.shape[:2]) < MIN_VIDEO_SIDE:
+                # SVT-AV1 (LeRobot's default encoder) dies with a floating-point exception below this size
+                raise InvalidDatasetError(
+                    f"{where}: feature {spec.name}: frames of {value.shape[0]}x{value.shape[1]} are too small to encode "
+                    f"(at least {MIN_VIDEO_SIDE} px a side); set resize = [H, W] in the mapping")
             return {"dtype": "video", "shape": tuple(value.shape), "names": ["height", "width", "channels"]}
         names = None
         if all(source.names for source in spec.sources) and spec.shape is None:

@@ -55,6 +55,9 @@ def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
     skip_bad: bool = False, message: str = "", user: str = "",
 ) -> ImportReport:
+    import datasets
+
+    datasets.disable_progress_bars()  # LeRobot's per-episode bars would drown the import's own report
     validate_name(into)
     if splitting.on_topic and splitting.gap_s:
         raise UsageError("give --split-on or --split-gap, not both")
@@ -210,7 +213,7 @@ class _EpisodeState:
                 vector = vector.reshape(spec.shape)
             assembled[spec.name] = vector
         try:
-            self.writer.add(assembled)
+            self.writer.add(assembled, where=str(self.path))
         except ValueError as error:  # LeRobot's frame validation: shapes or dtypes changed mid-recording
             raise InvalidDatasetError(f"{self.path}: frame at t={tick:.3f} s does not fit the dataset "
                                       f"({str(error).strip().splitlines()[0]})") from None

@@ -1,0 +1,89 @@
+"""`flywheel bag info PATH...` and `flywheel import PATH... --mapping MAP.toml --into NAME`."""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import SHORT_ID, table, version_json
+from flywheel.cli.parsing import add_command, add_group
+
+
+def register(subparsers, common) -> None:
+    _, verbs = add_group(subparsers, "bag", help="inspect robot recordings (ROS 1 bags, ROS 2 bags, MCAP)",
+                         example="flywheel bag info recordings/*.mcap --json", common=common)
+    info = add_command(verbs, "info", help="topics, types, counts, rates, time span and largest gaps per file",
+                       example="flywheel bag info run_042.bag run_043/ --json", common=common, json_output=True)
+    info.add_argument("paths", nargs="+", metavar="PATH")
+    info.set_defaults(handler=run_info)
+
+    imp = add_command(subparsers, "import", help="turn recordings into a dataset version (one file = one episode)",
+                      example="flywheel import recordings/ --mapping ur3e_xhand.toml --into D_real --task 'pick up ...'",
+                      common=common, json_output=True)
+    imp.add_argument("paths", nargs="*", metavar="PATH", help="files, ROS 2 bag folders, folders of them, or globs")
+    imp.add_argument("--mapping", metavar="MAP.toml")
+    imp.add_argument("--into", metavar="NAME")
+    imp.add_argument("--fps", type=float, help="override the mapping's fps")
+    imp.add_argument("--task", help="override the mapping's task")
+    split = imp.add_mutually_exclusive_group()
+    split.add_argument("--split-on", metavar="TOPIC", help="start a new episode at each message on TOPIC")
+    split.add_argument("--split-gap", type=float, metavar="SECONDS", help="start a new episode after a silence")
+    imp.add_argument("--skip-bad", action="store_true", help="import the good files and list the bad ones")
+    imp.add_argument("-m", "--message", default="")
+    imp.add_argument("--example-mapping", action="store_true", help="print a commented example mapping and exit")
+    imp.set_defaults(handler=run_import)
+
+
+def run_info(ctx: Context) -> int:
+    from flywheel.importers.info import recording_info
+    from flywheel.importers.readers import expand_paths
+
+    infos = [recording_info(path).to_json() for path in expand_paths(ctx.args.paths)]
+
+    def human() -> None:
+        for info in infos:
+            print(f"{info['path']}: {info['messages']} messages, {info['duration']:.3f} s")
+            rows = [(t["topic"], t["type"], str(t["count"]), f"{t['rate_hz']:.1f}",
+                     ", ".join(f"{g['seconds']:.3f}s@{g['at']:.2f}" for g in t["largest_gaps"]) or "-")
+                    for t in info["topics"]]
+            print(table(rows, ("TOPIC", "TYPE", "COUNT", "HZ", "LARGEST GAPS")))
+
+    ctx.emit(infos, human)
+    return 0
+
+
+def run_import(ctx: Context) -> int:
+    from flywheel.errors import UsageError
+    from flywheel.importers.mapping import EXAMPLE, load_mapping
+    from flywheel.importers.run import Splitting, import_recordings
+    from flywheel.samples import quiet_native_stderr
+
+    args = ctx.args
+    if args.example_mapping:
+        print(EXAMPLE, end="")
+        return 0
+    if not args.paths or not args.mapping or not args.into:
+        raise UsageError("import needs PATH..., --mapping MAP.toml and --into NAME (see --example-mapping)")
+    mapping = load_mapping(args.mapping, fps=args.fps, task=args.task)
+    # the video encoder's banner goes straight to fd 2; errors still arrive as exceptions
+    with nullcontext() if getattr(args, "debug", False) else quiet_native_stderr():
+        report = import_recordings(ctx.store, args.paths, mapping, into=args.into,
+                                   splitting=Splitting(on_topic=args.split_on, gap_s=args.split_gap),
+                                   skip_bad=args.skip_bad, message=args.message, user=ctx.config.user)
+    version = report.commit.version if report.commit else None
+    data = {"version": version_json(version, ctx.store.path(version)) if version else None,
+            "episodes": report.episodes, "imported": report.imported,
+            "skipped": [{"path": p, "reason": r} for p, r in report.skipped],
+            "bad": [{"path": p, "error": e} for p, e in report.bad]}
+
+    def human() -> None:
+        if version:
+            print(f"imported {report.episodes} episode(s) from {len(report.imported)} file(s) into {version.key} "
+                  f"({version.id[:SHORT_ID]})")
+        for path, reason in report.skipped:
+            print(f"  skipped {path}: {reason}")
+        for path, error in report.bad:
+            print(f"  bad     {path}: {error}")
+
+    ctx.emit(data, human)
+    return 0

@@ -1,0 +1,192 @@
+"""Sample robot recordings written with the real writers (rosbags ROS 1, ROS 2 sqlite3 / mcap; mcap_ros2).
+
+One scene: arm joints (6) and hand joints (3, published out of order) at 100 Hz, a tactile array (15
+floats) and a wrist wrench at 100 Hz, an RGB camera at 30 Hz; 1 s long. The demo imports one; the
+tests import every format and compare the frames with the values below.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+ARM = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
+HAND = ["thumb", "index", "middle"]
+DURATION_NS = 1_000_000_000
+FAST_NS = 10_000_000  # 100 Hz
+CAMERA_NS = 33_333_333  # 30 Hz
+START_NS = 1_700_000_000_000_000_000
+
+
+def arm_position(t_ns: int) -> np.ndarray:
+    return (np.arange(6) * 0.1 + (t_ns - START_NS) / 1e9).astype(np.float64)
+
+
+def tactile(t_ns: int) -> np.ndarray:
+    return (np.arange(15) + (t_ns - START_NS) / 1e8).astype(np.float32)
+
+
+def camera(t_ns: int) -> np.ndarray:
+    step = (t_ns - START_NS) // CAMERA_NS
+    ys, xs = np.mgrid[0:32, 0:48]
+    return np.stack([(xs * 5 + step * 7) % 256, (ys * 7) % 256, np.full_like(xs, 128)], axis=-1).astype(np.uint8)
+
+
+def scene(*, compressed: bool = False, skip_arm_between: tuple[float, float] | None = None,
+          silence_between: tuple[float, float] | None = None) -> list[tuple[int, str, str, str]]:
+    events = []
+    for t in range(START_NS, START_NS + DURATION_NS + 1, FAST_NS):
+        if skip_arm_between is None or not (skip_arm_between[0] <= (t - START_NS) / 1e9 < skip_arm_between[1]):
+            events.append((t, "/arm/joint_states", "sensor_msgs/msg/JointState", "arm"))
+        events.append((t, "/hand/joint_states", "sensor_msgs/msg/JointState", "hand"))
+        events.append((t, "/hand/tactile", "std_msgs/msg/Float32MultiArray", "tactile"))
+        events.append((t, "/wrist/wrench", "geometry_msgs/msg/WrenchStamped", "wrench"))
+    kind = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
+    topic = "/wrist/image/compressed" if compressed else "/wrist/image"
+    for index in range(DURATION_NS // CAMERA_NS + 1):
+        events.append((START_NS + index * CAMERA_NS, topic, kind, "camera"))
+    if silence_between is not None:
+        events = [e for e in events if not silence_between[0] <= (e[0] - START_NS) / 1e9 < silence_between[1]]
+    return sorted(events, key=lambda e: (e[0], e[1]))
+
+
+def header(ts, t: int, frame: str = "base"):
+    """A Header for ROS 2 or, with its sequence number, ROS 1."""
+    T = ts.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+    extra = {"seq": 0} if "seq" in T["std_msgs/msg/Header"].__dataclass_fields__ else {}
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame, **extra)
+
+
+def build(ts, kind: str, t: int):
+    """A rosbags message object of one event."""
+    T = ts.types
+    header_ = header(ts, t)
+    if kind == "arm":
+        return T["sensor_msgs/msg/JointState"](header=header_, name=ARM, position=arm_position(t),
+                                               velocity=np.zeros(6), effort=np.zeros(6))
+    if kind == "hand":
+        values = np.array([3.0, 1.0, 2.0]) + (t - START_NS) / 1e9
+        return T["sensor_msgs/msg/JointState"](header=header_, name=["middle", "thumb", "index"], position=values,
+                                               velocity=np.zeros(3), effort=np.zeros(3))
+    if kind == "tactile":
+        layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+        return T["std_msgs/msg/Float32MultiArray"](layout=layout, data=tactile(t))
+    if kind == "wrench":
+        vector = T["geometry_msgs/msg/Vector3"]
+        wrench = T["geometry_msgs/msg/Wrench"](force=vector(x=1.0, y=2.0, z=(t - START_NS) / 1e9),
+                                               torque=vector(x=0.0, y=0.0, z=0.0))
+        return T["geometry_msgs/msg/WrenchStamped"](header=header_, wrench=wrench)
+    image = camera(t)
+    return T["sensor_msgs/msg/Image"](header=header_, height=image.shape[0], width=image.shape[1], encoding="rgb8",
+                                      is_bigendian=0, step=image.shape[1] * 3, data=image.reshape(-1))
+
+
+def build_compressed(ts, t: int):
+    from PIL import Image
+
+    T = ts.types
+    buffer = io.BytesIO()
+    Image.fromarray(camera(t)).save(buffer, format="PNG")
+    return T["sensor_msgs/msg/CompressedImage"](header=header(ts, t, "cam"),
+                                                format="png", data=np.frombuffer(buffer.getvalue(), dtype=np.uint8))
+
+
+def _message(ts, kind, t, compressed):
+    return build_compressed(ts, t) if kind == "camera" and compressed else build(ts, kind, t)
+
+
+def write_rosbag2(path: Path, *, storage: str = "sqlite3", compressed: bool = False, **options) -> Path:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        connections = {}
+        for t, topic, msgtype, kind in scene(compressed=compressed, **options):
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+            writer.write(connections[topic], t, ts.serialize_cdr(_message(ts, kind, t, compressed), msgtype))
+    return path
+
+
+def write_rosbag1(path: Path, *, compressed: bool = False, **options) -> Path:
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(path) as writer:
+        connections = {}
+        for t, topic, msgtype, kind in scene(compressed=compressed, **options):
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+            writer.write(connections[topic], t, ts.serialize_ros1(_message(ts, kind, t, compressed), msgtype))
+    return path
+
+
+def write_mcap(path: Path, *, compressed: bool = False, **options) -> Path:
+    """A plain MCAP file written with mcap_ros2's writer (ROS 2 CDR), message definitions embedded."""
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        schemas = {}
+        for t, topic, msgtype, kind in scene(compressed=compressed, **options):
+            if msgtype not in schemas:
+                text, _ = ts.generate_msgdef(msgtype, ros_version=2)
+                schemas[msgtype] = writer.register_msgdef(msgtype, text)
+            writer.write_message(topic, schemas[msgtype], _as_dict(_message(ts, kind, t, compressed)),
+                                 log_time=t, publish_time=t)
+        writer.finish()
+    return path
+
+
+def _as_dict(message):
+    from dataclasses import fields, is_dataclass
+
+    if is_dataclass(message):
+        return {f.name: _as_dict(getattr(message, f.name)) for f in fields(message) if not f.name.startswith("__")}
+    if isinstance(message, np.ndarray):
+        return message.tolist() if message.dtype != np.uint8 else bytes(message)
+    if isinstance(message, list):
+        return [_as_dict(m) for m in message]
+    return message
+
+
+SAMPLE_MAPPING = '''
+fps = 30
+task = "pick up the object on the table and place it in the box"
+
+[features."observation.state"]
+sources = [
+  { topic = "/arm/joint_states", field = "position", names = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"] },
+  { topic = "/hand/joint_states", field = "position", names = ["thumb", "index", "middle"] },
+]
+max_age = 0.05
+
+[features."observation.tactile.force"]
+sources = [{ topic = "/hand/tactile", field = "data" }]
+shape = [5, 3]
+
+[features."observation.effort"]
+sources = [{ topic = "/wrist/wrench", field = "wrench.force" }]
+sync = "nearest"
+
+[features."observation.images.wrist"]
+sources = [{ topic = "TOPIC" }]
+max_age = 0.05
+'''
+
+WRITERS = {"ros1": write_rosbag1, "ros2-sqlite3": write_rosbag2,
+           "ros2-mcap": lambda path, **options: write_rosbag2(path, storage="mcap", **options), "mcap": write_mcap}
+SUFFIX = {"ros1": ".bag", "ros2-sqlite3": "", "ros2-mcap": "", "mcap": ".mcap"}
+
+
+def sample_mapping(camera_topic: str = "/wrist/image") -> str:
+    """The mapping that turns the sample scene into the data contract's features."""
+    return SAMPLE_MAPPING.replace("TOPIC", camera_topic)
