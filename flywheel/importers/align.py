@@ -65,6 +65,8 @@ class Track:
         return chosen[1]
 
     def _interpolate(self, before, after, tick: float, where: str) -> Any:
+        if before and isinstance(before[-1][1], str):
+            raise InvalidDatasetError(f"{where}: topic {self.topic} carries text; sync = \"interp\" needs numbers")
         if not before or not after or tick - before[-1][0] > self.max_age or after[0][0] - tick > self.max_age:
             raise GapError(f"{where}: topic {self.topic} has no samples within {self.max_age:g} s around "
                            f"t={tick:.3f} s to interpolate (feature {self.feature})")

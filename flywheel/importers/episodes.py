@@ -60,7 +60,7 @@ class EpisodeWriter:
         return LeRobotDataset.create(repo_id="flywheel/import", fps=fps, features=features, root=self.root,
                                      use_videos=True, streaming_encoding=bool(self.image_features))
 
-    def _feature(self, spec: FeatureMapping, value: np.ndarray, *, where: str) -> dict[str, Any]:
+    def _feature(self, spec: FeatureMapping, value: np.ndarray | str, *, where: str) -> dict[str, Any]:
         if spec.name in self.image_features:
             if min(value.shape[:2]) < MIN_VIDEO_SIDE:
                 # SVT-AV1 (LeRobot's default encoder) dies with a floating-point exception below this size
@@ -68,6 +68,8 @@ class EpisodeWriter:
                     f"{where}: feature {spec.name}: frames of {value.shape[0]}x{value.shape[1]} are too small to encode "
                     f"(at least {MIN_VIDEO_SIDE} px a side); set resize = [H, W] in the mapping")
             return {"dtype": "video", "shape": tuple(value.shape), "names": ["height", "width", "channels"]}
+        if isinstance(value, str):
+            return {"dtype": "string", "shape": (1,), "names": None}
         names = None
         if all(source.names for source in spec.sources) and spec.shape is None:
             names = [name for source in spec.sources for name in source.names]

@@ -28,9 +28,11 @@ def stamp_ns(message: Any) -> int | None:
     return None if seconds is None else int(seconds) * 1_000_000_000 + int(nanos)
 
 
-def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.ndarray:
-    """The value of `source` in `message`: float32 vector, or uint8 (H, W, 3) for image types."""
+def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.ndarray | str:
+    """The value of `source` in `message`: float32 vector, uint8 (H, W, 3) for image types, text for String."""
     kind = msgtype.replace("/msg/", "/")
+    if kind == "std_msgs/String" and source.field in (None, "data"):
+        return str(message.data)
     if kind == "sensor_msgs/Image":
         return _raw_image(message, where=where)
     if kind == "sensor_msgs/CompressedImage":

@@ -102,7 +102,8 @@ class McapRecording:
         self.path = path
         try:
             self._stream = open(path, "rb")
-            self._reader = make_reader(self._stream, decoder_factories=[_ros2_factory(), JsonDecoderFactory()])
+            self._reader = make_reader(self._stream, decoder_factories=[_ros2_factory(), JsonDecoderFactory(),
+                                                                        Ros1DecoderFactory()])
             self._summary = self._reader.get_summary()
         except Exception as error:  # noqa: BLE001
             raise _fail(path, error) from None
@@ -147,6 +148,32 @@ class JsonDecoderFactory:
         if message_encoding != "json":
             return None
         return lambda data: json.loads(data, object_hook=lambda d: SimpleNamespace(**d))
+
+
+class Ros1DecoderFactory:
+    """Decodes ROS 1-encoded MCAP channels with rosbags, from the message definition the file embeds."""
+
+    SEPARATOR = "=" * 80 + "\n"
+
+    def decoder_for(self, message_encoding: str, schema) -> Callable[[bytes], Any] | None:
+        if message_encoding != "ros1" or schema is None or schema.encoding != "ros1msg":
+            return None
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        store = get_typestore(Stores.EMPTY)
+        name = _ros2_name(schema.name)
+        text = schema.data.decode()
+        types = dict(get_types_from_msg(text.split(self.SEPARATOR)[0], name))
+        for part in text.split(self.SEPARATOR)[1:]:
+            header, _, body = part.partition("\n")
+            types.update(get_types_from_msg(body, _ros2_name(header.removeprefix("MSG: ").strip())))
+        store.register(types)
+        return lambda data: store.deserialize_ros1(data, name)
+
+
+def _ros2_name(name: str) -> str:
+    """`pkg/Type` (ROS 1 naming) as rosbags' `pkg/msg/Type`."""
+    return name if "/msg/" in name else name.replace("/", "/msg/", 1)
 
 
 READERS: list[tuple[Callable[[Path], bool], Callable[[Path], Recording]]] = [

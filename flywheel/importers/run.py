@@ -125,6 +125,7 @@ def _import_file(path: Path, digest: str, mapping: ImportMapping, mapping_hash: 
         before = len(writer.metadata)
         _stream(path, recording, mapping, writer, splitting,
                 metadata={"source": "import", "source_file": str(path), "source_hash": digest,
+                          "source_origin_ns": None,
                           "mapping_hash": mapping_hash, "success": None})
         if len(writer.metadata) == before:
             raise InvalidDatasetError(f"{path}: no frame where every mapped feature has a sample; check the topics")
@@ -157,13 +158,15 @@ def _stream(path: Path, recording: Recording, mapping: ImportMapping, writer: Ep
     state = _EpisodeState(path, mapping, tracks, writer, metadata)
     origin = last_log = None
     for message in recording.messages(wanted):
-        origin = message.log_ns if origin is None else origin
+        if origin is None:
+            origin = message.log_ns
+            state.metadata["source_origin_ns"] = origin  # frame k was at origin + source_start_s + k / fps
         if splitting.on_topic == message.topic or (
                 splitting.gap_s and last_log is not None and (message.log_ns - last_log) / 1e9 > splitting.gap_s):
             state.close()
         last_log = message.log_ns
-        if message.topic == splitting.on_topic:
-            continue
+        if message.topic == splitting.on_topic and message.topic not in mapping.topics:
+            continue  # a pure marker; a mapped marker topic also feeds its feature
         state.push(message, origin)
     state.close()
 
@@ -202,7 +205,7 @@ class _EpisodeState:
         assembled = {}
         for spec in self.mapping.features:
             parts = frame[spec.name]
-            if spec.name in self.writer.image_features:
+            if spec.name in self.writer.image_features or isinstance(parts[0], str):
                 assembled[spec.name] = parts[0]
                 continue
             vector = np.concatenate(parts).astype(np.float32)

@@ -154,3 +154,57 @@ def test_cli_bag_info_import_and_errors(cli, workspace, tmp_path):
     assert code == 5 and "missing.mcap: no such file" in err and err.count("\n") == 1
     code, _, err = cli("import", str(bag), "--into", "D_x")
     assert code == 2 and "--mapping" in err
+
+
+def test_ros1_encoded_mcap_and_string_feature(store, tmp_path):
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    path = tmp_path / "ros1.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        channels = {}
+        for topic, kind in (("/joints", "sensor_msgs/msg/JointState"), ("/phase", "std_msgs/msg/String")):
+            text, _ = ts.generate_msgdef(kind, ros_version=1)
+            schema = writer.register_schema(name=kind.replace("/msg/", "/"), encoding="ros1msg", data=text.encode())
+            channels[topic] = (kind, writer.register_channel(topic=topic, message_encoding="ros1", schema_id=schema))
+        T = ts.types
+        for k in range(20):
+            t = 10**9 + k * 50_000_000
+            stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+            joints = T["sensor_msgs/msg/JointState"](header=T["std_msgs/msg/Header"](seq=k, stamp=stamp, frame_id=""),
+                                                     name=["a", "b"], position=np.array([k, -k], dtype=np.float64),
+                                                     velocity=np.zeros(2), effort=np.zeros(2))
+            phase = T["std_msgs/msg/String"](data="approach" if k < 10 else "lift")
+            for topic, message in (("/joints", joints), ("/phase", phase)):
+                kind, channel = channels[topic]
+                writer.add_message(channel, log_time=t, publish_time=t, data=ts.serialize_ros1(message, kind), sequence=k)
+        writer.finish()
+    (tmp_path / "ros1.toml").write_text(
+        'fps = 20\n[features."observation.state"]\nsources = [{ topic = "/joints", field = "position", names = ["b", "a"] }]\n'
+        '[features."phase"]\nsources = [{ topic = "/phase" }]\nstamp = "log"\n')
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    version = import_recordings(store, [str(path)], load_mapping(tmp_path / "ros1.toml"), into="D_r1").commit.version
+    assert version.summary.features["phase"].dtype == "string"
+    dataset = LeRobotDataset("t/r1", root=store.path(version), video_backend="pyav")
+    assert len(dataset) == 20
+    np.testing.assert_array_equal(dataset[12]["observation.state"].numpy(), [-12.0, 12.0])
+    assert dataset[12]["phase"] == "lift" and dataset[3]["phase"] == "approach"
+
+
+def test_split_on_a_marker_topic(store, tmp_path):
+    from flywheel.importers.run import Splitting
+    from flywheel.sample_recordings import sample_mapping, write_mcap
+
+    path = write_mcap(tmp_path / "scene.mcap")
+    (tmp_path / "map.toml").write_text(sample_mapping())
+    # the camera serves as a (very frequent) marker: each frame starts an episode and still feeds its feature
+    report = import_recordings(store, [str(path)], load_mapping(tmp_path / "map.toml"), into="D_s",
+                               splitting=Splitting(on_topic="/wrist/image"), skip_bad=False)
+    assert report.episodes >= 2
+    episodes = store.catalog.episodes(report.commit.version.key)
+    assert [e.metadata["episode_in_file"] for e in episodes] == list(range(len(episodes)))
+    assert all(e.metadata["source_origin_ns"] == 1_700_000_000_000_000_000 for e in episodes)
