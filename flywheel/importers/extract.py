@@ -90,13 +90,34 @@ def _joints(message: Any, source: Source, *, where: str) -> np.ndarray:
     return values[[names.index(n) for n in source.names]]
 
 
+def is_depth(message: Any, msgtype: str) -> bool:
+    return msgtype.replace("/msg/", "/") == "sensor_msgs/Image" and str(getattr(message, "encoding", "")) == "16UC1"
+
+
+def depth_image(message: Any, size: tuple[int, int] | None, *, where: str) -> np.ndarray:
+    """A 16UC1 depth image as float32 (H, W) in its own units (exact: every uint16 is a float32);
+    resized by nearest neighbour, so no depth is invented between surfaces."""
+    height, width = int(message.height), int(message.width)
+    step = int(getattr(message, "step", 0)) or width * 2
+    data = np.frombuffer(bytes(message.data), dtype=">u2" if getattr(message, "is_bigendian", 0) else "<u2")
+    if data.size * 2 < step * height:
+        raise InvalidDatasetError(f"{where}: depth image data holds {data.size * 2} bytes, needs {step * height}")
+    depth = data[: step * height // 2].reshape(height, step // 2)[:, :width]
+    if size is not None and depth.shape != tuple(size):
+        from PIL import Image
+
+        depth = np.asarray(Image.fromarray(depth.astype(np.int32), mode="I").resize((size[1], size[0]), Image.NEAREST))
+    return depth.astype(np.float32)
+
+
 def _raw_image(message: Any, *, where: str) -> np.ndarray:
     height, width, encoding = int(message.height), int(message.width), str(message.encoding)
     data = np.frombuffer(bytes(message.data), dtype=np.uint8)
     step = int(getattr(message, "step", 0)) or width * {"mono8": 1}.get(encoding, 3)
     channels = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(encoding)
     if channels is None:
-        raise InvalidDatasetError(f"{where}: image encoding {encoding!r} is not supported (rgb8, bgr8, mono8)")
+        raise InvalidDatasetError(f"{where}: image encoding {encoding!r} is not supported (rgb8, bgr8, mono8; "
+                                  "16UC1 depth becomes a numeric (H, W) feature)")
     if data.size < step * height:
         raise InvalidDatasetError(f"{where}: image data holds {data.size} bytes, needs {step * height}")
     rows = data[: step * height].reshape(height, step)[:, : width * channels]

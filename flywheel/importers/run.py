@@ -14,7 +14,7 @@ import numpy as np
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.importers.align import Aligner, Track
 from flywheel.importers.episodes import EpisodeWriter
-from flywheel.importers.extract import extract, is_image_type, resized, stamp_ns
+from flywheel.importers.extract import depth_image, extract, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.readers import Recording, expand_paths, open_recording
 from flywheel.lerobot_format import inspect_dataset
@@ -189,9 +189,13 @@ class _EpisodeState:
             if source.topic != message.topic:
                 continue
             where = f"{self.path}: topic {message.topic} at {(message.log_ns - origin) / 1e9:.3f} s"
-            value = extract(message.message, message.msgtype, source, where=where)
-            if spec.name in self.writer.image_features:
-                value = resized(value, spec.resize)
+            if is_depth(message.message, message.msgtype):
+                self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
+                value = depth_image(message.message, spec.resize, where=where)
+            else:
+                value = extract(message.message, message.msgtype, source, where=where)
+                if spec.name in self.writer.image_features:
+                    value = resized(value, spec.resize)
             header = stamp_ns(message.message) if spec.stamp == "header" else None
             time = ((header if header is not None else message.log_ns) - origin) / 1e9
             for tick, values in self.aligner.push(track, time, value):

@@ -208,3 +208,29 @@ def test_split_on_a_marker_topic(store, tmp_path):
     episodes = store.catalog.episodes(report.commit.version.key)
     assert [e.metadata["episode_in_file"] for e in episodes] == list(range(len(episodes)))
     assert all(e.metadata["source_origin_ns"] == 1_700_000_000_000_000_000 for e in episodes)
+
+
+def test_depth_images_become_exact_numeric_features(store, tmp_path):
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    depth = (np.arange(48 * 64, dtype=np.uint16).reshape(48, 64) * 7) % 5000
+    path = tmp_path / "depth.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        schema = writer.register_msgdef("sensor_msgs/msg/Image", ts.generate_msgdef("sensor_msgs/msg/Image", ros_version=2)[0])
+        for k in range(6):
+            t = 10**9 + k * 100_000_000
+            writer.write_message("/depth", schema, {
+                "header": {"stamp": _stamp(t), "frame_id": "cam"}, "height": 48, "width": 64, "encoding": "16UC1",
+                "is_bigendian": 0, "step": 128, "data": (depth + k).astype("<u2").tobytes()}, log_time=t, publish_time=t)
+        writer.finish()
+    (tmp_path / "depth.toml").write_text('fps = 10\n[features."observation.depth.wrist"]\n'
+                                         'sources = [{ topic = "/depth" }]\nresize = [24, 32]\n')
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    version = import_recordings(store, [str(path)], load_mapping(tmp_path / "depth.toml"), into="D_depth").commit.version
+    assert version.summary.features["observation.depth.wrist"].shape == (24, 32)
+    frame = LeRobotDataset("t/d", root=store.path(version), video_backend="pyav")[2]["observation.depth.wrist"].numpy()
+    np.testing.assert_array_equal(frame, (depth + 2)[1::2, 1::2].astype(np.float32))  # nearest: pixel centres
