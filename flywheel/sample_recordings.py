@@ -98,32 +98,35 @@ def _message(ts, kind, t, compressed):
     return build_compressed(ts, t) if kind == "camera" and compressed else build(ts, kind, t)
 
 
+def _write_rosbags(writer, ts, serialize, *, compressed: bool, **options) -> None:
+    """The scene through a rosbags writer (ROS 1 or ROS 2), one connection per topic."""
+    connections = {}
+    for t, topic, msgtype, kind in scene(compressed=compressed, **options):
+        if topic not in connections:
+            connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+        writer.write(connections[topic], t, serialize(_message(ts, kind, t, compressed), msgtype))
+
+
 def write_rosbag2(path: Path, *, storage: str = "sqlite3", compressed: bool = False, **options) -> Path:
+    """A ROS 2 bag folder (sqlite3 or mcap storage) written with rosbags."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        connections = {}
-        for t, topic, msgtype, kind in scene(compressed=compressed, **options):
-            if topic not in connections:
-                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(connections[topic], t, ts.serialize_cdr(_message(ts, kind, t, compressed), msgtype))
+        _write_rosbags(writer, ts, ts.serialize_cdr, compressed=compressed, **options)
     return path
 
 
 def write_rosbag1(path: Path, *, compressed: bool = False, **options) -> Path:
+    """A ROS 1 bag written with rosbags."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC)
     with Writer(path) as writer:
-        connections = {}
-        for t, topic, msgtype, kind in scene(compressed=compressed, **options):
-            if topic not in connections:
-                connections[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(connections[topic], t, ts.serialize_ros1(_message(ts, kind, t, compressed), msgtype))
+        _write_rosbags(writer, ts, ts.serialize_ros1, compressed=compressed, **options)
     return path
 
 

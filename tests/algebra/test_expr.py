@@ -62,7 +62,6 @@ def reference(node, row):
         except TypeError:
             return False
     if isinstance(node, Member):
-        value = row.get(node.item.name)
         found = any(reference(Compare("==", node.item, Literal(option)), row) for option in node.options)
         return found != node.negated
     if isinstance(node, Not):
