@@ -109,3 +109,58 @@ def cli(capsys):
         return code, out, err
 
     return run
+
+
+def _load(store, ref):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("test/x", root=store.path(store.resolve(ref)), video_backend="pyav")
+
+
+def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist"):
+    """stats.json and every episode's stats equal LeRobot's own computation over the output's frames."""
+    from lerobot.datasets.compute_stats import aggregate_feature_stats, get_feature_stats
+
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from flywheel.tables import read_parquet
+
+    dataset = _load(store, ref)
+    stored = json.loads((dataset.root / "meta" / "stats.json").read_text())
+    rows = pd.concat([read_parquet(p) for p in sorted((dataset.root / "meta" / "episodes").glob("*/*.parquet"))])
+    rows = rows.sort_values("episode_index").to_dict("records")
+    table = dataset.hf_dataset.with_format("numpy")
+    for key, feature in dataset.meta.features.items():
+        if feature["dtype"] in ("video", "image", "string"):
+            continue
+        values = np.asarray(table[key])
+        expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
+        for stat, value in expected.items():
+            np.testing.assert_allclose(np.asarray(stored[key][stat]).reshape(np.shape(value)), value, rtol=1e-5,
+                                       atol=1e-6, err_msg=f"{ref} {key} {stat}")
+        episodes = np.asarray(table["episode_index"])
+        for index in range(dataset.meta.total_episodes):
+            part = values[episodes == index]
+            per_episode = get_feature_stats(part, axis=0, keepdims=part.ndim == 1)
+            row = rows[index]
+            for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
+                np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),
+                                           per_episode[stat], rtol=1e-5, atol=1e-6)
+    per_episode_video = [
+        {s: np.asarray(rows[i][f"stats/{video_key}/{s}"], dtype=float).reshape(-1 if s == "count" else (-1, 1, 1))
+         for s in ("mean", "std", "min", "max", "count")}
+        for i in range(dataset.meta.total_episodes)
+    ]
+    pooled = aggregate_feature_stats(per_episode_video)
+    for stat in ("mean", "std", "min", "max"):
+        np.testing.assert_allclose(np.asarray(stored[video_key][stat]).reshape(-1), pooled[stat].reshape(-1), rtol=1e-6)
+
+
+
+@pytest.fixture
+def assert_stats():
+    """Check that a version's stats.json and per-episode statistics equal LeRobot's computation from scratch."""
+    return _assert_stats_from_scratch

@@ -21,6 +21,7 @@ from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.errors import UsageError
 from flywheel.store.staging import StagingArea
+from flywheel.dataset_files import stored_columns, write_meta_files, write_table
 from flywheel.tables import dense, read_parquet
 
 
@@ -173,22 +174,8 @@ def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
     relative = info["data_path"].format(chunk_index=chunk, file_index=number)
     path = area.path / relative
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = pd.concat(frames, ignore_index=True)[list(_stored_columns(info))]
+    table = pd.concat(frames, ignore_index=True)[stored_columns(info)]
     write_table(table, path)
-
-
-def _stored_columns(info) -> list[str]:
-    """Data-file columns in LeRobot's order (video frames live in the video files)."""
-    return [key for key, feature in info["features"].items() if feature["dtype"] != "video"]
-
-
-def write_table(table, path: Path) -> None:
-    """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists."""
-    for name in table.columns:
-        column = table[name]
-        if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
-            table[name] = [value.tolist() for value in column]
-    table.to_parquet(path, index=False)
 
 
 def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> None:
@@ -230,36 +217,6 @@ def _video_episode_stats(pick: EpisodePick, key: str, start: float, end: float, 
 
 
 def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_fps: float) -> None:
-    import pandas as pd
-    from lerobot.datasets.utils import write_info, write_stats, write_tasks
-
     for index, (pick, row) in enumerate(zip(picks, output.rows)):
-        row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks),
-                    "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-    path = area.path / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_table(pd.DataFrame(_episode_columns(output.rows)), path)
-    write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), area.path)
-    global_stats = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in output.numeric.items()}
-    for key in (k for k, f in info["features"].items() if f["dtype"] == "video"):
-        global_stats[key] = S.pooled([S.as_image_stats({s.split("/")[-1]: v for s, v in row.items()
-                                                        if s.startswith(f"stats/{key}/")}) for row in output.rows])
-    write_stats(global_stats, area.path)
-    info.update({"fps": out_fps, "total_episodes": len(picks), "total_frames": sum(r["length"] for r in output.rows),
-                 "total_tasks": len(tasks), "splits": {"train": f"0:{len(picks)}"}})
-    write_info(info, area.path)
-
-
-def _episode_columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
-    order = ["episode_index", "tasks", "length"]
-    names = order + sorted({k for row in rows for k in row} - set(order))
-    return {name: [_cell(name, row[name]) for row in rows] for name in names}
-
-
-def _cell(name: str, value: Any) -> Any:
-    """Statistics in one dtype per column (carried and recomputed ones differ in precision)."""
-    if name.startswith("stats/"):
-        dtype = np.int64 if name.endswith("/count") else np.float64
-        array = np.asarray(value)
-        return (dense(array) if array.dtype == object else array).astype(dtype, copy=False)
-    return dense(value) if isinstance(value, np.ndarray) else value
+        row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks)})
+    write_meta_files(area.path, info=info, tasks=tasks, rows=output.rows, numeric=output.numeric, fps=out_fps)

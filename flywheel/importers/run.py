@@ -55,9 +55,6 @@ def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
     skip_bad: bool = False, message: str = "", user: str = "",
 ) -> ImportReport:
-    import datasets
-
-    datasets.disable_progress_bars()  # LeRobot's per-episode bars would drown the import's own report
     validate_name(into)
     if splitting.on_topic and splitting.gap_s:
         raise UsageError("give --split-on or --split-gap, not both")
@@ -67,7 +64,6 @@ def import_recordings(
              for r in (store.catalog.episodes(latest.key) if latest else [])}
     mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
     with staging(store) as area:
-        area.path.rmdir()  # LeRobot creates the dataset folder itself
         writer = EpisodeWriter(area.path, mapping, image_features=set())
         for path in expand_paths(list(patterns)):
             digest = recording_hash(path)

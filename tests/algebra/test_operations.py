@@ -1,6 +1,5 @@
 """Every dataset operation: content, lineage, statistics from scratch, pixel-identical video, errors."""
 
-import json
 import os
 
 import numpy as np
@@ -45,45 +44,6 @@ def assert_same_frames(got, expected):
                 assert a[key] == b[key], key
 
 
-def assert_stats_from_scratch(store, ref):
-    """stats.json and every episode's stats equal LeRobot's own computation over the output's frames."""
-    from lerobot.datasets.compute_stats import aggregate_feature_stats, get_feature_stats
-
-    import pandas as pd
-
-    from flywheel.tables import read_parquet
-
-    dataset = load(store, ref)
-    stored = json.loads((dataset.root / "meta" / "stats.json").read_text())
-    rows = pd.concat([read_parquet(p) for p in sorted((dataset.root / "meta" / "episodes").glob("*/*.parquet"))])
-    rows = rows.sort_values("episode_index").to_dict("records")
-    table = dataset.hf_dataset.with_format("numpy")
-    for key, feature in dataset.meta.features.items():
-        if feature["dtype"] in ("video", "image", "string"):
-            continue
-        values = np.asarray(table[key])
-        expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
-        for stat, value in expected.items():
-            np.testing.assert_allclose(np.asarray(stored[key][stat]).reshape(np.shape(value)), value, rtol=1e-5,
-                                       atol=1e-6, err_msg=f"{ref} {key} {stat}")
-        episodes = np.asarray(table["episode_index"])
-        for index in range(dataset.meta.total_episodes):
-            part = values[episodes == index]
-            per_episode = get_feature_stats(part, axis=0, keepdims=part.ndim == 1)
-            row = rows[index]
-            for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
-                np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),
-                                           per_episode[stat], rtol=1e-5, atol=1e-6)
-    per_episode_video = [
-        {s: np.asarray(rows[i][f"stats/{VIDEO_KEY}/{s}"], dtype=float).reshape(-1 if s == "count" else (-1, 1, 1))
-         for s in ("mean", "std", "min", "max", "count")}
-        for i in range(dataset.meta.total_episodes)
-    ]
-    pooled = aggregate_feature_stats(per_episode_video)
-    for stat in ("mean", "std", "min", "max"):
-        np.testing.assert_allclose(np.asarray(stored[VIDEO_KEY][stat]).reshape(-1), pooled[stat].reshape(-1), rtol=1e-6)
-
-
 def assert_video_stats_from_scratch(store, ref, index):
     """A changed episode's video statistics equal LeRobot's sampling of its decoded frames."""
     from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
@@ -99,7 +59,7 @@ def assert_video_stats_from_scratch(store, ref, index):
                                    (expected[stat] / 255.0).reshape(-1), rtol=1e-4, atol=1e-4)
 
 
-def test_merge_unions_renumbers_and_shares_video_bytes(algebra_store):
+def test_merge_unions_renumbers_and_shares_video_bytes(assert_stats, algebra_store):
     store = algebra_store
     merged = merge_versions(store, ["D_a", "D_b"], into="D_ab", message="union")
     version = merged.commit.version
@@ -114,7 +74,7 @@ def test_merge_unions_renumbers_and_shares_video_bytes(algebra_store):
         source_video = store.path(store.resolve(name)) / f"videos/{VIDEO_KEY}/chunk-000/file-000.mp4"
         inodes = {os.stat(p).st_ino for p in (store.path(version) / "videos" / VIDEO_KEY).rglob("*.mp4")}
         assert os.stat(source_video).st_ino in inodes  # linked, not copied
-    assert_stats_from_scratch(store, "D_ab")
+    assert_stats(store, "D_ab")
     assert verify(store).ok
 
 
@@ -142,7 +102,7 @@ def test_merge_refuses_incompatible_inputs_naming_the_difference(algebra_store, 
     assert "D_bad" not in algebra_store.catalog.names()
 
 
-def test_filter_drops_episodes_by_remuxing_video_pixel_identically(algebra_store):
+def test_filter_drops_episodes_by_remuxing_video_pixel_identically(assert_stats, algebra_store):
     store = algebra_store
     set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "operator": "alice"})
     result = filter_version(store, "D_b", where="success == true and operator == 'alice'", into="D_ok")
@@ -151,7 +111,7 @@ def test_filter_drops_episodes_by_remuxing_video_pixel_identically(algebra_store
     assert_same_frames(episode(out, 0), episode(b, 0))
     assert_same_frames(episode(out, 1), episode(b, 2))
     assert [e.metadata["operator"] for e in list_episodes(store, "D_ok")] == ["alice", "alice"]
-    assert_stats_from_scratch(store, "D_ok")
+    assert_stats(store, "D_ok")
 
 
 def test_filter_true_is_the_identity_on_content(algebra_store):
@@ -170,7 +130,7 @@ def test_bad_or_empty_filters_create_nothing(algebra_store, where, error):
     assert list(algebra_store.layout.staging.iterdir()) == []
 
 
-def test_split_is_deterministic_and_merge_recovers_the_episodes(algebra_store):
+def test_split_is_deterministic_and_merge_recovers_the_episodes(assert_stats, algebra_store):
     store = algebra_store
     merge_versions(store, ["D_a", "D_b"], into="D_all")
     first = split_version(store, "D_all", parts=[Part("D_train", 0.6), Part("D_val", 0.4)], seed=7)
@@ -181,7 +141,7 @@ def test_split_is_deterministic_and_merge_recovers_the_episodes(algebra_store):
     assert sorted(hashes("D_train") + hashes("D_val")) == hashes("D_all")
     rejoined = merge_versions(store, ["D_train", "D_val"], into="D_rejoined").commit.version
     assert hashes(str(rejoined.key)) == hashes("D_all")
-    assert_stats_from_scratch(store, "D_val")
+    assert_stats(store, "D_val")
 
 
 def test_split_stratifies_and_refuses_bad_fractions(algebra_store):
@@ -198,7 +158,7 @@ def test_split_stratifies_and_refuses_bad_fractions(algebra_store):
         split_version(store, "D_all", parts=[Part("D_x", 0.5)], stratify="colour")
 
 
-def test_trim_cuts_frames_pixel_identically_and_recomputes_stats(algebra_store):
+def test_trim_cuts_frames_pixel_identically_and_recomputes_stats(assert_stats, algebra_store):
     store = algebra_store
     result = trim_version(store, "D_b", cuts={1: (3, 7)}, into="D_trim")
     assert result.version.summary.frames == 8 + 4 + 8
@@ -207,7 +167,7 @@ def test_trim_cuts_frames_pixel_identically_and_recomputes_stats(algebra_store):
     assert_same_frames(episode(out, 0), episode(b, 0))
     assert_same_frames(episode(out, 2), episode(b, 2))
     assert [int(f["frame_index"]) for f in episode(out, 1)] == [0, 1, 2, 3]
-    assert_stats_from_scratch(store, "D_trim")
+    assert_stats(store, "D_trim")
     assert_video_stats_from_scratch(store, "D_trim", 1)
     trimmed_hash = store.catalog.episodes(result.version.key)[1].content_hash
     assert trimmed_hash != store.catalog.episodes(store.resolve("D_b").key)[1].content_hash
@@ -219,13 +179,13 @@ def test_bad_frame_ranges_are_refused(algebra_store, cut, error):
         trim_version(algebra_store, "D_b", cuts={0: cut}, into="D_t")
 
 
-def test_resample_decimates_and_keeps_frames_at_the_same_times(algebra_store):
+def test_resample_decimates_and_keeps_frames_at_the_same_times(assert_stats, algebra_store):
     store = algebra_store
     result = resample_version(store, "D_a", fps=15, into="D_15hz")
     assert result.version.summary.fps == 15 and result.version.summary.frames == 10
     out, a = load(store, "D_15hz"), load(store, "D_a")
     assert_same_frames(episode(out, 0), episode(a, 0)[::2])
-    assert_stats_from_scratch(store, "D_15hz")
+    assert_stats(store, "D_15hz")
     with pytest.raises(UsageError, match="does not divide"):
         resample_version(store, "D_a", fps=7, into="D_7")
     with pytest.raises(UsageError, match="only lowering"):

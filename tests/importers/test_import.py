@@ -19,7 +19,7 @@ def load(store, ref):
 
 
 @pytest.mark.parametrize("kind", FORMATS)
-def test_import_round_trips_values_and_images(kind, store, tmp_path, recordings, mapping_file, truth):
+def test_import_round_trips_values_and_images(kind, store, tmp_path, recordings, mapping_file, truth, assert_stats):
     bag = recordings[kind](tmp_path / f"scene{truth.suffix[kind]}")
     report = import_recordings(store, [str(bag)], load_mapping(mapping_file()), into="D_real")
     version = report.commit.version
@@ -44,6 +44,7 @@ def test_import_round_trips_values_and_images(kind, store, tmp_path, recordings,
     assert episode.metadata["source"] == "import" and episode.metadata["source_file"] == str(bag)
     assert len(episode.metadata["source_hash"]) == 64 and episode.metadata["mapping_hash"]
     assert verify(store).ok
+    assert_stats(store, "D_real")
 
 
 def test_compressed_images_and_reimport_skip(store, tmp_path, recordings, mapping_file, truth):
