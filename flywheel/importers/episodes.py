@@ -138,6 +138,13 @@ class EpisodeWriter:
             camera.path.unlink(missing_ok=True)
         self._cameras, self._values, self.frames = {}, {}, 0
 
+    def drop_since(self, count: int) -> None:
+        """Forget the episodes kept after the first `count` (a file that turned out bad or already imported)."""
+        for episode in self.episodes[count:]:
+            for path, _ in episode.videos.values():
+                path.unlink(missing_ok=True)
+        del self.episodes[count:]
+
     def finalize(self) -> int:
         """Write the dataset's files; the number of episodes."""
         if self.episodes:

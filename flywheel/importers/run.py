@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,22 +64,17 @@ def import_recordings(
     known = {r.metadata.get("source_hash"): r.metadata.get("source_file")
              for r in (store.catalog.episodes(latest.key) if latest else [])}
     mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
-    with staging(store) as area:
+    paths = expand_paths(list(patterns))
+    # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
+    with staging(store) as area, ThreadPoolExecutor(max_workers=1) as hasher:
+        digests = {path: hasher.submit(recording_hash, path) for path in paths}
         writer = EpisodeWriter(area.path, mapping, image_features=set())
-        for path in expand_paths(list(patterns)):
-            digest = recording_hash(path)
-            if digest in known:
-                report.skipped.append((str(path), f"already imported into {latest.key} (from {known[digest]})"))
-                continue
-            try:
-                _import_file(path, digest, mapping, mapping_hash, writer, splitting)
-                report.imported.append(str(path))
-            except InvalidDatasetError as error:
-                writer.discard()
-                if not skip_bad:
-                    raise
-                report.bad.append((str(path), str(error)))
-            known[digest] = str(path)
+        try:
+            _import_all(paths, digests, writer, report, known, latest=latest, into=into, mapping=mapping,
+                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad)
+        finally:
+            for pending in digests.values():
+                pending.cancel()  # an error stops the hashing of files not reached
         report.episodes = writer.finalize()
         if report.episodes == 0:
             if report.skipped and not report.bad:
@@ -113,14 +109,47 @@ def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, mess
                       parents=[latest])
 
 
-def _import_file(path: Path, digest: str, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
+def _import_all(paths, digests, writer: EpisodeWriter, report: ImportReport, known: dict, *, latest, into: str,
+                mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool) -> None:
+    """Import each file in turn; bad ones raise (or are listed), already imported ones are dropped again."""
+    for path in paths:
+        kept = len(writer.episodes)
+        try:
+            _import_file(path, mapping, mapping_hash, writer, splitting)
+            digest = _digest(path, digests[path])
+        except InvalidDatasetError as error:
+            writer.discard()
+            writer.drop_since(kept)
+            if not skip_bad:
+                raise
+            report.bad.append((str(path), str(error)))
+            continue
+        if digest in known:
+            writer.drop_since(kept)
+            report.skipped.append((str(path), f"already imported into {latest.key if latest else into} "
+                                              f"(from {known[digest]})"))
+            continue
+        for episode in writer.episodes[kept:]:
+            episode.metadata["source_hash"] = digest
+        known[digest] = str(path)
+        report.imported.append(str(path))
+
+
+def _digest(path: Path, pending) -> str:
+    try:
+        return pending.result()
+    except OSError as error:
+        raise InvalidDatasetError(f"{path}: unreadable ({error.strerror or error})") from None
+
+
+def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
                  splitting: Splitting) -> None:
     recording = open_recording(path)
     try:
         _check_topics(path, recording, mapping, splitting)
         before = len(writer.metadata)
         _stream(path, recording, mapping, writer, splitting,
-                metadata={"source": "import", "source_file": str(path), "source_hash": digest,
+                metadata={"source": "import", "source_file": str(path), "source_hash": None,
                           "source_origin_ns": None,
                           "mapping_hash": mapping_hash, "success": None})
         if len(writer.metadata) == before:
