@@ -38,8 +38,11 @@ class Track:
         if self.last_time is not None and time < self.last_time - self.max_age:
             raise InvalidDatasetError(f"{where}: topic {self.topic}: time goes backwards at {time:.6f} s "
                                       f"(previous sample at {self.last_time:.6f} s)")
-        self.last_time = time if self.last_time is None else max(self.last_time, time)
-        insort(self.samples, (time, value), key=lambda s: s[0])
+        if self.last_time is None or time >= self.last_time:
+            self.samples.append((time, value))  # the common case: in order
+            self.last_time = time
+        else:
+            insort(self.samples, (time, value), key=lambda s: s[0])
         self.seen = True
 
     @property
@@ -50,8 +53,10 @@ class Track:
         return bool(self.samples) and self.samples[-1][0] >= tick
 
     def value(self, tick: float, where: str) -> Any:
-        before = [s for s in self.samples if s[0] <= tick + 1e-9]
-        after = [s for s in self.samples if s[0] >= tick - 1e-9]
+        # samples are few (pruned at every tick) and sorted: the split points are found by scanning
+        cut = next((i for i, s in enumerate(self.samples) if s[0] > tick + 1e-9), len(self.samples))
+        before = self.samples[:cut]
+        after = self.samples[cut - 1:] if cut and self.samples[cut - 1][0] >= tick - 1e-9 else self.samples[cut:]
         if self.sync == "hold":
             chosen = before[-1] if before else None
         elif self.sync == "nearest":

@@ -202,6 +202,9 @@ class _EpisodeState:
     def __init__(self, path, mapping, tracks, writer: EpisodeWriter, metadata) -> None:
         self.path, self.mapping, self.pairs, self.writer, self.metadata = path, mapping, tracks, writer, metadata
         self.number = 0
+        self.by_topic: dict[str, list[int]] = {}
+        for slot, (_, source) in enumerate(tracks):
+            self.by_topic.setdefault(source.topic, []).append(slot)
         self._reset()
 
     def _reset(self) -> None:
@@ -210,9 +213,8 @@ class _EpisodeState:
         self.first_tick = None
 
     def push(self, message, origin: int) -> None:
-        for (spec, source), track in zip(self.pairs, self.tracks):
-            if source.topic != message.topic:
-                continue
+        for slot in self.by_topic.get(message.topic, ()):
+            (spec, source), track = self.pairs[slot], self.tracks[slot]
             where = f"{self.path}: topic {message.topic} at {(message.log_ns - origin) / 1e9:.3f} s"
             if is_depth(message.message, message.msgtype):
                 self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
