@@ -55,8 +55,10 @@ def contract_features(*, image_size: int, cameras: tuple[str, ...]) -> dict[str,
 
 def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_id: str = "flywheel/sample") -> Path:
     """Write and finalize a LeRobot v3.0 dataset at `root` (which must not exist); returns `root`."""
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    datasets.disable_progress_bars()  # LeRobot's per-episode bars are noise for a few sample frames
     rng = np.random.default_rng(spec.seed)
     dataset = LeRobotDataset.create(
         repo_id=repo_id,
