@@ -78,3 +78,17 @@ def test_writers_in_one_process_share_the_store_safely(store, sample_source, oth
     with Store.open(store.root) as second_connection:
         second = add_dataset(second_connection, "D_a", other_source).version
     assert (first.seq, second.seq) == (1, 2)
+
+
+@pytest.mark.parametrize("point", ["after-rename", "after-commit"])
+def test_kill_during_a_merge_leaves_a_store_that_verifies(workspace, sample_source, other_source, flywheel_process,
+                                                          point):
+    for name, source in (("D_a", sample_source), ("D_b", other_source)):
+        assert flywheel_process("datasets", "add", name, str(source), cwd=workspace).returncode == 0
+    killed = flywheel_process("merge", "D_a", "D_b", "--into", "D_ab", cwd=workspace, env={CRASH_ENV: point})
+    assert killed.returncode == -signal.SIGKILL
+    _, listed = _store_is_consistent(workspace / "datasets")
+    assert ("D_ab@v1" in listed) == (point == "after-commit")
+    again = flywheel_process("merge", "D_a", "D_b", "--into", "D_ab", "--json", cwd=workspace)
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["version"] == "v1"

@@ -132,3 +132,14 @@ def test_a_damaged_object_is_replaced_by_a_fresh_copy_on_the_next_add(store, sam
     stats.write_text("{}")
     add_dataset(store, "D_uni", variant(sample_source, tmp_path / "again", "again"))
     assert verify(store, ["D_uni@v2"]).ok
+
+
+def test_an_exported_version_re_added_keeps_its_episode_metadata(store, sample_source, tmp_path):
+    from flywheel.algebra.episodes import set_metadata
+
+    add_dataset(store, "D_uni", sample_source)
+    edited = set_metadata(store, "D_uni", episodes=[1], values={"operator": "ana", "success": True}).version
+    exported = export_version(store, str(edited.key), tmp_path / "shared")
+    again = add_dataset(store, "D_elsewhere", exported).version
+    assert again.id == edited.id
+    assert store.catalog.episodes(again.key)[1].metadata == {"source": "external", "success": True, "operator": "ana"}
