@@ -39,7 +39,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     sources = workspace / ".demo-sources"
     shutil.rmtree(sources, ignore_errors=True)
     specs = {
-        "D_lstm": SampleSpec(episodes=2, frames_per_episode=15, seed=1, cameras=("wrist",)),
+        "D_lstm": SampleSpec(episodes=3, frames_per_episode=20, seed=1, cameras=("wrist",)),
         "D_uni-1": SampleSpec(episodes=2, frames_per_episode=12, seed=2, cameras=("left", "wrist")),
         "D_uni-2": SampleSpec(episodes=3, frames_per_episode=12, seed=3, cameras=("left", "wrist")),
         "D_orient": SampleSpec(episodes=2, frames_per_episode=10, seed=4, cameras=("left", "wrist")),
@@ -71,6 +71,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
         algebra = _algebra_tour(store, folders["D_orient"], log=log)
         imported = _import_tour(store, sources, log=log)
+        policy = _train_tour(store, config.policies_root, log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -81,6 +82,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "versions": [str(v.key) for v in (lstm, uni1, uni2)],
         "derived": algebra,
         "imported": imported,
+        "policy": policy,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
     }
@@ -131,6 +133,19 @@ def _import_tour(store: Store, scratch: Path, *, log: Log) -> str:
         f"{version.summary.frames} frames at {version.summary.fps:g} fps, features "
         f"{', '.join(k for k in version.summary.features if k.startswith('observation'))}")
     return str(version.key)
+
+
+def _train_tour(store: Store, policies: Path, *, log: Log) -> str:
+    """A short training run of the blind LSTM copilot on D_lstm, registered with its card."""
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.train.run import TrainSettings, train
+
+    version = train(store, PolicyRegistry(policies), "lstm", ["D_lstm"], into="lstm_copilot", user="demo",
+                    settings=TrainSettings(steps=20, batch_size=4, seed=0))
+    losses = version.card["losses"]
+    log(f"\n== flywheel train lstm --data D_lstm --into lstm_copilot --steps 20: {version.label}, loss "
+        f"{losses['train_first']:.3f} -> {losses['train_last']:.3f}, trained on {version.card['datasets'][0]['ref']}")
+    return version.label
 
 
 def _load_with_lerobot(stored: Path, exported: Path) -> int:

@@ -32,9 +32,10 @@ class SampleSpec:
     cameras: tuple[str, ...] = ("wrist",)
     seed: int = 0
     task: str = PICK_AND_PLACE
+    tactile_grid: bool = False  # add the raw 5 x 10 x 12 x 3 taxel grid
 
 
-def contract_features(*, image_size: int, cameras: tuple[str, ...]) -> dict[str, dict]:
+def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False) -> dict[str, dict]:
     """LeRobot feature specs for the arm-hand data contract."""
     joint_names = list(ARM_JOINTS + HAND_JOINTS)
     features: dict[str, dict] = {
@@ -44,6 +45,8 @@ def contract_features(*, image_size: int, cameras: tuple[str, ...]) -> dict[str,
         "action": {"dtype": "float32", "shape": (18,), "names": joint_names},
         "intervention": {"dtype": "int64", "shape": (1,), "names": None},
     }
+    if tactile_grid:
+        features["observation.tactile.grid"] = {"dtype": "float32", "shape": (5, 10, 12, 3), "names": None}
     for camera in cameras:
         features[f"observation.images.{camera}"] = {
             "dtype": "video",
@@ -63,7 +66,7 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
     dataset = LeRobotDataset.create(
         repo_id=repo_id,
         fps=spec.fps,
-        features=contract_features(image_size=spec.image_size, cameras=spec.cameras),
+        features=contract_features(image_size=spec.image_size, cameras=spec.cameras, tactile_grid=spec.tactile_grid),
         root=root,
         robot_type="ur3e_xhand",
         use_videos=True,
@@ -81,6 +84,8 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
                 "intervention": np.array([int(frame_index % 5 == 0)], dtype=np.int64),
                 "task": spec.task,
             }
+            if spec.tactile_grid:
+                frame["observation.tactile.grid"] = rng.uniform(0.0, 1.5, size=(5, 10, 12, 3)).astype(np.float32)
             for camera in spec.cameras:
                 frame[f"observation.images.{camera}"] = _camera_frame(rng, spec.image_size, frame_index)
             dataset.add_frame(frame)

@@ -15,6 +15,8 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     assert summary["versions"] == ["D_lstm@v1", "D_uni@v1", "D_uni@v2"]
     assert summary["derived"] == ["D_uni_orient@v1", "D_uni_orient_ok@v1"]
     assert summary["imported"] == "D_real@v1"
+    assert summary["policy"] == "lstm_copilot@v1"
+    assert (tmp_path / "demo-ws" / "policies" / "lstm_copilot" / "v1" / "model.safetensors").is_file()
     assert (tmp_path / "demo-ws" / "datasets" / "D_uni" / "v2" / "meta" / "info.json").is_file()
 
 

@@ -10,7 +10,7 @@ from flywheel.algebra.expr import compile_where
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick, write_dataset
 from flywheel.lerobot_format import inspect_dataset
-from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage
+from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage, Version
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
@@ -42,10 +42,12 @@ def derive_version(
     user: str = "",
     fps: float | None = None,
     frame_step: int = 1,
+    parents: Sequence[Version] | None = None,
 ) -> CommitResult:
-    """Build a version of `name` from `picks`; its parents are every source version the picks read."""
+    """Build a version of `name` from `picks`; its parents are `parents`, by default every version the picks read."""
     validate_name(name)
-    parents = list({id(p.source): p.source.version for p in picks}.values())
+    if parents is None:
+        parents = list({id(p.source): p.source.version for p in picks}.values())
     with staging(store) as area:
         written = write_dataset(area, picks, fps=fps, frame_step=frame_step)
         carried = written.content_hashes

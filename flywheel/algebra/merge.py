@@ -47,5 +47,8 @@ def merge_versions(
         raise UsageError(f"--where {where!r} matches no episode of the inputs; nothing was created")
     params = {"sources": [str(s.version.key) for s in sources], "where": where, "keep_duplicates": keep_duplicates,
               "skipped_duplicates": len(skipped)}
-    result = derive_version(store, into, picks, operation="merge", params=params, message=message, user=user)
+    # every input is a parent, also one whose episodes were all duplicates
+    unique_parents = list({s.version.key: s.version for s in sources}.values())
+    result = derive_version(store, into, picks, operation="merge", params=params, message=message, user=user,
+                            parents=unique_parents)
     return MergeResult(result, skipped)

@@ -14,6 +14,7 @@ from flywheel.cli.commands import demo as demo_command
 from flywheel.cli.commands import episodes as episodes_command
 from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
+from flywheel.cli.commands import train as train_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
 from flywheel.errors import (
@@ -38,7 +39,7 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 GENERIC_ERROR = 1
 INTERRUPTED = 130
 COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command,
-            demo_command)
+            train_command, demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:

@@ -219,3 +219,12 @@ def test_episode_metadata_edits_make_a_new_version_sharing_every_other_file(alge
     # metadata survives later operations
     kept = filter_version(store, "D_a", where="success == false", into="D_failed").version
     assert store.catalog.episodes(kept.key)[0].metadata["reviewer"] == "bob"
+
+
+def test_every_merge_input_is_a_parent_even_when_all_its_episodes_are_duplicates(algebra_store, sample_source):
+    from flywheel.store.add import add_dataset
+
+    add_dataset(algebra_store, "D_a_again", sample_source)
+    merged = merge_versions(algebra_store, ["D_a", "D_a_again"], into="D_once").commit.version
+    assert merged.summary.episodes == 2
+    assert [p.key.name for p in merged.parents] == ["D_a", "D_a_again"]

@@ -1,0 +1,79 @@
+"""`flywheel train RECIPE --data REF... --into NAME` and `flywheel policies list|show|path`."""
+
+from __future__ import annotations
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import table
+from flywheel.cli.parsing import add_command, add_group
+
+
+def register(subparsers, common) -> None:
+    train = add_command(subparsers, "train", help="train a policy recipe on dataset versions, from a fresh start",
+                        example="flywheel train lstm --data D_lstm --into lstm_copilot --steps 500", common=common,
+                        json_output=True)
+    train.add_argument("recipe", metavar="RECIPE", help="lstm or cae (the VLA recipes are not implemented yet)")
+    train.add_argument("--data", nargs="+", required=True, metavar="REF", help="several are merged into one version")
+    train.add_argument("--into", required=True, metavar="POLICY_NAME")
+    train.add_argument("--steps", type=int, default=200)
+    train.add_argument("--batch-size", type=int, default=16)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    train.set_defaults(handler=run_train)
+
+    _, verbs = add_group(subparsers, "policies", help="trained policies and their cards",
+                         example="flywheel policies show lstm_copilot --json", common=common)
+    for name, help_text, handler in (("list", "every policy version", run_list),
+                                     ("show", "one policy's card", run_show),
+                                     ("path", "the folder of a policy version", run_path)):
+        parser = add_command(verbs, name, help=help_text, example=f"flywheel policies {name}"
+                             + ("" if name == "list" else " lstm_copilot@v2"), common=common,
+                             json_output=name != "path")
+        if name != "list":
+            parser.add_argument("reference", metavar="REF")
+        parser.set_defaults(handler=handler)
+
+
+def _registry(ctx: Context):
+    from flywheel.policies.registry import PolicyRegistry
+
+    return PolicyRegistry(ctx.config.policies_root)
+
+
+def run_train(ctx: Context) -> int:
+    from flywheel.errors import UsageError
+    from flywheel.train.run import TrainSettings, train
+
+    args = ctx.args
+    if args.steps < 1 or args.batch_size < 1:
+        raise UsageError("--steps and --batch-size must be at least 1")
+    version = train(ctx.store, _registry(ctx), args.recipe, args.data, into=args.into, user=ctx.config.user,
+                    settings=TrainSettings(steps=args.steps, batch_size=args.batch_size, seed=args.seed,
+                                           device=args.device), progress=ctx.config.progress)
+    losses = version.card["losses"]
+    ctx.emit({**version.card, "path": str(version.path)},
+             lambda: print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
+                           f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation "
+                           f"{losses['validation']:.4g}"))
+    return 0
+
+
+def run_list(ctx: Context) -> int:
+    versions = _registry(ctx).versions()
+    rows = [(v.label, v.card["recipe"], str(v.card["steps"]), ", ".join(d["ref"] for d in v.card["datasets"]),
+             v.card["created"]) for v in versions]
+    ctx.emit([{**v.card, "path": str(v.path)} for v in versions],
+             lambda: print(table(rows, ("POLICY", "RECIPE", "STEPS", "DATA", "CREATED")) if rows else "no policies yet"))
+    return 0
+
+
+def run_show(ctx: Context) -> int:
+    import json
+
+    version = _registry(ctx).resolve(ctx.args.reference)
+    ctx.emit({**version.card, "path": str(version.path)}, lambda: print(json.dumps(version.card, indent=2)))
+    return 0
+
+
+def run_path(ctx: Context) -> int:
+    print(_registry(ctx).resolve(ctx.args.reference).path)
+    return 0

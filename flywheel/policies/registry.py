@@ -1,0 +1,97 @@
+"""Trained policies, versioned like datasets: `policies/NAME/v<seq>/` with safetensors weights and a card.
+
+A version appears complete or not at all: it is written in `policies/.staging/` and renamed into place
+under an exclusive lock, which also orders the sequence numbers of concurrent trainings.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import shutil
+import uuid
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flywheel.errors import NotFoundError
+from flywheel.store.refs import parse_reference, sequence_number
+
+CARD = "card.json"
+WEIGHTS = "model.safetensors"
+_VERSION = re.compile(r"v([0-9]+)")
+
+
+@dataclass(frozen=True)
+class PolicyVersion:
+    name: str
+    seq: int
+    path: Path
+    card: dict[str, Any]
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}@v{self.seq}"
+
+
+class PolicyRegistry:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    def versions(self, name: str | None = None) -> list[PolicyVersion]:
+        found = []
+        names = [name] if name else sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")) \
+            if self.root.exists() else []
+        for policy in names:
+            folder = self.root / policy
+            for version in sorted(folder.iterdir() if folder.is_dir() else [], key=lambda p: p.name):
+                match = _VERSION.fullmatch(version.name)
+                if match and (version / CARD).is_file():
+                    found.append(PolicyVersion(policy, int(match.group(1)), version,
+                                               json.loads((version / CARD).read_text(encoding="utf-8"))))
+        return sorted(found, key=lambda v: (v.name, v.seq))
+
+    def resolve(self, text: str) -> PolicyVersion:
+        ref = parse_reference(text)
+        versions = self.versions(ref.name)
+        if not versions:
+            raise NotFoundError(f"no policy named {ref.name!r} in {self.root}; `flywheel policies list` shows them")
+        if ref.selector is None:
+            return versions[-1]
+        seq = sequence_number(ref.selector)
+        for version in versions:
+            if version.seq == seq:
+                return version
+        raise NotFoundError(f"{ref.name} has no version {ref.selector} (latest is v{versions[-1].seq})")
+
+    @contextmanager
+    def _locked(self):
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / ".lock", "a+") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+
+    def register(self, name: str, staged: Path, card: dict[str, Any]) -> PolicyVersion:
+        """Move a staged folder (weights written) into place as the next version of `name`, with its card."""
+        parse_reference(name)
+        (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
+        with self._locked():
+            existing = self.versions(name)
+            seq = existing[-1].seq + 1 if existing else 1
+            target = self.root / name / f"v{seq}"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            card = {**card, "name": name, "version": f"v{seq}"}
+            (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
+            os.rename(staged, target)
+        return PolicyVersion(name, seq, target, card)
+
+    def staging(self) -> Path:
+        folder = self.root / ".staging" / uuid.uuid4().hex
+        folder.mkdir(parents=True)
+        return folder
+
+    def discard(self, staged: Path) -> None:
+        shutil.rmtree(staged, ignore_errors=True)

@@ -1,0 +1,38 @@
+"""Numeric frames of stored versions, read straight from their parquet files (no video decoding)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from flywheel.errors import UsageError
+from flywheel.store.records import Version
+from flywheel.store.store import Store
+from flywheel.tables import dense, read_parquet
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """Per-episode arrays of the requested features, in episode order."""
+
+    features: dict[str, list[np.ndarray]]
+
+    def __len__(self) -> int:
+        return len(next(iter(self.features.values())))
+
+
+def load_episodes(store: Store, version: Version, features: Sequence[str]) -> Episodes:
+    missing = [f for f in features if f not in version.summary.features]
+    if missing:
+        raise UsageError(f"{version.key} has no feature {missing[0]!r} (it has "
+                         f"{', '.join(sorted(version.summary.features))}); this recipe needs {', '.join(features)}")
+    root = store.path(version)
+    found: dict[str, list[np.ndarray]] = {name: [] for name in features}
+    for path in sorted((root / "data").glob("*/*.parquet")):
+        table = read_parquet(path, columns=["episode_index", *features])
+        for _, rows in table.groupby("episode_index", sort=True):
+            for name in features:
+                found[name].append(dense(rows[name].to_numpy()).astype(np.float32))
+    return Episodes(found)

@@ -1,0 +1,103 @@
+"""Training a recipe on store versions into the policy registry, from a fresh initialisation every time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+import torch
+
+from flywheel import __version__
+from flywheel.errors import UsageError
+from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
+from flywheel.progress import progress_bar
+from flywheel.store.store import Store
+from flywheel.train.data import Episodes, load_episodes
+from flywheel.train.recipes import recipe as find_recipe
+
+VALIDATION_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    steps: int = 200
+    batch_size: int = 16
+    seed: int = 0
+    device: str = "cpu"
+    learning_rate: float = 1e-3
+
+
+def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
+          settings: TrainSettings = TrainSettings(), user: str = "", progress: bool = False) -> PolicyVersion:
+    """Train `recipe_name` on the union of `references` (recorded in the store) and register the result."""
+    recipe = find_recipe(recipe_name)
+    if settings.device != "cpu" and not torch.cuda.is_available():
+        raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
+    version = _training_version(store, references, into=into, user=user)
+    episodes = load_episodes(store, version, recipe.features)
+    train_set, validation = _split(episodes, seed=settings.seed)
+    model = recipe.build(train_set, seed=settings.seed).to(settings.device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=settings.learning_rate)
+    generator = torch.Generator().manual_seed(settings.seed)
+    losses: list[float] = []
+    model.train()
+    with progress_bar(total=settings.steps, description=f"training {recipe.name}", enabled=progress, unit="step") as advance:
+        for _ in range(settings.steps):
+            batch = tuple(t.to(settings.device) for t in recipe.batch(train_set, settings.batch_size, generator))
+            parts = recipe.loss(model, batch)
+            optimizer.zero_grad()
+            parts["loss"].backward()
+            optimizer.step()
+            losses.append(float(parts["loss"].detach()))
+            advance(1)
+    validation_loss = _evaluate(recipe, model, validation or train_set, settings, generator)
+    return _register(registry, model, into=into, card={
+        "recipe": recipe.name, "config": recipe.config(), "steps": settings.steps, "batch_size": settings.batch_size,
+        "seed": settings.seed, "device": settings.device, "learning_rate": settings.learning_rate,
+        "losses": {"train_first": losses[0] if losses else None, "train_last": losses[-1] if losses else None,
+                   "train_every_10": losses[::10], "validation": validation_loss},
+        "datasets": [{"ref": str(version.key), "id": version.id}], "flywheel_version": __version__, "user": user,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh",
+    })
+
+
+def _training_version(store: Store, references: Sequence[str], *, into: str, user: str):
+    if not references:
+        raise UsageError("train needs --data REF (one or more)")
+    if len(references) == 1:
+        return store.resolve(references[0])
+    from flywheel.algebra.merge import merge_versions
+
+    union = merge_versions(store, references, into=f"{into}.data", user=user,
+                           message=f"training data of policy {into}")
+    return union.commit.version
+
+
+def _split(episodes: Episodes, *, seed: int) -> tuple[Episodes, Episodes | None]:
+    count = len(episodes)
+    held = int(count * VALIDATION_FRACTION)
+    if held == 0:
+        return episodes, None
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
+    pick = lambda idx: Episodes({k: [v[i] for i in idx] for k, v in episodes.features.items()})  # noqa: E731
+    return pick(sorted(order[held:])), pick(sorted(order[:held]))
+
+
+def _evaluate(recipe, model, episodes: Episodes, settings: TrainSettings, generator) -> float:
+    model.eval()
+    with torch.no_grad():
+        batch = tuple(t.to(settings.device) for t in recipe.batch(episodes, settings.batch_size, generator))
+        return float(recipe.loss(model, batch)["loss"])
+
+
+def _register(registry: PolicyRegistry, model: torch.nn.Module, *, into: str, card: dict) -> PolicyVersion:
+    from safetensors.torch import save_file
+
+    staged = registry.staging()
+    try:
+        save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(staged / WEIGHTS))
+        return registry.register(into, staged, card)
+    except BaseException:
+        registry.discard(staged)
+        raise
