@@ -39,11 +39,16 @@ class ArmHandFeatureEnhancement(nn.Module):
         return {"main": self.main_head(torch.cat([shared, arm, hand], dim=-1)),
                 "arm": self.arm_head(arm), "hand": self.hand_head(hand)}
 
-    def loss(self, predictions: dict[str, torch.Tensor], target: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Each part and the total; the auxiliary losses see only their limb's indices."""
-        main = nn.functional.mse_loss(predictions["main"], target)
-        arm = _masked_mse(predictions["arm"], target, self.arm_mask)
-        hand = _masked_mse(predictions["hand"], target, self.hand_mask)
+    def loss(self, predictions: dict[str, torch.Tensor], target: torch.Tensor, *,
+             weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Each part and the total; the auxiliary losses see only their limb's indices.
+
+        `weights` (broadcast to the target) leave out padding: padded chunk steps and action slots.
+        """
+        weights = torch.ones_like(target) if weights is None else weights.expand_as(target).to(target.dtype)
+        main = _weighted_mse(predictions["main"], target, weights)
+        arm = _weighted_mse(predictions["arm"], target, weights * self.arm_mask)
+        hand = _weighted_mse(predictions["hand"], target, weights * self.hand_mask)
         return {"loss": main + self.weight * (arm + hand), "main": main, "arm": arm, "hand": hand}
 
 
@@ -53,6 +58,5 @@ def _mask(width: int, indices: Sequence[int]) -> torch.Tensor:
     return mask
 
 
-def _masked_mse(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    squared = (predicted - target).pow(2) * mask
-    return squared.sum() / (mask.sum() * squared.numel() / mask.numel())
+def _weighted_mse(predicted: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    return ((predicted - target).pow(2) * weights).sum() / weights.sum().clamp_min(1.0)

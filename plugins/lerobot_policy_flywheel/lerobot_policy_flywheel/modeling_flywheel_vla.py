@@ -1,0 +1,132 @@
+"""A π0-style VLA small enough to train on CPU: context tokens from cameras, instruction, state and tactile
+features; an action expert that denoises an action chunk by flow matching; optional AHFE heads."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import nn
+
+from flywheel.policies.ahfe import ArmHandFeatureEnhancement
+from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
+from lerobot_policy_flywheel.configuration_flywheel_vla import TACTILE_FORCE, TACTILE_LATENT, FlywheelVLAConfig
+
+MAX_TASK_BYTES = 128
+
+
+def _mlp(inputs: int, width: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, width), nn.GELU(), nn.Linear(width, width))
+
+
+def _time_embedding(tau: torch.Tensor, width: int) -> torch.Tensor:
+    half = width // 2
+    frequencies = torch.exp(-math.log(1000.0) * torch.arange(half, device=tau.device) / half)
+    angles = tau[:, None] * frequencies[None] * 2 * math.pi
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class FlywheelVLAPolicy(PreTrainedPolicy):
+    config_class = FlywheelVLAConfig
+    name = "flywheel_vla"
+
+    def __init__(self, config: FlywheelVLAConfig, **_: object) -> None:
+        super().__init__(config)
+        config.validate_features()
+        d = config.dim
+        self.image_keys = sorted(config.image_features)
+        self.action_width = config.action_feature.shape[0]
+        self.cnn = nn.Sequential(
+            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(), nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.GELU(), nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(128, d))
+        self.camera = nn.Parameter(torch.zeros(max(1, len(self.image_keys)), d))
+        self.text = nn.EmbeddingBag(256, d, mode="mean")
+        state = config.robot_state_feature
+        self.state = nn.Linear(state.shape[0], d) if state is not None else None
+        # tactile features get their own MLPs and join the action expert's context (DESIGN.md §1.4)
+        self.tactile = nn.ModuleDict({key.replace(".", "_"): _mlp(math.prod(config.input_features[key].shape), d)
+                                      for key in (TACTILE_FORCE, TACTILE_LATENT) if key in config.input_features})
+        self.action_in = nn.Linear(config.max_action_dim, d)
+        self.time = _mlp(d, d)
+        self.positions = nn.Parameter(torch.zeros(config.chunk_size, d))
+        layer = nn.TransformerDecoderLayer(d, config.heads, 4 * d, dropout=0.0, batch_first=True, norm_first=True)
+        self.expert = nn.TransformerDecoder(layer, config.layers)
+        if config.ahfe:
+            arm = range(config.arm_dims)
+            hand = range(config.arm_dims, config.arm_dims + config.hand_dims)
+            self.ahfe = ArmHandFeatureEnhancement(d, config.max_action_dim, arm=arm, hand=hand, weight=config.ahfe_weight)
+        else:
+            self.head = nn.Linear(d, config.max_action_dim)
+        self._queue: deque[torch.Tensor] = deque()
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self) -> None:
+        self._queue.clear()
+
+    def _context(self, batch: dict) -> torch.Tensor:
+        tokens = []
+        size = self.config.image_size
+        for slot, key in enumerate(self.image_keys):
+            images = nn.functional.interpolate(batch[key], size=(size, size), mode="bilinear", align_corners=False)
+            tokens.append(self.cnn(images) + self.camera[slot])
+        reference = tokens[0] if tokens else next(v for v in batch.values() if isinstance(v, torch.Tensor))
+        batch_size, device = reference.shape[0], reference.device
+        tokens.append(self._instruction(batch.get("task"), batch_size, device))
+        if self.state is not None:
+            tokens.append(self.state(batch["observation.state"]))
+        for key in (TACTILE_FORCE, TACTILE_LATENT):
+            if key.replace(".", "_") in self.tactile:
+                tokens.append(self.tactile[key.replace(".", "_")](batch[key].reshape(batch_size, -1)))
+        return torch.stack(tokens, dim=1)
+
+    def _instruction(self, tasks, batch_size: int, device) -> torch.Tensor:
+        if isinstance(tasks, str):
+            tasks = [tasks] * batch_size
+        tasks = list(tasks) if tasks is not None else [""] * batch_size
+        encoded = [list(t.encode("utf-8")[:MAX_TASK_BYTES]) or [0] for t in tasks]
+        flat = torch.tensor([b for e in encoded for b in e], dtype=torch.long, device=device)
+        offsets = torch.tensor([0, *torch.tensor([len(e) for e in encoded]).cumsum(0)[:-1].tolist()], device=device)
+        return self.text(flat, offsets)
+
+    def _velocity(self, noisy: torch.Tensor, tau: torch.Tensor, context: torch.Tensor):
+        queries = self.action_in(noisy) + self.positions[None] + self.time(_time_embedding(tau, self.config.dim))[:, None]
+        shared = self.expert(queries, context)
+        return self.ahfe(shared) if self.config.ahfe else {"main": self.head(shared)}
+
+    def _padded(self, actions: torch.Tensor) -> torch.Tensor:
+        return nn.functional.pad(actions, (0, self.config.max_action_dim - actions.shape[-1]))
+
+    def forward(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        actions = self._padded(batch["action"])
+        noise = torch.randn_like(actions)
+        tau = torch.rand(actions.shape[0], device=actions.device)
+        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch))
+        target = velocity_target(actions, noise)
+        weights = torch.zeros(self.config.max_action_dim, device=actions.device)
+        weights[: self.action_width] = 1.0  # padding slots of the fixed max action dim carry no loss
+        steps = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(target[..., :1])
+        weights = weights[None, None] * steps
+        if self.config.ahfe:
+            parts = self.ahfe.loss(predictions, target, weights=weights)
+            return parts["loss"], {"loss": parts["loss"].item(), "l_main": parts["main"].item(),
+                                   "l_arm": parts["arm"].item(), "l_hand": parts["hand"].item()}
+        main = ((predictions["main"] - target).pow(2) * weights).sum() / weights.expand_as(target).sum().clamp_min(1.0)
+        return main, {"loss": main.item(), "l_main": main.item()}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict, **_: object) -> torch.Tensor:
+        context = self._context(batch)
+        noise = torch.randn(context.shape[0], self.config.chunk_size, self.config.max_action_dim, device=context.device)
+        sampled = euler_sample(lambda x, tau: self._velocity(x, tau, context)["main"], noise, steps=self.config.num_steps)
+        return sampled[..., : self.action_width]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict, **_: object) -> torch.Tensor:
+        if not self._queue:
+            chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
+            self._queue.extend(chunk.transpose(0, 1))
+        return self._queue.popleft()

@@ -1,0 +1,76 @@
+"""The π0-style CPU VLA as a LeRobot plugin: found by LeRobot's plugin discovery, built by its factory,
+trained a few real steps on a store version, saved and loaded as safetensors, and run closed-loop style."""
+
+import pytest
+import torch
+
+from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+from flywheel.store.add import add_dataset
+
+
+@pytest.fixture(scope="module")
+def vla_source(tmp_path_factory):
+    with quiet_native_stderr():
+        return create_sample_dataset(tmp_path_factory.mktemp("vla") / "src",
+                                     SampleSpec(episodes=2, frames_per_episode=12, seed=4, cameras=("left", "wrist")))
+
+
+def _policy_and_data(root, **overrides):
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()  # imports installed lerobot_policy_* distributions, as lerobot-train does
+    config_class = PreTrainedConfig.get_choice_class("flywheel_vla")
+    options = dict(device="cpu", chunk_size=4, n_action_steps=2, dim=64, heads=4, layers=1, image_size=32,
+                   push_to_hub=False, num_steps=4)
+    config = config_class(**{**options, **overrides})
+    meta = LeRobotDatasetMetadata("test/vla", root=root)
+    torch.manual_seed(0)
+    policy = make_policy(config, ds_meta=meta)
+    preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
+    dataset = LeRobotDataset("test/vla", root=root, video_backend="pyav",
+                             delta_timestamps={"action": [i / meta.fps for i in range(config.chunk_size)]})
+    return policy, preprocess, postprocess, dataset
+
+
+@pytest.mark.parametrize("ahfe", [False, True])
+def test_vla_trains_through_lerobot_and_round_trips(store, tmp_path, vla_source, ahfe):
+    version = add_dataset(store, "D_uni", vla_source).version
+    policy, preprocess, postprocess, dataset = _policy_and_data(store.path(version), ahfe=ahfe)
+    assert type(policy).__name__ == "FlywheelVLAPolicy"
+    loader = torch.utils.data.DataLoader(dataset, batch_size=4, shuffle=True,
+                                         generator=torch.Generator().manual_seed(0))
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    logs = []
+    for _, batch in zip(range(3), loader):
+        loss, info = policy.forward(preprocess(batch))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        logs.append(info)
+    expected = {"loss", "l_main", "l_arm", "l_hand"} if ahfe else {"loss", "l_main"}
+    assert all(set(info) == expected and torch.isfinite(torch.tensor(info["loss"])) for info in logs)
+    policy.save_pretrained(tmp_path / "checkpoint")
+    assert (tmp_path / "checkpoint" / "model.safetensors").is_file()
+    loaded = type(policy).from_pretrained(tmp_path / "checkpoint")
+    assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), loaded.state_dict().values()))
+    loaded.eval()
+    frame = {k: v for k, v in dataset[0].items() if not k.startswith("action")}
+    action = postprocess(loaded.select_action(preprocess(frame)))
+    assert action.shape == (1, 18) and torch.isfinite(action).all()
+    assert len(loaded._queue) == 1  # n_action_steps=2: one action served, one queued
+
+
+def test_ahfe_limbs_must_fit_the_action(store, vla_source):
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    config = PreTrainedConfig.get_choice_class("flywheel_vla")(ahfe=True, arm_dims=10, hand_dims=12, push_to_hub=False)
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    config.output_features = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(18,))}
+    with pytest.raises(ValueError, match="exceed the action"):
+        config.validate_features()
