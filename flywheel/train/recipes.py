@@ -98,13 +98,17 @@ class CaeRecipe:
 
 
 RECIPES: dict[str, type] = {"lstm": LstmRecipe, "cae": CaeRecipe}
-PLANNED = ("hand-vla", "uni", "uni-ahfe", "pi0-uni", "pi0-uni-ahfe", "pi0-hand")
+PLANNED = ("hand-vla",)
 
 
 def recipe(name: str) -> Recipe:
+    from flywheel.train.vla import PI0_RECIPES, VLA_RECIPES, pi0_unavailable
+
     if name in RECIPES:
         return RECIPES[name]()
+    if name in PI0_RECIPES:
+        raise pi0_unavailable(name)
+    known = ", ".join([*RECIPES, *VLA_RECIPES])
     if name in PLANNED:
-        raise UsageError(f"recipe {name!r} is not implemented yet (available: {', '.join(RECIPES)}); "
-                         "the VLA recipes come with the LeRobot policy plugin")
-    raise UsageError(f"unknown recipe {name!r}; available: {', '.join(RECIPES)}")
+        raise UsageError(f"recipe {name!r} is not implemented yet (available: {known})")
+    raise UsageError(f"unknown recipe {name!r}; available: {known}")

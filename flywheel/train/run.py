@@ -31,10 +31,15 @@ class TrainSettings:
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
           settings: TrainSettings = TrainSettings(), user: str = "", progress: bool = False) -> PolicyVersion:
     """Train `recipe_name` on the union of `references` (recorded in the store) and register the result."""
-    recipe = find_recipe(recipe_name)
+    from flywheel.train.vla import VLA_RECIPES
+
+    recipe = None if recipe_name in VLA_RECIPES else find_recipe(recipe_name)
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
     version = _training_version(store, references, into=into, user=user)
+    if recipe is None:
+        return _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
+                          progress=progress)
     episodes = load_episodes(store, version, recipe.features)
     train_set, validation = _split(episodes, seed=settings.seed)
     model = recipe.build(train_set, seed=settings.seed).to(settings.device)
@@ -52,14 +57,41 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
             losses.append(float(parts["loss"].detach()))
             advance(1)
     validation_loss = _evaluate(recipe, model, validation or train_set, settings, generator)
-    return _register(registry, model, into=into, card={
-        "recipe": recipe.name, "config": recipe.config(), "steps": settings.steps, "batch_size": settings.batch_size,
-        "seed": settings.seed, "device": settings.device, "learning_rate": settings.learning_rate,
-        "losses": {"train_first": losses[0] if losses else None, "train_last": losses[-1] if losses else None,
-                   "train_every_10": losses[::10], "validation": validation_loss},
-        "datasets": [{"ref": str(version.key), "id": version.id}], "flywheel_version": __version__, "user": user,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh",
-    })
+    losses_card = {"train_first": losses[0], "train_last": losses[-1], "train_every_10": losses[::10],
+                   "validation": validation_loss}
+    return _register(registry, model, into=into,
+                     card=_card(recipe.name, recipe.config(), settings, losses_card, version, user))
+
+
+def _card(recipe: str, config: dict, settings: TrainSettings, losses: dict, version, user: str, *,
+          learning_rate: float | None = None) -> dict:
+    return {"recipe": recipe, "config": config, "steps": settings.steps, "batch_size": settings.batch_size,
+            "seed": settings.seed, "device": settings.device,
+            "learning_rate": settings.learning_rate if learning_rate is None else learning_rate,
+            "losses": losses, "datasets": [{"ref": str(version.key), "id": version.id}],
+            "flywheel_version": __version__, "user": user,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh"}
+
+
+def _train_vla(store, registry, name, version, *, into, settings: TrainSettings, user, progress) -> PolicyVersion:
+    from flywheel.train.vla import CPU_SIZE, VLA_RECIPES, train_vla
+
+    run = train_vla(store.path(version), name, steps=settings.steps, batch_size=settings.batch_size,
+                    seed=settings.seed, device=settings.device, progress=progress)
+    parts = {key: [log[key] for log in run.losses] for key in run.losses[0]}
+    losses = {"train_first": parts["loss"][0], "train_last": parts["loss"][-1], "validation": None,
+              **{f"{key}_last": values[-1] for key, values in parts.items()}, "train_every_10": parts["loss"][::10]}
+    staged = registry.staging()
+    try:
+        run.policy.save_pretrained(staged)  # LeRobot format: config.json + model.safetensors
+        run.preprocess.save_pretrained(staged)
+        run.postprocess.save_pretrained(staged)
+        card = _card(name, {"policy_type": "flywheel_vla", **CPU_SIZE, **VLA_RECIPES[name]}, settings, losses,
+                     version, user, learning_rate=run.policy.config.optimizer_lr)
+        return registry.register(into, staged, card)
+    except BaseException:
+        registry.discard(staged)
+        raise
 
 
 def _training_version(store: Store, references: Sequence[str], *, into: str, user: str):

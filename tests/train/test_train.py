@@ -53,7 +53,9 @@ def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, samp
     with pytest.raises(UsageError, match="no episode has 16 frames"):
         train(store, registry, "lstm", ["D_short"], into="x")
     with pytest.raises(UsageError, match="not implemented yet"):
-        train(store, registry, "uni-ahfe", ["D_short"], into="x")
+        train(store, registry, "hand-vla", ["D_short"], into="x")
+    with pytest.raises(UsageError, match="unknown recipe 'nope'; available: lstm, cae, uni, uni-ahfe"):
+        train(store, registry, "nope", ["D_short"], into="x")
     assert registry.versions() == []
 
 
@@ -67,3 +69,25 @@ def test_train_and_policies_commands(cli, workspace, long_source):
     assert cli("policies", "path", "copilot@v1")[1].strip().endswith("policies/copilot/v1")
     code, _, err = cli("policies", "show", "nope")
     assert code == 4 and "no policy named 'nope'" in err
+
+
+@pytest.mark.parametrize("recipe", ["uni", "uni-ahfe"])
+def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_path, long_source, recipe):
+    add_dataset(store, "D_uni", long_source)
+    version = train(store, PolicyRegistry(tmp_path / "p"), recipe, ["D_uni"], into=f"pi_{recipe}",
+                    settings=TrainSettings(steps=3, batch_size=4, seed=1))
+    losses = version.card["losses"]
+    assert version.card["config"]["policy_type"] == "flywheel_vla" and version.card["config"]["ahfe"] == (recipe == "uni-ahfe")
+    assert "l_main_last" in losses and (("l_arm_last" in losses and "l_hand_last" in losses) == (recipe == "uni-ahfe"))
+    for name in ("config.json", "model.safetensors", "card.json"):
+        assert (version.path / name).is_file(), name
+    from lerobot_policy_flywheel.modeling_flywheel_vla import FlywheelVLAPolicy
+
+    loaded = FlywheelVLAPolicy.from_pretrained(version.path)
+    assert loaded.config.ahfe == (recipe == "uni-ahfe")
+
+
+def test_pi0_recipes_say_what_is_missing(store, tmp_path, sample_source):
+    add_dataset(store, "D_uni", sample_source)
+    with pytest.raises(UsageError, match=r"lerobot\[pi\]"):
+        train(store, PolicyRegistry(tmp_path / "p"), "pi0-uni-ahfe", ["D_uni"], into="x")

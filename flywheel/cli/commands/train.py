@@ -11,7 +11,7 @@ def register(subparsers, common) -> None:
     train = add_command(subparsers, "train", help="train a policy recipe on dataset versions, from a fresh start",
                         example="flywheel train lstm --data D_lstm --into lstm_copilot --steps 500", common=common,
                         json_output=True)
-    train.add_argument("recipe", metavar="RECIPE", help="lstm or cae (the VLA recipes are not implemented yet)")
+    train.add_argument("recipe", metavar="RECIPE", help="lstm, cae, uni or uni-ahfe (pi0-* need lerobot[pi] and a GPU)")
     train.add_argument("--data", nargs="+", required=True, metavar="REF", help="several are merged into one version")
     train.add_argument("--into", required=True, metavar="POLICY_NAME")
     train.add_argument("--steps", type=int, default=200)
