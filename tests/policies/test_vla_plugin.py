@@ -74,3 +74,21 @@ def test_ahfe_limbs_must_fit_the_action(store, vla_source):
     config.output_features = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(18,))}
     with pytest.raises(ValueError, match="exceed the action"):
         config.validate_features()
+
+
+def test_lerobot_train_finds_the_plugin_outside_flywheel(store, tmp_path, vla_source):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = store.path(add_dataset(store, "D_uni", vla_source).version)
+    command = [str(Path(sys.executable).parent / "lerobot-train"), "--policy.type=flywheel_vla", "--policy.ahfe=true",
+               "--policy.device=cpu", "--policy.push_to_hub=false", "--policy.dim=64", "--policy.layers=1",
+               "--policy.image_size=32", "--policy.chunk_size=4", "--policy.n_action_steps=4",
+               "--dataset.repo_id=local/D_uni", f"--dataset.root={root}", "--dataset.video_backend=pyav", "--steps=2",
+               "--batch_size=2", "--num_workers=0", "--save_freq=2", "--eval_freq=0", "--wandb.enable=false",
+               f"--output_dir={tmp_path / 'run'}"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    checkpoint = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
+    assert (checkpoint / "model.safetensors").is_file() and '"type": "flywheel_vla"' in (checkpoint / "config.json").read_text()
