@@ -9,6 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# property tests check behaviour, never speed: no per-example deadline on a loaded 2-core machine
+settings.register_profile("flywheel", deadline=None)
+settings.load_profile("flywheel")
 
 from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 from flywheel.store.store import Store
