@@ -79,7 +79,7 @@ def _train_vla(store, registry, name, version, *, into, settings: TrainSettings,
     run = train_vla(store.path(version), name, steps=settings.steps, batch_size=settings.batch_size,
                     seed=settings.seed, device=settings.device, progress=progress)
     parts = {key: [log[key] for log in run.losses] for key in run.losses[0]}
-    losses = {"train_first": parts["loss"][0], "train_last": parts["loss"][-1], "validation": None,
+    losses = {"train_first": parts["loss"][0], "train_last": parts["loss"][-1], "validation": run.validation,
               **{f"{key}_last": values[-1] for key, values in parts.items()}, "train_every_10": parts["loss"][::10]}
     staged = registry.staging()
     try:

@@ -27,12 +27,16 @@ def pi0_unavailable(name: str) -> UsageError:
     return UsageError(f"recipe {name!r} is not implemented yet; 'uni' and 'uni-ahfe' are")
 
 
+VALIDATION_FRACTION = 0.1
+
+
 @dataclass(frozen=True)
 class VlaRun:
     policy: Any
     preprocess: Any
     postprocess: Any
     losses: list[dict[str, float]]
+    validation: float | None
 
 
 def train_vla(root: Path, name: str, *, steps: int, batch_size: int, seed: int, device: str,
@@ -53,8 +57,11 @@ def train_vla(root: Path, name: str, *, steps: int, batch_size: int, seed: int, 
     torch.manual_seed(seed)
     policy = make_policy(config, ds_meta=meta)
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
-    dataset = LeRobotDataset("flywheel/train", root=root, video_backend="pyav",
-                             delta_timestamps={"action": [i / meta.fps for i in range(config.chunk_size)]})
+    order = torch.randperm(meta.total_episodes, generator=torch.Generator().manual_seed(seed)).tolist()
+    held = sorted(order[: int(meta.total_episodes * VALIDATION_FRACTION)])
+    chunk = {"action": [i / meta.fps for i in range(config.chunk_size)]}
+    dataset = LeRobotDataset("flywheel/train", root=root, video_backend="pyav", delta_timestamps=chunk,
+                             episodes=sorted(order[len(held):]))
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=False,
                                          generator=torch.Generator().manual_seed(seed))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
@@ -72,4 +79,19 @@ def train_vla(root: Path, name: str, *, steps: int, batch_size: int, seed: int, 
                 advance(1)
                 if len(losses) == steps:
                     break
-    return VlaRun(policy, preprocess, postprocess, losses)
+    validation = None
+    if held:
+        held_out = LeRobotDataset("flywheel/train", root=root, video_backend="pyav", delta_timestamps=chunk,
+                                  episodes=held)
+        validation = _validation_loss(policy, preprocess, held_out, batch_size=batch_size, seed=seed)
+    return VlaRun(policy, preprocess, postprocess, losses, validation)
+
+
+def _validation_loss(policy, preprocess, dataset, *, batch_size: int, seed: int, batches: int = 8) -> float:
+    """Mean flow-matching loss over held-out episodes (noise and times drawn from a fixed seed)."""
+    policy.eval()
+    torch.manual_seed(seed)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    with torch.no_grad():
+        values = [float(policy.forward(preprocess(batch))[0]) for _, batch in zip(range(batches), loader)]
+    return sum(values) / len(values)

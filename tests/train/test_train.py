@@ -16,7 +16,7 @@ from flywheel.train.run import TrainSettings, train
 def long_source(tmp_path_factory):
     with quiet_native_stderr():
         return create_sample_dataset(tmp_path_factory.mktemp("long") / "src",
-                                     SampleSpec(episodes=4, frames_per_episode=20, seed=3, tactile_grid=True))
+                                     SampleSpec(episodes=10, frames_per_episode=20, seed=3, tactile_grid=True))
 
 
 def test_lstm_recipe_trains_registers_and_is_deterministic(store, tmp_path, long_source):
@@ -77,6 +77,7 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
     version = train(store, PolicyRegistry(tmp_path / "p"), recipe, ["D_uni"], into=f"pi_{recipe}",
                     settings=TrainSettings(steps=3, batch_size=4, seed=1))
     losses = version.card["losses"]
+    assert losses["validation"] is not None and losses["validation"] > 0  # one of 10 episodes held out
     assert version.card["config"]["policy_type"] == "flywheel_vla" and version.card["config"]["ahfe"] == (recipe == "uni-ahfe")
     assert "l_main_last" in losses and (("l_arm_last" in losses and "l_hand_last" in losses) == (recipe == "uni-ahfe"))
     for name in ("config.json", "model.safetensors", "card.json"):
