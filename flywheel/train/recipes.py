@@ -37,27 +37,34 @@ class LstmRecipe:
     name: str = "lstm"
     features: tuple[str, ...] = ("observation.state", "observation.effort", "observation.tactile.force", "action")
 
-    def _inputs(self, episodes: Episodes, index: int) -> tuple[np.ndarray, np.ndarray]:
-        state, effort, force, action = (episodes.features[f][index] for f in self.features)
-        return (np.concatenate([state[:, HAND], effort, force.reshape(len(force), -1)], axis=1), action[:, HAND])
+    def _usable(self, episodes: Episodes) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(inputs, hand targets) of every episode at least one window long, joined once per episode set."""
+        cache = self.__dict__.setdefault("_joined", {})
+        if id(episodes) not in cache:
+            joined = []
+            for state, effort, force, action in zip(*(episodes.features[f] for f in self.features)):
+                if len(action) >= self.window:
+                    inputs = np.concatenate([state[:, HAND], effort, force.reshape(len(force), -1)], axis=1)
+                    joined.append((inputs, action[:, HAND]))
+            cache[id(episodes)] = (episodes, joined)  # holding `episodes` keeps its id from being reused
+        return cache[id(episodes)][1]
 
     def build(self, episodes: Episodes, *, seed: int) -> torch.nn.Module:
-        usable = [i for i in range(len(episodes)) if len(episodes.features["action"][i]) >= self.window]
+        usable = self._usable(episodes)
         if not usable:
             raise UsageError(f"no episode has {self.window} frames, the LSTM window; record longer episodes")
-        inputs = np.concatenate([self._inputs(episodes, i)[0] for i in usable])
-        self._mean, self._std = inputs.mean(0), inputs.std(0) + 1e-6
+        inputs = np.concatenate([inputs for inputs, _ in usable])
         torch.manual_seed(seed)
         model = LstmGraspPolicy(LstmPolicyConfig())
-        model.register_buffer("input_mean", torch.tensor(self._mean))
-        model.register_buffer("input_std", torch.tensor(self._std))
+        model.register_buffer("input_mean", torch.tensor(inputs.mean(0)))
+        model.register_buffer("input_std", torch.tensor(inputs.std(0) + 1e-6))
         return model
 
     def batch(self, episodes: Episodes, size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
-        usable = [i for i in range(len(episodes)) if len(episodes.features["action"][i]) >= self.window]
+        usable = self._usable(episodes)
         windows, targets = [], []
         for pick in torch.randint(len(usable), (size,), generator=generator).tolist():
-            inputs, actions = self._inputs(episodes, usable[pick])
+            inputs, actions = usable[pick]
             start = int(torch.randint(len(actions) - self.window + 1, (1,), generator=generator))
             windows.append(inputs[start:start + self.window])
             targets.append(actions[start:start + self.window])
