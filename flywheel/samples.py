@@ -103,14 +103,18 @@ def _camera_frame(rng: np.random.Generator, size: int, frame_index: int) -> np.n
 
 
 @contextmanager
-def quiet_native_stderr() -> Iterator[None]:
-    """Silence what native encoders print straight to fd 2 (SVT-AV1's banner); Python errors still raise."""
+def quiet_native_stderr(fds: tuple[int, ...] = (2,)) -> Iterator[None]:
+    """Silence what native code prints straight to file descriptors (SVT-AV1's banner on 2; pybullet's EGL
+    and build notes on 1); Python errors still raise."""
+    sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(2)
+    saved = [os.dup(fd) for fd in fds]
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 2)
+            for fd in fds:
+                os.dup2(devnull.fileno(), fd)
             yield
     finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)

@@ -169,3 +169,34 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
 def assert_stats():
     """Check that a version's stats.json and per-episode statistics equal LeRobot's computation from scratch."""
     return _assert_stats_from_scratch
+
+
+RIG_SESSION = dict(mode="shared-autonomy", episodes=2, into="D_uni", resolution=32, seed=0, renderer="tiny")
+
+
+@pytest.fixture(scope="session")
+def rig_request() -> dict:
+    """The keyword arguments of `rig_session`'s CollectRequest, for tests that record comparable sessions."""
+    return dict(RIG_SESSION)
+
+
+@pytest.fixture(scope="session")
+def rig_session(tmp_path_factory):
+    """A real scripted shared-autonomy session (2 episodes, 32 px cameras) recorded into a fresh store."""
+    from flywheel.rig.session import CollectRequest, collect
+
+    with Store.open(tmp_path_factory.mktemp("rig") / "datasets") as opened, quiet_native_stderr():
+        report = collect(opened, CollectRequest(**RIG_SESSION))
+        yield opened, report
+
+
+@pytest.fixture(scope="session")
+def rig_world():
+    """One headless rig (arm + XHand) for physics and sensing tests; tests reset it with their own scene."""
+    from flywheel.rig.cameras import CameraSetup
+    from flywheel.rig.embodiment import XHAND
+    from flywheel.rig.world import RigConfig, World
+
+    world = World(RigConfig(XHAND, cameras=CameraSetup(resolution=32, renderer="tiny")))
+    yield world
+    world.close()

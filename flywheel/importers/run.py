@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
@@ -13,16 +12,16 @@ from typing import Any
 import numpy as np
 
 from flywheel.errors import InvalidDatasetError, UsageError
+from flywheel.algebra.append import WrittenPart, commit_episodes
 from flywheel.importers.align import Aligner, Track
-from flywheel.importers.episodes import EpisodeWriter
+from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
 from flywheel.importers.extract import depth_image, extract, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.readers import Recording, expand_paths, open_recording
-from flywheel.lerobot_format import inspect_dataset
 from flywheel.store.manifest import hash_file
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
-from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
+from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
 
 
@@ -68,7 +67,7 @@ def import_recordings(
     # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
     with staging(store) as area, ThreadPoolExecutor(max_workers=1) as hasher:
         digests = {path: hasher.submit(recording_hash, path) for path in paths}
-        writer = EpisodeWriter(area.path, mapping, image_features=set())
+        writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
         try:
             _import_all(paths, digests, writer, report, known, latest=latest, into=into, mapping=mapping,
                         mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad)
@@ -88,25 +87,9 @@ def import_recordings(
 
 
 def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, message, user, params) -> CommitResult:
-    scan = inspect_dataset(area.path)
-    episodes = [dataclasses.replace(e, metadata=writer.metadata[i]) for i, e in enumerate(scan.episodes)]
     lineage = Lineage(operation="import", params=params, message=message, user=user)
-    if latest is None:
-        rewrite_metadata(area, episodes)
-        return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage)
-    from flywheel.algebra.source import FolderSource, SourceVersion
-    from flywheel.algebra.writer import EpisodePick, write_dataset
-
-    previous = SourceVersion(store, latest)
-    fresh = FolderSource(root=area.path, label="the imported recordings", records={e.index: e for e in episodes})
-    picks = [EpisodePick(previous, i) for i in sorted(previous.records)] + [EpisodePick(fresh, e.index) for e in episodes]
-    with staging(store) as combined:
-        written = write_dataset(combined, picks)
-        joined = inspect_dataset(combined.path, content_hashes=dict(enumerate(written.content_hashes)))
-        records = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(joined.episodes)]
-        rewrite_metadata(combined, records)
-        return commit(store, combined, into, summary=joined.summary, episodes=records, lineage=lineage,
-                      parents=[latest])
+    part = WrittenPart(root=area.path, metadata=writer.metadata, label="the imported recordings")
+    return commit_episodes(store, area, [part], latest=latest, into=into, lineage=lineage)
 
 
 def _import_all(paths, digests, writer: EpisodeWriter, report: ImportReport, known: dict, *, latest, into: str,

@@ -1,0 +1,59 @@
+"""Registering freshly written episodes: as NAME's first version, or appended to its latest version."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from flywheel.lerobot_format import inspect_dataset
+from flywheel.store.records import Lineage, Version
+from flywheel.store.staging import CommitResult, StagingArea, commit, rewrite_metadata, staging
+from flywheel.store.store import Store
+
+
+@dataclasses.dataclass(frozen=True)
+class WrittenPart:
+    """A LeRobot dataset folder just written (by an import or one session worker) and its episodes' metadata."""
+
+    root: Path
+    metadata: list[dict[str, Any]]
+    label: str
+
+
+def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart], *, latest: Version | None,
+                    into: str, lineage: Lineage, order: Sequence[tuple[int, int]] | None = None) -> CommitResult:
+    """One new version of `into`: the latest version's episodes (when there is one) followed by the parts'.
+
+    `order` lists (part, episode) pairs when the parts' episodes interleave (session workers); by default
+    each part's episodes follow the previous part's. A single part written at the root of `area` with
+    nothing before it is committed as it is.
+    """
+    if latest is None and len(parts) == 1 and parts[0].root == area.path:
+        scan = inspect_dataset(area.path)
+        episodes = [dataclasses.replace(e, metadata=parts[0].metadata[i]) for i, e in enumerate(scan.episodes)]
+        rewrite_metadata(area, episodes)
+        return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage)
+    from flywheel.algebra.source import FolderSource, SourceVersion
+    from flywheel.algebra.writer import EpisodePick, write_dataset
+
+    picks = []
+    if latest is not None:
+        previous = SourceVersion(store, latest)
+        picks += [EpisodePick(previous, i) for i in sorted(previous.records)]
+    sources = []
+    for part in parts:
+        scan = inspect_dataset(part.root)
+        records = {e.index: dataclasses.replace(e, metadata=part.metadata[e.index]) for e in scan.episodes}
+        sources.append(FolderSource(root=part.root, label=part.label, records=records))
+    if order is None:
+        order = [(p, index) for p, source in enumerate(sources) for index in sorted(source.records)]
+    picks += [EpisodePick(sources[p], index) for p, index in order]
+    with staging(store) as combined:
+        written = write_dataset(combined, picks)
+        joined = inspect_dataset(combined.path, content_hashes=dict(enumerate(written.content_hashes)))
+        records = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(joined.episodes)]
+        rewrite_metadata(combined, records)
+        return commit(store, combined, into, summary=joined.summary, episodes=records, lineage=lineage,
+                      parents=[latest] if latest is not None else [])

@@ -1,0 +1,76 @@
+"""`flywheel collect`: record a session of episodes in the PyBullet rig into a dataset version."""
+
+from __future__ import annotations
+
+import sys
+from contextlib import nullcontext
+
+from flywheel.cli.context import Context
+from flywheel.cli.formatting import SHORT_ID, version_json
+from flywheel.cli.parsing import add_command
+
+MODES = ("force-control", "teleop", "handheld", "shared-autonomy")
+
+
+def register(subparsers, common) -> None:
+    cmd = add_command(subparsers, "collect", help="run a collection session in the PyBullet rig",
+                      example="flywheel collect --mode shared-autonomy --episodes 20 --into D_uni --workers 2",
+                      common=common, json_output=True)
+    cmd.add_argument("--mode", required=True, choices=MODES)
+    cmd.add_argument("--episodes", type=int, required=True)
+    cmd.add_argument("--into", required=True, metavar="NAME")
+    cmd.add_argument("--objects", default="seen", metavar="seen|unseen|FILE")
+    cmd.add_argument("--scene", default="random", choices=("random", "grid", "clutter", "corner"))
+    cmd.add_argument("--seed", type=int, default=0, help="episode i uses scene seed SEED + i")
+    cmd.add_argument("--workers", type=int, default=1, help="rig processes in parallel (scripted operator only)")
+    cmd.add_argument("--operator", default="scripted", metavar="scripted|keyboard|stream:PORT",
+                     help="also stream:PORT:record=FILE and stream:replay=FILE")
+    cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy",
+                     help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise)")
+    cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
+    cmd.add_argument("--resolution", type=int, default=128, metavar="PX", help="camera images are PX x PX")
+    cmd.add_argument("--occlude", action="append", default=[], metavar="CAMERA",
+                     help="record black frames for CAMERA (left, right, wrist); repeatable")
+    cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
+    cmd.add_argument("--max-seconds", type=float, default=25.0, help="an episode's time limit (simulated)")
+    cmd.add_argument("--no-grid", action="store_true", help="do not record the raw taxel grids")
+    cmd.add_argument("--gui", action="store_true", help="show pybullet's GUI (needs a display)")
+    cmd.add_argument("-m", "--message", default="")
+    cmd.set_defaults(handler=run_collect)
+
+
+def run_collect(ctx: Context) -> int:
+    from flywheel.rig.session import CollectRequest, collect
+    from flywheel.samples import quiet_native_stderr
+
+    args = ctx.args
+    request = CollectRequest(mode=args.mode, episodes=args.episodes, into=args.into, objects=args.objects,
+                             scene=args.scene, seed=args.seed, workers=args.workers, operator=args.operator,
+                             copilot=args.copilot, embodiment=args.embodiment, resolution=args.resolution,
+                             occluded=tuple(args.occlude), renderer=args.renderer, max_seconds=args.max_seconds,
+                             record_grid=not args.no_grid, gui=args.gui, message=args.message,
+                             user=ctx.config.user)
+
+    def progress(episode) -> None:
+        if not ctx.json and not ctx.quiet:
+            mark = "ok  " if episode.success else "FAIL"
+            print(f"  episode {episode.index:4d} {mark} {episode.frames:4d} frames {episode.wall_s:6.1f} s  "
+                  f"{episode.reason}", file=sys.stderr, flush=True)
+
+    with nullcontext() if getattr(args, "debug", False) else quiet_native_stderr():
+        report = collect(ctx.store, request, on_episode=progress)
+    version = report.commit.version if report.commit else None
+    data = {**report.summary(), "version": version_json(version, ctx.store.path(version)) if version else None,
+            "per_episode": [vars(e) for e in report.episodes]}
+
+    def human() -> None:
+        s = report.summary()
+        print(f"collected {s['episodes']} episode(s), {s['successes']} successful, into {version.key} "
+              f"({version.id[:SHORT_ID]})" + (" - interrupted, finished episodes kept" if report.interrupted else ""))
+        print(f"  {s['demos_per_hour']:.0f} demos/h, operator active {s['operator_active_s']:.1f} s, "
+              f"{s['frames_per_second']:.1f} frames/s, renderer {s['renderer']}")
+        if report.error:
+            print(f"  stopped early: {report.error}")
+
+    ctx.emit(data, human)
+    return 1 if report.error else 0

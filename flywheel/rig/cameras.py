@@ -1,0 +1,125 @@
+"""Cameras: two static scene cameras and the wrist camera; the fastest headless renderer that works."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flywheel.errors import UsageError
+from flywheel.rig.scenes import TABLE_Z, WORKSPACE_CENTRE
+
+CAMERAS = ("left", "right", "wrist")
+RENDERERS = ("auto", "egl", "tiny")
+_LOOK_AT = (WORKSPACE_CENTRE[0], WORKSPACE_CENTRE[1] + 0.08, TABLE_Z)
+STATIC_EYES = {"left": (-0.70, 0.38, 0.18), "right": (-0.70, -0.30, 0.18)}
+
+
+@dataclass(frozen=True)
+class CameraSetup:
+    resolution: int = 128
+    names: tuple[str, ...] = CAMERAS
+    occluded: frozenset[str] = frozenset()
+    renderer: str = "auto"
+    fov: float = 60.0
+
+    def __post_init__(self) -> None:
+        unknown = (set(self.names) | set(self.occluded)) - set(CAMERAS)
+        if unknown:
+            raise UsageError(f"unknown camera(s) {', '.join(sorted(unknown))}; the rig has {', '.join(CAMERAS)}")
+        if self.renderer not in RENDERERS:
+            raise UsageError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
+        if self.resolution < 32:
+            raise UsageError(f"--resolution {self.resolution}: at least 32 px (the video encoder needs it)")
+
+
+class Renderer:
+    """Renders the rig's cameras in one pybullet client; `name` says which renderer ran."""
+
+    def __init__(self, client: int, setup: CameraSetup) -> None:
+        import pybullet as p
+
+        self.client, self.setup = client, setup
+        self.projection = p.computeProjectionMatrixFOV(setup.fov, 1.0, 0.01, 3.0)
+        self.views = {name: p.computeViewMatrix(eye, _LOOK_AT, (0, 0, 1)) for name, eye in STATIC_EYES.items()}
+        self.name: str | None = None
+        self._flag = p.ER_TINY_RENDERER
+
+    def moved_to(self, client: int) -> "Renderer":
+        """This renderer for a new client, keeping the renderer already chosen (the EGL plugin is per client)."""
+        moved = Renderer(client, self.setup)
+        if self.name == "egl":
+            import pkgutil
+
+            import pybullet as p
+
+            p.loadPlugin(pkgutil.get_loader("eglRenderer").get_filename(), "_eglRendererPlugin", physicsClientId=client)
+        moved.name, moved._flag = self.name, self._flag
+        return moved
+
+    def _choose(self) -> None:
+        """egl when its plugin loads and renders faster than TinyRenderer on this scene, else tiny."""
+        import pkgutil
+
+        import pybullet as p
+
+        self.name, self._flag = "tiny", p.ER_TINY_RENDERER
+        if self.setup.renderer == "tiny":
+            return
+        loader = pkgutil.get_loader("eglRenderer")
+        plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=self.client) \
+            if loader else -1
+        if plugin < 0:
+            if self.setup.renderer == "egl":
+                raise UsageError("--renderer egl: pybullet's eglRenderer plugin does not load here; use tiny")
+            return
+        if self.setup.renderer == "egl":
+            self.name, self._flag = "egl", p.ER_BULLET_HARDWARE_OPENGL
+            return
+        timings = {}
+        for name, flag in (("egl", p.ER_BULLET_HARDWARE_OPENGL), ("tiny", p.ER_TINY_RENDERER)):
+            self._flag = flag
+            self._render_static("left")
+            start = time.perf_counter()
+            for _ in range(4):
+                self._render_static("left")
+            timings[name] = time.perf_counter() - start
+        self.name = min(timings, key=timings.get)
+        self._flag = p.ER_BULLET_HARDWARE_OPENGL if self.name == "egl" else p.ER_TINY_RENDERER
+
+    def _image(self, view) -> np.ndarray:
+        import pybullet as p
+
+        size = self.setup.resolution
+        _, _, rgba, _, _ = p.getCameraImage(size, size, view, self.projection, renderer=self._flag,
+                                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client)
+        return np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3]
+
+    def _render_static(self, name: str) -> np.ndarray:
+        return self._image(self.views[name])
+
+    def wrist_view(self, body: int, link: int):
+        import pybullet as p
+
+        position, orientation = p.getLinkState(body, link, computeForwardKinematics=True,
+                                               physicsClientId=self.client)[4:6]
+        rotation = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        forward, up = rotation[:, 2], rotation[:, 1]  # along the fingers, towards the thumb
+        return p.computeViewMatrix(position, np.add(position, forward * 0.2), up)
+
+    def render(self, *, body: int, wrist_link: int | None) -> dict[str, np.ndarray]:
+        if self.name is None:
+            from flywheel.samples import quiet_native_stderr
+
+            with quiet_native_stderr((1, 2)):  # the EGL plugin reports on stdout
+                self._choose()
+        images = {}
+        for name in self.setup.names:
+            if name in self.setup.occluded:
+                images[name] = np.zeros((self.setup.resolution, self.setup.resolution, 3), dtype=np.uint8)
+            elif name == "wrist":
+                images[name] = self._image(self.wrist_view(body, wrist_link))
+            else:
+                images[name] = self._render_static(name)
+        return images

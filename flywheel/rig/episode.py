@@ -1,0 +1,128 @@
+"""One episode in the rig: operator at 90 Hz through the clutch and QP IK, copilot at 50 Hz, recording at 30 Hz."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from flywheel.rig.copilots import Copilot, HandView
+from flywheel.rig.features import CONTROL_SOURCES
+from flywheel.rig.ik import ArmIK
+from flywheel.rig.modes import Mode
+from flywheel.rig.operators.base import Operator, RigView
+from flywheel.rig.scenes import BOX_CENTRE, Scene
+from flywheel.rig.success import judge
+from flywheel.rig.teleop import Clutch
+from flywheel.rig.world import PHYSICS_HZ, World, matrix_quaternion
+
+TELEOP_HZ, COPILOT_HZ, RECORD_HZ = 90, 50, 30
+SETTLE_S = 0.3  # recorded after the operator says done, so the outcome is visible in the data
+
+
+class Interrupted(Exception):
+    """The session was asked to stop; the episode in progress is dropped."""
+
+
+@dataclass
+class EpisodeOutcome:
+    success: bool
+    reason: str
+    frames: int
+    sim_seconds: float
+    operator_active_s: float
+
+
+@dataclass
+class EpisodeSetup:
+    world: World
+    mode: Mode
+    operator: Operator
+    copilot: Copilot
+    ik: ArmIK | None
+    writer: Any  # flywheel.recording.EpisodeWriter
+    max_seconds: float = 25.0
+    record_grid: bool = True
+    should_stop: Callable[[], bool] = lambda: False
+
+
+def _code(name: str) -> np.ndarray:
+    return np.array([CONTROL_SOURCES.index(name)], dtype=np.int64)
+
+
+def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutcome:
+    """Run and record one episode (the writer's episode is left open: the caller ends or discards it)."""
+    world, mode, operator, copilot = setup.world, setup.mode, setup.operator, setup.copilot
+    world.reset(scene)
+    embodiment = world.config.embodiment
+    copilot.reset(embodiment)
+    if setup.ik is not None:
+        setup.ik.reset(world.arm_q())
+    clutch = Clutch(world.tcp_pose())
+    operator.start(_rig_view(world, 0.0), seed=seed, task=mode.script)
+    arm_code = _code("operator" if mode.operator_is_human else "script")
+    hand_code = _code("copilot" if copilot.autonomous else "operator")
+    intervention = np.array([int(mode.operator_is_human or not copilot.autonomous)], dtype=np.int64)
+    grip, done_at, active, frames = 0.0, None, 0.0, 0
+    total = int(setup.max_seconds * PHYSICS_HZ)
+    for tick in range(total):
+        t = tick / PHYSICS_HZ
+        if tick % (PHYSICS_HZ // TELEOP_HZ) == 0:
+            command = operator.command(_rig_view(world, t))
+            grip = command.grip
+            active += (1.0 / TELEOP_HZ) if command.clutch else 0.0
+            target = clutch.update(command.pose, command.clutch)
+            if world.config.floating_hand:
+                world.set_hand_pose(target)
+            else:
+                world.set_arm_target(setup.ik.step(target))
+            if command.done and done_at is None:
+                done_at = t
+        if tick % (PHYSICS_HZ // COPILOT_HZ) == 0:
+            positions, torques = world.hand_state()
+            view = HandView(t, world.actuated_q(), positions, torques, world.tactile().force, grip)
+            world.set_hand_target(copilot.act(view))
+        if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
+            if setup.should_stop():
+                raise Interrupted
+            frame = _frame(world, clutch.target, arm_code, hand_code, intervention, grid=setup.record_grid)
+            setup.writer.add(frame, where=f"t={t:.2f}s")
+            frames += 1
+        world.step()
+        if done_at is not None and t >= done_at + SETTLE_S:
+            break
+    success, reason = judge(world, mode.script)
+    if done_at is None:
+        reason = f"timed out after {setup.max_seconds:g} s; {reason}"
+    return EpisodeOutcome(success, reason, frames, (tick + 1) / PHYSICS_HZ, active)
+
+
+def _rig_view(world: World, t: float) -> RigView:
+    fingers = world.fingers_touching(0)
+    return RigView(t=t, tcp=world.tcp_pose(), objects=[world.object_pose(i) for i in range(len(world.objects))],
+                   holding="thumb" in fingers and len(fingers) >= 2, box=BOX_CENTRE, scene=world.scene)
+
+
+def _frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grid: bool) -> dict[str, Any]:
+    positions, torques = world.hand_state()
+    tactile = world.tactile()
+    frame: dict[str, Any] = {}
+    if world.config.floating_hand:
+        pose = world.tcp_pose()
+        frame["observation.state"] = positions.astype(np.float32)
+        frame["observation.hand_pose"] = np.concatenate([pose[:3, 3], matrix_quaternion(pose)]).astype(np.float32)
+        target = np.concatenate([tool_target[:3, 3], matrix_quaternion(tool_target)])
+        frame["action"] = np.concatenate([target, world.hand_target]).astype(np.float32)
+    else:
+        frame["observation.state"] = np.concatenate([world.arm_q(), positions]).astype(np.float32)
+        frame["action"] = np.concatenate([world.arm_target, world.hand_target]).astype(np.float32)
+    frame["observation.effort"] = torques.astype(np.float32)
+    frame["observation.tactile.force"] = tactile.force
+    if grid:
+        frame["observation.tactile.grid"] = tactile.grid
+    for name, image in world.render().items():
+        frame[f"observation.images.{name}"] = image
+    frame["intervention"], frame["control.arm"], frame["control.hand"] = intervention, arm_code, hand_code
+    return frame
+

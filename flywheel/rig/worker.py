@@ -1,0 +1,119 @@
+"""One rig worker: a pybullet client running its share of a session's episodes into one dataset part."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from flywheel.errors import FlywheelError
+
+
+@dataclass
+class WorkerResult:
+    part: Any  # flywheel.algebra.append.WrittenPart | None
+    renderer: str | None
+    interrupted: bool
+    first_index: int
+    error: str | None = None
+
+
+def build_rig(request):
+    """(world, mode, operator, copilot, ik, features) for a request."""
+    import numpy as np
+
+    from flywheel.rig.cameras import CameraSetup
+    from flywheel.rig.copilots import make_copilot
+    from flywheel.rig.embodiment import embodiment
+    from flywheel.rig.features import session_features
+    from flywheel.rig.ik import ArmIK
+    from flywheel.rig.modes import mode
+    from flywheel.rig.operators import make_operator
+    from flywheel.rig.world import RigConfig, World
+
+    chosen, hand = mode(request.mode), embodiment(request.embodiment)
+    cameras = CameraSetup(request.resolution, tuple(request.cameras), frozenset(request.occluded), request.renderer)
+    config = RigConfig(hand, floating_hand=chosen.floating_hand, cameras=cameras, gui=request.gui,
+                       sim=Path(request.sim) if request.sim else None)
+    world = World(config)
+    ik = None if chosen.floating_hand else ArmIK(config.ik_urdf(), dt=1.0 / 90, q=np.zeros(6))
+    features = session_features(hand, floating=chosen.floating_hand, cameras=cameras.names,
+                                resolution=cameras.resolution, grid=request.record_grid)
+    copilot = make_copilot(request.copilot or chosen.default_copilot)
+    return world, chosen, make_operator(request.operator), copilot, ik, features
+
+
+def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[], bool],
+             on_episode: Callable[[Any], None], catch_interrupt: bool) -> WorkerResult:
+    from flywheel.algebra.append import WrittenPart
+    from flywheel.recording import EpisodeWriter
+    from flywheel.rig.copilots import make_copilot
+    from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
+    from flywheel.rig.operators import make_operator
+    from flywheel.rig.objects import load_object_set
+    from flywheel.rig.scenes import make_scene
+
+    world, chosen, operator, copilot, ik, features = build_rig(request)
+    objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
+    writer = EpisodeWriter(root, 30, features=features)
+    setup = EpisodeSetup(world, chosen, operator, copilot, ik, writer, max_seconds=request.max_seconds,
+                         record_grid=request.record_grid, should_stop=should_stop)
+    interrupted, error = False, None
+    try:
+        for index in indices:
+            if should_stop():
+                interrupted = True
+                break
+            seed = request.seed + index
+            scene = make_scene(request.scene, objects, seed)
+            started = _now()
+            if request.operator == "scripted":  # per episode, so an episode depends on its seed alone
+                operator.close()
+                operator = setup.operator = make_operator(request.operator)
+            copilot = setup.copilot = make_copilot(request.copilot or chosen.default_copilot)
+            try:
+                outcome = run_episode(setup, scene, seed=seed)
+            except (Interrupted, KeyboardInterrupt) as stop:
+                if isinstance(stop, KeyboardInterrupt) and not catch_interrupt:
+                    raise
+                writer.discard()
+                interrupted = True
+                break
+            except Exception as failure:  # noqa: BLE001 - the saved episodes are still registered
+                writer.discard()
+                error = f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}"
+                if not isinstance(failure, FlywheelError) and not catch_interrupt:
+                    raise
+                break
+            writer.end_episode(_metadata(request, chosen, operator, copilot, scene, seed, index, outcome, world),
+                               task=chosen.instruction)
+            from flywheel.rig.session import EpisodeSummary
+
+            on_episode(EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
+                                      outcome.operator_active_s))
+        kept = writer.finalize()
+    finally:
+        renderer = world.renderer.name
+        world.close()
+        operator.close()
+    part = WrittenPart(root=root, metadata=writer.metadata, label=f"session worker {indices[0]}") if kept else None
+    return WorkerResult(part, renderer, interrupted, indices[0], error)
+
+
+def _now() -> float:
+    import time
+
+    return time.perf_counter()
+
+
+def _metadata(request, chosen, operator, copilot, scene, seed, index, outcome, world) -> dict[str, Any]:
+    target = scene.target
+    return {
+        "source": "sim", "mode": chosen.name, "operator": operator.name, "copilot": copilot.name,
+        "object": target.object.id, "object_set": request.objects, "objects_in_scene": len(scene.placements),
+        "scene": scene.kind, "seed": seed, "cell": scene.cell, "inverted": target.inverted,
+        "success": outcome.success, "outcome": outcome.reason, "embodiment": request.embodiment,
+        "session_episode": index, "resolution": request.resolution, "occluded": sorted(request.occluded),
+        "renderer": world.renderer.name, "operator_active_s": round(outcome.operator_active_s, 3),
+        "failure_frames": None, "recovery_frames": None,
+    }

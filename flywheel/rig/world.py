@@ -1,0 +1,272 @@
+"""The physics world: table, pedestal, robot (arm + hand, or a free-floating hand), target box, objects."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flywheel.rig.cameras import CameraSetup, Renderer
+from flywheel.rig.embodiment import ARM_HOME, ARM_JOINTS, UR3E, Embodiment
+from flywheel.rig.objects import sim_folder
+from flywheel.rig.scenes import BOX_CENTRE, BOX_SIZE, TABLE_Z, Placement, Scene
+from flywheel.rig.tactile import Fingertip, TactileReading, read_tactile
+from flywheel.rig.urdf import TCP
+
+PHYSICS_HZ = 450  # the least common multiple of the 90 Hz teleop, 50 Hz copilot and 30 Hz recording rates
+FINGERTIP_FRICTION = 1.5
+HAND_START = np.array([[0.0, 1.0, 0.0, -0.20], [1.0, 0.0, 0.0, -0.13], [0.0, 0.0, -1.0, 0.10], [0, 0, 0, 1.0]])
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    embodiment: Embodiment
+    floating_hand: bool = False  # handheld mode: the hand alone, moved by the operator
+    cameras: CameraSetup = field(default_factory=CameraSetup)
+    gui: bool = False
+    sim: Path | None = None
+
+    def urdf(self) -> Path:
+        folder = (self.sim or sim_folder()) / "urdf"
+        return folder / (f"{self.embodiment.name}.urdf" if self.floating_hand else f"ur3e_{self.embodiment.name}.urdf")
+
+    def ik_urdf(self) -> Path:
+        return (self.sim or sim_folder()) / "urdf" / "ur3e.urdf"
+
+
+def pose_matrix(position, orientation) -> np.ndarray:
+    import pybullet as p
+
+    matrix = np.eye(4)
+    matrix[:3, :3] = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+    matrix[:3, 3] = position
+    return matrix
+
+
+def matrix_quaternion(matrix: np.ndarray) -> tuple[float, float, float, float]:
+    """xyzw quaternion of a rotation matrix (Shepperd's method)."""
+    m = matrix[:3, :3]
+    trace = np.trace(m)
+    if trace > 0:
+        s = math.sqrt(trace + 1.0) * 2
+        q = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k]) * 2
+        q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
+        q[i], q[j], q[k] = 0.25 * s, (m[j, i] + m[i, j]) / s, (m[k, i] + m[i, k]) / s
+    return tuple(float(v) for v in q)
+
+
+class World:
+    def __init__(self, config: RigConfig) -> None:
+        from flywheel.samples import quiet_native_stderr
+
+        self.config = config
+        self.client = -1
+        self.renderer = Renderer(self.client, config.cameras)
+        self.scene: Scene | None = None
+        self.objects: list[int] = []
+
+    def close(self) -> None:
+        import pybullet as p
+
+        from flywheel.samples import quiet_native_stderr
+
+        if self.client >= 0 and p.isConnected(self.client):
+            with quiet_native_stderr((1, 2)):
+                p.disconnect(self.client)
+
+    # -- building ---------------------------------------------------------------------------------------------
+    def reset(self, scene: Scene) -> None:
+        """A fresh world for `scene` (everything reloaded, so an episode depends on its scene alone)."""
+        import pybullet as p
+
+        from flywheel.samples import quiet_native_stderr
+
+        # a new client per episode: resetSimulation leaves solver state behind that makes an episode depend on
+        # the ones before it (observed: finger joints differing by tenths of a radian for the same seed)
+        self.close()
+        with quiet_native_stderr((1, 2)):
+            self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
+        self.renderer = self.renderer.moved_to(self.client)
+        c = self.client
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
+        # broadphase pairs in creation order, so an episode does not depend on what ran before it
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        self._static_box((0.9, 1.2, 0.04), (-0.25, 0.0, TABLE_Z - 0.02), (0.55, 0.45, 0.35, 1))
+        pedestal = self._static_box((0.12, 0.12, -TABLE_Z), (0.0, 0.0, TABLE_Z / 2), (0.25, 0.25, 0.28, 1))
+        self._box_tray()
+        self._load_robot()
+        for link in (-1, 0, 1):  # the mounting: the base and shoulder sit on the pedestal
+            p.setCollisionFilterPair(self.robot, pedestal, link, -1, 0, physicsClientId=c)
+        self.scene, self.objects = scene, [self._place(placement) for placement in scene.placements]
+        for _ in range(PHYSICS_HZ // 2):  # let the objects settle
+            p.stepSimulation(physicsClientId=c)
+        self.start_poses = [self.object_pose(i) for i in range(len(self.objects))]
+
+    def _static_box(self, size, position, rgba) -> int:
+        import pybullet as p
+
+        half = [s / 2 for s in size]
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
+        return p.createMultiBody(0, shape, visual, position, physicsClientId=self.client)
+
+    def _box_tray(self) -> None:
+        """The target box: a floor and four walls."""
+        (x, y), (w, d, h), t = BOX_CENTRE, BOX_SIZE, 0.006
+        colour = (0.2, 0.35, 0.7, 1)
+        self._static_box((w, d, t), (x, y, TABLE_Z + t / 2), colour)
+        for dx, dy, size in ((w / 2, 0, (t, d, h)), (-w / 2, 0, (t, d, h)), (0, d / 2, (w, t, h)), (0, -d / 2, (w, t, h))):
+            self._static_box(size, (x + dx, y + dy, TABLE_Z + h / 2), colour)
+
+    def _load_robot(self) -> None:
+        import pybullet as p
+
+        c, config = self.client, self.config
+        start = HAND_START if config.floating_hand else np.eye(4)
+        self.robot = p.loadURDF(str(config.urdf()), start[:3, 3].tolist(), matrix_quaternion(start),
+                                useFixedBase=not config.floating_hand, physicsClientId=c)
+        by_name = {p.getJointInfo(self.robot, i, physicsClientId=c)[1].decode(): i
+                   for i in range(p.getNumJoints(self.robot, physicsClientId=c))}
+        links = {p.getJointInfo(self.robot, i, physicsClientId=c)[12].decode(): i for i in by_name.values()}
+        hand = config.embodiment
+        self.arm_indices = [] if config.floating_hand else [by_name[name] for name in ARM_JOINTS]
+        self.hand_indices = [by_name[name] for name in hand.hand_joints]
+        self.actuated_indices = [by_name[j.name] for j in hand.actuated]
+        self.mimics = [(by_name[j.name], by_name[j.mimic[0]], j.mimic[1]) for j in hand.hand if j.mimic]
+        self.hand_base = links.get("hand_base", -1)
+        self.wrist_link = links["wrist_camera"]
+        self.tips = tuple(Fingertip(finger=tip.removesuffix("_tip"), link=links[tip]) for tip in hand.fingertips)
+        self.flange = links.get("flange")
+        for tip in self.tips:
+            p.changeDynamics(self.robot, tip.link, lateralFriction=FINGERTIP_FRICTION, physicsClientId=c)
+        for index, q in zip(self.arm_indices, ARM_HOME):
+            p.resetJointState(self.robot, index, q, physicsClientId=c)
+        for index in self.hand_indices:
+            p.resetJointState(self.robot, index, 0.0, physicsClientId=c)
+        self.hand_efforts = [j.effort for j in hand.actuated]
+        self.arm_efforts = [row.effort * 4 for row in UR3E]  # stiff position servo, as a real UR's is
+        self.set_arm_target(ARM_HOME if self.arm_indices else np.zeros(0))
+        self.set_hand_target(hand.open_pose())
+        self.float_constraint = None
+        if config.floating_hand:
+            self.float_constraint = p.createConstraint(self.robot, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                                                       start[:3, 3].tolist(), physicsClientId=c)
+            self.set_hand_pose(start)
+
+    def _place(self, placement: Placement) -> int:
+        import pybullet as p
+
+        c, spec = self.client, placement.object
+        roll = (math.pi if placement.inverted else 0.0) + placement.tilt
+        orientation = p.getQuaternionFromEuler((roll, 0.0, placement.yaw))
+        z = TABLE_Z + spec.height / 2 + 0.004 + (0.02 if placement.tilt else 0.0)
+        body = p.loadURDF(spec.path(), (placement.x, placement.y, z), orientation, globalScaling=spec.scale,
+                          physicsClientId=c)
+        p.changeDynamics(body, -1, mass=spec.mass, lateralFriction=spec.friction, spinningFriction=0.002,
+                         rollingFriction=0.0005, physicsClientId=c)
+        return body
+
+    # -- control ----------------------------------------------------------------------------------------------
+    def set_arm_target(self, q: np.ndarray) -> None:
+        import pybullet as p
+
+        if self.arm_indices:
+            p.setJointMotorControlArray(self.robot, self.arm_indices, p.POSITION_CONTROL, targetPositions=list(q),
+                                        forces=self.arm_efforts, physicsClientId=self.client)
+        self.arm_target = np.asarray(q, dtype=np.float64)
+
+    def set_hand_target(self, actuated: np.ndarray) -> None:
+        import pybullet as p
+
+        lower, upper = self.config.embodiment.limits()
+        self.hand_target = np.clip(np.asarray(actuated, dtype=np.float64), lower, upper)
+        p.setJointMotorControlArray(self.robot, self.actuated_indices, p.POSITION_CONTROL,
+                                    targetPositions=list(self.hand_target), forces=self.hand_efforts,
+                                    physicsClientId=self.client)
+
+    def set_hand_pose(self, pose: np.ndarray) -> None:
+        """Free-floating hand only: move its base so that its tool centre point reaches `pose`."""
+        import pybullet as p
+
+        base = pose @ np.linalg.inv(_tcp_offset())
+        p.changeConstraint(self.float_constraint, base[:3, 3].tolist(), matrix_quaternion(base), maxForce=300,
+                           physicsClientId=self.client)
+
+    def step(self) -> None:
+        import pybullet as p
+
+        if self.mimics:  # passive coupling: each coupled joint follows its driver's measured angle
+            states = p.getJointStates(self.robot, [m[1] for m in self.mimics], physicsClientId=self.client)
+            p.setJointMotorControlArray(self.robot, [m[0] for m in self.mimics], p.POSITION_CONTROL,
+                                        targetPositions=[s[0] * m[2] for s, m in zip(states, self.mimics)],
+                                        forces=[0.8] * len(self.mimics), physicsClientId=self.client)
+        p.stepSimulation(physicsClientId=self.client)
+
+    # -- observing --------------------------------------------------------------------------------------------
+    def arm_q(self) -> np.ndarray:
+        import pybullet as p
+
+        return np.array([s[0] for s in p.getJointStates(self.robot, self.arm_indices, physicsClientId=self.client)])
+
+    def hand_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, applied motor torques) of every hand joint."""
+        import pybullet as p
+
+        states = p.getJointStates(self.robot, self.hand_indices, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[3] for s in states])
+
+    def actuated_q(self) -> np.ndarray:
+        import pybullet as p
+
+        return np.array([s[0] for s in p.getJointStates(self.robot, self.actuated_indices,
+                                                        physicsClientId=self.client)])
+
+    def tactile(self) -> TactileReading:
+        return read_tactile(self.client, self.robot, self.tips)
+
+    def tcp_pose(self) -> np.ndarray:
+        import pybullet as p
+
+        if self.config.floating_hand:
+            position, orientation = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)
+        else:
+            position, orientation = p.getLinkState(self.robot, self.flange, computeForwardKinematics=True,
+                                                   physicsClientId=self.client)[4:6]
+        return pose_matrix(position, orientation) @ _tcp_offset()
+
+    def object_pose(self, index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        import pybullet as p
+
+        position, orientation = p.getBasePositionAndOrientation(self.objects[index], physicsClientId=self.client)
+        return np.asarray(position), np.asarray(orientation)
+
+    def fingers_touching(self, index: int = 0) -> set[str]:
+        import pybullet as p
+
+        touching = set()
+        for tip in self.tips:
+            if p.getContactPoints(bodyA=self.robot, bodyB=self.objects[index], linkIndexA=tip.link,
+                                  physicsClientId=self.client):
+                touching.add(tip.finger)
+        return touching
+
+    def hand_touches(self, index: int = 0) -> bool:
+        import pybullet as p
+
+        return bool(p.getContactPoints(bodyA=self.robot, bodyB=self.objects[index], physicsClientId=self.client))
+
+    def render(self) -> dict[str, np.ndarray]:
+        return self.renderer.render(body=self.robot, wrist_link=self.wrist_link)
+
+
+def _tcp_offset() -> np.ndarray:
+    offset = np.eye(4)
+    offset[:3, 3] = TCP
+    return offset

@@ -1,0 +1,132 @@
+"""Collection sessions: real scripted sessions recorded into the store, loaded back with LeRobot."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from flywheel.errors import UsageError
+from flywheel.rig.modes import PICK_PLACE
+from flywheel.rig.session import CollectRequest, collect
+from flywheel.samples import quiet_native_stderr
+from flywheel.tables import read_parquet
+
+pytestmark = pytest.mark.slow
+
+
+def _episode_columns(store, version, episode: int) -> dict[str, np.ndarray]:
+    root = store.path(version)
+    import pandas as pd
+
+    table = pd.concat([read_parquet(path) for path in sorted((root / "data").rglob("*.parquet"))])
+    rows = table[table["episode_index"] == episode]
+    return {name: np.stack([np.asarray(v) for v in rows[name]]) for name in
+            ("observation.state", "action", "observation.tactile.force", "observation.effort", "intervention")}
+
+
+def _assert_same_episode(store, version, episode, other_store, other_version, other_episode) -> None:
+    """Same scene, object, outcome and length, and the same arm motion (to a few mrad).
+
+    pybullet's contact solution is not bit-reproducible once a process has run other episodes (the
+    fingers' joints drift by up to a few tenths of a radian after contact), so the hand is compared by
+    outcome, not sample by sample; the first episode of a fresh process reproduces exactly.
+    """
+    mine = store.catalog.episodes(version.key)[episode]
+    theirs = other_store.catalog.episodes(other_version.key)[other_episode]
+    for key in ("seed", "scene", "object", "success", "outcome"):
+        assert mine.metadata[key] == theirs.metadata[key], key
+    assert mine.length == theirs.length
+    arm = _episode_columns(store, version, episode)["observation.state"][:, :6]
+    other_arm = _episode_columns(other_store, other_version, other_episode)["observation.state"][:, :6]
+    assert np.abs(arm - other_arm).max() < 5e-3
+
+
+def test_session_yields_a_dataset_lerobot_loads(rig_session):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    store, report = rig_session
+    version = report.commit.version
+    assert len(report.episodes) == 2 and version.summary.episodes == 2
+    dataset = LeRobotDataset(repo_id="local/D_uni", root=store.path(version), video_backend="pyav")
+    assert dataset.meta.fps == 30 and dataset.num_episodes == 2
+    item = dataset[5]
+    assert tuple(item["observation.state"].shape) == (18,) and tuple(item["action"].shape) == (18,)
+    assert tuple(item["observation.tactile.force"].shape) == (5, 3)
+    assert tuple(item["observation.tactile.grid"].shape) == (5, 10, 12, 3)
+    assert tuple(item["observation.images.wrist"].shape) == (3, 32, 32)
+    assert item["task"] == PICK_PLACE
+    names = dataset.meta.features["observation.state"]["names"]
+    assert names[:6] == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
+    assert names[6] == "thumb_rota1" and len(names) == 18
+
+
+def test_session_episodes_carry_metadata_and_outcomes(rig_session):
+    store, report = rig_session
+    records = store.catalog.episodes(report.commit.version.key)
+    for index, record in enumerate(records):
+        meta = record.metadata
+        assert meta["source"] == "sim" and meta["mode"] == "shared-autonomy" and meta["operator"] == "scripted"
+        assert meta["scene"] == "random" and meta["seed"] == index and meta["object_set"] == "seen"
+        assert meta["embodiment"] == "xhand" and meta["copilot"] == "force"
+        assert meta["success"] is report.episodes[index].success and isinstance(meta["outcome"], str)
+    assert report.successes >= 1  # the scripted operator with the force copilot places seen objects
+    columns = _episode_columns(store, report.commit.version, 0)
+    assert set(np.unique(columns["intervention"])) == {1}  # a (simulated) human drives the arm throughout
+    assert columns["observation.tactile.force"][:, :, 2].max() > 1.0  # the grasp is felt
+    summary = report.summary()
+    assert summary["episodes"] == 2 and summary["demos_per_hour"] > 0 and summary["operator_active_s"] > 0
+
+
+def test_same_seed_same_episode_and_sessions_append(rig_session, rig_request, store):
+    reference_store, reference = rig_session
+    request = CollectRequest(**{**rig_request, "episodes": 1, "seed": 1, "into": "D_x"})
+    with quiet_native_stderr():
+        first = collect(store, request)
+        second = collect(store, dataclasses.replace(request, seed=7))
+    _assert_same_episode(store, first.commit.version, 0, reference_store, reference.commit.version, 1)
+    appended = second.commit.version
+    assert appended.key.seq == 2 and appended.summary.episodes == 2
+    assert [p.key for p in appended.parents] == [first.commit.version.key]
+    seeds = [r.metadata["seed"] for r in store.catalog.episodes(appended.key)]
+    assert seeds == [1, 7]
+
+
+def test_two_workers_record_the_same_episodes_in_order(rig_session, rig_request, store):
+    reference_store, reference = rig_session
+    with quiet_native_stderr():
+        report = collect(store, CollectRequest(**{**rig_request, "workers": 2, "into": "D_w"}))
+    assert [e.index for e in report.episodes] == [0, 1]
+    mine = store.catalog.episodes(report.commit.version.key)
+    theirs = reference_store.catalog.episodes(reference.commit.version.key)
+    for key in ("seed", "scene", "object", "session_episode"):
+        assert [e.metadata[key] for e in mine] == [e.metadata[key] for e in theirs], key
+    # outcomes are not compared: a worker process's history changes pybullet's contact solution (see above)
+
+
+def test_ctrl_c_keeps_the_finished_episodes(store, rig_request):
+    def interrupt_after_first(episode) -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # as a user's Ctrl-C: handled by the session, not raised
+
+    with quiet_native_stderr():
+        report = collect(store, CollectRequest(**{**rig_request, "episodes": 3, "into": "D_int"}),
+                         on_episode=interrupt_after_first)
+    assert report.interrupted and len(report.episodes) == 1
+    assert report.commit.version.summary.episodes == 1
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"episodes": 0}, "--episodes 0"),
+    ({"mode": "juggling"}, "unknown mode"),
+    ({"objects": "nowhere.toml"}, "nowhere.toml"),
+    ({"resolution": 16}, "at least 32 px"),
+    ({"workers": 2, "operator": "keyboard"}, "only the scripted operator"),
+    ({"into": "bad name"}, "bad name"),
+])
+def test_bad_requests_fail_before_anything_runs(store, rig_request, change, message):
+    with pytest.raises(UsageError, match=message):
+        collect(store, CollectRequest(**{**rig_request, **change}))
+    assert store.catalog.latest("D_uni") is None
