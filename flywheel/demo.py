@@ -71,6 +71,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
         algebra = _algebra_tour(store, folders["D_orient"], log=log)
         imported = _import_tour(store, sources, log=log)
+        collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
@@ -82,6 +83,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "versions": [str(v.key) for v in (lstm, uni1, uni2)],
         "derived": algebra,
         "imported": imported,
+        "collected": collected,
         "policy": policy,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
@@ -132,6 +134,20 @@ def _import_tour(store: Store, scratch: Path, *, log: Log) -> str:
     log(f"== flywheel import {recording.name} --mapping {mapping_path.name} --into D_real: {version.key}, "
         f"{version.summary.frames} frames at {version.summary.fps:g} fps, features "
         f"{', '.join(k for k in version.summary.features if k.startswith('observation'))}")
+    return str(version.key)
+
+
+def _rig_tour(store: Store, *, log: Log) -> str:
+    """A short scripted shared-autonomy session in the PyBullet rig: the operator drives, the copilot grasps."""
+    from flywheel.rig.session import CollectRequest, collect
+
+    with quiet_native_stderr((1, 2)):
+        report = collect(store, CollectRequest(mode="shared-autonomy", episodes=1, into="D_uni_rig", resolution=64,
+                                               renderer="tiny", user="demo", message="demo session"))
+    s, version = report.summary(), report.commit.version
+    log(f"\n== flywheel collect --mode shared-autonomy --episodes 1 --into D_uni_rig: {version.key}, "
+        f"{s['successes']}/{s['episodes']} placed in the box, {s['frames']} frames, {s['frames_per_second']:.1f} "
+        f"frames/s ({s['renderer']} renderer)")
     return str(version.key)
 
 

@@ -13,6 +13,7 @@ from flywheel.errors import UsageError
 from flywheel.rig.modes import PICK_PLACE
 from flywheel.rig.session import CollectRequest, collect
 from flywheel.samples import quiet_native_stderr
+from flywheel.store.store import Store
 from flywheel.tables import read_parquet
 
 pytestmark = pytest.mark.slow
@@ -26,23 +27,6 @@ def _episode_columns(store, version, episode: int) -> dict[str, np.ndarray]:
     rows = table[table["episode_index"] == episode]
     return {name: np.stack([np.asarray(v) for v in rows[name]]) for name in
             ("observation.state", "action", "observation.tactile.force", "observation.effort", "intervention")}
-
-
-def _assert_same_episode(store, version, episode, other_store, other_version, other_episode) -> None:
-    """Same scene, object, outcome and length, and the same arm motion (to a few mrad).
-
-    pybullet's contact solution is not bit-reproducible once a process has run other episodes (the
-    fingers' joints drift by up to a few tenths of a radian after contact), so the hand is compared by
-    outcome, not sample by sample; the first episode of a fresh process reproduces exactly.
-    """
-    mine = store.catalog.episodes(version.key)[episode]
-    theirs = other_store.catalog.episodes(other_version.key)[other_episode]
-    for key in ("seed", "scene", "object", "success", "outcome"):
-        assert mine.metadata[key] == theirs.metadata[key], key
-    assert mine.length == theirs.length
-    arm = _episode_columns(store, version, episode)["observation.state"][:, :6]
-    other_arm = _episode_columns(other_store, other_version, other_episode)["observation.state"][:, :6]
-    assert np.abs(arm - other_arm).max() < 5e-3
 
 
 def test_session_yields_a_dataset_lerobot_loads(rig_session):
@@ -81,18 +65,32 @@ def test_session_episodes_carry_metadata_and_outcomes(rig_session):
     assert summary["episodes"] == 2 and summary["demos_per_hour"] > 0 and summary["operator_active_s"] > 0
 
 
-def test_same_seed_same_episode_and_sessions_append(rig_session, rig_request, store):
+def test_same_seed_same_episode_in_fresh_processes(tmp_path, flywheel_process):
+    """Two `flywheel collect` runs of the same seed record identical frames (each a fresh process)."""
+    columns = []
+    for run in ("a", "b"):
+        result = flywheel_process("--store", str(tmp_path / run), "collect", "--mode", "shared-autonomy",
+                                  "--episodes", "1", "--seed", "1", "--into", "D_x", "--resolution", "32",
+                                  "--renderer", "tiny", "--json")
+        assert result.returncode == 0, result.stderr
+        with Store.open(tmp_path / run) as opened:
+            columns.append(_episode_columns(opened, opened.catalog.latest("D_x"), 0))
+    for name in columns[0]:
+        assert np.array_equal(columns[0][name], columns[1][name]), name
+
+
+def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store):
     reference_store, reference = rig_session
     request = CollectRequest(**{**rig_request, "episodes": 1, "seed": 1, "into": "D_x"})
     with quiet_native_stderr():
         first = collect(store, request)
         second = collect(store, dataclasses.replace(request, seed=7))
-    _assert_same_episode(store, first.commit.version, 0, reference_store, reference.commit.version, 1)
     appended = second.commit.version
     assert appended.key.seq == 2 and appended.summary.episodes == 2
     assert [p.key for p in appended.parents] == [first.commit.version.key]
-    seeds = [r.metadata["seed"] for r in store.catalog.episodes(appended.key)]
-    assert seeds == [1, 7]
+    assert [r.metadata["seed"] for r in store.catalog.episodes(appended.key)] == [1, 7]
+    ours = store.catalog.episodes(first.commit.version.key)[0].metadata
+    assert ours["object"] == reference_store.catalog.episodes(reference.commit.version.key)[1].metadata["object"]
 
 
 def test_two_workers_record_the_same_episodes_in_order(rig_session, rig_request, store):
@@ -104,7 +102,8 @@ def test_two_workers_record_the_same_episodes_in_order(rig_session, rig_request,
     theirs = reference_store.catalog.episodes(reference.commit.version.key)
     for key in ("seed", "scene", "object", "session_episode"):
         assert [e.metadata[key] for e in mine] == [e.metadata[key] for e in theirs], key
-    # outcomes are not compared: a worker process's history changes pybullet's contact solution (see above)
+    # outcomes are not compared: in a process that already ran other episodes pybullet's contact solution
+    # drifts (fingers by tenths of a radian), so only a fresh process reproduces an episode exactly
 
 
 def test_ctrl_c_keeps_the_finished_episodes(store, rig_request):
