@@ -46,18 +46,6 @@ class Renderer:
         self.name: str | None = None
         self._flag = p.ER_TINY_RENDERER
 
-    def moved_to(self, client: int) -> "Renderer":
-        """This renderer for a new client, keeping the renderer already chosen (the EGL plugin is per client)."""
-        moved = Renderer(client, self.setup)
-        if self.name == "egl":
-            import pkgutil
-
-            import pybullet as p
-
-            p.loadPlugin(pkgutil.get_loader("eglRenderer").get_filename(), "_eglRendererPlugin", physicsClientId=client)
-        moved.name, moved._flag = self.name, self._flag
-        return moved
-
     def _choose(self) -> None:
         """egl when its plugin loads and renders faster than TinyRenderer on this scene, else tiny."""
         import pkgutil

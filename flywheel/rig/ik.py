@@ -21,7 +21,7 @@ class ArmIK:
         self.reset(q)
 
     def reset(self, q: np.ndarray) -> None:
-        """A fresh solver at `q`: placo keeps state between solves, and an episode must not inherit it."""
+        """A fresh solver at `q`, so an episode starts from no solver history."""
         import placo
 
         urdf, dt, regularisation = self.urdf, self.dt, self.regularisation
@@ -50,7 +50,7 @@ class ArmIK:
 
     def step(self, target: np.ndarray) -> np.ndarray:
         """One control tick towards the 4x4 `target`; the new joint positions."""
-        self.task.T_world_frame = target
+        self.task.T_world_frame = np.asarray(target, dtype=np.float32).astype(np.float64)  # see command_precision
         self.solver.solve(True)
         self.robot.update_kinematics()
         return self.q()

@@ -47,9 +47,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
              on_episode: Callable[[Any], None], catch_interrupt: bool) -> WorkerResult:
     from flywheel.algebra.append import WrittenPart
     from flywheel.recording import EpisodeWriter
-    from flywheel.rig.copilots import make_copilot
     from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
-    from flywheel.rig.operators import make_operator
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.scenes import make_scene
 
@@ -67,10 +65,6 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
             seed = request.seed + index
             scene = make_scene(request.scene, objects, seed)
             started = _now()
-            if request.operator == "scripted":  # per episode, so an episode depends on its seed alone
-                operator.close()
-                operator = setup.operator = make_operator(request.operator)
-            copilot = setup.copilot = make_copilot(request.copilot or chosen.default_copilot)
             try:
                 outcome = run_episode(setup, scene, seed=seed)
             except (Interrupted, KeyboardInterrupt) as stop:

@@ -36,6 +36,16 @@ class RigConfig:
         return (self.sim or sim_folder()) / "urdf" / "ur3e.urdf"
 
 
+def command_precision(values) -> np.ndarray:
+    """`values` rounded to float32 (what the dataset records), as float64.
+
+    numpy's vectorised sums and BLAS products can differ in the last bit with the memory alignment of
+    their operands, and contact dynamics amplify such a bit into a different grasp; rounding every command
+    before it reaches the physics absorbs those differences, so an episode depends on its seed alone.
+    """
+    return np.asarray(values, dtype=np.float32).astype(np.float64)
+
+
 def pose_matrix(position, orientation) -> np.ndarray:
     import pybullet as p
 
@@ -63,8 +73,6 @@ def matrix_quaternion(matrix: np.ndarray) -> tuple[float, float, float, float]:
 
 class World:
     def __init__(self, config: RigConfig) -> None:
-        from flywheel.samples import quiet_native_stderr
-
         self.config = config
         self.client = -1
         self.renderer = Renderer(self.client, config.cameras)
@@ -79,6 +87,7 @@ class World:
         if self.client >= 0 and p.isConnected(self.client):
             with quiet_native_stderr((1, 2)):
                 p.disconnect(self.client)
+        self.client = -1
 
     # -- building ---------------------------------------------------------------------------------------------
     def reset(self, scene: Scene) -> None:
@@ -87,13 +96,12 @@ class World:
 
         from flywheel.samples import quiet_native_stderr
 
-        # a new client per episode: resetSimulation leaves solver state behind that makes an episode depend on
-        # the ones before it (observed: finger joints differing by tenths of a radian for the same seed)
-        self.close()
-        with quiet_native_stderr((1, 2)):
-            self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
-        self.renderer = self.renderer.moved_to(self.client)
+        if self.client < 0:
+            with quiet_native_stderr((1, 2)):
+                self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
+            self.renderer = Renderer(self.client, self.config.cameras)
         c = self.client
+        p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
         # broadphase pairs in creation order, so an episode does not depend on what ran before it
@@ -177,6 +185,7 @@ class World:
     def set_arm_target(self, q: np.ndarray) -> None:
         import pybullet as p
 
+        q = command_precision(q)
         if self.arm_indices:
             p.setJointMotorControlArray(self.robot, self.arm_indices, p.POSITION_CONTROL, targetPositions=list(q),
                                         forces=self.arm_efforts, physicsClientId=self.client)
@@ -186,7 +195,7 @@ class World:
         import pybullet as p
 
         lower, upper = self.config.embodiment.limits()
-        self.hand_target = np.clip(np.asarray(actuated, dtype=np.float64), lower, upper)
+        self.hand_target = np.clip(command_precision(actuated), lower, upper)
         p.setJointMotorControlArray(self.robot, self.actuated_indices, p.POSITION_CONTROL,
                                     targetPositions=list(self.hand_target), forces=self.hand_efforts,
                                     physicsClientId=self.client)
@@ -195,7 +204,7 @@ class World:
         """Free-floating hand only: move its base so that its tool centre point reaches `pose`."""
         import pybullet as p
 
-        base = pose @ np.linalg.inv(_tcp_offset())
+        base = command_precision(pose @ np.linalg.inv(_tcp_offset()))
         p.changeConstraint(self.float_constraint, base[:3, 3].tolist(), matrix_quaternion(base), maxForce=300,
                            physicsClientId=self.client)
 

@@ -75,8 +75,7 @@ def test_same_seed_same_episode_in_fresh_processes(tmp_path, flywheel_process):
         assert result.returncode == 0, result.stderr
         with Store.open(tmp_path / run) as opened:
             columns.append(_episode_columns(opened, opened.catalog.latest("D_x"), 0))
-    for name in columns[0]:
-        assert np.array_equal(columns[0][name], columns[1][name]), name
+    _assert_same_frames(columns[0], columns[1])
 
 
 def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store):
@@ -89,8 +88,14 @@ def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store
     assert appended.key.seq == 2 and appended.summary.episodes == 2
     assert [p.key for p in appended.parents] == [first.commit.version.key]
     assert [r.metadata["seed"] for r in store.catalog.episodes(appended.key)] == [1, 7]
-    ours = store.catalog.episodes(first.commit.version.key)[0].metadata
-    assert ours["object"] == reference_store.catalog.episodes(reference.commit.version.key)[1].metadata["object"]
+    # the same seed records the same episode, whatever ran before it in this process
+    _assert_same_frames(_episode_columns(store, first.commit.version, 0),
+                        _episode_columns(reference_store, reference.commit.version, 1))
+
+
+def _assert_same_frames(mine: dict, theirs: dict) -> None:
+    for name in theirs:
+        assert np.array_equal(mine[name], theirs[name]), name
 
 
 def test_two_workers_record_the_same_episodes_in_order(rig_session, rig_request, store):
@@ -100,10 +105,11 @@ def test_two_workers_record_the_same_episodes_in_order(rig_session, rig_request,
     assert [e.index for e in report.episodes] == [0, 1]
     mine = store.catalog.episodes(report.commit.version.key)
     theirs = reference_store.catalog.episodes(reference.commit.version.key)
-    for key in ("seed", "scene", "object", "session_episode"):
+    for key in ("seed", "scene", "object", "session_episode", "success"):
         assert [e.metadata[key] for e in mine] == [e.metadata[key] for e in theirs], key
-    # outcomes are not compared: in a process that already ran other episodes pybullet's contact solution
-    # drifts (fingers by tenths of a radian), so only a fresh process reproduces an episode exactly
+    for episode in (0, 1):
+        _assert_same_frames(_episode_columns(store, report.commit.version, episode),
+                            _episode_columns(reference_store, reference.commit.version, episode))
 
 
 def test_ctrl_c_keeps_the_finished_episodes(store, rig_request):
