@@ -94,7 +94,7 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
-    from flywheel.rig.operators import make_operator
+    from flywheel.rig.operators import operator_kind
     from flywheel.rig.scenes import SCENES
 
     validate_name(request.into)
@@ -106,13 +106,12 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--workers {request.workers}: at least one worker")
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
-    if request.workers > 1 and not request.operator.startswith("scripted"):
+    if request.workers > 1 and operator_kind(request.operator) != "scripted":
         raise UsageError(f"--workers {request.workers}: only the scripted operator can run several rigs at once")
     CameraSetup(request.resolution, request.cameras, frozenset(request.occluded), request.renderer)
     load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     make_copilot(request.copilot or mode(request.mode).default_copilot)
-    if request.operator.partition(":")[0] not in ("scripted", "keyboard", "stream"):
-        make_operator(request.operator)
+    operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
 
 
 def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[EpisodeSummary], None] | None = None

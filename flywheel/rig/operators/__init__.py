@@ -7,7 +7,7 @@ from typing import Callable
 from flywheel.errors import UsageError
 from flywheel.rig.operators.base import Operator, OperatorInput, RigView
 
-__all__ = ["Operator", "OperatorInput", "RigView", "make_operator", "OPERATORS"]
+__all__ = ["Operator", "OperatorInput", "RigView", "make_operator", "operator_kind", "OPERATORS"]
 
 
 def _scripted(argument: str | None) -> Operator:
@@ -32,9 +32,14 @@ OPERATORS: dict[str, Callable[[str | None], Operator]] = {"scripted": _scripted,
                                                           "stream": _stream}
 
 
-def make_operator(spec: str) -> Operator:
-    """'scripted', 'keyboard', 'stream:PORT' (record with stream:PORT:record=FILE) or 'stream:replay=FILE'."""
-    kind, _, argument = spec.partition(":")
+def operator_kind(spec: str) -> str:
+    """The registered kind `spec` names; an unknown one is an error listing the forms."""
+    kind = spec.partition(":")[0]
     if kind not in OPERATORS:
         raise UsageError(f"unknown operator {spec!r}; use scripted, keyboard, stream:PORT or stream:replay=FILE")
-    return OPERATORS[kind](argument or None)
+    return kind
+
+
+def make_operator(spec: str) -> Operator:
+    """'scripted', 'keyboard', 'stream:PORT' (record with stream:PORT:record=FILE) or 'stream:replay=FILE'."""
+    return OPERATORS[operator_kind(spec)](spec.partition(":")[2] or None)
