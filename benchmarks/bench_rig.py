@@ -51,19 +51,26 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     args = parser.parse_args()
-    with quiet_native_stderr((1, 2)):
-        import lerobot.datasets.video_utils  # noqa: F401 - imported before timing, as a session's parent does
-        rates = {name: bare_loop(args.resolution, name, 60)[0] for name in ("tiny", "egl")}
-        bare, chosen = bare_loop(args.resolution, args.renderer, 300)
-        one, ran = session(args.episodes, 1, args.resolution, args.renderer)
-        two, _ = session(args.episodes, 2, args.resolution, args.renderer)
-    print(f"renderer: {ran} (auto probe chose {chosen}); bare-loop frames/s with tiny {rates['tiny']:.1f}, "
-          f"egl {rates['egl']:.1f} (3 cameras at {args.resolution}px per frame)")
-    print(f"bare loop (stepSimulation + getCameraImage): {bare:.1f} frames/s")
-    print(f"collect, 1 worker ({args.episodes} episodes, recorded + registered): {one:.1f} frames/s "
-          f"= {one / bare:.2f}x the bare loop (target >= 0.8x)")
-    print(f"collect, 2 workers: {two:.1f} frames/s = {two / one:.2f}x one worker (target >= 1.7x)")
+    quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
+    rates = {name: quiet(bare_loop, args.resolution, name, 60)[0] for name in ("tiny", "egl")}
+    print(f"bare-loop frames/s with tiny {rates['tiny']:.1f}, egl {rates['egl']:.1f} "
+          f"(3 cameras at {args.resolution}px per frame)", flush=True)
+    bare, chosen = quiet(bare_loop, args.resolution, args.renderer, 300)
+    print(f"bare loop (stepSimulation + getCameraImage, renderer {chosen}): {bare:.1f} frames/s", flush=True)
+    one, ran = quiet(session, args.episodes, 1, args.resolution, args.renderer)
+    print(f"collect, 1 worker ({args.episodes} episodes, recorded + registered, renderer {ran}): {one:.1f} "
+          f"frames/s = {one / bare:.2f}x the bare loop (target >= 0.8x)", flush=True)
+    two, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer)
+    print(f"collect, 2 workers: {two:.1f} frames/s = {two / one:.2f}x one worker (target >= 1.7x)", flush=True)
 
+
+def _import_lerobot() -> None:
+    import lerobot.datasets.video_utils  # noqa: F401
+
+
+def quiet(function, *args):
+    with quiet_native_stderr((1, 2)):
+        return function(*args)
 
 if __name__ == "__main__":
     main()

@@ -34,47 +34,40 @@ class CameraSetup:
             raise UsageError(f"--resolution {self.resolution}: at least 32 px (the video encoder needs it)")
 
 
-class Renderer:
-    """Renders the rig's cameras in one pybullet client; `name` says which renderer ran."""
+def load_egl(client: int) -> bool:
+    """Load pybullet's eglRenderer plugin into `client`; it must come before any body is created, since the
+    plugin only draws the bodies it saw created (loaded later, every image is blank)."""
+    import pkgutil
 
-    def __init__(self, client: int, setup: CameraSetup) -> None:
+    import pybullet as p
+
+    from flywheel.samples import quiet_native_stderr
+
+    loader = pkgutil.get_loader("eglRenderer")
+    if loader is None:
+        return False
+    with quiet_native_stderr((1, 2)):  # the plugin reports on stdout
+        return p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=client) >= 0
+
+
+class Renderer:
+    """Renders the rig's cameras in one pybullet client with the named renderer, egl or tiny."""
+
+    def __init__(self, client: int, setup: CameraSetup, name: str) -> None:
         import pybullet as p
 
-        self.client, self.setup = client, setup
+        self.client, self.setup, self.name = client, setup, name
         self.projection = p.computeProjectionMatrixFOV(setup.fov, 1.0, 0.01, 3.0)
         self.views = {name: p.computeViewMatrix(eye, _LOOK_AT, (0, 0, 1)) for name, eye in STATIC_EYES.items()}
-        self.name: str | None = None
-        self._flag = p.ER_TINY_RENDERER
+        self._flag = p.ER_BULLET_HARDWARE_OPENGL if name == "egl" else p.ER_TINY_RENDERER
+        self._silence_next = name == "egl"  # EGL describes its context on stdout at the first image
 
-    def _choose(self) -> None:
-        """egl when its plugin loads and renders faster than TinyRenderer on this scene, else tiny."""
-        import pkgutil
-
-        import pybullet as p
-
-        self.name, self._flag = "tiny", p.ER_TINY_RENDERER
-        if self.setup.renderer == "tiny":
-            return
-        loader = pkgutil.get_loader("eglRenderer")
-        plugin = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=self.client) \
-            if loader else -1
-        if plugin < 0:
-            if self.setup.renderer == "egl":
-                raise UsageError("--renderer egl: pybullet's eglRenderer plugin does not load here; use tiny")
-            return
-        if self.setup.renderer == "egl":
-            self.name, self._flag = "egl", p.ER_BULLET_HARDWARE_OPENGL
-            return
-        timings = {}
-        for name, flag in (("egl", p.ER_BULLET_HARDWARE_OPENGL), ("tiny", p.ER_TINY_RENDERER)):
-            self._flag = flag
-            self._render_static("left")
-            start = time.perf_counter()
-            for _ in range(4):
-                self._render_static("left")
-            timings[name] = time.perf_counter() - start
-        self.name = min(timings, key=timings.get)
-        self._flag = p.ER_BULLET_HARDWARE_OPENGL if self.name == "egl" else p.ER_TINY_RENDERER
+    def images_per_second(self, *, body: int, wrist_link: int, count: int = 6) -> float:
+        self.render(body=body, wrist_link=wrist_link)
+        start = time.perf_counter()
+        for _ in range(count):
+            self.render(body=body, wrist_link=wrist_link)
+        return count * len(self.setup.names) / (time.perf_counter() - start)
 
     def _image(self, view) -> np.ndarray:
         import pybullet as p
@@ -97,11 +90,12 @@ class Renderer:
         return p.computeViewMatrix(position, np.add(position, forward * 0.2), up)
 
     def render(self, *, body: int, wrist_link: int | None) -> dict[str, np.ndarray]:
-        if self.name is None:
+        if self._silence_next:
             from flywheel.samples import quiet_native_stderr
 
-            with quiet_native_stderr((1, 2)):  # the EGL plugin reports on stdout
-                self._choose()
+            self._silence_next = False
+            with quiet_native_stderr((1, 2)):
+                return self.render(body=body, wrist_link=wrist_link)
         images = {}
         for name in self.setup.names:
             if name in self.setup.occluded:

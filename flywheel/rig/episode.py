@@ -16,6 +16,7 @@ from flywheel.rig.scenes import BOX_CENTRE, Scene
 from flywheel.rig.success import judge
 from flywheel.rig.teleop import Clutch
 from flywheel.rig.world import PHYSICS_HZ, World, matrix_quaternion
+from flywheel.store.staging import crashpoint
 
 TELEOP_HZ, COPILOT_HZ, RECORD_HZ = 90, 50, 30
 SETTLE_S = 0.3  # recorded after the operator says done, so the outcome is visible in the data
@@ -44,6 +45,7 @@ class EpisodeSetup:
     writer: Any  # flywheel.recording.EpisodeWriter
     max_seconds: float = 25.0
     record_grid: bool = True
+    crash_label: str = ""  # names this episode to the crash tests' kill -9 hook
     should_stop: Callable[[], bool] = lambda: False
 
 
@@ -86,6 +88,8 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
                 raise Interrupted
+            if frames == 10:
+                crashpoint(setup.crash_label)
             frame = _frame(world, clutch.target, arm_code, hand_code, intervention, grid=setup.record_grid)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1

@@ -8,14 +8,14 @@ progress is dropped and the finished ones are registered.
 from __future__ import annotations
 
 import multiprocessing
+import queue
 import signal
 import threading
 import time
 import traceback
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from flywheel.errors import FlywheelError, UsageError
 from flywheel.store.records import Lineage
@@ -122,13 +122,7 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
     latest = store.catalog.latest(request.into)
     started = time.perf_counter()
     with staging(store) as area:
-        order = None
-        if request.workers == 1:
-            with _stop_on_ctrl_c(report) as stop:
-                part = _run_inline(request, area.path, report, on_episode, stop)
-            parts = [part] if part is not None else []
-        else:
-            parts, order = _run_workers(request, area.path, report, on_episode)
+        parts = _run_workers(request, area.path, report, on_episode)
         report.wall_s = time.perf_counter() - started
         if not parts:
             raise FlywheelError(report.error or "the session recorded no episode; nothing was created")
@@ -137,99 +131,69 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
                           message=request.message, user=request.user)
         from flywheel.algebra.append import commit_episodes
 
-        report.commit = commit_episodes(store, area, parts, latest=latest, into=request.into, lineage=lineage,
-                                        order=order)
+        report.commit = commit_episodes(store, area, parts, latest=latest, into=request.into, lineage=lineage)
     return report
 
 
-@contextmanager
-def _stop_on_ctrl_c(report: SessionReport) -> Iterator[threading.Event]:
-    """An event that Ctrl-C sets (instead of raising) while the session runs in the main thread."""
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
+def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list:
+    """Fork the rig processes (worker w runs episodes w, w + K, ...); the finished episodes' parts in order.
 
-    def handler(*_) -> None:
-        stop.set()
-        report.interrupted = True
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield stop
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _run_inline(request, root: Path, report: SessionReport, on_episode, stop: threading.Event):
-    """One worker in this process; Ctrl-C ends the session after dropping the episode in progress."""
-    from flywheel.rig.worker import run_part
-
-    result = run_part(request, list(range(request.episodes)), root, should_stop=stop.is_set,
-                      on_episode=lambda s: (report.episodes.append(s), on_episode and on_episode(s)),
-                      catch_interrupt=True)
-    report.renderer, report.interrupted = result.renderer, report.interrupted or result.interrupted
-    report.error = result.error
-    return result.part
-
-
-def _run_workers(request, root: Path, report: SessionReport, on_episode):
+    Ctrl-C stops the workers after their episode in progress (dropped); a worker that dies (a native crash,
+    kill -9) loses only its episode in progress, and the session still registers every finished episode.
+    """
     import lerobot.datasets.video_utils  # noqa: F401 - imported once here, shared by the forked workers
 
     context = multiprocessing.get_context("fork")
-    stop = context.Event()
-    results = context.Queue()
-    processes = []
-    for worker in range(request.workers):
+    stop, results = context.Event(), context.Queue()
+    processes = {}
+    for worker in range(min(request.workers, request.episodes)):
         indices = list(range(worker, request.episodes, request.workers))
-        if not indices:
-            continue
-        process = context.Process(target=_worker_main, args=(request, indices, root / f"part-{worker}", stop, results),
-                                  daemon=True)
-        process.start()
-        processes.append(process)
-    parts, finished = {}, 0
+        processes[worker] = context.Process(target=_worker_main, args=(worker, request, indices, root, stop, results),
+                                            daemon=True)
+        processes[worker].start()
+    parts, running = {}, set(processes)
     previous = signal.getsignal(signal.SIGINT)
-    signal.signal(signal.SIGINT, lambda *_: (stop.set(), setattr(report, "interrupted", True)))
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, lambda *_: (stop.set(), setattr(report, "interrupted", True)))
     try:
-        while finished < len(processes):
-            kind, payload = results.get()
+        while running:
+            try:
+                worker, kind, payload = results.get(timeout=0.5)
+            except queue.Empty:
+                for worker in [w for w in running if processes[w].exitcode is not None]:
+                    running.discard(worker)  # died without saying goodbye
+                    report.error = report.error or (f"worker {worker} died (exit code {processes[worker].exitcode}); "
+                                                    f"its episode in progress was lost")
+                continue
             if kind == "episode":
-                report.episodes.append(payload)
+                summary, part = payload
+                report.episodes.append(summary)
+                parts[summary.index] = part
                 if on_episode:
-                    on_episode(payload)
+                    on_episode(summary)
+            elif kind == "error":
+                report.error = report.error or f"worker {worker}: {payload}"
             elif kind == "done":
-                finished += 1
-                worker_result = payload
-                report.renderer = report.renderer or worker_result.renderer
-                report.error = report.error or worker_result.error
-                if worker_result.part is not None:
-                    parts[worker_result.first_index] = worker_result.part
+                running.discard(worker)
+                report.renderer = report.renderer or payload
     finally:
-        signal.signal(signal.SIGINT, previous)
-        for process in processes:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, previous)
+        for process in processes.values():
             process.join()
     report.episodes.sort(key=lambda e: e.index)
-    return _in_episode_order(parts)
+    return [parts[index] for index in sorted(parts)]
 
 
-def _in_episode_order(parts: dict[int, Any]) -> tuple[list, list[tuple[int, int]]]:
-    """The workers' parts and the (part, episode) order that puts their interleaved episodes in session order."""
-    listed = [parts[key] for key in sorted(parts)]
-    by_index = {metadata["session_episode"]: (p, position)
-                for p, part in enumerate(listed) for position, metadata in enumerate(part.metadata)}
-    return listed, [by_index[index] for index in sorted(by_index)]
-
-
-def _worker_main(request, indices, root, stop, results) -> None:
-    from flywheel.rig.worker import WorkerResult, run_part
+def _worker_main(worker: int, request, indices, root, stop, results) -> None:
+    from flywheel.rig.worker import run_part
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent turns Ctrl-C into `stop`
+    renderer = None
     try:
-        result = run_part(request, indices, root, should_stop=stop.is_set,
-                          on_episode=lambda s: results.put(("episode", s)), catch_interrupt=False)
-    except BaseException as error:  # noqa: BLE001 - reported to the parent, which registers the other parts
-        result = WorkerResult(part=None, renderer=None, interrupted=False, first_index=indices[0],
-                              error=f"worker {indices[0]}: {error}" if isinstance(error, FlywheelError)
-                              else f"worker {indices[0]}: {traceback.format_exc().strip().splitlines()[-1]}")
-    results.put(("done", result))
+        renderer = run_part(request, indices, root, should_stop=stop.is_set,
+                            report=lambda kind, payload: results.put((worker, kind, payload)))
+    except BaseException as error:  # noqa: BLE001 - reported to the parent, which registers the finished episodes
+        results.put((worker, "error", str(error) if isinstance(error, FlywheelError)
+                     else traceback.format_exc().strip().splitlines()[-1]))
+    results.put((worker, "done", renderer))

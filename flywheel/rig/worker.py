@@ -2,20 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from flywheel.errors import FlywheelError
-
-
-@dataclass
-class WorkerResult:
-    part: Any  # flywheel.algebra.append.WrittenPart | None
-    renderer: str | None
-    interrupted: bool
-    first_index: int
-    error: str | None = None
 
 
 def build_rig(request):
@@ -44,54 +33,50 @@ def build_rig(request):
 
 
 def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[], bool],
-             on_episode: Callable[[Any], None], catch_interrupt: bool) -> WorkerResult:
+             report: Callable[[str, Any], None]) -> str | None:
+    """Run episodes `indices`, each written and finalized as its own dataset under `root` as soon as it ends
+    and reported as ("episode", (EpisodeSummary, WrittenPart)), so a crash loses only the episode in progress.
+    A failed episode is reported as ("error", message) and ends the worker. Returns the renderer that ran."""
     from flywheel.algebra.append import WrittenPart
     from flywheel.recording import EpisodeWriter
     from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.scenes import make_scene
+    from flywheel.rig.session import EpisodeSummary
 
     world, chosen, operator, copilot, ik, features = build_rig(request)
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
-    writer = EpisodeWriter(root, 30, features=features)
-    setup = EpisodeSetup(world, chosen, operator, copilot, ik, writer, max_seconds=request.max_seconds,
+    setup = EpisodeSetup(world, chosen, operator, copilot, ik, None, max_seconds=request.max_seconds,
                          record_grid=request.record_grid, should_stop=should_stop)
-    interrupted, error = False, None
     try:
         for index in indices:
             if should_stop():
-                interrupted = True
                 break
             seed = request.seed + index
             scene = make_scene(request.scene, objects, seed)
             started = _now()
+            writer = setup.writer = EpisodeWriter(root / f"episode-{index:06d}", 30, features=features)
+            setup.crash_label = f"rig-episode-{index}"
             try:
                 outcome = run_episode(setup, scene, seed=seed)
-            except (Interrupted, KeyboardInterrupt) as stop:
-                if isinstance(stop, KeyboardInterrupt) and not catch_interrupt:
-                    raise
+            except Interrupted:
                 writer.discard()
-                interrupted = True
                 break
-            except Exception as failure:  # noqa: BLE001 - the saved episodes are still registered
+            except Exception as failure:  # noqa: BLE001 - the finished episodes are still registered
                 writer.discard()
-                error = f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}"
-                if not isinstance(failure, FlywheelError) and not catch_interrupt:
-                    raise
+                report("error", f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}")
                 break
             writer.end_episode(_metadata(request, chosen, operator, copilot, scene, seed, index, outcome, world),
                                task=chosen.instruction)
-            from flywheel.rig.session import EpisodeSummary
-
-            on_episode(EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
-                                      outcome.operator_active_s))
-        kept = writer.finalize()
+            writer.finalize()
+            summary = EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
+                                     outcome.operator_active_s)
+            report("episode", (summary, WrittenPart(writer.root, writer.metadata, f"session episode {index}")))
     finally:
-        renderer = world.renderer.name
+        renderer = world.renderer.name if world.renderer else None
         world.close()
         operator.close()
-    part = WrittenPart(root=root, metadata=writer.metadata, label=f"session worker {indices[0]}") if kept else None
-    return WorkerResult(part, renderer, interrupted, indices[0], error)
+    return renderer
 
 
 def _now() -> float:

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flywheel.rig.cameras import CameraSetup, Renderer
+from flywheel.errors import UsageError
+from flywheel.rig.cameras import CameraSetup, Renderer, load_egl
 from flywheel.rig.embodiment import ARM_HOME, ARM_JOINTS, UR3E, Embodiment
 from flywheel.rig.objects import sim_folder
 from flywheel.rig.scenes import BOX_CENTRE, BOX_SIZE, TABLE_Z, Placement, Scene
@@ -75,7 +76,7 @@ class World:
     def __init__(self, config: RigConfig) -> None:
         self.config = config
         self.client = -1
-        self.renderer = Renderer(self.client, config.cameras)
+        self.renderer: Renderer | None = None
         self.scene: Scene | None = None
         self.objects: list[int] = []
 
@@ -97,9 +98,12 @@ class World:
         from flywheel.samples import quiet_native_stderr
 
         if self.client < 0:
+            name = choose_renderer(self.config, scene)
             with quiet_native_stderr((1, 2)):
                 self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
-            self.renderer = Renderer(self.client, self.config.cameras)
+            if name == "egl" and not load_egl(self.client):
+                raise UsageError("--renderer egl: pybullet's eglRenderer plugin does not load here; use tiny")
+            self.renderer = Renderer(self.client, self.config.cameras, name)
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
@@ -273,6 +277,33 @@ class World:
 
     def render(self) -> dict[str, np.ndarray]:
         return self.renderer.render(body=self.robot, wrist_link=self.wrist_link)
+
+
+_CHOSEN: dict[tuple, str] = {}
+
+
+def choose_renderer(config: RigConfig, scene: Scene) -> str:
+    """The configured renderer; for auto, whichever of egl and tiny renders this rig's cameras faster (each
+    timed in a throwaway client on `scene`; egl only where its plugin loads), remembered per process."""
+    import dataclasses
+
+    if config.cameras.renderer != "auto":
+        return config.cameras.renderer
+    key = (config.embodiment.name, config.floating_hand, config.cameras)
+    if key not in _CHOSEN:
+        rates = {}
+        for name in ("egl", "tiny"):
+            probe = World(dataclasses.replace(config, gui=False,
+                                              cameras=dataclasses.replace(config.cameras, renderer=name)))
+            try:
+                probe.reset(scene)
+                rates[name] = probe.renderer.images_per_second(body=probe.robot, wrist_link=probe.wrist_link)
+            except UsageError:
+                continue  # no EGL here
+            finally:
+                probe.close()
+        _CHOSEN[key] = max(rates, key=rates.get)
+    return _CHOSEN[key]
 
 
 def _tcp_offset() -> np.ndarray:

@@ -90,7 +90,7 @@ def test_cameras_render_and_occlude(rig_world):
     images = rig_world.render()
     assert set(images) == {"left", "right", "wrist"}
     assert all(image.shape == (32, 32, 3) and image.dtype == np.uint8 and image.std() > 0 for image in images.values())
-    occluded = Renderer(rig_world.client, CameraSetup(resolution=32, occluded=frozenset({"right"}), renderer="tiny"))
+    occluded = Renderer(rig_world.client, CameraSetup(resolution=32, occluded=frozenset({"right"})), "tiny")
     frames = occluded.render(body=rig_world.robot, wrist_link=rig_world.wrist_link)
     assert frames["right"].max() == 0 and frames["left"].std() > 0
     with pytest.raises(UsageError, match="unknown camera"):

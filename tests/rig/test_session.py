@@ -135,3 +135,13 @@ def test_bad_requests_fail_before_anything_runs(store, rig_request, change, mess
     with pytest.raises(UsageError, match=message):
         collect(store, CollectRequest(**{**rig_request, **change}))
     assert store.catalog.latest("D_uni") is None
+
+
+def test_a_worker_killed_mid_episode_loses_only_that_episode(store, rig_request, monkeypatch):
+    monkeypatch.setenv("FLYWHEEL_TEST_CRASH_AT", "rig-episode-1")  # kill -9 ten frames into episode 1
+    with quiet_native_stderr():
+        report = collect(store, CollectRequest(**{**rig_request, "episodes": 3, "workers": 2, "into": "D_crash"}))
+    assert "worker 1 died" in report.error
+    assert [e.index for e in report.episodes] == [0, 2]
+    version = report.commit.version
+    assert [r.metadata["seed"] for r in store.catalog.episodes(version.key)] == [0, 2]
