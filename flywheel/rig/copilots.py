@@ -66,9 +66,14 @@ class ForceAdaptiveCopilot:
 
 @dataclass
 class SynergyCopilot:
-    """Full teleop: the operator's grip in [0, 1] retargeted onto the open-to-grasp synergy."""
+    """Full teleop: the operator's grip in [0, 1] retargeted onto the open-to-grasp synergy.
+
+    The hand follows at most the speed of a full close in `close_time_s`, as a glove or trigger does,
+    rather than jumping to the commanded posture (which slams the fingers into the object).
+    """
 
     rate_hz: float = 50.0
+    close_time_s: float = 0.5
     name: str = "synergy"
     autonomous: bool = False
 
@@ -76,9 +81,13 @@ class SynergyCopilot:
         self.open, self.closed = embodiment.open_pose(), embodiment.closed_pose()
         self.squeeze = self.open + 1.5 * (self.closed - self.open)  # commanded past contact: a firm grip
         self.lower, self.upper = embodiment.limits()
+        self.step = np.abs(self.squeeze - self.open) / (self.close_time_s * self.rate_hz)
+        self.target = self.open.copy()
 
     def act(self, view: HandView) -> np.ndarray:
-        return np.clip(self.open + float(view.grip) * (self.squeeze - self.open), self.lower, self.upper)
+        wanted = self.open + float(view.grip) * (self.squeeze - self.open)
+        self.target = self.target + np.clip(wanted - self.target, -self.step, self.step)
+        return np.clip(self.target, self.lower, self.upper)
 
 
 COPILOTS: dict[str, Callable[[str | None], Copilot]] = {

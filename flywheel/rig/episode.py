@@ -18,7 +18,7 @@ from flywheel.rig.teleop import Clutch
 from flywheel.rig.world import PHYSICS_HZ, World, matrix_quaternion
 from flywheel.store.staging import crashpoint
 
-TELEOP_HZ, COPILOT_HZ, RECORD_HZ = 90, 50, 30
+TELEOP_HZ, RECORD_HZ = 90, 30
 SETTLE_S = 0.3  # recorded after the operator says done, so the outcome is visible in the data
 
 
@@ -68,6 +68,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
     intervention = np.array([int(mode.operator_is_human or not copilot.autonomous)], dtype=np.int64)
     grip, done_at, active, frames = 0.0, None, 0.0, 0
     total = int(setup.max_seconds * PHYSICS_HZ)
+    copilot_every = round(PHYSICS_HZ / copilot.rate_hz)  # 50 Hz for the rule; a learned copilot at its data's rate
     for tick in range(total):
         t = tick / PHYSICS_HZ
         if tick % (PHYSICS_HZ // TELEOP_HZ) == 0:
@@ -81,7 +82,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 world.set_arm_target(setup.ik.step(target))
             if command.done and done_at is None:
                 done_at = t
-        if tick % (PHYSICS_HZ // COPILOT_HZ) == 0:
+        if tick % copilot_every == 0:
             positions, torques = world.hand_state()
             view = HandView(t, world.actuated_q(), positions, torques, world.tactile().force, grip)
             world.set_hand_target(copilot.act(view))
@@ -90,7 +91,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 raise Interrupted
             if frames == 10:
                 crashpoint(setup.crash_label)
-            frame = _frame(world, clutch.target, arm_code, hand_code, intervention, grid=setup.record_grid)
+            frame = _frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip, grid=setup.record_grid)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
         world.step()
@@ -108,7 +109,8 @@ def _rig_view(world: World, t: float) -> RigView:
                    holding="thumb" in fingers and len(fingers) >= 2, box=BOX_CENTRE, scene=world.scene)
 
 
-def _frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grid: bool) -> dict[str, Any]:
+def _frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,
+           grid: bool) -> dict[str, Any]:
     positions, torques = world.hand_state()
     tactile = world.tactile()
     frame: dict[str, Any] = {}
@@ -122,6 +124,7 @@ def _frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervent
         frame["observation.state"] = np.concatenate([world.arm_q(), positions]).astype(np.float32)
         frame["action"] = np.concatenate([world.arm_target, world.hand_target]).astype(np.float32)
     frame["observation.effort"] = torques.astype(np.float32)
+    frame["observation.grip"] = np.array([grip], dtype=np.float32)
     frame["observation.tactile.force"] = tactile.force
     if grid:
         frame["observation.tactile.grid"] = tactile.grid

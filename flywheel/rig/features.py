@@ -29,6 +29,8 @@ def session_features(hand: Embodiment, *, floating: bool, cameras: tuple[str, ..
         features["observation.state"] = _vector(list(ARM_JOINTS) + hand_names)
         features["action"] = _vector(list(ARM_JOINTS) + actuated)
     features["observation.effort"] = _vector(hand_names)
+    # the operator's grip command: the hand's target in full teleop, the grasp trigger for a copilot
+    features["observation.grip"] = _vector(["grip"])
     features["observation.tactile.force"] = {"dtype": "float32", "shape": (len(FINGERS), 3),
                                              "names": ["finger", "axis"]}
     if grid:

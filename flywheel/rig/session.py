@@ -44,6 +44,7 @@ class CollectRequest:
     record_grid: bool = True
     gui: bool = False
     sim: str | None = None
+    policies: str | None = None  # where learned copilots (--copilot lstm:NAME) are looked up
     message: str = ""
     user: str = ""
 
@@ -110,6 +111,11 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--workers {request.workers}: only the scripted operator can run several rigs at once")
     CameraSetup(request.resolution, request.cameras, frozenset(request.occluded), request.renderer)
     load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
+    if request.policies:  # registered before the workers fork, so they see it too
+        from flywheel.rig.copilots import register_copilot
+        from flywheel.rig.learned import lstm_copilot_factory
+
+        register_copilot("lstm", lstm_copilot_factory(Path(request.policies)))
     make_copilot(request.copilot or mode(request.mode).default_copilot)
     operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
 
@@ -127,7 +133,7 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
         if not parts:
             raise FlywheelError(report.error or "the session recorded no episode; nothing was created")
         lineage = Lineage(operation="collect", params={k: v for k, v in asdict(request).items()
-                                                          if k not in ("message", "user", "gui")},
+                                                          if k not in ("message", "user", "gui", "policies")},
                           message=request.message, user=request.user)
         from flywheel.algebra.append import commit_episodes
 

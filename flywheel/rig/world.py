@@ -167,6 +167,9 @@ class World:
         self.set_arm_target(ARM_HOME if self.arm_indices else np.zeros(0))
         self.set_hand_target(hand.open_pose())
         self.float_constraint = None
+        # pybullet places a body's base by its centre of mass; this is the base link's frame within it
+        inertial = p.getDynamicsInfo(self.robot, -1, physicsClientId=c)[3:5]
+        self.base_from_com = np.linalg.inv(pose_matrix(*inertial))
         if config.floating_hand:
             self.float_constraint = p.createConstraint(self.robot, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                                        start[:3, 3].tolist(), physicsClientId=c)
@@ -208,7 +211,7 @@ class World:
         """Free-floating hand only: move its base so that its tool centre point reaches `pose`."""
         import pybullet as p
 
-        base = command_precision(pose @ np.linalg.inv(_tcp_offset()))
+        base = command_precision(pose @ np.linalg.inv(_tcp_offset()) @ np.linalg.inv(self.base_from_com))
         p.changeConstraint(self.float_constraint, base[:3, 3].tolist(), matrix_quaternion(base), maxForce=300,
                            physicsClientId=self.client)
 
@@ -249,9 +252,9 @@ class World:
 
         if self.config.floating_hand:
             position, orientation = p.getBasePositionAndOrientation(self.robot, physicsClientId=self.client)
-        else:
-            position, orientation = p.getLinkState(self.robot, self.flange, computeForwardKinematics=True,
-                                                   physicsClientId=self.client)[4:6]
+            return pose_matrix(position, orientation) @ self.base_from_com @ _tcp_offset()
+        position, orientation = p.getLinkState(self.robot, self.flange, computeForwardKinematics=True,
+                                               physicsClientId=self.client)[4:6]
         return pose_matrix(position, orientation) @ _tcp_offset()
 
     def object_pose(self, index: int = 0) -> tuple[np.ndarray, np.ndarray]:

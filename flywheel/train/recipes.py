@@ -19,6 +19,7 @@ HAND = slice(6, 18)  # hand joints within observation.state and action (DESIGN.m
 class Recipe(Protocol):
     name: str
     features: tuple[str, ...]
+    optional_features: tuple[str, ...]  # used when the dataset has them
 
     def build(self, episodes: Episodes, *, seed: int) -> torch.nn.Module: ...
 
@@ -36,16 +37,21 @@ class LstmRecipe:
     window: int = 16
     name: str = "lstm"
     features: tuple[str, ...] = ("observation.state", "observation.effort", "observation.tactile.force", "action")
+    # the grasp trigger (rig sessions record it): the copilot acts only while it is on, so it learns from those
+    # frames alone; without it, whole episodes are used
+    optional_features: tuple[str, ...] = ("observation.grip",)
 
     def _usable(self, episodes: Episodes) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(inputs, hand targets) of every episode at least one window long, joined once per episode set."""
+        """(inputs, hand targets) of every triggered span at least one window long, joined once per episode set."""
         cache = self.__dict__.setdefault("_joined", {})
         if id(episodes) not in cache:
             joined = []
-            for state, effort, force, action in zip(*(episodes.features[f] for f in self.features)):
-                if len(action) >= self.window:
-                    inputs = np.concatenate([state[:, HAND], effort, force.reshape(len(force), -1)], axis=1)
-                    joined.append((inputs, action[:, HAND]))
+            grips = episodes.features.get("observation.grip") or [None] * len(episodes)
+            for state, effort, force, action, grip in zip(*(episodes.features[f] for f in self.features), grips):
+                inputs = np.concatenate([state[:, HAND], effort, force.reshape(len(force), -1)], axis=1)
+                for span in _triggered_spans(grip, len(action)):
+                    if span.stop - span.start >= self.window:
+                        joined.append((inputs[span], action[span, HAND]))
             cache[id(episodes)] = (episodes, joined)  # holding `episodes` keeps its id from being reused
         return cache[id(episodes)][1]
 
@@ -78,11 +84,21 @@ class LstmRecipe:
         return {"window": self.window, "model": asdict(LstmPolicyConfig())}
 
 
+def _triggered_spans(grip: np.ndarray | None, length: int) -> list[slice]:
+    """The runs of frames where the grasp trigger is on (the whole episode when it was not recorded)."""
+    if grip is None:
+        return [slice(0, length)]
+    on = np.concatenate([[False], np.asarray(grip).reshape(-1) >= 0.5, [False]])
+    edges = np.flatnonzero(on[1:] != on[:-1])
+    return [slice(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
 @dataclass
 class CaeRecipe:
     """The tactile autoencoder on every fingertip grid."""
 
     scale: float = 15.0  # newtons mapped to 1 (fingertip grip force is about 15 N)
+    optional_features: tuple[str, ...] = ()
     name: str = "cae"
     features: tuple[str, ...] = ("observation.tactile.grid",)
 

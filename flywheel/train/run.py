@@ -40,7 +40,8 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
     if recipe is None:
         return _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
                           progress=progress)
-    episodes = load_episodes(store, version, recipe.features)
+    optional = tuple(f for f in recipe.optional_features if f in version.summary.features)
+    episodes = load_episodes(store, version, recipe.features + optional)
     train_set, validation = _split(episodes, seed=settings.seed)
     model = recipe.build(train_set, seed=settings.seed).to(settings.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=settings.learning_rate)

@@ -25,8 +25,9 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--workers", type=int, default=1, help="rig processes in parallel (scripted operator only)")
     cmd.add_argument("--operator", default="scripted", metavar="scripted|keyboard|stream:PORT",
                      help="also stream:PORT:record=FILE and stream:replay=FILE")
-    cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy",
-                     help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise)")
+    cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy|lstm:POLICY",
+                     help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise); "
+                          "lstm:POLICY[@vN] runs a policy trained with `flywheel train lstm`")
     cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
     cmd.add_argument("--resolution", type=int, default=128, metavar="PX", help="camera images are PX x PX")
     cmd.add_argument("--occlude", action="append", default=[], metavar="CAMERA",
@@ -49,6 +50,7 @@ def run_collect(ctx: Context) -> int:
                              copilot=args.copilot, embodiment=args.embodiment, resolution=args.resolution,
                              occluded=tuple(args.occlude), renderer=args.renderer, max_seconds=args.max_seconds,
                              record_grid=not args.no_grid, gui=args.gui, message=args.message,
+                             policies=str(ctx.config.policies_root),
                              user=ctx.config.user)
 
     def progress(episode) -> None:
