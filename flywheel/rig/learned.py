@@ -32,6 +32,7 @@ class LstmCopilot:
             raise UsageError(f"{policy_path}: a {card.get('recipe')!r} policy, not an lstm one")
         torch.set_num_threads(1)  # one rig per core: workers must not oversubscribe
         self.window = int(card["config"]["window"])
+        self.residual = bool(card["config"].get("residual", False))  # targets relative to the measured joints
         self.model = LstmGraspPolicy(LstmPolicyConfig(**card["config"]["model"]))
         weights = load_file(str(policy_path / "model.safetensors"))
         for name in ("input_mean", "input_std"):
@@ -58,7 +59,8 @@ class LstmCopilot:
         window = torch.tensor(np.stack(self.history), dtype=torch.float32)[None]
         with torch.no_grad():
             actions, _ = self.model((window - self.model.input_mean) / self.model.input_std)
-        return np.clip(actions[0, -1].numpy().astype(np.float64), self.lower, self.upper)
+        target = actions[0, -1].numpy().astype(np.float64) + (view.q_all if self.residual else 0.0)
+        return np.clip(target, self.lower, self.upper)
 
 
 def lstm_copilot_factory(policies_root: Path):

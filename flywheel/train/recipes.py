@@ -35,6 +35,9 @@ class LstmRecipe:
     """The blind LSTM copilot: [q_hand, tau_hand, f_tac] windows -> hand joint targets."""
 
     window: int = 16
+    # targets relative to the measured hand joints: the copilot's per-step corrections are a few hundredths
+    # of a radian, far below the error of regressing absolute angles
+    residual: bool = True
     name: str = "lstm"
     features: tuple[str, ...] = ("observation.state", "observation.effort", "observation.tactile.force", "action")
     # the grasp trigger (rig sessions record it): the copilot acts only while it is on, so it learns from those
@@ -49,9 +52,10 @@ class LstmRecipe:
             grips = episodes.features.get("observation.grip") or [None] * len(episodes)
             for state, effort, force, action, grip in zip(*(episodes.features[f] for f in self.features), grips):
                 inputs = np.concatenate([state[:, HAND], effort, force.reshape(len(force), -1)], axis=1)
+                targets = action[:, HAND] - state[:, HAND] if self.residual else action[:, HAND]
                 for span in _triggered_spans(grip, len(action)):
                     if span.stop - span.start >= self.window:
-                        joined.append((inputs[span], action[span, HAND]))
+                        joined.append((inputs[span], targets[span]))
             cache[id(episodes)] = (episodes, joined)  # holding `episodes` keeps its id from being reused
         return cache[id(episodes)][1]
 
@@ -81,7 +85,7 @@ class LstmRecipe:
         return model.loss((windows - model.input_mean) / model.input_std, targets)
 
     def config(self) -> dict[str, Any]:
-        return {"window": self.window, "model": asdict(LstmPolicyConfig())}
+        return {"window": self.window, "residual": self.residual, "model": asdict(LstmPolicyConfig())}
 
 
 def _triggered_spans(grip: np.ndarray | None, length: int) -> list[slice]:
