@@ -73,6 +73,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         imported = _import_tour(store, sources, log=log)
         collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
+        evaluated = _closed_loop_tour(store, config.policies_root, log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -85,6 +86,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "imported": imported,
         "collected": collected,
         "policy": policy,
+        "evaluated": evaluated,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
     }
@@ -162,6 +164,27 @@ def _train_tour(store: Store, policies: Path, *, log: Log) -> str:
     log(f"\n== flywheel train lstm --data D_lstm --into lstm_copilot --steps 20: {version.label}, loss "
         f"{losses['train_first']:.3f} -> {losses['train_last']:.3f}, trained on {version.card['datasets'][0]['ref']}")
     return version.label
+
+
+def _closed_loop_tour(store: Store, policies: Path, *, log: Log) -> dict[str, Any]:
+    """The loop closed: a short uni-ahfe run on the rig session, then one closed-loop trial in the rig."""
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.rig.evaluate import EvalRequest, evaluate
+    from flywheel.train.run import TrainSettings, train
+
+    version = train(store, PolicyRegistry(policies), "uni-ahfe", ["D_uni_rig"], into="pi_uni", user="demo",
+                    settings=TrainSettings(steps=30, batch_size=8, seed=0))
+    losses = version.card["losses"]
+    log(f"\n== flywheel train uni-ahfe --data D_uni_rig --into pi_uni --steps 30: {version.label}, loss "
+        f"{losses['train_first']:.3f} -> {losses['train_last']:.3f} (L_main {losses['l_main_last']:.3f}, "
+        f"L_arm {losses['l_arm_last']:.3f}, L_hand {losses['l_hand_last']:.3f})")
+    with quiet_native_stderr((1, 2)):
+        report = evaluate(EvalRequest(policy=version.label, policies=str(policies), trials=1, seed=10_000,
+                                      renderer="tiny", max_seconds=3.0))
+    trial = report.trials[0]
+    log(f"== flywheel eval {version.label} --trials 1 --max-seconds 3: {report.successes}/1 ({trial.reason}; "
+        f"30 steps of training are a smoke test, not a policy)")
+    return {"policy": version.label, "trials": len(report.trials), "successes": report.successes}
 
 
 def _load_with_lerobot(stored: Path, exported: Path) -> int:

@@ -6,10 +6,10 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-Advance = Callable[[int], None]
+Advance = Callable[..., None]  # advance(n, note=None): n more units done; `note` shown beside the bar
 
 
-def _noop(_: int) -> None:
+def _noop(_: int, note: str | None = None) -> None:
     return None
 
 
@@ -24,4 +24,9 @@ def progress_bar(*, total: int | None, description: str, enabled: bool, unit: st
     scale = unit == "B"
     with tqdm(total=total, desc=description, unit=unit, unit_scale=scale, unit_divisor=1024 if scale else 1000,
               leave=False, file=sys.stderr) as bar:
-        yield bar.update
+        def advance(count: int, note: str | None = None) -> None:
+            bar.update(count)
+            if note:
+                bar.set_postfix_str(note, refresh=False)
+
+        yield advance

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Iterator
+from typing import TextIO
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,9 +104,9 @@ def _camera_frame(rng: np.random.Generator, size: int, frame_index: int) -> np.n
 
 
 @contextmanager
-def quiet_native_stderr(fds: tuple[int, ...] = (2,)) -> Iterator[None]:
+def quiet_native_stderr(fds: tuple[int, ...] = (2,)) -> Iterator[TextIO]:
     """Silence what native code prints straight to file descriptors (SVT-AV1's banner on 2; pybullet's EGL
-    and build notes on 1); Python errors still raise."""
+    and build notes on 1); Python errors still raise. Yields a stream to the real stderr, for progress lines."""
     sys.stdout.flush()
     sys.stderr.flush()
     saved = [os.dup(fd) for fd in fds]
@@ -113,7 +114,9 @@ def quiet_native_stderr(fds: tuple[int, ...] = (2,)) -> Iterator[None]:
         with open(os.devnull, "w") as devnull:
             for fd in fds:
                 os.dup2(devnull.fileno(), fd)
-            yield
+            original = saved[fds.index(2)] if 2 in fds else None
+            with os.fdopen(os.dup(original), "w", buffering=1) if original is not None else open(os.devnull, "w") as real:
+                yield real
     finally:
         for fd, copy in zip(fds, saved):
             os.dup2(copy, fd)

@@ -12,6 +12,7 @@ from flywheel.cli.commands import config as config_command
 from flywheel.cli.commands import datasets as datasets_command
 from flywheel.cli.commands import demo as demo_command
 from flywheel.cli.commands import episodes as episodes_command
+from flywheel.cli.commands import evaluate as evaluate_command
 from flywheel.cli.commands import collect as collect_command
 from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
@@ -40,7 +41,7 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 GENERIC_ERROR = 1
 INTERRUPTED = 130
 COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command, collect_command,
-            train_command, demo_command)
+            train_command, evaluate_command, demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:

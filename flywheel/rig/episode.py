@@ -91,7 +91,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 raise Interrupted
             if frames == 10:
                 crashpoint(setup.crash_label)
-            frame = _frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip, grid=setup.record_grid)
+            frame = recorded_frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip, grid=setup.record_grid)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
         world.step()
@@ -109,7 +109,7 @@ def _rig_view(world: World, t: float) -> RigView:
                    holding="thumb" in fingers and len(fingers) >= 2, box=BOX_CENTRE, scene=world.scene)
 
 
-def _frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,
+def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,
            grid: bool) -> dict[str, Any]:
     positions, torques = world.hand_state()
     tactile = world.tactile()

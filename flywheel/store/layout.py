@@ -5,6 +5,7 @@
     <root>/.flywheel/objects/ab/cdef…   content-addressed file bodies, one per distinct sha256
     <root>/.flywheel/staging/<uuid>/    versions being built; invisible until renamed into place
     <root>/.flywheel/trash/             folders on their way out
+    <root>/.flywheel/cache/             derived data keyed by version id (decoded frames); safe to delete
     <root>/.flywheel/lock               shared by writers, exclusive for recovery and garbage collection
 """
 
@@ -47,6 +48,10 @@ class StoreLayout:
     @property
     def trash(self) -> Path:
         return self.meta / "trash"
+
+    @property
+    def cache(self) -> Path:
+        return self.meta / "cache"
 
     @property
     def lock(self) -> Path:

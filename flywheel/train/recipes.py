@@ -125,7 +125,6 @@ class CaeRecipe:
 
 
 RECIPES: dict[str, type] = {"lstm": LstmRecipe, "cae": CaeRecipe}
-PLANNED = ("hand-vla",)
 
 
 def recipe(name: str) -> Recipe:
@@ -136,6 +135,4 @@ def recipe(name: str) -> Recipe:
     if name in PI0_RECIPES:
         raise pi0_unavailable(name)
     known = ", ".join([*RECIPES, *VLA_RECIPES])
-    if name in PLANNED:
-        raise UsageError(f"recipe {name!r} is not implemented yet (available: {known})")
     raise UsageError(f"unknown recipe {name!r}; available: {known}")

@@ -11,9 +11,9 @@ import torch
 from flywheel import __version__
 from flywheel.errors import UsageError
 from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
-from flywheel.progress import progress_bar
 from flywheel.store.store import Store
 from flywheel.train.data import Episodes, load_episodes
+from flywheel.train.loop import RunCheckpoints, run_steps
 from flywheel.train.recipes import recipe as find_recipe
 
 VALIDATION_FRACTION = 0.1
@@ -26,6 +26,9 @@ class TrainSettings:
     seed: int = 0
     device: str = "cpu"
     learning_rate: float = 1e-3
+    resume: bool = False  # continue the interrupted run with these settings from its newest checkpoint
+    checkpoint_every: int = 100
+    tactile_encoder: str | None = None  # hand-vla: a trained cae policy whose encoder makes tactile latents
 
 
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
@@ -34,34 +37,55 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
     from flywheel.train.vla import VLA_RECIPES
 
     recipe = None if recipe_name in VLA_RECIPES else find_recipe(recipe_name)
+    if settings.tactile_encoder and recipe_name != "hand-vla":
+        raise UsageError(f"--tactile-encoder is for the hand-vla recipe, not {recipe_name!r}")
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
     version = _training_version(store, references, into=into, user=user)
+    checkpoints = RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
+        "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
+        "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder})
     if recipe is None:
-        return _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
-                          progress=progress)
+        policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
+                            progress=progress, checkpoints=checkpoints)
+    else:
+        policy = _train_recipe(store, registry, recipe, version, into=into, settings=settings, user=user,
+                               progress=progress, checkpoints=checkpoints)
+    checkpoints.clear()
+    return policy
+
+
+def _train_recipe(store, registry, recipe, version, *, into, settings: TrainSettings, user, progress,
+                  checkpoints: RunCheckpoints) -> PolicyVersion:
     optional = tuple(f for f in recipe.optional_features if f in version.summary.features)
     episodes = load_episodes(store, version, recipe.features + optional)
     train_set, validation = _split(episodes, seed=settings.seed)
     model = recipe.build(train_set, seed=settings.seed).to(settings.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=settings.learning_rate)
     generator = torch.Generator().manual_seed(settings.seed)
-    losses: list[float] = []
-    model.train()
-    with progress_bar(total=settings.steps, description=f"training {recipe.name}", enabled=progress, unit="step") as advance:
-        for _ in range(settings.steps):
-            batch = tuple(t.to(settings.device) for t in recipe.batch(train_set, settings.batch_size, generator))
-            parts = recipe.loss(model, batch)
-            optimizer.zero_grad()
-            parts["loss"].backward()
-            optimizer.step()
-            losses.append(float(parts["loss"].detach()))
-            advance(1)
+
+    def step():
+        batch = tuple(t.to(settings.device) for t in recipe.batch(train_set, settings.batch_size, generator))
+        parts = recipe.loss(model, batch)
+        return parts["loss"], {k: float(v.detach()) for k, v in parts.items()}
+
+    logs = run_steps(model=model, optimizer=optimizer, generator=generator, steps=settings.steps, step=step,
+                     checkpoints=checkpoints, resume=settings.resume, progress=progress,
+                     description=f"training {recipe.name}")
     validation_loss = _evaluate(recipe, model, validation or train_set, settings, generator)
-    losses_card = {"train_first": losses[0], "train_last": losses[-1], "train_every_10": losses[::10],
-                   "validation": validation_loss}
-    return _register(registry, model, into=into,
-                     card=_card(recipe.name, recipe.config(), settings, losses_card, version, user))
+    return _register(registry, model, into=into, card=_card(recipe.name, recipe.config(), settings,
+                                                            _losses(logs, validation_loss), version, user))
+
+
+def _losses(logs: list[dict[str, float]], validation: float | dict[str, float] | None) -> dict:
+    """The card's loss summary: first and last of every logged part, every tenth total, validation (the total;
+    with each part as validation_<part> where the model logs parts)."""
+    parts = {key: [log[key] for log in logs] for key in logs[0]}
+    held = validation if isinstance(validation, dict) else {} if validation is None else {"loss": validation}
+    return {"train_first": parts["loss"][0], "train_last": parts["loss"][-1], "validation": held.get("loss"),
+            **{f"{key}_last": values[-1] for key, values in parts.items() if key != "loss"},
+            **{f"validation_{key}": value for key, value in held.items() if key != "loss"},
+            "train_every_10": parts["loss"][::10]}
 
 
 def _card(recipe: str, config: dict, settings: TrainSettings, losses: dict, version, user: str, *,
@@ -70,25 +94,34 @@ def _card(recipe: str, config: dict, settings: TrainSettings, losses: dict, vers
             "seed": settings.seed, "device": settings.device,
             "learning_rate": settings.learning_rate if learning_rate is None else learning_rate,
             "losses": losses, "datasets": [{"ref": str(version.key), "id": version.id}],
-            "flywheel_version": __version__, "user": user,
+            "flywheel_version": __version__, "user": user, "resumed": settings.resume,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh"}
 
 
-def _train_vla(store, registry, name, version, *, into, settings: TrainSettings, user, progress) -> PolicyVersion:
-    from flywheel.train.vla import CPU_SIZE, VLA_RECIPES, train_vla
+def _train_vla(store, registry, name, version, *, into, settings: TrainSettings, user, progress,
+               checkpoints: RunCheckpoints) -> PolicyVersion:
+    from flywheel.train.vla import TactileEncoder, train_vla
 
-    run = train_vla(store.path(version), name, steps=settings.steps, batch_size=settings.batch_size,
-                    seed=settings.seed, device=settings.device, progress=progress)
-    parts = {key: [log[key] for log in run.losses] for key in run.losses[0]}
-    losses = {"train_first": parts["loss"][0], "train_last": parts["loss"][-1], "validation": run.validation,
-              **{f"{key}_last": values[-1] for key, values in parts.items()}, "train_every_10": parts["loss"][::10]}
+    encoder, encoder_card = None, None
+    if settings.tactile_encoder:
+        cae = registry.resolve(settings.tactile_encoder)
+        if cae.card.get("recipe") != "cae":
+            raise UsageError(f"--tactile-encoder {cae.label} is a {cae.card.get('recipe')!r} policy; give a cae one")
+        encoder = TactileEncoder(cae.path / WEIGHTS, float(cae.card["config"]["scale"]))
+        encoder_card = {"ref": cae.label, "datasets": cae.card["datasets"]}
+    run = train_vla(store, version, name, settings=settings, progress=progress, checkpoints=checkpoints,
+                    tactile_encoder=encoder)
+    config = run.policy.config
     staged = registry.staging()
     try:
         run.policy.save_pretrained(staged)  # LeRobot format: config.json + model.safetensors
         run.preprocess.save_pretrained(staged)
         run.postprocess.save_pretrained(staged)
-        card = _card(name, {"policy_type": "flywheel_vla", **CPU_SIZE, **VLA_RECIPES[name]}, settings, losses,
-                     version, user, learning_rate=run.policy.config.optimizer_lr)
+        recorded = {key: getattr(config, key) for key in ("chunk_size", "n_action_steps", "dim", "heads", "layers",
+                                                           "image_size", "num_steps", "ahfe", "ahfe_weight",
+                                                           "cameras", "action_indices", "tactile_encoder")}
+        card = _card(name, {"policy_type": "flywheel_vla", **recorded, "tactile_encoder_policy": encoder_card}, settings,
+                     _losses(run.losses, run.validation), version, user, learning_rate=run.policy.config.optimizer_lr)
         return registry.register(into, staged, card)
     except BaseException:
         registry.discard(staged)

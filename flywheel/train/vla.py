@@ -9,11 +9,18 @@ from typing import Any
 import torch
 
 from flywheel.errors import UsageError
-from flywheel.progress import progress_bar
+from flywheel.train.loop import run_steps
+from flywheel.train.chunks import load_chunk_samples
 
-VLA_RECIPES: dict[str, dict[str, Any]] = {"uni": {"ahfe": False}, "uni-ahfe": {"ahfe": True}}
+VLA_RECIPES: dict[str, dict[str, Any]] = {
+    "uni": {"ahfe": False},
+    "uni-ahfe": {"ahfe": True},
+    # π_hand: the wrist camera, the hand state and tactile features; supervised on the hand's actions only
+    "hand-vla": {"ahfe": False, "cameras": ["wrist"]},
+}
+HAND_ONLY = ("hand-vla",)
 PI0_RECIPES = ("pi0-uni", "pi0-uni-ahfe", "pi0-hand")
-CPU_SIZE = {"chunk_size": 8, "n_action_steps": 4, "dim": 96, "heads": 4, "layers": 2, "image_size": 48}
+CPU_SIZE = {"chunk_size": 16, "n_action_steps": 8, "dim": 96, "heads": 4, "layers": 2, "image_size": 48}
 
 
 def pi0_unavailable(name: str) -> UsageError:
@@ -36,62 +43,93 @@ class VlaRun:
     preprocess: Any
     postprocess: Any
     losses: list[dict[str, float]]
-    validation: float | None
+    validation: dict[str, float] | None  # each loss part on the held-out episodes
 
 
-def train_vla(root: Path, name: str, *, steps: int, batch_size: int, seed: int, device: str,
-              progress: bool = False) -> VlaRun:
-    """Train recipe `name` on the dataset folder `root` from a fresh initialisation."""
+@dataclass(frozen=True)
+class TactileEncoder:
+    """A trained `cae` policy whose encoder turns raw taxel grids into latents inside a VLA."""
+
+    weights: Path
+    scale: float
+
+
+def hand_action_indices(names: list[str]) -> list[int]:
+    """The hand's values within an action: neither arm joints nor the free hand's pose targets."""
+    from flywheel.rig.embodiment import ARM_JOINTS
+
+    indices = [i for i, n in enumerate(names) if n not in ARM_JOINTS and not n.startswith("target_")]
+    if not indices:
+        raise UsageError(f"the action ({', '.join(names)}) has no hand values for a hand policy")
+    return indices
+
+
+def train_vla(store, version, name: str, *, settings, progress: bool = False, checkpoints=None,
+              tactile_encoder: TactileEncoder | None = None) -> VlaRun:
+    """Train recipe `name` on a stored version from a fresh initialisation.
+
+    The policy, its processors and its normalisation statistics come from LeRobot's factory exactly as
+    `lerobot-train` builds them; batches come from `ChunkSamples` (decoded-frame cache) rather than
+    LeRobotDataset, which on CPU spends most of each step decoding video (benchmarks/bench_train_input.py).
+    """
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy, make_pre_post_processors
     from lerobot.utils.import_utils import register_third_party_plugins
+
+    from flywheel.algebra.source import SourceVersion
 
     register_third_party_plugins()
     if "flywheel_vla" not in PreTrainedConfig.get_known_choices():
         raise UsageError("the LeRobot plugin lerobot_policy_flywheel is not installed; "
                          "pip install -e plugins/lerobot_policy_flywheel")
-    config = PreTrainedConfig.get_choice_class("flywheel_vla")(device=device, push_to_hub=False, **CPU_SIZE,
-                                                              **VLA_RECIPES[name])
-    meta = LeRobotDatasetMetadata("flywheel/train", root=root)
+    seed, batch_size = settings.seed, settings.batch_size
+    meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
+    options = dict(VLA_RECIPES[name])
+    if name in HAND_ONLY:
+        options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
+    if tactile_encoder is not None:
+        options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
+    config = PreTrainedConfig.get_choice_class("flywheel_vla")(device=settings.device, push_to_hub=False, **CPU_SIZE,
+                                                              **options)
     torch.manual_seed(seed)
-    policy = make_policy(config, ds_meta=meta)
+    try:
+        policy = make_policy(config, ds_meta=meta)
+    except ValueError as invalid:  # the config's own checks against the dataset's features
+        raise UsageError(f"recipe {name!r} on {version.key}: {invalid}") from None
+    if tactile_encoder is not None:
+        from safetensors.torch import load_file
+
+        policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     order = torch.randperm(meta.total_episodes, generator=torch.Generator().manual_seed(seed)).tolist()
     held = sorted(order[: int(meta.total_episodes * VALIDATION_FRACTION)])
-    chunk = {"action": [i / meta.fps for i in range(config.chunk_size)]}
-    dataset = LeRobotDataset("flywheel/train", root=root, video_backend="pyav", delta_timestamps=chunk,
-                             episodes=sorted(order[len(held):]))
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=False,
-                                         generator=torch.Generator().manual_seed(seed))
+    source = SourceVersion(store, version)
+    samples = lambda episodes: load_chunk_samples(  # noqa: E731
+        source, features=[*config.consumed_features, "action"], image_size=config.image_size,
+        chunk=config.chunk_size, episodes=episodes, cache_root=store.layout.cache, cache_id=version.id)
+    train_set = samples(sorted(order[len(held):]))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
                                   weight_decay=config.optimizer_weight_decay)
-    losses: list[dict[str, float]] = []
-    policy.train()
-    with progress_bar(total=steps, description=f"training {name}", enabled=progress, unit="step") as advance:
-        while len(losses) < steps:
-            for batch in loader:
-                loss, info = policy.forward(preprocess(batch))
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                losses.append(info)
-                advance(1)
-                if len(losses) == steps:
-                    break
-    validation = None
-    if held:
-        held_out = LeRobotDataset("flywheel/train", root=root, video_backend="pyav", delta_timestamps=chunk,
-                                  episodes=held)
-        validation = _validation_loss(policy, preprocess, held_out, batch_size=batch_size, seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+
+    def step():
+        return policy.forward(preprocess(train_set.batch(torch.randint(len(train_set), (batch_size,),
+                                                                       generator=generator))))
+
+    losses = run_steps(model=policy, optimizer=optimizer, generator=generator, steps=settings.steps, step=step,
+                       checkpoints=checkpoints, resume=settings.resume, progress=progress,
+                       description=f"training {name}")
+    validation = _validation_loss(policy, preprocess, samples(held), batch_size=batch_size, seed=seed) if held else None
     return VlaRun(policy, preprocess, postprocess, losses, validation)
 
 
-def _validation_loss(policy, preprocess, dataset, *, batch_size: int, seed: int, batches: int = 8) -> float:
-    """Mean flow-matching loss over held-out episodes (noise and times drawn from a fixed seed)."""
+def _validation_loss(policy, preprocess, samples, *, batch_size: int, seed: int, batches: int = 8) -> dict[str, float]:
+    """Mean of each logged loss part over held-out episodes (frames, noise and times drawn from a fixed seed)."""
     policy.eval()
     torch.manual_seed(seed)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False)
+    generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        values = [float(policy.forward(preprocess(batch))[0]) for _, batch in zip(range(batches), loader)]
-    return sum(values) / len(values)
+        logs = [policy.forward(preprocess(samples.batch(torch.randint(len(samples), (batch_size,), generator=generator))))[1]
+                for _ in range(batches)]
+    return {key: sum(log[key] for log in logs) / len(logs) for key in logs[0]}

@@ -95,3 +95,14 @@ def test_euler_sampling_with_the_true_velocity_recovers_the_actions(steps, seed)
     # along the straight path the velocity is constant, so Euler is exact for any number of steps
     sampled = euler_sample(lambda current, t: velocity_target(actions, noise), noise, steps=steps)
     assert torch.allclose(sampled, actions)
+
+
+def test_spatial_softmax_finds_where_an_activation_is():
+    from flywheel.policies.vision import SpatialSoftmax, image_encoder
+
+    maps = torch.full((2, 1, 5, 9), -30.0)
+    maps[0, 0, 0, 8] = 30.0  # top right
+    maps[1, 0, 4, 0] = 30.0  # bottom left
+    points = SpatialSoftmax()(maps)
+    assert torch.allclose(points, torch.tensor([[1.0, -1.0], [-1.0, 1.0]]), atol=1e-4)
+    assert image_encoder(32)(torch.rand(3, 3, 48, 48)).shape == (3, 32)

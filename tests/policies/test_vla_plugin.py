@@ -92,3 +92,17 @@ def test_lerobot_train_finds_the_plugin_outside_flywheel(store, tmp_path, vla_so
     assert done.returncode == 0, done.stderr[-3000:]
     checkpoint = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
     assert (checkpoint / "model.safetensors").is_file() and '"type": "flywheel_vla"' in (checkpoint / "config.json").read_text()
+
+
+def test_a_feature_constant_in_the_data_does_not_blow_up_normalisation():
+    import numpy as np
+
+    from lerobot_policy_flywheel.processor_flywheel_vla import MIN_STD, floored_stats
+
+    stats = {"action": {"mean": np.zeros(3), "std": np.array([1e-6, 0.5, 0.0])},
+             "observation.state": {"mean": torch.zeros(2), "std": torch.tensor([2.0, 1e-7])},
+             "observation.images.wrist": {"mean": np.zeros(3)}}
+    floored = floored_stats(stats)
+    assert floored["action"]["std"].tolist() == [MIN_STD, 0.5, MIN_STD]
+    assert floored["observation.state"]["std"].tolist() == pytest.approx([2.0, MIN_STD])
+    assert stats["action"]["std"][0] == 1e-6  # the caller's statistics are left alone

@@ -71,8 +71,10 @@ def test_same_seed_same_episode_in_fresh_processes(tmp_path, flywheel_process):
     for run in ("a", "b"):
         result = flywheel_process("--store", str(tmp_path / run), "collect", "--mode", "shared-autonomy",
                                   "--episodes", "1", "--seed", "1", "--into", "D_x", "--resolution", "32",
-                                  "--renderer", "tiny", "--json")
+                                  "--renderer", "tiny", *(["--json"] if run == "a" else []))
         assert result.returncode == 0, result.stderr
+        if run == "b":  # progress lines reach stderr while the encoder's native banner does not
+            assert "  episode    0 " in result.stderr and "Svt" not in result.stderr
         with Store.open(tmp_path / run) as opened:
             columns.append(_episode_columns(opened, opened.catalog.latest("D_x"), 0))
     _assert_same_frames(columns[0], columns[1])

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 from safetensors.torch import load_file
 
 from flywheel.errors import UsageError
@@ -52,11 +53,14 @@ def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, samp
         train(store, registry, "cae", ["D_short"], into="x")
     with pytest.raises(UsageError, match="no episode has 16 frames"):
         train(store, registry, "lstm", ["D_short"], into="x")
-    with pytest.raises(UsageError, match="not implemented yet"):
-        train(store, registry, "hand-vla", ["D_short"], into="x")
+    with pytest.raises(UsageError, match="--tactile-encoder is for the hand-vla recipe, not 'lstm'"):
+        train(store, registry, "lstm", ["D_short"], into="x", settings=TrainSettings(tactile_encoder="cae"))
+    with pytest.raises(UsageError, match="tactile_encoder needs the raw taxel grid"):
+        train(store, registry, "hand-vla", ["D_short"], into="x",
+              settings=TrainSettings(steps=1, tactile_encoder=_cae(store, registry)))
     with pytest.raises(UsageError, match="unknown recipe 'nope'; available: lstm, cae, uni, uni-ahfe"):
         train(store, registry, "nope", ["D_short"], into="x")
-    assert registry.versions() == []
+    assert [v.name for v in registry.versions()] == ["tactile"]  # only the encoder the hand-vla check needed
 
 
 def test_train_and_policies_commands(cli, workspace, long_source):
@@ -80,6 +84,12 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
     assert losses["validation"] is not None and losses["validation"] > 0  # one of 10 episodes held out
     assert version.card["config"]["policy_type"] == "flywheel_vla" and version.card["config"]["ahfe"] == (recipe == "uni-ahfe")
     assert "l_main_last" in losses and (("l_arm_last" in losses and "l_hand_last" in losses) == (recipe == "uni-ahfe"))
+    held = {k for k in losses if k.startswith("validation_")}  # each part on the held-out episodes too
+    assert held == ({"validation_l_main", "validation_l_arm", "validation_l_hand"} if recipe == "uni-ahfe"
+                    else {"validation_l_main"})
+    if recipe == "uni-ahfe":
+        expected = losses["validation_l_main"] + 0.5 * (losses["validation_l_arm"] + losses["validation_l_hand"])
+        assert losses["validation"] == pytest.approx(expected, rel=1e-5)  # L = L_main + λ (L_hand + L_arm)
     for name in ("config.json", "model.safetensors", "card.json"):
         assert (version.path / name).is_file(), name
     from lerobot_policy_flywheel.modeling_flywheel_vla import FlywheelVLAPolicy
@@ -92,3 +102,59 @@ def test_pi0_recipes_say_what_is_missing(store, tmp_path, sample_source):
     add_dataset(store, "D_uni", sample_source)
     with pytest.raises(UsageError, match=r"lerobot\[pi\]"):
         train(store, PolicyRegistry(tmp_path / "p"), "pi0-uni-ahfe", ["D_uni"], into="x")
+
+
+@pytest.mark.parametrize("recipe", ["lstm", "uni-ahfe"])
+def test_a_run_killed_mid_way_resumes_to_the_uninterrupted_weights(workspace, flywheel_process, long_source, recipe):
+    assert flywheel_process("datasets", "add", "D", str(long_source), cwd=workspace).returncode == 0
+    common = ["train", recipe, "--data", "D", "--steps", "8", "--batch-size", "4", "--checkpoint-every", "3", "--json"]
+    whole = flywheel_process(*common, "--into", "whole", cwd=workspace)
+    assert whole.returncode == 0, whole.stderr
+    killed = flywheel_process(*common, "--into", "cut", cwd=workspace, env={"FLYWHEEL_TEST_CRASH_AT": "train-step-7"})
+    assert killed.returncode == -9
+    assert (next((workspace / "policies" / ".runs").glob("cut-*")) / "latest").read_text() == "step-00000006"
+    resumed = flywheel_process(*common, "--into", "cut", "--resume", cwd=workspace)
+    assert resumed.returncode == 0, resumed.stderr
+    card = json.loads(resumed.stdout)
+    assert card["resumed"] is True and card["losses"]["train_last"] == json.loads(whole.stdout)["losses"]["train_last"]
+    a = load_file(str(workspace / "policies" / "whole" / "v1" / "model.safetensors"))
+    b = load_file(str(workspace / "policies" / "cut" / "v1" / "model.safetensors"))
+    # equal up to float rounding: under CPU load the BLAS may split reductions differently between processes
+    assert a.keys() == b.keys() and all(torch.allclose(a[k].double(), b[k].double(), rtol=1e-5, atol=1e-7) for k in a)
+    assert not list((workspace / "policies" / ".runs").iterdir())  # finished runs leave no checkpoints
+
+
+def test_resume_without_an_interrupted_run_says_so(store, tmp_path, long_source):
+    add_dataset(store, "D", long_source)
+    with pytest.raises(UsageError, match="--resume: no interrupted run with these settings"):
+        train(store, PolicyRegistry(tmp_path / "p"), "lstm", ["D"], into="x",
+              settings=TrainSettings(steps=3, batch_size=2, resume=True))
+
+
+def _cae(store, registry, source=None) -> str:
+    """A cae policy trained one step (on `source`, else on a fresh sample with taxel grids); its label."""
+    if source is None:
+        with quiet_native_stderr():
+            source = create_sample_dataset(registry.root.parent / "grid-src", SampleSpec(tactile_grid=True, seed=9))
+    add_dataset(store, "D_grid", source)
+    return train(store, registry, "cae", ["D_grid"], into="tactile", settings=TrainSettings(steps=1, batch_size=2)).label
+
+
+def test_hand_vla_reads_the_wrist_and_tactile_latents_and_learns_only_the_hand(store, tmp_path, long_source):
+    from lerobot_policy_flywheel.modeling_flywheel_vla import FlywheelVLAPolicy
+
+    registry = PolicyRegistry(tmp_path / "p")
+    encoder = _cae(store, registry, long_source)
+    add_dataset(store, "D_hand", long_source)
+    version = train(store, registry, "hand-vla", ["D_hand"], into="pi_hand",
+                    settings=TrainSettings(steps=2, batch_size=4, tactile_encoder=encoder))
+    config = version.card["config"]
+    assert config["cameras"] == ["wrist"] and config["action_indices"] == list(range(6, 18))
+    assert config["tactile_encoder"] is True and config["tactile_encoder_policy"]["ref"] == "tactile@v1"
+    policy = FlywheelVLAPolicy.from_pretrained(version.path)
+    assert policy.action_weights.nonzero().flatten().tolist() == list(range(6, 18))
+    cae = load_file(str(registry.resolve(encoder).path / "model.safetensors"))
+    frozen = policy.tactile_encoder.state_dict()
+    assert frozen and all(torch.equal(frozen[k], cae[f"encoder.{k}"]) for k in frozen)  # frozen through training
+    assert "observation.tactile.grid" in policy.config.consumed_features
+    assert not any("left" in k for k in policy.config.consumed_features)

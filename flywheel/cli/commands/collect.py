@@ -53,14 +53,15 @@ def run_collect(ctx: Context) -> int:
                              policies=str(ctx.config.policies_root),
                              user=ctx.config.user)
 
-    def progress(episode) -> None:
+    def progress(episode, stream) -> None:
         if not ctx.json and not ctx.quiet:
             mark = "ok  " if episode.success else "FAIL"
             print(f"  episode {episode.index:4d} {mark} {episode.frames:4d} frames {episode.wall_s:6.1f} s  "
-                  f"{episode.reason}", file=sys.stderr, flush=True)
+                  f"{episode.reason}", file=stream, flush=True)
 
-    with nullcontext() if getattr(args, "debug", False) else quiet_native_stderr():
-        report = collect(ctx.store, request, on_episode=progress)
+    # progress lines go to the real stderr, also while native output to it is silenced
+    with nullcontext(sys.stderr) if getattr(args, "debug", False) else quiet_native_stderr() as stream:
+        report = collect(ctx.store, request, on_episode=lambda episode: progress(episode, stream))
     version = report.commit.version if report.commit else None
     data = {**report.summary(), "version": version_json(version, ctx.store.path(version)) if version else None,
             "per_episode": [vars(e) for e in report.episodes]}

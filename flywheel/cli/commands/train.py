@@ -11,13 +11,20 @@ def register(subparsers, common) -> None:
     train = add_command(subparsers, "train", help="train a policy recipe on dataset versions, from a fresh start",
                         example="flywheel train lstm --data D_lstm --into lstm_copilot --steps 500", common=common,
                         json_output=True)
-    train.add_argument("recipe", metavar="RECIPE", help="lstm, cae, uni or uni-ahfe (pi0-* need lerobot[pi] and a GPU)")
+    train.add_argument("recipe", metavar="RECIPE",
+                       help="lstm, cae, uni, uni-ahfe or hand-vla (pi0-* need lerobot[pi] and a GPU)")
     train.add_argument("--data", nargs="+", required=True, metavar="REF", help="several are merged into one version")
     train.add_argument("--into", required=True, metavar="POLICY_NAME")
     train.add_argument("--steps", type=int, default=200)
     train.add_argument("--batch-size", type=int, default=16)
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    train.add_argument("--resume", action="store_true",
+                       help="continue the interrupted run with the same recipe, data, seed and batch size")
+    train.add_argument("--tactile-encoder", metavar="CAE_POLICY",
+                       help="hand-vla: encode the raw taxel grids with this trained cae policy's (frozen) encoder")
+    train.add_argument("--checkpoint-every", type=int, default=100, metavar="STEPS",
+                       help="steps between the checkpoints --resume continues from")
     train.set_defaults(handler=run_train)
 
     _, verbs = add_group(subparsers, "policies", help="trained policies and their cards",
@@ -44,16 +51,18 @@ def run_train(ctx: Context) -> int:
     from flywheel.train.run import TrainSettings, train
 
     args = ctx.args
-    if args.steps < 1 or args.batch_size < 1:
-        raise UsageError("--steps and --batch-size must be at least 1")
+    if min(args.steps, args.batch_size, args.checkpoint_every) < 1:
+        raise UsageError("--steps, --batch-size and --checkpoint-every must be at least 1")
     version = train(ctx.store, _registry(ctx), args.recipe, args.data, into=args.into, user=ctx.config.user,
                     settings=TrainSettings(steps=args.steps, batch_size=args.batch_size, seed=args.seed,
-                                           device=args.device), progress=ctx.config.progress)
+                                           device=args.device, resume=args.resume,
+                                           checkpoint_every=args.checkpoint_every,
+                                           tactile_encoder=args.tactile_encoder), progress=ctx.config.progress)
     losses = version.card["losses"]
+    validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
     ctx.emit({**version.card, "path": str(version.path)},
              lambda: print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
-                           f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation "
-                           f"{losses['validation']:.4g}"))
+                           f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation {validation}"))
     return 0
 
 

@@ -10,6 +10,7 @@ from lerobot.optim.optimizers import AdamWConfig
 
 TACTILE_FORCE = "observation.tactile.force"
 TACTILE_LATENT = "observation.tactile.latent"
+TACTILE_GRID = "observation.tactile.grid"
 
 
 @PreTrainedConfig.register_subclass("flywheel_vla")
@@ -19,7 +20,9 @@ class FlywheelVLAConfig(PreTrainedConfig):
     their own MLPs; all are context for an action expert that denoises a chunk of `chunk_size` actions by
     flow matching (Euler sampling in `num_steps`). With `ahfe`, the expert's representation goes through
     the Arm-Hand Feature Enhancement heads (arm = the first `arm_dims` action values, hand = the next
-    `hand_dims`)."""
+    `hand_dims`). `cameras` restricts the images read (e.g. ["wrist"] for the hand policy), `action_indices`
+    the action values supervised (e.g. the hand's), and `tactile_encoder` encodes the raw taxel grid with a
+    frozen CAE encoder into per-fingertip latents (DESIGN.md §1.3-1.4)."""
 
     chunk_size: int = 8
     n_action_steps: int = 8
@@ -33,6 +36,10 @@ class FlywheelVLAConfig(PreTrainedConfig):
     ahfe_weight: float = 0.5
     arm_dims: int = 6
     hand_dims: int = 12
+    cameras: list[str] | None = None
+    action_indices: list[int] | None = None
+    tactile_encoder: bool = False
+    tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -64,6 +71,23 @@ class FlywheelVLAConfig(PreTrainedConfig):
             raise ValueError(f"action has {width} values, more than max_action_dim {self.max_action_dim}")
         if self.ahfe and self.arm_dims + self.hand_dims > width:
             raise ValueError(f"AHFE limbs ({self.arm_dims} arm + {self.hand_dims} hand) exceed the action's {width}")
+        missing = [c for c in self.cameras or [] if f"observation.images.{c}" not in self.image_features]
+        if missing:
+            raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(self.image_features)}")
+        if any(not 0 <= i < width for i in self.action_indices or []):
+            raise ValueError(f"action_indices {self.action_indices} fall outside the action's {width} values")
+        if self.tactile_encoder and TACTILE_GRID not in self.input_features:
+            raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
+
+    @property
+    def used_image_keys(self) -> list[str]:
+        return sorted(k for k in self.image_features if self.cameras is None or k.rsplit(".", 1)[-1] in self.cameras)
+
+    @property
+    def consumed_features(self) -> list[str]:
+        """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
+        numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if self.tactile_encoder else ())
+        return [key for key in self.input_features if key in self.used_image_keys or key in numeric]
 
     @property
     def observation_delta_indices(self) -> None:

@@ -11,8 +11,15 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from flywheel.policies.ahfe import ArmHandFeatureEnhancement
+from flywheel.policies.cae import LATENT, TactileAutoencoder, pad_grid
+from flywheel.policies.vision import image_encoder
 from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
-from lerobot_policy_flywheel.configuration_flywheel_vla import TACTILE_FORCE, TACTILE_LATENT, FlywheelVLAConfig
+from lerobot_policy_flywheel.configuration_flywheel_vla import (
+    TACTILE_FORCE,
+    TACTILE_GRID,
+    TACTILE_LATENT,
+    FlywheelVLAConfig,
+)
 
 MAX_TASK_BYTES = 128
 
@@ -36,11 +43,9 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         d = config.dim
-        self.image_keys = sorted(config.image_features)
+        self.image_keys = config.used_image_keys
         self.action_width = config.action_feature.shape[0]
-        self.cnn = nn.Sequential(
-            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(), nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
-            nn.Conv2d(64, 128, 3, stride=2, padding=1), nn.GELU(), nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(128, d))
+        self.cnn = image_encoder(d)
         self.camera = nn.Parameter(torch.zeros(max(1, len(self.image_keys)), d))
         self.text = nn.EmbeddingBag(256, d, mode="mean")
         state = config.robot_state_feature
@@ -48,6 +53,14 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         # tactile features get their own MLPs and join the action expert's context (DESIGN.md §1.4)
         self.tactile = nn.ModuleDict({key.replace(".", "_"): _mlp(math.prod(config.input_features[key].shape), d)
                                       for key in (TACTILE_FORCE, TACTILE_LATENT) if key in config.input_features})
+        if config.tactile_encoder:
+            # the CAE's encoder, frozen: its weights come from a trained `cae` policy (load_tactile_encoder)
+            self.tactile_encoder = TactileAutoencoder().encoder.requires_grad_(False)
+            fingers = config.input_features[TACTILE_GRID].shape[0]
+            self.tactile[TACTILE_LATENT.replace(".", "_")] = _mlp(fingers * LATENT, d)
+        supervised = config.action_indices if config.action_indices is not None else range(self.action_width)
+        self.register_buffer("action_weights", torch.zeros(config.max_action_dim).index_fill_(
+            0, torch.tensor(list(supervised), dtype=torch.long), 1.0), persistent=False)
         self.action_in = nn.Linear(config.max_action_dim, d)
         self.time = _mlp(d, d)
         self.positions = nn.Parameter(torch.zeros(config.chunk_size, d))
@@ -62,7 +75,17 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self._queue: deque[torch.Tensor] = deque()
 
     def get_optim_params(self) -> dict:
-        return self.parameters()
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.tactile_encoder:
+            self.tactile_encoder.eval()  # frozen, BatchNorm statistics included
+        return self
+
+    def load_tactile_encoder(self, state: dict[str, torch.Tensor]) -> None:
+        """Take the encoder weights of a trained TactileAutoencoder's state dict."""
+        self.tactile_encoder.load_state_dict({k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")})
 
     def reset(self) -> None:
         self._queue.clear()
@@ -78,6 +101,9 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         tokens.append(self._instruction(batch.get("task"), batch_size, device))
         if self.state is not None:
             tokens.append(self.state(batch["observation.state"]))
+        if self.config.tactile_encoder:
+            padded = pad_grid(batch[TACTILE_GRID].float(), scale=self.config.tactile_scale)
+            batch = {**batch, TACTILE_LATENT: self.tactile_encoder(padded).reshape(batch_size, -1)}
         for key in (TACTILE_FORCE, TACTILE_LATENT):
             if key.replace(".", "_") in self.tactile:
                 tokens.append(self.tactile[key.replace(".", "_")](batch[key].reshape(batch_size, -1)))
@@ -106,8 +132,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         tau = torch.rand(actions.shape[0], device=actions.device)
         predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch))
         target = velocity_target(actions, noise)
-        weights = torch.zeros(self.config.max_action_dim, device=actions.device)
-        weights[: self.action_width] = 1.0  # padding slots of the fixed max action dim carry no loss
+        weights = self.action_weights  # padding slots (and unsupervised actions) carry no loss
         steps = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(target[..., :1])
         weights = weights[None, None] * steps
         if self.config.ahfe:

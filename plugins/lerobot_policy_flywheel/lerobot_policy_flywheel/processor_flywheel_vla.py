@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from lerobot.processor import (
     AddBatchDimensionProcessorStep,
@@ -17,19 +18,43 @@ from lerobot.processor import (
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
-from lerobot_policy_flywheel.configuration_flywheel_vla import FlywheelVLAConfig
+from lerobot_policy_flywheel.configuration_flywheel_vla import TACTILE_GRID, FlywheelVLAConfig
+
+
+MIN_STD = 1e-2  # radians, newtons: a feature (nearly) constant in the training data must not blow up
+
+
+def floored_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
+    """`stats` with every standard deviation at least MIN_STD.
+
+    A joint that barely moved in the demonstrations (a wrist held still) has a standard deviation of 1e-5;
+    mean/std normalisation then turns any other value into 1e5 and the flow-matching loss explodes.
+    """
+    if stats is None:
+        return None
+    floored = {}
+    for key, values in stats.items():
+        values = dict(values)
+        if "std" in values:
+            std = values["std"]
+            values["std"] = torch.clamp(std, min=MIN_STD) if isinstance(std, torch.Tensor) else np.maximum(std, MIN_STD)
+        floored[key] = values
+    return floored
 
 
 def make_flywheel_vla_pre_post_processors(
     config: FlywheelVLAConfig, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
 ) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
     features = {**config.input_features, **config.output_features}
+    dataset_stats = floored_stats(dataset_stats)
     before = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
         DeviceProcessorStep(device=config.device),
+        # the raw taxel grid reaches the CAE encoder in newtons (it scales them as it was trained to)
         NormalizerProcessorStep(features=features, norm_map=config.normalization_mapping, stats=dataset_stats,
-                                device=config.device),
+                                device=config.device,
+                                normalize_observation_keys={k for k in config.input_features if k != TACTILE_GRID}),
     ]
     after = [
         UnnormalizerProcessorStep(features=config.output_features, norm_map=config.normalization_mapping,

@@ -1,0 +1,171 @@
+"""`flywheel eval`: a trained policy drives arm and hand in the rig, in closed loop, over fixed-seed trials.
+
+Trial i uses scene seed SEED + i, so two policies evaluated with the same request meet the same objects in the
+same poses. The policy acts at the recording rate (30 Hz) on the observation a session would record; a
+trial ends when the judge says it succeeded (checked every half second) or at the time limit.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from flywheel.errors import UsageError
+
+SUCCESS_CHECK_FRAMES = 15
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    policy: str
+    policies: str  # the policy registry's folder
+    trials: int = 30
+    seed: int = 10_000
+    mode: str = "shared-autonomy"  # the task (instruction and success judgement) of this collection mode
+    objects: str = "seen"
+    scene: str = "random"
+    embodiment: str = "xhand"
+    renderer: str = "auto"
+    occluded: tuple[str, ...] = ()
+    max_seconds: float = 20.0
+    sim: str | None = None
+
+
+class TrialOutcome(NamedTuple):
+    success: bool
+    reason: str
+    frames: int
+    sim_seconds: float
+    closest_m: float  # nearest the tool centre point came to the object: how far off a failed reach was
+    touched: bool  # the hand touched the object at some recorded frame
+    lifted_m: float  # highest the object rose above its start
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    trial: int
+    seed: int
+    object: str
+    cell: Any
+    inverted: bool
+    success: bool
+    reason: str
+    frames: int
+    sim_seconds: float
+    closest_m: float
+    touched: bool
+    lifted_m: float
+    wall_s: float
+
+
+@dataclass
+class EvalReport:
+    policy: str
+    request: dict[str, Any]
+    trials: list[TrialResult] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def successes(self) -> int:
+        return sum(t.success for t in self.trials)
+
+    def summary(self) -> dict[str, Any]:
+        count = len(self.trials)
+        return {"policy": self.policy, "trials": count, "successes": self.successes,
+                "success_rate": self.successes / count if count else None, "wall_s": round(self.wall_s, 2),
+                "request": self.request, "results": [asdict(t) for t in self.trials]}
+
+
+def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | None = None) -> EvalReport:
+    """Run every trial of `request` and report each outcome."""
+    from flywheel.rig.modes import mode
+    from flywheel.rig.objects import load_object_set
+    from flywheel.rig.policy_driver import load_driver
+    from flywheel.rig.scenes import SCENES, make_scene
+
+    chosen = mode(request.mode)
+    if chosen.floating_hand:
+        raise UsageError(f"--mode {request.mode}: closed-loop evaluation drives the arm; choose an arm mode")
+    if request.trials < 1:
+        raise UsageError(f"--trials {request.trials}: run at least one trial")
+    if request.scene not in SCENES:
+        raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
+    objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
+    driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction)
+    world = build_world(request, driver)
+    report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"})
+    started = time.perf_counter()
+    try:
+        for trial in range(request.trials):
+            seed = request.seed + trial
+            scene = make_scene(request.scene, objects, seed)
+            begun = time.perf_counter()
+            outcome = run_trial(world, driver, scene, script=chosen.script, max_seconds=request.max_seconds,
+                                seed=seed)
+            target = scene.target
+            result = TrialResult(trial, seed, target.object.id, scene.cell, target.inverted, outcome.success,
+                                 outcome.reason, outcome.frames, round(outcome.sim_seconds, 3),
+                                 round(outcome.closest_m, 4), outcome.touched, round(outcome.lifted_m, 4),
+                                 round(time.perf_counter() - begun, 2))
+            report.trials.append(result)
+            if on_trial is not None:
+                on_trial(result)
+    finally:
+        report.wall_s = time.perf_counter() - started
+        world.close()
+    return report
+
+
+def build_world(request: EvalRequest, driver):
+    """A headless rig with the cameras, resolution and hand a policy was trained on."""
+    from flywheel.rig.cameras import CAMERAS, CameraSetup
+    from flywheel.rig.embodiment import embodiment
+    from flywheel.rig.world import RigConfig, World
+
+    unknown = [c for c in driver.cameras if c not in CAMERAS]
+    if unknown:
+        raise UsageError(f"policy {driver.label} reads camera {unknown[0]!r}, which the rig does not have "
+                         f"(it has {', '.join(CAMERAS)})")
+    cameras = CameraSetup(driver.resolution, driver.cameras, frozenset(request.occluded), request.renderer)
+    return World(RigConfig(embodiment(request.embodiment), floating_hand=False, cameras=cameras,
+                           sim=Path(request.sim) if request.sim else None))
+
+
+def run_trial(world, driver, scene, *, script: str, max_seconds: float, seed: int = 0) -> TrialOutcome:
+    """One closed-loop trial: the judge's verdict and how close the policy came."""
+    from flywheel.rig.episode import RECORD_HZ, recorded_frame
+    from flywheel.rig.features import CONTROL_SOURCES
+    from flywheel.rig.success import judge
+    from flywheel.rig.world import PHYSICS_HZ
+
+    world.reset(scene)
+    driver.reset(seed)
+    arm_width, hand_width = len(world.arm_indices), len(world.config.embodiment.actuated)
+    policy_code = np.array([CONTROL_SOURCES.index("policy")], dtype=np.int64)
+    grid = "observation.tactile.grid" in driver.inputs
+    frames, tick = 0, 0
+    start_z, closest, touched, lifted = world.object_pose(0)[0][2], np.inf, False, 0.0
+    for tick in range(int(max_seconds * PHYSICS_HZ)):
+        if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
+            position = world.object_pose(0)[0]
+            closest = min(closest, float(np.linalg.norm(position - world.tcp_pose()[:3, 3])))
+            touched = touched or world.hand_touches(0)
+            lifted = max(lifted, float(position[2] - start_z))
+            frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),
+                                   grip=0.0, grid=grid)
+            action = driver.act(frame)
+            if len(action) != arm_width + hand_width:
+                raise UsageError(f"policy {driver.label} outputs {len(action)} action values; this rig's arm and "
+                                 f"{world.config.embodiment.name} hand take {arm_width + hand_width}")
+            world.set_arm_target(action[:arm_width])
+            world.set_hand_target(action[arm_width:])
+            frames += 1
+            if frames % SUCCESS_CHECK_FRAMES == 0 and judge(world, script)[0]:
+                break
+        world.step()
+    success, reason = judge(world, script)
+    return TrialOutcome(success, reason, frames, (tick + 1) / PHYSICS_HZ, closest, touched, lifted)

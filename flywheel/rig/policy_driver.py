@@ -1,0 +1,94 @@
+"""Trained end-to-end policies driving the rig's arm and hand: one backend per policy type, found by its card."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from flywheel.errors import UsageError
+
+
+class PolicyDriver(Protocol):
+    """Maps a recorded-frame observation to the next action (arm joint targets, then hand actuated targets)."""
+
+    label: str
+    cameras: tuple[str, ...]  # the rig cameras it reads, e.g. ("left", "right", "wrist")
+    resolution: int  # the image size its training data was recorded at
+    instruction: str
+    inputs: list[str]  # the recorded-frame features it reads
+
+    def reset(self, seed: int) -> None:
+        """A new trial; a policy that samples (flow matching) draws its noise from `seed`."""
+
+    def act(self, frame: dict[str, Any]) -> np.ndarray: ...
+
+
+class LeRobotPolicyDriver:
+    """A LeRobot-format policy folder (config.json, model.safetensors, processor files) run in the rig."""
+
+    def __init__(self, path: Path, *, label: str, instruction: str) -> None:
+        import torch
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()
+        torch.set_num_threads(1)  # beside the simulation: more threads only contend (and spin) for the cores
+        config = PreTrainedConfig.from_pretrained(path)
+        config.device = "cpu"
+        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights..." (breaks --json)
+            self.policy = get_policy_class(config.type).from_pretrained(path, config=config)
+        self.policy.eval()
+        self.preprocess, self.postprocess = make_pre_post_processors(
+            config, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": "cpu"}})
+        self.label, self.instruction = label, instruction
+        images = sorted(config.image_features)
+        self.cameras = tuple(key.rsplit(".", 1)[-1] for key in images)
+        self.resolution = int(config.image_features[images[0]].shape[-1]) if images else 64
+        self.inputs = list(getattr(config, "consumed_features", config.input_features))
+        self._torch = torch
+
+    def reset(self, seed: int) -> None:
+        self.policy.reset()
+        self._torch.manual_seed(seed)
+
+    def act(self, frame: dict[str, Any]) -> np.ndarray:
+        torch = self._torch
+        observation: dict[str, Any] = {"task": self.instruction}
+        for key in self.inputs:
+            value = torch.from_numpy(np.asarray(frame[key]))
+            if key.startswith("observation.images."):
+                value = value.permute(2, 0, 1).float() / 255.0  # HWC uint8 -> CHW [0, 1], as LeRobotDataset gives
+            observation[key] = value.float()
+        with torch.no_grad():
+            action = self.postprocess(self.policy.select_action(self.preprocess(observation)))
+        return action[0].numpy().astype(np.float64)
+
+
+DriverFactory = Callable[[Any, str], PolicyDriver]  # (PolicyVersion, instruction) -> driver
+DRIVERS: dict[str, DriverFactory] = {
+    "flywheel_vla": lambda version, instruction: LeRobotPolicyDriver(version.path, label=version.label,
+                                                                     instruction=instruction),
+}
+
+
+def register_driver(policy_type: str, factory: DriverFactory) -> None:
+    DRIVERS[policy_type] = factory
+
+
+def load_driver(policies_root: Path, reference: str, *, instruction: str) -> PolicyDriver:
+    """The driver for a registered policy version, chosen by the policy type its card records."""
+    from flywheel.policies.registry import PolicyRegistry
+
+    version = PolicyRegistry(policies_root).resolve(reference)
+    policy_type = version.card.get("config", {}).get("policy_type")
+    if policy_type not in DRIVERS:
+        raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
+                         f"hand; evaluate a policy trained with uni or uni-ahfe (an lstm policy is a copilot: "
+                         f"flywheel collect --copilot lstm:{version.label})")
+    return DRIVERS[policy_type](version, instruction)

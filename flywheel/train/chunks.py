@@ -1,0 +1,82 @@
+"""Training batches of action chunks, as LeRobotDataset(delta_timestamps={"action": ...}) yields them.
+
+Numbers are read once from the parquet files into tensors; camera frames come from the decoded-frame cache
+at the policy's image size. A batch is then a handful of tensor gathers instead of one video seek and
+decode per sampled frame, which is what keeps CPU training from being bound by its input.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from flywheel.algebra.source import DatasetSource
+from flywheel.tables import dense, read_parquet
+from flywheel.train.frames import cached_frames
+
+
+@dataclass(frozen=True)
+class ChunkSamples:
+    """Every frame of the chosen episodes as a sample: its observation and the next `chunk` actions."""
+
+    numeric: dict[str, torch.Tensor]  # per feature, (total frames, ...) in global frame order
+    images: dict[str, np.ndarray]  # per camera, uint8 (total frames, 3, size, size), memory-mapped
+    episode_end: torch.Tensor  # per frame: one past the last frame of its episode
+    task_index: torch.Tensor
+    tasks: tuple[str, ...]
+    frames: torch.Tensor  # the global indices that are samples
+    chunk: int
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def batch(self, picks: torch.Tensor) -> dict:
+        """Samples `picks` (positions in `frames`) stacked as a LeRobot DataLoader batch."""
+        frames = self.frames[picks]
+        ahead = frames[:, None] + torch.arange(self.chunk)[None]
+        end = self.episode_end[frames][:, None]
+        batch: dict = {"action": self.numeric["action"][torch.minimum(ahead, end - 1)], "action_is_pad": ahead >= end}
+        for key, values in self.numeric.items():
+            if key != "action":
+                batch[key] = values[frames]
+        order = frames.numpy()
+        for key, array in self.images.items():
+            batch[key] = torch.from_numpy(np.ascontiguousarray(array[order])).float().div_(255.0)
+        batch["task"] = [self.tasks[i] for i in self.task_index[frames].tolist()]
+        return batch
+
+
+def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_size: int, chunk: int,
+                       episodes: Sequence[int], cache_root: Path, cache_id: str) -> ChunkSamples:
+    """Samples of `episodes`; `features` are the numeric observation features and the action to read."""
+    video_keys = list(source.video_keys)
+    numeric_keys = [key for key in features if key not in video_keys]
+    columns = ["index", "episode_index", "task_index", *numeric_keys]
+    tables = [read_parquet(path, columns=columns) for path in sorted((source.root / "data").glob("*/*.parquet"))]
+    values: dict[str, list[np.ndarray]] = {key: [] for key in columns}
+    for table in tables:
+        for key in columns:
+            values[key].append(dense(table[key].to_numpy()))
+    joined = {key: np.concatenate(parts) for key, parts in values.items()}
+    if not np.array_equal(joined["index"], np.arange(len(joined["index"]))):
+        order = np.argsort(joined["index"], kind="stable")
+        joined = {key: value[order] for key, value in joined.items()}
+    episode_end = np.zeros(len(joined["index"]), dtype=np.int64)
+    chosen: list[np.ndarray] = []
+    wanted = set(episodes)
+    for episode, row in sorted(source.episodes.items()):
+        start, stop = int(row["dataset_from_index"]), int(row["dataset_to_index"])
+        episode_end[start:stop] = stop
+        if episode in wanted:
+            chosen.append(np.arange(start, stop))
+    images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id)
+              for key in video_keys if key in features}
+    return ChunkSamples(
+        numeric={key: torch.from_numpy(joined[key].astype(np.float32)) for key in numeric_keys},
+        images=images, episode_end=torch.from_numpy(episode_end),
+        task_index=torch.from_numpy(joined["task_index"].astype(np.int64)), tasks=tuple(source.tasks),
+        frames=torch.from_numpy(np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)), chunk=chunk)

@@ -1,0 +1,92 @@
+"""Camera frames of a stored version decoded once, at a policy's image size, and kept beside the store.
+
+CPU training on video datasets is otherwise bound by decoding: LeRobotDataset decodes every sampled frame
+at full resolution for every batch. A version is immutable, so its frames can be decoded once per
+(camera, size) into a uint8 array (N, 3, size, size) in global frame order, written atomically under
+`<store>/.flywheel/cache/frames/<version id>/` and memory-mapped by every later run.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from flywheel.algebra.source import DatasetSource
+from flywheel.errors import FlywheelError
+
+RESIZE_BATCH = 256  # frames resized together: one interpolate call per batch, not per frame
+
+
+def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
+    """uint8 (N, 3, H, W) -> uint8 (N, 3, size, size), bilinearly, as the policy resizes its inputs."""
+    if frames.shape[-2:] == (size, size):
+        return frames
+    scaled = torch.nn.functional.interpolate(torch.from_numpy(frames).float(), size=(size, size), mode="bilinear",
+                                             align_corners=False)
+    return scaled.round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Path, cache_id: str) -> np.ndarray:
+    """Every frame of video feature `key` in global frame order, resized; decoded on first use only."""
+    path = cache_root / "frames" / cache_id / f"{key}-{size}.npy"
+    if path.exists():
+        return np.load(path, mmap_mode="r")
+    frames = decode_feature(source, key, size=size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+    with open(partial, "wb") as handle:
+        np.save(handle, frames)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(partial, path)  # a concurrent or interrupted run never sees half an array
+    return np.load(path, mmap_mode="r")
+
+
+def decode_feature(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
+    """Decode each video file of `key` once and place every episode's frames at its global indices."""
+    fps = float(source.info["fps"])
+    total = int(source.info["total_frames"])
+    out = np.zeros((total, 3, size, size), dtype=np.uint8)
+    by_file: dict[str, list[int]] = {}
+    for episode in sorted(source.episodes):
+        by_file.setdefault(source.video_path(key, episode), []).append(episode)
+    for relative, episodes in by_file.items():
+        decoded = _decode_file(source.root / relative, size=size, fps=fps)
+        for episode in episodes:
+            row = source.episodes[episode]
+            start, stop = int(row["dataset_from_index"]), int(row["dataset_to_index"])
+            first = round(source.video_span(key, episode)[0] * fps)
+            if first + stop - start > len(decoded):
+                raise FlywheelError(f"{relative}: episode {episode} needs frames {first}..{first + stop - start - 1} "
+                                    f"but the video has {len(decoded)}; run `flywheel datasets verify`")
+            out[start:stop] = decoded[first:first + stop - start]
+    return out
+
+
+def _decode_file(path: Path, *, size: int, fps: float) -> np.ndarray:
+    """All frames of one video file, indexed by round(timestamp * fps), resized to `size`."""
+    import av
+
+    positions: list[int] = []
+    pending: list[np.ndarray] = []
+    resized: list[np.ndarray] = []
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        for frame in container.decode(stream):
+            positions.append(round(float(frame.pts * stream.time_base) * fps))
+            pending.append(frame.to_ndarray(format="rgb24").transpose(2, 0, 1))
+            if len(pending) == RESIZE_BATCH:
+                resized.append(resize_frames(np.stack(pending), size))
+                pending.clear()
+    if pending:
+        resized.append(resize_frames(np.stack(pending), size))
+    if not positions:
+        raise FlywheelError(f"{path}: the video has no frames; run `flywheel datasets verify`")
+    frames = np.concatenate(resized)
+    placed = np.zeros((max(positions) + 1, *frames.shape[1:]), dtype=np.uint8)
+    placed[positions] = frames
+    return placed

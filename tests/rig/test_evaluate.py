@@ -1,0 +1,140 @@
+"""A trained VLA drives arm and hand in the rig in closed loop (`flywheel eval`)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from flywheel.errors import UsageError
+from flywheel.rig.evaluate import EvalRequest, build_world, evaluate, run_trial
+from flywheel.rig.objects import load_object_set
+from flywheel.rig.scenes import make_scene
+from flywheel.samples import quiet_native_stderr
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def trained(rig_session, tmp_path_factory):
+    """(policies folder, a uni-ahfe policy and an lstm policy) trained a few steps on the rig session."""
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.train.run import TrainSettings, train
+
+    store, report = rig_session
+    root = tmp_path_factory.mktemp("policies")
+    data = [str(report.commit.version.key)]
+    vla = train(store, PolicyRegistry(root), "uni-ahfe", data, into="pi_uni", settings=TrainSettings(steps=4, batch_size=4))
+    lstm = train(store, PolicyRegistry(root), "lstm", data, into="hand", settings=TrainSettings(steps=2, batch_size=2))
+    return root, vla, lstm
+
+
+def _request(root, **overrides) -> EvalRequest:
+    return EvalRequest(**{"policy": "pi_uni", "policies": str(root), "trials": 2, "seed": 50, "renderer": "tiny",
+                          "max_seconds": 1.0, **overrides})
+
+
+def test_trials_are_reported_and_repeatable(trained):
+    root, vla, _ = trained
+    with quiet_native_stderr():
+        first, second = evaluate(_request(root)), evaluate(_request(root))
+    summary = first.summary()
+    assert summary["policy"] == "pi_uni@v1" and summary["trials"] == 2 and summary["successes"] == 0
+    assert [r["seed"] for r in summary["results"]] == [50, 51]
+    assert all(r["frames"] == 30 and r["reason"] == "the object is not in the box" and r["closest_m"] > 0
+               for r in summary["results"])
+    assert [(t.object, t.success, t.frames) for t in first.trials] == [(t.object, t.success, t.frames)
+                                                                     for t in second.trials]
+    json.dumps(summary)  # the report is plain JSON
+
+
+class _Recorder:
+    """A driver that plays a fixed action and keeps what it was shown."""
+
+    label, cameras, resolution, instruction = "fixed", ("wrist",), 32, "pick"
+    inputs = ["observation.state", "observation.images.wrist", "observation.tactile.force"]
+
+    def __init__(self, action):
+        self.action, self.seen = action, []
+
+    def reset(self, seed):
+        self.seen.clear()
+
+    def act(self, frame):
+        self.seen.append({key: np.array(frame[key]) for key in self.inputs})
+        return self.action
+
+
+def test_the_driver_sees_recorded_observations_and_moves_the_arm(rig_world):
+    from flywheel.rig.world import ARM_HOME
+
+    target = np.concatenate([np.asarray(ARM_HOME) + 0.2, np.zeros(12)])
+    driver = _Recorder(target)
+    scene = make_scene("random", load_object_set("seen"), 3)
+    rig_world.reset(scene)
+    at_start = np.linalg.norm(rig_world.object_pose(0)[0] - rig_world.tcp_pose()[:3, 3])
+    outcome = run_trial(rig_world, driver, scene, script="pick-place", max_seconds=1.5)
+    assert (outcome.success, outcome.frames, outcome.sim_seconds) == (False, 45, 1.5)
+    assert 0 < outcome.closest_m <= at_start and not outcome.touched and abs(outcome.lifted_m) < 0.01
+    assert driver.seen[0]["observation.images.wrist"].shape == (32, 32, 3)
+    assert driver.seen[0]["observation.state"].shape == (18,) and driver.seen[0]["observation.tactile.force"].shape == (5, 3)
+    assert np.abs(rig_world.arm_q() - target[:6]).max() < 0.02  # the policy's joint targets were followed
+
+    with pytest.raises(UsageError, match="outputs 5 action values; this rig's arm and xhand hand take 18"):
+        run_trial(rig_world, _Recorder(np.zeros(5)), scene, script="pick-place", max_seconds=0.1)
+
+
+def test_bad_requests_fail_with_one_line(trained):
+    root, _, lstm = trained
+    with pytest.raises(UsageError, match=r"hand@v1 \(lstm recipe\) cannot drive the arm"):
+        evaluate(_request(root, policy="hand"))
+    with pytest.raises(UsageError, match="--mode handheld"):
+        evaluate(_request(root, mode="handheld"))
+    with pytest.raises(UsageError, match="--trials 0"):
+        evaluate(_request(root, trials=0))
+
+
+def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeypatch):
+    root, _, _ = trained
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(root))
+    report = tmp_path / "eval.json"
+    code, out, err = cli("eval", "pi_uni", "--trials", "1", "--max-seconds", "0.5", "--renderer", "tiny",
+                       "--report", str(report), "--json")
+    assert code == 0, err
+    assert json.loads(out)["trials"] == 1
+    assert json.loads(report.read_text())["results"][0]["frames"] == 15
+    code, _, err = cli("eval", "nope", "--trials", "1")
+    assert code == 4 and "no policy named 'nope'" in err
+
+
+def test_a_trial_starts_from_the_observation_a_session_recorded_for_that_seed(rig_session, rig_request):
+    """What the policy sees at the start of trial seed s is what its training data shows for seed s."""
+    import torch
+
+    from flywheel.algebra.source import SourceVersion
+    from flywheel.rig.episode import recorded_frame
+    from flywheel.train.chunks import load_chunk_samples
+
+    store, report = rig_session
+    version = report.commit.version
+    keys = ["observation.images.left", "observation.images.wrist", "observation.state", "observation.tactile.force"]
+    samples = load_chunk_samples(SourceVersion(store, version), features=[*keys, "action"], image_size=32, chunk=2,
+                                 episodes=[0], cache_root=store.layout.cache, cache_id=version.id)
+    recorded = samples.batch(torch.tensor([0]))
+
+    class Reader:
+        label, cameras, resolution = "reader", ("left", "right", "wrist"), rig_request["resolution"]
+
+    world = build_world(EvalRequest(policy="x", policies="unused", renderer="tiny"), Reader())
+    try:
+        world.reset(make_scene("random", load_object_set("seen"), rig_request["seed"]))
+        code = np.zeros(1, dtype=np.int64)
+        frame = recorded_frame(world, world.tcp_pose(), code, code, code, grip=0.0, grid=False)
+    finally:
+        world.close()
+    assert np.array_equal(frame["observation.state"], recorded["observation.state"][0].numpy())
+    assert np.array_equal(frame["observation.tactile.force"], recorded["observation.tactile.force"][0].numpy())
+    for key in keys[:2]:
+        seen = torch.from_numpy(frame[key]).permute(2, 0, 1).float() / 255
+        assert (seen - recorded[key][0]).abs().mean() < 0.03  # the recorded frames went through AV1

@@ -1,0 +1,73 @@
+"""The decoded-frame cache and chunk batches give what LeRobotDataset gives, at the policy's image size."""
+
+import numpy as np
+import pytest
+import torch
+
+from flywheel.algebra.source import SourceVersion
+from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+from flywheel.store.add import add_dataset
+from flywheel.train.chunks import load_chunk_samples
+from flywheel.train.frames import cached_frames, resize_frames
+
+WRIST = "observation.images.wrist"
+
+
+@pytest.fixture(scope="module")
+def two_camera_source(tmp_path_factory):
+    with quiet_native_stderr():
+        return create_sample_dataset(tmp_path_factory.mktemp("cams") / "src",
+                                     SampleSpec(episodes=3, frames_per_episode=14, seed=4, image_size=32,
+                                                cameras=("wrist", "left")))
+
+
+@pytest.fixture
+def stored(store, two_camera_source):
+    add_dataset(store, "D_uni", two_camera_source)
+    return SourceVersion(store, store.resolve("D_uni"))
+
+
+def _lerobot(root, **kwargs):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("flywheel/test", root=root, video_backend="pyav", **kwargs)
+
+
+def test_cached_frames_match_lerobot_decoding_resized(stored, store):
+    dataset = _lerobot(stored.root)
+    for key in (WRIST, "observation.images.left"):
+        cached = cached_frames(stored, key, size=24, cache_root=store.layout.cache, cache_id=stored.version.id)
+        assert cached.shape == (dataset.meta.total_frames, 3, 24, 24) and cached.dtype == np.uint8
+        for index in (0, 13, 14, 27, 41):  # episode starts and ends
+            decoded = (dataset[index][key] * 255).round().to(torch.uint8).numpy()[None]
+            assert np.abs(cached[index].astype(int) - resize_frames(decoded, 24)[0].astype(int)).max() <= 1
+
+
+def test_cache_is_built_once_and_survives_reopening(stored, store, monkeypatch):
+    first = cached_frames(stored, WRIST, size=16, cache_root=store.layout.cache, cache_id=stored.version.id)
+    import flywheel.train.frames as frames
+
+    monkeypatch.setattr(frames, "decode_feature", lambda *a, **k: pytest.fail("decoded again"))
+    again = cached_frames(stored, WRIST, size=16, cache_root=store.layout.cache, cache_id=stored.version.id)
+    assert np.array_equal(first, again)
+    assert not [p for p in (store.layout.cache / "frames").rglob(".*")]  # no partial file left behind
+
+
+def test_chunk_batches_equal_lerobot_items_with_action_chunks(stored, store):
+    chunk, fps = 5, 30
+    dataset = _lerobot(stored.root, delta_timestamps={"action": [i / fps for i in range(chunk)]})
+    samples = load_chunk_samples(stored, features=[WRIST, "observation.state", "observation.tactile.force", "action"],
+                                 image_size=32, chunk=chunk, episodes=[0, 2], cache_root=store.layout.cache,
+                                 cache_id=stored.version.id)
+    assert len(samples) == 28  # episodes 0 and 2 only
+    picks = torch.tensor([0, 10, 13, 14, 27])  # positions: episode 0's end pads, episode 2's first and last
+    batch = samples.batch(picks)
+    for row, frame in enumerate(samples.frames[picks].tolist()):
+        item = dataset[frame]
+        assert torch.equal(batch["action"][row], item["action"])
+        assert torch.equal(batch["action_is_pad"][row], item["action_is_pad"])
+        assert torch.equal(batch["observation.state"][row], item["observation.state"])
+        assert torch.equal(batch["observation.tactile.force"][row], item["observation.tactile.force"])
+        assert (batch[WRIST][row] - item[WRIST]).abs().max() <= 1 / 255 + 1e-6
+        assert batch["task"][row] == item["task"]
+    assert batch["action_is_pad"][2].tolist() == [False, True, True, True, True]  # last frame of episode 0
