@@ -6,11 +6,22 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from flywheel.errors import UsageError
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 from flywheel.tables import dense, read_parquet
+
+
+VALIDATION_FRACTION = 0.1
+
+
+def split_episodes(count: int, *, seed: int) -> tuple[list[int], list[int]]:
+    """(training, held-out) episode positions: a tenth held out, drawn from `seed`; both sorted."""
+    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
+    held = int(count * VALIDATION_FRACTION)
+    return sorted(order[held:]), sorted(order[:held])
 
 
 @dataclass(frozen=True)

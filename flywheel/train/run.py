@@ -12,11 +12,9 @@ from flywheel import __version__
 from flywheel.errors import UsageError
 from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
 from flywheel.store.store import Store
-from flywheel.train.data import Episodes, load_episodes
+from flywheel.train.data import Episodes, load_episodes, split_episodes
 from flywheel.train.loop import RunCheckpoints, run_steps
 from flywheel.train.recipes import recipe as find_recipe
-
-VALIDATION_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -141,13 +139,11 @@ def _training_version(store: Store, references: Sequence[str], *, into: str, use
 
 
 def _split(episodes: Episodes, *, seed: int) -> tuple[Episodes, Episodes | None]:
-    count = len(episodes)
-    held = int(count * VALIDATION_FRACTION)
-    if held == 0:
+    training, held = split_episodes(len(episodes), seed=seed)
+    if not held:
         return episodes, None
-    order = torch.randperm(count, generator=torch.Generator().manual_seed(seed)).tolist()
     pick = lambda idx: Episodes({k: [v[i] for i in idx] for k, v in episodes.features.items()})  # noqa: E731
-    return pick(sorted(order[held:])), pick(sorted(order[:held]))
+    return pick(training), pick(held)
 
 
 def _evaluate(recipe, model, episodes: Episodes, settings: TrainSettings, generator) -> float:

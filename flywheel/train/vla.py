@@ -11,6 +11,7 @@ import torch
 from flywheel.errors import UsageError
 from flywheel.train.loop import run_steps
 from flywheel.train.chunks import load_chunk_samples
+from flywheel.train.data import split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
     "uni": {"ahfe": False},
@@ -32,9 +33,6 @@ def pi0_unavailable(name: str) -> UsageError:
                           "`pip install 'lerobot[pi]==0.4.4'` and π0 weights (e.g. lerobot/pi0_base) on a GPU "
                           "machine; neither is available here — use 'uni' or 'uni-ahfe' on CPU")
     return UsageError(f"recipe {name!r} is not implemented yet; 'uni' and 'uni-ahfe' are")
-
-
-VALIDATION_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -102,13 +100,12 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
 
         policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
-    order = torch.randperm(meta.total_episodes, generator=torch.Generator().manual_seed(seed)).tolist()
-    held = sorted(order[: int(meta.total_episodes * VALIDATION_FRACTION)])
+    training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
     samples = lambda episodes: load_chunk_samples(  # noqa: E731
         source, features=[*config.consumed_features, "action"], image_size=config.image_size,
         chunk=config.chunk_size, episodes=episodes, cache_root=store.layout.cache, cache_id=version.id)
-    train_set = samples(sorted(order[len(held):]))
+    train_set = samples(training)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
                                   weight_decay=config.optimizer_weight_decay)
     generator = torch.Generator().manual_seed(seed)
