@@ -7,6 +7,7 @@ decode per sampled frame, which is what keeps CPU training from being bound by i
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,9 +31,16 @@ class ChunkSamples:
     tasks: tuple[str, ...]
     frames: torch.Tensor  # the global indices that are samples
     chunk: int
+    spans: dict[int, tuple[int, int]]  # episode index -> its global frames [start, stop)
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    def of_episodes(self, episodes: Sequence[int]) -> ChunkSamples:
+        """The samples of `episodes` only, sharing every array (train and held-out sets read the data once)."""
+        ranges = [np.arange(*self.spans[e]) for e in sorted(set(episodes))]
+        frames = torch.from_numpy(np.concatenate(ranges) if ranges else np.zeros(0, dtype=np.int64))
+        return dataclasses.replace(self, frames=frames)
 
     def batch(self, picks: torch.Tensor) -> dict:
         """Samples `picks` (positions in `frames`) stacked as a LeRobot DataLoader batch."""
@@ -65,18 +73,15 @@ def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_
     if not np.array_equal(joined["index"], np.arange(len(joined["index"]))):
         order = np.argsort(joined["index"], kind="stable")
         joined = {key: value[order] for key, value in joined.items()}
+    spans = {episode: (int(row["dataset_from_index"]), int(row["dataset_to_index"]))
+             for episode, row in source.episodes.items()}
     episode_end = np.zeros(len(joined["index"]), dtype=np.int64)
-    chosen: list[np.ndarray] = []
-    wanted = set(episodes)
-    for episode, row in sorted(source.episodes.items()):
-        start, stop = int(row["dataset_from_index"]), int(row["dataset_to_index"])
+    for start, stop in spans.values():
         episode_end[start:stop] = stop
-        if episode in wanted:
-            chosen.append(np.arange(start, stop))
     images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id)
               for key in video_keys if key in features}
     return ChunkSamples(
         numeric={key: torch.from_numpy(joined[key].astype(np.float32)) for key in numeric_keys},
         images=images, episode_end=torch.from_numpy(episode_end),
         task_index=torch.from_numpy(joined["task_index"].astype(np.int64)), tasks=tuple(source.tasks),
-        frames=torch.from_numpy(np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)), chunk=chunk)
+        frames=torch.zeros(0, dtype=torch.int64), chunk=chunk, spans=spans).of_episodes(episodes)

@@ -102,10 +102,9 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
-    samples = lambda episodes: load_chunk_samples(  # noqa: E731
-        source, features=[*config.consumed_features, "action"], image_size=config.image_size,
-        chunk=config.chunk_size, episodes=episodes, cache_root=store.layout.cache, cache_id=version.id)
-    train_set = samples(training)
+    train_set = load_chunk_samples(source, features=[*config.consumed_features, "action"], image_size=config.image_size,
+                                   chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
+                                   cache_id=version.id)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
                                   weight_decay=config.optimizer_weight_decay)
     generator = torch.Generator().manual_seed(seed)
@@ -117,7 +116,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     losses = run_steps(model=policy, optimizer=optimizer, generator=generator, steps=settings.steps, step=step,
                        checkpoints=checkpoints, resume=settings.resume, progress=progress,
                        description=f"training {name}")
-    validation = _validation_loss(policy, preprocess, samples(held), batch_size=batch_size, seed=seed) if held else None
+    validation = (_validation_loss(policy, preprocess, train_set.of_episodes(held), batch_size=batch_size, seed=seed)
+                  if held else None)
     return VlaRun(policy, preprocess, postprocess, losses, validation)
 
 

@@ -71,3 +71,12 @@ def test_chunk_batches_equal_lerobot_items_with_action_chunks(stored, store):
         assert (batch[WRIST][row] - item[WRIST]).abs().max() <= 1 / 255 + 1e-6
         assert batch["task"][row] == item["task"]
     assert batch["action_is_pad"][2].tolist() == [False, True, True, True, True]  # last frame of episode 0
+
+
+def test_other_episodes_share_the_loaded_arrays(stored, store):
+    samples = load_chunk_samples(stored, features=["observation.state", "action"], image_size=32, chunk=3,
+                                 episodes=[1], cache_root=store.layout.cache, cache_id=stored.version.id)
+    held = samples.of_episodes([2, 0])
+    assert samples.frames.tolist() == list(range(14, 28))
+    assert held.frames.tolist() == [*range(0, 14), *range(28, 42)]
+    assert held.numeric["action"] is samples.numeric["action"]  # read once, not again per subset
