@@ -1,17 +1,15 @@
 """Writing frames as they arrive into a LeRobot v3.0 dataset (imports and rig sessions).
 
-Rows are buffered per episode (numbers are small); each camera is encoded by its own thread with
-LeRobot's encoder and options, fed through a bounded queue that blocks when full, so nothing is ever
-dropped (LeRobot's recording-time encoder drops frames when its queue is full, which suits a live robot,
-not an import or a simulation that can wait). At the end the episode videos are joined by stream copy
-and the tables written as the dataset operations write them.
+Rows are buffered per episode (numbers are small); each camera is encoded in a process of its own with
+LeRobot's codec options (`flywheel.video_encoder`), fed through a pipe that blocks when full, so nothing
+is ever dropped (LeRobot's recording-time encoder drops frames when its queue is full, which suits a live
+robot, not an import or a simulation that can wait) and the recorder keeps its core. At the end the
+episode videos are joined by stream copy and the tables written as the dataset operations write them.
 """
 
 from __future__ import annotations
 
-import queue
 import shutil
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,25 +19,16 @@ import numpy as np
 from flywheel.algebra import stats as S
 from flywheel.dataset_files import stored_columns, write_meta_files, write_table
 from flywheel.errors import InvalidDatasetError
+from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder
 
 MIN_VIDEO_SIDE = 32
-QUEUE_FRAMES = 8
 SCRATCH = ".episode-videos"
-
-
-@dataclass
-class _Camera:
-    thread: Any
-    frames: queue.Queue
-    results: queue.Queue
-    stop: threading.Event
-    path: Path
 
 
 @dataclass
 class _Episode:
     values: dict[str, list]
-    videos: dict[str, tuple[Path, dict | None]]
+    videos: dict[str, EncodedVideo]
     metadata: dict[str, Any]
     length: int
     task: str
@@ -55,7 +44,7 @@ class EpisodeWriter:
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
     _values: dict[str, list] = field(default_factory=dict)
-    _cameras: dict[str, _Camera] = field(default_factory=dict)
+    _cameras: dict[str, EncoderProcess] = field(default_factory=dict)
 
     @property
     def metadata(self) -> list[dict[str, Any]]:
@@ -83,45 +72,31 @@ class EpisodeWriter:
     def _feed(self, name: str, image: np.ndarray, *, where: str) -> None:
         if tuple(image.shape) != self.features[name]["shape"]:
             raise InvalidDatasetError(f"{where}: camera {name} changed size to {image.shape[:2]}; set resize = [H, W]")
-        camera = self._cameras.get(name) or self._start_camera(name)
-        while True:
-            if not camera.thread.is_alive():
-                raise InvalidDatasetError(f"{where}: the video encoder for {name} stopped ({self._error(camera)})")
-            try:
-                camera.frames.put(image, timeout=1.0)  # blocks while the encoder is behind: nothing is dropped
-                return
-            except queue.Full:
-                continue
-
-    def _start_camera(self, name: str) -> _Camera:
-        from lerobot.datasets.video_utils import _CameraEncoderThread
-
-        path = self.root / SCRATCH / name / f"episode-{len(self.episodes):06d}.mp4"
-        frames, results, stop = queue.Queue(maxsize=QUEUE_FRAMES), queue.Queue(maxsize=1), threading.Event()
-        thread = _CameraEncoderThread(video_path=path, fps=self.fps, vcodec="libsvtav1", pix_fmt="yuv420p", g=2,
-                                      crf=30, preset=None, frame_queue=frames, result_queue=results, stop_event=stop)
-        thread.start()
-        self._cameras[name] = _Camera(thread, frames, results, stop, path)
-        return self._cameras[name]
-
-    @staticmethod
-    def _error(camera: _Camera) -> str:
+        encoder = self._cameras.get(name) or self._start_camera(name, image)
         try:
-            status, data = camera.results.get_nowait()
-            return str(data) if status == "error" else "no error reported"
-        except queue.Empty:
-            return "no error reported"
+            encoder.frame(image)  # blocks while the encoder is behind: nothing is dropped
+        except InvalidDatasetError as error:
+            raise InvalidDatasetError(f"{where}: {error}") from None
 
-    def _finish_cameras(self) -> dict[str, tuple[Path, dict | None]]:
-        finished = {}
-        for name, camera in self._cameras.items():
-            camera.frames.put(None)
-            camera.thread.join()
-            status, data = camera.results.get()
-            if status == "error":
-                raise InvalidDatasetError(f"encoding {name} failed: {data}")
-            finished[name] = (camera.path, data)
+    def _start_camera(self, name: str, image: np.ndarray) -> EncoderProcess:
+        from lerobot.datasets.video_utils import _get_codec_options
+
+        encoder = idle_encoder(name)
+        encoder.open(self.root / SCRATCH / name / f"episode-{len(self.episodes):06d}.mp4", fps=self.fps,
+                     width=image.shape[1], height=image.shape[0], options=_get_codec_options("libsvtav1", 2, 30))
+        self._cameras[name] = encoder
+        return encoder
+
+    def _finish_cameras(self) -> dict[str, EncodedVideo]:
+        finished, failure = {}, None
+        for name, encoder in self._cameras.items():
+            try:
+                finished[name] = encoder.close()
+            except InvalidDatasetError as error:
+                failure = failure or error
         self._cameras = {}
+        if failure is not None:
+            raise failure
         return finished
 
     def end_episode(self, metadata: dict[str, Any], *, task: str) -> bool:
@@ -133,17 +108,15 @@ class EpisodeWriter:
         return True
 
     def discard(self) -> None:
-        for camera in self._cameras.values():
-            camera.stop.set()
-            camera.thread.join()
-            camera.path.unlink(missing_ok=True)
+        for encoder in self._cameras.values():
+            encoder.discard()
         self._cameras, self._values, self.frames = {}, {}, 0
 
     def drop_since(self, count: int) -> None:
         """Forget the episodes kept after the first `count` (a file that turned out bad or already imported)."""
         for episode in self.episodes[count:]:
-            for path, _ in episode.videos.values():
-                path.unlink(missing_ok=True)
+            for video in episode.videos.values():
+                video.path.unlink(missing_ok=True)
         del self.episodes[count:]
 
     def finalize(self) -> int:
@@ -152,17 +125,6 @@ class EpisodeWriter:
             _write_dataset(self)
         shutil.rmtree(self.root / SCRATCH, ignore_errors=True)
         return len(self.episodes)
-
-
-def _video_stats(episode: _Episode, key: str, fps: float) -> dict[str, Any]:
-    """LeRobot's per-episode image statistics, as its encoder thread computed them; it computes none for an
-    episode of one frame, which is then decoded and measured the way LeRobot samples frames."""
-    path, stats = episode.videos[key]
-    if stats is None:
-        from flywheel.algebra.decode import decode_range
-
-        return S.video_stats_from_frames(decode_range(path, 0.0, episode.length, fps=float(fps)))
-    return {k: v if k == "count" else np.squeeze(v.reshape(1, -1, 1, 1) / 255.0, axis=0) for k, v in stats.items()}
 
 
 def _column(feature: dict[str, Any], values: list) -> Any:
@@ -208,10 +170,11 @@ def _write_dataset(writer: EpisodeWriter) -> None:
     write_table(pd.concat(tables, ignore_index=True)[stored_columns(info)], data)
     for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
         target = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
-        spans = [Span(e.videos[key][0], 0.0, e.length / fps) for e in writer.episodes]
+        spans = [Span(e.videos[key].path, 0.0, e.length / fps) for e in writer.episodes]
         for row, episode, placed in zip(rows, writer.episodes, remux_spans(spans, target)):
             row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
                         f"videos/{key}/from_timestamp": placed.start, f"videos/{key}/to_timestamp": placed.end})
-            row.update({f"stats/{key}/{k}": v for k, v in _video_stats(episode, key, fps).items()})
+            stats = S.video_stats_from_counts(episode.videos[key].counts)
+            row.update({f"stats/{key}/{k}": v for k, v in stats.items()})
         info["features"][key]["info"] = get_video_info(target)
     write_meta_files(root, info=info, tasks=tasks, rows=rows, numeric=numeric, fps=fps)

@@ -32,11 +32,39 @@ def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
 
 def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:
     """LeRobot's per-episode image statistics from decoded uint8 frames (N, C, H, W), sampled as it samples."""
-    from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
+    from flywheel.video_encoder import value_counts
 
-    sampled = np.stack([auto_downsample_height_width(frames[i]) for i in sample_indices(len(frames))])
-    stats = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
-    return {k: v if k == "count" else np.squeeze(v / 255.0, axis=0) for k, v in stats.items()}
+    return video_stats_from_counts(np.stack([value_counts(frame.transpose(1, 2, 0)) for frame in frames]))
+
+
+def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
+    """LeRobot's per-episode image statistics from each frame's value counts (N, C, 256).
+
+    The frames LeRobot's `compute_episode_stats` samples, strided as it strides them, and its histogram
+    quantiles (5000 bins over [min, max]) filled value by value instead of pixel by pixel, which bins every
+    pixel exactly where it would have gone. One difference, on purpose: LeRobot squares the uint8 pixels
+    in uint8, which wraps around and drives the variance negative (its std comes out 0 for ordinary
+    images); the squares here are taken in float64, so std is the pixels' real standard deviation.
+    """
+    from lerobot.datasets.compute_stats import RunningQuantileStats, sample_indices
+
+    sampled = sample_indices(len(counts))
+    picked = counts[sampled].sum(axis=0).astype(np.float64)  # (C, 256)
+    values = np.arange(256, dtype=np.float64)
+    pixels = picked.sum(axis=1)
+    occurring = [values[row > 0] for row in picked]
+    tracker = RunningQuantileStats()
+    tracker._count = int(pixels[0])
+    tracker._mean = picked @ values / pixels
+    tracker._mean_of_squares = picked @ values**2 / pixels
+    tracker._min = np.array([v.min() for v in occurring])
+    tracker._max = np.array([v.max() for v in occurring])
+    tracker._bin_edges = [np.linspace(low - 1e-10, high + 1e-10, tracker._num_quantile_bins + 1)
+                          for low, high in zip(tracker._min, tracker._max)]
+    tracker._histograms = [np.histogram(values, bins=edges, weights=row)[0] for edges, row in zip(tracker._bin_edges, picked)]
+    stats = tracker.get_statistics()
+    stats["count"] = np.array([len(sampled)])
+    return {k: v if k == "count" else np.asarray(v, dtype=np.float64).reshape(-1, 1, 1) / 255.0 for k, v in stats.items()}
 
 
 def pooled(stats: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -1,18 +1,21 @@
 """`flywheel collect`: a session of episodes in the rig, registered as one new dataset version.
 
-Workers are processes (one pybullet client each); worker w runs episodes w, w + K, ... and writes its own
-dataset part; the parts are joined in episode order. Ctrl-C (or an error) stops the session: the episode in
-progress is dropped and the finished ones are registered.
+Workers are processes (one pybullet client each); worker w runs episodes w, w + K, ... and writes each
+finished episode into the session's journal (`flywheel.rig.journal`); the parts are joined in episode order.
+Ctrl-C (or an error) stops the session: the episode in progress is dropped and the finished ones are
+registered; if the session process itself dies, the next session registers them.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import queue
 import signal
 import threading
 import time
 import traceback
+import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -20,7 +23,7 @@ from typing import Any, Callable
 from flywheel.errors import FlywheelError, UsageError
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
-from flywheel.store.staging import CommitResult, staging
+from flywheel.store.staging import CommitResult, crashpoint, staging
 from flywheel.store.store import Store
 
 
@@ -67,6 +70,7 @@ class SessionReport:
     renderer: str | None = None
     interrupted: bool = False
     error: str | None = None
+    recovered: list[CommitResult] = field(default_factory=list)  # interrupted sessions registered first
 
     @property
     def successes(self) -> int:
@@ -107,6 +111,10 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--workers {request.workers}: at least one worker")
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
+    if request.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UsageError("--gui needs a display and DISPLAY is not set; run without --gui (headless) or set DISPLAY")
+    if request.gui and request.workers > 1:
+        raise UsageError(f"--gui with --workers {request.workers}: one window shows one rig; use --workers 1")
     if request.workers > 1 and operator_kind(request.operator) != "scripted":
         raise UsageError(f"--workers {request.workers}: only the scripted operator can run several rigs at once")
     CameraSetup(request.resolution, request.cameras, frozenset(request.occluded), request.renderer)
@@ -122,22 +130,32 @@ def validate_request(request: CollectRequest) -> None:
 
 def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[EpisodeSummary], None] | None = None
             ) -> SessionReport:
-    """Run the session and register what was recorded (also after Ctrl-C); raises only when nothing was."""
+    """Run the session and register what was recorded (also after Ctrl-C); raises only when nothing was.
+
+    Interrupted sessions found in the store's journals (their process died) are registered first.
+    """
+    from flywheel.algebra.append import commit_episodes
+    from flywheel.rig.journal import SessionJournal, recover_sessions
+
     validate_request(request)
-    report = SessionReport()
-    latest = store.catalog.latest(request.into)
+    report = SessionReport(recovered=recover_sessions(store))
+    session_id = uuid.uuid4().hex
+    params = {k: v for k, v in asdict(request).items() if k not in ("message", "user", "gui", "policies")}
+    lineage = Lineage(operation="collect", params={**params, "session": session_id}, message=request.message,
+                      user=request.user)
+    journal = SessionJournal.start(store, session_id, into=request.into, lineage=lineage)
     started = time.perf_counter()
-    with staging(store) as area:
-        parts = _run_workers(request, area.path, report, on_episode)
+    try:
+        parts = _run_workers(request, journal.path, report, on_episode)
         report.wall_s = time.perf_counter() - started
         if not parts:
             raise FlywheelError(report.error or "the session recorded no episode; nothing was created")
-        lineage = Lineage(operation="collect", params={k: v for k, v in asdict(request).items()
-                                                          if k not in ("message", "user", "gui", "policies")},
-                          message=request.message, user=request.user)
-        from flywheel.algebra.append import commit_episodes
-
-        report.commit = commit_episodes(store, area, parts, latest=latest, into=request.into, lineage=lineage)
+        with staging(store) as area:
+            report.commit = commit_episodes(store, area, parts, latest=store.catalog.latest(request.into),
+                                            into=request.into, lineage=lineage)
+        crashpoint("session-registered")
+    finally:
+        journal.close()
     return report
 
 
@@ -175,6 +193,7 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
                 summary, part = payload
                 report.episodes.append(summary)
                 parts[summary.index] = part
+                crashpoint(f"session-after-episode-{summary.index}")
                 if on_episode:
                     on_episode(summary)
             elif kind == "error":
@@ -191,13 +210,32 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
     return [parts[index] for index in sorted(parts)]
 
 
+def _place(worker: int, workers: int) -> None:
+    """Give worker `worker` a core of its own and its video encoders the cores no worker uses.
+
+    Encoders scheduled freely on the workers' cores slowed the simulation by a third (SVT-AV1's threads
+    contend for the core that renders). With a core per worker and one to spare, the encoders share the
+    spare cores; with as many workers as cores, each worker's encoders run on the next worker's core.
+    """
+    from flywheel.video_encoder import place_encoders
+
+    cpus = sorted(os.sched_getaffinity(0))
+    own = cpus[worker % len(cpus)]
+    os.sched_setaffinity(0, {own})
+    spare = cpus[workers:] if workers < len(cpus) else [cpus[(worker + 1) % len(cpus)]]
+    place_encoders(frozenset(spare))
+
+
 def _worker_main(worker: int, request, indices, root, stop, results) -> None:
     from flywheel.rig.worker import run_part
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent turns Ctrl-C into `stop`
+    _place(worker, request.workers)
+    parent = os.getppid()
     renderer = None
     try:
-        renderer = run_part(request, indices, root, should_stop=stop.is_set,
+        # a session whose process died stops too: the finished episodes wait in the journal for recovery
+        renderer = run_part(request, indices, root, should_stop=lambda: stop.is_set() or os.getppid() != parent,
                             report=lambda kind, payload: results.put((worker, kind, payload)))
     except BaseException as error:  # noqa: BLE001 - reported to the parent, which registers the finished episodes
         results.put((worker, "error", str(error) if isinstance(error, FlywheelError)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,10 +36,12 @@ def build_rig(request):
 def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[], bool],
              report: Callable[[str, Any], None]) -> str | None:
     """Run episodes `indices`, each written and finalized as its own dataset under `root` as soon as it ends
-    and reported as ("episode", (EpisodeSummary, WrittenPart)), so a crash loses only the episode in progress.
+    and marked complete in the session journal at `root`, then reported as ("episode", (EpisodeSummary,
+    WrittenPart)), so a crash of the worker or of the session loses only the episode in progress.
     A failed episode is reported as ("error", message) and ends the worker. Returns the renderer that ran."""
     from flywheel.algebra.append import WrittenPart
     from flywheel.recording import EpisodeWriter
+    from flywheel.rig.journal import mark_complete, part_root
     from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.scenes import make_scene
@@ -55,7 +58,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
             seed = request.seed + index
             scene = make_scene(request.scene, objects, seed)
             started = _now()
-            writer = setup.writer = EpisodeWriter(root / f"episode-{index:06d}", 30, features=features)
+            writer = setup.writer = EpisodeWriter(part_root(root, index), 30, features=features)
             setup.crash_label = f"rig-episode-{index}"
             try:
                 outcome = run_episode(setup, scene, seed=seed)
@@ -71,7 +74,9 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
             writer.finalize()
             summary = EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
                                      outcome.operator_active_s)
-            report("episode", (summary, WrittenPart(writer.root, writer.metadata, f"session episode {index}")))
+            part = WrittenPart(writer.root, writer.metadata, f"session episode {index}")
+            mark_complete(root, index, part, dataclasses.asdict(summary))
+            report("episode", (summary, part))
     finally:
         renderer = world.renderer.name if world.renderer else None
         world.close()

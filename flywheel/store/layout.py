@@ -6,6 +6,7 @@
     <root>/.flywheel/staging/<uuid>/    versions being built; invisible until renamed into place
     <root>/.flywheel/trash/             folders on their way out
     <root>/.flywheel/cache/             derived data keyed by version id (decoded frames); safe to delete
+    <root>/.flywheel/sessions/<uuid>/   collection sessions in progress: their finished episodes, until registered
     <root>/.flywheel/lock               shared by writers, exclusive for recovery and garbage collection
 """
 
@@ -52,6 +53,10 @@ class StoreLayout:
     @property
     def cache(self) -> Path:
         return self.meta / "cache"
+
+    @property
+    def sessions(self) -> Path:
+        return self.meta / "sessions"
 
     @property
     def lock(self) -> Path:

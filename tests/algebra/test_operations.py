@@ -45,14 +45,15 @@ def assert_same_frames(got, expected):
 
 
 def assert_video_stats_from_scratch(store, ref, index):
-    """A changed episode's video statistics equal LeRobot's sampling of its decoded frames."""
+    """A changed episode's video statistics equal LeRobot's sampling of its decoded frames (squared in float64,
+    where LeRobot 0.4.4 squares uint8 and loses the std: see flywheel.algebra.stats.video_stats_from_counts)."""
     from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
 
     from flywheel.tables import read_parquet
 
     frames = np.stack([(f[VIDEO_KEY].numpy() * 255).round().astype(np.uint8) for f in episode(load(store, ref), index)])
     sampled = np.stack([auto_downsample_height_width(frames[i]) for i in sample_indices(len(frames))])
-    expected = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
+    expected = get_feature_stats(sampled.astype(np.float64), axis=(0, 2, 3), keepdims=True)
     row = read_parquet(store.path(store.resolve(ref)) / "meta/episodes/chunk-000/file-000.parquet").iloc[index]
     for stat in ("mean", "std", "min", "max"):
         np.testing.assert_allclose(np.asarray(row[f"stats/{VIDEO_KEY}/{stat}"], dtype=float).reshape(-1),

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,10 +122,23 @@ def test_ctrl_c_keeps_the_finished_episodes(store, rig_request):
         os.kill(os.getpid(), signal.SIGINT)  # as a user's Ctrl-C: handled by the session, not raised
 
     with quiet_native_stderr():
-        report = collect(store, CollectRequest(**{**rig_request, "episodes": 3, "into": "D_int"}),
+        report = collect(store, CollectRequest(**{**rig_request, "episodes": 4, "into": "D_int"}),
                          on_episode=interrupt_after_first)
-    assert report.interrupted and len(report.episodes) == 1
-    assert report.commit.version.summary.episodes == 1
+    # the episode in progress when Ctrl-C lands is dropped (on a loaded machine that may be the third)
+    finished = len(report.episodes)
+    assert report.interrupted and 1 <= finished < 4
+    assert [e.index for e in report.episodes] == list(range(finished))
+    assert report.commit.version.summary.episodes == finished
+
+
+def test_gui_without_a_display_is_refused(store, rig_request, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(UsageError, match="--gui needs a display"):
+        collect(store, CollectRequest(**{**rig_request, "gui": True}))
+    monkeypatch.setenv("DISPLAY", ":0")
+    with pytest.raises(UsageError, match="one window shows one rig"):
+        collect(store, CollectRequest(**{**rig_request, "gui": True, "workers": 2}))
 
 
 @pytest.mark.parametrize("change, message", [
@@ -147,3 +163,61 @@ def test_a_worker_killed_mid_episode_loses_only_that_episode(store, rig_request,
     assert [e.index for e in report.episodes] == [0, 2]
     version = report.commit.version
     assert [r.metadata["seed"] for r in store.catalog.episodes(version.key)] == [0, 2]
+
+
+def _wait_until_unlocked(store_root: Path, timeout: float = 60.0) -> list[Path]:
+    """The session journals left in the store, once no process holds them (the orphaned worker has stopped)."""
+    import fcntl
+
+    deadline = time.monotonic() + timeout
+    journals = sorted((store_root / ".flywheel" / "sessions").iterdir())
+    for journal in journals:
+        while True:
+            with open(journal / "lock") as handle:
+                try:
+                    fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    assert time.monotonic() < deadline, f"{journal} stayed locked"
+                    time.sleep(0.2)
+    return journals
+
+
+def test_a_killed_session_process_loses_only_the_episode_in_progress(tmp_path, flywheel_process, rig_session):
+    """kill -9 of `flywheel collect` itself after its first episode: the next collect registers that episode."""
+    reference_store, reference = rig_session
+    root = tmp_path / "datasets"
+    common = ["--mode", "shared-autonomy", "--resolution", "32", "--renderer", "tiny", "--seed", "0"]
+    killed = flywheel_process("--store", str(root), "collect", *common, "--episodes", "4", "--into", "D_k",
+                              env={"FLYWHEEL_TEST_CRASH_AT": "session-after-episode-0"})
+    assert killed.returncode == -signal.SIGKILL
+    assert len(_wait_until_unlocked(root)) == 1
+    with Store.open(root) as opened:
+        assert opened.catalog.latest("D_k") is None  # nothing registered yet
+    after = flywheel_process("--store", str(root), "collect", *common, "--episodes", "1", "--into", "D_next")
+    assert after.returncode == 0, after.stderr
+    assert "registered the finished episodes of an interrupted session as D_k@v1" in after.stdout
+    with Store.open(root) as opened:
+        recovered = opened.catalog.latest("D_k")
+        # episode 0 and whatever the orphaned worker finished before it noticed; never the one it dropped
+        finished = recovered.summary.episodes
+        assert 1 <= finished < 4 and recovered.lineage.params["recovered"] is True
+        assert [r.metadata["seed"] for r in opened.catalog.episodes(recovered.key)] == list(range(finished))
+        _assert_same_frames(_episode_columns(opened, recovered, 0),
+                            _episode_columns(reference_store, reference.commit.version, 0))
+    assert not list((root / ".flywheel" / "sessions").iterdir())
+
+
+def test_a_session_killed_after_registering_is_not_registered_twice(tmp_path, flywheel_process):
+    root = tmp_path / "datasets"
+    common = ["--mode", "shared-autonomy", "--resolution", "32", "--renderer", "tiny", "--episodes", "1"]
+    killed = flywheel_process("--store", str(root), "collect", *common, "--into", "D_k",
+                              env={"FLYWHEEL_TEST_CRASH_AT": "session-registered"})
+    assert killed.returncode == -signal.SIGKILL
+    assert len(_wait_until_unlocked(root)) == 1  # the journal outlived its registered version
+    after = flywheel_process("--store", str(root), "collect", *common, "--into", "D_next", "--json")
+    assert after.returncode == 0, after.stderr
+    assert json.loads(after.stdout)["recovered"] == []
+    with Store.open(root) as opened:
+        assert [v.key.seq for v in opened.catalog.versions("D_k")] == [1]
+    assert not list((root / ".flywheel" / "sessions").iterdir())

@@ -64,9 +64,13 @@ def run_collect(ctx: Context) -> int:
         report = collect(ctx.store, request, on_episode=lambda episode: progress(episode, stream))
     version = report.commit.version if report.commit else None
     data = {**report.summary(), "version": version_json(version, ctx.store.path(version)) if version else None,
-            "per_episode": [vars(e) for e in report.episodes]}
+            "per_episode": [vars(e) for e in report.episodes],
+            "recovered": [str(r.version.key) for r in report.recovered]}
 
     def human() -> None:
+        for recovered in report.recovered:
+            print(f"registered the finished episodes of an interrupted session as {recovered.version.key} "
+                  f"({recovered.version.id[:SHORT_ID]})")
         s = report.summary()
         print(f"collected {s['episodes']} episode(s), {s['successes']} successful, into {version.key} "
               f"({version.id[:SHORT_ID]})" + (" - interrupted, finished episodes kept" if report.interrupted else ""))

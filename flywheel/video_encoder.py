@@ -1,0 +1,295 @@
+"""Encoding a camera's frames in a process of its own, beside the one that records them.
+
+The recording process (a rig worker, an import) renders or decodes frames; encoding them in threads of
+the same process made the two fight over the GIL and slowed the simulation by a third. Each camera gets
+a small child interpreter (`python -m flywheel.video_encoder`, which imports only PyAV and numpy) that
+reads frames from a pipe, encodes them with LeRobot's codec options and counts the pixel values of
+every frame, so LeRobot's per-episode image statistics come back without a second pass. A full pipe
+blocks the writer: frames are never dropped. The child outlives episodes: one per camera per process.
+
+Wire format, both directions: one opcode byte, a 4-byte little-endian length, the payload.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from flywheel.errors import InvalidDatasetError
+
+OPEN, FRAME, CLOSE, DISCARD, REPLY_OK, REPLY_ERROR = b"O", b"F", b"C", b"D", b"K", b"E"
+_HEADER = struct.Struct("<cI")
+CPUS_ENV = "FLYWHEEL_ENCODER_CPUS"
+PIPE_BYTES = 1 << 20  # room for a few frames, so the recorder rarely waits on the encoder
+STATS_MAX_SIDE = 300  # LeRobot's auto_downsample_height_width: strided to ~150 px from this size up
+STATS_TARGET_SIDE = 150
+
+
+@dataclass(frozen=True)
+class EncodedVideo:
+    """What closing an episode's video gives back: the file, its frame count, per-frame pixel counts."""
+
+    path: Path
+    frames: int
+    counts: np.ndarray  # (frames, channels, 256) int64: how often each value occurs per channel
+
+
+def stats_view(frame: np.ndarray) -> np.ndarray:
+    """The (H, W, C) frame as LeRobot measures it: strided down to about 150 px when a side reaches 300."""
+    height, width = frame.shape[:2]
+    if max(height, width) < STATS_MAX_SIDE:
+        return frame
+    step = int(width / STATS_TARGET_SIDE) if width > height else int(height / STATS_TARGET_SIDE)
+    return frame[::step, ::step]
+
+
+def value_counts(frame: np.ndarray) -> np.ndarray:
+    """(C, 256) occurrences of each uint8 value per channel of an (H, W, C) frame."""
+    view = stats_view(frame)
+    return np.stack([np.bincount(view[:, :, c].ravel(), minlength=256) for c in range(view.shape[2])])
+
+
+class EncoderProcess:
+    """Parent side: one child encoding one camera's episodes, one file at a time."""
+
+    def __init__(self, label: str, *, cpus: frozenset[int] | None = None) -> None:
+        self.label = label
+        environment = dict(os.environ)
+        if cpus:
+            environment[CPUS_ENV] = ",".join(map(str, sorted(cpus)))
+        self.child = subprocess.Popen([sys.executable, "-m", "flywheel.video_encoder"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, bufsize=0, env=environment)
+        _widen_pipe(self.child.stdin)
+        self.path: Path | None = None
+
+    def open(self, path: Path, *, fps: float, width: int, height: int, options: dict[str, str]) -> None:
+        self.path = path
+        self._send(OPEN, json.dumps({"path": str(path), "fps": _fraction(fps), "width": width, "height": height,
+                                     "codec": "libsvtav1", "pix_fmt": "yuv420p", "options": options}).encode())
+
+    def frame(self, image: np.ndarray) -> None:
+        self._send(FRAME, np.ascontiguousarray(image, dtype=np.uint8).data)
+
+    def close(self) -> EncodedVideo:
+        """Finish the file; raises InvalidDatasetError when encoding failed."""
+        self._send(CLOSE, b"")
+        reply = self._reply()
+        counts = np.frombuffer(reply.pop("counts_bytes"), dtype=np.int64).reshape(reply["frames"], 3, 256)
+        path, self.path = self.path, None
+        return EncodedVideo(path, reply["frames"], counts)
+
+    def discard(self) -> None:
+        """Stop the file and delete it."""
+        if self.path is not None and self.alive:
+            self._send(DISCARD, b"")
+            self._reply()
+        self.path = None
+
+    @property
+    def alive(self) -> bool:
+        return self.child.poll() is None
+
+    def shutdown(self) -> None:
+        if self.child.stdin and not self.child.stdin.closed:
+            try:
+                self.child.stdin.close()
+            except OSError:
+                pass
+        try:
+            self.child.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.child.kill()
+
+    def _send(self, opcode: bytes, payload) -> None:
+        try:
+            self.child.stdin.write(_HEADER.pack(opcode, memoryview(payload).nbytes))
+            self.child.stdin.write(payload)
+        except (BrokenPipeError, OSError) as error:
+            raise InvalidDatasetError(f"the video encoder for {self.label} stopped (exit code "
+                                      f"{self.child.poll()}): {error}") from None
+
+    def _reply(self) -> dict[str, Any]:
+        opcode, payload = _read_message(self.child.stdout)
+        if opcode is None:
+            raise InvalidDatasetError(f"the video encoder for {self.label} stopped (exit code {self.child.wait()})")
+        length = int.from_bytes(payload[:4], "little")
+        reply = json.loads(payload[4:4 + length])
+        if opcode == REPLY_ERROR:
+            raise InvalidDatasetError(f"encoding {self.label} failed: {reply['error']}")
+        reply["counts_bytes"] = payload[4 + length:]
+        return reply
+
+
+_POOL: list[EncoderProcess] = []
+_POOL_PID = -1
+_PLACEMENT: frozenset[int] | None = None
+
+
+def place_encoders(cpus: frozenset[int] | None) -> None:
+    """Encoders this process starts from now on run on `cpus` (None: wherever the scheduler puts them)."""
+    global _PLACEMENT
+    _PLACEMENT = cpus
+
+
+def idle_encoder(label: str) -> EncoderProcess:
+    """An encoder of this process with no file open (started when none is idle; dead ones are dropped)."""
+    global _POOL_PID
+    if _POOL_PID != os.getpid():  # a forked process starts its own children
+        _POOL.clear()
+        _POOL_PID = os.getpid()
+    _POOL[:] = [encoder for encoder in _POOL if encoder.alive]
+    for encoder in _POOL:
+        if encoder.path is None:
+            encoder.label = label
+            return encoder
+    _POOL.append(EncoderProcess(label, cpus=_PLACEMENT))
+    return _POOL[-1]
+
+
+@atexit.register
+def _shutdown_pool() -> None:
+    if _POOL_PID == os.getpid():
+        for encoder in _POOL:
+            encoder.shutdown()
+
+
+def _fraction(fps: float) -> list[int]:
+    rate = Fraction(fps).limit_denominator(1001)
+    return [rate.numerator, rate.denominator]
+
+
+def _widen_pipe(pipe) -> None:
+    try:
+        import fcntl
+
+        fcntl.fcntl(pipe.fileno(), 1031, PIPE_BYTES)  # F_SETPIPE_SZ (Linux); the default 64 KiB still works
+    except (ImportError, OSError):
+        pass
+
+
+def _read_exactly(stream: BinaryIO, size: int) -> bytes | None:
+    data = bytearray()
+    while len(data) < size:
+        chunk = stream.read(size - len(data))
+        if not chunk:
+            return None
+        data += chunk
+    return bytes(data)
+
+
+def _read_message(stream: BinaryIO) -> tuple[bytes | None, bytes]:
+    header = _read_exactly(stream, _HEADER.size)
+    if header is None:
+        return None, b""
+    opcode, length = _HEADER.unpack(header)
+    payload = _read_exactly(stream, length) if length else b""
+    return (opcode, payload) if payload is not None else (None, b"")
+
+
+class _File:
+    """Child side: the episode file being written."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        import av
+
+        self.path = Path(spec["path"])
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.shape = (spec["height"], spec["width"], 3)
+        self.container = av.open(str(self.path), "w")
+        rate = Fraction(*spec["fps"])
+        self.stream = self.container.add_stream(spec["codec"], rate, options=spec["options"])
+        self.stream.pix_fmt, self.stream.width, self.stream.height = spec["pix_fmt"], spec["width"], spec["height"]
+        self.frame_base = 1 / rate  # kept: the muxer changes the stream's time base once it writes the header
+        self.stream.time_base = self.frame_base
+        self.counts: list[np.ndarray] = []
+
+    def add(self, payload: bytes) -> None:
+        import av
+
+        image = np.frombuffer(payload, dtype=np.uint8).reshape(self.shape)
+        frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+        frame.pts, frame.time_base = len(self.counts), self.frame_base
+        self.container.mux(self.stream.encode(frame))
+        self.counts.append(value_counts(image))
+
+    def finish(self) -> None:
+        self.container.mux(self.stream.encode())
+        self.container.close()
+
+
+def _reply(out: BinaryIO, opcode: bytes, body: dict[str, Any], tail: bytes = b"") -> None:
+    encoded = json.dumps(body).encode()
+    payload = len(encoded).to_bytes(4, "little") + encoded + tail
+    out.write(_HEADER.pack(opcode, len(payload)) + payload)
+    out.flush()
+
+
+def _abandon(file: _File) -> None:
+    try:
+        file.container.close()
+    except Exception:  # noqa: BLE001 - the file is given up either way
+        pass
+
+
+def main() -> None:
+    """Child loop: serve OPEN / FRAME / CLOSE / DISCARD until the parent closes the pipe."""
+    source, out = sys.stdin.buffer, sys.stdout.buffer
+    cpus = os.environ.get(CPUS_ENV)
+    if cpus:
+        os.sched_setaffinity(0, {int(cpu) for cpu in cpus.split(",")})
+    current: _File | None = None
+    failure: str | None = None  # the first error of the current file, reported at its close
+    while True:
+        opcode, payload = _read_message(source)
+        if opcode is None:
+            return
+        if opcode == CLOSE:
+            failure = failure or _attempt(current.finish if current is not None else None)
+            if failure is not None:
+                if current is not None:
+                    _abandon(current)
+                _reply(out, REPLY_ERROR, {"error": failure})
+            else:
+                counts = current.counts if current is not None else []
+                _reply(out, REPLY_OK, {"frames": len(counts)},
+                       np.stack(counts).astype(np.int64).tobytes() if counts else b"")
+            current, failure = None, None
+        elif opcode == DISCARD:
+            if current is not None:
+                _abandon(current)
+                current.path.unlink(missing_ok=True)
+            current, failure = None, None
+            _reply(out, REPLY_OK, {"frames": 0})
+        elif opcode == OPEN:
+            current, failure = None, None
+            try:
+                current = _File(json.loads(payload))
+            except Exception as error:  # noqa: BLE001 - reported to the parent at the file's close
+                failure = f"{type(error).__name__}: {error}"
+        elif opcode == FRAME and current is not None and failure is None:
+            failure = _attempt(current.add, payload)
+
+
+def _attempt(action, *args) -> str | None:
+    """None when `action(*args)` worked (or there was nothing to do), else the error in one line."""
+    if action is None:
+        return None
+    try:
+        action(*args)
+    except Exception as error:  # noqa: BLE001 - reported to the parent at the file's close
+        return f"{type(error).__name__}: {error}"
+    return None
+
+
+if __name__ == "__main__":
+    main()

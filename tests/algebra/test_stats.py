@@ -1,0 +1,51 @@
+"""Image statistics from pixel counts against LeRobot's own computation over the same sampled frames."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flywheel.algebra.stats import video_stats_from_counts, video_stats_from_frames
+from flywheel.video_encoder import value_counts
+
+
+def _lerobot(frames: np.ndarray, dtype) -> dict[str, np.ndarray]:
+    """LeRobot's compute_episode_stats for a video feature, given decoded (N, C, H, W) frames as `dtype`."""
+    from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
+
+    sampled = np.stack([auto_downsample_height_width(frames[i]) for i in sample_indices(len(frames))])
+    stats = get_feature_stats(sampled.astype(dtype), axis=(0, 2, 3), keepdims=True)
+    return {k: v if k == "count" else np.squeeze(v / 255.0, axis=0) for k, v in stats.items()}
+
+
+@settings(max_examples=25)
+@given(count=st.integers(1, 140), height=st.sampled_from([32, 48, 300, 320]), width=st.sampled_from([32, 64, 310]),
+       seed=st.integers(0, 2**31), spread=st.integers(1, 256))
+def test_counts_give_lerobots_statistics(count, height, width, seed, spread):
+    rng = np.random.default_rng(seed)
+    low = int(rng.integers(0, 257 - spread))
+    frames = rng.integers(low, low + spread, size=(count, 3, height, width), dtype=np.uint8)
+    ours = video_stats_from_frames(frames)
+    theirs = _lerobot(frames, np.float64)
+    assert set(ours) == set(theirs)
+    for key in theirs:
+        assert ours[key].shape == theirs[key].shape, key
+        np.testing.assert_allclose(ours[key], theirs[key], rtol=1e-12, atol=1e-12, err_msg=key)
+
+
+def test_std_is_the_real_one_where_lerobot_squares_in_uint8():
+    """LeRobot 0.4.4 squares uint8 pixels in uint8; the wrapped squares zero its std for ordinary images."""
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(20, 3, 32, 32), dtype=np.uint8)
+    truth = (frames / 255.0).std(axis=(0, 2, 3))
+    assert not np.allclose(_lerobot(frames, np.uint8)["std"].reshape(-1), truth, atol=1e-3)
+    np.testing.assert_allclose(video_stats_from_frames(frames)["std"].reshape(-1), truth, rtol=1e-9)
+
+
+def test_counts_per_frame_are_what_the_encoder_returns():
+    frames = np.random.default_rng(1).integers(0, 256, size=(5, 3, 40, 40), dtype=np.uint8)
+    counts = np.stack([value_counts(f.transpose(1, 2, 0)) for f in frames])
+    assert counts.shape == (5, 3, 256) and (counts.sum(axis=2) == 40 * 40).all()
+    ours = video_stats_from_counts(counts)
+    assert ours["count"].tolist() == [5]
