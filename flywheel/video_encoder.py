@@ -89,10 +89,13 @@ class EncoderProcess:
         return EncodedVideo(path, reply["frames"], counts)
 
     def discard(self) -> None:
-        """Stop the file and delete it."""
+        """Stop the file and delete it (best effort: this runs while something else already failed)."""
         if self.path is not None and self.alive:
-            self._send(DISCARD, b"")
-            self._reply()
+            try:
+                self._send(DISCARD, b"")
+                self._reply()
+            except InvalidDatasetError:
+                self.path.unlink(missing_ok=True)
         self.path = None
 
     @property
