@@ -15,6 +15,18 @@ from flywheel.algebra import stats as S
 from flywheel.tables import dense
 
 
+SOURCE_STAMPS = "meta/source_stamps"
+
+
+def source_stamps_path(data_path: str) -> str:
+    """Where the original sample times of a data file's frames live (imports): outside `data/`, which LeRobot loads.
+
+    Same chunk/file layout as the data file, one row per frame in the same order: `index` and one int64 column
+    of nanoseconds per mapped source (see `flywheel.importers.run.source_stamp_columns`).
+    """
+    return data_path.replace("data/", f"{SOURCE_STAMPS}/", 1)
+
+
 def stored_columns(info) -> list[str]:
     """Data-file columns in LeRobot's order (video frames live in the video files)."""
     return [key for key, feature in info["features"].items() if feature["dtype"] != "video"]

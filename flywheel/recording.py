@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
-from flywheel.dataset_files import stored_columns, write_meta_files, write_table
+from flywheel.dataset_files import source_stamps_path, stored_columns, write_meta_files, write_table
 from flywheel.errors import InvalidDatasetError
 from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder
 
@@ -32,6 +32,7 @@ class _Episode:
     metadata: dict[str, Any]
     length: int
     task: str
+    stamps: dict[str, list[int]]
 
 
 @dataclass
@@ -44,6 +45,7 @@ class EpisodeWriter:
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
     _values: dict[str, list] = field(default_factory=dict)
+    _stamps: dict[str, list[int]] = field(default_factory=dict)
     _cameras: dict[str, EncoderProcess] = field(default_factory=dict)
 
     @property
@@ -56,7 +58,8 @@ class EpisodeWriter:
     def infer_features(self, values: dict[str, Any], *, where: str) -> dict[str, dict[str, Any]]:
         raise InvalidDatasetError(f"{where}: the dataset's features were not declared")
 
-    def add(self, values: dict[str, Any], *, where: str) -> None:
+    def add(self, values: dict[str, Any], *, where: str, stamps: dict[str, int] | None = None) -> None:
+        """One frame; `stamps` are the original times (ns) of the samples it was aligned from, by column."""
         if self.features is None:
             self.features = self.infer_features(values, where=where)
         for name, value in values.items():
@@ -67,6 +70,8 @@ class EpisodeWriter:
                     raise InvalidDatasetError(f"{where}: feature {name} changed shape to {tuple(np.shape(value))} "
                                               f"from {self.features[name]['shape']}")
                 self._values.setdefault(name, []).append(value)
+        for column, stamp in (stamps or {}).items():
+            self._stamps.setdefault(column, []).append(stamp)
         self.frames += 1
 
     def _feed(self, name: str, image: np.ndarray, *, where: str) -> None:
@@ -103,14 +108,14 @@ class EpisodeWriter:
         """Keep the episode in progress; False when it holds no frame."""
         if self.frames == 0:
             return False
-        self.episodes.append(_Episode(self._values, self._finish_cameras(), metadata, self.frames, task))
-        self._values, self.frames = {}, 0
+        self.episodes.append(_Episode(self._values, self._finish_cameras(), metadata, self.frames, task, self._stamps))
+        self._values, self._stamps, self.frames = {}, {}, 0
         return True
 
     def discard(self) -> None:
         for encoder in self._cameras.values():
             encoder.discard()
-        self._cameras, self._values, self.frames = {}, {}, 0
+        self._cameras, self._values, self._stamps, self.frames = {}, {}, {}, 0
 
     def drop_since(self, count: int) -> None:
         """Forget the episodes kept after the first `count` (a file that turned out bad or already imported)."""
@@ -168,6 +173,13 @@ def _write_dataset(writer: EpisodeWriter) -> None:
     data = root / info["data_path"].format(chunk_index=0, file_index=0)
     data.parent.mkdir(parents=True, exist_ok=True)
     write_table(pd.concat(tables, ignore_index=True)[stored_columns(info)], data)
+    if any(episode.stamps for episode in writer.episodes):
+        stamps = pd.concat([pd.DataFrame({name: np.asarray(v, dtype=np.int64) for name, v in e.stamps.items()})
+                            for e in writer.episodes], ignore_index=True)
+        stamps.insert(0, "index", np.arange(len(stamps), dtype=np.int64))
+        target = root / source_stamps_path(info["data_path"].format(chunk_index=0, file_index=0))
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_table(stamps, target)
     for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
         target = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
         spans = [Span(e.videos[key].path, 0.0, e.length / fps) for e in writer.episodes]

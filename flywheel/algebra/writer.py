@@ -21,7 +21,7 @@ from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.errors import UsageError
 from flywheel.store.staging import StagingArea
-from flywheel.dataset_files import stored_columns, write_meta_files, write_table
+from flywheel.dataset_files import source_stamps_path, stored_columns, write_meta_files, write_table
 from flywheel.tables import dense, read_parquet
 
 
@@ -137,8 +137,23 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
             for key, stats in _episode_stats(picks[i], i, row, part, frame_step, identity_tasks).items():
                 row.update({f"stats/{key}/{stat}": value for stat, value in stats.items()})
+        _carry_source_stamps(area, source.root / source_stamps_path(source.data_path(picks[run[0]].episode)), chosen,
+                             info, file_index, first_index=next_index)
         next_index += len(frame)
         _flush_data(area, info, [frame], file_index)
+
+
+def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarray, info, file_index: int, *,
+                         first_index: int) -> None:
+    """The original sample times of the chosen rows (imports have them), beside the output data file."""
+    if not stamps_file.exists():
+        return
+    table = read_parquet(stamps_file).iloc[chosen].reset_index(drop=True)
+    table["index"] = np.arange(first_index, first_index + len(table), dtype=np.int64)
+    chunk, number = divmod(file_index, info["chunks_size"])
+    target = area.path / source_stamps_path(info["data_path"].format(chunk_index=chunk, file_index=number))
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_table(table, target)
 
 
 def _positions(codes: np.ndarray, pick: EpisodePick, frame_step: int) -> np.ndarray:

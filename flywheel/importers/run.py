@@ -179,6 +179,18 @@ def _stream(path: Path, recording: Recording, mapping: ImportMapping, writer: Ep
     state.close()
 
 
+def source_stamp_columns(tracks) -> list[tuple[str, ...]]:
+    """Per (feature, source) pair, the names of its source-stamp columns: `FEATURE#I@TOPIC` for the stamp of
+    the sample used, `...:before` and `...:after` for the two samples an interpolated value lies between."""
+    columns = []
+    position: dict[str, int] = {}
+    for spec, source in tracks:
+        i = position[spec.name] = position.get(spec.name, -1) + 1
+        name = f"{spec.name}#{i}@{source.topic}"
+        columns.append((f"{name}:before", f"{name}:after") if spec.sync == "interp" else (name,))
+    return columns
+
+
 class _EpisodeState:
     """The aligner and bookkeeping of the episode being imported from one file."""
 
@@ -188,6 +200,7 @@ class _EpisodeState:
         self.by_topic: dict[str, list[int]] = {}
         for slot, (_, source) in enumerate(tracks):
             self.by_topic.setdefault(source.topic, []).append(slot)
+        self.stamp_columns = source_stamp_columns(tracks)
         self._reset()
 
     def _reset(self) -> None:
@@ -207,15 +220,17 @@ class _EpisodeState:
                 if spec.name in self.writer.image_features:
                     value = resized(value, spec.resize)
             header = stamp_ns(message.message) if spec.stamp == "header" else None
-            time = ((header if header is not None else message.log_ns) - origin) / 1e9
-            for tick, values in self.aligner.push(track, time, value):
+            stamp = header if header is not None else message.log_ns
+            for tick, values in self.aligner.push(track, (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)
 
     def _emit(self, tick: float, values: list) -> None:
         self.first_tick = tick if self.first_tick is None else self.first_tick
         frame: dict[str, list] = {}
-        for (spec, _), value in zip(self.pairs, values):
+        stamps: dict[str, int] = {}
+        for (spec, source), column, (value, used) in zip(self.pairs, self.stamp_columns, values):
             frame.setdefault(spec.name, []).append(value)
+            stamps.update(zip(column, used))
         assembled = {}
         for spec in self.mapping.features:
             parts = frame[spec.name]
@@ -230,7 +245,7 @@ class _EpisodeState:
                 vector = vector.reshape(spec.shape)
             assembled[spec.name] = vector
         try:
-            self.writer.add(assembled, where=str(self.path))
+            self.writer.add(assembled, where=str(self.path), stamps=stamps)
         except ValueError as error:  # LeRobot's frame validation: shapes or dtypes changed mid-recording
             raise InvalidDatasetError(f"{self.path}: frame at t={tick:.3f} s does not fit the dataset "
                                       f"({str(error).strip().splitlines()[0]})") from None

@@ -12,6 +12,12 @@ from flywheel.store.verify import verify
 FORMATS = ["ros1", "ros2-sqlite3", "ros2-mcap", "mcap"]
 
 
+def source_stamps(store, ref, file: str = "chunk-000/file-000.parquet"):
+    from flywheel.tables import read_parquet
+
+    return read_parquet(store.path(store.resolve(ref)) / "meta" / "source_stamps" / file)
+
+
 def load(store, ref):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -40,6 +46,16 @@ def test_import_round_trips_values_and_images(kind, store, tmp_path, recordings,
         image = (frame["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
         expected = truth.camera(truth.start_ns + index * 33_333_333).astype(float)
         assert np.abs(image - expected).mean() < 6  # lossy AV1, but the same picture
+    stamps = source_stamps(store, "D_real")
+    assert list(stamps.columns) == ["index", "observation.state#0@/arm/joint_states",
+                                    "observation.state#1@/hand/joint_states", "observation.tactile.force#0@/hand/tactile",
+                                    "observation.effort#0@/wrist/wrench", "observation.images.wrist#0@/wrist/image"]
+    assert stamps["index"].tolist() == list(range(31))
+    for index in (0, 7, 30):  # the original stamp of the very sample each value came from
+        tick_ns = truth.start_ns + round(index * 1e9 / 30)
+        held_ns = truth.start_ns + (tick_ns - truth.start_ns) // 10_000_000 * 10_000_000
+        assert stamps["observation.state#0@/arm/joint_states"][index] == held_ns
+        assert stamps["observation.images.wrist#0@/wrist/image"][index] == truth.start_ns + index * 33_333_333
     episode = store.catalog.episodes(version.key)[0]
     assert episode.metadata["source"] == "import" and episode.metadata["source_file"] == str(bag)
     assert len(episode.metadata["source_hash"]) == 64 and episode.metadata["mapping_hash"]
@@ -112,3 +128,49 @@ def test_bag_info_counts_rates_and_gaps(kind, tmp_path, recordings, truth):
     gap = topics["/arm/joint_states"]["largest_gaps"][0]
     assert abs(gap["seconds"] - 0.21) < 1e-6 and abs(gap["at"] - 0.39) < 1e-6
     assert abs(info["duration"] - 1.0) < 1e-6
+
+
+def test_original_sample_times_follow_the_frames_through_dataset_operations(store, tmp_path, recordings, mapping_file):
+    from flywheel.algebra.merge import merge_versions
+    from flywheel.algebra.resample import resample_version
+    from flywheel.algebra.trim import trim_version
+
+    mapping = load_mapping(mapping_file())
+    import_recordings(store, [str(recordings["mcap"](tmp_path / "a.mcap"))], mapping, into="D_a")
+    import_recordings(store, [str(recordings["ros1"](tmp_path / "b.bag", skip_arm_between=(0.5, 0.52)))], mapping,
+                      into="D_b")
+    original = source_stamps(store, "D_a").drop(columns="index")
+    trim_version(store, "D_a", cuts={0: (5, 20)}, into="D_trim")
+    trimmed = source_stamps(store, "D_trim")
+    assert trimmed["index"].tolist() == list(range(15))
+    assert trimmed.drop(columns="index").equals(original.iloc[5:20].reset_index(drop=True))
+    resample_version(store, "D_a", fps=10, into="D_10")
+    assert source_stamps(store, "D_10").drop(columns="index").equals(original.iloc[::3].reset_index(drop=True))
+    merged = merge_versions(store, ["D_b", "D_a"], into="D_ab").commit.version
+    assert merged.summary.episodes == 2
+    data_files = sorted((store.path(merged) / "data").rglob("*.parquet"))
+    carried = [source_stamps(store, "D_ab", f.relative_to(store.path(merged) / "data").as_posix()) for f in data_files]
+    joined = __import__("pandas").concat(carried, ignore_index=True)
+    assert joined["index"].tolist() == list(range(merged.summary.frames))
+    assert joined.drop(columns="index").iloc[-31:].reset_index(drop=True).equals(original)
+    assert load(store, "D_ab")[0] is not None  # LeRobot loads the dataset beside its sidecar
+
+
+def test_interp_lies_between_the_two_samples_whose_stamps_are_kept(store, tmp_path, recordings, mapping_file, truth):
+    text = '''
+fps = 30
+[features."observation.state"]
+sources = [{ topic = "/arm/joint_states", field = "position" }]
+sync = "interp"
+max_age = 0.05
+'''
+    bag = recordings["mcap"](tmp_path / "scene.mcap")
+    import_recordings(store, [str(bag)], load_mapping(mapping_file(text=text)), into="D_i")
+    dataset, stamps = load(store, "D_i"), source_stamps(store, "D_i")
+    column = "observation.state#0@/arm/joint_states"
+    for index in (1, 7, 29):  # ticks between two 100 Hz samples
+        tick_ns = truth.start_ns + round(index * 1e9 / 30)
+        before = truth.start_ns + (tick_ns - truth.start_ns) // 10_000_000 * 10_000_000
+        assert (stamps[f"{column}:before"][index], stamps[f"{column}:after"][index]) == (before, before + 10_000_000)
+        # the arm moves linearly in time, so the interpolated state is the state at the tick itself
+        np.testing.assert_allclose(dataset[index]["observation.state"].numpy(), truth.arm(tick_ns), atol=1e-5)

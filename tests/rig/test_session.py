@@ -141,6 +141,14 @@ def test_gui_without_a_display_is_refused(store, rig_request, monkeypatch):
         collect(store, CollectRequest(**{**rig_request, "gui": True, "workers": 2}))
 
 
+@pytest.mark.skipif(not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
+                    reason="pybullet's GUI needs a display; none is set here")
+def test_a_session_with_the_gui_records_an_episode(store, rig_request):
+    with quiet_native_stderr():
+        report = collect(store, CollectRequest(**{**rig_request, "episodes": 1, "gui": True, "into": "D_gui"}))
+    assert report.commit.version.summary.episodes == 1 and report.renderer == "tiny"
+
+
 @pytest.mark.parametrize("change, message", [
     ({"episodes": 0}, "--episodes 0"),
     ({"mode": "juggling"}, "unknown mode"),
