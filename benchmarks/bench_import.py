@@ -5,7 +5,7 @@
 Writes (once, cached in benchmarks/.cache) an MCAP file of about --mb megabytes with three 320x240 RGB
 cameras at 30 Hz, arm and hand JointStates at 100 Hz and a tactile array at 200 Hz, then prints:
 - non-video part: `flywheel import` of the numeric topics vs iterating and decoding the same messages
-  with the mcap reader (ratio, lower is better; the target is at most 1.5);
+  with the mcap reader, best of three runs each (ratio, lower is better; the target is at most 1.5);
 - video part: the import's extra time for the three cameras vs PyAV encoding the same frames alone
   (libsvtav1, as LeRobot encodes).
 """
@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 CACHE = Path(__file__).resolve().parent / ".cache"
+REPEATS = 3
 WIDTH, HEIGHT = 320, 240
 CAMERAS = ("left", "right", "wrist")
 NUMERIC_MAPPING = '''
@@ -146,10 +147,17 @@ def main() -> None:
         (scratch / "numeric.toml").write_text(NUMERIC_MAPPING)
         (scratch / "all.toml").write_text(NUMERIC_MAPPING + CAMERA_MAPPING)
         read_all(recording, numeric_topics)  # warm the page cache for both sides
-        read_numeric, count = timed(read_all, recording, numeric_topics)
+        # best of REPEATS for both sides, alternating: this machine's timings wander by 20 % from run to run;
+        # each import into a store of its own, so none finds the others' files already stored
+        reads, imports = [], []
+        for attempt in range(REPEATS):
+            reads.append(timed(read_all, recording, numeric_topics))
+            with Store.open(scratch / f"numeric-{attempt}") as store, quiet_native_stderr():
+                imports.append(timed(import_recordings, store, [str(recording)],
+                                     load_mapping(scratch / "numeric.toml"), into="numeric")[0])
+        read_numeric, count = min(reads)[0], reads[0][1]
+        import_numeric = min(imports)
         with Store.open(scratch / "store") as store, quiet_native_stderr():
-            import_numeric, _ = timed(import_recordings, store, [str(recording)], load_mapping(scratch / "numeric.toml"),
-                                      into="numeric")
             import_all, report = timed(import_recordings, store, [str(recording)], load_mapping(scratch / "all.toml"),
                                        into="everything")
             pyav, frames = timed(encode_with_pyav, recording, scratch)

@@ -105,7 +105,9 @@ class Aligner:
     def push(self, track: Track, time: float, value: Any, *, stamp: int
              ) -> Iterator[tuple[float, list[tuple[Any, tuple[int, ...]]]]]:
         track.push(time, value, stamp=stamp, where=self.where)
-        yield from self._ready()
+        if self.start is not None and time < self.start + self.next_tick / self.fps:
+            return ()  # the common case (a sample before the next tick): nothing can be due yet
+        return self._ready()
 
     def _ready(self) -> Iterator[tuple[float, list[tuple[Any, tuple[int, ...]]]]]:
         if self.start is None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import io
 from typing import Any
 
@@ -13,8 +14,14 @@ from flywheel.importers.mapping import Source
 JOINT_FIELDS = ("position", "velocity", "effort")
 
 
+@functools.lru_cache(maxsize=None)
+def message_kind(msgtype: str) -> str:
+    """A type name as `pkg/Type`, whether ROS 2 (`pkg/msg/Type`) or ROS 1 spelled it (asked once per message)."""
+    return msgtype.replace("/msg/", "/")
+
+
 def is_image_type(msgtype: str) -> bool:
-    return msgtype.replace("/msg/", "/") in ("sensor_msgs/Image", "sensor_msgs/CompressedImage")
+    return message_kind(msgtype) in ("sensor_msgs/Image", "sensor_msgs/CompressedImage")
 
 
 def stamp_ns(message: Any) -> int | None:
@@ -30,7 +37,7 @@ def stamp_ns(message: Any) -> int | None:
 
 def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.ndarray | str:
     """The value of `source` in `message`: float32 vector, uint8 (H, W, 3) for image types, text for String."""
-    kind = msgtype.replace("/msg/", "/")
+    kind = message_kind(msgtype)
     if kind == "std_msgs/String" and source.field in (None, "data"):
         return str(message.data)
     if kind == "sensor_msgs/Image":
@@ -42,7 +49,7 @@ def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.nda
     if not source.field:
         raise InvalidDatasetError(f"{where}: {msgtype} needs a 'field' (e.g. field = \"data\")")
     value = message
-    for part in source.field.split("."):
+    for part in _field_path(source.field):
         if isinstance(value, dict) and part in value:
             value = value[part]
         elif hasattr(value, part):
@@ -50,7 +57,12 @@ def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.nda
         else:
             raise InvalidDatasetError(f"{where}: {msgtype} has no field {source.field!r} "
                                       f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
-    return _numbers(value, where=f"{where} field {source.field!r}")
+    return _numbers(value, where=where, field=source.field)
+
+
+@functools.lru_cache(maxsize=None)
+def _field_path(field: str) -> tuple[str, ...]:
+    return tuple(field.split("."))
 
 
 def _fields(value: Any) -> list[str]:
@@ -61,7 +73,7 @@ def _fields(value: Any) -> list[str]:
     return sorted(n for n in names if not n.startswith("_"))
 
 
-def _numbers(value: Any, *, where: str) -> np.ndarray:
+def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:
     if isinstance(value, (bool, int, float, np.number, np.bool_)):
         return np.array([value], dtype=np.float32)
     if isinstance(value, (bytes, bytearray)):
@@ -70,28 +82,39 @@ def _numbers(value: Any, *, where: str) -> np.ndarray:
         try:
             return np.asarray(value, dtype=np.float32).reshape(-1)
         except (TypeError, ValueError):
-            raise InvalidDatasetError(f"{where}: holds non-numeric values") from None
+            raise InvalidDatasetError(f"{where} field {field!r}: holds non-numeric values") from None
     for layout in (("x", "y", "z", "w"), ("x", "y", "z")):
         if all(hasattr(value, axis) for axis in layout):
             return np.array([getattr(value, axis) for axis in layout], dtype=np.float32)
-    raise InvalidDatasetError(f"{where}: is {type(value).__name__}, not numbers; point 'field' at a numeric field")
+    raise InvalidDatasetError(f"{where} field {field!r}: is {type(value).__name__}, not numbers; point 'field' at a numeric field")
 
 
 def _joints(message: Any, source: Source, *, where: str) -> np.ndarray:
     values = np.asarray(getattr(message, source.field), dtype=np.float32)
     if source.names is None:
         return values
-    names = list(message.name)
-    missing = [n for n in source.names if n not in names]
-    if missing:
-        raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
+    names = tuple(message.name)
     if len(values) != len(names):
         raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {source.field} values")
-    return values[[names.index(n) for n in source.names]]
+    return values[_joint_order(names, tuple(source.names), where)]
+
+
+_JOINT_ORDERS: dict[tuple[tuple[str, ...], tuple[str, ...]], np.ndarray] = {}
+
+
+def _joint_order(names: tuple[str, ...], wanted: tuple[str, ...], where: Any) -> np.ndarray:
+    """Positions of the `wanted` joints in a message naming `names` (the same names arrive at 100 Hz+)."""
+    order = _JOINT_ORDERS.get((names, wanted))
+    if order is None:
+        missing = [n for n in wanted if n not in names]
+        if missing:
+            raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
+        order = _JOINT_ORDERS[(names, wanted)] = np.array([names.index(n) for n in wanted])
+    return order
 
 
 def is_depth(message: Any, msgtype: str) -> bool:
-    return msgtype.replace("/msg/", "/") == "sensor_msgs/Image" and str(getattr(message, "encoding", "")) == "16UC1"
+    return message_kind(msgtype) == "sensor_msgs/Image" and str(getattr(message, "encoding", "")) == "16UC1"
 
 
 def depth_image(message: Any, size: tuple[int, int] | None, *, where: str) -> np.ndarray:

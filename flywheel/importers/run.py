@@ -18,7 +18,7 @@ from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
 from flywheel.importers.extract import depth_image, extract, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.readers import Recording, expand_paths, open_recording
-from flywheel.store.manifest import hash_file
+from flywheel.store.manifest import hash_file_beside
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
@@ -43,11 +43,11 @@ class Splitting:
 def recording_hash(path: Path) -> str:
     """sha256 of a file, or of a ROS 2 bag folder's files in order."""
     if path.is_file():
-        return hash_file(path)[0]
+        return hash_file_beside(path)[0]
     digest = hashlib.sha256()
     for member in sorted(p for p in path.rglob("*") if p.is_file()):
         digest.update(member.relative_to(path).as_posix().encode())
-        digest.update(hash_file(member)[0].encode())
+        digest.update(hash_file_beside(member)[0].encode())
     return digest.hexdigest()
 
 
@@ -179,6 +179,20 @@ def _stream(path: Path, recording: Recording, mapping: ImportMapping, writer: Ep
     state.close()
 
 
+class _Where:
+    """"FILE: topic T at S s", formatted only when an error message needs it (it is made per message)."""
+
+    __slots__ = ("path", "topic", "seconds")
+
+    def __init__(self, path: Path, topic: str, seconds: float) -> None:
+        self.path, self.topic, self.seconds = path, topic, seconds
+
+    def __str__(self) -> str:
+        return f"{self.path}: topic {self.topic} at {self.seconds:.3f} s"
+
+    __format__ = lambda self, spec: format(str(self), spec)  # noqa: E731 - f-strings format, not str()
+
+
 def source_stamp_columns(tracks) -> list[tuple[str, ...]]:
     """Per (feature, source) pair, the names of its source-stamp columns: `FEATURE#I@TOPIC` for the stamp of
     the sample used, `...:before` and `...:after` for the two samples an interpolated value lies between."""
@@ -209,18 +223,19 @@ class _EpisodeState:
         self.first_tick = None
 
     def push(self, message, origin: int) -> None:
+        payload, log_ns = message.message, message.log_ns
+        header = stamp_ns(payload)
         for slot in self.by_topic.get(message.topic, ()):
             (spec, source), track = self.pairs[slot], self.tracks[slot]
-            where = f"{self.path}: topic {message.topic} at {(message.log_ns - origin) / 1e9:.3f} s"
-            if is_depth(message.message, message.msgtype):
+            where = _Where(self.path, message.topic, (log_ns - origin) / 1e9)
+            if is_depth(payload, message.msgtype):
                 self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
-                value = depth_image(message.message, spec.resize, where=where)
+                value = depth_image(payload, spec.resize, where=where)
             else:
-                value = extract(message.message, message.msgtype, source, where=where)
+                value = extract(payload, message.msgtype, source, where=where)
                 if spec.name in self.writer.image_features:
                     value = resized(value, spec.resize)
-            header = stamp_ns(message.message) if spec.stamp == "header" else None
-            stamp = header if header is not None else message.log_ns
+            stamp = header if header is not None and spec.stamp == "header" else log_ns
             for tick, values in self.aligner.push(track, (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)
 
@@ -228,7 +243,7 @@ class _EpisodeState:
         self.first_tick = tick if self.first_tick is None else self.first_tick
         frame: dict[str, list] = {}
         stamps: dict[str, int] = {}
-        for (spec, source), column, (value, used) in zip(self.pairs, self.stamp_columns, values):
+        for (spec, _), column, (value, used) in zip(self.pairs, self.stamp_columns, values):
             frame.setdefault(spec.name, []).append(value)
             stamps.update(zip(column, used))
         assembled = {}
@@ -237,7 +252,7 @@ class _EpisodeState:
             if spec.name in self.writer.image_features or isinstance(parts[0], str):
                 assembled[spec.name] = parts[0]
                 continue
-            vector = np.concatenate(parts).astype(np.float32)
+            vector = (parts[0] if len(parts) == 1 else np.concatenate(parts)).astype(np.float32, copy=False)
             if spec.shape is not None:
                 if int(np.prod(spec.shape)) != vector.size:
                     raise InvalidDatasetError(f"{self.path}: feature {spec.name} has {vector.size} values, "

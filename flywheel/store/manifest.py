@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
 CHUNK = 1 << 20
+BESIDE_CHUNK = 32 << 20
 
 
 class FileEntry(NamedTuple):
@@ -37,6 +38,22 @@ def hash_file(path: Path, *, progress: Callable[[int], None] | None = None) -> t
     """sha256 and size of one file."""
     with open(path, "rb") as stream:
         return hash_stream(stream, progress=progress)
+
+
+def hash_file_beside(path: Path) -> tuple[str, int]:
+    """sha256 and size of one file, for a thread hashing beside busy Python code: few, large reads.
+
+    Reading and hashing release the GIL; each chunk needs it back once, and a thread waiting for a busy
+    interpreter's GIL waits its switch interval (5 ms), so 1 MiB chunks doubled a 1 GB import.
+    """
+    digest, size = hashlib.sha256(), 0
+    buffer = bytearray(BESIDE_CHUNK)
+    view = memoryview(buffer)
+    with open(path, "rb", buffering=0) as stream:
+        while count := stream.readinto(buffer):
+            digest.update(view[:count])
+            size += count
+    return digest.hexdigest(), size
 
 
 def walk_files(root: Path) -> Iterator[str]:
