@@ -66,9 +66,6 @@ def main() -> None:
     parser.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     args = parser.parse_args()
     quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
-    rates = {name: quiet(bare_loop, args.resolution, name, 0, None, 60)[0] for name in ("tiny", "egl")}
-    print(f"bare loop, arm at rest, scene 0: tiny {rates['tiny']:.1f}, egl {rates['egl']:.1f} frames/s "
-          f"(3 cameras at {args.resolution}px per frame)", flush=True)
     one, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer)
     print(f"collect, 1 worker ({args.episodes} episodes, {sum(map(len, actions))} frames, recorded + registered, "
           f"renderer {ran}): {one:.1f} frames/s", flush=True)
@@ -81,6 +78,10 @@ def main() -> None:
     print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect = {one / static:.2f}x of it", flush=True)
     two, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer)
     print(f"collect, 2 workers: {two:.1f} frames/s = {two / one:.2f}x one worker (target >= 1.7x)", flush=True)
+    # last: EGL's driver threads must not exist in this process when it forks session workers
+    rates = {name: quiet(bare_loop, args.resolution, name, 0, None, 60)[0] for name in ("tiny", "egl")}
+    print(f"bare loop, arm at rest, scene 0: tiny {rates['tiny']:.1f}, egl {rates['egl']:.1f} frames/s "
+          f"(3 cameras at {args.resolution}px per frame)", flush=True)
 
 
 def _pooled_rate(rates: list[float], actions: list[np.ndarray]) -> float:

@@ -1,7 +1,8 @@
 """Hand copilots: given the hand's proprioception and touch, the actuated joints' next targets.
 
 Pluggable through COPILOTS: `force` (the force-adaptive rule) and `synergy` (the operator's grip
-retargeted onto a grasp synergy: full teleop). Learned copilots register the same way.
+retargeted onto a grasp synergy: full teleop). Learned copilots register the same way: `lstm` (blind)
+and `vla` (the hand VLA, which also sees the recorded frame: wrist camera, hand state, touch).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ class HandView(NamedTuple):
     torque: np.ndarray  # every hand joint
     tactile_force: np.ndarray  # (5, 3), fingertip frames
     grip: float  # the operator's grip command / grasp trigger
+    frame: dict | None = None  # the latest recorded frame (cameras included), for copilots that see; None before it
+    task: str = ""  # the session's instruction
 
 
 class Copilot(Protocol):

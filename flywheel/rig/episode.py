@@ -66,7 +66,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
     arm_code = _code("operator" if mode.operator_is_human else "script")
     hand_code = _code("copilot" if copilot.autonomous else "operator")
     intervention = np.array([int(mode.operator_is_human or not copilot.autonomous)], dtype=np.int64)
-    grip, done_at, active, frames = 0.0, None, 0.0, 0
+    grip, done_at, active, frames, last_frame = 0.0, None, 0.0, 0, None
     total = int(setup.max_seconds * PHYSICS_HZ)
     copilot_every = round(PHYSICS_HZ / copilot.rate_hz)  # 50 Hz for the rule; a learned copilot at its data's rate
     for tick in range(total):
@@ -84,14 +84,16 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 done_at = t
         if tick % copilot_every == 0:
             positions, torques = world.hand_state()
-            view = HandView(t, world.actuated_q(), positions, torques, world.tactile().force, grip)
+            view = HandView(t, world.actuated_q(), positions, torques, world.tactile().force, grip, last_frame,
+                            mode.instruction)
             world.set_hand_target(copilot.act(view))
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
                 raise Interrupted
             if frames == 10:
                 crashpoint(setup.crash_label)
-            frame = recorded_frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip, grid=setup.record_grid)
+            frame = last_frame = recorded_frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip,
+                                                grid=setup.record_grid)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
         world.step()

@@ -61,7 +61,7 @@ class LeRobotPolicyDriver:
         torch = self._torch
         observation: dict[str, Any] = {"task": self.instruction}
         for key in self.inputs:
-            value = torch.from_numpy(np.asarray(frame[key]))
+            value = torch.from_numpy(np.array(frame[key]))  # a copy: recorded or read-only arrays alike
             if key.startswith("observation.images."):
                 value = value.permute(2, 0, 1).float() / 255.0  # HWC uint8 -> CHW [0, 1], as LeRobotDataset gives
             observation[key] = value.float()

@@ -121,9 +121,10 @@ def validate_request(request: CollectRequest) -> None:
     load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     if request.policies:  # registered before the workers fork, so they see it too
         from flywheel.rig.copilots import register_copilot
-        from flywheel.rig.learned import lstm_copilot_factory
+        from flywheel.rig.learned import lstm_copilot_factory, vla_copilot_factory
 
         register_copilot("lstm", lstm_copilot_factory(Path(request.policies)))
+        register_copilot("vla", vla_copilot_factory(Path(request.policies)))
     make_copilot(request.copilot or mode(request.mode).default_copilot)
     operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
 

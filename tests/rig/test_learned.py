@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from flywheel.errors import NotFoundError, UsageError
 from flywheel.rig.copilots import HandView, make_copilot, register_copilot
 from flywheel.rig.embodiment import RYH2, XHAND
-from flywheel.rig.learned import lstm_copilot_factory
+from flywheel.rig.learned import VlaHandCopilot, lstm_copilot_factory
 from flywheel.rig.session import CollectRequest, collect
 from flywheel.samples import quiet_native_stderr
 from flywheel.train.recipes import _triggered_spans
@@ -61,3 +63,56 @@ def test_a_session_runs_with_the_lstm_copilot(lstm_policy, store, rig_request):
         report = collect(store, request)
     record = store.catalog.episodes(report.commit.version.key)[0]
     assert record.metadata["copilot"] == "lstm:hand@v1" and record.metadata["mode"] == "force-control"
+
+
+@pytest.fixture(scope="module")
+def hand_vla_policy(rig_session, tmp_path_factory):
+    """A hand VLA (wrist camera, state, touch; hand action values only) trained two steps on the rig session."""
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.train.run import TrainSettings, train
+
+    store, report = rig_session
+    root = tmp_path_factory.mktemp("vla-policies")
+    version = train(store, PolicyRegistry(root), "hand-vla", [str(report.commit.version.key)], into="pi_hand",
+                    settings=TrainSettings(steps=2, batch_size=4, seed=0))
+    return root, version
+
+
+def test_the_hand_vla_copilot_sees_the_recorded_frame(hand_vla_policy, rig_session):
+    from flywheel.rig.learned import vla_copilot_factory
+    from flywheel.tables import read_parquet
+
+    root, version = hand_vla_policy
+    register_copilot("vla", vla_copilot_factory(root))
+    copilot = make_copilot("vla:pi_hand")
+    assert copilot.name == "vla:pi_hand@v1" and copilot.rate_hz == 30.0
+    copilot.reset(XHAND)
+    store, report = rig_session
+    row = read_parquet(next((store.path(report.commit.version) / "data").rglob("*.parquet"))).iloc[40]
+    frame = {key: np.asarray(row[key], dtype=np.float32) for key in
+             ("observation.state", "observation.tactile.force", "observation.effort")}
+    frame["observation.tactile.force"] = frame["observation.tactile.force"].reshape(5, 3)
+    frame["observation.images.wrist"] = np.zeros((32, 32, 3), dtype=np.uint8)
+    q = XHAND.open_pose()
+    view = HandView(0.0, q, q, np.zeros(12), np.zeros((5, 3)), 1.0, frame, "pick")
+    target = copilot.act(view)
+    lower, upper = XHAND.limits()
+    assert target.shape == (12,) and np.all(target >= lower) and np.all(target <= upper)
+    assert np.allclose(copilot.act(view._replace(grip=0.0)), XHAND.open_pose())
+    assert np.allclose(copilot.act(view._replace(frame=None)), XHAND.open_pose())  # nothing seen yet
+    small = {**frame, "observation.images.wrist": np.zeros((64, 64, 3), dtype=np.uint8)}
+    with pytest.raises(UsageError, match="trained on observation.images.wrist of shape"):
+        make_copilot("vla:pi_hand").act(view._replace(frame=small))
+    with pytest.raises(UsageError, match="needs a hand-vla one"):
+        VlaHandCopilot(dataclasses.replace(version, card={**version.card, "recipe": "lstm"}))
+
+
+def test_a_session_runs_with_the_hand_vla_copilot(hand_vla_policy, store, rig_request):
+    root, _ = hand_vla_policy
+    request = CollectRequest(**{**rig_request, "episodes": 1, "into": "D_vla", "copilot": "vla:pi_hand",
+                                "policies": str(root)})
+    with quiet_native_stderr():
+        report = collect(store, request)
+    assert report.error is None and len(report.episodes) == 1
+    record = store.catalog.episodes(report.commit.version.key)[0]
+    assert record.metadata["copilot"] == "vla:pi_hand@v1" and record.metadata["mode"] == "shared-autonomy"
