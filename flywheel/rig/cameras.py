@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -47,7 +48,17 @@ def load_egl(client: int) -> bool:
     if loader is None:
         return False
     with quiet_native_stderr((1, 2)):  # the plugin reports on stdout
-        return p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=client) >= 0
+        loaded = p.loadPlugin(loader.get_filename(), "_eglRendererPlugin", physicsClientId=client) >= 0
+    if loaded:
+        EGL_PROCESSES.add(os.getpid())
+    return loaded
+
+
+EGL_PROCESSES: set[int] = set()  # processes that have loaded the plugin: its driver threads do not survive a fork
+
+
+def egl_used_here() -> bool:
+    return os.getpid() in EGL_PROCESSES
 
 
 class Renderer:

@@ -168,6 +168,12 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
     """
     import lerobot.datasets.video_utils  # noqa: F401 - imported once here, shared by the forked workers
 
+    from flywheel.rig.cameras import egl_used_here
+
+    if egl_used_here():
+        raise UsageError("this process has drawn with the EGL renderer, and rig workers forked from it can hang "
+                         "(EGL's driver threads do not survive a fork); collect from a fresh process")
+
     context = multiprocessing.get_context("fork")
     stop, results = context.Event(), context.Queue()
     processes = {}

@@ -149,6 +149,15 @@ def test_a_session_with_the_gui_records_an_episode(store, rig_request):
     assert report.commit.version.summary.episodes == 1 and report.renderer == "tiny"
 
 
+def test_collect_refuses_to_fork_from_a_process_that_used_egl(store, rig_request, monkeypatch):
+    from flywheel.rig import cameras
+
+    monkeypatch.setattr(cameras, "EGL_PROCESSES", {os.getpid()})
+    with pytest.raises(UsageError, match="drawn with the EGL renderer"):
+        collect(store, CollectRequest(**{**rig_request, "episodes": 1, "into": "D_egl"}))
+    assert store.catalog.latest("D_egl") is None and not list(store.layout.sessions.iterdir())
+
+
 @pytest.mark.parametrize("change, message", [
     ({"episodes": 0}, "--episodes 0"),
     ({"mode": "juggling"}, "unknown mode"),
