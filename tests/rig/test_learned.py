@@ -24,17 +24,22 @@ def test_triggered_spans():
     assert _triggered_spans(np.zeros(4), 4) == []
 
 
-@pytest.fixture(scope="module")
-def lstm_policy(rig_session, tmp_path_factory):
-    """An LSTM copilot trained for a few steps on the rig session's triggered spans."""
+def _trained_on_the_session(rig_session, tmp_path_factory, recipe: str, into: str, steps: int):
+    """(policies root, version) of `recipe` trained `steps` steps on the rig session, in a registry of its own."""
     from flywheel.policies.registry import PolicyRegistry
     from flywheel.train.run import TrainSettings, train
 
     store, report = rig_session
-    root = tmp_path_factory.mktemp("policies")
-    version = train(store, PolicyRegistry(root), "lstm", [str(report.commit.version.key)], into="hand",
-                    settings=TrainSettings(steps=3, batch_size=4, seed=0))
+    root = tmp_path_factory.mktemp(f"policies-{recipe}")
+    version = train(store, PolicyRegistry(root), recipe, [str(report.commit.version.key)], into=into,
+                    settings=TrainSettings(steps=steps, batch_size=4, seed=0))
     return root, version
+
+
+@pytest.fixture(scope="module")
+def lstm_policy(rig_session, tmp_path_factory):
+    """An LSTM copilot trained for a few steps on the rig session's triggered spans."""
+    return _trained_on_the_session(rig_session, tmp_path_factory, "lstm", "hand", steps=3)
 
 
 def test_lstm_copilot_acts_only_while_triggered(lstm_policy):
@@ -68,14 +73,7 @@ def test_a_session_runs_with_the_lstm_copilot(lstm_policy, store, rig_request):
 @pytest.fixture(scope="module")
 def hand_vla_policy(rig_session, tmp_path_factory):
     """A hand VLA (wrist camera, state, touch; hand action values only) trained two steps on the rig session."""
-    from flywheel.policies.registry import PolicyRegistry
-    from flywheel.train.run import TrainSettings, train
-
-    store, report = rig_session
-    root = tmp_path_factory.mktemp("vla-policies")
-    version = train(store, PolicyRegistry(root), "hand-vla", [str(report.commit.version.key)], into="pi_hand",
-                    settings=TrainSettings(steps=2, batch_size=4, seed=0))
-    return root, version
+    return _trained_on_the_session(rig_session, tmp_path_factory, "hand-vla", "pi_hand", steps=2)
 
 
 def test_the_hand_vla_copilot_sees_the_recorded_frame(hand_vla_policy, rig_session):
