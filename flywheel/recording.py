@@ -170,14 +170,15 @@ def _write_dataset(writer: EpisodeWriter) -> None:
         rows.append(row)
         tables.append(table)
         start += episode.length
-    data = root / info["data_path"].format(chunk_index=0, file_index=0)
+    relative = info["data_path"].format(chunk_index=0, file_index=0)
+    data = root / relative
     data.parent.mkdir(parents=True, exist_ok=True)
     write_table(pd.concat(tables, ignore_index=True)[stored_columns(info)], data)
     if any(episode.stamps for episode in writer.episodes):
         stamps = pd.concat([pd.DataFrame({name: np.asarray(v, dtype=np.int64) for name, v in e.stamps.items()})
                             for e in writer.episodes], ignore_index=True)
         stamps.insert(0, "index", np.arange(len(stamps), dtype=np.int64))
-        target = root / source_stamps_path(info["data_path"].format(chunk_index=0, file_index=0))
+        target = root / source_stamps_path(relative)
         target.parent.mkdir(parents=True, exist_ok=True)
         write_table(stamps, target)
     for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):

@@ -137,21 +137,26 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
             for key, stats in _episode_stats(picks[i], i, row, part, frame_step, identity_tasks).items():
                 row.update({f"stats/{key}/{stat}": value for stat, value in stats.items()})
+        relative = _output_data_path(info, file_index)
         _carry_source_stamps(area, source.root / source_stamps_path(source.data_path(picks[run[0]].episode)), chosen,
-                             info, file_index, first_index=next_index)
+                             relative, first_index=next_index)
         next_index += len(frame)
-        _flush_data(area, info, [frame], file_index)
+        _flush_data(area, info, [frame], relative)
 
 
-def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarray, info, file_index: int, *,
+def _output_data_path(info, file_index: int) -> str:
+    chunk, number = divmod(file_index, info["chunks_size"])
+    return info["data_path"].format(chunk_index=chunk, file_index=number)
+
+
+def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarray, data_relative: str, *,
                          first_index: int) -> None:
     """The original sample times of the chosen rows (imports have them), beside the output data file."""
     if not stamps_file.exists():
         return
     table = read_parquet(stamps_file).iloc[chosen].reset_index(drop=True)
     table["index"] = np.arange(first_index, first_index + len(table), dtype=np.int64)
-    chunk, number = divmod(file_index, info["chunks_size"])
-    target = area.path / source_stamps_path(info["data_path"].format(chunk_index=chunk, file_index=number))
+    target = area.path / source_stamps_path(data_relative)
     target.parent.mkdir(parents=True, exist_ok=True)
     write_table(table, target)
 
@@ -182,11 +187,9 @@ def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int
     return found
 
 
-def _flush_data(area: StagingArea, info, frames, file_index: int) -> None:
+def _flush_data(area: StagingArea, info, frames, relative: str) -> None:
     import pandas as pd
 
-    chunk, number = divmod(file_index, info["chunks_size"])
-    relative = info["data_path"].format(chunk_index=chunk, file_index=number)
     path = area.path / relative
     path.parent.mkdir(parents=True, exist_ok=True)
     table = pd.concat(frames, ignore_index=True)[stored_columns(info)]

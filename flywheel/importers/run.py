@@ -190,7 +190,8 @@ class _Where:
     def __str__(self) -> str:
         return f"{self.path}: topic {self.topic} at {self.seconds:.3f} s"
 
-    __format__ = lambda self, spec: format(str(self), spec)  # noqa: E731 - f-strings format, not str()
+    def __format__(self, spec: str) -> str:  # f-strings call format(), not str()
+        return format(str(self), spec)
 
 
 def source_stamp_columns(tracks) -> list[tuple[str, ...]]:
