@@ -5,7 +5,7 @@
 Writes (once, cached in benchmarks/.cache) an MCAP file of about --mb megabytes with three 320x240 RGB
 cameras at 30 Hz, arm and hand JointStates at 100 Hz and a tactile array at 200 Hz, then prints:
 - non-video part: `flywheel import` of the numeric topics vs iterating and decoding the same messages
-  with the mcap reader, best of three runs each (ratio, lower is better; the target is at most 1.5);
+  with the mcap reader, best of five runs each (ratio, lower is better; the target is at most 1.5);
 - video part: the import's extra time for the three cameras vs PyAV encoding the same frames alone
   (libsvtav1, as LeRobot encodes).
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 CACHE = Path(__file__).resolve().parent / ".cache"
-REPEATS = 3
+REPEATS = 5
 WIDTH, HEIGHT = 320, 240
 CAMERAS = ("left", "right", "wrist")
 NUMERIC_MAPPING = '''

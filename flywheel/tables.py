@@ -16,7 +16,7 @@ def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bo
     import pandas as pd
     from pandas.api.types import is_extension_array_dtype
 
-    frame = pd.read_parquet(path, columns=columns)
+    frame = pd.read_parquet(path, columns=columns, use_threads=False)
     for name in frame.columns:
         column = frame[name]
         if is_extension_array_dtype(column.dtype) and type(column.dtype).__module__.startswith("datasets"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import io
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -37,27 +38,39 @@ def stamp_ns(message: Any) -> int | None:
 
 def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.ndarray | str:
     """The value of `source` in `message`: float32 vector, uint8 (H, W, 3) for image types, text for String."""
+    return extractor(msgtype, source)(message, where)
+
+
+def extractor(msgtype: str, source: Source) -> Callable[[Any, Any], np.ndarray | str]:
+    """`extract` for one message type and source, chosen once (an import calls it per message, 100 Hz+)."""
     kind = message_kind(msgtype)
     if kind == "std_msgs/String" and source.field in (None, "data"):
-        return str(message.data)
+        return lambda message, where: str(message.data)
     if kind == "sensor_msgs/Image":
-        return _raw_image(message, where=where)
+        return lambda message, where: _raw_image(message, where=where)
     if kind == "sensor_msgs/CompressedImage":
-        return _compressed_image(message, where=where)
+        return lambda message, where: _compressed_image(message, where=where)
     if kind == "sensor_msgs/JointState" and source.field in JOINT_FIELDS:
-        return _joints(message, source, where=where)
+        return _JointReader(source)
     if not source.field:
-        raise InvalidDatasetError(f"{where}: {msgtype} needs a 'field' (e.g. field = \"data\")")
-    value = message
-    for part in _field_path(source.field):
-        if isinstance(value, dict) and part in value:
-            value = value[part]
-        elif hasattr(value, part):
-            value = getattr(value, part)
-        else:
-            raise InvalidDatasetError(f"{where}: {msgtype} has no field {source.field!r} "
-                                      f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
-    return _numbers(value, where=where, field=source.field)
+        def missing(message: Any, where: Any):
+            raise InvalidDatasetError(f"{where}: {msgtype} needs a 'field' (e.g. field = \"data\")")
+        return missing
+    path = _field_path(source.field)
+
+    def by_path(message: Any, where: Any) -> np.ndarray:
+        value = message
+        for part in path:
+            if isinstance(value, dict) and part in value:
+                value = value[part]
+            elif hasattr(value, part):
+                value = getattr(value, part)
+            else:
+                raise InvalidDatasetError(f"{where}: {msgtype} has no field {source.field!r} "
+                                          f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
+        return _numbers(value, where=where, field=source.field)
+
+    return by_path
 
 
 @functools.lru_cache(maxsize=None)
@@ -89,28 +102,29 @@ def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:
     raise InvalidDatasetError(f"{where} field {field!r}: is {type(value).__name__}, not numbers; point 'field' at a numeric field")
 
 
-def _joints(message: Any, source: Source, *, where: str) -> np.ndarray:
-    values = np.asarray(getattr(message, source.field), dtype=np.float32)
-    if source.names is None:
-        return values
-    names = tuple(message.name)
-    if len(values) != len(names):
-        raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {source.field} values")
-    return values[_joint_order(names, tuple(source.names), where)]
+class _JointReader:
+    """One JointState field, with `names` selecting and ordering joints (the same names arrive every message)."""
 
+    __slots__ = ("field", "wanted", "names", "order")
 
-_JOINT_ORDERS: dict[tuple[tuple[str, ...], tuple[str, ...]], np.ndarray] = {}
+    def __init__(self, source: Source) -> None:
+        self.field, self.wanted = source.field, tuple(source.names) if source.names is not None else None
+        self.names: list[str] | None = None
+        self.order: np.ndarray | None = None
 
-
-def _joint_order(names: tuple[str, ...], wanted: tuple[str, ...], where: Any) -> np.ndarray:
-    """Positions of the `wanted` joints in a message naming `names` (the same names arrive at 100 Hz+)."""
-    order = _JOINT_ORDERS.get((names, wanted))
-    if order is None:
-        missing = [n for n in wanted if n not in names]
-        if missing:
-            raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
-        order = _JOINT_ORDERS[(names, wanted)] = np.array([names.index(n) for n in wanted])
-    return order
+    def __call__(self, message: Any, where: Any) -> np.ndarray:
+        values = np.asarray(getattr(message, self.field), dtype=np.float32)
+        if self.wanted is None:
+            return values
+        names = message.name
+        if len(values) != len(names):
+            raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {self.field} values")
+        if names != self.names:
+            missing = [n for n in self.wanted if n not in names]
+            if missing:
+                raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
+            self.names, self.order = list(names), np.array([list(names).index(n) for n in self.wanted])
+        return values[self.order]
 
 
 def is_depth(message: Any, msgtype: str) -> bool:

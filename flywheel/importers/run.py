@@ -15,7 +15,7 @@ from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.algebra.append import WrittenPart, commit_episodes
 from flywheel.importers.align import Aligner, Track
 from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
-from flywheel.importers.extract import depth_image, extract, is_depth, is_image_type, resized, stamp_ns
+from flywheel.importers.extract import depth_image, extract, extractor, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.readers import Recording, expand_paths, open_recording
 from flywheel.store.manifest import hash_file_beside
@@ -51,6 +51,65 @@ def recording_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
+def recording_size(path: Path) -> int | None:
+    """Bytes in a file, or in a ROS 2 bag folder's files; None when it cannot be read (the reader says why)."""
+    try:
+        return path.stat().st_size if path.is_file() else sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    except OSError:
+        return None
+
+
+@dataclass
+class _Known:
+    """The recordings a dataset already holds, and this import's, to skip a file imported before.
+
+    A file whose size no known recording has cannot be one of them, so its hash (about 1 s per GB, in a
+    thread) is only waited for when the version is registered, overlapping decoding and writing.
+    """
+
+    digests: dict[Path, Any]  # this import's files -> their hash, pending
+    files: dict[str, str]  # content hash -> file it was imported from
+    sizes: set[int] | None  # None: a recording's size was not recorded (older versions), so any may match
+    unhashed: dict[int, list[tuple[Path, list]]] = field(default_factory=dict)  # size -> (file, its episodes)
+
+    @classmethod
+    def of(cls, records, digests) -> _Known:
+        imported = [r.metadata for r in records if r.metadata.get("source_hash")]
+        sizes = {m.get("source_size") for m in imported}
+        return cls(digests, {m["source_hash"]: m.get("source_file") for m in imported}, None if None in sizes else sizes)
+
+    def duplicate_of(self, path: Path, size: int | None) -> tuple[str | None, str | None]:
+        """(hash, earlier file) when `path` may repeat a known recording, else (None, None): hash it later."""
+        if size is None or (self.sizes is not None and size not in self.sizes):
+            return None, None
+        for earlier, episodes in self.unhashed.pop(size, []):
+            self._hashed(earlier, episodes)
+        digest = _digest(path, self.digests[path])
+        return digest, self.files.get(digest)
+
+    def add(self, path: Path, size: int, digest: str | None, episodes: list) -> None:
+        for episode in episodes:
+            episode.metadata.update(source_hash=digest, source_size=size)
+        if digest is None:
+            self.unhashed.setdefault(size, []).append((path, episodes))
+        else:
+            self.files[digest] = str(path)
+        if self.sizes is not None:
+            self.sizes.add(size)
+
+    def hash_the_rest(self) -> None:
+        """Give every imported file's episodes their hash (before the version is registered)."""
+        while self.unhashed:
+            for path, episodes in self.unhashed.popitem()[1]:
+                self._hashed(path, episodes)
+
+    def _hashed(self, path: Path, episodes: list) -> None:
+        digest = _digest(path, self.digests[path])
+        for episode in episodes:
+            episode.metadata["source_hash"] = digest
+        self.files[digest] = str(path)
+
+
 def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
     skip_bad: bool = False, message: str = "", user: str = "",
@@ -60,16 +119,15 @@ def import_recordings(
         raise UsageError("give --split-on or --split-gap, not both")
     report = ImportReport()
     latest = store.catalog.latest(into)
-    known = {r.metadata.get("source_hash"): r.metadata.get("source_file")
-             for r in (store.catalog.episodes(latest.key) if latest else [])}
     mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
     paths = expand_paths(list(patterns))
     # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
     with staging(store) as area, ThreadPoolExecutor(max_workers=1) as hasher:
         digests = {path: hasher.submit(recording_hash, path) for path in paths}
+        known = _Known.of(store.catalog.episodes(latest.key) if latest else [], digests)
         writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
         try:
-            _import_all(paths, digests, writer, report, known, latest=latest, into=into, mapping=mapping,
+            _import_all(paths, writer, report, known, latest=latest, into=into, mapping=mapping,
                         mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad)
         finally:
             for pending in digests.values():
@@ -80,6 +138,7 @@ def import_recordings(
                 return report
             raise UsageError("no episode could be imported; nothing was created"
                              + (f" ({len(report.bad)} bad file(s))" if report.bad else ""))
+        known.hash_the_rest()
         report.commit = _register(store, area, writer, latest, into=into, mapping=mapping, message=message, user=user,
                                   params={"files": report.imported, "skipped": len(report.skipped),
                                           "bad": [b[0] for b in report.bad], "mapping": mapping.text})
@@ -92,14 +151,19 @@ def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, mess
     return commit_episodes(store, area, [part], latest=latest, into=into, lineage=lineage)
 
 
-def _import_all(paths, digests, writer: EpisodeWriter, report: ImportReport, known: dict, *, latest, into: str,
+def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: _Known, *, latest, into: str,
                 mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool) -> None:
-    """Import each file in turn; bad ones raise (or are listed), already imported ones are dropped again."""
+    """Import each file in turn; bad ones raise (or are listed), ones imported before are skipped undecoded."""
     for path in paths:
         kept = len(writer.episodes)
         try:
+            size = recording_size(path)
+            digest, earlier = known.duplicate_of(path, size)
+            if earlier is not None:
+                report.skipped.append((str(path), f"already imported into {latest.key if latest else into} "
+                                                  f"(from {earlier})"))
+                continue
             _import_file(path, mapping, mapping_hash, writer, splitting)
-            digest = _digest(path, digests[path])
         except InvalidDatasetError as error:
             writer.discard()
             writer.drop_since(kept)
@@ -107,14 +171,7 @@ def _import_all(paths, digests, writer: EpisodeWriter, report: ImportReport, kno
                 raise
             report.bad.append((str(path), str(error)))
             continue
-        if digest in known:
-            writer.drop_since(kept)
-            report.skipped.append((str(path), f"already imported into {latest.key if latest else into} "
-                                              f"(from {known[digest]})"))
-            continue
-        for episode in writer.episodes[kept:]:
-            episode.metadata["source_hash"] = digest
-        known[digest] = str(path)
+        known.add(path, size, digest, writer.episodes[kept:])
         report.imported.append(str(path))
 
 
@@ -122,6 +179,8 @@ def _digest(path: Path, pending) -> str:
     try:
         return pending.result()
     except OSError as error:
+        # late (at registration) only when a file that decoded fine failed to read part-way (a failing disk):
+        # the import then stops whole, even with --skip-bad, since its episodes are already written
         raise InvalidDatasetError(f"{path}: unreadable ({error.strerror or error})") from None
 
 
@@ -131,10 +190,9 @@ def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: 
     try:
         _check_topics(path, recording, mapping, splitting)
         before = len(writer.metadata)
-        _stream(path, recording, mapping, writer, splitting,
-                metadata={"source": "import", "source_file": str(path), "source_hash": None,
-                          "source_origin_ns": None,
-                          "mapping_hash": mapping_hash, "success": None})
+        metadata = {"source": "import", "source_file": str(path), "source_hash": None, "source_origin_ns": None,
+                    "mapping_hash": mapping_hash, "success": None}
+        _stream(path, recording, mapping, writer, splitting, metadata=metadata)
         if len(writer.metadata) == before:
             raise InvalidDatasetError(f"{path}: no frame where every mapped feature has a sample; check the topics")
     finally:
@@ -206,6 +264,9 @@ def source_stamp_columns(tracks) -> list[tuple[str, ...]]:
     return columns
 
 
+_UNSET = object()
+
+
 class _EpisodeState:
     """The aligner and bookkeeping of the episode being imported from one file."""
 
@@ -216,6 +277,7 @@ class _EpisodeState:
         for slot, (_, source) in enumerate(tracks):
             self.by_topic.setdefault(source.topic, []).append(slot)
         self.stamp_columns = source_stamp_columns(tracks)
+        self.readers: dict[tuple[int, str], Any] = {}
         self._reset()
 
     def _reset(self) -> None:
@@ -228,17 +290,30 @@ class _EpisodeState:
         header = stamp_ns(payload)
         for slot in self.by_topic.get(message.topic, ()):
             (spec, source), track = self.pairs[slot], self.tracks[slot]
+            read = self.readers.get((slot, message.msgtype), _UNSET)
+            if read is _UNSET:
+                read = self._reader(slot, message.msgtype)
             where = _Where(self.path, message.topic, (log_ns - origin) / 1e9)
-            if is_depth(payload, message.msgtype):
-                self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
-                value = depth_image(payload, spec.resize, where=where)
+            if read is None:  # an Image: its encoding says, per message, whether it is a depth image
+                if is_depth(payload, message.msgtype):
+                    self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
+                    value = depth_image(payload, spec.resize, where=where)
+                else:
+                    value = extract(payload, message.msgtype, source, where=where)
+                    if spec.name in self.writer.image_features:
+                        value = resized(value, spec.resize)
             else:
-                value = extract(payload, message.msgtype, source, where=where)
-                if spec.name in self.writer.image_features:
-                    value = resized(value, spec.resize)
+                value = read(payload, where)
             stamp = header if header is not None and spec.stamp == "header" else log_ns
             for tick, values in self.aligner.push(track, (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)
+
+    def _reader(self, slot: int, msgtype: str):
+        """How `slot` reads a message of `msgtype`: an extractor, or None for images (decided per message)."""
+        spec, source = self.pairs[slot]
+        read = None if is_image_type(msgtype) else extractor(msgtype, source)
+        self.readers[(slot, msgtype)] = read
+        return read
 
     def _emit(self, tick: float, values: list) -> None:
         self.first_tick = tick if self.first_tick is None else self.first_tick

@@ -174,3 +174,47 @@ max_age = 0.05
         assert (stamps[f"{column}:before"][index], stamps[f"{column}:after"][index]) == (before, before + 10_000_000)
         # the arm moves linearly in time, so the interpolated state is the state at the tick itself
         np.testing.assert_allclose(dataset[index]["observation.state"].numpy(), truth.arm(tick_ns), atol=1e-5)
+
+
+@pytest.mark.parametrize("stored_order", ["reversed", "reversed-chunks"])
+def test_mcap_stored_out_of_time_order_imports_as_if_in_order(stored_order, store, tmp_path, mapping_file):
+    """MCAP allows messages (and chunks) stored out of time order; the import aligns them by log time."""
+    from flywheel import sample_recordings as samples
+    from flywheel.tables import read_parquet
+
+    in_order = samples.write_mcap(tmp_path / "in-order.mcap")
+    shuffled = samples.write_mcap(tmp_path / f"{stored_order}.mcap", stored_order=stored_order)
+    mapping = load_mapping(mapping_file())
+    import_recordings(store, [str(in_order)], mapping, into="D_in_order")
+    report = import_recordings(store, [str(shuffled)], mapping, into="D_shuffled")
+    assert report.episodes == 1
+    for part in ("data", "meta/source_stamps"):
+        expected, got = (read_parquet(store.path(store.resolve(ref)) / part / "chunk-000" / "file-000.parquet")
+                         for ref in ("D_in_order", "D_shuffled"))
+        assert expected.drop(columns=[c for c in expected if c.startswith("observation.images")]).equals(
+            got.drop(columns=[c for c in got if c.startswith("observation.images")])), part
+    assert len(load(store, "D_shuffled")) == 31
+
+
+def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordings, mapping_file, truth):
+    """Duplicates are found by content hash; the size only decides whether the hash is needed before decoding."""
+    import hashlib
+    import shutil
+
+    original = recordings["ros1"](tmp_path / "scene.bag")
+    copy = shutil.copy(original, tmp_path / "scene-copy.bag")
+    last_frame = truth.camera(truth.start_ns + 30 * 33_333_333).tobytes()
+    content = bytearray(original.read_bytes())
+    at = content.index(last_frame)  # ROS 1 bags store messages uncompressed
+    content[at] ^= 0xFF
+    edited = tmp_path / "scene-edited.bag"
+    edited.write_bytes(bytes(content))
+    mapping = load_mapping(mapping_file())
+    report = import_recordings(store, [str(original), str(copy), str(edited)], mapping, into="D_real")
+    assert report.imported == [str(original), str(edited)]
+    assert [s[0] for s in report.skipped] == [str(copy)] and str(original) in report.skipped[0][1]
+    episodes = store.catalog.episodes(report.commit.version.key)
+    assert [(e.metadata["source_hash"], e.metadata["source_size"]) for e in episodes] == [
+        (hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_size) for path in (original, edited)]
+    again = import_recordings(store, [str(edited), str(original)], mapping, into="D_real")
+    assert again.commit is None and len(again.skipped) == 2
