@@ -101,11 +101,16 @@ class Aligner:
     where: str
     start: float | None = None
     next_tick: int = 0
+    due: float = float("-inf")  # the next tick's time, once the grid has started
 
     def push(self, track: Track, time: float, value: Any, *, stamp: int
              ) -> Iterator[tuple[float, list[tuple[Any, tuple[int, ...]]]]]:
-        track.push(time, value, stamp=stamp, where=self.where)
-        if self.start is not None and time < self.start + self.next_tick / self.fps:
+        if track.last_time is not None and time >= track.last_time:  # in order, the common case
+            track.samples.append((time, value, stamp))
+            track.last_time = time
+        else:
+            track.push(time, value, stamp=stamp, where=self.where)
+        if time < self.due:
             return ()  # the common case (a sample before the next tick): nothing can be due yet
         return self._ready()
 
@@ -114,12 +119,14 @@ class Aligner:
             if not all(t.samples for t in self.tracks):
                 return
             self.start = max(t.first for t in self.tracks)
+            self.due = self.start
         while True:
             tick = self.start + self.next_tick / self.fps
             if not all(t.covers(tick) for t in self.tracks):
                 return
             yield tick, [t.value(tick, self.where) for t in self.tracks]
             self.next_tick += 1
+            self.due = self.start + self.next_tick / self.fps
             for t in self.tracks:
                 t.prune(tick)
 

@@ -276,7 +276,9 @@ class _EpisodeState:
         self.by_topic: dict[str, list[int]] = {}
         for slot, (_, source) in enumerate(tracks):
             self.by_topic.setdefault(source.topic, []).append(slot)
-        self.stamp_columns = source_stamp_columns(tracks)
+        self.stamp_names = [name for names in source_stamp_columns(tracks) for name in names]
+        self.layout = [(spec, [slot for slot, (other, _) in enumerate(tracks) if other.name == spec.name])
+                       for spec in mapping.features]  # each feature's slots, in source order
         self.readers: dict[tuple[int, str], Any] = {}
         self._reset()
 
@@ -286,27 +288,27 @@ class _EpisodeState:
         self.first_tick = None
 
     def push(self, message, origin: int) -> None:
-        payload, log_ns = message.message, message.log_ns
+        payload, log_ns, msgtype = message.message, message.log_ns, message.msgtype
         header = stamp_ns(payload)
+        where = _Where(self.path, message.topic, (log_ns - origin) / 1e9)
         for slot in self.by_topic.get(message.topic, ()):
-            (spec, source), track = self.pairs[slot], self.tracks[slot]
-            read = self.readers.get((slot, message.msgtype), _UNSET)
+            read = self.readers.get((slot, msgtype), _UNSET)
             if read is _UNSET:
-                read = self._reader(slot, message.msgtype)
-            where = _Where(self.path, message.topic, (log_ns - origin) / 1e9)
-            if read is None:  # an Image: its encoding says, per message, whether it is a depth image
-                if is_depth(payload, message.msgtype):
-                    self.writer.image_features.discard(spec.name)  # depth is kept exactly, as numbers
-                    value = depth_image(payload, spec.resize, where=where)
-                else:
-                    value = extract(payload, message.msgtype, source, where=where)
-                    if spec.name in self.writer.image_features:
-                        value = resized(value, spec.resize)
-            else:
-                value = read(payload, where)
+                read = self._reader(slot, msgtype)
+            spec = self.pairs[slot][0]
+            value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
             stamp = header if header is not None and spec.stamp == "header" else log_ns
-            for tick, values in self.aligner.push(track, (stamp - origin) / 1e9, value, stamp=stamp):
+            for tick, values in self.aligner.push(self.tracks[slot], (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)
+
+    def _image(self, slot: int, payload, msgtype: str, where):
+        """An image message's value: RGB (resized as mapped), or a depth image kept exactly as numbers."""
+        spec, source = self.pairs[slot]
+        if is_depth(payload, msgtype):  # the encoding says so per message
+            self.writer.image_features.discard(spec.name)
+            return depth_image(payload, spec.resize, where=where)
+        value = extract(payload, msgtype, source, where=where)
+        return resized(value, spec.resize) if spec.name in self.writer.image_features else value
 
     def _reader(self, slot: int, msgtype: str):
         """How `slot` reads a message of `msgtype`: an extractor, or None for images (decided per message)."""
@@ -317,14 +319,10 @@ class _EpisodeState:
 
     def _emit(self, tick: float, values: list) -> None:
         self.first_tick = tick if self.first_tick is None else self.first_tick
-        frame: dict[str, list] = {}
-        stamps: dict[str, int] = {}
-        for (spec, _), column, (value, used) in zip(self.pairs, self.stamp_columns, values):
-            frame.setdefault(spec.name, []).append(value)
-            stamps.update(zip(column, used))
+        stamps = dict(zip(self.stamp_names, [stamp for _, used in values for stamp in used]))
         assembled = {}
-        for spec in self.mapping.features:
-            parts = frame[spec.name]
+        for spec, slots in self.layout:
+            parts = [values[slot][0] for slot in slots]
             if spec.name in self.writer.image_features or isinstance(parts[0], str):
                 assembled[spec.name] = parts[0]
                 continue
