@@ -7,12 +7,16 @@ cameras at 30 Hz, arm and hand JointStates at 100 Hz and a tactile array at 200 
 - non-video part: `flywheel import` of the numeric topics vs iterating and decoding the same messages
   with the mcap reader, best of five runs each (ratio, lower is better; the target is at most 1.5);
 - video part: the import's extra time for the three cameras vs PyAV encoding the same frames alone
-  (libsvtav1, as LeRobot encodes).
+  (libsvtav1, as LeRobot encodes);
+- memory: the peak RSS of a fresh `flywheel import` process (cameras included) for this file and for one a
+  quarter its size; streaming means it does not grow with the file.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -125,6 +129,25 @@ def encode_with_pyav(path: Path, scratch: Path) -> int:
     return frames
 
 
+PEAK_RSS = """
+import resource, sys
+from flywheel.importers.mapping import load_mapping
+from flywheel.importers.run import import_recordings
+from flywheel.samples import quiet_native_stderr
+from flywheel.store.store import Store
+with Store.open(sys.argv[1]) as store, quiet_native_stderr():
+    import_recordings(store, [sys.argv[2]], load_mapping(sys.argv[3]), into="everything")
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)
+"""
+
+
+def peak_rss_mb(recording: Path, mapping: Path, store: Path) -> int:
+    """Peak resident memory (MB) of a fresh process importing `recording` (its encoder processes are apart)."""
+    done = subprocess.run([sys.executable, "-c", PEAK_RSS, str(store), str(recording), str(mapping)],
+                          capture_output=True, text=True, check=True)
+    return int(done.stdout.split()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mb", type=float, default=1000.0, help="size of the generated MCAP file")
@@ -168,6 +191,10 @@ def main() -> None:
         video = import_all - import_numeric
         print(f"  flywheel import, + three cameras     {import_all:8.2f} s   (video part {video:.2f} s)")
         print(f"  PyAV alone, decode + encode cameras  {pyav:8.2f} s   video part / PyAV {video / pyav:5.2f}")
+        smaller = generate(CACHE / f"import_{args.mb / 4:g}.mcap", args.mb / 4)
+        for path in (smaller, recording):
+            peak = peak_rss_mb(path, scratch / "all.toml", scratch / f"rss-{path.stem}")
+            print(f"  peak RSS of `flywheel import` (cameras too), {path.stat().st_size / 2**20:5.0f} MB file  {peak:6d} MB")
 
 
 if __name__ == "__main__":
