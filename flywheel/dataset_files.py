@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
-from flywheel.tables import dense
+from flywheel.tables import collector_paused, dense
 
 
 SOURCE_STAMPS = "meta/source_stamps"
@@ -34,11 +34,12 @@ def stored_columns(info) -> list[str]:
 
 def write_table(table, path: Path) -> None:
     """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists."""
-    for name in table.columns:
-        column = table[name]
-        if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
-            table[name] = [value.tolist() for value in column]
-    table.to_parquet(path, index=False)
+    with collector_paused():
+        for name in table.columns:
+            column = table[name]
+            if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
+                table[name] = [value.tolist() for value in column]
+        table.to_parquet(path, index=False)
 
 
 def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows: list[dict[str, Any]],

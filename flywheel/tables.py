@@ -7,16 +7,25 @@ arrays; both become object columns holding one dense numpy array per row.
 
 from __future__ import annotations
 
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
 def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bool = True):
     """A parquet file as pandas; with `dense_rows`, nested object cells become dense arrays (costly per row)."""
+    import pandas as pd
+
+    with collector_paused():  # nested list columns arrive as many small object arrays
+        return _densified(pd.read_parquet(path, columns=columns, use_threads=False), dense_rows)
+
+
+def _densified(frame, dense_rows: bool):
     import numpy as np
     import pandas as pd
     from pandas.api.types import is_extension_array_dtype
 
-    frame = pd.read_parquet(path, columns=columns, use_threads=False)
     for name in frame.columns:
         column = frame[name]
         if is_extension_array_dtype(column.dtype) and type(column.dtype).__module__.startswith("datasets"):
@@ -41,3 +50,20 @@ def dense(values):
             return np.stack(values)  # rows of plain arrays: one stack, no per-row recursion
         return np.stack([dense(value) for value in values])
     return np.ascontiguousarray(values)
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """No cyclic garbage collection while nested columns are converted (nested lists written, object arrays read).
+
+    A rig episode's taxel grids become about 200 k lists. Each collection would rescan all of them, and
+    every object the process has loaded (torch, LeRobot), so `tolist` ran at 1 ms per frame instead of 55 µs.
+    The lists hold only floats, so they form no cycles, and plain reference counting frees them.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
