@@ -1,10 +1,11 @@
 import hashlib
 import io
+import pytest
 
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flywheel.store.manifest import FileEntry, hash_stream, manifest_text, version_id, walk_files
+from flywheel.store.manifest import BESIDE_CHUNK, FileEntry, hash_file_beside, hash_stream, manifest_text, version_id, walk_files
 
 paths = st.from_regex(r"[a-z]{1,8}(/[a-z0-9_.\-]{1,8}){0,3}", fullmatch=True)
 entries = st.lists(
@@ -65,3 +66,11 @@ def test_walk_files_is_sorted_and_refuses_links(tmp_path):
         assert "link" in str(error)
     else:
         raise AssertionError("a symlink was accepted")
+
+
+@pytest.mark.parametrize("size", [0, 1, 4097, BESIDE_CHUNK, BESIDE_CHUNK + 13])
+def test_hash_file_beside_is_the_files_sha256(size, tmp_path):
+    body = bytes(range(256)) * (size // 256) + bytes(size % 256)
+    path = tmp_path / "recording.bin"
+    path.write_bytes(body)
+    assert hash_file_beside(path) == (hashlib.sha256(body).hexdigest(), size)
