@@ -196,7 +196,7 @@ def test_mcap_stored_out_of_time_order_imports_as_if_in_order(stored_order, stor
     assert len(load(store, "D_shuffled")) == 31
 
 
-def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordings, mapping_file, truth):
+def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordings, mapping_file, truth, monkeypatch):
     """Duplicates are found by content hash; the size only decides whether the hash is needed before decoding."""
     import hashlib
     import shutil
@@ -216,5 +216,9 @@ def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordi
     episodes = store.catalog.episodes(report.commit.version.key)
     assert [(e.metadata["source_hash"], e.metadata["source_size"]) for e in episodes] == [
         (hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_size) for path in (original, edited)]
+    def never_opened(path):
+        raise AssertionError(f"{path} was opened; a repeat is skipped before decoding")
+
+    monkeypatch.setattr("flywheel.importers.run.open_recording", never_opened)
     again = import_recordings(store, [str(edited), str(original)], mapping, into="D_real")
     assert again.commit is None and len(again.skipped) == 2
