@@ -212,7 +212,7 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
 
 def _hash_data_rows(paths: _Paths, relative: str, digests) -> None:
     """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order."""
-    frame = _read_parquet(paths, relative)
+    frame = _read_parquet(paths, relative, dense_rows=False)  # `dense` below stacks each episode's cells at once
     columns = sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS)
     for episode_index, rows in frame.groupby("episode_index", sort=True):
         digest = digests.get(int(episode_index))

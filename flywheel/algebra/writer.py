@@ -111,7 +111,8 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
     next_index = 0
     for file_index, run in enumerate(_runs(picks, lambda p: p.source.data_path(p.episode))):
         source = picks[run[0]].source
-        table = read_parquet(source.root / source.data_path(picks[run[0]].episode))
+        # nested cells stay as read (no per-row densifying): parquet takes them back as they came
+        table = read_parquet(source.root / source.data_path(picks[run[0]].episode), dense_rows=False)
         codes = table["episode_index"].to_numpy()
         selections = [_positions(codes, picks[i], frame_step) for i in run]
         lengths = np.array([len(s) for s in selections])

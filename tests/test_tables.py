@@ -1,0 +1,57 @@
+"""`dense`: nested object arrays (as pandas reads parquet list columns) back to one numeric array."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from flywheel.tables import dense
+
+
+def nested(array: np.ndarray) -> np.ndarray:
+    """`array` as pandas reads a parquet list column: object arrays down to 1-D numeric leaves."""
+    if array.ndim == 1:
+        return array.copy()
+    out = np.empty(len(array), dtype=object)
+    for index, part in enumerate(array):
+        out[index] = nested(part)
+    return out
+
+
+def stacked_cell_by_cell(values):
+    if isinstance(values, np.ndarray) and values.dtype == object:
+        return np.stack([stacked_cell_by_cell(value) for value in values])
+    return np.asarray(values)
+
+
+shapes = hnp.array_shapes(min_dims=1, max_dims=5, min_side=1, max_side=4)
+
+
+@given(hnp.arrays(st.sampled_from([np.float32, np.float64, np.int64]), shapes))
+def test_dense_of_nested_arrays_is_the_original(array):
+    got = dense(nested(array))
+    assert got.dtype == array.dtype and got.shape == array.shape
+    np.testing.assert_array_equal(got, array)  # NaN equals NaN here
+
+
+@given(hnp.arrays(np.float32, hnp.array_shapes(min_dims=2, max_dims=4, min_side=1, max_side=4)))
+def test_dense_of_a_column_of_dense_cells_stacks_them(array):
+    column = np.empty(len(array), dtype=object)
+    for index, part in enumerate(array):
+        column[index] = part
+    np.testing.assert_array_equal(dense(column), array)
+
+
+def test_ragged_nesting_is_not_flattened_into_wrong_shapes():
+    # both rows hold 6 values, the second split 2 + 4: the sizes fit (2, 2, 3), the rows do not
+    row_a = np.empty(2, dtype=object)
+    row_a[0], row_a[1] = np.arange(3.0), np.arange(3.0)
+    row_b = np.empty(2, dtype=object)
+    row_b[0], row_b[1] = np.arange(2.0), np.arange(4.0)
+    column = np.empty(2, dtype=object)
+    column[0], column[1] = row_a, row_b
+    with pytest.raises(ValueError):
+        stacked_cell_by_cell(column)
+    with pytest.raises(ValueError):
+        dense(column)
