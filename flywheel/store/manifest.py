@@ -42,23 +42,22 @@ def hash_file(path: Path, *, progress: Callable[[int], None] | None = None) -> t
 
 
 def hash_file_beside(path: Path) -> tuple[str, int]:
-    """sha256 and size of one file, for a thread hashing beside busy Python code: mapped, hashed in large slices.
+    """sha256 and size of one file, for a thread hashing beside busy Python code: mapped a window at a time.
 
-    Each slice needs the GIL back once, and a thread waiting for a busy interpreter's GIL waits its switch
-    interval (5 ms), so 1 MiB reads doubled a 1 GB import. Mapping the file instead of reading it saves
-    copying it (about 0.25 s of kernel time per GB here). A file cut short while it is mapped would end
-    the process with SIGBUS, so the size is checked again after hashing and a change is an error.
+    Each window needs the GIL back once, and a thread waiting for a busy interpreter's GIL waits its switch
+    interval (5 ms), so 1 MiB reads doubled a 1 GB import. Mapping instead of reading saves copying the
+    file (about 0.25 s of kernel time per GB here). One window at a time keeps the resident size bounded,
+    since mapped pages count as resident. A file cut short while a window is mapped would end the process
+    with SIGBUS, so the size is checked again after hashing and a change is an error.
     """
     digest = hashlib.sha256()
     with open(path, "rb", buffering=0) as stream:
         size = os.fstat(stream.fileno()).st_size
-        if size == 0:
-            return digest.hexdigest(), 0
-        with mmap.mmap(stream.fileno(), size, access=mmap.ACCESS_READ) as mapped:
-            mapped.madvise(mmap.MADV_SEQUENTIAL)
-            with memoryview(mapped) as view:
-                for start in range(0, size, BESIDE_CHUNK):
-                    digest.update(view[start:start + BESIDE_CHUNK])
+        for start in range(0, size, BESIDE_CHUNK):
+            length = min(BESIDE_CHUNK, size - start)
+            with mmap.mmap(stream.fileno(), length, access=mmap.ACCESS_READ, offset=start) as window:
+                window.madvise(mmap.MADV_SEQUENTIAL)
+                digest.update(window)
         if os.fstat(stream.fileno()).st_size != size:
             raise OSError("the file changed size while it was hashed; import it once it is complete")
     return digest.hexdigest(), size
