@@ -120,10 +120,11 @@ class _JointReader:
         if len(values) != len(names):
             raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {self.field} values")
         if names != self.names:
+            names = list(names)
             missing = [n for n in self.wanted if n not in names]
             if missing:
                 raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
-            self.names, self.order = list(names), np.array([list(names).index(n) for n in self.wanted])
+            self.names, self.order = names, np.array([names.index(n) for n in self.wanted])
         return values[self.order]
 
 

@@ -34,7 +34,7 @@ def recording_size(path: Path) -> int | None:
 class KnownRecordings:
     """The recordings a dataset already holds, and this import's, to skip a file imported before.
 
-    A file whose size no known recording has cannot be one of them, so its hash (about 1 s per GB, in a
+    A file whose size no known recording has cannot be one of them, so its hash (0.8 to 1 s per GB here, in a
     thread) is only waited for when the version is registered, overlapping decoding and writing.
     """
 
@@ -85,6 +85,7 @@ def _digest(path: Path, pending) -> str:
     try:
         return pending.result()
     except OSError as error:
-        # late (at registration) only when a file that decoded fine failed to read part-way (a failing disk):
-        # the import then stops whole, even with --skip-bad, since its episodes are already written
+        # before decoding this is a bad file like any other; at registration it means a file that decoded
+        # fine failed to read part-way (a failing disk), and the import stops whole, even with --skip-bad,
+        # since the file's episodes are already written
         raise InvalidDatasetError(f"{path}: unreadable ({error.strerror or error})") from None
