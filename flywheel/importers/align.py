@@ -36,11 +36,15 @@ class Track:
     last_time: float | None = None
 
     def push(self, time: float, value: Any, *, stamp: int, where: str) -> None:
+        if self.last_time is not None and time >= self.last_time:  # the common case, in order: checked first
+            self.samples.append((time, value, stamp))
+            self.last_time = time
+            return
         if self.last_time is not None and time < self.last_time - self.max_age:
             raise InvalidDatasetError(f"{where}: topic {self.topic}: time goes backwards at {time:.6f} s "
                                       f"(previous sample at {self.last_time:.6f} s)")
-        if self.last_time is None or time >= self.last_time:
-            self.samples.append((time, value, stamp))  # the common case: in order
+        if self.last_time is None:
+            self.samples.append((time, value, stamp))
             self.last_time = time
         else:
             insort(self.samples, (time, value, stamp), key=lambda s: s[0])
@@ -105,11 +109,7 @@ class Aligner:
 
     def push(self, track: Track, time: float, value: Any, *, stamp: int
              ) -> Iterator[tuple[float, list[tuple[Any, tuple[int, ...]]]]]:
-        if track.last_time is not None and time >= track.last_time:  # in order, the common case
-            track.samples.append((time, value, stamp))
-            track.last_time = time
-        else:
-            track.push(time, value, stamp=stamp, where=self.where)
+        track.push(time, value, stamp=stamp, where=self.where)
         if time < self.due:
             return ()  # the common case (a sample before the next tick): nothing can be due yet
         return self._ready()
