@@ -6,6 +6,8 @@ Writes (once, cached in benchmarks/.cache) an MCAP file of about --mb megabytes 
 cameras at 30 Hz, arm and hand JointStates at 100 Hz and a tactile array at 200 Hz, then prints:
 - non-video part: `flywheel import` of the numeric topics vs iterating and decoding the same messages
   with the mcap reader, best of five runs each (ratio, lower is better; the target is at most 1.5);
+  and, to show where the margin comes from, Flywheel's own reading of those messages (through the
+  file's message indexes, which skips the camera bytes) without the rest of the import;
 - video part: the import's extra time for the three cameras vs PyAV encoding the same frames alone
   (libsvtav1, as LeRobot encodes);
 - memory: the peak RSS of a fresh `flywheel import` process (cameras included) for this file and for one a
@@ -102,6 +104,16 @@ def read_all(path: Path, topics: list[str] | None) -> int:
     return count
 
 
+def read_with_flywheel(path: Path, topics: list[str]) -> int:
+    from flywheel.importers.readers import McapRecording
+
+    recording = McapRecording(path)
+    try:
+        return sum(1 for _ in recording.messages(topics))
+    finally:
+        recording.close()
+
+
 def encode_with_pyav(path: Path, scratch: Path) -> int:
     """PyAV alone: decode the camera messages and encode each camera to AV1 (libsvtav1, yuv420p)."""
     import av
@@ -172,9 +184,11 @@ def main() -> None:
         read_all(recording, numeric_topics)  # warm the page cache for both sides
         # best of REPEATS for both sides, alternating: this machine's timings wander by 20 % from run to run;
         # each import into a store of its own, so none finds the others' files already stored
-        reads, imports = [], []
+        reads, imports, own_reads = [], [], []
         for attempt in range(REPEATS):
             reads.append(timed(read_all, recording, numeric_topics))
+            own_reads.append(timed(read_with_flywheel, recording, numeric_topics))
+            assert own_reads[-1][1] == reads[-1][1], "both read the same messages"
             with Store.open(scratch / f"numeric-{attempt}") as store, quiet_native_stderr():
                 imports.append(timed(import_recordings, store, [str(recording)],
                                      load_mapping(scratch / "numeric.toml"), into="numeric")[0])
@@ -187,6 +201,7 @@ def main() -> None:
         print(f"\nMCAP file of {size:.0f} MB ({count} numeric messages, {frames} camera frames, "
               f"{report.commit.version.summary.frames} dataset frames)")
         print(f"  mcap reader, decode numeric topics   {read_numeric:8.2f} s")
+        print(f"  flywheel's reader alone (indexed)    {min(own_reads)[0]:8.2f} s")
         print(f"  flywheel import, numeric features    {import_numeric:8.2f} s   ratio {import_numeric / read_numeric:5.2f}")
         video = import_all - import_numeric
         print(f"  flywheel import, + three cameras     {import_all:8.2f} s   (video part {video:.2f} s)")

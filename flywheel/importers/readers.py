@@ -14,6 +14,7 @@ from types import SimpleNamespace
 from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
+from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
 
 
 class BagMessage(NamedTuple):
@@ -94,7 +95,11 @@ class RosbagsRecording:
 
 
 class McapRecording:
-    """An MCAP file through the mcap reader, decoding ROS 2 (CDR) and JSON messages."""
+    """An MCAP file, decoding ROS 2 (CDR), ROS 1 and JSON messages with mcap's decoders.
+
+    Messages are read through the file's message indexes where its chunks allow (`mcap_index`), else with
+    mcap's reader; both give the same messages in the same order.
+    """
 
     def __init__(self, path: Path) -> None:
         from mcap.reader import make_reader
@@ -102,13 +107,15 @@ class McapRecording:
         self.path = path
         try:
             self._stream = open(path, "rb")
-            self._reader = make_reader(self._stream, decoder_factories=[_ros2_factory(), JsonDecoderFactory(),
-                                                                        Ros1DecoderFactory()])
+            self._factories = [_ros2_factory(), JsonDecoderFactory(), Ros1DecoderFactory()]
+            self._reader = make_reader(self._stream, decoder_factories=self._factories)
             self._summary = self._reader.get_summary()
         except Exception as error:  # noqa: BLE001
             raise _fail(path, error) from None
         if self._summary is None:
             raise InvalidDatasetError(f"{path}: MCAP file has no summary (truncated?); re-record or run `mcap recover`")
+        self._chunks = time_ordered_chunks(self._summary)  # None: read through mcap's reader
+        self._indexed = IndexedMcap(self._stream, path, self._chunks or [])
 
     def close(self) -> None:
         self._stream.close()
@@ -121,18 +128,52 @@ class McapRecording:
 
     def times(self, topics: Collection[str] = ()) -> Iterator[tuple[str, int]]:
         try:
+            if self._chunks is not None:
+                channels = self._summary.channels
+                for channel_id, log_time in self._indexed.times(self._channel_ids(topics)):
+                    yield channels[channel_id].topic, log_time
+                return
             for _, channel, message in self._reader.iter_messages(topics=list(topics) or None, log_time_order=True):
                 yield channel.topic, message.log_time
+        except InvalidDatasetError:
+            raise
         except Exception as error:  # noqa: BLE001
             raise _fail(self.path, error) from None
 
     def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
         try:
+            if self._chunks is not None:
+                yield from self._indexed_messages(topics)
+                return
             for schema, channel, message, decoded in self._reader.iter_decoded_messages(
                     topics=list(topics) or None, log_time_order=True):
                 yield BagMessage(channel.topic, schema.name if schema else "", message.log_time, decoded)
+        except InvalidDatasetError:
+            raise
         except Exception as error:  # noqa: BLE001
             raise _fail(self.path, error) from None
+
+    def _indexed_messages(self, topics: Collection[str]) -> Iterator[BagMessage]:
+        """The messages read through the file's message indexes (see mcap_index), decoded as mcap's reader does."""
+        readers: dict[int, tuple[str, str, Callable[[bytes], Any]]] = {}  # channel -> topic, type, decoder
+        for channel_id, log_time, data in self._indexed.records(self._channel_ids(topics)):
+            reader = readers.get(channel_id)
+            if reader is None:
+                reader = readers[channel_id] = self._channel_reader(channel_id)
+            yield BagMessage(reader[0], reader[1], log_time, reader[2](data))
+
+    def _channel_ids(self, topics: Collection[str]) -> set[int]:
+        return {i for i, c in self._summary.channels.items() if not topics or c.topic in topics}
+
+    def _channel_reader(self, channel_id: int) -> tuple[str, str, Callable[[bytes], Any]]:
+        channel = self._summary.channels[channel_id]
+        schema = self._summary.schemas.get(channel.schema_id) if channel.schema_id else None
+        for factory in self._factories:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            if decoder is not None:
+                return channel.topic, schema.name if schema else "", decoder
+        raise InvalidDatasetError(f"{self.path}: topic {channel.topic} has message encoding "
+                                  f"{channel.message_encoding!r}, which no decoder here reads")
 
 
 def _ros2_factory():
