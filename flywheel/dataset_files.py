@@ -38,8 +38,23 @@ def write_table(table, path: Path) -> None:
         for name in table.columns:
             column = table[name]
             if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
-                table[name] = [value.tolist() for value in column]
+                table[name] = [nested_cell(value) for value in column]
         table.to_parquet(path, index=False)
+
+
+def nested_cell(value: np.ndarray) -> list:
+    """An n-d array as parquet's nested lists, down to 1-D arrays (far fewer objects than `tolist()`'s scalars).
+
+    The leaves are widened as `tolist()`'s Python numbers would be (float64, int64), so the stored types, and
+    with them the content hashes of the rows, stay what they were.
+    """
+    kind = value.dtype.kind
+    wide = value.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else value.dtype, copy=False)
+    return _down_to_rows(wide)
+
+
+def _down_to_rows(value: np.ndarray) -> list:
+    return list(value) if value.ndim == 2 else [_down_to_rows(part) for part in value]
 
 
 def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows: list[dict[str, Any]],

@@ -55,3 +55,26 @@ def test_ragged_nesting_is_not_flattened_into_wrong_shapes():
         stacked_cell_by_cell(column)
     with pytest.raises(ValueError):
         dense(column)
+
+
+@given(hnp.arrays(st.sampled_from([np.float32, np.float64, np.int32, np.uint8, np.int64, np.bool_]),
+                  hnp.array_shapes(min_dims=2, max_dims=4, min_side=1, max_side=3)), st.integers(1, 3))
+def test_n_d_cells_are_stored_exactly_as_their_nested_python_lists_would_be(cell, rows):
+    """`write_table`'s fast conversion stores what `tolist()` cells would: same leaf types, same values, so the
+    rows' content hashes (which hash `dense` of each column) do not change."""
+    import tempfile
+    from pathlib import Path
+
+    import pandas as pd
+
+    from flywheel.dataset_files import write_table
+    from flywheel.tables import read_parquet
+
+    cells = [cell + row if cell.dtype != np.bool_ else cell for row in range(rows)]
+    with tempfile.TemporaryDirectory() as scratch:
+        fast, plain = Path(scratch) / "fast.parquet", Path(scratch) / "plain.parquet"
+        write_table(pd.DataFrame({"grid": pd.Series(cells, dtype=object)}), fast)
+        pd.DataFrame({"grid": [c.tolist() for c in cells]}).to_parquet(plain, index=False)
+        got, expected = (dense(read_parquet(p, dense_rows=False)["grid"].to_numpy()) for p in (fast, plain))
+    assert got.dtype == expected.dtype and got.shape == expected.shape
+    assert got.tobytes() == expected.tobytes()
