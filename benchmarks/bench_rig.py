@@ -1,6 +1,8 @@
 """Rig throughput: a recorded session against a bare loop of stepSimulation + the same getCameraImage calls.
 
-Prints frames/s of (a) `collect` with one worker (recording, encoding, registering included), (b) two bare
+Prints frames/s of (a) `collect` with one worker, twice: over the session's own wall time (control, IK,
+tactile, recording and encoding: what the session summary reports) and over the whole call (registering
+the version included); (b) two bare
 loops on the session's scenes: "replay" steps the physics while replaying the session's recorded joint
 targets and renders the three cameras at 30 Hz, so the cameras see what the session's cameras saw (the arm
 moving through the views, the wrist camera following it); "static" renders the scene with the arm at rest,
@@ -48,15 +50,19 @@ def bare_loop(resolution: int, renderer: str, seed: int, targets: np.ndarray | N
     return count / elapsed, name
 
 
-def session(episodes: int, workers: int, resolution: int, renderer: str) -> tuple[float, str, list[np.ndarray]]:
-    """frames/s of a recorded session, its renderer, and each episode's recorded joint targets."""
+def session(episodes: int, workers: int, resolution: int, renderer: str
+            ) -> tuple[float, float, str, list[np.ndarray]]:
+    """frames/s of a recorded session (its own wall time; the whole call, registering included), its renderer,
+    and each episode's recorded joint targets."""
     from flywheel.train.data import load_episodes
 
     with tempfile.TemporaryDirectory() as folder, Store.open(Path(folder) / "datasets") as store:
+        started = time.perf_counter()
         report = collect(store, CollectRequest(mode="shared-autonomy", episodes=episodes, into="D_bench",
                                                workers=workers, resolution=resolution, renderer=renderer))
+        whole = time.perf_counter() - started
         actions = load_episodes(store, report.commit.version, ["action"]).features["action"]
-        return report.frames / report.wall_s, report.renderer, actions
+        return report.frames / report.wall_s, report.frames / whole, report.renderer, actions
 
 
 def main() -> None:
@@ -66,18 +72,22 @@ def main() -> None:
     parser.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     args = parser.parse_args()
     quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
-    one, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer)
-    print(f"collect, 1 worker ({args.episodes} episodes, {sum(map(len, actions))} frames, recorded + registered, "
-          f"renderer {ran}): {one:.1f} frames/s", flush=True)
+    one, one_whole, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer)
+    print(f"collect, 1 worker ({args.episodes} episodes, {sum(map(len, actions))} frames, renderer {ran}): "
+          f"{one:.1f} frames/s over the session, {one_whole:.1f} over the whole call (registering included)",
+          flush=True)
     replay = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, targets, 0)[0] for seed, targets
                            in enumerate(actions)], actions)
     static = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, None, len(targets))[0] for seed, targets
                            in enumerate(actions)], actions)
     print(f"bare loop replaying the session's joint targets (stepSimulation + getCameraImage, renderer {ran}): "
-          f"{replay:.1f} frames/s; collect = {one / replay:.2f}x of it (target >= 0.8x)", flush=True)
-    print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect = {one / static:.2f}x of it", flush=True)
-    two, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer)
-    print(f"collect, 2 workers: {two:.1f} frames/s = {two / one:.2f}x one worker (target >= 1.7x)", flush=True)
+          f"{replay:.1f} frames/s; collect = {one / replay:.2f}x of it over the session, {one_whole / replay:.2f}x "
+          f"over the whole call (target >= 0.8x)", flush=True)
+    print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect = {one / static:.2f}x / "
+          f"{one_whole / static:.2f}x of it", flush=True)
+    two, two_whole, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer)
+    print(f"collect, 2 workers: {two:.1f} frames/s over the session = {two / one:.2f}x one worker; "
+          f"{two_whole:.1f} over the whole call = {two_whole / one_whole:.2f}x (target >= 1.7x)", flush=True)
     # last: EGL's driver threads must not exist in this process when it forks session workers
     rates = {name: quiet(bare_loop, args.resolution, name, 0, None, 60)[0] for name in ("tiny", "egl")}
     print(f"bare loop, arm at rest, scene 0: tiny {rates['tiny']:.1f}, egl {rates['egl']:.1f} frames/s "
