@@ -75,6 +75,8 @@ class IndexedMcap:
         entries: list[tuple[int, int, int]] = []
         for channel, at in wanted:
             at -= start
+            if not 0 <= at <= len(block) - _INDEX_HEAD.size:
+                raise self._corrupt(start + at, "message index", "the chunk index points outside the chunk's indexes")
             opcode, _, indexed_channel, length = _INDEX_HEAD.unpack_from(block, at)
             if opcode != _OPCODE_MESSAGE_INDEX or indexed_channel != channel or at + 15 + length > len(block):
                 raise self._corrupt(start + at, "message index")

@@ -121,6 +121,18 @@ def _first_message_offset(path: Path) -> int:
         return next(r for r in StreamReader(stream).records if isinstance(r, MessageIndex)).records[0][1]
 
 
+def test_a_chunk_index_pointing_outside_the_file_is_a_one_line_error(tmp_path):
+    from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
+
+    path = write_json_mcap(tmp_path / "stray.mcap", [("/joints", t, 30) for t in range(5)], chunk_size=2**20,
+                           compression="none")
+    chunks = time_ordered_chunks(_summary(path))
+    channel = next(iter(chunks[0].message_index_offsets))
+    chunks[0].message_index_offsets[channel] = 10**9  # as a damaged summary would say
+    with open(path, "rb") as stream, pytest.raises(InvalidDatasetError, match=r"stray\.mcap: corrupt MCAP message index"):
+        list(IndexedMcap(stream, path, chunks).records({channel}))
+
+
 @pytest.mark.parametrize("damage", ["message index", "message"])
 def test_an_index_that_points_at_the_wrong_bytes_is_a_one_line_error(tmp_path, damage):
     path = write_json_mcap(tmp_path / "damaged.mcap", [("/joints", t, 30) for t in range(5)], chunk_size=2**20,
