@@ -16,6 +16,7 @@ from collections.abc import Collection, Iterator
 from flywheel.errors import InvalidDatasetError
 
 _OPCODE_MESSAGE, _OPCODE_CHUNK, _OPCODE_MESSAGE_INDEX = 0x05, 0x06, 0x07
+_PREFIX = 9  # every record starts with its opcode (1 byte) and the length of what follows (8)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, entries' byte length
 _CHUNK_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start, end, uncompressed size, crc, compression length
@@ -78,9 +79,9 @@ class IndexedMcap:
             if not 0 <= at <= len(block) - _INDEX_HEAD.size:
                 raise self._corrupt(start + at, "message index", "the chunk index points outside the chunk's indexes")
             opcode, _, indexed_channel, length = _INDEX_HEAD.unpack_from(block, at)
-            if opcode != _OPCODE_MESSAGE_INDEX or indexed_channel != channel or at + 15 + length > len(block):
+            if opcode != _OPCODE_MESSAGE_INDEX or indexed_channel != channel or at + _INDEX_HEAD.size + length > len(block):
                 raise self._corrupt(start + at, "message index")
-            values = struct.unpack_from(f"<{length // 8}Q", block, at + 15)
+            values = struct.unpack_from(f"<{length // 8}Q", block, at + _INDEX_HEAD.size)
             entries.extend(zip(values[::2], values[1::2], [channel] * (length // 16)))
         entries.sort()
         return entries
@@ -91,7 +92,7 @@ class IndexedMcap:
         opcode, *_, uncompressed_size, _, name_length = _CHUNK_HEAD.unpack(head)
         if opcode != _OPCODE_CHUNK:
             raise self._corrupt(chunk.chunk_start_offset, "chunk")
-        records_start = chunk.chunk_start_offset + _CHUNK_HEAD.size + name_length + 8
+        records_start = chunk.chunk_start_offset + _CHUNK_HEAD.size + name_length + 8  # past the records' length
         if not chunk.compression:
             return records_start, None
         data = self._read(records_start, chunk.chunk_start_offset + chunk.chunk_length - records_start)
@@ -100,21 +101,21 @@ class IndexedMcap:
     def _message_from_file(self, at: int, channel: int) -> bytes:
         head = self._read(at, _SMALL_READ, exact=False)
         length = self._check_message(head, 0, channel, at)
-        if 9 + length > len(head):
-            head = self._read(at, 9 + length)
-        return head[_MESSAGE_HEAD.size:9 + length]
+        if _PREFIX + length > len(head):
+            head = self._read(at, _PREFIX + length)
+        return head[_MESSAGE_HEAD.size:_PREFIX + length]
 
     def _message_in(self, records: bytes, offset: int, channel: int, chunk) -> bytes:
         length = self._check_message(records, offset, channel, chunk.chunk_start_offset)
-        if offset + 9 + length > len(records):
+        if offset + _PREFIX + length > len(records):
             raise self._corrupt(chunk.chunk_start_offset, "chunk", "a message runs past its end")
-        return records[offset + _MESSAGE_HEAD.size:offset + 9 + length]
+        return records[offset + _MESSAGE_HEAD.size:offset + _PREFIX + length]
 
     def _check_message(self, buffer, offset: int, channel: int, where: int) -> int:
         if len(buffer) - offset < _MESSAGE_HEAD.size:
             raise self._corrupt(where, "message", "cut short")
         opcode, length, found, *_ = _MESSAGE_HEAD.unpack_from(buffer, offset)
-        if opcode != _OPCODE_MESSAGE or found != channel or length < _MESSAGE_HEAD.size - 9:
+        if opcode != _OPCODE_MESSAGE or found != channel or length < _MESSAGE_HEAD.size - _PREFIX:
             raise self._corrupt(where, "message", "its index points at something else")
         return length
 

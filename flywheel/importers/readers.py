@@ -114,8 +114,8 @@ class McapRecording:
             raise _fail(path, error) from None
         if self._summary is None:
             raise InvalidDatasetError(f"{path}: MCAP file has no summary (truncated?); re-record or run `mcap recover`")
-        self._chunks = time_ordered_chunks(self._summary)  # None: read through mcap's reader
-        self._indexed = IndexedMcap(self._stream, path, self._chunks or [])
+        chunks = time_ordered_chunks(self._summary)
+        self._indexed = IndexedMcap(self._stream, path, chunks) if chunks is not None else None  # None: mcap's reader
 
     def close(self) -> None:
         self._stream.close()
@@ -128,7 +128,7 @@ class McapRecording:
 
     def times(self, topics: Collection[str] = ()) -> Iterator[tuple[str, int]]:
         try:
-            if self._chunks is not None:
+            if self._indexed is not None:
                 channels = self._summary.channels
                 for channel_id, log_time in self._indexed.times(self._channel_ids(topics)):
                     yield channels[channel_id].topic, log_time
@@ -142,7 +142,7 @@ class McapRecording:
 
     def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
         try:
-            if self._chunks is not None:
+            if self._indexed is not None:
                 yield from self._indexed_messages(topics)
                 return
             for schema, channel, message, decoded in self._reader.iter_decoded_messages(

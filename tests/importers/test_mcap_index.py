@@ -64,7 +64,7 @@ def test_same_messages_in_the_same_order_as_mcaps_reader(messages, stored_order,
         try:
             got = [(m.topic, m.log_ns, m.message.number) for m in recording.messages(topics or ())]
             times = list(recording.times(topics or ()))
-            indexed = recording._chunks is not None
+            indexed = recording._indexed is not None
         finally:
             recording.close()
     assert got == expected
@@ -80,7 +80,7 @@ def test_overlapping_chunks_are_read_with_mcaps_reader(tmp_path):
     path = write_json_mcap(tmp_path / "overlap.mcap", interleaved, chunk_size=60, compression="none")
     recording = McapRecording(path)
     try:
-        assert recording._chunks is None
+        assert recording._indexed is None
         assert [m.log_ns for m in recording.messages()] == [0, 5, 10, 15, 20, 25]
     finally:
         recording.close()
@@ -97,7 +97,7 @@ def test_chunks_touching_in_time_keep_mcaps_order_for_equal_times(tmp_path):
     try:
         assert [(m.log_ns, m.message.number) for m in recording.messages()] == [
             (t, n) for _, t, n in through_mcap_reader(path, None)]
-        assert recording._chunks is None
+        assert recording._indexed is None
     finally:
         recording.close()
 
