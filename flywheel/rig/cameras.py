@@ -13,8 +13,14 @@ from flywheel.rig.scenes import TABLE_Z, WORKSPACE_CENTRE
 
 CAMERAS = ("left", "right", "wrist")
 RENDERERS = ("auto", "egl", "tiny")
-_LOOK_AT = (WORKSPACE_CENTRE[0], WORKSPACE_CENTRE[1] + 0.08, TABLE_Z)
-STATIC_EYES = {"left": (-0.70, 0.38, 0.18), "right": (-0.70, -0.30, 0.18)}
+# The static cameras look down on the workspace from the operator's side at about 45 degrees, framing the
+# whole 40 x 40 cm workspace and the box. From 18 cm above the table, their earlier place, the view grazed
+# the table and the arm hid objects near its pedestal.
+_LOOK_AT = (WORKSPACE_CENTRE[0] + 0.02, WORKSPACE_CENTRE[1] + 0.05, TABLE_Z)
+STATIC_EYES = {"left": (-0.60, 0.30, 0.32), "right": (-0.60, -0.22, 0.32)}
+# The wrist camera sits behind the palm and to the side of the fingers, looking along them: at the hand's own
+# origin it was inside the palm and saw mostly the hand.
+WRIST_BACK_M, WRIST_SIDE_M = 0.06, 0.05
 
 
 @dataclass(frozen=True)
@@ -98,6 +104,7 @@ class Renderer:
                                                physicsClientId=self.client)[4:6]
         rotation = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
         forward, up = rotation[:, 2], rotation[:, 1]  # along the fingers, towards the thumb
+        position = np.asarray(position) - forward * WRIST_BACK_M + rotation[:, 0] * WRIST_SIDE_M
         return p.computeViewMatrix(position, np.add(position, forward * 0.2), up)
 
     def render(self, *, body: int, wrist_link: int | None) -> dict[str, np.ndarray]:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from flywheel.errors import UsageError
@@ -14,8 +15,9 @@ from flywheel.train.chunks import load_chunk_samples
 from flywheel.train.data import split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
-    "uni": {"ahfe": False},
-    "uni-ahfe": {"ahfe": True},
+    # the arm policies predict the arm's chunk relative to its joints (flywheel.policies.relative)
+    "uni": {"ahfe": False, "relative_arm": True},
+    "uni-ahfe": {"ahfe": True, "relative_arm": True},
     # π_hand: the wrist camera, the hand state and tactile features; supervised on the hand's actions only
     "hand-vla": {"ahfe": False, "cameras": ["wrist"]},
 }
@@ -62,6 +64,31 @@ def hand_action_indices(names: list[str]) -> list[int]:
     return indices
 
 
+def arm_references(features: dict) -> list[int]:
+    """Per action value, the state index of the same arm joint (-1 for the hand's values)."""
+    from flywheel.policies.relative import state_references
+    from flywheel.rig.embodiment import ARM_JOINTS
+
+    state = features.get("observation.state")
+    if state is None:
+        raise UsageError("the dataset has no observation.state; an arm policy predicts actions relative to it")
+    references = state_references(features["action"]["names"], state["names"], relative=ARM_JOINTS)
+    if all(j < 0 for j in references):
+        raise UsageError(f"the action ({', '.join(features['action']['names'])}) has no arm joints of the state's")
+    return references
+
+
+def _relative_scale(samples, reference: list[int], stats: dict) -> list[float]:
+    from flywheel.policies.relative import relative_scale
+    from lerobot_policy_flywheel.processor_flywheel_vla import floored_stats
+
+    state_std = np.asarray(floored_stats(stats)["observation.state"]["std"], dtype=np.float64).reshape(-1)
+    frames = samples.frames.numpy()
+    return relative_scale(samples.numeric["action"].numpy(), samples.numeric["observation.state"].numpy(),
+                          reference=reference, state_std=state_std, chunk_starts=frames,
+                          chunk_ends=samples.episode_end.numpy()[frames], chunk=samples.chunk)
+
+
 def train_vla(store, version, name: str, *, settings, progress: bool = False, checkpoints=None,
               tactile_encoder: TactileEncoder | None = None) -> VlaRun:
     """Train recipe `name` on a stored version from a fresh initialisation.
@@ -84,6 +111,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     seed, batch_size = settings.seed, settings.batch_size
     meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
     options = dict(VLA_RECIPES[name])
+    if options.pop("relative_arm", False):
+        options["action_reference"] = arm_references(meta.features)
     if name in HAND_ONLY:
         options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
     if tactile_encoder is not None:
@@ -105,6 +134,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     train_set = load_chunk_samples(source, features=[*config.consumed_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
                                    cache_id=version.id)
+    if config.action_reference is not None:
+        policy.set_relative_scale(_relative_scale(train_set, config.action_reference, meta.stats))
     optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
                                   weight_decay=config.optimizer_weight_decay)
     generator = torch.Generator().manual_seed(seed)

@@ -95,3 +95,34 @@ def test_cameras_render_and_occlude(rig_world):
     assert frames["right"].max() == 0 and frames["left"].std() > 0
     with pytest.raises(UsageError, match="unknown camera"):
         CameraSetup(names=("top",))
+
+
+
+def test_the_cameras_see_an_object_anywhere_in_the_workspace(rig_world):
+    """From home, both static cameras see the object at every point of a 5 x 5 grid over the workspace (the
+    arm hides none of it) and the wrist camera sees it over most of the workspace (at the hand's own origin it
+    saw 9 of the 25 points): a policy can find the object from its images."""
+    import pybullet as p
+
+    from flywheel.rig.cameras import CameraSetup, Renderer
+    from flywheel.rig.scenes import WORKSPACE_CENTRE, WORKSPACE_HALF, make_scene
+
+    rig_world.reset(make_scene("random", load_object_set("seen"), 0))
+    renderer = Renderer(rig_world.client, CameraSetup(resolution=64), "tiny")
+    body = rig_world.objects[0]
+    _, orientation = p.getBasePositionAndOrientation(body, physicsClientId=rig_world.client)
+
+    def images_with_object_at(position):
+        p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=rig_world.client)
+        return renderer.render(body=rig_world.robot, wrist_link=rig_world.wrist_link)
+
+    absent = images_with_object_at((5.0, 5.0, -5.0))
+    grid = np.linspace(-0.9, 0.9, 5) * WORKSPACE_HALF  # object centres a little inside the workspace's edges
+    footprints = {name: [] for name in absent}  # pixels the object changes, per camera and grid point
+    for dx in grid:
+        for dy in grid:
+            present = images_with_object_at((WORKSPACE_CENTRE[0] + dx, WORKSPACE_CENTRE[1] + dy, -0.09))
+            for name, image in present.items():
+                footprints[name].append(int((image != absent[name]).any(axis=-1).sum()))
+    assert min(footprints["left"]) > 0 and min(footprints["right"]) > 0
+    assert sum(pixels >= 3 for pixels in footprints["wrist"]) >= 17

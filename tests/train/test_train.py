@@ -96,6 +96,18 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
 
     loaded = FlywheelVLAPolicy.from_pretrained(version.path)
     assert loaded.config.ahfe == (recipe == "uni-ahfe")
+    # the arm's chunk is predicted relative to the arm joints, each scaled by its measured size
+    config = version.card["config"]
+    assert config["action_reference"] == list(range(6)) + [-1] * 12
+    assert len(config["relative_scale"]) == 18 and config["relative_scale"][6:] == [1.0] * 12
+    assert loaded.relative.scale.tolist() == pytest.approx(config["relative_scale"])
+    from lerobot.processor import PolicyProcessorPipeline
+
+    post = PolicyProcessorPipeline.from_pretrained(version.path, "policy_postprocessor.json")
+    stats = next(step for step in post.steps if hasattr(step, "stats")).stats
+    state = json.loads((store.path(store.resolve("D_uni")) / "meta" / "stats.json").read_text())["observation.state"]
+    assert stats["action"]["mean"][:6].tolist() == pytest.approx(state["mean"][:6], rel=1e-6)
+    assert stats["action"]["std"][:6].tolist() == pytest.approx(state["std"][:6], rel=1e-6)
 
 
 def test_pi0_recipes_say_what_is_missing(store, tmp_path, sample_source):

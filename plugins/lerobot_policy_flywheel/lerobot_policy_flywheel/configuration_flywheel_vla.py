@@ -22,7 +22,9 @@ class FlywheelVLAConfig(PreTrainedConfig):
     the Arm-Hand Feature Enhancement heads (arm = the first `arm_dims` action values, hand = the next
     `hand_dims`). `cameras` restricts the images read (e.g. ["wrist"] for the hand policy), `action_indices`
     the action values supervised (e.g. the hand's), and `tactile_encoder` encodes the raw taxel grid with a
-    frozen CAE encoder into per-fingertip latents (DESIGN.md §1.3-1.4)."""
+    frozen CAE encoder into per-fingertip latents (DESIGN.md §1.3-1.4). `action_reference` makes the expert
+    predict chunks relative to the state (per action value: the state index it is relative to, or -1),
+    each divided by its `relative_scale` (flywheel.policies.relative)."""
 
     chunk_size: int = 8
     n_action_steps: int = 8
@@ -40,6 +42,8 @@ class FlywheelVLAConfig(PreTrainedConfig):
     action_indices: list[int] | None = None
     tactile_encoder: bool = False
     tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
+    action_reference: list[int] | None = None
+    relative_scale: list[float] | None = None
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -76,6 +80,14 @@ class FlywheelVLAConfig(PreTrainedConfig):
             raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(self.image_features)}")
         if any(not 0 <= i < width for i in self.action_indices or []):
             raise ValueError(f"action_indices {self.action_indices} fall outside the action's {width} values")
+        if self.action_reference is not None:
+            state = self.robot_state_feature
+            if len(self.action_reference) != width:
+                raise ValueError(f"action_reference has {len(self.action_reference)} entries for {width} action values")
+            if state is None or any(j >= state.shape[0] for j in self.action_reference):
+                raise ValueError(f"action_reference {self.action_reference} points outside observation.state")
+            if self.relative_scale is not None and len(self.relative_scale) != width:
+                raise ValueError(f"relative_scale has {len(self.relative_scale)} entries for {width} action values")
         if self.tactile_encoder and TACTILE_GRID not in self.input_features:
             raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
 

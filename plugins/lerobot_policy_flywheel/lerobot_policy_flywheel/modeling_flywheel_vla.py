@@ -13,7 +13,9 @@ from torch import nn
 from flywheel.policies.ahfe import ArmHandFeatureEnhancement
 from flywheel.policies.cae import LATENT, TactileAutoencoder, pad_grid
 from flywheel.policies.vision import image_encoder
+from flywheel.policies.expert import ActionExpert
 from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
+from flywheel.policies.relative import RelativeActions
 from lerobot_policy_flywheel.configuration_flywheel_vla import (
     TACTILE_FORCE,
     TACTILE_GRID,
@@ -64,14 +66,15 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self.action_in = nn.Linear(config.max_action_dim, d)
         self.time = _mlp(d, d)
         self.positions = nn.Parameter(torch.zeros(config.chunk_size, d))
-        layer = nn.TransformerDecoderLayer(d, config.heads, 4 * d, dropout=0.0, batch_first=True, norm_first=True)
-        self.expert = nn.TransformerDecoder(layer, config.layers)
+        self.expert = ActionExpert(d, config.heads, config.layers)
         if config.ahfe:
             arm = range(config.arm_dims)
             hand = range(config.arm_dims, config.arm_dims + config.hand_dims)
             self.ahfe = ArmHandFeatureEnhancement(d, config.max_action_dim, arm=arm, hand=hand, weight=config.ahfe_weight)
         else:
             self.head = nn.Linear(d, config.max_action_dim)
+        self.relative = (RelativeActions(config.action_reference, config.relative_scale)
+                         if config.action_reference is not None else None)
         self._queue: deque[torch.Tensor] = deque()
 
     def get_optim_params(self) -> dict:
@@ -89,6 +92,11 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._queue.clear()
+
+    def set_relative_scale(self, scale: list[float]) -> None:
+        """The size of each relative action value in the training data (kept in the config, so saved)."""
+        self.relative.set_scale(scale)
+        self.config.relative_scale = [float(v) for v in scale]
 
     def _context(self, batch: dict) -> torch.Tensor:
         tokens = []
@@ -119,15 +127,18 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         return self.text(flat, offsets)
 
     def _velocity(self, noisy: torch.Tensor, tau: torch.Tensor, context: torch.Tensor):
-        queries = self.action_in(noisy) + self.positions[None] + self.time(_time_embedding(tau, self.config.dim))[:, None]
-        shared = self.expert(queries, context)
+        queries = self.action_in(noisy) + self.positions[None]
+        shared = self.expert(queries, context, self.time(_time_embedding(tau, self.config.dim)))
         return self.ahfe(shared) if self.config.ahfe else {"main": self.head(shared)}
 
     def _padded(self, actions: torch.Tensor) -> torch.Tensor:
         return nn.functional.pad(actions, (0, self.config.max_action_dim - actions.shape[-1]))
 
     def forward(self, batch: dict) -> tuple[torch.Tensor, dict]:
-        actions = self._padded(batch["action"])
+        actions = batch["action"]
+        if self.relative is not None:
+            actions = self.relative.encode(actions, batch["observation.state"])
+        actions = self._padded(actions)
         noise = torch.randn_like(actions)
         tau = torch.rand(actions.shape[0], device=actions.device)
         predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch))
@@ -147,7 +158,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         context = self._context(batch)
         noise = torch.randn(context.shape[0], self.config.chunk_size, self.config.max_action_dim, device=context.device)
         sampled = euler_sample(lambda x, tau: self._velocity(x, tau, context)["main"], noise, steps=self.config.num_steps)
-        return sampled[..., : self.action_width]
+        sampled = sampled[..., : self.action_width]
+        return self.relative.decode(sampled, batch["observation.state"]) if self.relative is not None else sampled
 
     @torch.no_grad()
     def select_action(self, batch: dict, **_: object) -> torch.Tensor:

@@ -18,6 +18,7 @@ from lerobot.processor import (
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
+from flywheel.policies.relative import share_state_statistics
 from lerobot_policy_flywheel.configuration_flywheel_vla import TACTILE_GRID, FlywheelVLAConfig
 
 
@@ -47,6 +48,9 @@ def make_flywheel_vla_pre_post_processors(
 ) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
     features = {**config.input_features, **config.output_features}
     dataset_stats = floored_stats(dataset_stats)
+    if dataset_stats is not None and config.action_reference is not None:
+        # a referenced action value is normalised like its state value, so their difference is meaningful
+        dataset_stats = share_state_statistics(dataset_stats, config.action_reference)
     before = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
