@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 from datetime import datetime, timezone
 
 import torch
@@ -23,10 +24,13 @@ class TrainSettings:
     batch_size: int = 16
     seed: int = 0
     device: str = "cpu"
-    learning_rate: float = 1e-3
+    learning_rate: float | None = None  # None: the recipe's own (1e-3 for lstm and cae, the VLA config's)
     resume: bool = False  # continue the interrupted run with these settings from its newest checkpoint
     checkpoint_every: int = 100
     tactile_encoder: str | None = None  # hand-vla: a trained cae policy whose encoder makes tactile latents
+    policy_options: tuple[tuple[str, Any], ...] = ()  # VLA recipes: config fields set over the recipe's own
+
+DEFAULT_LEARNING_RATE = 1e-3
 
 
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
@@ -37,12 +41,15 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
     recipe = None if recipe_name in VLA_RECIPES else find_recipe(recipe_name)
     if settings.tactile_encoder and recipe_name != "hand-vla":
         raise UsageError(f"--tactile-encoder is for the hand-vla recipe, not {recipe_name!r}")
+    if settings.policy_options and recipe is not None:
+        raise UsageError(f"--set configures the VLA recipes ({', '.join(VLA_RECIPES)}), not {recipe_name!r}")
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
     version = _training_version(store, references, into=into, user=user)
     checkpoints = RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
         "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
-        "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder})
+        "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder,
+        "options": [list(option) for option in settings.policy_options]})
     if recipe is None:
         policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
                             progress=progress, checkpoints=checkpoints)
@@ -59,7 +66,7 @@ def _train_recipe(store, registry, recipe, version, *, into, settings: TrainSett
     episodes = load_episodes(store, version, recipe.features + optional)
     train_set, validation = _split(episodes, seed=settings.seed)
     model = recipe.build(train_set, seed=settings.seed).to(settings.device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=settings.learning_rate)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=settings.learning_rate or DEFAULT_LEARNING_RATE)
     generator = torch.Generator().manual_seed(settings.seed)
 
     def step():
@@ -90,7 +97,7 @@ def _card(recipe: str, config: dict, settings: TrainSettings, losses: dict, vers
           learning_rate: float | None = None) -> dict:
     return {"recipe": recipe, "config": config, "steps": settings.steps, "batch_size": settings.batch_size,
             "seed": settings.seed, "device": settings.device,
-            "learning_rate": settings.learning_rate if learning_rate is None else learning_rate,
+            "learning_rate": (settings.learning_rate or DEFAULT_LEARNING_RATE) if learning_rate is None else learning_rate,
             "losses": losses, "datasets": [{"ref": str(version.key), "id": version.id}],
             "flywheel_version": __version__, "user": user, "resumed": settings.resume,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh"}

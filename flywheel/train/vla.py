@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,6 +90,21 @@ def _relative_scale(samples, reference: list[int], stats: dict) -> list[float]:
                           chunk_ends=samples.episode_end.numpy()[frames], chunk=samples.chunk)
 
 
+def _config(config_class, name: str, settings, options: dict[str, Any]):
+    """The recipe's config: the CPU size, the recipe's options, then the run's --lr and --set options."""
+    known = {f.name for f in dataclasses.fields(config_class) if f.init}
+    unknown = sorted(key for key, _ in settings.policy_options if key not in known)
+    if unknown:
+        raise UsageError(f"--set {unknown[0]}: not a flywheel_vla setting; known: {', '.join(sorted(known))}")
+    fields = {**CPU_SIZE, **options, **dict(settings.policy_options)}
+    if settings.learning_rate is not None:
+        fields["optimizer_lr"] = settings.learning_rate
+    try:
+        return config_class(device=settings.device, push_to_hub=False, **fields)
+    except (TypeError, ValueError) as invalid:
+        raise UsageError(f"recipe {name!r} with {dict(settings.policy_options)}: {invalid}") from None
+
+
 def train_vla(store, version, name: str, *, settings, progress: bool = False, checkpoints=None,
               tactile_encoder: TactileEncoder | None = None) -> VlaRun:
     """Train recipe `name` on a stored version from a fresh initialisation.
@@ -117,8 +133,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
         options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
     if tactile_encoder is not None:
         options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
-    config = PreTrainedConfig.get_choice_class("flywheel_vla")(device=settings.device, push_to_hub=False, **CPU_SIZE,
-                                                              **options)
+    config = _config(PreTrainedConfig.get_choice_class("flywheel_vla"), name, settings, options)
     torch.manual_seed(seed)
     try:
         policy = make_policy(config, ds_meta=meta)

@@ -170,3 +170,29 @@ def test_hand_vla_reads_the_wrist_and_tactile_latents_and_learns_only_the_hand(s
     assert frozen and all(torch.equal(frozen[k], cae[f"encoder.{k}"]) for k in frozen)  # frozen through training
     assert "observation.tactile.grid" in policy.config.consumed_features
     assert not any("left" in k for k in policy.config.consumed_features)
+
+
+def test_vla_settings_and_learning_rate_come_from_the_command_line(cli, workspace, store, tmp_path, long_source):
+    add_dataset(store, "D_uni", long_source)
+    version = train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="small",
+                    settings=TrainSettings(steps=1, batch_size=2, learning_rate=5e-4,
+                                           policy_options=(("image_size", 40), ("num_steps", 3))))
+    assert version.card["config"]["image_size"] == 40 and version.card["config"]["num_steps"] == 3
+    assert version.card["learning_rate"] == 5e-4
+    with pytest.raises(UsageError, match="--set imagesize: not a flywheel_vla setting; known: .*image_size"):
+        train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
+              settings=TrainSettings(steps=1, policy_options=(("imagesize", 40),)))
+    with pytest.raises(UsageError, match="--set configures the VLA recipes"):
+        train(store, PolicyRegistry(tmp_path / "p"), "lstm", ["D_uni"], into="x",
+              settings=TrainSettings(steps=1, policy_options=(("image_size", 40),)))
+    with pytest.raises(UsageError, match="n_action_steps 9 exceeds chunk_size"):
+        train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
+              settings=TrainSettings(steps=1, policy_options=(("n_action_steps", 9), ("chunk_size", 4))))
+    assert cli("datasets", "add", "D_cli", str(long_source))[0] == 0
+    code, out, _ = cli("train", "uni", "--data", "D_cli", "--into", "cli", "--steps", "1", "--batch-size", "2",
+                       "--lr", "2e-4", "--set", "cameras=[\"wrist\"]", "--set", "dim=32", "--json")
+    card = json.loads(out)
+    assert code == 0 and card["config"]["cameras"] == ["wrist"] and card["config"]["dim"] == 32
+    assert card["learning_rate"] == 2e-4
+    code, _, err = cli("train", "uni", "--data", "D_cli", "--into", "cli", "--set", "dim")
+    assert code != 0 and "--set 'dim': write KEY=VALUE" in err

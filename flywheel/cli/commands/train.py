@@ -23,6 +23,10 @@ def register(subparsers, common) -> None:
                        help="continue the interrupted run with the same recipe, data, seed and batch size")
     train.add_argument("--tactile-encoder", metavar="CAE_POLICY",
                        help="hand-vla: encode the raw taxel grids with this trained cae policy's (frozen) encoder")
+    train.add_argument("--lr", type=float, metavar="RATE", help="learning rate (default: the recipe's)")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
+                       help="VLA recipes: a flywheel_vla config value over the recipe's, e.g. image_size=64 "
+                            "(VALUE as JSON, else text); repeatable")
     train.add_argument("--checkpoint-every", type=int, default=100, metavar="STEPS",
                        help="steps between the checkpoints --resume continues from")
     train.set_defaults(handler=run_train)
@@ -53,17 +57,40 @@ def run_train(ctx: Context) -> int:
     args = ctx.args
     if min(args.steps, args.batch_size, args.checkpoint_every) < 1:
         raise UsageError("--steps, --batch-size and --checkpoint-every must be at least 1")
+    if args.lr is not None and not args.lr > 0:
+        raise UsageError(f"--lr {args.lr}: the learning rate must be positive")
     version = train(ctx.store, _registry(ctx), args.recipe, args.data, into=args.into, user=ctx.config.user,
                     settings=TrainSettings(steps=args.steps, batch_size=args.batch_size, seed=args.seed,
                                            device=args.device, resume=args.resume,
                                            checkpoint_every=args.checkpoint_every,
-                                           tactile_encoder=args.tactile_encoder), progress=ctx.config.progress)
+                                           tactile_encoder=args.tactile_encoder, learning_rate=args.lr,
+                                           policy_options=parse_options(args.options)),
+                    progress=ctx.config.progress)
     losses = version.card["losses"]
     validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
     ctx.emit({**version.card, "path": str(version.path)},
              lambda: print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
                            f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation {validation}"))
     return 0
+
+
+def parse_options(pairs: list[str]) -> tuple[tuple[str, object], ...]:
+    """`KEY=VALUE` pairs with JSON values (text where VALUE is not JSON)."""
+    import json
+
+    from flywheel.errors import UsageError
+
+    options = []
+    for pair in pairs:
+        key, equals, text = pair.partition("=")
+        if not equals or not key.strip():
+            raise UsageError(f"--set {pair!r}: write KEY=VALUE, e.g. --set image_size=64")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        options.append((key.strip(), value))
+    return tuple(options)
 
 
 def run_list(ctx: Context) -> int:
