@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 from datetime import datetime, timezone
+from typing import Any
 
 import torch
 
@@ -30,7 +30,8 @@ class TrainSettings:
     tactile_encoder: str | None = None  # hand-vla: a trained cae policy whose encoder makes tactile latents
     policy_options: tuple[tuple[str, Any], ...] = ()  # VLA recipes: config fields set over the recipe's own
 
-DEFAULT_LEARNING_RATE = 1e-3
+
+DEFAULT_LEARNING_RATE = 1e-3  # lstm and cae; the VLA recipes take their config's unless --lr is given
 
 
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,

@@ -12,10 +12,10 @@ from torch import nn
 
 from flywheel.policies.ahfe import ArmHandFeatureEnhancement
 from flywheel.policies.cae import LATENT, TactileAutoencoder, pad_grid
-from flywheel.policies.vision import image_encoder
 from flywheel.policies.expert import ActionExpert
 from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
 from flywheel.policies.relative import RelativeActions
+from flywheel.policies.vision import image_encoder
 from lerobot_policy_flywheel.configuration_flywheel_vla import (
     TACTILE_FORCE,
     TACTILE_GRID,
@@ -95,6 +95,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     def set_relative_scale(self, scale: list[float]) -> None:
         """The size of each relative action value in the training data (kept in the config, so saved)."""
+        if self.relative is None:
+            raise ValueError("set_relative_scale needs a config with action_reference")
         self.relative.set_scale(scale)
         self.config.relative_scale = [float(v) for v in scale]
 
