@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,13 +48,14 @@ def default_metadata() -> dict[str, Any]:
     return {"source": "external", "success": None}
 
 
-def parse_assignment(text: str) -> tuple[str, Any]:
+def parse_assignment(text: str, *, reserved: Collection[str] = RESERVED,
+                     example: str = "success=true or operator=alice") -> tuple[str, Any]:
     """`key=value` from the command line; values are JSON when they parse (true, 3, null), else strings."""
     key, sep, raw = text.partition("=")
     key = key.strip()
     if not sep or not key:
-        raise UsageError(f"{text!r}: expected key=value, e.g. success=true or operator=alice")
-    if key in RESERVED:
+        raise UsageError(f"{text!r}: expected key=value, e.g. {example}")
+    if key in reserved:
         raise UsageError(f"{key!r} is computed from the data and cannot be set; known fields: "
                                   f"{', '.join(STANDARD_EPISODE_FIELDS)}")
     try:

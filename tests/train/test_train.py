@@ -195,4 +195,4 @@ def test_vla_settings_and_learning_rate_come_from_the_command_line(cli, workspac
     assert code == 0 and card["config"]["cameras"] == ["wrist"] and card["config"]["dim"] == 32
     assert card["learning_rate"] == 2e-4
     code, _, err = cli("train", "uni", "--data", "D_cli", "--into", "cli", "--set", "dim")
-    assert code != 0 and "--set 'dim': write KEY=VALUE" in err
+    assert code != 0 and "'dim': expected key=value, e.g. image_size=64" in err

@@ -51,6 +51,7 @@ def _registry(ctx: Context):
 
 
 def run_train(ctx: Context) -> int:
+    from flywheel.episode_meta import parse_assignment
     from flywheel.errors import UsageError
     from flywheel.train.run import TrainSettings, train
 
@@ -64,7 +65,9 @@ def run_train(ctx: Context) -> int:
                                            device=args.device, resume=args.resume,
                                            checkpoint_every=args.checkpoint_every,
                                            tactile_encoder=args.tactile_encoder, learning_rate=args.lr,
-                                           policy_options=parse_options(args.options)),
+                                           policy_options=tuple(parse_assignment(option, reserved=(),
+                                                                                 example="image_size=64")
+                                                                for option in args.options)),
                     progress=ctx.config.progress)
     losses = version.card["losses"]
     validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
@@ -72,25 +75,6 @@ def run_train(ctx: Context) -> int:
              lambda: print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
                            f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation {validation}"))
     return 0
-
-
-def parse_options(pairs: list[str]) -> tuple[tuple[str, object], ...]:
-    """`KEY=VALUE` pairs with JSON values (text where VALUE is not JSON)."""
-    import json
-
-    from flywheel.errors import UsageError
-
-    options = []
-    for pair in pairs:
-        key, equals, text = pair.partition("=")
-        if not equals or not key.strip():
-            raise UsageError(f"--set {pair!r}: write KEY=VALUE, e.g. --set image_size=64")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        options.append((key.strip(), value))
-    return tuple(options)
 
 
 def run_list(ctx: Context) -> int:
