@@ -2,9 +2,9 @@
 
 Each block is modulated by a conditioning vector (the flow time and the pooled context) through adaptive
 layer norm with zero-initialised gates (DiT's adaLN-Zero): every block starts as the identity, and the flow
-time scales the features instead of only being added to the input tokens. With plain pre-norm decoder
-layers a small expert fitted even a single demonstration slowly (the velocity target (A^tau - A) / (1 - tau)
-is a product of time and context that additive conditioning approximates poorly).
+time scales the features instead of only being added to the input tokens. On a single demonstration, after
+500 steps, the first sampled action missed the recorded one by 0.049 rad per arm joint with these blocks and
+0.073 rad with plain pre-norm decoder layers whose input tokens had the time added (README, Models).
 """
 
 from __future__ import annotations

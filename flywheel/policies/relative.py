@@ -2,9 +2,8 @@
 
 The arm moves about 0.01 rad per frame while its joint targets spread over about 0.5 rad. A flow-matching
 expert that predicts absolute targets at a few per cent of their spread is off by several frames of
-motion, and in closed loop that is the difference between reaching the object and passing it. Predicting
-each chunk relative to the state it starts from, scaled to unit size, makes the expert's error scale with
-the motion instead of with the workspace.
+motion. Predicting each chunk relative to the state it starts from, scaled to unit size, makes the
+expert's error scale with the motion instead of with the workspace.
 
 Both sides are in normalised units: the processors normalise a referenced action value with its state
 value's statistics (`share_state_statistics`), so `action - state` is a difference in the same units.

@@ -13,13 +13,13 @@ from flywheel.rig.scenes import TABLE_Z, WORKSPACE_CENTRE
 
 CAMERAS = ("left", "right", "wrist")
 RENDERERS = ("auto", "egl", "tiny")
-# The static cameras look down on the workspace from the operator's side at about 45 degrees, framing the
-# whole 40 x 40 cm workspace and the box. From 18 cm above the table, their earlier place, the view grazed
-# the table and the arm hid objects near its pedestal.
+# The static cameras look down on the workspace from the operator's side at about 45 degrees (44 cm above
+# the table), framing the whole 40 x 40 cm workspace and the box; from their earlier place, 30 cm above the
+# table at about 30 degrees, a 3 cm object covered fewer pixels (tests/rig/test_sensing.py renders a grid).
 _LOOK_AT = (WORKSPACE_CENTRE[0] + 0.02, WORKSPACE_CENTRE[1] + 0.05, TABLE_Z)
 STATIC_EYES = {"left": (-0.60, 0.30, 0.32), "right": (-0.60, -0.22, 0.32)}
 # The wrist camera sits behind the palm and to the side of the fingers, looking along them: at the hand's own
-# origin it was inside the palm and saw mostly the hand.
+# origin, from home, it saw an object at 9 of that grid's 25 points, here at 18.
 WRIST_BACK_M, WRIST_SIDE_M = 0.06, 0.05
 
 
