@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flywheel.rig.features import OBJECT_POSE, POSE_NAMES
+
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 HAND_JOINTS = (
     "thumb_bend", "thumb_rot1", "thumb_rot2",
@@ -34,9 +36,11 @@ class SampleSpec:
     seed: int = 0
     task: str = PICK_AND_PLACE
     tactile_grid: bool = False  # add the raw 5 x 10 x 12 x 3 taxel grid
+    object_pose: bool = False  # add the rig's ground truth of the object's pose
 
 
-def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False) -> dict[str, dict]:
+def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False,
+                      object_pose: bool = False) -> dict[str, dict]:
     """LeRobot feature specs for the arm-hand data contract."""
     joint_names = list(ARM_JOINTS + HAND_JOINTS)
     features: dict[str, dict] = {
@@ -48,6 +52,8 @@ def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid
     }
     if tactile_grid:
         features["observation.tactile.grid"] = {"dtype": "float32", "shape": (5, 10, 12, 3), "names": None}
+    if object_pose:
+        features[OBJECT_POSE] = {"dtype": "float32", "shape": (len(POSE_NAMES),), "names": POSE_NAMES}
     for camera in cameras:
         features[f"observation.images.{camera}"] = {
             "dtype": "video",
@@ -67,7 +73,8 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
     dataset = LeRobotDataset.create(
         repo_id=repo_id,
         fps=spec.fps,
-        features=contract_features(image_size=spec.image_size, cameras=spec.cameras, tactile_grid=spec.tactile_grid),
+        features=contract_features(image_size=spec.image_size, cameras=spec.cameras, tactile_grid=spec.tactile_grid,
+                                   object_pose=spec.object_pose),
         root=root,
         robot_type="ur3e_xhand",
         use_videos=True,
@@ -85,6 +92,9 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
                 "intervention": np.array([int(frame_index % 5 == 0)], dtype=np.int64),
                 "task": spec.task,
             }
+            if spec.object_pose:
+                position = rng.uniform(-0.3, 0.3, size=3)
+                frame[OBJECT_POSE] = np.concatenate([position, [0.0, 0.0, 0.0, 1.0]]).astype(np.float32)
             if spec.tactile_grid:
                 frame["observation.tactile.grid"] = rng.uniform(0.0, 1.5, size=(5, 10, 12, 3)).astype(np.float32)
             for camera in spec.cameras:

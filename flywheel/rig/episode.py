@@ -8,7 +8,7 @@ from typing import Any, Callable
 import numpy as np
 
 from flywheel.rig.copilots import Copilot, HandView
-from flywheel.rig.features import CONTROL_SOURCES
+from flywheel.rig.features import CONTROL_SOURCES, OBJECT_POSE
 from flywheel.rig.ik import ArmIK
 from flywheel.rig.modes import Mode
 from flywheel.rig.operators.base import Operator, RigView
@@ -130,6 +130,8 @@ def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, i
     frame["observation.tactile.force"] = tactile.force
     if grid:
         frame["observation.tactile.grid"] = tactile.grid
+    position, orientation = world.object_pose(0)
+    frame[OBJECT_POSE] = np.concatenate([position, orientation]).astype(np.float32)
     for name, image in world.render().items():
         frame[f"observation.images.{name}"] = image
     frame["intervention"], frame["control.arm"], frame["control.hand"] = intervention, arm_code, hand_code

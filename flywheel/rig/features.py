@@ -10,6 +10,10 @@ from flywheel.rig.tactile import GRID
 # who commanded a limb in a frame (features control.arm / control.hand)
 CONTROL_SOURCES = ("idle", "operator", "copilot", "policy", "corrector", "script")
 POSE_NAMES = ["x", "y", "z", "qx", "qy", "qz", "qw"]
+# the simulator's ground truth of the object to pick, in the world frame. No robot outside the rig has it, so
+# no policy reads it at inference (LeRobot's read observation.state, environment_state and images); the VLA
+# recipes train their image encoder to predict it (flywheel_vla's object_feature)
+OBJECT_POSE = "observation.sim.object_pose"
 
 
 def _vector(names: list[str]) -> dict[str, Any]:
@@ -39,6 +43,7 @@ def session_features(hand: Embodiment, *, floating: bool, cameras: tuple[str, ..
     for camera in cameras:
         features[f"observation.images.{camera}"] = {"dtype": "video", "shape": (resolution, resolution, 3),
                                                     "names": ["height", "width", "channels"]}
+    features[OBJECT_POSE] = _vector(POSE_NAMES)
     for name in ("intervention", "control.arm", "control.hand"):
         features[name] = {"dtype": "int64", "shape": (1,), "names": None}
     return features

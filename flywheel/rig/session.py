@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from flywheel.errors import FlywheelError, UsageError
+from flywheel.errors import ConflictError, FlywheelError, UsageError
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, crashpoint, staging
@@ -129,6 +129,37 @@ def validate_request(request: CollectRequest) -> None:
     operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
 
 
+def refuse_unappendable(store: Store, request: CollectRequest) -> None:
+    """Before any episode runs: refuse a session into an existing NAME whose latest version has other features
+    (another resolution, camera set, hand, mode or Flywheel version), which could not be appended at the end."""
+    from lerobot.datasets.utils import DEFAULT_FEATURES
+
+    from flywheel.rig.cameras import CameraSetup
+    from flywheel.rig.embodiment import embodiment
+    from flywheel.rig.features import session_features
+    from flywheel.rig.modes import mode
+
+    latest = store.catalog.latest(request.into)
+    if latest is None:
+        return
+    cameras = CameraSetup(request.resolution, tuple(request.cameras), frozenset(request.occluded), request.renderer)
+    recorded = session_features(embodiment(request.embodiment), floating=mode(request.mode).floating_hand,
+                                cameras=cameras.names, resolution=cameras.resolution, grid=request.record_grid)
+    stored = {name: info for name, info in latest.summary.features.items() if name not in DEFAULT_FEATURES}
+    for name in sorted(set(recorded) | set(stored)):
+        if name not in stored:
+            difference = f"it has no {name!r}, which this session records"
+        elif name not in recorded:
+            difference = f"it has {name!r}, which this session does not record"
+        elif tuple(recorded[name]["shape"]) != tuple(stored[name].shape) or recorded[name]["dtype"] != stored[name].dtype:
+            difference = (f"its {name!r} is {stored[name].dtype} {tuple(stored[name].shape)}, this session's "
+                          f"{recorded[name]['dtype']} {tuple(recorded[name]['shape'])}")
+        else:
+            continue
+        raise ConflictError(f"--into {request.into}: cannot append to {latest.key}: {difference}; collect with its "
+                            f"settings or into a new NAME (then `flywheel merge` reports what differs)")
+
+
 def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[EpisodeSummary], None] | None = None
             ) -> SessionReport:
     """Run the session and register what was recorded (also after Ctrl-C); raises only when nothing was.
@@ -140,6 +171,7 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
 
     validate_request(request)
     report = SessionReport(recovered=recover_sessions(store))
+    refuse_unappendable(store, request)
     session_id = uuid.uuid4().hex
     params = {k: v for k, v in asdict(request).items() if k not in ("message", "user", "gui", "policies")}
     lineage = Lineage(operation="collect", params={**params, "session": session_id}, message=request.message,

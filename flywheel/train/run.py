@@ -126,7 +126,8 @@ def _train_vla(store, registry, name, version, *, into, settings: TrainSettings,
         recorded = {key: getattr(config, key) for key in ("chunk_size", "n_action_steps", "dim", "heads", "layers",
                                                            "image_size", "num_steps", "ahfe", "ahfe_weight",
                                                            "cameras", "action_indices", "tactile_encoder",
-                                                           "action_reference", "relative_scale")}
+                                                           "action_reference", "relative_scale", "object_feature",
+                                                           "object_weight")}
         card = _card(name, {"policy_type": "flywheel_vla", **recorded, "tactile_encoder_policy": encoder_card}, settings,
                      _losses(run.losses, run.validation), version, user, learning_rate=run.policy.config.optimizer_lr)
         return registry.register(into, staged, card)

@@ -11,14 +11,16 @@ import numpy as np
 import torch
 
 from flywheel.errors import UsageError
+from flywheel.rig.features import OBJECT_POSE
 from flywheel.train.loop import run_steps
 from flywheel.train.chunks import load_chunk_samples
 from flywheel.train.data import split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
-    # the arm policies predict the arm's chunk relative to its joints (flywheel.policies.relative)
-    "uni": {"ahfe": False, "relative_arm": True},
-    "uni-ahfe": {"ahfe": True, "relative_arm": True},
+    # the arm policies predict the arm's chunk relative to its joints (flywheel.policies.relative), and where the
+    # dataset holds the rig's ground truth of the object, their cameras learn to locate it
+    "uni": {"ahfe": False, "relative_arm": True, "locate_object": True},
+    "uni-ahfe": {"ahfe": True, "relative_arm": True, "locate_object": True},
     # π_hand: the wrist camera, the hand state and tactile features; supervised on the hand's actions only
     "hand-vla": {"ahfe": False, "cameras": ["wrist"]},
 }
@@ -129,6 +131,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     options = dict(VLA_RECIPES[name])
     if options.pop("relative_arm", False):
         options["action_reference"] = arm_references(meta.features)
+    if options.pop("locate_object", False) and OBJECT_POSE in meta.features:
+        options["object_feature"] = OBJECT_POSE
     if name in HAND_ONLY:
         options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
     if tactile_encoder is not None:
@@ -146,7 +150,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
-    train_set = load_chunk_samples(source, features=[*config.consumed_features, "action"], image_size=config.image_size,
+    train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
                                    cache_id=version.id)
     if config.action_reference is not None:

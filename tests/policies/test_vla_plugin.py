@@ -106,3 +106,38 @@ def test_a_feature_constant_in_the_data_does_not_blow_up_normalisation():
     assert floored["action"]["std"].tolist() == [MIN_STD, 0.5, MIN_STD]
     assert floored["observation.state"]["std"].tolist() == pytest.approx([2.0, MIN_STD])
     assert stats["action"]["std"][0] == 1e-6  # the caller's statistics are left alone
+
+
+@pytest.fixture(scope="module")
+def located_source(tmp_path_factory):
+    with quiet_native_stderr():
+        return create_sample_dataset(tmp_path_factory.mktemp("located") / "src",
+                                     SampleSpec(episodes=2, frames_per_episode=12, seed=5, cameras=("left", "wrist"),
+                                                object_pose=True))
+
+
+def test_the_object_head_trains_the_cameras_and_is_not_needed_to_act(store, located_source):
+    from flywheel.rig.features import OBJECT_POSE
+
+    version = add_dataset(store, "D_uni", located_source).version
+    policy, preprocess, postprocess, dataset = _policy_and_data(store.path(version), object_feature=OBJECT_POSE,
+                                                                object_weight=2.0)
+    batch = preprocess(next(iter(torch.utils.data.DataLoader(dataset, batch_size=4))))
+    loss, info = policy.forward(batch)
+    assert set(info) == {"loss", "l_main", "l_object"}
+    assert info["loss"] == pytest.approx(info["l_main"] + 2.0 * info["l_object"], rel=1e-5)
+    # the object loss alone reaches the image encoder, not the action expert
+    policy.zero_grad()
+    policy.object_head(torch.cat(policy._camera_tokens(batch), dim=-1)).sum().backward()
+    assert policy.cnn[0].weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in policy.expert.parameters())
+    policy.eval()
+    frame = {k: v for k, v in dataset[0].items() if not k.startswith("action") and k != OBJECT_POSE}
+    assert OBJECT_POSE not in policy.config.consumed_features and OBJECT_POSE in policy.config.training_features
+    assert torch.isfinite(postprocess(policy.select_action(preprocess(frame)))).all()
+
+
+def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):
+    version = add_dataset(store, "D_uni", vla_source).version
+    with pytest.raises(ValueError, match="object_feature 'observation.sim.object_pose' is not a pose feature"):
+        _policy_and_data(store.path(version), object_feature="observation.sim.object_pose")

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from flywheel.rig.features import CONTROL_SOURCES
 from flywheel.rig.session import CollectRequest, collect
 from flywheel.samples import quiet_native_stderr
-from flywheel.tables import read_parquet
+from flywheel.tables import dense, read_parquet
 
 pytestmark = pytest.mark.slow
 
@@ -36,3 +37,13 @@ def test_mode_records_its_features_and_who_commanded(store, rig_request, mode, e
     assert set(table["control.hand"]) == {CONTROL_SOURCES.index(hand)}
     assert set(table["intervention"]) == {0 if mode == "force-control" else 1}
     assert isinstance(record.metadata["success"], bool)
+    # the ground truth of the object to pick: where the scene put it, until something moves it
+    from flywheel.rig.features import OBJECT_POSE
+    from flywheel.rig.objects import load_object_set
+    from flywheel.rig.scenes import make_scene
+
+    placement = make_scene(record.metadata["scene"], load_object_set("seen"), record.metadata["seed"]).target
+    first = dense(table[OBJECT_POSE].to_numpy())[0]
+    assert features[OBJECT_POSE].shape == (7,)
+    assert first[:2] == pytest.approx([placement.x, placement.y], abs=0.01)
+    assert np.linalg.norm(first[3:]) == pytest.approx(1.0, abs=1e-4)

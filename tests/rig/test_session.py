@@ -98,6 +98,19 @@ def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store
                         _episode_columns(reference_store, reference.commit.version, 1))
 
 
+def test_a_session_the_existing_name_cannot_take_is_refused_before_it_runs(store, rig_request, tmp_path):
+    from flywheel.errors import ConflictError
+    from flywheel.samples import SampleSpec, create_sample_dataset
+    from flywheel.store.add import add_dataset
+
+    with quiet_native_stderr():
+        add_dataset(store, "D_x", create_sample_dataset(tmp_path / "src", SampleSpec(episodes=1, frames_per_episode=4)))
+    with pytest.raises(ConflictError, match=r"--into D_x: cannot append to D_x@v1: it has no 'control.arm', which "
+                                            r"this session records"):
+        collect(store, CollectRequest(**{**rig_request, "into": "D_x"}))
+    assert store.catalog.latest("D_x").key.seq == 1 and not list(store.layout.sessions.glob("*"))
+
+
 def _assert_same_frames(mine: dict, theirs: dict) -> None:
     for name in theirs:
         assert np.array_equal(mine[name], theirs[name]), name

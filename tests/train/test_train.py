@@ -110,6 +110,24 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
     assert stats["action"]["std"][:6].tolist() == pytest.approx(state["std"][:6], rel=1e-6)
 
 
+def test_arm_recipes_learn_to_locate_the_object_where_the_rig_recorded_it(store, tmp_path):
+    from flywheel.rig.features import OBJECT_POSE
+
+    with quiet_native_stderr():
+        source = create_sample_dataset(tmp_path / "src", SampleSpec(episodes=10, frames_per_episode=8, seed=6,
+                                                                    object_pose=True))
+    add_dataset(store, "D_located", source)
+    version = train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["D_located"], into="located",
+                    settings=TrainSettings(steps=2, batch_size=4, seed=1))
+    assert version.card["config"]["object_feature"] == OBJECT_POSE
+    losses = version.card["losses"]
+    assert losses["l_object_last"] > 0 and losses["validation_l_object"] > 0
+    # `--set object_feature=null` turns it off (datasets without the ground truth never turn it on)
+    assert "l_object_last" not in train(store, PolicyRegistry(tmp_path / "q"), "uni-ahfe", ["D_located"], into="x",
+                                        settings=TrainSettings(steps=1, batch_size=4, seed=1,
+                                                               policy_options=(("object_feature", None),))).card["losses"]
+
+
 def test_pi0_recipes_say_what_is_missing(store, tmp_path, sample_source):
     add_dataset(store, "D_uni", sample_source)
     with pytest.raises(UsageError, match=r"lerobot\[pi\]"):

@@ -24,7 +24,10 @@ class FlywheelVLAConfig(PreTrainedConfig):
     the action values supervised (e.g. the hand's), and `tactile_encoder` encodes the raw taxel grid with a
     frozen CAE encoder into per-fingertip latents (DESIGN.md §1.3-1.4). `action_reference` makes the expert
     predict chunks relative to the state (per action value: the state index it is relative to, or -1),
-    each divided by its `relative_scale` (flywheel.policies.relative)."""
+    each divided by its `relative_scale` (flywheel.policies.relative). `object_feature` names a per-frame
+    ground truth of the object's pose (the rig's observation.sim.object_pose) whose position an auxiliary
+    head predicts from the camera tokens while training, weighted by `object_weight`; the model never reads
+    it to act, so a policy trained with it runs where no such ground truth exists."""
 
     chunk_size: int = 8
     n_action_steps: int = 8
@@ -44,6 +47,8 @@ class FlywheelVLAConfig(PreTrainedConfig):
     tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
     action_reference: list[int] | None = None
     relative_scale: list[float] | None = None
+    object_feature: str | None = None
+    object_weight: float = 1.0
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -88,6 +93,13 @@ class FlywheelVLAConfig(PreTrainedConfig):
                 raise ValueError(f"action_reference {self.action_reference} points outside observation.state")
             if self.relative_scale is not None and len(self.relative_scale) != width:
                 raise ValueError(f"relative_scale has {len(self.relative_scale)} entries for {width} action values")
+        if self.object_feature is not None:
+            target = self.input_features.get(self.object_feature)
+            if target is None or target.shape[0] < 3:
+                raise ValueError(f"object_feature {self.object_feature!r} is not a pose feature of the dataset "
+                                 f"(it needs at least x, y, z)")
+            if not self.used_image_keys:
+                raise ValueError("object_feature trains the image encoder, but the policy reads no camera")
         if self.tactile_encoder and TACTILE_GRID not in self.input_features:
             raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
 
@@ -100,6 +112,11 @@ class FlywheelVLAConfig(PreTrainedConfig):
         """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
         numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if self.tactile_encoder else ())
         return [key for key in self.input_features if key in self.used_image_keys or key in numeric]
+
+    @property
+    def training_features(self) -> list[str]:
+        """What a training batch must hold besides the action: the consumed features and the object target."""
+        return [*self.consumed_features, *([self.object_feature] if self.object_feature else [])]
 
     @property
     def observation_delta_indices(self) -> None:

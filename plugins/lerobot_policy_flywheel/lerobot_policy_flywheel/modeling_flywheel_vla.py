@@ -73,6 +73,9 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             self.ahfe = ArmHandFeatureEnhancement(d, config.max_action_dim, arm=arm, hand=hand, weight=config.ahfe_weight)
         else:
             self.head = nn.Linear(d, config.max_action_dim)
+        # an auxiliary head: where the object is, read from the camera tokens (trained, never used to act)
+        self.object_head = (nn.Sequential(nn.Linear(len(self.image_keys) * d, d), nn.GELU(), nn.Linear(d, 3))
+                            if config.object_feature is not None else None)
         self.relative = (RelativeActions(config.action_reference, config.relative_scale)
                          if config.action_reference is not None else None)
         self._queue: deque[torch.Tensor] = deque()
@@ -100,12 +103,16 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self.relative.set_scale(scale)
         self.config.relative_scale = [float(v) for v in scale]
 
-    def _context(self, batch: dict) -> torch.Tensor:
-        tokens = []
+    def _camera_tokens(self, batch: dict) -> list[torch.Tensor]:
         size = self.config.image_size
+        tokens = []
         for slot, key in enumerate(self.image_keys):
             images = nn.functional.interpolate(batch[key], size=(size, size), mode="bilinear", align_corners=False)
             tokens.append(self.cnn(images) + self.camera[slot])
+        return tokens
+
+    def _context(self, batch: dict, cameras: list[torch.Tensor] | None = None) -> torch.Tensor:
+        tokens = list(self._camera_tokens(batch) if cameras is None else cameras)
         reference = tokens[0] if tokens else next(v for v in batch.values() if isinstance(v, torch.Tensor))
         batch_size, device = reference.shape[0], reference.device
         tokens.append(self._instruction(batch.get("task"), batch_size, device))
@@ -143,17 +150,26 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         actions = self._padded(actions)
         noise = torch.randn_like(actions)
         tau = torch.rand(actions.shape[0], device=actions.device)
-        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch))
+        cameras = self._camera_tokens(batch)
+        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch, cameras))
         target = velocity_target(actions, noise)
         weights = self.action_weights  # padding slots (and unsupervised actions) carry no loss
         steps = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(target[..., :1])
         weights = weights[None, None] * steps
         if self.config.ahfe:
             parts = self.ahfe.loss(predictions, target, weights=weights)
-            return parts["loss"], {"loss": parts["loss"].item(), "l_main": parts["main"].item(),
-                                   "l_arm": parts["arm"].item(), "l_hand": parts["hand"].item()}
-        main = ((predictions["main"] - target).pow(2) * weights).sum() / weights.expand_as(target).sum().clamp_min(1.0)
-        return main, {"loss": main.item(), "l_main": main.item()}
+            loss = parts["loss"]
+            logs = {"l_main": parts["main"].item(), "l_arm": parts["arm"].item(), "l_hand": parts["hand"].item()}
+        else:
+            loss = ((predictions["main"] - target).pow(2) * weights).sum() / weights.expand_as(target).sum().clamp_min(1.0)
+            logs = {"l_main": loss.item()}
+        if self.object_head is not None:
+            # the preprocessor has standardised the target with the dataset's statistics
+            located = self.object_head(torch.cat(cameras, dim=-1))
+            l_object = (located - batch[self.config.object_feature][:, :3]).pow(2).mean()
+            loss = loss + self.config.object_weight * l_object
+            logs["l_object"] = l_object.item()
+        return loss, {"loss": loss.item(), **logs}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **_: object) -> torch.Tensor:
