@@ -33,6 +33,7 @@ class EvalRequest:
     occluded: tuple[str, ...] = ()
     max_seconds: float = 20.0
     sim: str | None = None
+    policy_options: tuple[tuple[str, Any], ...] = ()  # inference settings over the policy's config
 
 
 class TrialOutcome(NamedTuple):
@@ -95,7 +96,8 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
-    driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction)
+    driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction,
+                         options=dict(request.policy_options))
     world = build_world(request, driver)
     report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"})
     started = time.perf_counter()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 from collections.abc import Callable
 from pathlib import Path
@@ -31,7 +32,7 @@ class PolicyDriver(Protocol):
 class LeRobotPolicyDriver:
     """A LeRobot-format policy folder (config.json, model.safetensors, processor files) run in the rig."""
 
-    def __init__(self, path: Path, *, label: str, instruction: str) -> None:
+    def __init__(self, path: Path, *, label: str, instruction: str, options: dict[str, Any] | None = None) -> None:
         import torch
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -39,7 +40,7 @@ class LeRobotPolicyDriver:
 
         register_third_party_plugins()
         torch.set_num_threads(1)  # beside the simulation: more threads only contend (and spin) for the cores
-        config = PreTrainedConfig.from_pretrained(path)
+        config = with_inference_settings(PreTrainedConfig.from_pretrained(path), options or {}, label=label)
         config.device = "cpu"
         with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights..." (breaks --json)
             self.policy = get_policy_class(config.type).from_pretrained(path, config=config)
@@ -70,10 +71,26 @@ class LeRobotPolicyDriver:
         return action[0].numpy().astype(np.float64)
 
 
-DriverFactory = Callable[[Any, str], PolicyDriver]  # (PolicyVersion, instruction) -> driver
+def with_inference_settings(config, options: dict[str, Any], *, label: str):
+    """`config` with the settings that change how a trained policy acts (not what it learned) replaced."""
+    unknown = sorted(set(options) - set(INFERENCE_SETTINGS))
+    if unknown:
+        raise UsageError(f"--set {unknown[0]}: not a setting of how {label} acts; choose from "
+                         f"{', '.join(INFERENCE_SETTINGS)}")
+    if not options:
+        return config
+    try:
+        return dataclasses.replace(config, **options)
+    except (TypeError, ValueError) as invalid:
+        raise UsageError(f"--set {options} for {label}: {invalid}") from None
+
+
+INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average")
+# (PolicyVersion, instruction, inference settings) -> driver
+DriverFactory = Callable[[Any, str, dict[str, Any]], PolicyDriver]
 DRIVERS: dict[str, DriverFactory] = {
-    "flywheel_vla": lambda version, instruction: LeRobotPolicyDriver(version.path, label=version.label,
-                                                                     instruction=instruction),
+    "flywheel_vla": lambda version, instruction, options: LeRobotPolicyDriver(
+        version.path, label=version.label, instruction=instruction, options=options),
 }
 
 
@@ -81,7 +98,8 @@ def register_driver(policy_type: str, factory: DriverFactory) -> None:
     DRIVERS[policy_type] = factory
 
 
-def load_driver(policies_root: Path, reference: str, *, instruction: str) -> PolicyDriver:
+def load_driver(policies_root: Path, reference: str, *, instruction: str,
+                options: dict[str, Any] | None = None) -> PolicyDriver:
     """The driver for a registered policy version, chosen by the policy type its card records."""
     from flywheel.policies.registry import PolicyRegistry
 
@@ -91,4 +109,4 @@ def load_driver(policies_root: Path, reference: str, *, instruction: str) -> Pol
         raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
                          f"hand; evaluate a policy trained with uni or uni-ahfe (an lstm policy is a copilot: "
                          f"flywheel collect --copilot lstm:{version.label})")
-    return DRIVERS[policy_type](version, instruction)
+    return DRIVERS[policy_type](version, instruction, options or {})

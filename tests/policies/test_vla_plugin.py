@@ -128,7 +128,7 @@ def test_the_object_head_trains_the_cameras_and_is_not_needed_to_act(store, loca
     assert info["loss"] == pytest.approx(info["l_main"] + 2.0 * info["l_object"], rel=1e-5)
     # the object loss alone reaches the image encoder, not the action expert
     policy.zero_grad()
-    policy.object_head(torch.cat(policy._camera_tokens(batch), dim=-1)).sum().backward()
+    policy._locate(policy._camera_tokens(batch)).sum().backward()
     assert policy.cnn[0].weight.grad.abs().sum() > 0
     assert all(p.grad is None for p in policy.expert.parameters())
     policy.eval()
@@ -141,3 +141,21 @@ def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):
     version = add_dataset(store, "D_uni", vla_source).version
     with pytest.raises(ValueError, match="object_feature 'observation.sim.object_pose' is not a pose feature"):
         _policy_and_data(store.path(version), object_feature="observation.sim.object_pose")
+
+
+def test_sample_average_acts_on_the_mean_of_that_many_flow_samples(store, vla_source):
+    version = add_dataset(store, "D_uni", vla_source).version
+    policy, preprocess, _, dataset = _policy_and_data(store.path(version), sample_average=3,
+                                                      action_reference=list(range(6)) + [-1] * 12)
+    policy.eval()
+    batch = preprocess(next(iter(torch.utils.data.DataLoader(dataset, batch_size=2))))
+    torch.manual_seed(0)
+    averaged = policy.predict_action_chunk(batch)
+    policy.config.sample_average = 1
+    repeated = {k: v.repeat_interleave(3, dim=0) if isinstance(v, torch.Tensor) else [t for t in v for _ in range(3)]
+                for k, v in batch.items() if k == "task" or isinstance(v, torch.Tensor)}
+    torch.manual_seed(0)
+    each = policy.predict_action_chunk(repeated)
+    assert averaged.shape == (2, 4, 18)
+    assert torch.allclose(averaged, each.reshape(2, 3, 4, 18).mean(dim=1), atol=1e-5)
+    assert not torch.allclose(each[0], each[1])  # the draws differ; their mean is what is executed

@@ -93,6 +93,22 @@ def test_bad_requests_fail_with_one_line(trained):
         evaluate(_request(root, mode="handheld"))
     with pytest.raises(UsageError, match="--trials 0"):
         evaluate(_request(root, trials=0))
+    with pytest.raises(UsageError, match="--set dim: not a setting of how pi_uni@v1 acts; choose from n_action_steps"):
+        evaluate(_request(root, policy_options=(("dim", 8),)))
+    with pytest.raises(UsageError, match="n_action_steps 99 exceeds chunk_size"):
+        evaluate(_request(root, policy_options=(("n_action_steps", 99),)))
+
+
+def test_inference_settings_change_how_the_policy_acts(trained):
+    from flywheel.rig.policy_driver import load_driver
+
+    root, _, _ = trained
+    driver = load_driver(root, "pi_uni", instruction="pick", options={"sample_average": 3, "n_action_steps": 2})
+    assert (driver.policy.config.sample_average, driver.policy.config.n_action_steps) == (3, 2)
+    with quiet_native_stderr():
+        report = evaluate(_request(root, trials=1, policy_options=(("sample_average", 3),)))
+    assert report.summary()["request"]["policy_options"] == (("sample_average", 3),)
+    assert report.trials[0].frames == 30
 
 
 def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeypatch):
@@ -100,9 +116,9 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(root))
     report = tmp_path / "eval.json"
     code, out, err = cli("eval", "pi_uni", "--trials", "1", "--max-seconds", "0.5", "--renderer", "tiny",
-                       "--report", str(report), "--json")
+                       "--report", str(report), "--json", "--set", "sample_average=2")
     assert code == 0, err
-    assert json.loads(out)["trials"] == 1
+    assert json.loads(out)["trials"] == 1 and json.loads(out)["request"]["policy_options"] == [["sample_average", 2]]
     assert json.loads(report.read_text())["results"][0]["frames"] == 15
     code, _, err = cli("eval", "nope", "--trials", "1")
     assert code == 4 and "no policy named 'nope'" in err

@@ -27,10 +27,14 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     cmd.add_argument("--max-seconds", type=float, default=20.0, help="a trial's time limit (simulated)")
     cmd.add_argument("--report", metavar="FILE", help="also write the JSON report to FILE")
+    cmd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
+                     help="how the policy acts, over its config: n_action_steps, num_steps or sample_average "
+                          "(e.g. sample_average=8); repeatable")
     cmd.set_defaults(handler=run_eval)
 
 
 def run_eval(ctx: Context) -> int:
+    from flywheel.episode_meta import parse_assignment
     from flywheel.rig.evaluate import EvalRequest, evaluate
     from flywheel.samples import quiet_native_stderr
 
@@ -38,7 +42,9 @@ def run_eval(ctx: Context) -> int:
     request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), trials=args.trials,
                           seed=args.seed, mode=args.mode, objects=args.objects, scene=args.scene,
                           embodiment=args.embodiment, renderer=args.renderer, occluded=tuple(args.occlude),
-                          max_seconds=args.max_seconds)
+                          max_seconds=args.max_seconds,
+                          policy_options=tuple(parse_assignment(option, reserved=(), example="sample_average=8")
+                                               for option in args.options))
 
     def progress(trial, stream) -> None:
         if not ctx.json and not ctx.quiet:

@@ -36,6 +36,7 @@ class FlywheelVLAConfig(PreTrainedConfig):
     layers: int = 2
     image_size: int = 64
     num_steps: int = 10
+    sample_average: int = 1  # flow samples drawn per chunk and averaged (their mean approximates E[A | context])
     max_action_dim: int = 32
     ahfe: bool = False
     ahfe_weight: float = 0.5
@@ -63,6 +64,8 @@ class FlywheelVLAConfig(PreTrainedConfig):
         super().__post_init__()
         if self.n_action_steps > self.chunk_size:
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
+        if self.sample_average < 1:
+            raise ValueError(f"sample_average {self.sample_average} must be at least 1")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 

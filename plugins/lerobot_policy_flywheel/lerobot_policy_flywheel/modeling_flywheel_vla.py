@@ -73,9 +73,13 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             self.ahfe = ArmHandFeatureEnhancement(d, config.max_action_dim, arm=arm, hand=hand, weight=config.ahfe_weight)
         else:
             self.head = nn.Linear(d, config.max_action_dim)
-        # an auxiliary head: where the object is, read from the camera tokens (trained, never used to act)
-        self.object_head = (nn.Sequential(nn.Linear(len(self.image_keys) * d, d), nn.GELU(), nn.Linear(d, 3))
-                            if config.object_feature is not None else None)
+        # where the object is, read from the camera tokens: supervised by the ground truth while training, and
+        # its estimate joins the context, so acting uses the cameras' estimate and never the ground truth
+        if config.object_feature is not None:
+            self.object_head = nn.Sequential(nn.Linear(len(self.image_keys) * d, d), nn.GELU(), nn.Linear(d, 3))
+            self.object_token = nn.Linear(3, d)
+        else:
+            self.object_head = None
         self.relative = (RelativeActions(config.action_reference, config.relative_scale)
                          if config.action_reference is not None else None)
         self._queue: deque[torch.Tensor] = deque()
@@ -111,8 +115,15 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             tokens.append(self.cnn(images) + self.camera[slot])
         return tokens
 
+    def _locate(self, cameras: list[torch.Tensor]) -> torch.Tensor:
+        """The object's position estimated from the camera tokens, in the target's standardised units."""
+        return self.object_head(torch.cat(cameras, dim=-1))
+
     def _context(self, batch: dict, cameras: list[torch.Tensor] | None = None) -> torch.Tensor:
-        tokens = list(self._camera_tokens(batch) if cameras is None else cameras)
+        cameras = self._camera_tokens(batch) if cameras is None else cameras
+        tokens = list(cameras)
+        if self.object_head is not None:
+            tokens.append(self.object_token(self._locate(cameras)))
         reference = tokens[0] if tokens else next(v for v in batch.values() if isinstance(v, torch.Tensor))
         batch_size, device = reference.shape[0], reference.device
         tokens.append(self._instruction(batch.get("task"), batch_size, device))
@@ -165,7 +176,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             logs = {"l_main": loss.item()}
         if self.object_head is not None:
             # the preprocessor has standardised the target with the dataset's statistics
-            located = self.object_head(torch.cat(cameras, dim=-1))
+            located = self._locate(cameras)
             l_object = (located - batch[self.config.object_feature][:, :3]).pow(2).mean()
             loss = loss + self.config.object_weight * l_object
             logs["l_object"] = l_object.item()
@@ -173,10 +184,11 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **_: object) -> torch.Tensor:
-        context = self._context(batch)
+        draws = self.config.sample_average
+        context = self._context(batch).repeat_interleave(draws, dim=0)
         noise = torch.randn(context.shape[0], self.config.chunk_size, self.config.max_action_dim, device=context.device)
         sampled = euler_sample(lambda x, tau: self._velocity(x, tau, context)["main"], noise, steps=self.config.num_steps)
-        sampled = sampled[..., : self.action_width]
+        sampled = sampled.reshape(-1, draws, *sampled.shape[1:]).mean(dim=1)[..., : self.action_width]
         return self.relative.decode(sampled, batch["observation.state"]) if self.relative is not None else sampled
 
     @torch.no_grad()
