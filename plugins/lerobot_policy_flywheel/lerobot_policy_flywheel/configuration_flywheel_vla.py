@@ -25,9 +25,10 @@ class FlywheelVLAConfig(PreTrainedConfig):
     frozen CAE encoder into per-fingertip latents (DESIGN.md §1.3-1.4). `action_reference` makes the expert
     predict chunks relative to the state (per action value: the state index it is relative to, or -1),
     each divided by its `relative_scale` (flywheel.policies.relative). `object_feature` names a per-frame
-    ground truth of the object's pose (the rig's observation.sim.object_pose) whose position an auxiliary
-    head predicts from the camera tokens while training, weighted by `object_weight`; the model never reads
-    it to act, so a policy trained with it runs where no such ground truth exists."""
+    ground truth of the object's pose (the rig's observation.sim.object_pose): an auxiliary head estimates
+    the position from the camera tokens, supervised by it (weighted by `object_weight`), and the estimate
+    joins the expert's context; the ground truth is never read to act, so the policy runs where none
+    exists. `sample_average` executes the mean of that many flow samples per chunk."""
 
     chunk_size: int = 8
     n_action_steps: int = 8
