@@ -127,7 +127,7 @@ def _train_vla(store, registry, name, version, *, into, settings: TrainSettings,
                                                            "image_size", "num_steps", "ahfe", "ahfe_weight",
                                                            "cameras", "action_indices", "tactile_encoder",
                                                            "action_reference", "relative_scale", "object_feature",
-                                                           "object_weight")}
+                                                           "object_weight", "sample_average")}
         card = _card(name, {"policy_type": "flywheel_vla", **recorded, "tactile_encoder_policy": encoder_card}, settings,
                      _losses(run.losses, run.validation), version, user, learning_rate=run.policy.config.optimizer_lr)
         return registry.register(into, staged, card)
