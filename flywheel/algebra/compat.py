@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from flywheel.algebra.source import DatasetSource
 from flywheel.errors import ConflictError
@@ -10,20 +11,30 @@ from flywheel.errors import ConflictError
 VIDEO_PROPERTIES = ("video.codec", "video.height", "video.width", "video.pix_fmt")
 
 
+def feature_difference(a: Mapping[str, Mapping[str, Any]], b: Mapping[str, Mapping[str, Any]], *, a_label: str,
+                       b_label: str) -> str | None:
+    """The first feature, by name, that one side lacks or holds with another dtype or shape; None when none."""
+    for name in sorted(set(a) | set(b)):
+        if name not in b:
+            return f"feature {name!r} is missing from {b_label}"
+        if name not in a:
+            return f"feature {name!r} is missing from {a_label}"
+        if a[name]["dtype"] != b[name]["dtype"]:
+            return f"feature {name!r} has dtype {a[name]['dtype']} vs {b[name]['dtype']}"
+        if tuple(a[name]["shape"]) != tuple(b[name]["shape"]):
+            return f"feature {name!r} has shape {tuple(a[name]['shape'])} vs {tuple(b[name]['shape'])}"
+    return None
+
+
 def first_difference(a: DatasetSource, b: DatasetSource) -> str | None:
     """A sentence naming the first way `b` differs from `a`, or None when they combine."""
     if float(a.info["fps"]) != float(b.info["fps"]):
         return f"fps {a.info['fps']} vs {b.info['fps']}"
     fa, fb = a.info["features"], b.info["features"]
-    for name in sorted(set(fa) | set(fb)):
-        if name not in fb:
-            return f"feature {name!r} is missing from {b.label}"
-        if name not in fa:
-            return f"feature {name!r} is missing from {a.label}"
-        if fa[name]["dtype"] != fb[name]["dtype"]:
-            return f"feature {name!r} has dtype {fa[name]['dtype']} vs {fb[name]['dtype']}"
-        if list(fa[name]["shape"]) != list(fb[name]["shape"]):
-            return f"feature {name!r} has shape {tuple(fa[name]['shape'])} vs {tuple(fb[name]['shape'])}"
+    difference = feature_difference(fa, fb, a_label=a.label, b_label=b.label)
+    if difference:
+        return difference
+    for name in sorted(fa):
         if fa[name]["dtype"] == "video":
             ia, ib = fa[name].get("info", {}), fb[name].get("info", {})
             for prop in VIDEO_PROPERTIES:

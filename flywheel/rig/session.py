@@ -94,6 +94,7 @@ class SessionReport:
 
 
 def validate_request(request: CollectRequest) -> None:
+    from flywheel.algebra.compat import feature_difference
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.copilots import make_copilot
     from flywheel.rig.embodiment import embodiment
@@ -134,6 +135,7 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> None:
     (another resolution, camera set, hand, mode or Flywheel version), which could not be appended at the end."""
     from lerobot.datasets.utils import DEFAULT_FEATURES
 
+    from flywheel.algebra.compat import feature_difference
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.features import session_features
@@ -145,17 +147,10 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> None:
     cameras = CameraSetup(request.resolution, tuple(request.cameras), frozenset(request.occluded), request.renderer)
     recorded = session_features(embodiment(request.embodiment), floating=mode(request.mode).floating_hand,
                                 cameras=cameras.names, resolution=cameras.resolution, grid=request.record_grid)
-    stored = {name: info for name, info in latest.summary.features.items() if name not in DEFAULT_FEATURES}
-    for name in sorted(set(recorded) | set(stored)):
-        if name not in stored:
-            difference = f"it has no {name!r}, which this session records"
-        elif name not in recorded:
-            difference = f"it has {name!r}, which this session does not record"
-        elif tuple(recorded[name]["shape"]) != tuple(stored[name].shape) or recorded[name]["dtype"] != stored[name].dtype:
-            difference = (f"its {name!r} is {stored[name].dtype} {tuple(stored[name].shape)}, this session's "
-                          f"{recorded[name]['dtype']} {tuple(recorded[name]['shape'])}")
-        else:
-            continue
+    stored = {name: {"dtype": info.dtype, "shape": tuple(info.shape)}
+              for name, info in latest.summary.features.items() if name not in DEFAULT_FEATURES}
+    difference = feature_difference(stored, recorded, a_label=latest.key, b_label="this session")
+    if difference:
         raise ConflictError(f"--into {request.into}: cannot append to {latest.key}: {difference}; collect with its "
                             f"settings or into a new NAME (then `flywheel merge` reports what differs)")
 

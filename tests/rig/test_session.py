@@ -105,8 +105,8 @@ def test_a_session_the_existing_name_cannot_take_is_refused_before_it_runs(store
 
     with quiet_native_stderr():
         add_dataset(store, "D_x", create_sample_dataset(tmp_path / "src", SampleSpec(episodes=1, frames_per_episode=4)))
-    with pytest.raises(ConflictError, match=r"--into D_x: cannot append to D_x@v1: it has no 'control.arm', which "
-                                            r"this session records"):
+    with pytest.raises(ConflictError, match=r"--into D_x: cannot append to D_x@v1: feature 'control.arm' is "
+                                            r"missing from D_x@v1"):
         collect(store, CollectRequest(**{**rig_request, "into": "D_x"}))
     assert store.catalog.latest("D_x").key.seq == 1 and not list(store.layout.sessions.glob("*"))
 
