@@ -119,11 +119,12 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         """The object's position estimated from the camera tokens, in the target's standardised units."""
         return self.object_head(torch.cat(cameras, dim=-1))
 
-    def _context(self, batch: dict, cameras: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def _context(self, batch: dict, cameras: list[torch.Tensor] | None = None,
+                 located: torch.Tensor | None = None) -> torch.Tensor:
         cameras = self._camera_tokens(batch) if cameras is None else cameras
         tokens = list(cameras)
         if self.object_head is not None:
-            tokens.append(self.object_token(self._locate(cameras)))
+            tokens.append(self.object_token(self._locate(cameras) if located is None else located))
         reference = tokens[0] if tokens else next(v for v in batch.values() if isinstance(v, torch.Tensor))
         batch_size, device = reference.shape[0], reference.device
         tokens.append(self._instruction(batch.get("task"), batch_size, device))
@@ -162,7 +163,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         noise = torch.randn_like(actions)
         tau = torch.rand(actions.shape[0], device=actions.device)
         cameras = self._camera_tokens(batch)
-        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch, cameras))
+        located = self._locate(cameras) if self.object_head is not None else None
+        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch, cameras, located))
         target = velocity_target(actions, noise)
         weights = self.action_weights  # padding slots (and unsupervised actions) carry no loss
         steps = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(target[..., :1])
@@ -176,7 +178,6 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             logs = {"l_main": loss.item()}
         if self.object_head is not None:
             # the preprocessor has standardised the target with the dataset's statistics
-            located = self._locate(cameras)
             l_object = (located - batch[self.config.object_feature][:, :3]).pow(2).mean()
             loss = loss + self.config.object_weight * l_object
             logs["l_object"] = l_object.item()
