@@ -17,10 +17,10 @@ from flywheel.train.chunks import load_chunk_samples
 from flywheel.train.data import split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
-    # the arm policies predict the arm's chunk relative to its joints (flywheel.policies.relative), and where the
-    # dataset holds the rig's ground truth of the object, their cameras learn to locate it
-    "uni": {"ahfe": False, "relative_arm": True, "locate_object": True},
-    "uni-ahfe": {"ahfe": True, "relative_arm": True, "locate_object": True},
+    # the arm policies predict their chunk relative to the arm's and the hand's joints (flywheel.policies.relative),
+    # and where the dataset holds the rig's ground truth of the object, their cameras learn to locate it
+    "uni": {"ahfe": False, "relative_arm": True, "relative_hand": True, "locate_object": True},
+    "uni-ahfe": {"ahfe": True, "relative_arm": True, "relative_hand": True, "locate_object": True},
     # π_hand: the wrist camera, the hand state and tactile features; supervised on the hand's actions only
     "hand-vla": {"ahfe": False, "cameras": ["wrist"]},
 }
@@ -67,17 +67,22 @@ def hand_action_indices(names: list[str]) -> list[int]:
     return indices
 
 
-def arm_references(features: dict) -> list[int]:
-    """Per action value, the state index of the same arm joint (-1 for the hand's values)."""
+def arm_references(features: dict, *, hand: bool = False) -> list[int]:
+    """Per action value, the state index of the same arm joint (with `hand`, also of the same hand joint), else -1.
+
+    A grasp holds by commanding the fingers a little past where the object stops them: relative to the hand's
+    joints that margin is the value predicted, rather than a small difference of two absolute predictions."""
     from flywheel.policies.relative import state_references
     from flywheel.rig.embodiment import ARM_JOINTS
 
     state = features.get("observation.state")
     if state is None:
         raise UsageError("the dataset has no observation.state; an arm policy predicts actions relative to it")
-    references = state_references(features["action"]["names"], state["names"], relative=ARM_JOINTS)
-    if all(j < 0 for j in references):
-        raise UsageError(f"the action ({', '.join(features['action']['names'])}) has no arm joints of the state's")
+    names = list(features["action"]["names"])
+    relative = [*ARM_JOINTS, *(n for n in names if n not in ARM_JOINTS)] if hand else list(ARM_JOINTS)
+    references = state_references(names, state["names"], relative=relative)
+    if all(references[i] < 0 for i, n in enumerate(names) if n in ARM_JOINTS):
+        raise UsageError(f"the action ({', '.join(names)}) has no arm joints of the state's")
     return references
 
 
@@ -129,8 +134,9 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     seed, batch_size = settings.seed, settings.batch_size
     meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
     options = dict(VLA_RECIPES[name])
+    relative_hand = options.pop("relative_hand", False)
     if options.pop("relative_arm", False):
-        options["action_reference"] = arm_references(meta.features)
+        options["action_reference"] = arm_references(meta.features, hand=relative_hand)
     if options.pop("locate_object", False) and OBJECT_POSE in meta.features:
         options["object_feature"] = OBJECT_POSE
     if name in HAND_ONLY:

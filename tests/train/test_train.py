@@ -96,18 +96,18 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
 
     loaded = FlywheelVLAPolicy.from_pretrained(version.path)
     assert loaded.config.ahfe == (recipe == "uni-ahfe")
-    # the arm's chunk is predicted relative to the arm joints, each scaled by its measured size
+    # the chunk is predicted relative to the arm's and the hand's joints, each scaled by its measured size
     config = version.card["config"]
-    assert config["action_reference"] == list(range(6)) + [-1] * 12
-    assert len(config["relative_scale"]) == 18 and config["relative_scale"][6:] == [1.0] * 12
+    assert config["action_reference"] == list(range(18))
+    assert len(config["relative_scale"]) == 18 and all(v > 0 for v in config["relative_scale"])
     assert loaded.relative.scale.tolist() == pytest.approx(config["relative_scale"])
     from lerobot.processor import PolicyProcessorPipeline
 
     post = PolicyProcessorPipeline.from_pretrained(version.path, "policy_postprocessor.json")
     stats = next(step for step in post.steps if hasattr(step, "stats")).stats
     state = json.loads((store.path(store.resolve("D_uni")) / "meta" / "stats.json").read_text())["observation.state"]
-    assert stats["action"]["mean"][:6].tolist() == pytest.approx(state["mean"][:6], rel=1e-6)
-    assert stats["action"]["std"][:6].tolist() == pytest.approx(state["std"][:6], rel=1e-6)
+    assert stats["action"]["mean"].tolist() == pytest.approx(state["mean"], rel=1e-6)
+    assert stats["action"]["std"].tolist() == pytest.approx(state["std"], rel=1e-6)
 
 
 def test_arm_recipes_learn_to_locate_the_object_where_the_rig_recorded_it(store, tmp_path):
