@@ -94,7 +94,6 @@ class SessionReport:
 
 
 def validate_request(request: CollectRequest) -> None:
-    from flywheel.algebra.compat import feature_difference
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.copilots import make_copilot
     from flywheel.rig.embodiment import embodiment
