@@ -79,8 +79,7 @@ def arm_references(features: dict, *, hand: bool = False) -> list[int]:
     if state is None:
         raise UsageError("the dataset has no observation.state; an arm policy predicts actions relative to it")
     names = list(features["action"]["names"])
-    relative = [*ARM_JOINTS, *(n for n in names if n not in ARM_JOINTS)] if hand else list(ARM_JOINTS)
-    references = state_references(names, state["names"], relative=relative)
+    references = state_references(names, state["names"], relative=names if hand else ARM_JOINTS)
     if all(references[i] < 0 for i, n in enumerate(names) if n in ARM_JOINTS):
         raise UsageError(f"the action ({', '.join(names)}) has no arm joints of the state's")
     return references
