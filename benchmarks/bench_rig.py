@@ -6,14 +6,19 @@ the version included); (b) two bare
 loops on the session's scenes: "replay" steps the physics while replaying the session's recorded joint
 targets and renders the three cameras at 30 Hz, so the cameras see what the session's cameras saw (the arm
 moving through the views, the wrist camera following it); "static" renders the scene with the arm at rest,
-which is cheaper to draw; (c) `collect` with two workers; and the ratios. Also both renderers' frames/s
-and the renderer that ran.
-Usage: python benchmarks/bench_rig.py [--episodes N] [--resolution PX]
+which is cheaper to draw; (c) `collect` with two workers; and the ratios. (a), the replaying loop and (c)
+run in rounds, and the best of each is compared as well. Also both renderers' frames/s and the renderer
+that ran. Sessions record with the rig's default codec unless --video-codec says otherwise.
+`--renderer auto` times the renderers once per machine and remembers the choice
+(`flywheel.rig.renderer_cache`); the benchmark makes that choice first, in a process of its own, and prints
+what it cost, so that every timed session finds it made, as every session after a machine's first does.
+Usage: python benchmarks/bench_rig.py [--episodes N] [--resolution PX] [--rounds R] [--video-codec av1|h264]
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import tempfile
 import time
 from pathlib import Path
@@ -50,7 +55,7 @@ def bare_loop(resolution: int, renderer: str, seed: int, targets: np.ndarray | N
     return count / elapsed, name
 
 
-def session(episodes: int, workers: int, resolution: int, renderer: str
+def session(episodes: int, workers: int, resolution: int, renderer: str, codec: str | None
             ) -> tuple[float, float, str, list[np.ndarray]]:
     """frames/s of a recorded session (its own wall time; the whole call, registering included), its renderer,
     and each episode's recorded joint targets."""
@@ -59,7 +64,8 @@ def session(episodes: int, workers: int, resolution: int, renderer: str
     with tempfile.TemporaryDirectory() as folder, Store.open(Path(folder) / "datasets") as store:
         started = time.perf_counter()
         report = collect(store, CollectRequest(mode="shared-autonomy", episodes=episodes, into="D_bench",
-                                               workers=workers, resolution=resolution, renderer=renderer))
+                                               workers=workers, resolution=resolution, renderer=renderer,
+                                               video_codec=codec))
         whole = time.perf_counter() - started
         actions = load_episodes(store, report.commit.version, ["action"]).features["action"]
         return report.frames / report.wall_s, report.frames / whole, report.renderer, actions
@@ -70,24 +76,37 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
+    parser.add_argument("--rounds", type=int, default=3, help="each round times all three; the best of each is "
+                        "compared, since this machine's timings wander by 20 %% and more between runs")
+    parser.add_argument("--video-codec", choices=("av1", "h264"), help="default: the rig's (h264)")
     args = parser.parse_args()
+    if args.renderer == "auto":
+        with multiprocessing.get_context("spawn").Pool(1) as pool:  # EGL must not touch this process
+            chosen, seconds = pool.apply(_choose_renderer, (args.resolution,))
+        print(f"renderer choice for these cameras on this machine: {chosen}, {seconds:.2f} s "
+              f"(0 when an earlier session made it)", flush=True)
     quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
-    one, one_whole, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer)
-    print(f"collect, 1 worker ({args.episodes} episodes, {sum(map(len, actions))} frames, renderer {ran}): "
-          f"{one:.1f} frames/s over the session, {one_whole:.1f} over the whole call (registering included)",
-          flush=True)
-    replay = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, targets, 0)[0] for seed, targets
-                           in enumerate(actions)], actions)
+    rounds = []
+    for round_ in range(1, args.rounds + 1):
+        one, one_whole, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer,
+                                             args.video_codec)
+        replay = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, targets, 0)[0] for seed, targets
+                               in enumerate(actions)], actions)
+        two, two_whole, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer, args.video_codec)
+        rounds.append((replay, one, one_whole, two, two_whole))
+        print(f"round {round_} ({args.episodes} episodes, {sum(map(len, actions))} frames, renderer {ran}, video "
+              f"{args.video_codec or 'default'}): bare loop replaying the session's joint targets {replay:.1f} "
+              f"frames/s; collect, 1 worker {one:.1f} over the session ({one / replay:.2f}x), {one_whole:.1f} over "
+              f"the whole call ({one_whole / replay:.2f}x); 2 workers {two:.1f} ({two / one:.2f}x one worker), "
+              f"{two_whole:.1f} whole call ({two_whole / one_whole:.2f}x)", flush=True)
+    replay, one, one_whole, two, two_whole = (max(column) for column in zip(*rounds))
+    print(f"best of {len(rounds)} rounds: collect, 1 worker = {one / replay:.2f}x the bare loop over the session, "
+          f"{one_whole / replay:.2f}x over the whole call (target >= 0.8x); 2 workers = {two / one:.2f}x one worker "
+          f"over the session, {two_whole / one_whole:.2f}x over the whole call (target >= 1.7x)", flush=True)
     static = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, None, len(targets))[0] for seed, targets
                            in enumerate(actions)], actions)
-    print(f"bare loop replaying the session's joint targets (stepSimulation + getCameraImage, renderer {ran}): "
-          f"{replay:.1f} frames/s; collect = {one / replay:.2f}x of it over the session, {one_whole / replay:.2f}x "
-          f"over the whole call (target >= 0.8x)", flush=True)
-    print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect = {one / static:.2f}x / "
-          f"{one_whole / static:.2f}x of it", flush=True)
-    two, two_whole, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer)
-    print(f"collect, 2 workers: {two:.1f} frames/s over the session = {two / one:.2f}x one worker; "
-          f"{two_whole:.1f} over the whole call = {two_whole / one_whole:.2f}x (target >= 1.7x)", flush=True)
+    print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect, 1 worker (best) = {one / static:.2f}x "
+          f"of it", flush=True)
     # last: EGL's driver threads must not exist in this process when it forks session workers
     rates = {name: quiet(bare_loop, args.resolution, name, 0, None, 60)[0] for name in ("tiny", "egl")}
     print(f"bare loop, arm at rest, scene 0: tiny {rates['tiny']:.1f}, egl {rates['egl']:.1f} frames/s "
@@ -98,6 +117,16 @@ def _pooled_rate(rates: list[float], actions: list[np.ndarray]) -> float:
     """Frames over total time of episodes run at `rates`."""
     frames = [len(a) for a in actions]
     return sum(frames) / sum(n / r for n, r in zip(frames, rates))
+
+
+def _choose_renderer(resolution: int) -> tuple[str, float]:
+    """Auto's choice for the sessions' cameras and the seconds it took (made and remembered here)."""
+    from flywheel.rig.world import choose_renderer
+
+    config = RigConfig(XHAND, cameras=CameraSetup(resolution=resolution, renderer="auto"))
+    started = time.perf_counter()
+    chosen = quiet(choose_renderer, config, make_scene("random", load_object_set("seen"), 0))
+    return chosen, time.perf_counter() - started
 
 
 def _import_lerobot() -> None:

@@ -1,7 +1,7 @@
 """Writing frames as they arrive into a LeRobot v3.0 dataset (imports and rig sessions).
 
-Rows are buffered per episode (numbers are small); each camera is encoded in a process of its own with
-LeRobot's codec options (`flywheel.video_encoder`), fed through a pipe that blocks when full, so nothing
+Rows are buffered per episode (numbers are small); each camera is encoded in a process of its own
+(`flywheel.video_encoder`; LeRobot's AV1 options unless the writer names another codec), fed through a pipe that blocks when full, so nothing
 is ever dropped (LeRobot's recording-time encoder drops frames when its queue is full, which suits a live
 robot, not an import or a simulation that can wait) and the recorder keeps its core. At the end the
 episode videos are joined by stream copy and the tables written as the dataset operations write them.
@@ -19,7 +19,7 @@ import numpy as np
 from flywheel.algebra import stats as S
 from flywheel.dataset_files import source_stamps_path, stored_columns, write_meta_files, write_table
 from flywheel.errors import InvalidDatasetError
-from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder
+from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder, video_codec
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
@@ -42,6 +42,7 @@ class EpisodeWriter:
     root: Path
     fps: int | float
     features: dict[str, dict[str, Any]] | None = None
+    codec: str = "av1"  # a name in flywheel.video_encoder.VIDEO_CODECS
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
     _values: dict[str, list] = field(default_factory=dict)
@@ -84,11 +85,9 @@ class EpisodeWriter:
             raise InvalidDatasetError(f"{where}: {error}") from None
 
     def _start_camera(self, name: str, image: np.ndarray) -> EncoderProcess:
-        from lerobot.datasets.video_utils import _get_codec_options
-
         encoder = idle_encoder(name)
         encoder.open(self.root / SCRATCH / name / f"episode-{len(self.episodes):06d}.mp4", fps=self.fps,
-                     width=image.shape[1], height=image.shape[0], options=_get_codec_options("libsvtav1", 2, 30))
+                     width=image.shape[1], height=image.shape[0], codec=video_codec(self.codec))
         self._cameras[name] = encoder
         return encoder
 

@@ -25,7 +25,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from flywheel.errors import InvalidDatasetError
+from flywheel.errors import InvalidDatasetError, UsageError
 
 OPEN, FRAME, CLOSE, DISCARD, REPLY_OK, REPLY_ERROR = b"O", b"F", b"C", b"D", b"K", b"E"
 _HEADER = struct.Struct("<cI")
@@ -33,6 +33,40 @@ CPUS_ENV = "FLYWHEEL_ENCODER_CPUS"
 PIPE_BYTES = 1 << 20  # room for a few frames, so the recorder rarely waits on the encoder
 STATS_MAX_SIDE = 300  # LeRobot's auto_downsample_height_width: strided to ~150 px from this size up
 STATS_TARGET_SIDE = 150
+
+
+@dataclass(frozen=True)
+class VideoCodec:
+    """How a recording encodes its cameras: `name` is what LeRobot's info.json records as video.codec."""
+
+    name: str
+    encoder: str  # the FFmpeg encoder PyAV opens
+    options: dict[str, str]
+    note: str
+
+
+def _lerobot_av1() -> dict[str, str]:
+    from lerobot.datasets.video_utils import _get_codec_options
+
+    return _get_codec_options("libsvtav1", 2, 30)
+
+
+# av1: LeRobot's own recording settings. h264: x264's fastest preset, a keyframe every 2 frames as LeRobot
+# uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
+# 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
+_CODECS = {
+    "av1": lambda: VideoCodec("av1", "libsvtav1", _lerobot_av1(), "SVT-AV1 with LeRobot's options"),
+    "h264": lambda: VideoCodec("h264", "libx264", {"g": "2", "crf": "26", "preset": "ultrafast"},
+                               "x264 ultrafast, crf 26, keyframe every 2 frames"),
+}
+VIDEO_CODECS = tuple(_CODECS)
+
+
+def video_codec(name: str) -> VideoCodec:
+    """The registered codec `name`; a UsageError listing the known ones otherwise."""
+    if name not in _CODECS:
+        raise UsageError(f"unknown video codec {name!r}; choose one of {', '.join(VIDEO_CODECS)}")
+    return _CODECS[name]()
 
 
 @dataclass(frozen=True)
@@ -56,7 +90,12 @@ def stats_view(frame: np.ndarray) -> np.ndarray:
 def value_counts(frame: np.ndarray) -> np.ndarray:
     """(C, 256) occurrences of each uint8 value per channel of an (H, W, C) frame."""
     view = stats_view(frame)
-    return np.stack([np.bincount(view[:, :, c].ravel(), minlength=256) for c in range(view.shape[2])])
+    channels = view.shape[2]
+    pixels = view.reshape(-1, channels)
+    counts = np.empty((channels, 256), dtype=np.int64)
+    for channel in range(channels):  # half the time of stacking per-channel copies (0.07 against 0.14 ms)
+        counts[channel] = np.bincount(pixels[:, channel], minlength=256)
+    return counts
 
 
 class EncoderProcess:
@@ -72,10 +111,10 @@ class EncoderProcess:
         _widen_pipe(self.child.stdin)
         self.path: Path | None = None
 
-    def open(self, path: Path, *, fps: float, width: int, height: int, options: dict[str, str]) -> None:
+    def open(self, path: Path, *, fps: float, width: int, height: int, codec: VideoCodec) -> None:
         self.path = path
         self._send(OPEN, json.dumps({"path": str(path), "fps": _fraction(fps), "width": width, "height": height,
-                                     "codec": "libsvtav1", "pix_fmt": "yuv420p", "options": options}).encode())
+                                     "codec": codec.encoder, "pix_fmt": "yuv420p", "options": codec.options}).encode())
 
     def frame(self, image: np.ndarray) -> None:
         self._send(FRAME, np.ascontiguousarray(image, dtype=np.uint8).data)
@@ -146,17 +185,30 @@ def place_encoders(cpus: frozenset[int] | None) -> None:
 
 def idle_encoder(label: str) -> EncoderProcess:
     """An encoder of this process with no file open (started when none is idle; dead ones are dropped)."""
-    global _POOL_PID
-    if _POOL_PID != os.getpid():  # a forked process starts its own children
-        _POOL.clear()
-        _POOL_PID = os.getpid()
-    _POOL[:] = [encoder for encoder in _POOL if encoder.alive]
-    for encoder in _POOL:
+    for encoder in _live_pool():
         if encoder.path is None:
             encoder.label = label
             return encoder
     _POOL.append(EncoderProcess(label, cpus=_PLACEMENT))
     return _POOL[-1]
+
+
+def start_encoders(labels: list[str]) -> None:
+    """Start idle encoders for `labels` now (each child takes ~0.2 s to import PyAV), so that their start-up
+    overlaps the caller's own set-up instead of delaying its first frames."""
+    idle = sum(encoder.path is None for encoder in _live_pool())
+    for label in labels[idle:]:
+        _POOL.append(EncoderProcess(label, cpus=_PLACEMENT))
+
+
+def _live_pool() -> list[EncoderProcess]:
+    """This process's encoders, dead ones dropped (a forked process starts its own children)."""
+    global _POOL_PID
+    if _POOL_PID != os.getpid():
+        _POOL.clear()
+        _POOL_PID = os.getpid()
+    _POOL[:] = [encoder for encoder in _POOL if encoder.alive]
+    return _POOL
 
 
 @atexit.register

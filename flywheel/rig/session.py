@@ -16,7 +16,7 @@ import threading
 import time
 import traceback
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -43,6 +43,7 @@ class CollectRequest:
     cameras: tuple[str, ...] = ("left", "right", "wrist")
     occluded: tuple[str, ...] = ()
     renderer: str = "auto"
+    video_codec: str | None = None  # default: what NAME's latest version holds, else DEFAULT_VIDEO_CODEC
     max_seconds: float = 25.0
     record_grid: bool = True
     gui: bool = False
@@ -50,6 +51,11 @@ class CollectRequest:
     policies: str | None = None  # where learned copilots (--copilot lstm:NAME) are looked up
     message: str = ""
     user: str = ""
+
+
+# The rig records H.264 unless told otherwise: a worker's encoders then cost a fifth of the simulation's CPU
+# instead of half (README, Performance); `--video-codec av1` records LeRobot's default.
+DEFAULT_VIDEO_CODEC = "h264"
 
 
 @dataclass
@@ -101,6 +107,7 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.operators import operator_kind
     from flywheel.rig.scenes import SCENES
+    from flywheel.video_encoder import video_codec
 
     validate_name(request.into)
     mode(request.mode)
@@ -118,6 +125,8 @@ def validate_request(request: CollectRequest) -> None:
     if request.workers > 1 and operator_kind(request.operator) != "scripted":
         raise UsageError(f"--workers {request.workers}: only the scripted operator can run several rigs at once")
     CameraSetup(request.resolution, request.cameras, frozenset(request.occluded), request.renderer)
+    if request.video_codec is not None:
+        video_codec(request.video_codec)
     load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     if request.policies:  # registered before the workers fork, so they see it too
         from flywheel.rig.copilots import register_copilot
@@ -149,9 +158,30 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> None:
     stored = {name: {"dtype": info.dtype, "shape": tuple(info.shape)}
               for name, info in latest.summary.features.items() if name not in DEFAULT_FEATURES}
     difference = feature_difference(stored, recorded, a_label=latest.key, b_label="this session")
+    held = stored_video_codecs(store, latest)
+    if not difference and request.video_codec is not None and held - {request.video_codec}:
+        difference = f"its videos are {', '.join(sorted(held))}, this session's {request.video_codec}"
     if difference:
         raise ConflictError(f"--into {request.into}: cannot append to {latest.key}: {difference}; collect with its "
                             f"settings or into a new NAME (then `flywheel merge` reports what differs)")
+
+
+def stored_video_codecs(store: Store, version) -> set[str]:
+    """The video codecs (info.json's video.codec) of `version`'s cameras."""
+    import json
+
+    info = json.loads((store.path(version) / "meta" / "info.json").read_text())
+    return {feature["info"]["video.codec"] for feature in info["features"].values()
+            if feature["dtype"] == "video" and "video.codec" in feature.get("info", {})}
+
+
+def session_codec(store: Store, request: CollectRequest) -> str:
+    """The codec this session records: the one asked for; else the one NAME's latest version holds; else h264."""
+    if request.video_codec is not None:
+        return request.video_codec
+    latest = store.catalog.latest(request.into)
+    held = stored_video_codecs(store, latest) if latest is not None else set()
+    return held.pop() if len(held) == 1 else DEFAULT_VIDEO_CODEC
 
 
 def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[EpisodeSummary], None] | None = None
@@ -166,6 +196,7 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
     validate_request(request)
     report = SessionReport(recovered=recover_sessions(store))
     refuse_unappendable(store, request)
+    request = replace(request, video_codec=session_codec(store, request))
     session_id = uuid.uuid4().hex
     params = {k: v for k, v in asdict(request).items() if k not in ("message", "user", "gui", "policies")}
     lineage = Lineage(operation="collect", params={**params, "session": session_id}, message=request.message,

@@ -45,8 +45,11 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
     from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.scenes import make_scene
-    from flywheel.rig.session import EpisodeSummary
+    from flywheel.rig.session import DEFAULT_VIDEO_CODEC, EpisodeSummary
 
+    from flywheel.video_encoder import start_encoders
+
+    start_encoders([f"observation.images.{camera}" for camera in request.cameras])  # while the rig is built
     world, chosen, operator, copilot, ik, features = build_rig(request)
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     setup = EpisodeSetup(world, chosen, operator, copilot, ik, None, max_seconds=request.max_seconds,
@@ -58,7 +61,8 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
             seed = request.seed + index
             scene = make_scene(request.scene, objects, seed)
             started = _now()
-            writer = setup.writer = EpisodeWriter(part_root(root, index), 30, features=features)
+            writer = setup.writer = EpisodeWriter(part_root(root, index), 30, features=features,
+                                                codec=request.video_codec or DEFAULT_VIDEO_CODEC)
             setup.crash_label = f"rig-episode-{index}"
             try:
                 outcome = run_episode(setup, scene, seed=seed)

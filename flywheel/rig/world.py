@@ -102,7 +102,10 @@ class World:
             with quiet_native_stderr((1, 2)):
                 self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
             if name == "egl" and not load_egl(self.client):
-                raise UsageError("--renderer egl: pybullet's eglRenderer plugin does not load here; use tiny")
+                if self.config.cameras.renderer != "auto":
+                    raise UsageError("--renderer egl: pybullet's eglRenderer plugin does not load here; use tiny")
+                forget_renderer(self.config)  # remembered from when it loaded: tiny now, timed afresh next time
+                name = "tiny"
             self.renderer = Renderer(self.client, self.config.cameras, name)
         c = self.client
         p.resetSimulation(physicsClientId=c)
@@ -282,18 +285,25 @@ class World:
         return self.renderer.render(body=self.robot, wrist_link=self.wrist_link)
 
 
-_CHOSEN: dict[tuple, str] = {}
+_CHOSEN: dict[str, str] = {}
 
 
 def choose_renderer(config: RigConfig, scene: Scene) -> str:
     """The configured renderer; for auto, whichever of egl and tiny renders this rig's cameras faster (each
-    timed in a throwaway client on `scene`; egl only where its plugin loads), remembered per process."""
+    timed in a throwaway client on `scene`; egl only where its plugin loads), remembered per process and,
+    through `flywheel.rig.renderer_cache`, per machine."""
     import dataclasses
+
+    from flywheel.rig import renderer_cache
 
     if config.cameras.renderer != "auto":
         return config.cameras.renderer
-    key = (config.embodiment.name, config.floating_hand, config.cameras)
+    key = _choice_key(config)
     if key not in _CHOSEN:
+        remembered = renderer_cache.recall(renderer_cache.choice_key(key))
+        if remembered is not None:
+            _CHOSEN[key] = remembered
+            return remembered
         rates = {}
         for name in ("egl", "tiny"):
             probe = World(dataclasses.replace(config, gui=False,
@@ -306,7 +316,23 @@ def choose_renderer(config: RigConfig, scene: Scene) -> str:
             finally:
                 probe.close()
         _CHOSEN[key] = max(rates, key=rates.get)
+        renderer_cache.remember(renderer_cache.choice_key(key), _CHOSEN[key])
     return _CHOSEN[key]
+
+
+def forget_renderer(config: RigConfig) -> None:
+    """Drop auto's remembered choice for `config` (it named a renderer that no longer loads)."""
+    from flywheel.rig import renderer_cache
+
+    _CHOSEN.pop(_choice_key(config), None)
+    renderer_cache.remember(renderer_cache.choice_key(_choice_key(config)), None)
+
+
+def _choice_key(config: RigConfig) -> str:
+    """What the renderers' speeds depend on, spelled the same in every process (no set reprs)."""
+    cameras = config.cameras
+    return (f"{config.embodiment.name}|floating={config.floating_hand}|{cameras.resolution}px|fov={cameras.fov}|"
+            f"cameras={','.join(cameras.names)}|occluded={','.join(sorted(cameras.occluded))}")
 
 
 def _tcp_offset() -> np.ndarray:

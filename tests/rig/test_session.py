@@ -45,6 +45,7 @@ def test_session_yields_a_dataset_lerobot_loads(rig_session):
     assert tuple(item["observation.tactile.force"].shape) == (5, 3)
     assert tuple(item["observation.tactile.grid"].shape) == (5, 10, 12, 3)
     assert tuple(item["observation.images.wrist"].shape) == (3, 32, 32)
+    assert dataset.meta.features["observation.images.wrist"]["info"]["video.codec"] == "h264"  # the rig's default
     assert item["task"] == PICK_PLACE
     names = dataset.meta.features["observation.state"]["names"]
     assert names[:6] == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
@@ -109,6 +110,20 @@ def test_a_session_the_existing_name_cannot_take_is_refused_before_it_runs(store
                                             r"missing from D_x@v1"):
         collect(store, CollectRequest(**{**rig_request, "into": "D_x"}))
     assert store.catalog.latest("D_x").key.seq == 1 and not list(store.layout.sessions.glob("*"))
+
+
+def test_a_session_into_an_existing_name_keeps_its_video_codec(store, rig_request):
+    from flywheel.errors import ConflictError
+    from flywheel.rig.session import stored_video_codecs
+
+    request = CollectRequest(**{**rig_request, "episodes": 1, "into": "D_x"})
+    with quiet_native_stderr():
+        collect(store, dataclasses.replace(request, video_codec="av1"))
+        appended = collect(store, request).commit.version  # no codec named: NAME's
+    assert appended.summary.episodes == 2 and stored_video_codecs(store, appended) == {"av1"}
+    with pytest.raises(ConflictError, match=r"cannot append to D_x@v2: its videos are av1, this session's h264"):
+        collect(store, dataclasses.replace(request, video_codec="h264"))
+    assert store.catalog.latest("D_x").key.seq == 2
 
 
 def _assert_same_frames(mine: dict, theirs: dict) -> None:
@@ -176,6 +191,7 @@ def test_collect_refuses_to_fork_from_a_process_that_used_egl(store, rig_request
     ({"mode": "juggling"}, "unknown mode"),
     ({"objects": "nowhere.toml"}, "nowhere.toml"),
     ({"resolution": 16}, "at least 32 px"),
+    ({"video_codec": "vp9"}, "unknown video codec 'vp9'; choose one of av1, h264"),
     ({"workers": 2, "operator": "keyboard"}, "only the scripted operator"),
     ({"into": "bad name"}, "bad name"),
 ])

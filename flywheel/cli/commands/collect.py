@@ -33,6 +33,9 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--occlude", action="append", default=[], metavar="CAMERA",
                      help="record black frames for CAMERA (left, right, wrist); repeatable")
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
+    cmd.add_argument("--video-codec", choices=("av1", "h264"),
+                     help="how cameras are encoded (default: NAME's, else h264, the cheapest to record; "
+                          "av1 is LeRobot's default)")
     cmd.add_argument("--max-seconds", type=float, default=25.0, help="an episode's time limit (simulated)")
     cmd.add_argument("--no-grid", action="store_true", help="do not record the raw taxel grids")
     cmd.add_argument("--gui", action="store_true", help="show pybullet's GUI (needs a display)")
@@ -48,7 +51,8 @@ def run_collect(ctx: Context) -> int:
     request = CollectRequest(mode=args.mode, episodes=args.episodes, into=args.into, objects=args.objects,
                              scene=args.scene, seed=args.seed, workers=args.workers, operator=args.operator,
                              copilot=args.copilot, embodiment=args.embodiment, resolution=args.resolution,
-                             occluded=tuple(args.occlude), renderer=args.renderer, max_seconds=args.max_seconds,
+                             occluded=tuple(args.occlude), renderer=args.renderer,
+                             video_codec=args.video_codec, max_seconds=args.max_seconds,
                              record_grid=not args.no_grid, gui=args.gui, message=args.message,
                              policies=str(ctx.config.policies_root),
                              user=ctx.config.user)
