@@ -42,7 +42,6 @@ class VideoCodec:
     name: str
     encoder: str  # the FFmpeg encoder PyAV opens
     options: dict[str, str]
-    note: str
 
 
 def _lerobot_av1() -> dict[str, str]:
@@ -55,9 +54,8 @@ def _lerobot_av1() -> dict[str, str]:
 # uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
 # 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
 _CODECS = {
-    "av1": lambda: VideoCodec("av1", "libsvtav1", _lerobot_av1(), "SVT-AV1 with LeRobot's options"),
-    "h264": lambda: VideoCodec("h264", "libx264", {"g": "2", "crf": "26", "preset": "ultrafast"},
-                               "x264 ultrafast, crf 26, keyframe every 2 frames"),
+    "av1": lambda: VideoCodec("av1", "libsvtav1", _lerobot_av1()),
+    "h264": lambda: VideoCodec("h264", "libx264", {"g": "2", "crf": "26", "preset": "ultrafast"}),
 }
 VIDEO_CODECS = tuple(_CODECS)
 

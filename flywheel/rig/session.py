@@ -53,8 +53,8 @@ class CollectRequest:
     user: str = ""
 
 
-# The rig records H.264 unless told otherwise: a worker's encoders then cost a fifth of the simulation's CPU
-# instead of half (README, Performance); `--video-codec av1` records LeRobot's default.
+# The rig records H.264 unless told otherwise: a worker's encoders then cost a fifth of its own CPU instead
+# of two fifths (README, Performance); `--video-codec av1` records LeRobot's default.
 DEFAULT_VIDEO_CODEC = "h264"
 
 
@@ -138,9 +138,10 @@ def validate_request(request: CollectRequest) -> None:
     operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
 
 
-def refuse_unappendable(store: Store, request: CollectRequest) -> None:
+def refuse_unappendable(store: Store, request: CollectRequest) -> set[str]:
     """Before any episode runs: refuse a session into an existing NAME whose latest version has other features
-    (another resolution, camera set, hand, mode or Flywheel version), which could not be appended at the end."""
+    (another resolution, camera set, hand, mode or Flywheel version) or another video codec, which could not be
+    appended at the end. Returns that version's video codecs (none for a new NAME)."""
     from lerobot.datasets.utils import DEFAULT_FEATURES
 
     from flywheel.algebra.compat import feature_difference
@@ -151,7 +152,7 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> None:
 
     latest = store.catalog.latest(request.into)
     if latest is None:
-        return
+        return set()
     cameras = CameraSetup(request.resolution, tuple(request.cameras), frozenset(request.occluded), request.renderer)
     recorded = session_features(embodiment(request.embodiment), floating=mode(request.mode).floating_hand,
                                 cameras=cameras.names, resolution=cameras.resolution, grid=request.record_grid)
@@ -164,6 +165,7 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> None:
     if difference:
         raise ConflictError(f"--into {request.into}: cannot append to {latest.key}: {difference}; collect with its "
                             f"settings or into a new NAME (then `flywheel merge` reports what differs)")
+    return held
 
 
 def stored_video_codecs(store: Store, version) -> set[str]:
@@ -175,13 +177,12 @@ def stored_video_codecs(store: Store, version) -> set[str]:
             if feature["dtype"] == "video" and "video.codec" in feature.get("info", {})}
 
 
-def session_codec(store: Store, request: CollectRequest) -> str:
-    """The codec this session records: the one asked for; else the one NAME's latest version holds; else h264."""
+def session_codec(request: CollectRequest, held: set[str]) -> str:
+    """The codec this session records: the one asked for; else the one NAME's latest version holds (`held`);
+    else h264."""
     if request.video_codec is not None:
         return request.video_codec
-    latest = store.catalog.latest(request.into)
-    held = stored_video_codecs(store, latest) if latest is not None else set()
-    return held.pop() if len(held) == 1 else DEFAULT_VIDEO_CODEC
+    return next(iter(held)) if len(held) == 1 else DEFAULT_VIDEO_CODEC
 
 
 def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[EpisodeSummary], None] | None = None
@@ -195,8 +196,8 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
 
     validate_request(request)
     report = SessionReport(recovered=recover_sessions(store))
-    refuse_unappendable(store, request)
-    request = replace(request, video_codec=session_codec(store, request))
+    held = refuse_unappendable(store, request)
+    request = replace(request, video_codec=session_codec(request, held))
     session_id = uuid.uuid4().hex
     params = {k: v for k, v in asdict(request).items() if k not in ("message", "user", "gui", "policies")}
     lineage = Lineage(operation="collect", params={**params, "session": session_id}, message=request.message,

@@ -324,8 +324,9 @@ def forget_renderer(config: RigConfig) -> None:
     """Drop auto's remembered choice for `config` (it named a renderer that no longer loads)."""
     from flywheel.rig import renderer_cache
 
-    _CHOSEN.pop(_choice_key(config), None)
-    renderer_cache.remember(renderer_cache.choice_key(_choice_key(config)), None)
+    key = _choice_key(config)
+    _CHOSEN.pop(key, None)
+    renderer_cache.remember(renderer_cache.choice_key(key), None)
 
 
 def _choice_key(config: RigConfig) -> str:
