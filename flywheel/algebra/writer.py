@@ -124,7 +124,10 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         frame["frame_index"] = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
         frame["timestamp"] = (frame["frame_index"].to_numpy() / out_fps).astype(np.float32)
         frame["index"] = np.arange(next_index, next_index + len(frame), dtype=np.int64)
-        values = {key: dense(frame[key].to_numpy()) for key in numeric}
+        # in the feature's own dtype, as LeRobot loads it: n-d cells are stored widened to float64 (see
+        # dataset_files.nested_cell), and LeRobot's quantiles come from histograms that bin float64 differently
+        values = {key: dense(frame[key].to_numpy()).astype(info["features"][key]["dtype"], copy=False)
+                  for key in numeric}
         for key in numeric:
             output.numeric.setdefault(key, []).append(values[key])
         offsets = np.concatenate([[0], np.cumsum(lengths)])

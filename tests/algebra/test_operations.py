@@ -229,3 +229,20 @@ def test_every_merge_input_is_a_parent_even_when_all_its_episodes_are_duplicates
     merged = merge_versions(algebra_store, ["D_a", "D_a_again"], into="D_once").commit.version
     assert merged.summary.episodes == 2
     assert [p.key.name for p in merged.parents] == ["D_a", "D_a_again"]
+
+
+def test_trim_and_filter_keep_the_rigs_h264_frames_pixel_identical(assert_stats, rig_session, store):
+    """The rig records H.264 (a keyframe every 2 frames): cuts at an odd frame are still stream copies."""
+    from flywheel.rig.session import stored_video_codecs
+    from flywheel.store.add import add_dataset
+
+    rig_store, report = rig_session
+    add_dataset(store, "D_rig", rig_store.path(report.commit.version))
+    trim_version(store, "D_rig", cuts={0: (3, 40)}, into="D_rig_cut")
+    filter_version(store, "D_rig", where="seed == 1", into="D_rig_one")
+    source = load(store, "D_rig")
+    assert_same_frames(episode(load(store, "D_rig_cut"), 0), episode(source, 0, frames=(3, 40)))
+    assert_same_frames(episode(load(store, "D_rig_one"), 0), episode(source, 1))
+    for name in ("D_rig_cut", "D_rig_one"):
+        assert stored_video_codecs(store, store.resolve(name)) == {"h264"}
+        assert_stats(store, name)
