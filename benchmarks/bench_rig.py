@@ -33,6 +33,7 @@ from flywheel.rig.session import CollectRequest, collect
 from flywheel.rig.world import PHYSICS_HZ, RigConfig, World
 from flywheel.samples import quiet_native_stderr
 from flywheel.store.store import Store
+from flywheel.video_encoder import VIDEO_CODECS
 
 
 def bare_loop(resolution: int, renderer: str, seed: int, targets: np.ndarray | None, frames: int) -> tuple[float, str]:
@@ -78,13 +79,13 @@ def main() -> None:
     parser.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     parser.add_argument("--rounds", type=int, default=3, help="each round times all three; the best of each is "
                         "compared, since this machine's timings wander by 20 %% and more between runs")
-    parser.add_argument("--video-codec", choices=("av1", "h264"), help="default: the rig's (h264)")
+    parser.add_argument("--video-codec", choices=VIDEO_CODECS, help="default: the rig's (h264)")
     args = parser.parse_args()
     if args.renderer == "auto":
         with multiprocessing.get_context("spawn").Pool(1) as pool:  # EGL must not touch this process
             chosen, seconds = pool.apply(_choose_renderer, (args.resolution,))
         print(f"renderer choice for these cameras on this machine: {chosen}, {seconds:.2f} s "
-              f"(0 when an earlier session made it)", flush=True)
+              f"(near 0 when an earlier session made it)", flush=True)
     quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
     rounds = []
     for round_ in range(1, args.rounds + 1):

@@ -37,9 +37,8 @@ STATS_TARGET_SIDE = 150
 
 @dataclass(frozen=True)
 class VideoCodec:
-    """How a recording encodes its cameras: `name` is what LeRobot's info.json records as video.codec."""
+    """How a recording encodes its cameras (registered under the name info.json records as video.codec)."""
 
-    name: str
     encoder: str  # the FFmpeg encoder PyAV opens
     options: dict[str, str]
 
@@ -54,8 +53,8 @@ def _lerobot_av1() -> dict[str, str]:
 # uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
 # 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
 _CODECS = {
-    "av1": lambda: VideoCodec("av1", "libsvtav1", _lerobot_av1()),
-    "h264": lambda: VideoCodec("h264", "libx264", {"g": "2", "crf": "26", "preset": "ultrafast"}),
+    "av1": lambda: VideoCodec("libsvtav1", _lerobot_av1()),
+    "h264": lambda: VideoCodec("libx264", {"g": "2", "crf": "26", "preset": "ultrafast"}),
 }
 VIDEO_CODECS = tuple(_CODECS)
 
