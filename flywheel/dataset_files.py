@@ -33,13 +33,27 @@ def stored_columns(info) -> list[str]:
 
 
 def write_table(table, path: Path) -> None:
-    """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists."""
+    """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists.
+
+    Arrow-backed columns (see `tables.read_arrow_backed`) are written as plain numpy and object columns: pandas
+    would record their Arrow dtypes in the file's pandas metadata, and cannot parse nested ones back, so any
+    plain `pandas.read_parquet` of the file (LeRobot's `aggregate_datasets` does one) would fail.
+    """
+    import pandas as pd
+
     with collector_paused():
+        columns = {}
         for name in table.columns:
             column = table[name]
-            if column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
-                table[name] = [nested_cell(value) for value in column]
-        table.to_parquet(path, index=False)
+            if isinstance(column.dtype, pd.ArrowDtype):
+                columns[name] = column.to_numpy()  # list cells become arrays at Arrow's speed, nested ones too
+            elif column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
+                columns[name] = [nested_cell(value) for value in column]
+            else:
+                columns[name] = column.to_numpy()
+        # dictionary encoding first tries every column as a dictionary: most of the write time for float rows
+        # (0.15 s instead of 0.03 s for 7 k rows of three 12 to 18 float vectors), for nothing, as they rarely repeat
+        pd.DataFrame(columns).to_parquet(path, index=False, use_dictionary=False)
 
 
 def nested_cell(value: np.ndarray) -> list:
@@ -59,37 +73,59 @@ def _down_to_rows(value: np.ndarray) -> list:
 
 def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows: list[dict[str, Any]],
                      numeric: dict[str, list[np.ndarray]], fps: float) -> None:
+    """meta/ from the episodes' LeRobot columns (`rows`, statistics included) and each numeric feature's values.
+
+    `numeric` holds each numeric feature's values, in frame order, for the global statistics.
+    """
+    import pandas as pd
+
+    video_stats = {key: [S.as_image_stats({s.split("/")[-1]: v for s, v in row.items() if s.startswith(f"stats/{key}/")})
+                         for row in rows] for key in video_features(info)}
+    write_episode_files(root, info=info, tasks=tasks, episodes=pd.DataFrame(_episode_columns(rows)), numeric=numeric,
+                        video_stats=video_stats, fps=fps)
+
+
+def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], episodes, numeric: dict[str, list[np.ndarray]],
+                        video_stats: dict[str, list[dict[str, np.ndarray]]], fps: float) -> None:
     """meta/episodes, tasks, stats (numeric from scratch, video pooled per episode) and info.
 
-    `rows` are the episodes' LeRobot columns (statistics included); `numeric` holds each numeric
-    feature's values, in frame order, for the global statistics.
+    `episodes` is the episodes table (pandas, one row per episode, LeRobot's columns); `video_stats` each video
+    feature's per-episode statistics in LeRobot's (C, 1, 1) shapes.
     """
     import pandas as pd
     from lerobot.datasets.utils import write_info, write_stats, write_tasks
 
-    for row in rows:
-        row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
+    episodes["meta/episodes/chunk_index"] = 0
+    episodes["meta/episodes/file_index"] = 0
     path = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_table(pd.DataFrame(_episode_columns(rows)), path)
+    write_table(episodes[episode_column_order(episodes.columns)], path)
     write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), root)
     global_stats = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()}
-    for key in (k for k, f in info["features"].items() if f["dtype"] == "video"):
-        global_stats[key] = S.pooled([S.as_image_stats({s.split("/")[-1]: v for s, v in row.items()
-                                                        if s.startswith(f"stats/{key}/")}) for row in rows])
+    global_stats.update({key: S.pooled(stats) for key, stats in video_stats.items()})
     write_stats(global_stats, root)
-    info.update({"fps": fps, "total_episodes": len(rows), "total_frames": sum(r["length"] for r in rows),
-                 "total_tasks": len(tasks), "splits": {"train": f"0:{len(rows)}"}})
+    total_frames = int(np.asarray(episodes["length"]).sum())
+    info.update({"fps": fps, "total_episodes": len(episodes), "total_frames": total_frames,
+                 "total_tasks": len(tasks), "splits": {"train": f"0:{len(episodes)}"}})
     write_info(info, root)
 
 
+def video_features(info: dict[str, Any]) -> list[str]:
+    return [key for key, feature in info["features"].items() if feature["dtype"] == "video"]
+
+
+def episode_column_order(names) -> list[str]:
+    """LeRobot's leading episode columns, then the rest by name."""
+    first = ["episode_index", "tasks", "length"]
+    return first + sorted(set(names) - set(first))
+
+
 def _episode_columns(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
-    order = ["episode_index", "tasks", "length"]
-    names = order + sorted({k for row in rows for k in row} - set(order))
-    return {name: [_cell(name, row[name]) for row in rows] for name in names}
+    names = episode_column_order({k for row in rows for k in row})
+    return {name: [episode_cell(name, row[name]) for row in rows] for name in names}
 
 
-def _cell(name: str, value: Any) -> Any:
+def episode_cell(name: str, value: Any) -> Any:
     """Statistics in one dtype per column (carried and recomputed ones differ in precision)."""
     if name.startswith("stats/"):
         dtype = np.int64 if name.endswith("/count") else np.float64

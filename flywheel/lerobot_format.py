@@ -17,7 +17,7 @@ from typing import Any
 from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
 from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
-from flywheel.tables import dense, read_parquet
+from flywheel.tables import dense, read_arrow_backed, read_parquet
 
 SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
 INFO = "meta/info.json"
@@ -123,8 +123,11 @@ def inspect_dataset(
     return DatasetScan(summary, records)
 
 
-def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None, *, dense_rows: bool = True):
+def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None, *, dense_rows: bool = True,
+                  arrow_backed: bool = False):
     try:
+        if arrow_backed:
+            return read_arrow_backed(paths.root / relative, columns=columns)
         return read_parquet(paths.root / relative, columns=columns, dense_rows=dense_rows)
     except FileNotFoundError:
         raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
@@ -152,7 +155,7 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
     frames = []
     for path in sorted((paths.root / EPISODES_DIR).glob("*/*.parquet")):
         relative = path.relative_to(paths.root).as_posix()
-        frame = _read_parquet(paths, relative, dense_rows=False)  # statistics are not read here
+        frame = _read_parquet(paths, relative, arrow_backed=True)  # statistics columns stay Arrow, unconverted
         frames.append(frame[[c for c in frame.columns if not c.startswith("stats/")]])
     episodes = pd.concat(frames, ignore_index=True).sort_values("episode_index").to_dict("records")
     for column in ("episode_index", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index"):

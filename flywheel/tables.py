@@ -21,6 +21,44 @@ def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bo
         return _densified(pd.read_parquet(path, columns=columns, use_threads=False), dense_rows)
 
 
+def read_arrow_backed(path: Path, columns: list[str] | None = None):
+    """A parquet file as pandas with Arrow-backed columns: list columns stay Arrow arrays, no Python object per cell.
+
+    What operations that pass rows through use: taking rows and writing them back keeps every column's
+    stored type (a LeRobot extension type included), and `column_values` reads numbers out at Arrow speed.
+    """
+    import pandas as pd
+
+    return pd.read_parquet(path, columns=columns, dtype_backend="pyarrow")
+
+
+def column_values(series):
+    """A column's numbers as one dense array, rows first: Arrow list columns are flattened level by level."""
+    import numpy as np
+    import pandas as pd
+
+    if not isinstance(series.dtype, pd.ArrowDtype):
+        return dense(series.to_numpy())
+    level, shape = series, [len(series)]
+    while True:
+        try:
+            accessor = level.list
+        except AttributeError:
+            break
+        lengths = accessor.len().to_numpy()
+        if not len(lengths) or (lengths != lengths[0]).any():
+            return dense(np.asarray(series.array))  # ragged or empty: cell by cell, as `dense` judges
+        shape.append(int(lengths[0]))
+        level = accessor.flatten()
+    try:
+        flat = level.to_numpy(dtype=level.dtype.numpy_dtype)
+    except (TypeError, ValueError, NotImplementedError):  # an extension type (e.g. HF datasets' Array2D)
+        return dense(np.asarray(series.array))
+    if flat.dtype == object:
+        return dense(np.asarray(series.array))
+    return np.ascontiguousarray(flat.reshape(shape))
+
+
 def _densified(frame, dense_rows: bool):
     import numpy as np
     import pandas as pd

@@ -1,4 +1,4 @@
-"""`dense`: nested object arrays (as pandas reads parquet list columns) back to one numeric array."""
+"""`dense` and `column_values`: parquet list columns, read as nested object arrays or Arrow-backed, back to one numeric array."""
 
 import numpy as np
 import pytest
@@ -78,3 +78,31 @@ def test_n_d_cells_are_stored_exactly_as_their_nested_python_lists_would_be(cell
         got, expected = (dense(read_parquet(p, dense_rows=False)["grid"].to_numpy()) for p in (fast, plain))
     assert got.dtype == expected.dtype and got.shape == expected.shape
     assert got.tobytes() == expected.tobytes()
+
+
+@given(hnp.arrays(st.sampled_from([np.float32, np.float64, np.int64]),
+                  hnp.array_shapes(min_dims=1, max_dims=4, min_side=1, max_side=4)))
+def test_arrow_backed_columns_give_the_values_written_and_write_back_plainly(array):
+    """`column_values` of an Arrow-backed read equals `dense` of the object read, dtype included; the Arrow-backed
+    frame written back is a file plain pandas reads (pandas cannot parse nested Arrow dtypes from its metadata)."""
+    import tempfile
+    from pathlib import Path
+
+    import pandas as pd
+
+    from flywheel.dataset_files import write_table
+    from flywheel.tables import column_values, read_arrow_backed, read_parquet
+
+    column = array if array.ndim == 1 else pd.Series(list(array), dtype=object)
+    with tempfile.TemporaryDirectory() as scratch:
+        first, again = Path(scratch) / "first.parquet", Path(scratch) / "again.parquet"
+        write_table(pd.DataFrame({"x": column}), first)
+        expected = dense(read_parquet(first, dense_rows=False)["x"].to_numpy())
+        arrow_backed = read_arrow_backed(first)
+        got = column_values(arrow_backed["x"])
+        write_table(arrow_backed, again)
+        plain = pd.read_parquet(again)
+    assert got.dtype == expected.dtype and got.shape == expected.shape == array.shape
+    assert got.tobytes() == expected.tobytes()
+    back = dense(plain["x"].to_numpy())
+    assert back.dtype == expected.dtype and back.tobytes() == expected.tobytes()

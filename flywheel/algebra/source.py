@@ -30,14 +30,26 @@ class DatasetSource:
         return json.loads((self.root / "meta" / "info.json").read_text(encoding="utf-8"))
 
     @cached_property
-    def episodes(self) -> dict[int, dict[str, Any]]:
-        """LeRobot's episode rows (statistics columns included), by episode index."""
+    def episode_table(self):
+        """LeRobot's episode rows, statistics columns included, Arrow-backed, in episode order (row i is episode i's
+        position in `episode_positions`)."""
         import pandas as pd
 
-        from flywheel.tables import read_parquet
+        from flywheel.tables import read_arrow_backed
 
-        frames = [read_parquet(path, dense_rows=False) for path in sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))]
-        rows = pd.concat(frames, ignore_index=True).to_dict("records")
+        frames = [read_arrow_backed(path) for path in sorted((self.root / "meta" / "episodes").glob("*/*.parquet"))]
+        table = pd.concat(frames, ignore_index=True) if len(frames) != 1 else frames[0]
+        return table.sort_values("episode_index", kind="stable").reset_index(drop=True)
+
+    @cached_property
+    def episode_positions(self) -> dict[int, int]:
+        return {int(episode): position for position, episode in enumerate(self.episode_table["episode_index"].to_numpy())}
+
+    @cached_property
+    def episodes(self) -> dict[int, dict[str, Any]]:
+        """LeRobot's episode rows without their statistics columns, by episode index."""
+        table = self.episode_table
+        rows = table[[c for c in table.columns if not c.startswith("stats/")]].to_dict("records")
         return {int(row["episode_index"]): row for row in rows}
 
     @cached_property
@@ -65,21 +77,28 @@ class DatasetSource:
         row = self.episodes[episode]
         return float(row[f"videos/{key}/from_timestamp"]), float(row[f"videos/{key}/to_timestamp"])
 
-    def episode_stats(self, episode: int) -> dict[str, dict[str, Any]]:
-        """The per-episode statistics LeRobot stored, as {feature: {stat: value}}."""
-        return self._all_stats[episode]
+    def column_values(self, column: str):
+        """One episode column (e.g. `stats/action/mean`) as a dense array in `episode_table` order; None if absent."""
+        if column not in self._column_cache:
+            from flywheel.tables import column_values
+
+            table = self.episode_table
+            self._column_cache[column] = column_values(table[column]) if column in table.columns else None
+        return self._column_cache[column]
 
     @cached_property
-    def _all_stats(self) -> dict[int, dict[str, dict[str, Any]]]:
-        columns = [(c, *c[len("stats/"):].rpartition("/")[::2]) for c in next(iter(self.episodes.values()), {})
-                   if c.startswith("stats/")]
-        found: dict[int, dict[str, dict[str, Any]]] = {}
-        for index, row in self.episodes.items():
-            stats: dict[str, dict[str, Any]] = {}
-            for column, feature, stat in columns:
-                stats.setdefault(feature, {})[stat] = row[column]
-            found[index] = stats
+    def stats_columns(self) -> dict[str, dict[str, str]]:
+        """The stored per-episode statistics columns, as {feature: {stat: column}}."""
+        found: dict[str, dict[str, str]] = {}
+        for column in self.episode_table.columns:
+            if column.startswith("stats/"):
+                feature, _, stat = column[len("stats/"):].rpartition("/")
+                found.setdefault(feature, {})[stat] = column
         return found
+
+    @cached_property
+    def _column_cache(self) -> dict[str, Any]:
+        return {}
 
 
 @dataclass

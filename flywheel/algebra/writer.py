@@ -19,10 +19,11 @@ from flywheel.algebra import stats as S
 from flywheel.algebra.compat import check_compatible
 from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
-from flywheel.errors import UsageError
+from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.staging import StagingArea
-from flywheel.dataset_files import source_stamps_path, stored_columns, write_meta_files, write_table
-from flywheel.tables import dense, read_parquet
+from flywheel.dataset_files import (episode_cell, source_stamps_path, stored_columns, video_features, write_episode_files,
+                                    write_table)
+from flywheel.tables import column_values, dense, read_arrow_backed, read_parquet
 
 
 
@@ -47,9 +48,14 @@ class EpisodePick:
 
 @dataclass
 class _Output:
-    """What is known about each output episode while the dataset is written."""
+    """What is known about each output episode while the dataset is written.
 
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    `rows` hold the episode columns written for each output episode (its positions, and statistics that
+    changed); an episode marked `carried` takes every other statistics column from its source row as stored.
+    """
+
+    rows: list[dict[str, Any]]
+    carried: list[bool]
     numeric: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
 
@@ -71,7 +77,7 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
     info = copy.deepcopy(sources[0].info)
     out_fps = info["fps"] if fps is None else (int(fps) if float(fps).is_integer() else fps)
     tasks = _task_table(picks)
-    output = _Output(rows=[{} for _ in picks])
+    output = _Output(rows=[{} for _ in picks], carried=[False] * len(picks))
     _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
     for key in sources[0].video_keys:
         _write_video(area, picks, info, key, output)
@@ -106,28 +112,34 @@ def _runs(picks: Sequence[EpisodePick], locate) -> list[list[int]]:
 
 
 def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int) -> None:
-    """Rewrite the data rows, one output file per run of picks from one source file; columns stay arrays."""
+    """Rewrite the data rows, one output file per run of picks from one source file; columns stay Arrow arrays.
+
+    A file whose rows would come out exactly as stored (all kept, in order, nothing renumbered) is linked.
+    """
     numeric = S.numeric_features(info["features"])
     next_index = 0
     for file_index, run in enumerate(_runs(picks, lambda p: p.source.data_path(p.episode))):
         source = picks[run[0]].source
-        # nested cells stay as read (no per-row densifying): parquet takes them back as they came
-        table = read_parquet(source.root / source.data_path(picks[run[0]].episode), dense_rows=False)
-        codes = table["episode_index"].to_numpy()
+        source_relative = source.data_path(picks[run[0]].episode)
+        table = read_arrow_backed(source.root / source_relative)
+        codes = column_values(table["episode_index"])
         selections = [_positions(codes, picks[i], frame_step) for i in run]
         lengths = np.array([len(s) for s in selections])
         chosen = np.concatenate(selections)
         frame = table.iloc[chosen].reset_index(drop=True)
         task_of = np.array([tasks.index(t) for t in source.tasks], dtype=np.int64)
-        frame["task_index"] = task_of[frame["task_index"].to_numpy()]
-        frame["episode_index"] = np.repeat(np.array(run, dtype=np.int64), lengths)
-        frame["frame_index"] = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
-        frame["timestamp"] = (frame["frame_index"].to_numpy() / out_fps).astype(np.float32)
-        frame["index"] = np.arange(next_index, next_index + len(frame), dtype=np.int64)
+        frame_index = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
+        renumbered = {
+            "task_index": task_of[column_values(frame["task_index"])],
+            "episode_index": np.repeat(np.array(run, dtype=np.int64), lengths),
+            "frame_index": frame_index,
+            "timestamp": (frame_index / out_fps).astype(np.float32),
+            "index": np.arange(next_index, next_index + len(frame), dtype=np.int64),
+        }
         # in the feature's own dtype, as LeRobot loads it: n-d cells are stored widened to float64 (see
         # dataset_files.nested_cell), and LeRobot's quantiles come from histograms that bin float64 differently
-        values = {key: dense(frame[key].to_numpy()).astype(info["features"][key]["dtype"], copy=False)
-                  for key in numeric}
+        values = {key: (renumbered[key] if key in renumbered else column_values(frame[key]))
+                  .astype(info["features"][key]["dtype"], copy=False) for key in numeric}
         for key in numeric:
             output.numeric.setdefault(key, []).append(values[key])
         offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -139,13 +151,33 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
                         "dataset_from_index": next_index + int(offsets[slot]),
                         "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
-            for key, stats in _episode_stats(picks[i], i, row, part, frame_step, identity_tasks).items():
-                row.update({f"stats/{key}/{stat}": value for stat, value in stats.items()})
+            stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
+            for key, found in stats.items():
+                row.update({f"stats/{key}/{stat}": value for stat, value in found.items()})
         relative = _output_data_path(info, file_index)
-        _carry_source_stamps(area, source.root / source_stamps_path(source.data_path(picks[run[0]].episode)), chosen,
-                             relative, first_index=next_index)
+        if _as_stored(table, chosen, renumbered):
+            _link_data(area, source, source_relative, relative)
+        else:
+            for name, column in renumbered.items():
+                frame[name] = column
+            _carry_source_stamps(area, source.root / source_stamps_path(source_relative), chosen, relative,
+                                 first_index=next_index)
+            _flush_data(area, info, frame, relative)
         next_index += len(frame)
-        _flush_data(area, info, [frame], relative)
+
+
+def _as_stored(table, chosen: np.ndarray, renumbered: dict[str, np.ndarray]) -> bool:
+    """Whether the output rows are the stored file's rows unchanged: every row, in order, same positions."""
+    if len(chosen) != len(table) or not np.array_equal(chosen, np.arange(len(table))):
+        return False
+    return all(np.array_equal(column, column_values(table[name])) for name, column in renumbered.items())
+
+
+def _link_data(area: StagingArea, source: DatasetSource, source_relative: str, relative: str) -> None:
+    area.link_file(source.root / source_relative, relative, source.files.get(source_relative))
+    stamps = source_stamps_path(source_relative)
+    if (source.root / stamps).exists():
+        area.link_file(source.root / stamps, source_stamps_path(relative), source.files.get(stamps))
 
 
 def _output_data_path(info, file_index: int) -> str:
@@ -172,32 +204,38 @@ def _positions(codes: np.ndarray, pick: EpisodePick, frame_step: int) -> np.ndar
     return positions[::frame_step]
 
 
-def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int, identity_tasks: bool):
-    """Per-episode statistics: an unchanged episode keeps its own (renumbered columns shifted, which moves every
-    location statistic by the same amount and leaves the spread); anything else is computed from its frames."""
-    carried = pick.source.episode_stats(pick.episode) if pick.unchanged and frame_step == 1 else {}
-    source_row = pick.source.episodes[pick.episode]
+def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int,
+                   identity_tasks: bool) -> tuple[dict[str, dict[str, Any]], bool]:
+    """Per-episode statistics to write, and whether the episode's other statistics are carried as stored.
+
+    An unchanged episode keeps its own: renumbered columns are shifted, which moves every location statistic by
+    the same amount and leaves the spread. Anything else is computed from its frames.
+    """
+    if not (pick.unchanged and frame_step == 1):
+        return {key: S.numeric_stats(values) for key, values in part.items()}, False
+    source = pick.source
+    position = source.episode_positions[pick.episode]
+    source_row = source.episodes[pick.episode]
     shifts = {"index": row["dataset_from_index"] - int(source_row["dataset_from_index"]),
               "episode_index": new_index - pick.episode, "task_index": 0 if identity_tasks else None}
     found = {}
     for key, values in part.items():
-        stats = carried.get(key)
+        stored = source.stats_columns.get(key)
         shift = shifts.get(key, 0)
-        if stats is None or shift is None:
+        if stored and shift == 0:
+            continue
+        if not stored or shift is None:
             found[key] = S.numeric_stats(values)
-        else:
-            found[key] = {stat: (value if stat in ("std", "count") else dense(np.asarray(value)) + shift)
-                          for stat, value in stats.items()}
-    return found
+            continue
+        found[key] = {stat: source.column_values(column)[position] + (0 if stat in ("std", "count") else shift)
+                      for stat, column in stored.items()}
+    return found, True
 
 
-def _flush_data(area: StagingArea, info, frames, relative: str) -> None:
-    import pandas as pd
-
+def _flush_data(area: StagingArea, info, frame, relative: str) -> None:
     path = area.path / relative
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = pd.concat(frames, ignore_index=True)[stored_columns(info)]
-    write_table(table, path)
+    write_table(frame[stored_columns(info)], path)
 
 
 def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> None:
@@ -226,19 +264,97 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> N
                 f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": number,
                 f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end,
             })
-            output.rows[i].update({f"stats/{key}/{k}": v for k, v in _video_episode_stats(picks[i], key, start, end,
-                                                                                          area.path / relative).items()})
+            if picks[i].unchanged and key in picks[i].source.stats_columns:
+                if not output.carried[i]:  # the frames are the stored ones, its other statistics are not
+                    output.rows[i].update(_stored_stats(picks[i], key))
+            else:
+                output.rows[i].update({f"stats/{key}/{k}": v for k, v in
+                                       _video_episode_stats(picks[i], start, area.path / relative).items()})
 
 
-def _video_episode_stats(pick: EpisodePick, key: str, start: float, end: float, path: Path) -> dict[str, Any]:
-    if pick.unchanged:
-        return S.as_image_stats(pick.source.episode_stats(pick.episode)[key])
+def _stored_stats(pick: EpisodePick, key: str) -> dict[str, np.ndarray]:
+    source = pick.source
+    position = source.episode_positions[pick.episode]
+    return {column: source.column_values(column)[position] for column in source.stats_columns[key].values()}
+
+
+def _video_episode_stats(pick: EpisodePick, start: float, path: Path) -> dict[str, Any]:
+    """LeRobot's statistics of a changed episode's frames, decoded from the output file."""
     from flywheel.algebra.decode import decode_range
 
     return S.video_stats_from_frames(decode_range(path, start, pick.length, fps=float(pick.source.info["fps"])))
 
 
 def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_fps: float) -> None:
+    import pandas as pd
+
     for index, (pick, row) in enumerate(zip(picks, output.rows)):
         row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks)})
-    write_meta_files(area.path, info=info, tasks=tasks, rows=output.rows, numeric=output.numeric, fps=out_fps)
+    stored = _stored_rows(picks) if all(output.carried) else []
+    columns = {name: _episode_column(name, picks, output, stored) for name in _episode_column_names(picks, output)}
+    video_stats = {}
+    for key in video_features(info):
+        values = {name.rpartition("/")[2]: _episode_values(name, picks, output)
+                  for name in columns if name.startswith(f"stats/{key}/")}
+        video_stats[key] = [S.as_image_stats({stat: found[i] for stat, found in values.items()}) for i in range(len(picks))]
+    write_episode_files(area.path, info=info, tasks=tasks, episodes=pd.DataFrame(columns), numeric=output.numeric,
+                        video_stats=video_stats, fps=out_fps)
+
+
+def _episode_column_names(picks, output: _Output) -> list[str]:
+    names = {name for row in output.rows for name in row}
+    for pick, carried in zip(picks, output.carried):
+        if carried:
+            names.update(column for stored in pick.source.stats_columns.values() for column in stored.values())
+    return sorted(names)
+
+
+def _stored_rows(picks) -> list[tuple[DatasetSource, Any]]:
+    """The picks' stored episode rows, one Arrow-backed frame per run of picks from one source (taken at once)."""
+    runs: list[list[EpisodePick]] = []
+    for pick in picks:
+        if not runs or runs[-1][0].source is not pick.source:
+            runs.append([])
+        runs[-1].append(pick)
+    return [(run[0].source, run[0].source.episode_table.iloc[[run[0].source.episode_positions[p.episode] for p in run]])
+            for run in runs]
+
+
+def _episode_column(name: str, picks, output: _Output, stored: list[tuple[DatasetSource, Any]]):
+    """One column of the output episodes table: the written values, or the stored cells as stored.
+
+    A column no output episode rewrites is taken from the sources' rows without converting a cell; one that
+    some rewrite, or that the sources store in different types, is written cell by cell.
+    """
+    import pandas as pd
+
+    if all(name in row for row in output.rows):
+        return [episode_cell(name, row[name]) for row in output.rows]
+    if any(name in row for row in output.rows) or not stored:
+        return [episode_cell(name, value) for value in _episode_values(name, picks, output)]
+    for source, frame in stored:
+        if name not in frame.columns:
+            raise _missing(source, name)
+    parts = [frame[name] for _, frame in stored]
+    if len({str(part.dtype) for part in parts}) != 1:
+        return [episode_cell(name, value) for value in _episode_values(name, picks, output)]
+    return pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0].reset_index(drop=True)
+
+
+def _episode_values(name: str, picks, output: _Output) -> list[np.ndarray]:
+    """Every output episode's value of one statistics column, written or stored, as arrays."""
+    values = []
+    for pick, row, carried in zip(picks, output.rows, output.carried):
+        if name in row:
+            values.append(dense(np.asarray(row[name])))
+            continue
+        stored = pick.source.column_values(name) if carried else None
+        if stored is None:
+            raise _missing(pick.source, name)
+        values.append(stored[pick.source.episode_positions[pick.episode]])
+    return values
+
+
+def _missing(source: DatasetSource, name: str) -> InvalidDatasetError:
+    return InvalidDatasetError(f"{source.label}: episode column {name!r} is missing from meta/episodes; "
+                               "run `flywheel datasets verify` on it")

@@ -79,6 +79,29 @@ def test_merge_unions_renumbers_and_shares_video_bytes(assert_stats, algebra_sto
     assert verify(store).ok
 
 
+def test_merge_links_the_data_file_that_comes_out_as_stored(algebra_store):
+    """The first input's rows keep their episode and frame indices, so its data file is linked; the second's are
+    renumbered into a new file. Every parquet file of the result reads with plain pandas, as LeRobot's tools do."""
+    import pandas as pd
+
+    store = algebra_store
+
+    def data_file(ref):
+        return store.path(store.resolve(ref)) / "data/chunk-000/file-000.parquet"
+
+    for first, second in (("D_a", "D_b"), ("D_b", "D_a")):
+        merged = merge_versions(store, [first, second], into=f"M_{first}")
+        files = sorted((store.path(merged.commit.version) / "data").rglob("*.parquet"))
+        assert len(files) == 2
+        assert os.stat(files[0]).st_ino == os.stat(data_file(first)).st_ino
+        assert os.stat(files[1]).st_ino != os.stat(data_file(second)).st_ino
+        assert pd.read_parquet(files[1])["episode_index"].min() == \
+            store.resolve(first).summary.episodes
+        for path in store.path(merged.commit.version).rglob("*.parquet"):
+            pd.read_parquet(path)
+    assert verify(store).ok
+
+
 def test_merge_keeps_identical_episodes_once_unless_asked(algebra_store):
     merged = merge_versions(algebra_store, ["D_a", "D_b", "D_a"], into="D_dup")
     assert merged.commit.version.summary.episodes == 5
