@@ -43,37 +43,65 @@ def remux_spans(spans: list[Span], destination: Path) -> list[PlacedSpan]:
     destination.parent.mkdir(parents=True, exist_ok=True)
     placed: list[PlacedSpan] = []
     cursor = 0  # next free pts in the output, in the (shared) time base of the inputs
-    with av.open(str(destination), "w", format="mp4") as output:
+    with av.open(str(destination), "w", format="mp4") as output, _Inputs() as inputs:
         out_stream = None
         base: Fraction | None = None
         for span in spans:
-            with av.open(str(span.source)) as source:
-                stream = source.streams.video[0]
-                if out_stream is None:
-                    out_stream = output.add_stream_from_template(stream, opaque=True)
-                    base = stream.time_base
-                elif stream.time_base != base:
-                    raise InvalidDatasetError(
-                        f"{span.source}: video time base {stream.time_base} differs from {base}; cannot join by stream copy"
-                    )
-                first_pts = last_end = None
-                for packet in _packets_in(source, stream, span):
-                    if first_pts is None:
-                        first_pts = packet.pts
-                    last_end = max(last_end or 0, packet.pts + (packet.duration or 0))
-                    shift = cursor - first_pts
-                    dts = packet.dts if packet.dts is not None else packet.pts
-                    packet.pts += shift
-                    packet.dts = dts + shift
-                    packet.stream = out_stream
-                    output.mux(packet)
+            source = inputs.open(span.source)
+            stream = source.streams.video[0]
+            if out_stream is None:
+                out_stream = output.add_stream_from_template(stream, opaque=True)
+                base = stream.time_base
+            elif stream.time_base != base:
+                raise InvalidDatasetError(
+                    f"{span.source}: video time base {stream.time_base} differs from {base}; cannot join by stream copy"
+                )
+            first_pts = last_end = None
+            for packet in _packets_in(source, stream, span):
                 if first_pts is None:
-                    raise InvalidDatasetError(f"{span.source}: no video packets between {span.start:.3f} s and {span.end:.3f} s")
-                offset = cursor - first_pts
-                placed.append(PlacedSpan(float((round(span.start / base) + offset) * base),
-                                         float((round(span.end / base) + offset) * base)))
-                cursor += last_end - first_pts
+                    first_pts = packet.pts
+                last_end = max(last_end or 0, packet.pts + (packet.duration or 0))
+                shift = cursor - first_pts
+                dts = packet.dts if packet.dts is not None else packet.pts
+                packet.pts += shift
+                packet.dts = dts + shift
+                packet.stream = out_stream
+                output.mux(packet)
+            if first_pts is None:
+                raise InvalidDatasetError(f"{span.source}: no video packets between {span.start:.3f} s and {span.end:.3f} s")
+            offset = cursor - first_pts
+            placed.append(PlacedSpan(float((round(span.start / base) + offset) * base),
+                                     float((round(span.end / base) + offset) * base)))
+            cursor += last_end - first_pts
     return placed
+
+
+class _Inputs:
+    """The source container of the spans in hand, kept open while consecutive spans read the same file
+    (opening one costs about 4 ms, and a filter's spans mostly share a file)."""
+
+    def __init__(self) -> None:
+        self._path: Path | None = None
+        self._container = None
+
+    def open(self, path: Path):
+        import av
+
+        if path != self._path:
+            self.close()
+            self._container, self._path = av.open(str(path)), path
+        return self._container
+
+    def close(self) -> None:
+        if self._container is not None:
+            self._container.close()
+        self._container = self._path = None
+
+    def __enter__(self) -> "_Inputs":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _packets_in(source, stream, span: Span):

@@ -128,14 +128,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         chosen = np.concatenate(selections)
         frame = table.iloc[chosen].reset_index(drop=True)
         task_of = np.array([tasks.index(t) for t in source.tasks], dtype=np.int64)
-        frame_index = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
-        renumbered = {
-            "task_index": task_of[column_values(frame["task_index"])],
-            "episode_index": np.repeat(np.array(run, dtype=np.int64), lengths),
-            "frame_index": frame_index,
-            "timestamp": (frame_index / out_fps).astype(np.float32),
-            "index": np.arange(next_index, next_index + len(frame), dtype=np.int64),
-        }
+        renumbered = _renumbered(frame, run, lengths, task_of, first_index=next_index, out_fps=out_fps)
         # in the feature's own dtype, as LeRobot loads it: n-d cells are stored widened to float64 (see
         # dataset_files.nested_cell), and LeRobot's quantiles come from histograms that bin float64 differently
         values = {key: (renumbered[key] if key in renumbered else column_values(frame[key]))
@@ -155,7 +148,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             for key, found in stats.items():
                 row.update({f"stats/{key}/{stat}": value for stat, value in found.items()})
         relative = _output_data_path(info, file_index)
-        if _as_stored(table, chosen, renumbered):
+        if _as_stored(table, chosen, renumbered, info):
             _link_data(area, source, source_relative, relative)
         else:
             for name, column in renumbered.items():
@@ -166,8 +159,23 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         next_index += len(frame)
 
 
-def _as_stored(table, chosen: np.ndarray, renumbered: dict[str, np.ndarray]) -> bool:
+def _renumbered(frame, run: list[int], lengths: np.ndarray, task_of: np.ndarray, *, first_index: int,
+                out_fps: float) -> dict[str, np.ndarray]:
+    """The output rows' positional columns: output task, episode, frame and global indices, and times."""
+    frame_index = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
+    return {
+        "task_index": task_of[column_values(frame["task_index"])],
+        "episode_index": np.repeat(np.array(run, dtype=np.int64), lengths),
+        "frame_index": frame_index,
+        "timestamp": (frame_index / out_fps).astype(np.float32),
+        "index": np.arange(first_index, first_index + len(frame), dtype=np.int64),
+    }
+
+
+def _as_stored(table, chosen: np.ndarray, renumbered: dict[str, np.ndarray], info) -> bool:
     """Whether the output rows are the stored file's rows unchanged: every row, in order, same positions."""
+    if set(table.columns) != set(stored_columns(info)):
+        return False
     if len(chosen) != len(table) or not np.array_equal(chosen, np.arange(len(table))):
         return False
     return all(np.array_equal(column, column_values(table[name])) for name, column in renumbered.items())
@@ -259,6 +267,7 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> N
                     start, end = start + picks[i].frames[0] / fps, start + picks[i].frames[1] / fps
                 spans.append(Span(picks[i].source.root / source_relative, start, end))
             placed = [(p.start, p.end) for p in remux_spans(spans, area.path / relative)]
+            area.hash_beside(relative)
         for i, (start, end) in zip(run, placed):
             output.rows[i].update({
                 f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": number,

@@ -11,6 +11,7 @@ import os
 import shutil
 import uuid
 from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -19,7 +20,7 @@ from pathlib import Path
 from flywheel import __version__
 from flywheel.progress import Advance, progress_bar
 from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
-from flywheel.store.manifest import FileEntry, hash_file, hash_stream, version_id, walk_files
+from flywheel.store.manifest import FileEntry, hash_file, hash_file_beside, hash_stream, version_id, walk_files
 from flywheel.store.records import DatasetSummary, EpisodeRecord, Lineage, Version, VersionKey
 from flywheel.store.recovery import recover_if_alone
 from flywheel.store.store import Store
@@ -40,6 +41,8 @@ class StagingArea:
     layout: StoreLayout
     path: Path
     known: dict[str, FileEntry] = field(default_factory=dict)
+    hashing: dict[str, Future] = field(default_factory=dict)
+    _hasher: ThreadPoolExecutor | None = None
 
     def ingest(self, source: Path, relative: str, *, advance: Advance | None = None) -> FileEntry:
         """Copy one file into the version (hashing in the same pass) and store its body once."""
@@ -62,6 +65,12 @@ class StagingArea:
         if entry is not None:
             self._remember(relative, entry.sha256, entry.size)
 
+    def hash_beside(self, relative: str) -> None:
+        """Start hashing a file that is complete, in a thread, while the caller writes the rest (see `finish`)."""
+        if self._hasher is None:
+            self._hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="flywheel-hash")
+        self.hashing[relative] = self._hasher.submit(hash_file_beside, self.path / relative)
+
     def finish(self, *, advance: Advance | None = None) -> list[FileEntry]:
         """Hash and store every file written into the folder directly; the complete, sorted manifest."""
         entries = []
@@ -69,11 +78,19 @@ class StagingArea:
             entry = self.known.get(relative)
             if entry is None:
                 target = self.path / relative
-                sha256, size = hash_file(target, progress=advance)
+                pending = self.hashing.pop(relative, None)
+                sha256, size = pending.result() if pending is not None else hash_file(target, progress=advance)
                 self._adopt(target, sha256, size)
                 entry = self._remember(relative, sha256, size)
             entries.append(entry)
         return entries
+
+    def close(self) -> None:
+        """Stop the hashing thread (a file it still hashes is not needed any more)."""
+        if self._hasher is not None:
+            self._hasher.shutdown(wait=True, cancel_futures=True)
+            self._hasher = None
+        self.hashing.clear()
 
     def _target(self, relative: str) -> Path:
         target = (self.path / relative).resolve()
@@ -121,6 +138,7 @@ def staging(store: Store) -> Iterator[StagingArea]:
         try:
             yield area
         finally:
+            area.close()
             if area.path.exists():
                 shutil.rmtree(area.path, ignore_errors=True)
 
