@@ -81,16 +81,24 @@ def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows
 
     video_stats = {key: [S.as_image_stats({s.split("/")[-1]: v for s, v in row.items() if s.startswith(f"stats/{key}/")})
                          for row in rows] for key in video_features(info)}
+    known = None
+    if len(rows) == 1:  # one episode (a rig session writes each as a dataset): its statistics are the dataset's
+        known = {key: {s.rpartition("/")[2]: v for s, v in rows[0].items() if s.startswith(f"stats/{key}/")}
+                 for key in numeric}
+        if not all(known.values()):
+            known = None
     write_episode_files(root, info=info, tasks=tasks, episodes=pd.DataFrame(_episode_columns(rows)), numeric=numeric,
-                        video_stats=video_stats, fps=fps)
+                        video_stats=video_stats, fps=fps, numeric_stats=known)
 
 
 def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], episodes, numeric: dict[str, list[np.ndarray]],
-                        video_stats: dict[str, list[dict[str, np.ndarray]]], fps: float) -> None:
+                        video_stats: dict[str, list[dict[str, np.ndarray]]], fps: float,
+                        numeric_stats: dict[str, dict[str, np.ndarray]] | None = None) -> None:
     """meta/episodes, tasks, stats (numeric from scratch, video pooled per episode) and info.
 
     `episodes` is the episodes table (pandas, one row per episode, LeRobot's columns); `video_stats` each video
-    feature's per-episode statistics in LeRobot's (C, 1, 1) shapes.
+    feature's per-episode statistics in LeRobot's (C, 1, 1) shapes; `numeric_stats`, when the caller already
+    computed them over exactly these frames, the numeric features' global statistics.
     """
     import pandas as pd
     from lerobot.datasets.utils import write_info, write_stats, write_tasks
@@ -101,7 +109,8 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
     path.parent.mkdir(parents=True, exist_ok=True)
     write_table(episodes[episode_column_order(episodes.columns)], path)
     write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), root)
-    global_stats = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()}
+    global_stats = dict(numeric_stats) if numeric_stats is not None else {
+        key: S.numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()}
     global_stats.update({key: S.pooled(stats) for key, stats in video_stats.items()})
     write_stats(global_stats, root)
     total_frames = int(np.asarray(episodes["length"]).sum())
