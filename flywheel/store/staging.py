@@ -79,7 +79,9 @@ class StagingArea:
             if entry is None:
                 target = self.path / relative
                 pending = self.hashing.pop(relative, None)
-                sha256, size = pending.result() if pending is not None else hash_file(target, progress=advance)
+                sha256, size = pending.result() if pending is not None else (None, -1)
+                if size != target.stat().st_size:  # not hashed beside, or written to since: hash it now
+                    sha256, size = hash_file(target, progress=advance)
                 self._adopt(target, sha256, size)
                 entry = self._remember(relative, sha256, size)
             entries.append(entry)
