@@ -50,7 +50,7 @@ def write_table(table, path: Path) -> None:
             elif column.dtype == object and len(column) and getattr(column.iloc[0], "ndim", 1) > 1:
                 columns[name] = [nested_cell(value) for value in column]
             else:
-                columns[name] = column.to_numpy()
+                columns[name] = column
         # dictionary encoding first tries every column as a dictionary: most of the write time for float rows
         # (0.15 s instead of 0.03 s for 7 k rows of three 12 to 18 float vectors), for nothing, as they rarely repeat
         pd.DataFrame(columns).to_parquet(path, index=False, use_dictionary=False)

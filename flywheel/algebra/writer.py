@@ -320,13 +320,11 @@ def _episode_column_names(picks, output: _Output) -> list[str]:
 
 def _stored_rows(picks) -> list[tuple[DatasetSource, Any]]:
     """The picks' stored episode rows, one Arrow-backed frame per run of picks from one source (taken at once)."""
-    runs: list[list[EpisodePick]] = []
-    for pick in picks:
-        if not runs or runs[-1][0].source is not pick.source:
-            runs.append([])
-        runs[-1].append(pick)
-    return [(run[0].source, run[0].source.episode_table.iloc[[run[0].source.episode_positions[p.episode] for p in run]])
-            for run in runs]
+    stored = []
+    for run in _runs(picks, lambda _pick: None):
+        source = picks[run[0]].source
+        stored.append((source, source.episode_table.iloc[[source.episode_positions[picks[i].episode] for i in run]]))
+    return stored
 
 
 def _episode_column(name: str, picks, output: _Output, stored: list[tuple[DatasetSource, Any]]):
