@@ -24,8 +24,9 @@ def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bo
 def read_arrow_backed(path: Path, columns: list[str] | None = None):
     """A parquet file as pandas with Arrow-backed columns: list columns stay Arrow arrays, no Python object per cell.
 
-    What operations that pass rows through use: taking rows and writing them back keeps every column's
-    stored type (a LeRobot extension type included), and `column_values` reads numbers out at Arrow speed.
+    What operations that pass rows through use: taking rows costs no conversion, and `column_values` reads
+    numbers out at Arrow speed. `dataset_files.write_table` writes such frames back as plain columns (list
+    types become variable-length lists, as they always were written).
     """
     import pandas as pd
 
