@@ -56,6 +56,28 @@ def write_table(table, path: Path) -> None:
         pd.DataFrame(columns).to_parquet(path, index=False, use_dictionary=False)
 
 
+def write_columns(columns: dict[str, np.ndarray], path: Path) -> None:
+    """Write whole numeric columns (frames first) as `write_table` writes a frame of their cells, types included.
+
+    Through HF datasets' parquet writer, which builds list columns from the arrays themselves: a rig episode's
+    300 tactile grids (5 x 10 x 12 x 3) took 0.36 s as pandas object cells and take 0.05 s so. n-d cells are
+    widened as `nested_cell` widens them, so the stored types and the rows' content hashes stay the same.
+    """
+    from datasets.arrow_writer import ParquetWriter
+
+    def stored(values: np.ndarray) -> np.ndarray:
+        if values.ndim < 3:
+            return values
+        kind = values.dtype.kind
+        return values.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else values.dtype, copy=False)
+
+    batch = {name: stored(np.asarray(values)) for name, values in columns.items()}
+    rows = len(next(iter(batch.values()))) if batch else 0
+    with collector_paused(), ParquetWriter(path=str(path), writer_batch_size=max(rows, 1)) as writer:
+        writer.write_batch(batch)
+        writer.finalize()
+
+
 def nested_cell(value: np.ndarray) -> list:
     """An n-d array as parquet's nested lists, down to 1-D arrays (far fewer objects than `tolist()`'s scalars).
 

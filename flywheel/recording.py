@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
-from flywheel.dataset_files import source_stamps_path, stored_columns, write_meta_files, write_table
+from flywheel.dataset_files import (source_stamps_path, stored_columns, write_columns, write_meta_files,
+                                    write_table)
 from flywheel.errors import InvalidDatasetError
 from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder, video_codec
 
@@ -131,16 +132,18 @@ class EpisodeWriter:
         return len(self.episodes)
 
 
-def _column(feature: dict[str, Any], values: list) -> Any:
-    """LeRobot keeps one-element features as scalars, everything else as arrays."""
-    if feature["dtype"] != "string" and tuple(feature["shape"]) == (1,):
+def _column(feature: dict[str, Any], values: list) -> np.ndarray | list:
+    """One feature's values over an episode, frames first: a one-element feature as scalars of its dtype (as
+    LeRobot keeps them), other numbers as one array of the values' own type; strings as they came."""
+    if feature["dtype"] == "string":
+        return values
+    if tuple(feature["shape"]) == (1,):
         return np.asarray(values, dtype=np.dtype(feature["dtype"])).reshape(-1)
-    return values
+    return np.asarray(values)
 
 
 def _write_dataset(writer: EpisodeWriter) -> None:
     """data/, videos/ and meta/ for the kept episodes."""
-    import pandas as pd
     from lerobot.datasets.utils import DEFAULT_FEATURES, create_empty_dataset_info
     from lerobot.datasets.video_utils import get_video_info
 
@@ -153,27 +156,26 @@ def _write_dataset(writer: EpisodeWriter) -> None:
     tasks = list(dict.fromkeys(episode.task for episode in writer.episodes))
     rows, tables, numeric, start = [], [], {}, 0
     for index, episode in enumerate(writer.episodes):
-        table = pd.DataFrame({name: _column(writer.features[name], values) for name, values in episode.values.items()})
+        table = {name: _column(writer.features[name], values) for name, values in episode.values.items()}
         table["timestamp"] = (np.arange(episode.length) / fps).astype(np.float32)
         table["frame_index"] = np.arange(episode.length, dtype=np.int64)
-        table["episode_index"] = index
+        table["episode_index"] = np.full(episode.length, index, dtype=np.int64)
         table["index"] = np.arange(start, start + episode.length, dtype=np.int64)
-        table["task_index"] = tasks.index(episode.task)
+        table["task_index"] = np.full(episode.length, tasks.index(episode.task), dtype=np.int64)
         row = {"episode_index": index, "tasks": [episode.task], "length": episode.length,
                "data/chunk_index": 0, "data/file_index": 0,
                "dataset_from_index": start, "dataset_to_index": start + episode.length}
         for key in S.numeric_features(info["features"]):
-            values = np.stack([np.asarray(v) for v in table[key]]) if table[key].dtype == object else table[key].to_numpy()
-            numeric.setdefault(key, []).append(values)
-            row.update({f"stats/{key}/{stat}": value for stat, value in S.numeric_stats(values).items()})
+            numeric.setdefault(key, []).append(table[key])
+            row.update({f"stats/{key}/{stat}": value for stat, value in S.numeric_stats(table[key]).items()})
         rows.append(row)
         tables.append(table)
         start += episode.length
+    _write_data(info, tables, root)
     relative = info["data_path"].format(chunk_index=0, file_index=0)
-    data = root / relative
-    data.parent.mkdir(parents=True, exist_ok=True)
-    write_table(pd.concat(tables, ignore_index=True)[stored_columns(info)], data)
     if any(episode.stamps for episode in writer.episodes):
+        import pandas as pd
+
         stamps = pd.concat([pd.DataFrame({name: np.asarray(v, dtype=np.int64) for name, v in e.stamps.items()})
                             for e in writer.episodes], ignore_index=True)
         stamps.insert(0, "index", np.arange(len(stamps), dtype=np.int64))
@@ -190,3 +192,18 @@ def _write_dataset(writer: EpisodeWriter) -> None:
             row.update({f"stats/{key}/{k}": v for k, v in stats.items()})
         info["features"][key]["info"] = get_video_info(target)
     write_meta_files(root, info=info, tasks=tasks, rows=rows, numeric=numeric, fps=fps)
+
+
+def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], root: Path) -> None:
+    """The data file: every episode's columns, in LeRobot's order."""
+    data = root / info["data_path"].format(chunk_index=0, file_index=0)
+    data.parent.mkdir(parents=True, exist_ok=True)
+    columns = {name: [table[name] for table in tables] for name in stored_columns(info)}
+    if all(isinstance(parts[0], np.ndarray) for parts in columns.values()):
+        write_columns({name: np.concatenate(parts) for name, parts in columns.items()}, data)
+        return
+    import pandas as pd  # strings: pandas writes them, and the numbers beside them as cells
+
+    frame = {name: np.concatenate(parts) if isinstance(parts[0], np.ndarray) and parts[0].ndim == 1
+             else [cell for part in parts for cell in part] for name, parts in columns.items()}
+    write_table(pd.DataFrame(frame), data)

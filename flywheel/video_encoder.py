@@ -95,6 +95,19 @@ def value_counts(frame: np.ndarray) -> np.ndarray:
     return counts
 
 
+def contiguous_pixels(image: np.ndarray) -> np.ndarray:
+    """`image` as contiguous uint8 (H, W, C). A renderer's RGB view of its RGBA buffer is copied channel by
+    channel: a third of the time numpy's strided copy of 3-byte pixels takes (0.05 against 0.14 ms at 128 px)."""
+    if image.dtype != np.uint8 or image.ndim != 3:
+        return np.ascontiguousarray(image, dtype=np.uint8)
+    if image.flags.c_contiguous:
+        return image
+    copy = np.empty(image.shape, dtype=np.uint8)
+    for channel in range(image.shape[2]):
+        copy[:, :, channel] = image[:, :, channel]
+    return copy
+
+
 class EncoderProcess:
     """Parent side: one child encoding one camera's episodes, one file at a time."""
 
@@ -114,7 +127,7 @@ class EncoderProcess:
                                      "codec": codec.encoder, "pix_fmt": "yuv420p", "options": codec.options}).encode())
 
     def frame(self, image: np.ndarray) -> None:
-        self._send(FRAME, np.ascontiguousarray(image, dtype=np.uint8).data)
+        self._send(FRAME, contiguous_pixels(image).data)
 
     def close(self) -> EncodedVideo:
         """Finish the file; raises InvalidDatasetError when encoding failed."""

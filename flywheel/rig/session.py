@@ -224,14 +224,14 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
     Ctrl-C stops the workers after their episode in progress (dropped); a worker that dies (a native crash,
     kill -9) loses only its episode in progress, and the session still registers every finished episode.
     """
-    import lerobot.datasets.video_utils  # noqa: F401 - imported once here, shared by the forked workers
-
     from flywheel.rig.cameras import egl_used_here
+    from flywheel.rig.worker import preload_worker_modules
 
     if egl_used_here():
         raise UsageError("this process has drawn with the EGL renderer, and rig workers forked from it can hang "
                          "(EGL's driver threads do not survive a fork); collect from a fresh process")
 
+    preload_worker_modules()
     context = multiprocessing.get_context("fork")
     stop, results = context.Event(), context.Queue()
     processes = {}

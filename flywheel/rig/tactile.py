@@ -45,36 +45,54 @@ _U = (np.arange(GRID[0]) + 0.5) / GRID[0] * TIP[0] - TIP[0] / 2  # taxel centres
 _V = (np.arange(GRID[1]) + 0.5) / GRID[1] * TIP[2]  # along the finger from the joint, m
 
 
+_SIGMA = (KERNEL_SIGMA_TAXELS * TIP[0] / GRID[0], KERNEL_SIGMA_TAXELS * TIP[2] / GRID[1])
+
+
 def kernel(u: float, v: float) -> np.ndarray:
     """Weights over the grid for a contact at pad coordinates (u, v); they sum to 1."""
-    su, sv = KERNEL_SIGMA_TAXELS * TIP[0] / GRID[0], KERNEL_SIGMA_TAXELS * TIP[2] / GRID[1]
-    u, v = float(np.clip(u, _U[0], _U[-1])), float(np.clip(v, _V[0], _V[-1]))
-    weights = np.exp(-0.5 * ((_U[:, None] - u) / su) ** 2 - 0.5 * ((_V[None, :] - v) / sv) ** 2)
-    return weights / weights.sum()
+    return kernels(np.array([u]), np.array([v]))[0]
 
 
-def contact_force(contact) -> np.ndarray:
-    """World force on body A of a pybullet contact point."""
-    normal = np.asarray(contact[7]) * contact[9]
-    return normal + np.asarray(contact[11]) * contact[10] + np.asarray(contact[13]) * contact[12]
+def kernels(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(k, 10, 12) weights for k contacts at pad coordinates (u, v), each summing to 1 (clamped to the pad).
+
+    The Gaussian is separable, so each contact's weights are the outer product of two 1-D profiles.
+    """
+    across = np.exp(-0.5 * ((_U[None, :] - np.clip(u, _U[0], _U[-1])[:, None]) / _SIGMA[0]) ** 2)
+    along = np.exp(-0.5 * ((_V[None, :] - np.clip(v, _V[0], _V[-1])[:, None]) / _SIGMA[1]) ** 2)
+    across /= across.sum(axis=1, keepdims=True)
+    along /= along.sum(axis=1, keepdims=True)
+    return across[:, :, None] * along[:, None, :]
 
 
 def read_tactile(client: int, body: int, tips: tuple[Fingertip, ...]) -> TactileReading:
     import pybullet as p
 
     grid = np.zeros((len(tips), *GRID, 3), dtype=np.float64)
-    for slot, tip in enumerate(tips):
-        contacts = p.getContactPoints(bodyA=body, linkIndexA=tip.link, physicsClientId=client)
-        if not contacts:
-            continue
-        position, orientation = p.getLinkState(body, tip.link, computeForwardKinematics=True,
-                                               physicsClientId=client)[4:6]
-        rotation = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-        to_tactile = (rotation @ tip.axes).T
-        for contact in contacts:
-            if contact[1] != body or contact[3] != tip.link:
-                continue  # pybullet reports each pair once per query body; keep the ones on this fingertip
-            local = rotation.T @ (np.asarray(contact[5]) - np.asarray(position))
-            force = to_tactile @ contact_force(contact)
-            grid[slot] += kernel(pad_side(tip.finger) * local[0], local[2])[:, :, None] * force
+    slot_of = {tip.link: slot for slot, tip in enumerate(tips)}
+    # one query for all five; pybullet reports each pair once per query body: keep those on the hand's side.
+    # Per contact: the fingertip's slot, position on A (5), normal (7) and its force (9), both friction forces
+    # (10, 12) and their directions (11, 13)
+    rows = np.array([(slot_of[c[3]], *c[5], *c[7], c[9], c[10], *c[11], c[12], *c[13])
+                     for c in p.getContactPoints(bodyA=body, physicsClientId=client)
+                     if c[1] == body and c[3] in slot_of]).reshape(-1, 16)
+    if not len(rows):
+        return TactileReading(grid=grid.astype(np.float32), force=np.zeros((len(tips), 3), dtype=np.float32))
+    slots = rows[:, 0].astype(np.int64)
+    touched = sorted(set(slots.tolist()))
+    states = p.getLinkStates(body, [tips[slot].link for slot in touched], computeForwardKinematics=True,
+                             physicsClientId=client)
+    origin, rotation = np.zeros((len(tips), 3)), np.zeros((len(tips), 3, 3))
+    for slot, state in zip(touched, states):
+        origin[slot] = state[4]
+        rotation[slot] = np.asarray(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+    to_tactile = rotation @ np.stack([tip.axes for tip in tips])  # the tactile axes in the world, per fingertip
+    world_force = rows[:, 4:7] * rows[:, 7:8] + rows[:, 9:12] * rows[:, 8:9] + rows[:, 13:16] * rows[:, 12:13]
+    local = np.einsum("kj,kji->ki", rows[:, 1:4] - origin[slots], rotation[slots])  # rotation.T @ offset
+    force = np.einsum("kj,kji->ki", world_force, to_tactile[slots])
+    sides = np.array([pad_side(tip.finger) for tip in tips])[slots]
+    weights = kernels(sides * local[:, 0], local[:, 2])
+    for slot in touched:
+        mine = slots == slot
+        grid[slot] = np.einsum("kuv,kc->uvc", weights[mine], force[mine])
     return TactileReading(grid=grid.astype(np.float32), force=grid.sum(axis=(1, 2)).astype(np.float32))

@@ -8,6 +8,24 @@ from typing import Any, Callable
 
 
 
+def preload_worker_modules() -> None:
+    """Import what a worker needs, so that workers forked afterwards share it instead of each importing it
+    (about a second per worker: placo and Pinocchio, pybullet, PyAV, LeRobot's dataset utilities, pandas'
+    parquet engine)."""
+    import pandas as pd
+    import placo  # noqa: F401
+    import pybullet  # noqa: F401
+
+    import flywheel.algebra.append  # noqa: F401
+    import flywheel.algebra.video  # noqa: F401
+    import flywheel.recording  # noqa: F401
+    import flywheel.rig.episode  # noqa: F401
+    import lerobot.datasets.utils  # noqa: F401
+    import lerobot.datasets.video_utils  # noqa: F401
+
+    pd.io.parquet.get_engine("auto")  # imports the parquet engine pandas writes with
+
+
 def build_rig(request):
     """(world, mode, operator, copilot, ik, features) for a request."""
     import numpy as np

@@ -269,12 +269,9 @@ class World:
     def fingers_touching(self, index: int = 0) -> set[str]:
         import pybullet as p
 
-        touching = set()
-        for tip in self.tips:
-            if p.getContactPoints(bodyA=self.robot, bodyB=self.objects[index], linkIndexA=tip.link,
-                                  physicsClientId=self.client):
-                touching.add(tip.finger)
-        return touching
+        links = {contact[3] for contact in p.getContactPoints(bodyA=self.robot, bodyB=self.objects[index],
+                                                              physicsClientId=self.client)}
+        return {tip.finger for tip in self.tips if tip.link in links}
 
     def hand_touches(self, index: int = 0) -> bool:
         import pybullet as p

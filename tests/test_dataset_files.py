@@ -1,0 +1,48 @@
+"""`write_columns`: whole numeric columns stored exactly as `write_table` stores a frame of their cells."""
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from flywheel.dataset_files import write_columns, write_table
+from flywheel.tables import dense, read_arrow_backed, read_parquet
+
+dtypes = st.sampled_from([np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_])
+
+
+@st.composite
+def tables(draw):
+    rows = draw(st.integers(1, 6))
+    count = draw(st.integers(1, 4))
+    columns = {}
+    for index in range(count):
+        cell = draw(hnp.array_shapes(min_dims=0, max_dims=4, min_side=1, max_side=3))
+        columns[f"c{index}"] = draw(hnp.arrays(draw(dtypes), (rows, *cell)))
+    return columns
+
+
+def as_cells(columns: dict[str, np.ndarray]) -> pd.DataFrame:
+    """The frame a recording built before: scalar columns as arrays, every other frame's value as a cell."""
+    return pd.DataFrame({name: values if values.ndim == 1 else list(values) for name, values in columns.items()})
+
+
+@settings(max_examples=40, deadline=None)
+@given(tables())
+def test_columns_are_stored_with_the_types_and_values_of_their_cells(columns):
+    with tempfile.TemporaryDirectory() as scratch:
+        fast, cells = Path(scratch) / "fast.parquet", Path(scratch) / "cells.parquet"
+        write_columns(columns, fast)
+        write_table(as_cells(columns), cells)
+        stored_types = [{name: str(dtype) for name, dtype in read_arrow_backed(p, None).dtypes.items()}
+                        for p in (fast, cells)]
+        assert stored_types[0] == stored_types[1]
+        got, expected = (read_parquet(p, dense_rows=False) for p in (fast, cells))
+        for name, values in columns.items():
+            mine, theirs = dense(got[name].to_numpy()), dense(expected[name].to_numpy())
+            assert mine.dtype == theirs.dtype and mine.shape == theirs.shape == values.shape
+            assert mine.tobytes() == theirs.tobytes()
