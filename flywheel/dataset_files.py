@@ -35,12 +35,19 @@ def stored_columns(info) -> list[str]:
 def write_table(table, path: Path) -> None:
     """Write a frame LeRobot reads back (it casts to its features on load); n-d arrays become nested lists.
 
-    Arrow-backed columns (see `tables.read_arrow_backed`) are written as plain numpy and object columns: pandas
-    would record their Arrow dtypes in the file's pandas metadata, and cannot parse nested ones back, so any
-    plain `pandas.read_parquet` of the file (LeRobot's `aggregate_datasets` does one) would fail.
+    Arrow-backed columns (see `tables.read_arrow_backed`) are never written as pandas' Arrow dtypes: pandas would
+    record them in the file's pandas metadata, and cannot parse nested ones back, so any plain
+    `pandas.read_parquet` of the file (LeRobot's `aggregate_datasets` does one) would fail. A frame of numeric
+    Arrow-backed columns (what dataset operations pass through) goes to `write_columns` as arrays of the
+    stored types; others become plain numpy and object columns.
     """
     import pandas as pd
 
+    if len(table) and all(isinstance(dtype, pd.ArrowDtype) for dtype in table.dtypes):
+        dense_columns = _dense_numeric(table)
+        if dense_columns is not None:  # what dataset operations pass through: written from the arrays themselves
+            write_columns(dense_columns, path, widen=False)
+            return
     with collector_paused():
         columns = {}
         for name in table.columns:
@@ -56,17 +63,35 @@ def write_table(table, path: Path) -> None:
         pd.DataFrame(columns).to_parquet(path, index=False, use_dictionary=False)
 
 
-def write_columns(columns: dict[str, np.ndarray], path: Path) -> None:
+def _dense_numeric(table) -> dict[str, np.ndarray] | None:
+    """Each Arrow-backed column as one array of its stored leaf type; None when one is not numeric or ragged."""
+    from flywheel.tables import column_values
+
+    columns = {}
+    for name in table.columns:
+        try:
+            values = column_values(table[name])
+        except ValueError:
+            return None
+        if values.dtype.kind not in "biuf":
+            return None
+        columns[name] = values
+    return columns
+
+
+def write_columns(columns: dict[str, np.ndarray], path: Path, *, widen: bool = True) -> None:
     """Write whole numeric columns (frames first) as `write_table` writes a frame of their cells, types included.
 
     Through HF datasets' parquet writer, which builds list columns from the arrays themselves: a rig episode's
-    300 tactile grids (5 x 10 x 12 x 3) took 0.36 s as pandas object cells and take 0.05 s so. n-d cells are
-    widened as `nested_cell` widens them, so the stored types and the rows' content hashes stay the same.
+    300 tactile grids (5 x 10 x 12 x 3) took 0.36 s as pandas object cells and take 0.05 s so. With `widen`,
+    n-d cells are widened as `nested_cell` widens them, so the stored types and the rows' content hashes stay
+    what a frame of array cells would give; without, the arrays' own types are stored (columns read back).
+    A NaN is stored as that NaN (pandas stores a scalar column's NaN as a null).
     """
     from datasets.arrow_writer import ParquetWriter
 
     def stored(values: np.ndarray) -> np.ndarray:
-        if values.ndim < 3:
+        if values.ndim < 3 or not widen:
             return values
         kind = values.dtype.kind
         return values.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else values.dtype, copy=False)

@@ -43,6 +43,14 @@ def test_columns_are_stored_with_the_types_and_values_of_their_cells(columns):
         assert stored_types[0] == stored_types[1]
         got, expected = (read_parquet(p, dense_rows=False) for p in (fast, cells))
         for name, values in columns.items():
-            mine, theirs = dense(got[name].to_numpy()), dense(expected[name].to_numpy())
+            mine, theirs = (canonical_nan(dense(frame[name].to_numpy())) for frame in (got, expected))
             assert mine.dtype == theirs.dtype and mine.shape == theirs.shape == values.shape
             assert mine.tobytes() == theirs.tobytes()
+
+
+def canonical_nan(values: np.ndarray) -> np.ndarray:
+    """NaNs as one bit pattern: pandas stores a scalar column's NaN as a null, read back as the plain NaN, while
+    `write_columns` keeps the value's own bits (a NaN with its sign)."""
+    if values.dtype.kind != "f":
+        return values
+    return np.where(np.isnan(values), np.array(np.nan, dtype=values.dtype), values)
