@@ -1,7 +1,8 @@
 """Writing the files of a LeRobot v3.0 dataset that are not video: data tables and the meta/ folder.
 
-Shared by every path that builds a dataset itself (dataset operations, imports). Tables go through
-pandas, as LeRobot's own writers do; LeRobot casts them to its features when it loads them.
+Shared by every path that builds a dataset itself (dataset operations, imports, rig sessions). Tables of
+numeric columns go through HF datasets' parquet writer from whole arrays (`write_columns`), others through
+pandas; LeRobot casts them to its features when it loads them.
 """
 
 from __future__ import annotations
