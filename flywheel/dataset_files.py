@@ -91,13 +91,8 @@ def write_columns(columns: dict[str, np.ndarray], path: Path, *, widen: bool = T
     """
     from datasets.arrow_writer import ParquetWriter
 
-    def stored(values: np.ndarray) -> np.ndarray:
-        if values.ndim < 3 or not widen:
-            return values
-        kind = values.dtype.kind
-        return values.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else values.dtype, copy=False)
-
-    batch = {name: stored(np.asarray(values)) for name, values in columns.items()}
+    batch = {name: _widened(values) if widen and np.ndim(values) > 2 else np.asarray(values)
+             for name, values in columns.items()}
     rows = len(next(iter(batch.values()))) if batch else 0
     with collector_paused(), ParquetWriter(path=str(path), writer_batch_size=max(rows, 1)) as writer:
         writer.write_batch(batch)
@@ -110,9 +105,14 @@ def nested_cell(value: np.ndarray) -> list:
     The leaves are widened as `tolist()`'s Python numbers would be (float64, int64), so the stored types, and
     with them the content hashes of the rows, stay what they were.
     """
-    kind = value.dtype.kind
-    wide = value.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else value.dtype, copy=False)
-    return _down_to_rows(wide)
+    return _down_to_rows(_widened(value))
+
+
+def _widened(values: np.ndarray) -> np.ndarray:
+    """Numbers as `tolist()`'s Python numbers are stored: floats as float64, integers as int64."""
+    values = np.asarray(values)
+    kind = values.dtype.kind
+    return values.astype(np.float64 if kind == "f" else np.int64 if kind in "iu" else values.dtype, copy=False)
 
 
 def _down_to_rows(value: np.ndarray) -> list:
