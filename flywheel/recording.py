@@ -171,8 +171,8 @@ def _write_dataset(writer: EpisodeWriter) -> None:
         rows.append(row)
         tables.append(table)
         start += episode.length
-    _write_data(info, tables, root)
     relative = info["data_path"].format(chunk_index=0, file_index=0)
+    _write_data(info, tables, root / relative)
     if any(episode.stamps for episode in writer.episodes):
         import pandas as pd
 
@@ -194,9 +194,8 @@ def _write_dataset(writer: EpisodeWriter) -> None:
     write_meta_files(root, info=info, tasks=tasks, rows=rows, numeric=numeric, fps=fps)
 
 
-def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], root: Path) -> None:
-    """The data file: every episode's columns, in LeRobot's order."""
-    data = root / info["data_path"].format(chunk_index=0, file_index=0)
+def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], data: Path) -> None:
+    """The data file at `data`: every episode's columns, in LeRobot's order."""
     data.parent.mkdir(parents=True, exist_ok=True)
     columns = {name: [table[name] for table in tables] for name in stored_columns(info)}
     if all(isinstance(parts[0], np.ndarray) for parts in columns.values()):
