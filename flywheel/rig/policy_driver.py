@@ -88,10 +88,11 @@ def with_inference_settings(config, options: dict[str, Any], *, label: str):
 INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average")
 # (PolicyVersion, instruction, inference settings) -> driver
 DriverFactory = Callable[[Any, str, dict[str, Any]], PolicyDriver]
-DRIVERS: dict[str, DriverFactory] = {
-    "flywheel_vla": lambda version, instruction, options: LeRobotPolicyDriver(
-        version.path, label=version.label, instruction=instruction, options=options),
-}
+def _lerobot_driver(version, instruction: str, options: dict[str, Any]) -> PolicyDriver:
+    return LeRobotPolicyDriver(version.path, label=version.label, instruction=instruction, options=options)
+
+
+DRIVERS: dict[str, DriverFactory] = {"flywheel_vla": _lerobot_driver, "flywheel_pi0": _lerobot_driver}
 
 
 def register_driver(policy_type: str, factory: DriverFactory) -> None:
@@ -107,6 +108,6 @@ def load_driver(policies_root: Path, reference: str, *, instruction: str,
     policy_type = version.card.get("config", {}).get("policy_type")
     if policy_type not in DRIVERS:
         raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
-                         f"hand; evaluate a policy trained with uni or uni-ahfe (an lstm policy is a copilot: "
-                         f"flywheel collect --copilot lstm:{version.label})")
+                         f"hand; evaluate a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
+                         f"policy is a copilot: flywheel collect --copilot lstm:{version.label})")
     return DRIVERS[policy_type](version, instruction, options or {})

@@ -128,11 +128,9 @@ RECIPES: dict[str, type] = {"lstm": LstmRecipe, "cae": CaeRecipe}
 
 
 def recipe(name: str) -> Recipe:
-    from flywheel.train.vla import PI0_RECIPES, VLA_RECIPES, pi0_unavailable
+    from flywheel.train.vla import PI0_RECIPES, VLA_RECIPES
 
     if name in RECIPES:
         return RECIPES[name]()
-    if name in PI0_RECIPES:
-        raise pi0_unavailable(name)
-    known = ", ".join([*RECIPES, *VLA_RECIPES])
+    known = ", ".join([*RECIPES, *VLA_RECIPES, *PI0_RECIPES])
     raise UsageError(f"unknown recipe {name!r}; available: {known}")

@@ -27,7 +27,8 @@ class TrainSettings:
     learning_rate: float | None = None  # None: the recipe's own (1e-3 for lstm and cae, the VLA config's)
     resume: bool = False  # continue the interrupted run with these settings from its newest checkpoint
     checkpoint_every: int = 100
-    tactile_encoder: str | None = None  # hand-vla: a trained cae policy whose encoder makes tactile latents
+    tactile_encoder: str | None = None  # hand-vla, pi0-hand: a trained cae policy whose encoder makes tactile latents
+    pretrained: str | None = None  # π0 recipes: the π0 weights fine-tuning starts from (None: lerobot/pi0_base)
     policy_options: tuple[tuple[str, Any], ...] = ()  # VLA recipes: config fields set over the recipe's own
 
 
@@ -37,19 +38,26 @@ DEFAULT_LEARNING_RATE = 1e-3  # lstm and cae; the VLA recipes take their config'
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
           settings: TrainSettings = TrainSettings(), user: str = "", progress: bool = False) -> PolicyVersion:
     """Train `recipe_name` on the union of `references` (recorded in the store) and register the result."""
-    from flywheel.train.vla import VLA_RECIPES
+    from flywheel.train.vla import HAND_ONLY, PI0_RECIPES, VLA_RECIPES, pi0_unavailable
 
-    recipe = None if recipe_name in VLA_RECIPES else find_recipe(recipe_name)
-    if settings.tactile_encoder and recipe_name != "hand-vla":
-        raise UsageError(f"--tactile-encoder is for the hand-vla recipe, not {recipe_name!r}")
+    recipe = None if recipe_name in VLA_RECIPES or recipe_name in PI0_RECIPES else find_recipe(recipe_name)
+    if recipe_name in PI0_RECIPES and (missing := pi0_unavailable(recipe_name)) is not None:
+        raise missing
+    if settings.tactile_encoder and recipe_name not in HAND_ONLY:
+        raise UsageError(f"--tactile-encoder is for the hand recipes ({', '.join(HAND_ONLY)}), not {recipe_name!r}")
+    if settings.pretrained and recipe_name not in PI0_RECIPES:
+        raise UsageError(f"--pretrained is for the π0 recipes ({', '.join(PI0_RECIPES)}); {recipe_name!r} "
+                         "always starts from a fresh initialisation")
     if settings.policy_options and recipe is not None:
-        raise UsageError(f"--set configures the VLA recipes ({', '.join(VLA_RECIPES)}), not {recipe_name!r}")
+        raise UsageError(f"--set configures the VLA recipes ({', '.join([*VLA_RECIPES, *PI0_RECIPES])}), "
+                         f"not {recipe_name!r}")
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
     version = _training_version(store, references, into=into, user=user)
     checkpoints = RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
         "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
         "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder,
+        **({"pretrained": settings.pretrained} if settings.pretrained else {}),
         "options": [list(option) for option in settings.policy_options]})
     if recipe is None:
         policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
@@ -123,17 +131,24 @@ def _train_vla(store, registry, name, version, *, into, settings: TrainSettings,
         run.policy.save_pretrained(staged)  # LeRobot format: config.json + model.safetensors
         run.preprocess.save_pretrained(staged)
         run.postprocess.save_pretrained(staged)
-        recorded = {key: getattr(config, key) for key in ("chunk_size", "n_action_steps", "dim", "heads", "layers",
-                                                           "image_size", "num_steps", "ahfe", "ahfe_weight",
-                                                           "cameras", "action_indices", "tactile_encoder",
-                                                           "action_reference", "relative_scale", "object_feature",
-                                                           "object_weight", "sample_average")}
-        card = _card(name, {"policy_type": "flywheel_vla", **recorded, "tactile_encoder_policy": encoder_card}, settings,
+        recorded = {key: getattr(config, key) for key in CARD_SETTINGS if hasattr(config, key)}
+        if recorded.get("pretrained_path") is not None:
+            recorded["pretrained_path"] = str(recorded["pretrained_path"])
+        card = _card(name, {"policy_type": config.type, **recorded, "tactile_encoder_policy": encoder_card}, settings,
                      _losses(run.losses, run.validation), version, user, learning_rate=run.policy.config.optimizer_lr)
+        if recorded.get("pretrained_path") is not None:
+            card["init"] = f"pretrained: {recorded['pretrained_path']}"
         return registry.register(into, staged, card)
     except BaseException:
         registry.discard(staged)
         raise
+
+
+# the VLA config values a policy card records (each where the policy type has it)
+CARD_SETTINGS = ("chunk_size", "n_action_steps", "dim", "heads", "layers", "image_size", "num_steps", "ahfe",
+                 "ahfe_weight", "cameras", "action_indices", "tactile_encoder", "action_reference", "relative_scale",
+                 "object_feature", "object_weight", "sample_average", "pretrained_path", "paligemma_variant",
+                 "action_expert_variant", "freeze_vision_encoder", "num_inference_steps")
 
 
 def _training_version(store: Store, references: Sequence[str], *, into: str, user: str):

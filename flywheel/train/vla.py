@@ -24,20 +24,28 @@ VLA_RECIPES: dict[str, dict[str, Any]] = {
     # π_hand: the wrist camera, the hand state and tactile features; supervised on the hand's actions only
     "hand-vla": {"ahfe": False, "cameras": ["wrist"]},
 }
-HAND_ONLY = ("hand-vla",)
-PI0_RECIPES = ("pi0-uni", "pi0-uni-ahfe", "pi0-hand")
+# LeRobot's π0 with the same tactile tokens and AHFE (plugin type flywheel_pi0), fine-tuned from π0's weights
+PI0_RECIPES: dict[str, dict[str, Any]] = {
+    "pi0-uni": {"ahfe": False},
+    "pi0-uni-ahfe": {"ahfe": True},
+    "pi0-hand": {"ahfe": False, "cameras": ["wrist"]},
+}
+HAND_ONLY = ("hand-vla", "pi0-hand")
 CPU_SIZE = {"chunk_size": 16, "n_action_steps": 8, "dim": 96, "heads": 4, "layers": 2, "image_size": 48}
+DEFAULT_PI0_BASE = "lerobot/pi0_base"
 
 
-def pi0_unavailable(name: str) -> UsageError:
-    """The one-line answer for π0 recipes: what is missing here and what to install where."""
+def pi0_unavailable(name: str) -> UsageError | None:
+    """The one-line answer for π0 recipes where LeRobot's π0 cannot be built; None where it can."""
     try:
-        import transformers.models.siglip.check  # noqa: F401 - present only in lerobot[pi]'s patched transformers
+        from transformers.models.siglip import check  # present only in lerobot[pi]'s patched transformers
     except ImportError:
+        check = None
+    if check is None or not check.check_whether_transformers_replace_is_installed_correctly():
         return UsageError(f"recipe {name!r} needs LeRobot's π0, which needs the patched transformers of "
                           "`pip install 'lerobot[pi]==0.4.4'` and π0 weights (e.g. lerobot/pi0_base) on a GPU "
                           "machine; neither is available here — use 'uni' or 'uni-ahfe' on CPU")
-    return UsageError(f"recipe {name!r} is not implemented yet; 'uni' and 'uni-ahfe' are")
+    return None
 
 
 @dataclass(frozen=True)
@@ -97,12 +105,13 @@ def _relative_scale(samples, reference: list[int], stats: dict) -> list[float]:
 
 
 def _config(config_class, name: str, settings, options: dict[str, Any]):
-    """The recipe's config: the CPU size, the recipe's options, then the run's --lr and --set options."""
+    """The recipe's config: the CPU size (flywheel_vla), the recipe's options, then the run's --lr and --set."""
     known = {f.name for f in dataclasses.fields(config_class) if f.init}
     unknown = sorted(key for key, _ in settings.policy_options if key not in known)
     if unknown:
-        raise UsageError(f"--set {unknown[0]}: not a flywheel_vla setting; known: {', '.join(sorted(known))}")
-    fields = {**CPU_SIZE, **options, **dict(settings.policy_options)}
+        raise UsageError(f"--set {unknown[0]}: not a {_policy_type(name)} setting; known: {', '.join(sorted(known))}")
+    size = CPU_SIZE if name in VLA_RECIPES else {}
+    fields = {**size, **options, **dict(settings.policy_options)}
     if settings.learning_rate is not None:
         fields["optimizer_lr"] = settings.learning_rate
     try:
@@ -111,9 +120,13 @@ def _config(config_class, name: str, settings, options: dict[str, Any]):
         raise UsageError(f"recipe {name!r} with {dict(settings.policy_options)}: {invalid}") from None
 
 
+def _policy_type(name: str) -> str:
+    return "flywheel_pi0" if name in PI0_RECIPES else "flywheel_vla"
+
+
 def train_vla(store, version, name: str, *, settings, progress: bool = False, checkpoints=None,
               tactile_encoder: TactileEncoder | None = None) -> VlaRun:
-    """Train recipe `name` on a stored version from a fresh initialisation.
+    """Train recipe `name` on a stored version from its base weights: a fresh initialisation, or π0's for π0 recipes.
 
     The policy, its processors and its normalisation statistics come from LeRobot's factory exactly as
     `lerobot-train` builds them; batches come from `ChunkSamples` (decoded-frame cache) rather than
@@ -127,12 +140,15 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     from flywheel.algebra.source import SourceVersion
 
     register_third_party_plugins()
-    if "flywheel_vla" not in PreTrainedConfig.get_known_choices():
+    policy_type = _policy_type(name)
+    if policy_type not in PreTrainedConfig.get_known_choices():
         raise UsageError("the LeRobot plugin lerobot_policy_flywheel is not installed; "
                          "pip install -e plugins/lerobot_policy_flywheel")
     seed, batch_size = settings.seed, settings.batch_size
     meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
-    options = dict(VLA_RECIPES[name])
+    options = dict(VLA_RECIPES.get(name) or PI0_RECIPES[name])
+    if name in PI0_RECIPES:
+        options["pretrained_path"] = settings.pretrained or DEFAULT_PI0_BASE
     relative_hand = options.pop("relative_hand", False)
     if options.pop("relative_arm", False):
         options["action_reference"] = arm_references(meta.features, hand=relative_hand)
@@ -142,7 +158,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
         options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
     if tactile_encoder is not None:
         options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
-    config = _config(PreTrainedConfig.get_choice_class("flywheel_vla"), name, settings, options)
+    config = _config(PreTrainedConfig.get_choice_class(policy_type), name, settings, options)
     torch.manual_seed(seed)
     try:
         policy = make_policy(config, ds_meta=meta)
@@ -158,9 +174,11 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
                                    cache_id=version.id)
-    if config.action_reference is not None:
+    if getattr(config, "action_reference", None) is not None:
         policy.set_relative_scale(_relative_scale(train_set, config.action_reference, meta.stats))
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.optimizer_lr,
+    # the vision encoder of π0 is frozen: only what trains gets optimizer state
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr,
+                                  betas=getattr(config, "optimizer_betas", (0.9, 0.999)),
                                   weight_decay=config.optimizer_weight_decay)
     generator = torch.Generator().manual_seed(seed)
 

@@ -53,13 +53,15 @@ def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, samp
         train(store, registry, "cae", ["D_short"], into="x")
     with pytest.raises(UsageError, match="no episode has 16 frames"):
         train(store, registry, "lstm", ["D_short"], into="x")
-    with pytest.raises(UsageError, match="--tactile-encoder is for the hand-vla recipe, not 'lstm'"):
+    with pytest.raises(UsageError, match=r"--tactile-encoder is for the hand recipes \(hand-vla, pi0-hand\), not 'lstm'"):
         train(store, registry, "lstm", ["D_short"], into="x", settings=TrainSettings(tactile_encoder="cae"))
     with pytest.raises(UsageError, match="tactile_encoder needs the raw taxel grid"):
         train(store, registry, "hand-vla", ["D_short"], into="x",
               settings=TrainSettings(steps=1, tactile_encoder=_cae(store, registry)))
-    with pytest.raises(UsageError, match="unknown recipe 'nope'; available: lstm, cae, uni, uni-ahfe"):
+    with pytest.raises(UsageError, match="unknown recipe 'nope'; available: lstm, cae, uni, uni-ahfe, hand-vla, pi0-uni"):
         train(store, registry, "nope", ["D_short"], into="x")
+    with pytest.raises(UsageError, match="--pretrained is for the π0 recipes .* 'uni' always starts from a fresh"):
+        train(store, registry, "uni", ["D_short"], into="x", settings=TrainSettings(pretrained="lerobot/pi0_base"))
     assert [v.name for v in registry.versions()] == ["tactile"]  # only the encoder the hand-vla check needed
 
 

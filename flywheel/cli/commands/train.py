@@ -12,7 +12,8 @@ def register(subparsers, common) -> None:
                         example="flywheel train lstm --data D_lstm --into lstm_copilot --steps 500", common=common,
                         json_output=True)
     train.add_argument("recipe", metavar="RECIPE",
-                       help="lstm, cae, uni, uni-ahfe or hand-vla (pi0-* need lerobot[pi] and a GPU)")
+                       help="lstm, cae, uni, uni-ahfe, hand-vla; pi0-uni, pi0-uni-ahfe, pi0-hand (LeRobot's π0: "
+                            "need lerobot[pi] and a GPU)")
     train.add_argument("--data", nargs="+", required=True, metavar="REF", help="several are merged into one version")
     train.add_argument("--into", required=True, metavar="POLICY_NAME")
     train.add_argument("--steps", type=int, default=200)
@@ -22,7 +23,10 @@ def register(subparsers, common) -> None:
     train.add_argument("--resume", action="store_true",
                        help="continue the interrupted run with the same recipe, data, seed and batch size")
     train.add_argument("--tactile-encoder", metavar="CAE_POLICY",
-                       help="hand-vla: encode the raw taxel grids with this trained cae policy's (frozen) encoder")
+                       help="hand-vla, pi0-hand: encode the raw taxel grids with this trained cae policy's (frozen) "
+                            "encoder")
+    train.add_argument("--pretrained", metavar="PATH_OR_REPO",
+                       help="π0 recipes: the π0 weights fine-tuning starts from (default lerobot/pi0_base)")
     train.add_argument("--lr", type=float, metavar="RATE", help="learning rate (default: the recipe's)")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
                        help="VLA recipes: a flywheel_vla config value over the recipe's, e.g. image_size=64 "
@@ -65,6 +69,7 @@ def run_train(ctx: Context) -> int:
                                            device=args.device, resume=args.resume,
                                            checkpoint_every=args.checkpoint_every,
                                            tactile_encoder=args.tactile_encoder, learning_rate=args.lr,
+                                           pretrained=args.pretrained,
                                            policy_options=tuple(parse_assignment(option, reserved=(),
                                                                                  example="image_size=64")
                                                                 for option in args.options)),

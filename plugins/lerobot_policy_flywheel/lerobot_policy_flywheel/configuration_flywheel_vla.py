@@ -13,6 +13,33 @@ TACTILE_LATENT = "observation.tactile.latent"
 TACTILE_GRID = "observation.tactile.grid"
 
 
+def check_shared_options(config) -> None:
+    """The options both policy types share, checked against the dataset's features (ValueError names the first)."""
+    width = config.action_feature.shape[0]
+    if width > config.max_action_dim:
+        raise ValueError(f"action has {width} values, more than max_action_dim {config.max_action_dim}")
+    if config.ahfe and config.arm_dims + config.hand_dims > width:
+        raise ValueError(f"AHFE limbs ({config.arm_dims} arm + {config.hand_dims} hand) exceed the action's {width}")
+    missing = [c for c in config.cameras or [] if f"observation.images.{c}" not in config.image_features]
+    if missing:
+        raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(config.image_features)}")
+    if any(not 0 <= i < width for i in config.action_indices or []):
+        raise ValueError(f"action_indices {config.action_indices} fall outside the action's {width} values")
+    if config.tactile_encoder and TACTILE_GRID not in config.input_features:
+        raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
+
+
+def selected_image_keys(image_features, cameras: list[str] | None) -> list[str]:
+    """The image features of the named cameras (all of them for None), sorted."""
+    return sorted(k for k in image_features if cameras is None or k.rsplit(".", 1)[-1] in cameras)
+
+
+def consumed_input_keys(config, image_keys: list[str]) -> list[str]:
+    """The input features a policy reads: its images, the state and the tactile features."""
+    numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if config.tactile_encoder else ())
+    return [key for key in config.input_features if key in image_keys or key in numeric]
+
+
 @PreTrainedConfig.register_subclass("flywheel_vla")
 @dataclass
 class FlywheelVLAConfig(PreTrainedConfig):
@@ -80,15 +107,7 @@ class FlywheelVLAConfig(PreTrainedConfig):
         if self.action_feature is None:
             raise ValueError("flywheel_vla needs an 'action' output feature")
         width = self.action_feature.shape[0]
-        if width > self.max_action_dim:
-            raise ValueError(f"action has {width} values, more than max_action_dim {self.max_action_dim}")
-        if self.ahfe and self.arm_dims + self.hand_dims > width:
-            raise ValueError(f"AHFE limbs ({self.arm_dims} arm + {self.hand_dims} hand) exceed the action's {width}")
-        missing = [c for c in self.cameras or [] if f"observation.images.{c}" not in self.image_features]
-        if missing:
-            raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(self.image_features)}")
-        if any(not 0 <= i < width for i in self.action_indices or []):
-            raise ValueError(f"action_indices {self.action_indices} fall outside the action's {width} values")
+        check_shared_options(self)
         if self.action_reference is not None:
             state = self.robot_state_feature
             if len(self.action_reference) != width:
@@ -104,18 +123,15 @@ class FlywheelVLAConfig(PreTrainedConfig):
                                  f"(it needs at least x, y, z)")
             if not self.used_image_keys:
                 raise ValueError("object_feature trains the image encoder, but the policy reads no camera")
-        if self.tactile_encoder and TACTILE_GRID not in self.input_features:
-            raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
 
     @property
     def used_image_keys(self) -> list[str]:
-        return sorted(k for k in self.image_features if self.cameras is None or k.rsplit(".", 1)[-1] in self.cameras)
+        return selected_image_keys(self.image_features, self.cameras)
 
     @property
     def consumed_features(self) -> list[str]:
         """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
-        numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if self.tactile_encoder else ())
-        return [key for key in self.input_features if key in self.used_image_keys or key in numeric]
+        return consumed_input_keys(self, self.used_image_keys)
 
     @property
     def training_features(self) -> list[str]:

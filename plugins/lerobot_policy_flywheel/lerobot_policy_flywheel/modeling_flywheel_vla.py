@@ -11,23 +11,20 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from flywheel.policies.ahfe import ArmHandFeatureEnhancement
-from flywheel.policies.cae import LATENT, TactileAutoencoder, pad_grid
 from flywheel.policies.expert import ActionExpert
 from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
 from flywheel.policies.relative import RelativeActions
 from flywheel.policies.vision import image_encoder
-from lerobot_policy_flywheel.configuration_flywheel_vla import (
-    TACTILE_FORCE,
-    TACTILE_GRID,
-    TACTILE_LATENT,
-    FlywheelVLAConfig,
+from lerobot_policy_flywheel.configuration_flywheel_vla import FlywheelVLAConfig
+from lerobot_policy_flywheel.tactile_tokens import (
+    frozen_tactile_encoder,
+    load_encoder_weights,
+    tactile_mlps,
+    tactile_tokens,
+    two_layer_mlp,
 )
 
 MAX_TASK_BYTES = 128
-
-
-def _mlp(inputs: int, width: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inputs, width), nn.GELU(), nn.Linear(width, width))
 
 
 def _time_embedding(tau: torch.Tensor, width: int) -> torch.Tensor:
@@ -53,18 +50,14 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         state = config.robot_state_feature
         self.state = nn.Linear(state.shape[0], d) if state is not None else None
         # tactile features get their own MLPs and join the action expert's context (DESIGN.md §1.4)
-        self.tactile = nn.ModuleDict({key.replace(".", "_"): _mlp(math.prod(config.input_features[key].shape), d)
-                                      for key in (TACTILE_FORCE, TACTILE_LATENT) if key in config.input_features})
+        self.tactile = tactile_mlps(config.input_features, d, encoder=config.tactile_encoder)
         if config.tactile_encoder:
-            # the CAE's encoder, frozen: its weights come from a trained `cae` policy (load_tactile_encoder)
-            self.tactile_encoder = TactileAutoencoder().encoder.requires_grad_(False)
-            fingers = config.input_features[TACTILE_GRID].shape[0]
-            self.tactile[TACTILE_LATENT.replace(".", "_")] = _mlp(fingers * LATENT, d)
+            self.tactile_encoder = frozen_tactile_encoder()
         supervised = config.action_indices if config.action_indices is not None else range(self.action_width)
         self.register_buffer("action_weights", torch.zeros(config.max_action_dim).index_fill_(
             0, torch.tensor(list(supervised), dtype=torch.long), 1.0), persistent=False)
         self.action_in = nn.Linear(config.max_action_dim, d)
-        self.time = _mlp(d, d)
+        self.time = two_layer_mlp(d, d)
         self.positions = nn.Parameter(torch.zeros(config.chunk_size, d))
         self.expert = ActionExpert(d, config.heads, config.layers)
         if config.ahfe:
@@ -95,7 +88,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     def load_tactile_encoder(self, state: dict[str, torch.Tensor]) -> None:
         """Take the encoder weights of a trained TactileAutoencoder's state dict."""
-        self.tactile_encoder.load_state_dict({k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")})
+        load_encoder_weights(self.tactile_encoder, state)
 
     def reset(self) -> None:
         self._queue.clear()
@@ -130,12 +123,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         tokens.append(self._instruction(batch.get("task"), batch_size, device))
         if self.state is not None:
             tokens.append(self.state(batch["observation.state"]))
-        if self.config.tactile_encoder:
-            padded = pad_grid(batch[TACTILE_GRID].float(), scale=self.config.tactile_scale)
-            batch = {**batch, TACTILE_LATENT: self.tactile_encoder(padded).reshape(batch_size, -1)}
-        for key in (TACTILE_FORCE, TACTILE_LATENT):
-            if key.replace(".", "_") in self.tactile:
-                tokens.append(self.tactile[key.replace(".", "_")](batch[key].reshape(batch_size, -1)))
+        tokens += tactile_tokens(self.tactile, batch, batch_size=batch_size, scale=self.config.tactile_scale,
+                                 encoder=self.tactile_encoder if self.config.tactile_encoder else None)
         return torch.stack(tokens, dim=1)
 
     def _instruction(self, tasks, batch_size: int, device) -> torch.Tensor:

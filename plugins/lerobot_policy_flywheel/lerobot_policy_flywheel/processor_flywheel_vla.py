@@ -43,31 +43,44 @@ def floored_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str
     return floored
 
 
+def prepared_stats(config, dataset_stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
+    """The statistics a Flywheel policy normalises with: floored, and shared by relative actions and their state."""
+    dataset_stats = floored_stats(dataset_stats)
+    reference = getattr(config, "action_reference", None)
+    if dataset_stats is not None and reference is not None:
+        # a referenced action value is normalised like its state value, so their difference is meaningful
+        dataset_stats = share_state_statistics(dataset_stats, reference)
+    return dataset_stats
+
+
+def input_normalizer(config, stats: dict[str, dict[str, Any]] | None) -> NormalizerProcessorStep:
+    """Every input and the action normalised, except the raw taxel grid: it reaches the CAE encoder in newtons
+    (the encoder scales them as it was trained to)."""
+    return NormalizerProcessorStep(features={**config.input_features, **config.output_features},
+                                   norm_map=config.normalization_mapping, stats=stats, device=config.device,
+                                   normalize_observation_keys={k for k in config.input_features if k != TACTILE_GRID})
+
+
+def output_pipeline(config, stats: dict[str, dict[str, Any]] | None) -> PolicyProcessorPipeline[PolicyAction, PolicyAction]:
+    steps = [UnnormalizerProcessorStep(features=config.output_features, norm_map=config.normalization_mapping,
+                                       stats=stats),
+             DeviceProcessorStep(device="cpu")]
+    return PolicyProcessorPipeline[PolicyAction, PolicyAction](steps=steps, name=POLICY_POSTPROCESSOR_DEFAULT_NAME,
+                                                               to_transition=policy_action_to_transition,
+                                                               to_output=transition_to_policy_action)
+
+
 def make_flywheel_vla_pre_post_processors(
     config: FlywheelVLAConfig, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
 ) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
-    features = {**config.input_features, **config.output_features}
-    dataset_stats = floored_stats(dataset_stats)
-    if dataset_stats is not None and config.action_reference is not None:
-        # a referenced action value is normalised like its state value, so their difference is meaningful
-        dataset_stats = share_state_statistics(dataset_stats, config.action_reference)
+    stats = prepared_stats(config, dataset_stats)
     before = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
         DeviceProcessorStep(device=config.device),
-        # the raw taxel grid reaches the CAE encoder in newtons (it scales them as it was trained to)
-        NormalizerProcessorStep(features=features, norm_map=config.normalization_mapping, stats=dataset_stats,
-                                device=config.device,
-                                normalize_observation_keys={k for k in config.input_features if k != TACTILE_GRID}),
-    ]
-    after = [
-        UnnormalizerProcessorStep(features=config.output_features, norm_map=config.normalization_mapping,
-                                  stats=dataset_stats),
-        DeviceProcessorStep(device="cpu"),
+        input_normalizer(config, stats),
     ]
     return (
         PolicyProcessorPipeline[dict[str, Any], dict[str, Any]](steps=before, name=POLICY_PREPROCESSOR_DEFAULT_NAME),
-        PolicyProcessorPipeline[PolicyAction, PolicyAction](steps=after, name=POLICY_POSTPROCESSOR_DEFAULT_NAME,
-                                                            to_transition=policy_action_to_transition,
-                                                            to_output=transition_to_policy_action),
+        output_pipeline(config, stats),
     )

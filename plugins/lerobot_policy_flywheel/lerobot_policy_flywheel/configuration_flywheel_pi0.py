@@ -1,0 +1,63 @@
+"""Configuration of LeRobot's π0 with Flywheel's tactile tokens and Arm-Hand Feature Enhancement."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.pi0.configuration_pi0 import PI0Config
+
+from lerobot_policy_flywheel.configuration_flywheel_vla import (
+    check_shared_options,
+    consumed_input_keys,
+    selected_image_keys,
+)
+
+DEFAULT_BASE = "lerobot/pi0_base"
+
+
+@PreTrainedConfig.register_subclass("flywheel_pi0")
+@dataclass
+class FlywheelPI0Config(PI0Config):
+    """LeRobot 0.4.4's PI0Config (PaliGemma 2B + the 300M Gemma action expert, flow matching), plus:
+    the tactile features as suffix tokens of the action expert, each through its own MLP (`tactile_encoder`:
+    latents from the raw taxel grid by a frozen CAE encoder); with `ahfe`, the expert's action tokens go
+    through the Arm-Hand Feature Enhancement heads instead of π0's output projection (arm = the first
+    `arm_dims` action values, hand = the next `hand_dims`); `cameras` and `action_indices` restrict the
+    images read and the action values supervised, as for flywheel_vla. Fine-tuning starts from
+    `pretrained_path` (π0 weights) with the vision encoder frozen."""
+
+    freeze_vision_encoder: bool = True
+    ahfe: bool = False
+    ahfe_weight: float = 0.5
+    arm_dims: int = 6
+    hand_dims: int = 12
+    cameras: list[str] | None = None
+    action_indices: list[int] | None = None
+    tactile_encoder: bool = False
+    tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
+
+    def validate_features(self) -> None:
+        super().validate_features()
+        check_shared_options(self)
+        # π0 reads every image feature of its config: keep only the chosen cameras'
+        chosen = set(selected_image_keys(self.image_features, self.cameras))
+        self.input_features = {key: feature for key, feature in self.input_features.items()
+                               if key not in self.image_features or key in chosen}
+
+    @property
+    def image_size(self) -> int:
+        """The side images are cached at for training: π0's own resolution."""
+        return self.image_resolution[0]
+
+    @property
+    def used_image_keys(self) -> list[str]:
+        return selected_image_keys(self.image_features, self.cameras)
+
+    @property
+    def consumed_features(self) -> list[str]:
+        return consumed_input_keys(self, self.used_image_keys)
+
+    @property
+    def training_features(self) -> list[str]:
+        return self.consumed_features
