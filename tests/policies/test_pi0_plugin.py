@@ -151,6 +151,20 @@ def test_pi0_weights_load_with_flywheels_parts_fresh_and_nothing_else_missing():
         check_checkpoint_keys(own, pi0 | {"model.tactile.observation_tactile_force.0.weight"}, source="saved")
 
 
+def test_a_tied_tensor_stored_once_loads_both_of_its_keys():
+    from lerobot_policy_flywheel.modeling_flywheel_pi0 import _tied_keys, check_checkpoint_keys
+
+    embedding, head = torch.nn.Embedding(10, 4), torch.nn.Linear(4, 10, bias=False)
+    head.weight = embedding.weight  # as PaliGemma ties its output head to the token embedding
+    model = torch.nn.ModuleDict({"embed": embedding, "head": head, "other": torch.nn.Linear(2, 2)})
+    own = model.state_dict()
+    tied = _tied_keys(own)
+    assert tied == [["embed.weight", "head.weight"]]
+    check_checkpoint_keys(own, set(own) - {"head.weight"}, source="saved", tied=tied)  # no error: both load
+    with pytest.raises(ValueError, match="missing 'head.weight'"):
+        check_checkpoint_keys(own, set(own) - {"head.weight"}, source="saved")
+
+
 def test_a_missing_base_checkpoint_is_one_line(tmp_path):
     from lerobot_policy_flywheel.modeling_flywheel_pi0 import _weights_file
 

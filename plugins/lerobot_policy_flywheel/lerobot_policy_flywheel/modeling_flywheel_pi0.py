@@ -134,10 +134,15 @@ def loss_weights(value_weights: torch.Tensor, action_is_pad: torch.Tensor | None
     return real[..., None] * value_weights[None, None]
 
 
-def check_checkpoint_keys(own: Iterable[str], loaded: Iterable[str], *, source: str) -> bool:
+def check_checkpoint_keys(own: Iterable[str], loaded: Iterable[str], *, source: str,
+                          tied: Iterable[Iterable[str]] = ()) -> bool:
     """Whether `loaded` is a π0 checkpoint for a policy with keys `own`; False: π0's own, Flywheel's parts
-    to start fresh. ValueError, naming the first offending key, for anything else."""
+    to start fresh. ValueError, naming the first offending key, for anything else. Keys in one `tied` group
+    share a tensor (PaliGemma's embedding and output head): safetensors stores one of them, which loads all."""
     own, loaded = set(own), set(loaded)
+    for group in map(set, tied):
+        if group & loaded:
+            loaded |= group & own
     added = {key for key in own if key.startswith(ADDED_PREFIXES)}
     unexpected = sorted(loaded - own)
     missing = sorted((own - added) - loaded)
@@ -216,8 +221,7 @@ class FlywheelPI0Policy(PI0Policy):
     def from_pretrained(cls: builtins.type[FlywheelPI0Policy], pretrained_name_or_path: str | Path, *,
                         config: FlywheelPI0Config | None = None, force_download: bool = False,
                         token: str | bool | None = None, cache_dir: str | Path | None = None,
-                        local_files_only: bool = False, revision: str | None = None, strict: bool = True,
-                        **kwargs) -> FlywheelPI0Policy:
+                        local_files_only: bool = False, revision: str | None = None, **kwargs) -> FlywheelPI0Policy:
         """π0's own weights (e.g. lerobot/pi0_base; Flywheel's parts start fresh, H_main from π0's head) or a
         saved flywheel_pi0 policy; safetensors only, nothing unpickled."""
         from lerobot.configs.policies import PreTrainedConfig
@@ -234,11 +238,20 @@ class FlywheelPI0Policy(PI0Policy):
         pretrained_head = {key: state.pop(key) for key in (f"{HEAD}weight", f"{HEAD}bias")
                            if config.ahfe and key in state}
         own = policy.state_dict()
-        complete = check_checkpoint_keys(own, state, source=str(pretrained_name_or_path))
-        policy.load_state_dict(state, strict=complete and strict)
+        complete = check_checkpoint_keys(own, state, source=str(pretrained_name_or_path), tied=_tied_keys(own))
+        policy.load_state_dict(state, strict=False)  # what is missing was checked, tied keys and fresh parts
         if pretrained_head and not complete:
             policy.model.action_out_proj.adopt(pretrained_head[f"{HEAD}weight"], pretrained_head[f"{HEAD}bias"])
         return policy
+
+
+def _tied_keys(state: Mapping[str, torch.Tensor]) -> list[list[str]]:
+    """Groups of state-dict keys whose tensors share storage."""
+    by_storage: dict[tuple, list[str]] = {}
+    for key, tensor in state.items():
+        by_storage.setdefault((tensor.untyped_storage().data_ptr(), tensor.storage_offset(), tuple(tensor.shape)),
+                              []).append(key)
+    return [keys for keys in by_storage.values() if len(keys) > 1]
 
 
 def _weights_file(name_or_path: str | Path, **hub) -> Path:
