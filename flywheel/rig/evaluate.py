@@ -34,6 +34,7 @@ class EvalRequest:
     max_seconds: float = 20.0
     sim: str | None = None
     policy_options: tuple[tuple[str, Any], ...] = ()  # inference settings over the policy's config
+    device: str = "cpu"  # where the policy runs (cuda for π0 policies); the rig always runs on the CPU
 
 
 class TrialOutcome(NamedTuple):
@@ -97,7 +98,7 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction,
-                         options=dict(request.policy_options))
+                         options=dict(request.policy_options), device=request.device)
     world = build_world(request, driver)
     report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"})
     started = time.perf_counter()

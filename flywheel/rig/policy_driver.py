@@ -32,7 +32,8 @@ class PolicyDriver(Protocol):
 class LeRobotPolicyDriver:
     """A LeRobot-format policy folder (config.json, model.safetensors, processor files) run in the rig."""
 
-    def __init__(self, path: Path, *, label: str, instruction: str, options: dict[str, Any] | None = None) -> None:
+    def __init__(self, path: Path, *, label: str, instruction: str, options: dict[str, Any] | None = None,
+                 device: str = "cpu") -> None:
         import torch
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -41,12 +42,16 @@ class LeRobotPolicyDriver:
         register_third_party_plugins()
         torch.set_num_threads(1)  # beside the simulation: more threads only contend (and spin) for the cores
         config = with_inference_settings(PreTrainedConfig.from_pretrained(path), options or {}, label=label)
-        config.device = "cpu"
+        if device != "cpu" and not torch.cuda.is_available():
+            raise UsageError(f"--device {device}: no CUDA device here; use --device cpu")
+        config.device = device
         with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights..." (breaks --json)
             self.policy = get_policy_class(config.type).from_pretrained(path, config=config)
         self.policy.eval()
+        # observations reach the policy's device in its preprocessor; actions come back to the CPU in the
+        # postprocessor (the normaliser moves its statistics to wherever its input is)
         self.preprocess, self.postprocess = make_pre_post_processors(
-            config, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": "cpu"}})
+            config, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}})
         self.label, self.instruction = label, instruction
         images = sorted(config.image_features)
         self.cameras = tuple(key.rsplit(".", 1)[-1] for key in images)
@@ -86,10 +91,11 @@ def with_inference_settings(config, options: dict[str, Any], *, label: str):
 
 
 INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average")
-# (PolicyVersion, instruction, inference settings) -> driver
-DriverFactory = Callable[[Any, str, dict[str, Any]], PolicyDriver]
-def _lerobot_driver(version, instruction: str, options: dict[str, Any]) -> PolicyDriver:
-    return LeRobotPolicyDriver(version.path, label=version.label, instruction=instruction, options=options)
+# (PolicyVersion, instruction, inference settings, device) -> driver
+DriverFactory = Callable[[Any, str, dict[str, Any], str], PolicyDriver]
+def _lerobot_driver(version, instruction: str, options: dict[str, Any], device: str) -> PolicyDriver:
+    return LeRobotPolicyDriver(version.path, label=version.label, instruction=instruction, options=options,
+                               device=device)
 
 
 DRIVERS: dict[str, DriverFactory] = {"flywheel_vla": _lerobot_driver, "flywheel_pi0": _lerobot_driver}
@@ -100,7 +106,7 @@ def register_driver(policy_type: str, factory: DriverFactory) -> None:
 
 
 def load_driver(policies_root: Path, reference: str, *, instruction: str,
-                options: dict[str, Any] | None = None) -> PolicyDriver:
+                options: dict[str, Any] | None = None, device: str = "cpu") -> PolicyDriver:
     """The driver for a registered policy version, chosen by the policy type its card records."""
     from flywheel.policies.registry import PolicyRegistry
 
@@ -110,4 +116,4 @@ def load_driver(policies_root: Path, reference: str, *, instruction: str,
         raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
                          f"hand; evaluate a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
                          f"policy is a copilot: flywheel collect --copilot lstm:{version.label})")
-    return DRIVERS[policy_type](version, instruction, options or {})
+    return DRIVERS[policy_type](version, instruction, options or {}, device)

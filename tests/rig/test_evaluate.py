@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from flywheel.errors import UsageError
 from flywheel.rig.evaluate import EvalRequest, build_world, evaluate, run_trial
@@ -97,6 +98,9 @@ def test_bad_requests_fail_with_one_line(trained):
         evaluate(_request(root, policy_options=(("dim", 8),)))
     with pytest.raises(UsageError, match="n_action_steps 99 exceeds chunk_size"):
         evaluate(_request(root, policy_options=(("n_action_steps", 99),)))
+    if not torch.cuda.is_available():
+        with pytest.raises(UsageError, match="--device cuda: no CUDA device here; use --device cpu"):
+            evaluate(_request(root, device="cuda"))
 
 
 def test_inference_settings_change_how_the_policy_acts(trained):

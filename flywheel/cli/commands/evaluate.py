@@ -15,7 +15,8 @@ def register(subparsers, common) -> None:
     cmd = add_command(subparsers, "eval", help="run a trained policy in the rig over fixed-seed trials",
                       example="flywheel eval pi_uni@v2 --trials 30 --seed 10000 --report eval.json", common=common,
                       json_output=True)
-    cmd.add_argument("policy", metavar="POLICY", help="a policy version trained with uni or uni-ahfe")
+    cmd.add_argument("policy", metavar="POLICY",
+                     help="a policy version trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe")
     cmd.add_argument("--trials", type=int, default=30)
     cmd.add_argument("--seed", type=int, default=10_000, help="trial i uses scene seed SEED + i")
     cmd.add_argument("--mode", default="shared-autonomy", choices=("shared-autonomy", "teleop", "force-control"),
@@ -27,6 +28,7 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     cmd.add_argument("--max-seconds", type=float, default=20.0, help="a trial's time limit (simulated)")
     cmd.add_argument("--report", metavar="FILE", help="also write the JSON report to FILE")
+    cmd.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where the policy runs (the rig: CPU)")
     cmd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
                      help="how the policy acts, over its config: n_action_steps, num_steps or sample_average "
                           "(e.g. sample_average=8); repeatable")
@@ -42,7 +44,7 @@ def run_eval(ctx: Context) -> int:
     request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), trials=args.trials,
                           seed=args.seed, mode=args.mode, objects=args.objects, scene=args.scene,
                           embodiment=args.embodiment, renderer=args.renderer, occluded=tuple(args.occlude),
-                          max_seconds=args.max_seconds,
+                          max_seconds=args.max_seconds, device=args.device,
                           policy_options=tuple(parse_assignment(option, reserved=(), example="sample_average=8")
                                                for option in args.options))
 
