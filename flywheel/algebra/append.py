@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from flywheel.lerobot_format import inspect_dataset
+from flywheel.lerobot_format import DatasetScan, inspect_dataset
 from flywheel.store.records import Lineage, Version
 from flywheel.store.staging import CommitResult, StagingArea, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
@@ -20,6 +20,17 @@ class WrittenPart:
     root: Path
     metadata: list[dict[str, Any]]
     label: str
+    scan: DatasetScan | None = None  # its inspection (content hashes included), where it was made as it arrived
+
+
+def inspected(part: WrittenPart) -> WrittenPart:
+    """`part` with its inspection, made now; a part that does not inspect is left for commit_episodes to report."""
+    from flywheel.errors import FlywheelError
+
+    try:
+        return dataclasses.replace(part, scan=inspect_dataset(part.root))
+    except FlywheelError:
+        return part
 
 
 def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart], *, latest: Version | None,
@@ -44,7 +55,7 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
         picks += [EpisodePick(previous, i) for i in sorted(previous.records)]
     sources = []
     for part in parts:
-        scan = inspect_dataset(part.root)
+        scan = part.scan if part.scan is not None else inspect_dataset(part.root)
         records = {e.index: dataclasses.replace(e, metadata=part.metadata[e.index]) for e in scan.episodes}
         sources.append(FolderSource(root=part.root, label=part.label, records=records))
     if order is None:

@@ -224,6 +224,7 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
     Ctrl-C stops the workers after their episode in progress (dropped); a worker that dies (a native crash,
     kill -9) loses only its episode in progress, and the session still registers every finished episode.
     """
+    from flywheel.algebra.append import inspected
     from flywheel.rig.cameras import egl_used_here
     from flywheel.rig.worker import preload_worker_modules
 
@@ -257,7 +258,9 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
             if kind == "episode":
                 summary, part = payload
                 report.episodes.append(summary)
-                parts[summary.index] = part
+                # inspected (validated, content-hashed) while the workers run on: with one worker this
+                # process has a core to itself, and registering at the end is serial
+                parts[summary.index] = inspected(part)
                 crashpoint(f"session-after-episode-{summary.index}")
                 if on_episode:
                     on_episode(summary)
