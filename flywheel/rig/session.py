@@ -242,6 +242,7 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
                                             daemon=True)
         processes[worker].start()
     parts, running = {}, set(processes)
+    spare_core = len(os.sched_getaffinity(0)) > len(processes)
     previous = signal.getsignal(signal.SIGINT)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, lambda *_: (stop.set(), setattr(report, "interrupted", True)))
@@ -258,9 +259,10 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
             if kind == "episode":
                 summary, part = payload
                 report.episodes.append(summary)
-                # inspected (validated, content-hashed) while the workers run on: with one worker this
-                # process has a core to itself, and registering at the end is serial
-                parts[summary.index] = inspected(part)
+                # where a core is left over by the workers, the part is inspected (validated, content-hashed)
+                # there while they run on, rather than serially at registration; where none is, inspecting
+                # now would only take the workers' cores
+                parts[summary.index] = inspected(part) if spare_core else part
                 crashpoint(f"session-after-episode-{summary.index}")
                 if on_episode:
                     on_episode(summary)
