@@ -67,13 +67,18 @@ def test_lerobot_finds_the_pi0_plugin_by_name():
     assert callable(processors.make_flywheel_pi0_pre_post_processors)
 
 
-def test_the_config_keeps_the_chosen_cameras_and_checks_the_limbs(two_camera_meta):
+def test_the_config_keeps_the_chosen_cameras_and_checks_the_limbs(two_camera_meta, tmp_path):
     config = _config(two_camera_meta, cameras=["wrist"])
     config.validate_features()
     assert list(config.image_features) == ["observation.images.wrist"]  # what π0's image preprocessing reads
     assert config.freeze_vision_encoder and config.image_size == 224
     assert set(config.consumed_features) == {"observation.images.wrist", "observation.state",
                                              "observation.tactile.force"}
+    config._save_pretrained(tmp_path)  # config.json, as a saved policy holds it
+    from lerobot.configs.policies import PreTrainedConfig
+
+    loaded = PreTrainedConfig.from_pretrained(tmp_path)
+    assert type(loaded) is type(config) and loaded.cameras == ["wrist"] and list(loaded.image_features) == list(config.image_features)
     with pytest.raises(ValueError, match="camera 'top' is not among the dataset's images"):
         _config(two_camera_meta, cameras=["top"]).validate_features()
     with pytest.raises(ValueError, match=r"AHFE limbs \(6 arm \+ 13 hand\) exceed the action's 18"):

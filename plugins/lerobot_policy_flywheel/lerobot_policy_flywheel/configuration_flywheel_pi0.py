@@ -7,18 +7,14 @@ from dataclasses import dataclass
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pi0.configuration_pi0 import PI0Config
 
-from lerobot_policy_flywheel.configuration_flywheel_vla import (
-    check_shared_options,
-    consumed_input_keys,
-    selected_image_keys,
-)
+from lerobot_policy_flywheel.configuration_flywheel_vla import ChosenInputs, check_shared_options
 
 DEFAULT_BASE = "lerobot/pi0_base"
 
 
 @PreTrainedConfig.register_subclass("flywheel_pi0")
 @dataclass
-class FlywheelPI0Config(PI0Config):
+class FlywheelPI0Config(ChosenInputs, PI0Config):
     """LeRobot 0.4.4's PI0Config (PaliGemma 2B + the 300M Gemma action expert, flow matching), plus:
     the tactile features as suffix tokens of the action expert, each through its own MLP (`tactile_encoder`:
     latents from the raw taxel grid by a frozen CAE encoder); with `ahfe`, the expert's action tokens go
@@ -41,7 +37,7 @@ class FlywheelPI0Config(PI0Config):
         super().validate_features()
         check_shared_options(self)
         # π0 reads every image feature of its config: keep only the chosen cameras'
-        chosen = set(selected_image_keys(self.image_features, self.cameras))
+        chosen = set(self.used_image_keys)
         self.input_features = {key: feature for key, feature in self.input_features.items()
                                if key not in self.image_features or key in chosen}
 
@@ -49,14 +45,6 @@ class FlywheelPI0Config(PI0Config):
     def image_size(self) -> int:
         """The side images are cached at for training: π0's own resolution."""
         return self.image_resolution[0]
-
-    @property
-    def used_image_keys(self) -> list[str]:
-        return selected_image_keys(self.image_features, self.cameras)
-
-    @property
-    def consumed_features(self) -> list[str]:
-        return consumed_input_keys(self, self.used_image_keys)
 
     @property
     def training_features(self) -> list[str]:

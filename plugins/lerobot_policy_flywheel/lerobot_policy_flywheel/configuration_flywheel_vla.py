@@ -29,20 +29,24 @@ def check_shared_options(config) -> None:
         raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
 
 
-def selected_image_keys(image_features, cameras: list[str] | None) -> list[str]:
-    """The image features of the named cameras (all of them for None), sorted."""
-    return sorted(k for k in image_features if cameras is None or k.rsplit(".", 1)[-1] in cameras)
+class ChosenInputs:
+    """What a Flywheel policy reads of a dataset's inputs: the chosen `cameras`' images (all for None), the
+    state and the tactile features (the raw taxel grid with a tactile encoder); a mixin of both configs."""
 
+    @property
+    def used_image_keys(self) -> list[str]:
+        return sorted(k for k in self.image_features if self.cameras is None or k.rsplit(".", 1)[-1] in self.cameras)
 
-def consumed_input_keys(config, image_keys: list[str]) -> list[str]:
-    """The input features a policy reads: its images, the state and the tactile features."""
-    numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if config.tactile_encoder else ())
-    return [key for key in config.input_features if key in image_keys or key in numeric]
+    @property
+    def consumed_features(self) -> list[str]:
+        """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
+        numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if self.tactile_encoder else ())
+        return [key for key in self.input_features if key in self.used_image_keys or key in numeric]
 
 
 @PreTrainedConfig.register_subclass("flywheel_vla")
 @dataclass
-class FlywheelVLAConfig(PreTrainedConfig):
+class FlywheelVLAConfig(ChosenInputs, PreTrainedConfig):
     """Camera images -> small CNN, instruction -> byte embedding, state -> projection, tactile features ->
     their own MLPs; all are context for an action expert that denoises a chunk of `chunk_size` actions by
     flow matching (Euler sampling in `num_steps`). With `ahfe`, the expert's representation goes through
@@ -123,15 +127,6 @@ class FlywheelVLAConfig(PreTrainedConfig):
                                  f"(it needs at least x, y, z)")
             if not self.used_image_keys:
                 raise ValueError("object_feature trains the image encoder, but the policy reads no camera")
-
-    @property
-    def used_image_keys(self) -> list[str]:
-        return selected_image_keys(self.image_features, self.cameras)
-
-    @property
-    def consumed_features(self) -> list[str]:
-        """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
-        return consumed_input_keys(self, self.used_image_keys)
 
     @property
     def training_features(self) -> list[str]:
