@@ -7,14 +7,14 @@ from dataclasses import dataclass
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pi0.configuration_pi0 import PI0Config
 
-from lerobot_policy_flywheel.configuration_flywheel_vla import ChosenInputs, check_shared_options
+from lerobot_policy_flywheel.configuration_flywheel_vla import FlywheelOptions
 
 DEFAULT_BASE = "lerobot/pi0_base"
 
 
 @PreTrainedConfig.register_subclass("flywheel_pi0")
 @dataclass
-class FlywheelPI0Config(ChosenInputs, PI0Config):
+class FlywheelPI0Config(FlywheelOptions, PI0Config):
     """LeRobot 0.4.4's PI0Config (PaliGemma 2B + the 300M Gemma action expert, flow matching), plus:
     the tactile features as suffix tokens of the action expert, each through its own MLP (`tactile_encoder`:
     latents from the raw taxel grid by a frozen CAE encoder); with `ahfe`, the expert's action tokens go
@@ -24,18 +24,10 @@ class FlywheelPI0Config(ChosenInputs, PI0Config):
     `pretrained_path` (π0 weights) with the vision encoder frozen."""
 
     freeze_vision_encoder: bool = True
-    ahfe: bool = False
-    ahfe_weight: float = 0.5
-    arm_dims: int = 6
-    hand_dims: int = 12
-    cameras: list[str] | None = None
-    action_indices: list[int] | None = None
-    tactile_encoder: bool = False
-    tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
 
     def validate_features(self) -> None:
         super().validate_features()
-        check_shared_options(self)
+        self.check_flywheel_options()
         # π0 reads every image feature of its config: keep only the chosen cameras'
         chosen = set(self.used_image_keys)
         self.input_features = {key: feature for key, feature in self.input_features.items()

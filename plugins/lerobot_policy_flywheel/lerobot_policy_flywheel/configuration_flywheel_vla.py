@@ -13,25 +13,35 @@ TACTILE_LATENT = "observation.tactile.latent"
 TACTILE_GRID = "observation.tactile.grid"
 
 
-def check_shared_options(config) -> None:
-    """The options both policy types share, checked against the dataset's features (ValueError names the first)."""
-    width = config.action_feature.shape[0]
-    if width > config.max_action_dim:
-        raise ValueError(f"action has {width} values, more than max_action_dim {config.max_action_dim}")
-    if config.ahfe and config.arm_dims + config.hand_dims > width:
-        raise ValueError(f"AHFE limbs ({config.arm_dims} arm + {config.hand_dims} hand) exceed the action's {width}")
-    missing = [c for c in config.cameras or [] if f"observation.images.{c}" not in config.image_features]
-    if missing:
-        raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(config.image_features)}")
-    if any(not 0 <= i < width for i in config.action_indices or []):
-        raise ValueError(f"action_indices {config.action_indices} fall outside the action's {width} values")
-    if config.tactile_encoder and TACTILE_GRID not in config.input_features:
-        raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
+@dataclass
+class FlywheelOptions:
+    """The options both Flywheel policy types add to their LeRobot config, and what they read of a dataset's
+    inputs: the chosen `cameras`' images (all for None), the state and the tactile features (the raw taxel
+    grid with `tactile_encoder`). A dataclass mixin of both configs."""
 
+    ahfe: bool = False
+    ahfe_weight: float = 0.5
+    arm_dims: int = 6
+    hand_dims: int = 12
+    cameras: list[str] | None = None
+    action_indices: list[int] | None = None
+    tactile_encoder: bool = False
+    tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
 
-class ChosenInputs:
-    """What a Flywheel policy reads of a dataset's inputs: the chosen `cameras`' images (all for None), the
-    state and the tactile features (the raw taxel grid with a tactile encoder); a mixin of both configs."""
+    def check_flywheel_options(self) -> None:
+        """These options against the dataset's features (ValueError names the first difference)."""
+        width = self.action_feature.shape[0]
+        if width > self.max_action_dim:
+            raise ValueError(f"action has {width} values, more than max_action_dim {self.max_action_dim}")
+        if self.ahfe and self.arm_dims + self.hand_dims > width:
+            raise ValueError(f"AHFE limbs ({self.arm_dims} arm + {self.hand_dims} hand) exceed the action's {width}")
+        missing = [c for c in self.cameras or [] if f"observation.images.{c}" not in self.image_features]
+        if missing:
+            raise ValueError(f"camera {missing[0]!r} is not among the dataset's images {sorted(self.image_features)}")
+        if any(not 0 <= i < width for i in self.action_indices or []):
+            raise ValueError(f"action_indices {self.action_indices} fall outside the action's {width} values")
+        if self.tactile_encoder and TACTILE_GRID not in self.input_features:
+            raise ValueError(f"tactile_encoder needs the raw taxel grid {TACTILE_GRID!r} in the dataset")
 
     @property
     def used_image_keys(self) -> list[str]:
@@ -46,7 +56,7 @@ class ChosenInputs:
 
 @PreTrainedConfig.register_subclass("flywheel_vla")
 @dataclass
-class FlywheelVLAConfig(ChosenInputs, PreTrainedConfig):
+class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     """Camera images -> small CNN, instruction -> byte embedding, state -> projection, tactile features ->
     their own MLPs; all are context for an action expert that denoises a chunk of `chunk_size` actions by
     flow matching (Euler sampling in `num_steps`). With `ahfe`, the expert's representation goes through
@@ -70,14 +80,6 @@ class FlywheelVLAConfig(ChosenInputs, PreTrainedConfig):
     num_steps: int = 10
     sample_average: int = 1  # flow samples drawn per chunk and averaged (their mean approximates E[A | context])
     max_action_dim: int = 32
-    ahfe: bool = False
-    ahfe_weight: float = 0.5
-    arm_dims: int = 6
-    hand_dims: int = 12
-    cameras: list[str] | None = None
-    action_indices: list[int] | None = None
-    tactile_encoder: bool = False
-    tactile_scale: float = 15.0  # newtons mapped to 1 before the CAE, as the cae recipe trained it
     action_reference: list[int] | None = None
     relative_scale: list[float] | None = None
     object_feature: str | None = None
@@ -111,7 +113,7 @@ class FlywheelVLAConfig(ChosenInputs, PreTrainedConfig):
         if self.action_feature is None:
             raise ValueError("flywheel_vla needs an 'action' output feature")
         width = self.action_feature.shape[0]
-        check_shared_options(self)
+        self.check_flywheel_options()
         if self.action_reference is not None:
             state = self.robot_state_feature
             if len(self.action_reference) != width:
