@@ -3,11 +3,13 @@
 Prints frames/s of (a) `collect` with one worker, twice: over the session's own wall time (control, IK,
 tactile, recording and encoding: what the session summary reports) and over the whole call (registering
 the version included); (b) two bare
-loops on the session's scenes: "replay" steps the physics while replaying the session's recorded joint
-targets and renders the three cameras at 30 Hz, so the cameras see what the session's cameras saw (the arm
-moving through the views, the wrist camera following it); "static" renders the scene with the arm at rest,
-which is cheaper to draw; (c) `collect` with two workers; and the ratios. (a), the replaying loop and (c)
-run in rounds, and the best of each is compared as well. Also both renderers' frames/s and the renderer
+loops on the session's scenes: "replay" steps the physics at 450 Hz while replaying, at the physics tick
+each was given, the motor commands the session's operator, IK and copilot gave (logged once, untimed, by
+running the same episodes in this process), and renders the three cameras at 30 Hz. The physics is then
+the session's own, bit for bit (the object ends where the session left it: checked), so the loop steps
+the same contacts and the cameras draw what the session's drew. "static" renders the scene with the arm
+at rest, which is cheaper to draw; (c) `collect` with two workers; and the ratios. (a), the replaying
+loop and (c) run in rounds, and the best of each is compared as well. Also both renderers' frames/s and the renderer
 that ran. Sessions record with the rig's default codec unless --video-codec says otherwise.
 `--renderer auto` times the renderers once per machine and remembers the choice
 (`flywheel.rig.renderer_cache`); the benchmark makes that choice first, in a process of its own, and prints
@@ -21,7 +23,9 @@ import argparse
 import multiprocessing
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,40 +40,77 @@ from flywheel.store.store import Store
 from flywheel.video_encoder import VIDEO_CODECS
 
 
-def bare_loop(resolution: int, renderer: str, seed: int, targets: np.ndarray | None, frames: int) -> tuple[float, str]:
-    """stepSimulation at 450 Hz and the three cameras at 30 Hz on scene `seed`; joint targets replayed when given."""
+class Commands(NamedTuple):
+    """The motor commands of one session episode, by physics tick, and where the object ended."""
+
+    by_tick: dict[int, list[tuple[str, np.ndarray]]]
+    ticks: int
+    object_end: np.ndarray
+
+
+def session_commands(request: CollectRequest, index: int) -> Commands:
+    """Run episode `index` of `request` in this process, unrecorded, logging each motor command at its tick."""
+    from flywheel.rig.episode import EpisodeSetup, run_episode
+    from flywheel.rig.worker import build_rig
+
+    world, mode, operator, copilot, ik, _ = build_rig(replace(request, renderer="tiny"))  # no EGL here: workers fork
+    by_tick: dict[int, list[tuple[str, np.ndarray]]] = {}
+    ticks = [0]
+    for kind in ("set_arm_target", "set_hand_target"):
+        command = getattr(world, kind)
+        setattr(world, kind, lambda q, kind=kind, command=command: (
+            by_tick.setdefault(ticks[0], []).append((kind, np.array(q, dtype=np.float64))), command(q)))
+    step = world.step
+    world.step = lambda: (step(), ticks.__setitem__(0, ticks[0] + 1))
+    setup = EpisodeSetup(world, mode, operator, copilot, ik, _Unrecorded(), max_seconds=request.max_seconds)
+    run_episode(setup, make_scene(request.scene, load_object_set(request.objects), request.seed + index),
+                seed=request.seed + index)
+    end = world.object_pose(0)[0]
+    world.close()
+    operator.close()
+    return Commands(by_tick, ticks[0], end)
+
+
+class _Unrecorded:
+    def add(self, frame, *, where: str) -> None:
+        pass
+
+
+def bare_loop(resolution: int, renderer: str, seed: int, commands: Commands | None, frames: int) -> tuple[float, str]:
+    """stepSimulation at 450 Hz and the three cameras at 30 Hz on scene `seed`; a session's motor commands
+    replayed at their ticks when given (else the arm rests), `frames` frames otherwise."""
     world = World(RigConfig(XHAND, cameras=CameraSetup(resolution=resolution, renderer=renderer)))
     world.reset(make_scene("random", load_object_set("seen"), seed))
     world.render()  # picks the renderer
-    count = len(targets) if targets is not None else frames
+    ticks = commands.ticks if commands is not None else frames * (PHYSICS_HZ // 30)
     start = time.perf_counter()
-    for frame in range(count):
-        if targets is not None:
-            world.set_arm_target(targets[frame, :6])
-            world.set_hand_target(targets[frame, 6:])
-        for _ in range(PHYSICS_HZ // 30):
-            world.step()
-        world.render()
+    for tick in range(ticks):
+        for kind, q in commands.by_tick.get(tick, ()) if commands is not None else ():
+            getattr(world, kind)(q)
+        if tick % (PHYSICS_HZ // 30) == 0:  # where the session records a frame
+            world.render()
+        world.step()
     elapsed = time.perf_counter() - start
+    if commands is not None and not np.array_equal(world.object_pose(0)[0], commands.object_end):
+        raise RuntimeError(f"scene {seed}: the replay left the object elsewhere than the session did")
     name = world.renderer.name
     world.close()
-    return count / elapsed, name
+    return -(-ticks // (PHYSICS_HZ // 30)) / elapsed, name
 
 
-def session(episodes: int, workers: int, resolution: int, renderer: str, codec: str | None
-            ) -> tuple[float, float, str, list[np.ndarray]]:
+def session_request(episodes: int, workers: int, resolution: int, renderer: str, codec: str | None) -> CollectRequest:
+    return CollectRequest(mode="shared-autonomy", episodes=episodes, into="D_bench", workers=workers,
+                          resolution=resolution, renderer=renderer, video_codec=codec)
+
+
+def session(request: CollectRequest) -> tuple[float, float, str, list[int]]:
     """frames/s of a recorded session (its own wall time; the whole call, registering included), its renderer,
-    and each episode's recorded joint targets."""
-    from flywheel.train.data import load_episodes
-
+    and each episode's frame count."""
     with tempfile.TemporaryDirectory() as folder, Store.open(Path(folder) / "datasets") as store:
         started = time.perf_counter()
-        report = collect(store, CollectRequest(mode="shared-autonomy", episodes=episodes, into="D_bench",
-                                               workers=workers, resolution=resolution, renderer=renderer,
-                                               video_codec=codec))
+        report = collect(store, request)
         whole = time.perf_counter() - started
-        actions = load_episodes(store, report.commit.version, ["action"]).features["action"]
-        return report.frames / report.wall_s, report.frames / whole, report.renderer, actions
+        return report.frames / report.wall_s, report.frames / whole, report.renderer, [e.frames for e in report.episodes]
 
 
 def main() -> None:
@@ -87,16 +128,21 @@ def main() -> None:
         print(f"renderer choice for these cameras on this machine: {chosen}, {seconds:.2f} s "
               f"(near 0 when an earlier session made it)", flush=True)
     quiet(_import_lerobot)  # imported before timing, as a session's parent does before forking workers
+    one_worker = session_request(args.episodes, 1, args.resolution, args.renderer, args.video_codec)
+    started = time.perf_counter()
+    commands = [quiet(session_commands, one_worker, index) for index in range(args.episodes)]
+    print(f"the sessions' motor commands, logged from the same episodes run unrecorded here: "
+          f"{sum(len(c.by_tick) for c in commands)} ticks with commands, {time.perf_counter() - started:.1f} s",
+          flush=True)
     rounds = []
     for round_ in range(1, args.rounds + 1):
-        one, one_whole, ran, actions = quiet(session, args.episodes, 1, args.resolution, args.renderer,
-                                             args.video_codec)
-        replay = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, targets, 0)[0] for seed, targets
-                               in enumerate(actions)], actions)
-        two, two_whole, _, _ = quiet(session, args.episodes, 2, args.resolution, args.renderer, args.video_codec)
+        one, one_whole, ran, lengths = quiet(session, one_worker)
+        replay = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, replayed, 0)[0] for seed, replayed
+                               in enumerate(commands)], lengths)
+        two, two_whole, _, _ = quiet(session, replace(one_worker, workers=2))
         rounds.append((replay, one, one_whole, two, two_whole))
-        print(f"round {round_} ({args.episodes} episodes, {sum(map(len, actions))} frames, renderer {ran}, video "
-              f"{args.video_codec or 'default'}): bare loop replaying the session's joint targets {replay:.1f} "
+        print(f"round {round_} ({args.episodes} episodes, {sum(lengths)} frames, renderer {ran}, video "
+              f"{args.video_codec or 'default'}): bare loop replaying the session's motor commands {replay:.1f} "
               f"frames/s; collect, 1 worker {one:.1f} over the session ({one / replay:.2f}x), {one_whole:.1f} over "
               f"the whole call ({one_whole / replay:.2f}x); 2 workers {two:.1f} ({two / one:.2f}x one worker), "
               f"{two_whole:.1f} whole call ({two_whole / one_whole:.2f}x)", flush=True)
@@ -104,8 +150,8 @@ def main() -> None:
     print(f"best of {len(rounds)} rounds: collect, 1 worker = {one / replay:.2f}x the bare loop over the session, "
           f"{one_whole / replay:.2f}x over the whole call (target >= 0.8x); 2 workers = {two / one:.2f}x one worker "
           f"over the session, {two_whole / one_whole:.2f}x over the whole call (target >= 1.7x)", flush=True)
-    static = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, None, len(targets))[0] for seed, targets
-                           in enumerate(actions)], actions)
+    static = _pooled_rate([quiet(bare_loop, args.resolution, ran, seed, None, frames)[0] for seed, frames
+                           in enumerate(lengths)], lengths)
     print(f"bare loop with the arm at rest: {static:.1f} frames/s; collect, 1 worker (best) = {one / static:.2f}x "
           f"of it", flush=True)
     # last: EGL's driver threads must not exist in this process when it forks session workers
@@ -114,9 +160,8 @@ def main() -> None:
           f"(3 cameras at {args.resolution}px per frame)", flush=True)
 
 
-def _pooled_rate(rates: list[float], actions: list[np.ndarray]) -> float:
-    """Frames over total time of episodes run at `rates`."""
-    frames = [len(a) for a in actions]
+def _pooled_rate(rates: list[float], frames: list[int]) -> float:
+    """Frames over total time of episodes of `frames` frames run at `rates`."""
     return sum(frames) / sum(n / r for n, r in zip(frames, rates))
 
 

@@ -20,7 +20,7 @@ from flywheel.algebra import stats as S
 from flywheel.dataset_files import (source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
-from flywheel.video_encoder import EncodedVideo, EncoderProcess, idle_encoder, video_codec
+from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, idle_encoder, video_codec
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
@@ -29,11 +29,29 @@ SCRATCH = ".episode-videos"
 @dataclass
 class _Episode:
     values: dict[str, list]
-    videos: dict[str, EncodedVideo]
+    pending: dict[str, PendingVideo | EncodedVideo]
     metadata: dict[str, Any]
     length: int
     task: str
     stamps: dict[str, list[int]]
+
+    def video(self, name: str) -> EncodedVideo:
+        """Camera `name`'s finished video (waits for its encoder when it is still finishing)."""
+        video = self.pending[name]
+        if isinstance(video, PendingVideo):
+            video = self.pending[name] = video.result()
+        return video
+
+    def settle(self) -> None:
+        """Wait for every camera; the first encoding error raises once all have answered."""
+        failure = None
+        for name in self.pending:
+            try:
+                self.video(name)
+            except InvalidDatasetError as error:
+                failure = failure or error
+        if failure is not None:
+            raise failure
 
 
 @dataclass
@@ -86,31 +104,38 @@ class EpisodeWriter:
             raise InvalidDatasetError(f"{where}: {error}") from None
 
     def _start_camera(self, name: str, image: np.ndarray) -> EncoderProcess:
+        if self.episodes:
+            self.episodes[-1].settle()  # its encoders answer first, and are then idle for this episode
         encoder = idle_encoder(name)
         encoder.open(self.root / SCRATCH / name / f"episode-{len(self.episodes):06d}.mp4", fps=self.fps,
                      width=image.shape[1], height=image.shape[0], codec=video_codec(self.codec))
         self._cameras[name] = encoder
         return encoder
 
-    def _finish_cameras(self) -> dict[str, EncodedVideo]:
-        finished, failure = {}, None
-        for name, encoder in self._cameras.items():
-            try:
-                finished[name] = encoder.close()
-            except InvalidDatasetError as error:
-                failure = failure or error
-        self._cameras = {}
-        if failure is not None:
-            raise failure
-        return finished
-
-    def end_episode(self, metadata: dict[str, Any], *, task: str) -> bool:
-        """Keep the episode in progress; False when it holds no frame."""
+    def end_episode(self, metadata: dict[str, Any], *, task: str, wait: bool = True) -> bool:
+        """Keep the episode in progress; False when it holds no frame. Its cameras finish in parallel; with
+        `wait`, an encoding error raises here, without, the encoders finish while the caller goes on (a rig
+        worker writes the episode's tables meanwhile) and an error raises where the videos are used."""
         if self.frames == 0:
             return False
-        self.episodes.append(_Episode(self._values, self._finish_cameras(), metadata, self.frames, task, self._stamps))
+        pending = {name: encoder.request_close() for name, encoder in self._cameras.items()}
+        self._cameras = {}
+        episode = _Episode(self._values, pending, metadata, self.frames, task, self._stamps)
         self._values, self._stamps, self.frames = {}, {}, 0
+        if wait:
+            try:
+                episode.settle()
+            except InvalidDatasetError:
+                self._drop_videos(episode)
+                raise
+        self.episodes.append(episode)
         return True
+
+    @staticmethod
+    def _drop_videos(episode: _Episode) -> None:
+        for video in episode.pending.values():
+            if isinstance(video, EncodedVideo):
+                video.path.unlink(missing_ok=True)
 
     def discard(self) -> None:
         for encoder in self._cameras.values():
@@ -120,8 +145,11 @@ class EpisodeWriter:
     def drop_since(self, count: int) -> None:
         """Forget the episodes kept after the first `count` (a file that turned out bad or already imported)."""
         for episode in self.episodes[count:]:
-            for video in episode.videos.values():
-                video.path.unlink(missing_ok=True)
+            try:
+                episode.settle()
+            except InvalidDatasetError:
+                pass  # dropped either way
+            self._drop_videos(episode)
         del self.episodes[count:]
 
     def finalize(self) -> int:
@@ -184,11 +212,12 @@ def _write_dataset(writer: EpisodeWriter) -> None:
         write_table(stamps, target)
     for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
         target = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
-        spans = [Span(e.videos[key].path, 0.0, e.length / fps) for e in writer.episodes]
+        spans = [Span(e.video(key).path, 0.0, e.length / fps) for e in writer.episodes]
         for row, episode, placed in zip(rows, writer.episodes, remux_spans(spans, target)):
             row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
                         f"videos/{key}/from_timestamp": placed.start, f"videos/{key}/to_timestamp": placed.end})
-            stats = S.video_stats_from_counts(episode.videos[key].counts)
+            video = episode.video(key)
+            stats = S.sampled_video_stats(video.sampled_counts, frames=video.sampled_frames)
             row.update({f"stats/{key}/{k}": v for k, v in stats.items()})
         info["features"][key]["info"] = get_video_info(target)
     write_meta_files(root, info=info, tasks=tasks, rows=rows, numeric=numeric, fps=fps)

@@ -33,7 +33,8 @@ def test_frames_are_encoded_and_counted(tmp_path, codec):
         encoder.frame(frame)
     video = encoder.close()
     assert video.frames == 12 and video.path == tmp_path / "a.mp4"
-    assert np.array_equal(video.counts, np.stack([value_counts(f) for f in frames]))
+    assert video.sampled_frames == 12  # all of them
+    assert np.array_equal(video.sampled_counts, sum(value_counts(f) for f in frames))
     decoded = decode_range(video.path, 0.0, 12, fps=30.0).transpose(0, 2, 3, 1)
     assert np.abs(decoded.astype(int) - frames.astype(int)).mean() < 3  # at LeRobot's quality or better
     assert get_video_info(video.path)["video.codec"] == codec  # what info.json will say
@@ -104,3 +105,60 @@ def test_encoders_started_ahead_are_the_ones_files_use(tmp_path):
     used.open(tmp_path / "a.mp4", fps=30, width=64, height=64, codec=OPTIONS)
     used.frame(_frames(1)[0])
     assert used.close().frames == 1
+
+
+@pytest.mark.parametrize("held_bytes", [None, 32 * 32 * 3 * 10])
+def test_only_the_frames_lerobot_samples_are_counted(tmp_path, monkeypatch, held_bytes):
+    """The counts of the frames `sample_indices` picks, whether the frames were held to the close or (past the
+    encoder's memory budget, here 10 frames) counted on arrival. Forked, so the child sees the budget."""
+    from lerobot.datasets.compute_stats import sample_indices
+
+    from flywheel import video_encoder
+
+    if held_bytes is not None:
+        monkeypatch.setattr(video_encoder, "HELD_BYTES", held_bytes)
+    frames = _frames(150, side=32)
+    encoder = EncoderProcess("camera", fork=True)
+    try:
+        encoder.open(tmp_path / "a.mp4", fps=30, width=32, height=32, codec=video_codec("h264"))
+        for frame in frames:
+            encoder.frame(frame)
+        video = encoder.close()
+    finally:
+        encoder.shutdown()
+    picked = sample_indices(150)
+    assert video.frames == 150 and video.sampled_frames == len(picked) == 100
+    assert np.array_equal(video.sampled_counts, sum(value_counts(frames[i]) for i in picked))
+
+
+def test_forked_encoders_end_when_their_pipe_closes(tmp_path):
+    """A forked encoder closes what it inherited: the first one's pipe is not held open by the second."""
+    first, second = EncoderProcess("left", fork=True), EncoderProcess("right", fork=True)
+    try:
+        first.open(tmp_path / "l.mp4", fps=30, width=64, height=64, codec=OPTIONS)
+        first.frame(_frames(1)[0])
+        assert first.close().frames == 1
+        first.shutdown()  # waits for the child to see the end of its pipe
+        assert first.child.poll() == 0 and second.alive
+        os.kill(second.child.pid, signal.SIGKILL)
+        second.child.wait()
+        with pytest.raises(InvalidDatasetError, match="the video encoder for right stopped"):
+            second.open(tmp_path / "r.mp4", fps=30, width=64, height=64, codec=OPTIONS)
+            for frame in _frames(40):
+                second.frame(frame)
+            second.close()
+    finally:
+        first.shutdown()
+        second.shutdown()
+
+
+def test_an_encoder_whose_close_was_asked_for_is_busy_until_collected(tmp_path):
+    encoder = idle_encoder("camera")
+    encoder.open(tmp_path / "a.mp4", fps=30, width=64, height=64, codec=video_codec("h264"))
+    for frame in _frames(5):
+        encoder.frame(frame)
+    pending = encoder.request_close()
+    other = idle_encoder("camera")
+    assert other is not encoder  # its reply has not been read: not reusable yet
+    assert pending.result().frames == 5 and pending.result() is pending.result()
+    assert idle_encoder("camera") in (encoder, other)

@@ -38,18 +38,25 @@ def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
-    """LeRobot's per-episode image statistics from each frame's value counts (N, C, 256).
+    """LeRobot's per-episode image statistics from each frame's value counts (N, C, 256)."""
+    from lerobot.datasets.compute_stats import sample_indices
 
-    The frames LeRobot's `compute_episode_stats` samples, strided as it strides them, and its histogram
+    sampled = sample_indices(len(counts))
+    return sampled_video_stats(counts[sampled].sum(axis=0), frames=len(sampled))
+
+
+def sampled_video_stats(counts: np.ndarray, *, frames: int) -> dict[str, np.ndarray]:
+    """LeRobot's per-episode image statistics from the value counts (C, 256) over the `frames` frames it samples.
+
+    Those frames (`sample_indices`), strided as LeRobot strides them (`value_counts`), and its histogram
     quantiles (5000 bins over [min, max]) filled value by value instead of pixel by pixel, which bins every
     pixel exactly where it would have gone. One difference, on purpose: LeRobot squares the uint8 pixels
     in uint8, which wraps around and drives the variance negative (its std comes out 0 for ordinary
     images); the squares here are taken in float64, so std is the pixels' real standard deviation.
     """
-    from lerobot.datasets.compute_stats import RunningQuantileStats, sample_indices
+    from lerobot.datasets.compute_stats import RunningQuantileStats
 
-    sampled = sample_indices(len(counts))
-    picked = counts[sampled].sum(axis=0).astype(np.float64)  # (C, 256)
+    picked = counts.astype(np.float64)  # (C, 256)
     values = np.arange(256, dtype=np.float64)
     pixels = picked.sum(axis=1)
     occurring = [values[row > 0] for row in picked]
@@ -63,7 +70,7 @@ def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
                           for low, high in zip(tracker._min, tracker._max)]
     tracker._histograms = [np.histogram(values, bins=edges, weights=row)[0] for edges, row in zip(tracker._bin_edges, picked)]
     stats = tracker.get_statistics()
-    stats["count"] = np.array([len(sampled)])
+    stats["count"] = np.array([frames])
     return {k: v if k == "count" else np.asarray(v, dtype=np.float64).reshape(-1, 1, 1) / 255.0 for k, v in stats.items()}
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Callable
 
 import numpy as np
@@ -11,7 +12,7 @@ from flywheel.rig.copilots import Copilot, HandView
 from flywheel.rig.features import CONTROL_SOURCES, OBJECT_POSE
 from flywheel.rig.ik import ArmIK
 from flywheel.rig.modes import Mode
-from flywheel.rig.operators.base import Operator, RigView
+from flywheel.rig.operators.base import Operator
 from flywheel.rig.scenes import BOX_CENTRE, Scene
 from flywheel.rig.success import judge
 from flywheel.rig.teleop import Clutch
@@ -62,7 +63,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
     if setup.ik is not None:
         setup.ik.reset(world.arm_q())
     clutch = Clutch(world.tcp_pose())
-    operator.start(_rig_view(world, 0.0), seed=seed, task=mode.script)
+    operator.start(WorldView(world, 0.0), seed=seed, task=mode.script)
     arm_code = _code("operator" if mode.operator_is_human else "script")
     hand_code = _code("copilot" if copilot.autonomous else "operator")
     intervention = np.array([int(mode.operator_is_human or not copilot.autonomous)], dtype=np.int64)
@@ -72,7 +73,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
     for tick in range(total):
         t = tick / PHYSICS_HZ
         if tick % (PHYSICS_HZ // TELEOP_HZ) == 0:
-            command = operator.command(_rig_view(world, t))
+            command = operator.command(WorldView(world, t))
             grip = command.grip
             active += (1.0 / TELEOP_HZ) if command.clutch else 0.0
             target = clutch.update(command.pose, command.clutch)
@@ -84,7 +85,7 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 done_at = t
         if tick % copilot_every == 0:
             positions, torques = world.hand_state()
-            view = HandView(t, world.actuated_q(), positions, torques, world.tactile().force, grip, last_frame,
+            view = HandView(t, world.actuated_q(), positions, torques, world.tactile(grid=False).force, grip, last_frame,
                             mode.instruction)
             world.set_hand_target(copilot.act(view))
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
@@ -105,16 +106,33 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
     return EpisodeOutcome(success, reason, frames, (tick + 1) / PHYSICS_HZ, active)
 
 
-def _rig_view(world: World, t: float) -> RigView:
-    fingers = world.fingers_touching(0)
-    return RigView(t=t, tcp=world.tcp_pose(), objects=[world.object_pose(i) for i in range(len(world.objects))],
-                   holding="thumb" in fingers and len(fingers) >= 2, box=BOX_CENTRE, scene=world.scene)
+class WorldView:
+    """The RigView of `world` at time `t`, each part read from the world when first asked for: at 90 Hz, the
+    tool pose, object poses and contacts cost 0.24 ms per recorded frame, and the scripted operator
+    looks at them only when it starts or plans a phase."""
+
+    def __init__(self, world: World, t: float) -> None:
+        self.t, self.box, self.scene, self.extras, self._world = t, BOX_CENTRE, world.scene, {}, world
+
+    @cached_property
+    def tcp(self) -> np.ndarray:
+        return self._world.tcp_pose()
+
+    @cached_property
+    def objects(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [self._world.object_pose(i) for i in range(len(self._world.objects))]
+
+    @cached_property
+    def holding(self) -> bool:
+        fingers = self._world.fingers_touching(0)
+        return "thumb" in fingers and len(fingers) >= 2
+
 
 
 def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,
            grid: bool) -> dict[str, Any]:
     positions, torques = world.hand_state()
-    tactile = world.tactile()
+    tactile = world.tactile(grid=grid)
     frame: dict[str, Any] = {}
     if world.config.floating_hand:
         pose = world.tcp_pose()

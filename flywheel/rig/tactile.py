@@ -33,7 +33,7 @@ class Fingertip:
 
 @dataclass
 class TactileReading:
-    grid: np.ndarray  # (5, 10, 12, 3) N per taxel
+    grid: np.ndarray | None  # (5, 10, 12, 3) N per taxel; None when only the resultants were read
     force: np.ndarray  # (5, 3) resultant per fingertip
 
     @property
@@ -65,10 +65,16 @@ def kernels(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return across[:, :, None] * along[:, None, :]
 
 
-def read_tactile(client: int, body: int, tips: tuple[Fingertip, ...]) -> TactileReading:
+def read_tactile(client: int, body: int, tips: tuple[Fingertip, ...], *, grid: bool = True) -> TactileReading:
+    """The fingertips' contact forces in their tactile frames: the resultants, and with `grid` the taxel grids
+    too (a copilot at 50 Hz needs only the resultants; spreading the grids was most of the reading's cost).
+
+    The resultant is the sum of the fingertip's contact forces, which is also what its grid sums to, since
+    each contact's kernel weights sum to one.
+    """
     import pybullet as p
 
-    grid = np.zeros((len(tips), *GRID, 3), dtype=np.float64)
+    grids = np.zeros((len(tips), *GRID, 3), dtype=np.float32) if grid else None
     slot_of = {tip.link: slot for slot, tip in enumerate(tips)}
     # one query for all five; pybullet reports each pair once per query body: keep those on the hand's side.
     # Per contact: the fingertip's slot, position on A (5), normal (7) and its force (9), both friction forces
@@ -77,7 +83,7 @@ def read_tactile(client: int, body: int, tips: tuple[Fingertip, ...]) -> Tactile
                      for c in p.getContactPoints(bodyA=body, physicsClientId=client)
                      if c[1] == body and c[3] in slot_of]).reshape(-1, 16)
     if not len(rows):
-        return TactileReading(grid=grid.astype(np.float32), force=np.zeros((len(tips), 3), dtype=np.float32))
+        return TactileReading(grid=grids, force=np.zeros((len(tips), 3), dtype=np.float32))
     slots = rows[:, 0].astype(np.int64)
     touched = sorted(set(slots.tolist()))
     states = p.getLinkStates(body, [tips[slot].link for slot in touched], computeForwardKinematics=True,
@@ -88,11 +94,14 @@ def read_tactile(client: int, body: int, tips: tuple[Fingertip, ...]) -> Tactile
         rotation[slot] = np.asarray(p.getMatrixFromQuaternion(state[5])).reshape(3, 3)
     to_tactile = rotation @ np.stack([tip.axes for tip in tips])  # the tactile axes in the world, per fingertip
     world_force = rows[:, 4:7] * rows[:, 7:8] + rows[:, 9:12] * rows[:, 8:9] + rows[:, 13:16] * rows[:, 12:13]
-    local = np.einsum("kj,kji->ki", rows[:, 1:4] - origin[slots], rotation[slots])  # rotation.T @ offset
     force = np.einsum("kj,kji->ki", world_force, to_tactile[slots])
-    sides = np.array([pad_side(tip.finger) for tip in tips])[slots]
-    weights = kernels(sides * local[:, 0], local[:, 2])
-    for slot in touched:
-        mine = slots == slot
-        grid[slot] = np.einsum("kuv,kc->uvc", weights[mine], force[mine])
-    return TactileReading(grid=grid.astype(np.float32), force=grid.sum(axis=(1, 2)).astype(np.float32))
+    resultant = np.zeros((len(tips), 3))
+    np.add.at(resultant, slots, force)
+    if grid:
+        local = np.einsum("kj,kji->ki", rows[:, 1:4] - origin[slots], rotation[slots])  # rotation.T @ offset
+        sides = np.array([pad_side(tip.finger) for tip in tips])[slots]
+        weights = kernels(sides * local[:, 0], local[:, 2])
+        for slot in touched:
+            mine = slots == slot
+            grids[slot] = np.einsum("kuv,kc->uvc", weights[mine], force[mine])
+    return TactileReading(grid=grids, force=resultant.astype(np.float32))

@@ -11,6 +11,7 @@ def preload_worker_modules() -> None:
     """Import what a worker needs, so that workers forked afterwards share it instead of each importing it
     (building the rig took 0.96 s of a worker's start without, 0.08 s with: placo and Pinocchio, pybullet,
     PyAV, LeRobot's dataset utilities, pandas' parquet engine)."""
+    import av  # noqa: F401 - also what the video encoders forked from a worker run on
     import pandas as pd
     import placo  # noqa: F401
     import pybullet  # noqa: F401
@@ -66,7 +67,8 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
 
     from flywheel.video_encoder import start_encoders
 
-    start_encoders([f"observation.images.{camera}" for camera in request.cameras])  # while the rig is built
+    # while the rig is built; forked, since this process has no thread and no pybullet client yet
+    start_encoders([f"observation.images.{camera}" for camera in request.cameras], fork=True)
     world, chosen, operator, copilot, ik, features = build_rig(request)
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     setup = EpisodeSetup(world, chosen, operator, copilot, ik, None, max_seconds=request.max_seconds,
@@ -91,7 +93,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
                 report("error", f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}")
                 break
             writer.end_episode(_metadata(request, chosen, operator, copilot, scene, seed, index, outcome, world),
-                               task=chosen.instruction)
+                               task=chosen.instruction, wait=False)  # the encoders finish while the tables are written
             writer.finalize()
             summary = EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
                                      outcome.operator_active_s)

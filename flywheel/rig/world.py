@@ -247,8 +247,8 @@ class World:
         return np.array([s[0] for s in p.getJointStates(self.robot, self.actuated_indices,
                                                         physicsClientId=self.client)])
 
-    def tactile(self) -> TactileReading:
-        return read_tactile(self.client, self.robot, self.tips)
+    def tactile(self, *, grid: bool = True) -> TactileReading:
+        return read_tactile(self.client, self.robot, self.tips, grid=grid)
 
     def tcp_pose(self) -> np.ndarray:
         import pybullet as p

@@ -46,7 +46,7 @@ def assert_same_frames(got, expected):
 
 def assert_video_stats_from_scratch(store, ref, index):
     """A changed episode's video statistics equal LeRobot's sampling of its decoded frames (squared in float64,
-    where LeRobot 0.4.4 squares uint8 and loses the std: see flywheel.algebra.stats.video_stats_from_counts)."""
+    where LeRobot 0.4.4 squares uint8 and loses the std: see flywheel.algebra.stats.sampled_video_stats)."""
     from lerobot.datasets.compute_stats import auto_downsample_height_width, get_feature_stats, sample_indices
 
     from flywheel.tables import read_parquet

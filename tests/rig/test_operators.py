@@ -10,12 +10,12 @@ import pytest
 
 from flywheel.errors import UsageError
 from flywheel.rig.operators import make_operator
-from flywheel.rig.operators.base import RigView
+from flywheel.rig.operators.base import RigSnapshot, RigView
 from flywheel.rig.operators.keyboard import KeyState
 
 
 def _view(t: float) -> RigView:
-    return RigView(t=t, tcp=np.eye(4), objects=[], holding=False, box=(0, 0), scene=None)
+    return RigSnapshot(t=t, tcp=np.eye(4), objects=[], holding=False, box=(0, 0), scene=None)
 
 
 MESSAGE = {"pose": [0.1, 0.2, 0.3, 0, 0, 0.7071068, 0.7071068], "grip": 0.8, "buttons": {"clutch": True}}

@@ -40,6 +40,8 @@ def _press(mass: float, offset_along: float):
             p.stepSimulation(physicsClientId=client)
         tips = tuple(Fingertip(f, links[f"{f}_tip"]) for f in ("thumb", "index", "middle", "ring", "little"))
         reading = read_tactile(client, hand, tips)
+        resultants = read_tactile(client, hand, tips, grid=False)  # what a copilot reads at 50 Hz
+        assert resultants.grid is None and np.array_equal(resultants.force, reading.force)
         normal_sum = sum(c[9] for c in p.getContactPoints(bodyA=box, bodyB=hand, physicsClientId=client))
         return reading, normal_sum
     finally:

@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Callable
 
 from flywheel.errors import UsageError
-from flywheel.rig.operators.base import Operator, OperatorInput, RigView
+from flywheel.rig.operators.base import Operator, OperatorInput, RigSnapshot, RigView
 
-__all__ = ["Operator", "OperatorInput", "RigView", "make_operator", "operator_kind", "OPERATORS"]
+__all__ = ["Operator", "OperatorInput", "RigSnapshot", "RigView", "make_operator", "operator_kind", "OPERATORS"]
 
 
 def _scripted(argument: str | None) -> Operator:

@@ -18,13 +18,29 @@ class OperatorInput(NamedTuple):
     buttons: dict = {}
 
 
-@dataclass
-class RigView:
-    """What an operator perceives: time, the robot's tool pose, the scene and whether the hand holds."""
+class RigView(Protocol):
+    """What an operator perceives: time, the robot's tool pose, the scene and whether the hand holds.
+
+    The rig's own view (`flywheel.rig.episode.WorldView`) reads the world when an attribute is first asked
+    for, so an operator pays only for what it looks at; `RigSnapshot` holds given values.
+    """
 
     t: float
     tcp: np.ndarray
     objects: list[tuple[np.ndarray, np.ndarray]]  # (position, xyzw quaternion) of each object
+    holding: bool
+    box: tuple[float, float]
+    scene: Scene
+    extras: dict
+
+
+@dataclass
+class RigSnapshot:
+    """A RigView of given values."""
+
+    t: float
+    tcp: np.ndarray
+    objects: list[tuple[np.ndarray, np.ndarray]]
     holding: bool
     box: tuple[float, float]
     scene: Scene
