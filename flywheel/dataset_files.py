@@ -39,16 +39,25 @@ def write_table(table, path: Path) -> None:
     Arrow-backed columns (see `tables.read_arrow_backed`) are never written as pandas' Arrow dtypes: pandas would
     record them in the file's pandas metadata, and cannot parse nested ones back, so any plain
     `pandas.read_parquet` of the file (LeRobot's `aggregate_datasets` does one) would fail. A frame of numeric
-    Arrow-backed columns (what dataset operations pass through) goes to `write_columns` as arrays of the
-    stored types; others become plain numpy and object columns.
+    Arrow-backed columns, and plain numeric ones beside them (what dataset operations pass through: the
+    renumbered index columns of a merge or a session's registration), goes to `write_columns` as arrays of
+    the stored types; others become plain numpy and object columns.
     """
     import pandas as pd
 
-    if len(table) and all(isinstance(dtype, pd.ArrowDtype) for dtype in table.dtypes):
+    if len(table) and all(isinstance(dtype, pd.ArrowDtype) or _plain_number(table[name])
+                          for name, dtype in table.dtypes.items()):
         dense_columns = _dense_numeric(table)
         if dense_columns is not None:  # what dataset operations pass through: written from the arrays themselves
             write_columns(dense_columns, path, widen=False)
             return
+    write_cells(table, path)
+
+
+def write_cells(table, path: Path) -> None:
+    """`write_table` through pandas, cell by cell: what any frame can take, and the types the other path keeps."""
+    import pandas as pd
+
     with collector_paused():
         columns = {}
         for name in table.columns:
@@ -62,6 +71,13 @@ def write_table(table, path: Path) -> None:
         # dictionary encoding first tries every column as a dictionary: most of the write time for float rows
         # (0.15 s instead of 0.03 s for 7 k rows of three 12 to 18 float vectors), for nothing, as they rarely repeat
         pd.DataFrame(columns).to_parquet(path, index=False, use_dictionary=False)
+
+
+def _plain_number(column) -> bool:
+    """A numpy column `write_columns` stores as pandas would: integers, booleans, floats without NaN (pandas
+    stores a NaN as a null)."""
+    kind = column.dtype.kind
+    return kind in "biu" or (kind == "f" and not np.isnan(column.to_numpy()).any())
 
 
 def _dense_numeric(table) -> dict[str, np.ndarray] | None:

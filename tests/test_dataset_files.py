@@ -1,4 +1,4 @@
-"""`write_columns`: whole numeric columns stored exactly as `write_table` stores a frame of their cells."""
+"""`write_columns` and `write_table`'s array path: numeric columns stored exactly as pandas stores a frame of their cells."""
 
 import tempfile
 from pathlib import Path
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from flywheel.dataset_files import write_columns, write_table
+from flywheel.dataset_files import write_cells, write_columns, write_table
 from flywheel.tables import dense, read_arrow_backed, read_parquet
 
 dtypes = st.sampled_from([np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_])
@@ -37,15 +37,36 @@ def test_columns_are_stored_with_the_types_and_values_of_their_cells(columns):
     with tempfile.TemporaryDirectory() as scratch:
         fast, cells = Path(scratch) / "fast.parquet", Path(scratch) / "cells.parquet"
         write_columns(columns, fast)
-        write_table(as_cells(columns), cells)
-        stored_types = [{name: str(dtype) for name, dtype in read_arrow_backed(p, None).dtypes.items()}
-                        for p in (fast, cells)]
-        assert stored_types[0] == stored_types[1]
-        got, expected = (read_parquet(p, dense_rows=False) for p in (fast, cells))
+        write_cells(as_cells(columns), cells)
+        assert_same_stored(fast, cells, columns)
+
+
+@settings(max_examples=40, deadline=None)
+@given(tables())
+def test_arrow_backed_rows_beside_plain_numbers_are_stored_as_their_cells_would_be(columns):
+    """What a merge or a session's registration writes: rows read back Arrow-backed, some columns replaced by
+    plain numpy ones (renumbered indices); written from arrays, with the types and values pandas would store."""
+    with tempfile.TemporaryDirectory() as scratch:
+        first, passed, cells = (Path(scratch) / f"{name}.parquet" for name in ("first", "passed", "cells"))
+        write_columns(columns, first)
+        frame = read_arrow_backed(first, None)
         for name, values in columns.items():
-            mine, theirs = (canonical_nan(dense(frame[name].to_numpy())) for frame in (got, expected))
-            assert mine.dtype == theirs.dtype and mine.shape == theirs.shape == values.shape
-            assert mine.tobytes() == theirs.tobytes()
+            if values.ndim == 1 and not (values.dtype.kind == "f" and np.isnan(values).any()):
+                frame[name] = values  # a plain numpy column, as renumbering leaves it
+        write_table(frame, passed)
+        write_cells(as_cells(columns), cells)
+        assert_same_stored(passed, cells, columns)
+
+
+def assert_same_stored(path: Path, reference: Path, columns: dict[str, np.ndarray]) -> None:
+    stored_types = [{name: str(dtype) for name, dtype in read_arrow_backed(p, None).dtypes.items()}
+                    for p in (path, reference)]
+    assert stored_types[0] == stored_types[1]
+    got, expected = (read_parquet(p, dense_rows=False) for p in (path, reference))
+    for name, values in columns.items():
+        mine, theirs = (canonical_nan(dense(frame[name].to_numpy())) for frame in (got, expected))
+        assert mine.dtype == theirs.dtype and mine.shape == theirs.shape == values.shape
+        assert mine.tobytes() == theirs.tobytes()
 
 
 def canonical_nan(values: np.ndarray) -> np.ndarray:
