@@ -7,18 +7,10 @@ from typing import Any
 
 import torch
 from lerobot.policies.pi0.processor_pi0 import Pi0NewLineProcessor
-from lerobot.processor import (
-    AddBatchDimensionProcessorStep,
-    DeviceProcessorStep,
-    PolicyAction,
-    PolicyProcessorPipeline,
-    RenameObservationsProcessorStep,
-    TokenizerProcessorStep,
-)
-from lerobot.utils.constants import POLICY_PREPROCESSOR_DEFAULT_NAME
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline, TokenizerProcessorStep
 
 from lerobot_policy_flywheel.configuration_flywheel_pi0 import FlywheelPI0Config
-from lerobot_policy_flywheel.processor_flywheel_vla import input_normalizer, output_pipeline, prepared_stats
+from lerobot_policy_flywheel.processor_flywheel_vla import flywheel_pipelines
 
 PALIGEMMA_TOKENIZER = "google/paligemma-3b-pt-224"  # the tokenizer LeRobot's π0 pipeline uses
 
@@ -26,17 +18,9 @@ PALIGEMMA_TOKENIZER = "google/paligemma-3b-pt-224"  # the tokenizer LeRobot's π
 def make_flywheel_pi0_pre_post_processors(
     config: FlywheelPI0Config, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
 ) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
-    stats = prepared_stats(config, dataset_stats)
-    before = [
-        RenameObservationsProcessorStep(rename_map={}),
-        AddBatchDimensionProcessorStep(),
+    text = [
         Pi0NewLineProcessor(),  # PaliGemma's prompts end in a newline
         TokenizerProcessorStep(tokenizer_name=PALIGEMMA_TOKENIZER, max_length=config.tokenizer_max_length,
                                padding_side="right", padding="max_length"),
-        DeviceProcessorStep(device=config.device),
-        input_normalizer(config, stats),
     ]
-    return (
-        PolicyProcessorPipeline[dict[str, Any], dict[str, Any]](steps=before, name=POLICY_PREPROCESSOR_DEFAULT_NAME),
-        output_pipeline(config, stats),
-    )
+    return flywheel_pipelines(config, dataset_stats, text_steps=text)

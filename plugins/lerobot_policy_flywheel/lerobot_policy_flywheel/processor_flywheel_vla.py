@@ -70,13 +70,16 @@ def output_pipeline(config, stats: dict[str, dict[str, Any]] | None) -> PolicyPr
                                                                to_output=transition_to_policy_action)
 
 
-def make_flywheel_vla_pre_post_processors(
-    config: FlywheelVLAConfig, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
-) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+def flywheel_pipelines(config, dataset_stats: dict[str, dict[str, torch.Tensor]] | None, *, text_steps=()
+                       ) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+                                  PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+    """A Flywheel policy's (pre, post) pipelines: batch, `text_steps` (a tokenizer), device, Flywheel's
+    normalisation; unnormalised actions back on the CPU."""
     stats = prepared_stats(config, dataset_stats)
     before = [
         RenameObservationsProcessorStep(rename_map={}),
         AddBatchDimensionProcessorStep(),
+        *text_steps,
         DeviceProcessorStep(device=config.device),
         input_normalizer(config, stats),
     ]
@@ -84,3 +87,9 @@ def make_flywheel_vla_pre_post_processors(
         PolicyProcessorPipeline[dict[str, Any], dict[str, Any]](steps=before, name=POLICY_PREPROCESSOR_DEFAULT_NAME),
         output_pipeline(config, stats),
     )
+
+
+def make_flywheel_vla_pre_post_processors(
+    config: FlywheelVLAConfig, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None
+) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+    return flywheel_pipelines(config, dataset_stats)
