@@ -89,13 +89,20 @@ class PendingVideo:
     """A video whose close was asked for: the encoder finishes it (and counts) while the caller goes on."""
 
     def __init__(self, encoder: EncoderProcess) -> None:
-        self.encoder, self._video = encoder, None
+        self.encoder = encoder
+        self._outcome: EncodedVideo | InvalidDatasetError | None = None
 
     def result(self) -> EncodedVideo:
-        """Wait for the encoder; raises InvalidDatasetError when encoding failed."""
-        if self._video is None:
-            self._video = self.encoder.collect()
-        return self._video
+        """Wait for the encoder (once: the reply is read a single time); raises InvalidDatasetError, every time
+        it is asked, when encoding failed."""
+        if self._outcome is None:
+            try:
+                self._outcome = self.encoder.collect()
+            except InvalidDatasetError as error:
+                self._outcome = error
+        if isinstance(self._outcome, InvalidDatasetError):
+            raise self._outcome
+        return self._outcome
 
 
 def stats_view(frame: np.ndarray) -> np.ndarray:
@@ -148,6 +155,7 @@ class EncoderProcess:
         _widen_pipe(self.child.stdin)
         self.path: Path | None = None
         self.sent = 0
+        self._sampled = np.zeros(0, dtype=np.int64)  # the frames the pending close counts
 
     def open(self, path: Path, *, fps: float, width: int, height: int, codec: VideoCodec) -> None:
         self.path, self.sent = path, 0

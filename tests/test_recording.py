@@ -55,3 +55,7 @@ def test_an_encoding_failure_not_waited_for_raises_when_the_dataset_is_written(t
     with pytest.raises(InvalidDatasetError, match="encoding observation.images.left failed"):
         writer.finalize()
     assert not (root / "meta" / "info.json").exists()
+    with pytest.raises(InvalidDatasetError, match="encoding observation.images.left failed"):
+        writer.finalize()  # asked again: the same error, not a wait for a reply that already came
+    writer.drop_since(0)
+    assert writer.episodes == []
