@@ -85,8 +85,8 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
                 done_at = t
         if tick % copilot_every == 0:
             positions, torques = world.hand_state()
-            view = HandView(t, world.actuated_q(), positions, torques, world.tactile(grid=False).force, grip, last_frame,
-                            mode.instruction)
+            view = HandView(t, world.actuated_q(), positions, torques, world.tactile(grid=False).force, grip,
+                            last_frame, mode.instruction)
             world.set_hand_target(copilot.act(view))
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
@@ -126,7 +126,6 @@ class WorldView:
     def holding(self) -> bool:
         fingers = self._world.fingers_touching(0)
         return "thumb" in fingers and len(fingers) >= 2
-
 
 
 def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,

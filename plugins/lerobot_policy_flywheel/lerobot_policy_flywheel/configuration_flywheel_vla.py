@@ -50,8 +50,9 @@ class FlywheelOptions:
     @property
     def consumed_features(self) -> list[str]:
         """The input features the model reads; a dataset's others (effort, raw taxels...) are ignored."""
-        numeric = ("observation.state", TACTILE_FORCE, TACTILE_LATENT) + ((TACTILE_GRID,) if self.tactile_encoder else ())
-        return [key for key in self.input_features if key in self.used_image_keys or key in numeric]
+        read = {"observation.state", TACTILE_FORCE, TACTILE_LATENT, *self.used_image_keys,
+                *((TACTILE_GRID,) if self.tactile_encoder else ())}
+        return [key for key in self.input_features if key in read]
 
 
 @PreTrainedConfig.register_subclass("flywheel_vla")
