@@ -64,3 +64,39 @@ def test_keyboard_keys_move_clutch_grip_and_end():
     assert np.allclose(command.pose[:3, 3], (0.01, 0, 0.005)) and command.clutch and command.grip == 1.0
     keys.press("\n")
     assert keys.input().done
+
+
+def _tool_path(spec: str, seed: int) -> tuple[list[np.ndarray], list[bool]]:
+    """The tool poses the scripted operator wants, and its clutch, over 3 s of a scene with a fixed object."""
+    from types import SimpleNamespace
+
+    scene = SimpleNamespace(target=SimpleNamespace(object=SimpleNamespace(height=0.05)))
+    start = np.eye(4)
+    start[:3, 3] = (0.3, 0.0, 1.0)
+    objects = [(np.array([0.35, 0.1, 0.8]), np.array([0.0, 0.0, 0.0, 1.0]))]
+
+    def view(t: float) -> RigView:
+        return RigSnapshot(t=t, tcp=start, objects=objects, holding=False, box=(0.2, -0.2), scene=scene)
+
+    operator = make_operator(spec)
+    operator.start(view(0.0), seed=seed, task="pick-place")
+    poses, clutches = [], []
+    for tick in range(270):
+        clutches.append(operator.command(view(tick / 90)).clutch)
+        poses.append(operator.pose.copy())
+    return poses, clutches
+
+
+def test_steady_scripted_operator_has_no_latency_or_tremor():
+    steady_a, clutch_a = _tool_path("scripted:steady", seed=0)
+    steady_b, _ = _tool_path("scripted:steady", seed=1)
+    assert make_operator("scripted:steady").name == "scripted:steady"
+    assert clutch_a[0]  # engaged from the first tick: no reaction latency
+    assert all(np.array_equal(a, b) for a, b in zip(steady_a, steady_b))  # the seed moves nothing but the VR frame
+    assert not np.allclose(steady_a[0], steady_a[-1])  # and it does move
+    human_a, human_clutch = _tool_path("scripted", seed=0)
+    human_b, _ = _tool_path("scripted", seed=1)
+    assert not human_clutch[0]
+    assert not all(np.array_equal(a, b) for a, b in zip(human_a, human_b))
+    with pytest.raises(UsageError, match="scripted:steady"):
+        make_operator("scripted:jittery")

@@ -24,7 +24,8 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--seed", type=int, default=0, help="episode i uses scene seed SEED + i")
     cmd.add_argument("--workers", type=int, default=1, help="rig processes in parallel (scripted operator only)")
     cmd.add_argument("--operator", default="scripted", metavar="scripted|keyboard|stream:PORT",
-                     help="also stream:PORT:record=FILE and stream:replay=FILE")
+                     help="also scripted:steady (no reaction latency, no tremor), stream:PORT:record=FILE and "
+                          "stream:replay=FILE")
     cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy|lstm:POLICY",
                      help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise); "
                           "lstm:POLICY[@vN] runs a policy trained with `flywheel train lstm`")

@@ -13,7 +13,7 @@ __all__ = ["Operator", "OperatorInput", "RigSnapshot", "RigView", "make_operator
 def _scripted(argument: str | None) -> Operator:
     from flywheel.rig.operators.scripted import ScriptedOperator
 
-    return ScriptedOperator()
+    return ScriptedOperator(noise=argument is None)
 
 
 def _keyboard(argument: str | None) -> Operator:
@@ -34,12 +34,17 @@ OPERATORS: dict[str, Callable[[str | None], Operator]] = {"scripted": _scripted,
 
 def operator_kind(spec: str) -> str:
     """The registered kind `spec` names; an unknown one is an error listing the forms."""
-    kind = spec.partition(":")[0]
+    kind, _, argument = spec.partition(":")
+    if kind == "scripted" and argument not in ("", "steady"):
+        raise UsageError(f"unknown scripted operator {spec!r}; use scripted, or scripted:steady for one without "
+                         "reaction latency and tremor")
     if kind not in OPERATORS:
-        raise UsageError(f"unknown operator {spec!r}; use scripted, keyboard, stream:PORT or stream:replay=FILE")
+        raise UsageError(f"unknown operator {spec!r}; use scripted, scripted:steady, keyboard, stream:PORT or "
+                         "stream:replay=FILE")
     return kind
 
 
 def make_operator(spec: str) -> Operator:
-    """'scripted', 'keyboard', 'stream:PORT' (record with stream:PORT:record=FILE) or 'stream:replay=FILE'."""
+    """'scripted' ('scripted:steady': no reaction latency, no tremor), 'keyboard', 'stream:PORT' (record with
+    stream:PORT:record=FILE) or 'stream:replay=FILE'."""
     return OPERATORS[operator_kind(spec)](spec.partition(":")[2] or None)

@@ -38,6 +38,7 @@ class ScriptedOperator:
     def __init__(self, *, speed: float = 0.25, tremor_m: float = 0.0015, latency_s: tuple[float, float] = (0.15, 0.35),
                  noise: bool = True) -> None:
         self.speed, self.tremor_m, self.latency, self.noise = speed, tremor_m, latency_s, noise
+        self.name = "scripted" if noise else "scripted:steady"
 
     def start(self, view: RigView, *, seed: int, task: str) -> None:
         if task not in TASKS:
