@@ -13,6 +13,7 @@ from flywheel.config import CONFIG_FILE, load_config
 from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 from flywheel.store.add import add_dataset
 from flywheel.store.export import export_version
+from flywheel.store.records import Version
 from flywheel.store.store import Store
 from flywheel.store.tag import tag_version
 from flywheel.store.verify import verify
@@ -27,6 +28,20 @@ def run_demo(directory: Path | None, *, log: Log = print, progress: bool = True)
         return _run(Path(directory).absolute(), log=log, progress=progress)
     with tempfile.TemporaryDirectory(prefix="flywheel-demo-") as scratch:
         return _run(Path(scratch) / "workspace", log=log, progress=progress)
+
+
+def _register_samples(store: Store, folders: dict[str, Path], *, log: Log) -> tuple[Version, Version, Version]:
+    log("== registering versions")
+    lstm = add_dataset(store, "D_lstm", folders["D_lstm"], message="force-control sample", user="demo").version
+    uni1 = add_dataset(store, "D_uni", folders["D_uni-1"], message="first shared-autonomy batch",
+                       tags=["baseline"], user="demo").version
+    uni2 = add_dataset(store, "D_uni", folders["D_uni-2"], message="second batch", user="demo").version
+    for version in (lstm, uni1, uni2):
+        log(f"   added {version.key} ({version.id[:12]}): {version.summary.episodes} episodes, {version.summary.frames} frames")
+    again = add_dataset(store, "D_uni", folders["D_uni-1"], user="demo")
+    log(f"   adding the first batch again: {'new version' if again.created else f'unchanged, still {again.version.key}'}")
+    tag_version(store, "D_uni@v2", "latest-good")
+    return lstm, uni1, uni2
 
 
 def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
@@ -48,16 +63,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     with quiet_native_stderr():
         folders = {label: create_sample_dataset(sources / label, spec, repo_id=f"demo/{label}") for label, spec in specs.items()}
     with Store.open(config.store_root, progress=progress) as store:
-        log("== registering versions")
-        lstm = add_dataset(store, "D_lstm", folders["D_lstm"], message="force-control sample", user="demo").version
-        uni1 = add_dataset(store, "D_uni", folders["D_uni-1"], message="first shared-autonomy batch",
-                           tags=["baseline"], user="demo").version
-        uni2 = add_dataset(store, "D_uni", folders["D_uni-2"], message="second batch", user="demo").version
-        for version in (lstm, uni1, uni2):
-            log(f"   added {version.key} ({version.id[:12]}): {version.summary.episodes} episodes, {version.summary.frames} frames")
-        again = add_dataset(store, "D_uni", folders["D_uni-1"], user="demo")
-        log(f"   adding the first batch again: {'new version' if again.created else f'unchanged, still {again.version.key}'}")
-        tag_version(store, "D_uni@v2", "latest-good")
+        lstm, uni1, uni2 = _register_samples(store, folders, log=log)
         log("\n== flywheel datasets show D_uni@baseline")
         log(describe_version(store.resolve("D_uni@baseline"), store.path(uni1)))
         log("\n== flywheel datasets log D_uni")

@@ -48,6 +48,41 @@ def default_metadata() -> dict[str, Any]:
     return {"source": "external", "success": None}
 
 
+TEXT_FIELDS = ("source", "mode", "operator", "object", "object_set", "scene", "embodiment", "source_file",
+               "source_hash")
+FRAME_RANGE_FIELDS = ("failure_frames", "recovery_frames")
+
+
+def checked_value(key: str, value: Any, *, length: int) -> Any:
+    """`value` as a standard field holds it (`success=unknown` becomes null); a value of the wrong kind is an error.
+
+    Free-form keys take any value. `failure_frames` and `recovery_frames` are [START, END) frame ranges of an
+    episode of `length` frames: one pair, or a list of pairs.
+    """
+    if key == "success":
+        if value == "unknown":
+            return None
+        if value is None or isinstance(value, bool):
+            return value
+        raise UsageError(f"success={json.dumps(value)}: use success=true, success=false or success=unknown")
+    if key == "seed" and not (value is None or (isinstance(value, int) and not isinstance(value, bool))):
+        raise UsageError(f"seed={json.dumps(value)}: the scene seed is an integer, e.g. seed=42")
+    if key in TEXT_FIELDS and not (value is None or isinstance(value, str)):
+        raise UsageError(f"{key}={json.dumps(value)}: {key} is text; quote it in the shell if it looks like a number")
+    if key in FRAME_RANGE_FIELDS and value is not None:
+        ranges = [value] if _is_range(value) else value
+        if not (isinstance(ranges, list) and ranges and all(_is_range(r) for r in ranges)
+                and all(0 <= r[0] < r[1] <= length for r in ranges)):
+            raise UsageError(f"{key}={json.dumps(value)}: expected [START, END] frames within the episode's {length} "
+                             f"frames (0 <= START < END <= {length}), or a list of them, e.g. {key}=[0,30]")
+    return value
+
+
+def _is_range(value: Any) -> bool:
+    return (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value))
+
+
 def parse_assignment(text: str, *, reserved: Collection[str] = RESERVED,
                      example: str = "success=true or operator=alice") -> tuple[str, Any]:
     """`key=value` from the command line; values are JSON when they parse (true, 3, null), else strings."""

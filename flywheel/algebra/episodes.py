@@ -8,7 +8,7 @@ from typing import Any
 
 from flywheel.algebra.derive import matching
 from flywheel.algebra.source import SourceVersion
-from flywheel.episode_meta import METADATA_FILE
+from flywheel.episode_meta import METADATA_FILE, checked_value
 from flywheel.errors import UsageError
 from flywheel.store.records import EpisodeRecord, Lineage
 from flywheel.store.refs import validate_name
@@ -40,7 +40,8 @@ def set_metadata(
     if missing:
         raise UsageError(f"--episode {missing[0]}: {source.version.key} has episodes 0..{len(source.records) - 1}")
     records = [
-        dataclasses.replace(r, metadata={**r.metadata, **values}) if r.index in episodes else r
+        dataclasses.replace(r, metadata={**r.metadata, **{k: checked_value(k, v, length=r.length) for k, v in values.items()}})
+        if r.index in episodes else r
         for r in sorted(source.records.values(), key=lambda r: r.index)
     ]
     with staging(store) as area:

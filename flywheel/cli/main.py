@@ -82,5 +82,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return INTERRUPTED
     except BrokenPipeError:
         return GENERIC_ERROR
+    except OSError as error:  # a path the user gave that cannot be read or written: name it, no traceback
+        if getattr(args, "debug", False) or error.filename is None:
+            raise
+        print(f"flywheel: error: {error.filename}: {error.strerror or error}", file=sys.stderr)
+        return GENERIC_ERROR
     finally:
         ctx.close()

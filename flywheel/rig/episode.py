@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Callable
 
 import numpy as np
 
+from flywheel.errors import UsageError
 from flywheel.rig.copilots import Copilot, HandView
 from flywheel.rig.features import CONTROL_SOURCES, OBJECT_POSE
 from flywheel.rig.ik import ArmIK
@@ -48,6 +50,12 @@ class EpisodeSetup:
     record_grid: bool = True
     crash_label: str = ""  # names this episode to the crash tests' kill -9 hook
     should_stop: Callable[[], bool] = lambda: False
+
+
+def check_time_limit(seconds: float) -> None:
+    """A usable `--max-seconds`: finite and positive (simulated seconds)."""
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise UsageError(f"--max-seconds {seconds:g}: give a positive time limit in simulated seconds, e.g. 25")
 
 
 def _code(name: str) -> np.ndarray:

@@ -84,6 +84,7 @@ class EvalReport:
 
 def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | None = None) -> EvalReport:
     """Run every trial of `request` and report each outcome."""
+    from flywheel.rig.episode import check_time_limit
     from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.policy_driver import load_driver
@@ -94,6 +95,7 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
         raise UsageError(f"--mode {request.mode}: closed-loop evaluation drives the arm; choose an arm mode")
     if request.trials < 1:
         raise UsageError(f"--trials {request.trials}: run at least one trial")
+    check_time_limit(request.max_seconds)
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)

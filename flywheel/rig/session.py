@@ -103,6 +103,7 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.copilots import make_copilot
     from flywheel.rig.embodiment import embodiment
+    from flywheel.rig.episode import check_time_limit
     from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.operators import operator_kind
@@ -116,6 +117,7 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--episodes {request.episodes}: collect at least one episode")
     if request.workers < 1:
         raise UsageError(f"--workers {request.workers}: at least one worker")
+    check_time_limit(request.max_seconds)
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
     if request.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):

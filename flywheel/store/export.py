@@ -7,7 +7,7 @@ import shutil
 import uuid
 from pathlib import Path
 
-from flywheel.errors import ConflictError, IntegrityError
+from flywheel.errors import ConflictError, IntegrityError, UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.manifest import hash_stream
 from flywheel.store.store import Store
@@ -22,6 +22,10 @@ def export_version(store: Store, reference: str, destination: Path) -> Path:
     source = store.path(version)
     partial = destination.with_name(f".{destination.name}.partial-{uuid.uuid4().hex[:8]}")
     entries = store.catalog.files(version.key)
+    try:
+        partial.mkdir(parents=True)
+    except OSError as error:
+        raise UsageError(f"{destination}: cannot create it there ({error.strerror}); choose a writable folder") from None
     try:
         with progress_bar(total=version.bytes, description=f"exporting {version.key}", enabled=store.progress) as advance:
             for entry in entries:

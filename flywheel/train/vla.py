@@ -146,18 +146,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
                          "pip install -e plugins/lerobot_policy_flywheel")
     seed, batch_size = settings.seed, settings.batch_size
     meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
-    options = dict(VLA_RECIPES.get(name) or PI0_RECIPES[name])
-    if name in PI0_RECIPES:
-        options["pretrained_path"] = settings.pretrained or DEFAULT_PI0_BASE
-    relative_hand = options.pop("relative_hand", False)
-    if options.pop("relative_arm", False):
-        options["action_reference"] = arm_references(meta.features, hand=relative_hand)
-    if options.pop("locate_object", False) and OBJECT_POSE in meta.features:
-        options["object_feature"] = OBJECT_POSE
-    if name in HAND_ONLY:
-        options["action_indices"] = hand_action_indices(list(meta.features["action"]["names"]))
-    if tactile_encoder is not None:
-        options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
+    options = _recipe_options(name, meta.features, pretrained=settings.pretrained, tactile_encoder=tactile_encoder)
     config = _config(PreTrainedConfig.get_choice_class(policy_type), name, settings, options)
     torch.manual_seed(seed)
     try:
@@ -192,6 +181,24 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     validation = (_validation_loss(policy, preprocess, train_set.of_episodes(held), batch_size=batch_size, seed=seed)
                   if held else None)
     return VlaRun(policy, preprocess, postprocess, losses, validation)
+
+
+def _recipe_options(name: str, features: dict, *, pretrained: str | None,
+                    tactile_encoder: TactileEncoder | None) -> dict:
+    """The recipe's config values, resolved against the dataset's features (action references, object, hand)."""
+    options = dict(VLA_RECIPES.get(name) or PI0_RECIPES[name])
+    if name in PI0_RECIPES:
+        options["pretrained_path"] = pretrained or DEFAULT_PI0_BASE
+    relative_hand = options.pop("relative_hand", False)
+    if options.pop("relative_arm", False):
+        options["action_reference"] = arm_references(features, hand=relative_hand)
+    if options.pop("locate_object", False) and OBJECT_POSE in features:
+        options["object_feature"] = OBJECT_POSE
+    if name in HAND_ONLY:
+        options["action_indices"] = hand_action_indices(list(features["action"]["names"]))
+    if tactile_encoder is not None:
+        options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
+    return options
 
 
 def _validation_loss(policy, preprocess, samples, *, batch_size: int, seed: int, batches: int = 8) -> dict[str, float]:

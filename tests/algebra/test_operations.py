@@ -245,6 +245,26 @@ def test_episode_metadata_edits_make_a_new_version_sharing_every_other_file(alge
     assert store.catalog.episodes(kept.key)[0].metadata["reviewer"] == "bob"
 
 
+@pytest.mark.parametrize("values, error", [
+    ({"success": "maybe"}, "use success=true, success=false or success=unknown"),
+    ({"seed": "abc"}, "the scene seed is an integer"),
+    ({"operator": 3}, "operator is text"),
+    ({"failure_frames": [10, 5]}, r"0 <= START < END <= \d+"),
+    ({"recovery_frames": [[0, 5], [4, 10_000]]}, "within the episode's"),
+])
+def test_standard_metadata_of_the_wrong_kind_is_refused(algebra_store, values, error):
+    with pytest.raises(UsageError, match=error):
+        set_metadata(algebra_store, "D_a", episodes=[0], values=values)
+    assert algebra_store.resolve("D_a").key.seq == 1
+
+
+def test_standard_metadata_takes_its_own_forms(algebra_store):
+    values = {"success": "unknown", "seed": 7, "failure_frames": [0, 3], "recovery_frames": [[3, 5], [6, 8]]}
+    version = set_metadata(algebra_store, "D_a", episodes=[0], values=values).version
+    assert algebra_store.catalog.episodes(version.key)[0].metadata == {
+        "source": "external", "success": None, "seed": 7, "failure_frames": [0, 3], "recovery_frames": [[3, 5], [6, 8]]}
+
+
 def test_every_merge_input_is_a_parent_even_when_all_its_episodes_are_duplicates(algebra_store, sample_source):
     from flywheel.store.add import add_dataset
 

@@ -169,3 +169,14 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
     for args in READ_ONLY:
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         assert "HEAVY=\n" in done.stderr, (args, done.stderr)
+
+
+def test_paths_that_cannot_be_written_are_named_in_one_line(cli, workspace, sample_source, tmp_path):
+    cli("datasets", "add", "D_uni", str(sample_source))
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    code, _, err = cli("datasets", "export", "D_uni", str(blocker / "out"))
+    assert code == EXIT_CODES[UsageError] and err.count("\n") == 1
+    assert f"{blocker / 'out'}: cannot create it there" in err
+    code, _, err = cli("--store", str(blocker / "store"), "datasets", "list")  # an OSError the commands do not expect
+    assert code == 1 and err.count("\n") == 1 and err.startswith(f"flywheel: error: {blocker}")

@@ -194,6 +194,9 @@ def test_collect_refuses_to_fork_from_a_process_that_used_egl(store, rig_request
     ({"video_codec": "vp9"}, "unknown video codec 'vp9'; choose one of av1, h264"),
     ({"workers": 2, "operator": "keyboard"}, "only the scripted operator"),
     ({"into": "bad name"}, "bad name"),
+    ({"max_seconds": -1.0}, "--max-seconds -1: give a positive time limit"),
+    ({"max_seconds": float("inf")}, "--max-seconds inf"),
+    ({"operator": "scripted:jittery"}, "scripted:steady"),
 ])
 def test_bad_requests_fail_before_anything_runs(store, rig_request, change, message):
     with pytest.raises(UsageError, match=message):
