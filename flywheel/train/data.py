@@ -34,11 +34,16 @@ class Episodes:
         return len(next(iter(self.features.values())))
 
 
-def load_episodes(store: Store, version: Version, features: Sequence[str]) -> Episodes:
+def check_features(version: Version, features: Sequence[str]) -> None:
+    """That `version` holds every feature a recipe needs; the error names the first one missing."""
     missing = [f for f in features if f not in version.summary.features]
     if missing:
         raise UsageError(f"{version.key} has no feature {missing[0]!r} (it has "
                          f"{', '.join(sorted(version.summary.features))}); this recipe needs {', '.join(features)}")
+
+
+def load_episodes(store: Store, version: Version, features: Sequence[str]) -> Episodes:
+    check_features(version, features)
     root = store.path(version)
     found: dict[str, list[np.ndarray]] = {name: [] for name in features}
     for path in sorted((root / "data").glob("*/*.parquet")):

@@ -13,7 +13,7 @@ from flywheel import __version__
 from flywheel.errors import UsageError
 from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
 from flywheel.store.store import Store
-from flywheel.train.data import Episodes, load_episodes, split_episodes
+from flywheel.train.data import Episodes, check_features, load_episodes, split_episodes
 from flywheel.train.loop import RunCheckpoints, run_steps
 from flywheel.train.recipes import recipe as find_recipe
 
@@ -53,6 +53,9 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
                          f"not {recipe_name!r}")
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
+    if recipe is not None and len(references) > 1:  # before the union is recorded, which is then for nothing
+        for reference in references:
+            check_features(store.resolve(reference), recipe.features)
     version = _training_version(store, references, into=into, user=user)
     checkpoints = RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
         "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,

@@ -51,6 +51,9 @@ def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, samp
     registry = PolicyRegistry(tmp_path / "p")
     with pytest.raises(UsageError, match="no feature 'observation.tactile.grid'"):
         train(store, registry, "cae", ["D_short"], into="x")
+    with pytest.raises(UsageError, match="no feature 'observation.tactile.grid'"):
+        train(store, registry, "cae", ["D_short", "D_short"], into="x")
+    assert "x.data" not in store.catalog.names()  # refused before the union was recorded
     with pytest.raises(UsageError, match="no episode has 16 frames"):
         train(store, registry, "lstm", ["D_short"], into="x")
     with pytest.raises(UsageError, match=r"--tactile-encoder is for the hand recipes \(hand-vla, pi0-hand\), not 'lstm'"):
