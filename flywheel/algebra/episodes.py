@@ -39,11 +39,11 @@ def set_metadata(
     missing = sorted(set(episodes) - set(source.records))
     if missing:
         raise UsageError(f"--episode {missing[0]}: {source.version.key} has episodes 0..{len(source.records) - 1}")
-    records = [
-        dataclasses.replace(r, metadata={**r.metadata, **{k: checked_value(k, v, length=r.length) for k, v in values.items()}})
-        if r.index in episodes else r
-        for r in sorted(source.records.values(), key=lambda r: r.index)
-    ]
+    def edited(record: EpisodeRecord) -> EpisodeRecord:
+        checked = {key: checked_value(key, value, length=record.length) for key, value in values.items()}
+        return dataclasses.replace(record, metadata={**record.metadata, **checked})
+
+    records = [edited(r) if r.index in episodes else r for r in sorted(source.records.values(), key=lambda r: r.index)]
     with staging(store) as area:
         for entry in source.files.values():
             if entry.path != METADATA_FILE:
