@@ -64,6 +64,9 @@ class TrialResult:
     wall_s: float
 
 
+LIFTED_M = 0.02  # how far the object must rise for a trial to count as lifted in the summary
+
+
 @dataclass
 class EvalReport:
     policy: str
@@ -75,10 +78,24 @@ class EvalReport:
     def successes(self) -> int:
         return sum(t.success for t in self.trials)
 
+    @property
+    def touched(self) -> int:
+        return sum(t.touched for t in self.trials)
+
+    @property
+    def lifted(self) -> int:
+        """Trials in which the object rose more than LIFTED_M off the table."""
+        return sum(t.lifted_m > LIFTED_M for t in self.trials)
+
+    @property
+    def median_closest_m(self) -> float | None:
+        return float(np.median([t.closest_m for t in self.trials])) if self.trials else None
+
     def summary(self) -> dict[str, Any]:
         count = len(self.trials)
         return {"policy": self.policy, "trials": count, "successes": self.successes,
-                "success_rate": self.successes / count if count else None, "wall_s": round(self.wall_s, 2),
+                "success_rate": self.successes / count if count else None, "touched": self.touched,
+                "lifted": self.lifted, "median_closest_m": self.median_closest_m, "wall_s": round(self.wall_s, 2),
                 "request": self.request, "results": [asdict(t) for t in self.trials]}
 
 

@@ -43,6 +43,10 @@ def test_trials_are_reported_and_repeatable(trained):
     summary = first.summary()
     assert summary["policy"] == "pi_uni@v1" and summary["trials"] == 2 and summary["successes"] == 0
     assert [r["seed"] for r in summary["results"]] == [50, 51]
+    results = summary["results"]
+    assert summary["touched"] == sum(r["touched"] for r in results)
+    assert summary["lifted"] == sum(r["lifted_m"] > 0.02 for r in results)
+    assert summary["median_closest_m"] == pytest.approx(np.median([r["closest_m"] for r in results]))
     assert all(r["frames"] == 30 and r["reason"] == "the object is not in the box" and r["closest_m"] > 0
                for r in summary["results"])
     assert [(t.object, t.success, t.frames) for t in first.trials] == [(t.object, t.success, t.frames)
@@ -126,6 +130,8 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     assert code == 0, err
     assert json.loads(out)["trials"] == 1 and json.loads(out)["request"]["policy_options"] == [["sample_average", 2]]
     assert json.loads(report.read_text())["results"][0]["frames"] == 15
+    code, out, _ = cli("eval", "pi_uni", "--trials", "1", "--max-seconds", "0.5", "--renderer", "tiny")
+    assert code == 0 and "/1 trials succeeded" in out and "touched the object in 0, lifted it in 0, median closest" in out
     code, _, err = cli("eval", "nope", "--trials", "1")
     assert code == 4 and "no policy named 'nope'" in err
 

@@ -61,5 +61,7 @@ def run_eval(ctx: Context) -> int:
         Path(args.report).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     ctx.emit(summary, lambda: print(f"{report.policy}: {report.successes}/{len(report.trials)} trials succeeded "
                                     f"({args.mode}, {args.objects} objects, seeds {args.seed}.."
-                                    f"{args.seed + args.trials - 1}), {report.wall_s:.0f} s"))
+                                    f"{args.seed + args.trials - 1}), {report.wall_s:.0f} s\n"
+                                    f"  touched the object in {report.touched}, lifted it in {report.lifted}, "
+                                    f"median closest approach {100 * report.median_closest_m:.1f} cm"))
     return 0
