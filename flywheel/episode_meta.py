@@ -65,7 +65,7 @@ def checked_value(key: str, value: Any, *, length: int) -> Any:
         if value is None or isinstance(value, bool):
             return value
         raise UsageError(f"success={json.dumps(value)}: use success=true, success=false or success=unknown")
-    if key == "seed" and not (value is None or (isinstance(value, int) and not isinstance(value, bool))):
+    if key == "seed" and not (value is None or _is_integer(value)):
         raise UsageError(f"seed={json.dumps(value)}: the scene seed is an integer, e.g. seed=42")
     if key in TEXT_FIELDS and not (value is None or isinstance(value, str)):
         raise UsageError(f"{key}={json.dumps(value)}: {key} is text; quote it in the shell if it looks like a number")
@@ -79,8 +79,11 @@ def checked_value(key: str, value: Any, *, length: int) -> Any:
 
 
 def _is_range(value: Any) -> bool:
-    return (isinstance(value, list) and len(value) == 2
-            and all(isinstance(v, int) and not isinstance(v, bool) for v in value))
+    return isinstance(value, list) and len(value) == 2 and all(_is_integer(v) for v in value)
+
+
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)  # JSON's true is no seed or frame
 
 
 def parse_assignment(text: str, *, reserved: Collection[str] = RESERVED,
