@@ -90,7 +90,7 @@ def with_inference_settings(config, options: dict[str, Any], *, label: str):
         raise UsageError(f"--set {options} for {label}: {invalid}") from None
 
 
-INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average")
+INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average", "temporal_ensemble")
 # (PolicyVersion, instruction, inference settings, device) -> driver
 DriverFactory = Callable[[Any, str, dict[str, Any], str], PolicyDriver]
 def _lerobot_driver(version, instruction: str, options: dict[str, Any], device: str) -> PolicyDriver:

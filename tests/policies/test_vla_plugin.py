@@ -159,3 +159,24 @@ def test_sample_average_acts_on_the_mean_of_that_many_flow_samples(store, vla_so
     assert averaged.shape == (2, 4, 18)
     assert torch.allclose(averaged, each.reshape(2, 3, 4, 18).mean(dim=1), atol=1e-5)
     assert not torch.allclose(each[0], each[1])  # the draws differ; their mean is what is executed
+
+
+def test_temporal_ensemble_predicts_every_n_action_steps_and_blends_the_chunks(store, vla_source):
+    from flywheel.policies.ensemble import TemporalEnsemble
+
+    version = add_dataset(store, "D_uni", vla_source).version
+    policy, preprocess, _, dataset = _policy_and_data(store.path(version), temporal_ensemble=0.1, n_action_steps=1)
+    policy.eval()
+    batch = preprocess(next(iter(torch.utils.data.DataLoader(dataset, batch_size=1))))
+    policy.reset()
+    torch.manual_seed(1)
+    executed = [policy.select_action(batch) for _ in range(3)]
+    torch.manual_seed(1)
+    chunks = [policy.predict_action_chunk(batch) for _ in range(3)]  # a fresh chunk at each step
+    expected = TemporalEnsemble(0.1)
+    for action, chunk in zip(executed, chunks):
+        expected.add(chunk)
+        assert torch.allclose(action, expected.step(), atol=1e-6)
+    assert not torch.allclose(executed[1], chunks[1][:, 0])  # blended with the older chunk's prediction
+    with pytest.raises(ValueError, match="temporal_ensemble 'yes' must be a number"):
+        _policy_and_data(store.path(version), temporal_ensemble="yes")

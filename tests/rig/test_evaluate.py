@@ -115,6 +115,8 @@ def test_inference_settings_change_how_the_policy_acts(trained):
     root, _, _ = trained
     driver = load_driver(root, "pi_uni", instruction="pick", options={"sample_average": 3, "n_action_steps": 2})
     assert (driver.policy.config.sample_average, driver.policy.config.n_action_steps) == (3, 2)
+    driver = load_driver(root, "pi_uni", instruction="pick", options={"temporal_ensemble": 0.01})
+    assert driver.policy.config.temporal_ensemble == 0.01 and driver.policy._ensemble is not None
     with quiet_native_stderr():
         report = evaluate(_request(root, trials=1, policy_options=(("sample_average", 3),)))
     assert report.summary()["request"]["policy_options"] == (("sample_average", 3),)

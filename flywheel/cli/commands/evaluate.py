@@ -30,8 +30,8 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--report", metavar="FILE", help="also write the JSON report to FILE")
     cmd.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where the policy runs (the rig: CPU)")
     cmd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
-                     help="how the policy acts, over its config: n_action_steps, num_steps or sample_average "
-                          "(e.g. sample_average=8); repeatable")
+                     help="how the policy acts, over its config: n_action_steps, num_steps, sample_average or "
+                          "temporal_ensemble (e.g. sample_average=8); repeatable")
     cmd.set_defaults(handler=run_eval)
 
 

@@ -70,7 +70,9 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     ground truth of the object's pose (the rig's observation.sim.object_pose): an auxiliary head estimates
     the position from the camera tokens, supervised by it (weighted by `object_weight`), and the estimate
     joins the expert's context; the ground truth is never read to act, so the policy runs where none
-    exists. `sample_average` executes the mean of that many flow samples per chunk."""
+    exists. `sample_average` executes the mean of that many flow samples per chunk. `temporal_ensemble`
+    (ACT's coefficient, e.g. 0.01; None for off) predicts a chunk every `n_action_steps` (ACT: 1) and executes,
+    at each step, the weighted mean of what all live chunks predict for it."""
 
     chunk_size: int = 8
     n_action_steps: int = 8
@@ -80,6 +82,7 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     image_size: int = 64
     num_steps: int = 10
     sample_average: int = 1  # flow samples drawn per chunk and averaged (their mean approximates E[A | context])
+    temporal_ensemble: float | None = None
     max_action_dim: int = 32
     action_reference: list[int] | None = None
     relative_scale: list[float] | None = None
@@ -101,6 +104,9 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
         if self.sample_average < 1:
             raise ValueError(f"sample_average {self.sample_average} must be at least 1")
+        if self.temporal_ensemble is not None and (isinstance(self.temporal_ensemble, bool)
+                                                   or not isinstance(self.temporal_ensemble, (int, float))):
+            raise ValueError(f"temporal_ensemble {self.temporal_ensemble!r} must be a number (e.g. 0.01) or null")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 

@@ -11,6 +11,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from flywheel.policies.ahfe import ArmHandFeatureEnhancement
+from flywheel.policies.ensemble import TemporalEnsemble
 from flywheel.policies.expert import ActionExpert
 from flywheel.policies.flow import euler_sample, noisy_actions, velocity_target
 from flywheel.policies.relative import RelativeActions
@@ -76,6 +77,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self.relative = (RelativeActions(config.action_reference, config.relative_scale)
                          if config.action_reference is not None else None)
         self._queue: deque[torch.Tensor] = deque()
+        self._ensemble = (TemporalEnsemble(config.temporal_ensemble, interval=config.n_action_steps)
+                          if config.temporal_ensemble is not None else None)
 
     def get_optim_params(self) -> dict:
         return [p for p in self.parameters() if p.requires_grad]
@@ -92,6 +95,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._queue.clear()
+        if self._ensemble is not None:
+            self._ensemble.reset()
 
     def set_relative_scale(self, scale: list[float]) -> None:
         """The size of each relative action value in the training data (kept in the config, so saved)."""
@@ -183,6 +188,10 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict, **_: object) -> torch.Tensor:
+        if self._ensemble is not None:  # a fresh chunk every n_action_steps, blended with the live ones
+            if self._ensemble.due:
+                self._ensemble.add(self.predict_action_chunk(batch))
+            return self._ensemble.step()
         if not self._queue:
             chunk = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]
             self._queue.extend(chunk.transpose(0, 1))
