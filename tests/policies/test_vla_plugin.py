@@ -178,5 +178,6 @@ def test_temporal_ensemble_predicts_every_n_action_steps_and_blends_the_chunks(s
         expected.add(chunk)
         assert torch.allclose(action, expected.step(), atol=1e-6)
     assert not torch.allclose(executed[1], chunks[1][:, 0])  # blended with the older chunk's prediction
-    with pytest.raises(ValueError, match="temporal_ensemble 'yes' must be a number"):
-        _policy_and_data(store.path(version), temporal_ensemble="yes")
+    for bad in ("yes", float("inf"), True):
+        with pytest.raises(ValueError, match=f"temporal_ensemble {bad!r} must be a finite number"):
+            _policy_and_data(store.path(version), temporal_ensemble=bad)

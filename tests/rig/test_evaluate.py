@@ -104,6 +104,8 @@ def test_bad_requests_fail_with_one_line(trained):
         evaluate(_request(root, policy_options=(("dim", 8),)))
     with pytest.raises(UsageError, match="n_action_steps 99 exceeds chunk_size"):
         evaluate(_request(root, policy_options=(("n_action_steps", 99),)))
+    with pytest.raises(UsageError, match="temporal_ensemble 'fast' must be a finite number"):
+        evaluate(_request(root, policy_options=(("temporal_ensemble", "fast"),)))
     if not torch.cuda.is_available():
         with pytest.raises(UsageError, match="--device cuda: no CUDA device here; use --device cpu"):
             evaluate(_request(root, device="cuda"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
@@ -104,9 +105,10 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
         if self.sample_average < 1:
             raise ValueError(f"sample_average {self.sample_average} must be at least 1")
-        if self.temporal_ensemble is not None and (isinstance(self.temporal_ensemble, bool)
-                                                   or not isinstance(self.temporal_ensemble, (int, float))):
-            raise ValueError(f"temporal_ensemble {self.temporal_ensemble!r} must be a number (e.g. 0.01) or null")
+        coefficient = self.temporal_ensemble
+        if coefficient is not None and (isinstance(coefficient, bool) or not isinstance(coefficient, (int, float))
+                                        or not math.isfinite(coefficient)):
+            raise ValueError(f"temporal_ensemble {coefficient!r} must be a finite number (e.g. 0.01) or null")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 
