@@ -21,29 +21,26 @@ class TemporalEnsemble:
         self.coefficient = coefficient
         self.interval = interval
         self._live: list[tuple[torch.Tensor, int]] = []  # (chunk (B, H, A), steps since it was predicted), oldest first
-        self._since_last = 0
 
     def reset(self) -> None:
         self._live.clear()
-        self._since_last = 0
 
     @property
     def due(self) -> bool:
         """Whether the next step needs a fresh chunk (none yet, or `interval` steps since the last)."""
-        return not self._live or self._since_last >= self.interval
+        return not self._live or self._live[-1][1] >= self.interval
 
     def add(self, chunk: torch.Tensor) -> None:
         """A chunk (B, H, A) predicted now: its first action is for the next `step`."""
         self._live.append((chunk, 0))
-        self._since_last = 0
 
     def step(self) -> torch.Tensor:
         """The action (B, A) to execute now, blended over the live chunks; then time moves on by one step."""
         if not self._live:
             raise RuntimeError("no chunk predicted yet: add one before the first step")
         predictions = torch.stack([chunk[:, age] for chunk, age in self._live])
-        weights = torch.exp(-self.coefficient * torch.arange(len(predictions), dtype=predictions.dtype))
-        weights = (weights / weights.sum()).to(predictions.device)
+        order = torch.arange(len(predictions), dtype=predictions.dtype, device=predictions.device)
+        weights = torch.exp(-self.coefficient * order)
+        weights = weights / weights.sum()
         self._live = [(chunk, age + 1) for chunk, age in self._live if age + 1 < chunk.shape[1]]
-        self._since_last += 1
         return (predictions * weights[:, None, None]).sum(dim=0)

@@ -125,6 +125,7 @@ def test_arm_recipes_learn_to_locate_the_object_where_the_rig_recorded_it(store,
     version = train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["D_located"], into="located",
                     settings=TrainSettings(steps=2, batch_size=4, seed=1))
     assert version.card["config"]["object_feature"] == OBJECT_POSE and version.card["config"]["sample_average"] == 1
+    assert "temporal_ensemble" in version.card["config"] and version.card["config"]["temporal_ensemble"] is None
     losses = version.card["losses"]
     assert losses["l_object_last"] > 0 and losses["validation_l_object"] > 0
     # `--set object_feature=null` turns it off (datasets without the ground truth never turn it on)
