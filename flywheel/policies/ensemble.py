@@ -8,17 +8,22 @@ import math
 import torch
 
 
+def checked_coefficient(value: object) -> float:
+    """`value` as an ensembling coefficient: a finite number (JSON's true is not one)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"temporal_ensemble {value!r} must be a finite number (e.g. 0.01) or null")
+    return float(value)
+
+
 class TemporalEnsemble:
     """Weights exp(-coefficient * i), i = 0 for the oldest live chunk (ACT's convention: a positive
     coefficient favours the older, committed predictions and smooths the motion). A fresh chunk is due every
     `interval` steps; ACT predicts one at every step (interval 1)."""
 
     def __init__(self, coefficient: float, *, interval: int = 1) -> None:
-        if not math.isfinite(coefficient):
-            raise ValueError(f"temporal_ensemble {coefficient} must be a finite number")
         if interval < 1:
             raise ValueError(f"the interval between chunks ({interval}) must be at least 1 step")
-        self.coefficient = coefficient
+        self.coefficient = checked_coefficient(coefficient)
         self.interval = interval
         self._live: list[tuple[torch.Tensor, int]] = []  # (chunk (B, H, A), steps since it was predicted), oldest first
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
+
+from flywheel.policies.ensemble import checked_coefficient
 
 TACTILE_FORCE = "observation.tactile.force"
 TACTILE_LATENT = "observation.tactile.latent"
@@ -105,10 +106,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
         if self.sample_average < 1:
             raise ValueError(f"sample_average {self.sample_average} must be at least 1")
-        coefficient = self.temporal_ensemble
-        if coefficient is not None and (isinstance(coefficient, bool) or not isinstance(coefficient, (int, float))
-                                        or not math.isfinite(coefficient)):
-            raise ValueError(f"temporal_ensemble {coefficient!r} must be a finite number (e.g. 0.01) or null")
+        if self.temporal_ensemble is not None:
+            checked_coefficient(self.temporal_ensemble)
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 
