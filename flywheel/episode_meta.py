@@ -78,6 +78,31 @@ def checked_value(key: str, value: Any, *, length: int) -> Any:
     return value
 
 
+def remap_frame_ranges(metadata: dict[str, Any], positions: Sequence[float]) -> dict[str, Any]:
+    """`metadata` for an episode rebuilt from its source: output frame j sits at source frame `positions[j]`
+    (ascending; fractional where frames were interpolated).
+
+    Each of `failure_frames` and `recovery_frames` then covers the output frames whose source position its
+    range covered. A range that keeps no frame is dropped; a field left with none becomes null.
+    """
+    import numpy as np
+
+    at = np.asarray(positions, dtype=np.float64)
+    remapped = dict(metadata)
+    for key in FRAME_RANGE_FIELDS:
+        value = metadata.get(key)
+        if value is None:
+            continue
+        single = _is_range(value)
+        kept = []
+        for start, end in [value] if single else value:
+            first, last = (int(i) for i in np.searchsorted(at, [start, end], side="left"))
+            if first < last:
+                kept.append([first, last])
+        remapped[key] = None if not kept else kept[0] if single and len(kept) == 1 else kept
+    return remapped
+
+
 def _is_range(value: Any) -> bool:
     return isinstance(value, list) and len(value) == 2 and all(_is_integer(v) for v in value)
 

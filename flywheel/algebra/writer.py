@@ -19,6 +19,7 @@ from flywheel.algebra import stats as S
 from flywheel.algebra.compat import check_compatible
 from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
+from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.staging import StagingArea
 from flywheel.dataset_files import (episode_cell, source_stamps_path, stored_columns, video_features, write_episode_files,
@@ -44,6 +45,18 @@ class EpisodePick:
     @property
     def unchanged(self) -> bool:
         return self.frames is None
+
+    def kept_frames(self, frame_step: int = 1) -> np.ndarray:
+        """The source frames that become this output episode's frames, in order."""
+        start, end = self.frames or (0, self.source.records[self.episode].length)
+        return np.arange(start, end)[::frame_step]
+
+    def output_metadata(self, frame_step: int = 1) -> dict[str, Any]:
+        """The episode's metadata, its frame ranges moved onto the output's frames where those changed."""
+        metadata = dict(self.metadata if self.metadata is not None else self.source.records[self.episode].metadata)
+        if self.unchanged and frame_step == 1:
+            return metadata
+        return remap_frame_ranges(metadata, self.kept_frames(frame_step))
 
 
 @dataclass
@@ -80,10 +93,10 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
     output = _Output(rows=[{} for _ in picks], carried=[False] * len(picks))
     _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
     for key in sources[0].video_keys:
-        _write_video(area, picks, info, key, output)
+        _write_video(area, picks, info, key, output, frame_step=frame_step)
     _write_meta(area, picks, info, tasks, output, out_fps=out_fps)
     return WrittenDataset(
-        metadata=[dict(p.metadata if p.metadata is not None else p.source.records[p.episode].metadata) for p in picks],
+        metadata=[p.output_metadata(frame_step) for p in picks],
         content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
                         for p in picks],
     )
@@ -246,7 +259,7 @@ def _flush_data(area: StagingArea, info, frame, relative: str) -> None:
     write_table(frame[stored_columns(info)], path)
 
 
-def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> None:
+def _write_video(area: StagingArea, picks, info, key: str, output: _Output, *, frame_step: int) -> None:
     fps = float(info["fps"])
     for file_index, run in enumerate(_runs(picks, lambda p: p.source.video_path(key, p.episode))):
         chunk, number = divmod(file_index, info["chunks_size"])
@@ -273,12 +286,12 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output) -> N
                 f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": number,
                 f"videos/{key}/from_timestamp": start, f"videos/{key}/to_timestamp": end,
             })
-            if picks[i].unchanged and key in picks[i].source.stats_columns:
+            if picks[i].unchanged and frame_step == 1 and key in picks[i].source.stats_columns:
                 if not output.carried[i]:  # the frames are the stored ones, its other statistics are not
                     output.rows[i].update(_stored_stats(picks[i], key))
             else:
-                output.rows[i].update({f"stats/{key}/{k}": v for k, v in
-                                       _video_episode_stats(picks[i], start, area.path / relative).items()})
+                decoded = _video_episode_stats(picks[i], start, area.path / relative, frame_step=frame_step)
+                output.rows[i].update({f"stats/{key}/{k}": v for k, v in decoded.items()})
 
 
 def _stored_stats(pick: EpisodePick, key: str) -> dict[str, np.ndarray]:
@@ -287,11 +300,12 @@ def _stored_stats(pick: EpisodePick, key: str) -> dict[str, np.ndarray]:
     return {column: source.column_values(column)[position] for column in source.stats_columns[key].values()}
 
 
-def _video_episode_stats(pick: EpisodePick, start: float, path: Path) -> dict[str, Any]:
-    """LeRobot's statistics of a changed episode's frames, decoded from the output file."""
+def _video_episode_stats(pick: EpisodePick, start: float, path: Path, *, frame_step: int) -> dict[str, Any]:
+    """LeRobot's statistics of a changed episode's frames (every `frame_step`-th), decoded from the output file."""
     from flywheel.algebra.decode import decode_range
 
-    return S.video_stats_from_frames(decode_range(path, start, pick.length, fps=float(pick.source.info["fps"])))
+    fps = float(pick.source.info["fps"]) / frame_step
+    return S.video_stats_from_frames(decode_range(path, start, len(pick.kept_frames(frame_step)), fps=fps))
 
 
 def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_fps: float) -> None:

@@ -210,10 +210,23 @@ def test_resample_decimates_and_keeps_frames_at_the_same_times(assert_stats, alg
     out, a = load(store, "D_15hz"), load(store, "D_a")
     assert_same_frames(episode(out, 0), episode(a, 0)[::2])
     assert_stats(store, "D_15hz")
+    for index in (0, 1):  # the video is shared, its statistics are those of the frames kept
+        assert_video_stats_from_scratch(store, "D_15hz", index)
     with pytest.raises(UsageError, match="does not divide"):
         resample_version(store, "D_a", fps=7, into="D_7")
     with pytest.raises(UsageError, match="only lowering"):
         resample_version(store, "D_a", fps=60, into="D_60")
+
+
+def test_trim_and_resample_move_frame_ranges_onto_the_frames_they_keep(algebra_store):
+    store = algebra_store
+    set_metadata(store, "D_a", episodes=[0, 1], values={"failure_frames": [2, 6], "recovery_frames": [[6, 8], [9, 10]]})
+    trim_version(store, "D_a", cuts={0: (4, None), 1: (0, 2)}, into="D_cut")
+    resample_version(store, "D_a", fps=15, into="D_half")
+    cut, half = (store.catalog.episodes(store.resolve(name).key) for name in ("D_cut", "D_half"))
+    assert (cut[0].metadata["failure_frames"], cut[0].metadata["recovery_frames"]) == ([0, 2], [[2, 4], [5, 6]])
+    assert (cut[1].metadata["failure_frames"], cut[1].metadata["recovery_frames"]) == (None, None)
+    assert (half[0].metadata["failure_frames"], half[0].metadata["recovery_frames"]) == ([1, 3], [[3, 4]])
 
 
 def test_diff_reports_episodes_schema_and_stats(algebra_store):
