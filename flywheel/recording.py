@@ -62,6 +62,7 @@ class EpisodeWriter:
     fps: int | float
     features: dict[str, dict[str, Any]] | None = None
     codec: str = "av1"  # a name in flywheel.video_encoder.VIDEO_CODECS
+    robot_type: str | None = None
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
     _values: dict[str, list] = field(default_factory=dict)
@@ -180,7 +181,7 @@ def _write_dataset(writer: EpisodeWriter) -> None:
 
     root, fps = writer.root, writer.fps
     info = create_empty_dataset_info(SUPPORTED_CODEBASE_VERSIONS[0], fps, {**writer.features, **DEFAULT_FEATURES},
-                                     use_videos=True)
+                                     use_videos=True, robot_type=writer.robot_type)
     tasks = list(dict.fromkeys(episode.task for episode in writer.episodes))
     rows, tables, numeric, start = [], [], {}, 0
     for index, episode in enumerate(writer.episodes):

@@ -33,6 +33,16 @@ def inspected(part: WrittenPart) -> WrittenPart:
         return part
 
 
+def commit_written(store: Store, area: StagingArea, into: str, *, metadata: Sequence[dict[str, Any]], lineage: Lineage,
+                   parents: Sequence[Version] = (), content_hashes: dict[int, str] | None = None) -> CommitResult:
+    """Register the complete dataset written at `area`'s root as the next version of `into`, episode i with
+    `metadata[i]`; `content_hashes` are those already known (by episode) and not recomputed."""
+    scan = inspect_dataset(area.path, content_hashes=content_hashes)
+    episodes = [dataclasses.replace(e, metadata=metadata[i]) for i, e in enumerate(scan.episodes)]
+    rewrite_metadata(area, episodes)
+    return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage, parents=parents)
+
+
 def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart], *, latest: Version | None,
                     into: str, lineage: Lineage, order: Sequence[tuple[int, int]] | None = None) -> CommitResult:
     """One new version of `into`: the latest version's episodes (when there is one) followed by the parts'.
@@ -42,10 +52,7 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
     nothing before it is committed as it is.
     """
     if latest is None and len(parts) == 1 and parts[0].root == area.path:
-        scan = inspect_dataset(area.path)
-        episodes = [dataclasses.replace(e, metadata=parts[0].metadata[i]) for i, e in enumerate(scan.episodes)]
-        rewrite_metadata(area, episodes)
-        return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage)
+        return commit_written(store, area, into, metadata=parts[0].metadata, lineage=lineage)
     from flywheel.algebra.source import FolderSource, SourceVersion
     from flywheel.algebra.writer import EpisodePick, write_dataset
 
@@ -63,8 +70,6 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
     picks += [EpisodePick(sources[p], index) for p, index in order]
     with staging(store) as combined:
         written = write_dataset(combined, picks)
-        joined = inspect_dataset(combined.path, content_hashes=dict(enumerate(written.content_hashes)))
-        records = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(joined.episodes)]
-        rewrite_metadata(combined, records)
-        return commit(store, combined, into, summary=joined.summary, episodes=records, lineage=lineage,
-                      parents=[latest] if latest is not None else [])
+        return commit_written(store, combined, into, metadata=written.metadata, lineage=lineage,
+                              parents=[latest] if latest is not None else [],
+                              content_hashes=dict(enumerate(written.content_hashes)))

@@ -1,30 +1,37 @@
-"""Decoding a few frames of a video by timestamp (for statistics of trimmed episodes)."""
+"""Decoding frames of a video by timestamp (statistics of trimmed episodes, re-timed episodes)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from flywheel.errors import InvalidDatasetError
+
 TOLERANCE_S = 1e-4
 
 
-def decode_range(path: Path, start: float, count: int, *, fps: float) -> np.ndarray:
-    """`count` frames from `start` seconds on, as uint8 (N, C, H, W)."""
+def iter_frames(path: Path, start: float, count: int, *, fps: float) -> Iterator[np.ndarray]:
+    """`count` frames from `start` seconds on at `fps`, one at a time, as uint8 (H, W, C)."""
     import av
 
-    wanted = [start + i / fps for i in range(count)]
-    frames: list[np.ndarray] = []
+    produced = 0
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         container.seek(max(0, int(start / stream.time_base)), stream=stream, backward=True, any_frame=False)
         for frame in container.decode(stream):
-            time = float(frame.pts * stream.time_base)
-            if time < wanted[len(frames)] - TOLERANCE_S:
+            if produced == count:
+                return
+            if float(frame.pts * stream.time_base) < start + produced / fps - TOLERANCE_S:
                 continue
-            frames.append(frame.to_ndarray(format="rgb24").transpose(2, 0, 1))
-            if len(frames) == count:
-                break
-    if len(frames) != count:
-        raise ValueError(f"{path}: only {len(frames)} of {count} frames from {start:.3f} s")
-    return np.stack(frames)
+            produced += 1
+            yield frame.to_ndarray(format="rgb24")
+    if produced != count:
+        raise InvalidDatasetError(f"{path}: only {produced} of {count} frames from {start:.3f} s decode; "
+                                  "run `flywheel datasets verify` on the version")
+
+
+def decode_range(path: Path, start: float, count: int, *, fps: float) -> np.ndarray:
+    """`count` frames from `start` seconds on, as uint8 (N, C, H, W)."""
+    return np.stack([frame.transpose(2, 0, 1) for frame in iter_frames(path, start, count, fps=fps)])

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
+from flywheel.algebra.append import commit_written
 from flywheel.algebra.expr import compile_where
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick, write_dataset
-from flywheel.lerobot_format import inspect_dataset
 from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage, Version
 from flywheel.store.refs import validate_name
-from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
+from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
 
 
@@ -52,10 +51,5 @@ def derive_version(
         written = write_dataset(area, picks, fps=fps, frame_step=frame_step)
         carried = written.content_hashes
         known = dict(enumerate(carried)) if all(h is not None for h in carried) else None
-        scan = inspect_dataset(area.path, content_hashes=known)
-        episodes = [dataclasses.replace(e, metadata=written.metadata[i]) for i, e in enumerate(scan.episodes)]
-        rewrite_metadata(area, episodes)
-        return commit(
-            store, area, name, summary=scan.summary, episodes=episodes,
-            lineage=Lineage(operation=operation, params=params, message=message, user=user), parents=parents,
-        )
+        return commit_written(store, area, name, metadata=written.metadata, content_hashes=known, parents=parents,
+                              lineage=Lineage(operation=operation, params=params, message=message, user=user))

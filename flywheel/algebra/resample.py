@@ -1,4 +1,6 @@
-"""`flywheel resample`: a lower frame rate by keeping every k-th frame (videos re-timed by timestamp)."""
+"""`flywheel resample`: a new frame rate. A rate that divides the source's keeps every k-th frame (videos
+re-timed by timestamp, nothing re-encoded); any other whole rate, up or down, is interpolated on request
+(`flywheel.algebra.interpolate`)."""
 
 from __future__ import annotations
 
@@ -10,30 +12,41 @@ from flywheel.store.staging import CommitResult
 from flywheel.store.store import Store
 
 
-def decimation_step(source_fps: float, target_fps: float) -> int:
-    """The k with source_fps = k * target_fps, or a clear refusal."""
-    if target_fps <= 0:
+def decimation_step(source_fps: float, target_fps: float, *, interpolate: bool = False) -> int | None:
+    """The k with source_fps = k * target_fps; None where only interpolation reaches `target_fps` and it was
+    asked for; otherwise a clear refusal."""
+    if not target_fps > 0:
         raise UsageError(f"--fps {target_fps:g}: must be positive")
-    if target_fps >= source_fps:
-        raise UsageError(
-            f"--fps {target_fps:g}: only lowering the rate is supported (the dataset is at {source_fps:g} fps); "
-            "raising it would invent camera frames"
-        )
+    if target_fps == source_fps:
+        raise UsageError(f"--fps {target_fps:g}: the dataset is already at {source_fps:g} fps")
     step = source_fps / target_fps
-    if abs(step - round(step)) > 1e-9:
-        divisors = [f"{source_fps / k:g}" for k in range(2, int(source_fps) + 1) if (source_fps / k).is_integer()]
+    if target_fps < source_fps and abs(step - round(step)) <= 1e-9:
+        return round(step)
+    if interpolate:
+        return None
+    if target_fps > source_fps:
         raise UsageError(
-            f"--fps {target_fps:g} does not divide {source_fps:g} fps; choose one of {', '.join(divisors)}"
+            f"--fps {target_fps:g}: raising the rate (the dataset is at {source_fps:g} fps) invents frames; "
+            "pass --interpolate to interpolate the numbers and repeat the nearest camera frames (re-encodes video)"
         )
-    return round(step)
+    divisors = [f"{source_fps / k:g}" for k in range(2, int(source_fps) + 1) if (source_fps / k).is_integer()]
+    raise UsageError(
+        f"--fps {target_fps:g} does not divide {source_fps:g} fps; choose one of {', '.join(divisors)}, or pass "
+        "--interpolate to interpolate the numbers and take the nearest camera frames (re-encodes video)"
+    )
 
 
-def resample_version(store: Store, reference: str, *, fps: float, into: str, message: str = "", user: str = "") -> CommitResult:
+def resample_version(store: Store, reference: str, *, fps: float, into: str, interpolate: bool = False,
+                     message: str = "", user: str = "") -> CommitResult:
     source = SourceVersion(store, store.resolve(reference))
-    step = decimation_step(float(source.info["fps"]), float(fps))
-    picks = [EpisodePick(source, index) for index in sorted(source.records)]
+    step = decimation_step(float(source.info["fps"]), float(fps), interpolate=interpolate)
+    if step is None:
+        from flywheel.algebra.interpolate import checked_rate, interpolated_version
+
+        return interpolated_version(store, source, fps=checked_rate(float(fps)), into=into, message=message, user=user)
     short = [i for i in source.records if source.records[i].length < step]
     if short:
         raise UsageError(f"episode {short[0]} has fewer than {step} frames; it would be empty at {fps:g} fps")
+    picks = [EpisodePick(source, index) for index in sorted(source.records)]
     return derive_version(store, into, picks, operation="resample", message=message, user=user, fps=fps,
                           frame_step=step, params={"source": str(source.version.key), "fps": fps, "step": step})

@@ -214,7 +214,7 @@ def test_resample_decimates_and_keeps_frames_at_the_same_times(assert_stats, alg
         assert_video_stats_from_scratch(store, "D_15hz", index)
     with pytest.raises(UsageError, match="does not divide"):
         resample_version(store, "D_a", fps=7, into="D_7")
-    with pytest.raises(UsageError, match="only lowering"):
+    with pytest.raises(UsageError, match="invents frames"):
         resample_version(store, "D_a", fps=60, into="D_60")
 
 

@@ -26,6 +26,8 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     assert json.loads(out)["frames"] == 44 - 10 + 4
     code, out, _ = cli("resample", "D_a", "--fps", "10", "--into", "D_10", "--json")
     assert json.loads(out)["fps"] == 10
+    code, out, _ = cli("resample", "D_a", "--fps", "20", "--interpolate", "--into", "D_20", "--json")
+    assert code == 0 and (json.loads(out)["fps"], json.loads(out)["frames"]) == (20, 14)
     code, out, _ = cli("diff", "D_a", "D_ab", "--json")
     assert json.loads(out)["added"] == [2, 3, 4]
     assert "3 added" in cli("diff", "D_a", "D_ab")[1]
@@ -44,6 +46,7 @@ def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_s
         (["filter", "D_a", "--where", "colour == 1", "--into", "D_x"], UsageError, "known fields:"),
         (["trim", "D_a", "--episode", "0", "--frames", "9:3", "--into", "D_x"], UsageError, "leaves no frames"),
         (["resample", "D_a", "--fps", "7", "--into", "D_x"], UsageError, "does not divide 30"),
+        (["resample", "D_a", "--fps", "12.5", "--interpolate", "--into", "D_x"], UsageError, "whole number"),
         (["split", "D_a", "--into", "D_x=2"], UsageError, "(0, 1]"),
         (["episodes", "set", "D_a", "--episode", "0", "length=3"], UsageError, "cannot be set"),
     ]

@@ -46,11 +46,15 @@ def register(subparsers, common) -> None:
     trim.add_argument("--into", required=True, metavar="NAME")
     _message(trim)
 
-    resample = command("resample", "lower the frame rate by keeping every k-th frame",
-                       "flywheel resample D_uni --fps 15 --into D_uni_15hz", run_resample)
+    resample = command("resample", "change the frame rate: every k-th frame, or any whole rate with --interpolate",
+                       "flywheel resample D_uni --fps 15 --into D_uni_15hz\n"
+                       "  flywheel resample D_import --fps 30 --interpolate --into D_import_30hz", run_resample)
     resample.add_argument("reference", metavar="REF")
     resample.add_argument("--fps", type=float, required=True)
     resample.add_argument("--into", required=True, metavar="NAME")
+    resample.add_argument("--interpolate", action="store_true",
+                          help="for a rate that does not divide the source's (higher ones too): interpolate numeric "
+                               "features linearly, take the nearest camera frames, re-encode the videos")
     _message(resample)
 
     diff = command("diff", "episodes added and removed (by content), schema changes, statistics deltas",
@@ -136,7 +140,7 @@ def run_resample(ctx: Context) -> int:
 
     args = ctx.args
     _created(ctx, resample_version(ctx.store, args.reference, fps=args.fps, into=args.into,
-                                   message=args.message, user=ctx.config.user))
+                                   interpolate=args.interpolate, message=args.message, user=ctx.config.user))
     return 0
 
 
