@@ -10,7 +10,7 @@ over the frames handed to the encoder.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,13 +50,51 @@ class Timeline:
     def nearest(self) -> np.ndarray:
         return np.floor(self.positions + 0.5).astype(np.int64)
 
-    def interpolate(self, values: np.ndarray) -> np.ndarray:
-        """`values` (source frames first) at the output frames, linearly between neighbours, in their dtype."""
+    def interpolate(self, values: np.ndarray, *, names: Sequence[str] | None = None) -> np.ndarray:
+        """`values` (source frames first) at the output frames, linearly between neighbours, in their dtype.
+
+        Where `names` holds a quaternion (consecutive names ending in qx, qy, qz, qw), that block is
+        interpolated spherically instead, so the rotation stays a unit quaternion.
+        """
         below = np.floor(self.positions + 1e-9).astype(np.int64)
         above = np.minimum(below + 1, len(values) - 1)
         weight = (self.positions - below).reshape(-1, *([1] * (values.ndim - 1)))
-        blended = (1 - weight) * values[below].astype(np.float64) + weight * values[above].astype(np.float64)
+        start, end = values[below].astype(np.float64), values[above].astype(np.float64)
+        blended = (1 - weight) * start + weight * end
+        for first in quaternion_blocks(names, width=values.shape[1]) if values.ndim == 2 else []:
+            block = slice(first, first + 4)
+            # a zero quaternion (no pose recorded) has no rotation to follow: it stays blended linearly
+            held = (np.linalg.norm(start[:, block], axis=1) > 0) & (np.linalg.norm(end[:, block], axis=1) > 0)
+            blended[held, block] = slerp(start[held, block], end[held, block], weight[held, 0])
         return blended.astype(values.dtype)
+
+
+def quaternion_blocks(names: Sequence[str] | dict | None, *, width: int) -> list[int]:
+    """Where each quaternion (names ending in qx, qy, qz, qw, in that order) starts among a vector feature's
+    `width` `names` (LeRobot also writes them as {"motors": [...]})."""
+    if isinstance(names, dict):
+        names = next(iter(names.values())) if len(names) == 1 else None
+    names = list(names or [])
+    if len(names) != width:
+        return []
+    return [i for i in range(len(names) - 3)
+            if all(str(names[i + k]).endswith(axis) for k, axis in enumerate(("qx", "qy", "qz", "qw")))]
+
+
+def slerp(start: np.ndarray, end: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) a fraction `weight` (N,) of the shorter way from `start` to `end`."""
+    start = start / np.linalg.norm(start, axis=1, keepdims=True)
+    end = end / np.linalg.norm(end, axis=1, keepdims=True)
+    dot = np.sum(start * end, axis=1)
+    end = np.where(dot[:, None] < 0, -end, end)  # q and -q are one rotation: go the short way
+    angle = np.arccos(np.clip(np.abs(dot), -1.0, 1.0))
+    sine = np.sin(angle)
+    close = sine < 1e-9  # the same rotation: any blend is it
+    safe = np.where(close, 1.0, sine)
+    a = np.where(close, 1 - weight, np.sin((1 - weight) * angle) / safe)
+    b = np.where(close, weight, np.sin(weight * angle) / safe)
+    blended = a[:, None] * start + b[:, None] * end
+    return blended / np.linalg.norm(blended, axis=1, keepdims=True)
 
 
 def checked_rate(fps: float) -> int:
@@ -123,8 +161,9 @@ def _write_episode(writer: EpisodeWriter, source: SourceVersion, index: int, *, 
                          "episodes of one task (split the others off first, e.g. with flywheel trim)")
     timeline = Timeline.of(record.length, source_fps=float(source.info["fps"]), target_fps=fps)
     rows = _episode_rows(source, index)
-    values = {key: timeline.interpolate(column) if np.issubdtype(column.dtype, np.floating) else column[timeline.nearest]
-              for key, column in rows.items()}
+    features = source.info["features"]
+    values = {key: timeline.interpolate(column, names=features[key].get("names"))
+              if np.issubdtype(column.dtype, np.floating) else column[timeline.nearest] for key, column in rows.items()}
     cameras = {key: _frames_at(source, key, index, timeline.nearest) for key in source.video_keys}
     where = f"{source.label} episode {index}"
     for j in range(len(timeline)):

@@ -105,3 +105,19 @@ def test_rates_that_cannot_be_reached_are_refused_and_nothing_is_created(algebra
     with pytest.raises(UsageError, match=error):
         resample_version(algebra_store, "D_a", fps=fps, into="D_x", interpolate=interpolate)
     assert algebra_store.catalog.latest("D_x") is None
+
+
+def test_quaternions_are_interpolated_on_the_sphere_the_short_way():
+    from flywheel.algebra.interpolate import quaternion_blocks
+
+    names = ["x", "y", "z", "qx", "qy", "qz", "qw"]
+    assert quaternion_blocks(names, width=7) == [3] and quaternion_blocks({"motors": names}, width=7) == [3]
+    assert quaternion_blocks(["target_x", "target_qx", "target_qy", "target_qz", "target_qw"], width=5) == [1]
+    assert quaternion_blocks(names, width=8) == [] and quaternion_blocks(None, width=7) == []
+    half_turn = np.sin(np.pi / 4)  # 90 degrees about z; the second frame stores it as -q, the same rotation
+    poses = np.array([[0, 0, 0, 0, 0, 0, 1], [2, 0, 0, 0, 0, -half_turn, -half_turn]], dtype=np.float32)
+    middle = Timeline(np.array([0.5])).interpolate(poses, names=names)[0]
+    np.testing.assert_allclose(middle[:3], [1, 0, 0])
+    np.testing.assert_allclose(middle[3:], [0, 0, np.sin(np.pi / 8), np.cos(np.pi / 8)], atol=1e-6)  # 45 degrees
+    unknown = np.zeros((2, 7), dtype=np.float32)
+    assert np.array_equal(Timeline(np.array([0.5])).interpolate(unknown, names=names), unknown[:1])
