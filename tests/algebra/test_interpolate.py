@@ -51,6 +51,7 @@ def test_interpolated_versions_load_and_hold_the_retimed_episodes(assert_stats, 
     assert version.summary.fps == fps and version.lineage.params == {"source": "D_a@v2", "fps": fps, "interpolate": True}
     assert [p.key for p in version.parents] == [store.resolve("D_a").key]
     out, source = load(store, f"D_{fps}"), load(store, "D_a")
+    assert out.meta.info["robot_type"] == source.meta.info["robot_type"] == "ur3e_xhand"
     timeline = Timeline.of(10, source_fps=30, target_fps=fps)
     assert [out.meta.episodes[i]["length"] for i in range(2)] == [len(timeline)] * 2
     for index in range(2):
