@@ -29,3 +29,7 @@ class ConflictError(FlywheelError):
 
 class IntegrityError(FlywheelError):
     """Stored bytes that no longer match the catalog."""
+
+
+class GateFailed(FlywheelError):
+    """A CI gate of `flywheel report` (--fail-below, --fail-on-regression) that the newest iteration does not pass."""

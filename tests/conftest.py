@@ -200,3 +200,23 @@ def rig_world():
     world = World(RigConfig(XHAND, cameras=CameraSetup(resolution=32, renderer="tiny")))
     yield world
     world.close()
+
+
+@pytest.fixture
+def write_report():
+    """Write an evaluation report as `flywheel eval --report` does (EvalReport.summary), with given trial outcomes."""
+    import json
+
+    from flywheel.rig.evaluate import EvalReport, EvalRequest, TrialResult
+
+    def write(path, outcomes, *, policy="pi@v1", seed=10_000, datasets=("D_uni@v1",), **request):
+        asked = EvalRequest(policy=policy, policies="unused", trials=len(outcomes), seed=seed, **request)
+        trials = [TrialResult(i, seed + i, "mug", None, False, won, "placed" if won else "the object is not in the box",
+                              90, 3.0, 0.01 if won else 0.1, won, 0.1 if won else 0.0, 1.0)
+                  for i, won in enumerate(outcomes)]
+        report = EvalReport(policy, {k: v for k, v in vars(asked).items() if k != "policies"}, trials,
+                            provenance={"recipe": "uni-ahfe", "datasets": [{"id": "abc", "ref": d} for d in datasets]})
+        path.write_text(json.dumps(report.summary()), encoding="utf-8")
+        return path
+
+    return write

@@ -16,12 +16,14 @@ from flywheel.cli.commands import evaluate as evaluate_command
 from flywheel.cli.commands import collect as collect_command
 from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
+from flywheel.cli.commands import report as report_command
 from flywheel.cli.commands import train as train_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
 from flywheel.errors import (
     ConflictError,
     FlywheelError,
+    GateFailed,
     IntegrityError,
     InvalidDatasetError,
     NotFoundError,
@@ -37,11 +39,12 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
     InvalidDatasetError: 5,
     ConflictError: 6,
     IntegrityError: 7,
+    GateFailed: 8,
 }
 GENERIC_ERROR = 1
 INTERRUPTED = 130
 COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command, collect_command,
-            train_command, evaluate_command, demo_command)
+            train_command, evaluate_command, report_command, demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:

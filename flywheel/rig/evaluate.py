@@ -73,6 +73,7 @@ class EvalReport:
     request: dict[str, Any]
     trials: list[TrialResult] = field(default_factory=list)
     wall_s: float = 0.0
+    provenance: dict[str, Any] = field(default_factory=dict)  # from the policy's card: recipe, steps, datasets
 
     @property
     def successes(self) -> int:
@@ -96,7 +97,7 @@ class EvalReport:
         return {"policy": self.policy, "trials": count, "successes": self.successes,
                 "success_rate": self.successes / count if count else None, "touched": self.touched,
                 "lifted": self.lifted, "median_closest_m": self.median_closest_m, "wall_s": round(self.wall_s, 2),
-                "request": self.request, "results": [asdict(t) for t in self.trials]}
+                "request": self.request, "provenance": self.provenance, "results": [asdict(t) for t in self.trials]}
 
 
 def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | None = None) -> EvalReport:
@@ -119,7 +120,8 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction,
                          options=dict(request.policy_options), device=request.device)
     world = build_world(request, driver)
-    report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"})
+    report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"},
+                        provenance=policy_provenance(Path(request.policies), request.policy))
     started = time.perf_counter()
     try:
         for trial in range(request.trials):
@@ -140,6 +142,14 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
         report.wall_s = time.perf_counter() - started
         world.close()
     return report
+
+
+def policy_provenance(policies: Path, reference: str) -> dict[str, Any]:
+    """What a report should say about the policy it evaluated: its card's recipe, training and datasets."""
+    from flywheel.policies.registry import PolicyRegistry
+
+    card = PolicyRegistry(policies).resolve(reference).card
+    return {key: card.get(key) for key in ("recipe", "steps", "seed", "created", "flywheel_version", "datasets")}
 
 
 def build_world(request: EvalRequest, driver):

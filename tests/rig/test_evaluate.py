@@ -134,6 +134,10 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     assert code == 0, err
     assert json.loads(out)["trials"] == 1 and json.loads(out)["request"]["policy_options"] == [["sample_average", 2]]
     assert json.loads(report.read_text())["results"][0]["frames"] == 15
+    provenance = json.loads(report.read_text())["provenance"]  # what `flywheel report` links the policy back to
+    assert provenance["recipe"] == "uni-ahfe" and provenance["datasets"] == trained[1].card["datasets"]
+    code, out, _ = cli("report", str(report), str(report))
+    assert code == 0 and provenance["datasets"][0]["ref"] in out and "+0 / -0" in out
     code, out, _ = cli("eval", "pi_uni", "--trials", "1", "--max-seconds", "0.5", "--renderer", "tiny")
     assert code == 0 and "/1 trials succeeded" in out and "touched the object in 0, lifted it in 0, median closest" in out
     code, _, err = cli("eval", "nope", "--trials", "1")
