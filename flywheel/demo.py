@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -79,7 +80,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         imported = _import_tour(store, sources, log=log)
         collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
-        evaluated = _closed_loop_tour(store, config.policies_root, log=log)
+        evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -172,7 +173,7 @@ def _train_tour(store: Store, policies: Path, *, log: Log) -> str:
     return version.label
 
 
-def _closed_loop_tour(store: Store, policies: Path, *, log: Log) -> dict[str, Any]:
+def _closed_loop_tour(store: Store, policies: Path, reports: Path, *, log: Log) -> dict[str, Any]:
     """The loop closed: a short uni-ahfe run on the rig session, then one closed-loop trial in the rig."""
     from flywheel.policies.registry import PolicyRegistry
     from flywheel.rig.evaluate import EvalRequest, evaluate
@@ -190,7 +191,24 @@ def _closed_loop_tour(store: Store, policies: Path, *, log: Log) -> dict[str, An
     trial = report.trials[0]
     log(f"== flywheel eval {version.label} --trials 1 --max-seconds 3: {report.successes}/1 ({trial.reason}; "
         f"30 steps of training are a smoke test, not a policy)")
-    return {"policy": version.label, "trials": len(report.trials), "successes": report.successes}
+    written = _report_tour(report.summary(), reports, log=log)
+    return {"policy": version.label, "trials": len(report.trials), "successes": report.successes, "report": written}
+
+
+def _report_tour(summary: dict[str, Any], folder: Path, *, log: Log) -> str:
+    """The evaluation written as `flywheel eval --report` does, and turned into a CI page by `flywheel report`."""
+    from flywheel.report import compare_reports
+    from flywheel.report_render import render
+
+    folder.mkdir(parents=True, exist_ok=True)
+    evaluation = folder / "pi_uni.json"
+    evaluation.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    comparison = compare_reports([evaluation])
+    page = folder / "report.md"
+    page.write_text(render("markdown", comparison), encoding="utf-8")
+    trained_on = ", ".join(comparison.iterations[0].trained_on)
+    log(f"== flywheel report {evaluation.name} --markdown {page.name}: {page} (trained on {trained_on})")
+    return str(page)
 
 
 def _load_with_lerobot(stored: Path, exported: Path) -> int:
