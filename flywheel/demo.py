@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from flywheel.cli.formatting import describe_version, human_bytes
 from flywheel.config import CONFIG_FILE, load_config
@@ -19,6 +18,9 @@ from flywheel.store.store import Store
 from flywheel.store.tag import tag_version
 from flywheel.store.verify import verify
 from flywheel.workspace import init_workspace
+
+if TYPE_CHECKING:
+    from flywheel.rig.evaluate import EvalReport
 
 Log = Callable[[str], None]
 
@@ -191,18 +193,18 @@ def _closed_loop_tour(store: Store, policies: Path, reports: Path, *, log: Log) 
     trial = report.trials[0]
     log(f"== flywheel eval {version.label} --trials 1 --max-seconds 3: {report.successes}/1 ({trial.reason}; "
         f"30 steps of training are a smoke test, not a policy)")
-    written = _report_tour(report.summary(), reports, log=log)
+    written = _report_tour(report, reports, log=log)
     return {"policy": version.label, "trials": len(report.trials), "successes": report.successes, "report": written}
 
 
-def _report_tour(summary: dict[str, Any], folder: Path, *, log: Log) -> str:
+def _report_tour(report: "EvalReport", folder: Path, *, log: Log) -> str:
     """The evaluation written as `flywheel eval --report` does, and turned into a CI page by `flywheel report`."""
     from flywheel.report import compare_reports
     from flywheel.report_render import render
 
     folder.mkdir(parents=True, exist_ok=True)
     evaluation = folder / "pi_uni.json"
-    evaluation.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    report.write(evaluation)
     comparison = compare_reports([evaluation])
     page = folder / "report.md"
     page.write_text(render("markdown", comparison), encoding="utf-8")

@@ -99,7 +99,7 @@ def remap_frame_ranges(metadata: dict[str, Any], positions: Sequence[float]) -> 
             first, last = (int(i) for i in np.searchsorted(at, [start, end], side="left"))
             if first < last:
                 kept.append([first, last])
-        remapped[key] = None if not kept else kept[0] if single and len(kept) == 1 else kept
+        remapped[key] = None if not kept else kept[0] if single else kept
     return remapped
 
 

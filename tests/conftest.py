@@ -204,9 +204,7 @@ def rig_world():
 
 @pytest.fixture
 def write_report():
-    """Write an evaluation report as `flywheel eval --report` does (EvalReport.summary), with given trial outcomes."""
-    import json
-
+    """Write an evaluation report as `flywheel eval --report` does, with the given trial outcomes."""
     from flywheel.rig.evaluate import EvalReport, EvalRequest, TrialResult
 
     def write(path, outcomes, *, policy="pi@v1", seed=10_000, datasets=("D_uni@v1",), **request):
@@ -216,7 +214,7 @@ def write_report():
                   for i, won in enumerate(outcomes)]
         report = EvalReport(policy, {k: v for k, v in vars(asked).items() if k != "policies"}, trials,
                             provenance={"recipe": "uni-ahfe", "datasets": [{"id": "abc", "ref": d} for d in datasets]})
-        path.write_text(json.dumps(report.summary()), encoding="utf-8")
+        report.write(path)
         return path
 
     return write

@@ -114,8 +114,9 @@ def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into:
     with staging(store) as area:
         writer = EpisodeWriter(area.path, fps, features=features, codec=codec, robot_type=source.info.get("robot_type"))
         try:
+            rows = _EpisodeRows(source)
             for index in sorted(source.records):
-                _write_episode(writer, source, index, fps=fps)
+                _write_episode(writer, source, index, rows.of(index), fps=fps)
         except BaseException:
             writer.discard()
             raise
@@ -154,13 +155,13 @@ def _source_codec(source: SourceVersion) -> str:
     return next(iter(codecs.values()), "av1")
 
 
-def _write_episode(writer: EpisodeWriter, source: SourceVersion, index: int, *, fps: int) -> None:
+def _write_episode(writer: EpisodeWriter, source: SourceVersion, index: int, rows: dict[str, np.ndarray], *,
+                   fps: int) -> None:
     record = source.records[index]
     if len(record.tasks) != 1:
         raise UsageError(f"{source.label} episode {index} has {len(record.tasks)} tasks; --interpolate re-times "
                          "episodes of one task (split the others off first, e.g. with flywheel trim)")
     timeline = Timeline.of(record.length, source_fps=float(source.info["fps"]), target_fps=fps)
-    rows = _episode_rows(source, index)
     features = source.info["features"]
     values = {key: timeline.interpolate(column, names=features[key].get("names"))
               if np.issubdtype(column.dtype, np.floating) else column[timeline.nearest] for key, column in rows.items()}
@@ -173,22 +174,33 @@ def _write_episode(writer: EpisodeWriter, source: SourceVersion, index: int, *, 
     writer.end_episode(remap_frame_ranges(record.metadata, timeline.positions), task=record.tasks[0])
 
 
-def _episode_rows(source: SourceVersion, index: int) -> dict[str, np.ndarray]:
-    """The episode's non-video, non-positional columns over its frames, in frame order, shaped as declared."""
-    from flywheel.tables import column_values, read_arrow_backed
+class _EpisodeRows:
+    """Episodes' non-video, non-positional columns, in frame order, shaped as declared; each data file is read
+    once while its episodes are asked for in turn."""
 
-    table = read_arrow_backed(source.root / source.data_path(index))
-    mine = table[column_values(table["episode_index"]) == index]
-    mine = mine.iloc[np.argsort(column_values(mine["frame_index"]), kind="stable")]
-    rows = {}
-    for key, feature in source.info["features"].items():
-        if key in POSITIONAL or feature["dtype"] in ("video", "image"):
-            continue
-        if feature["dtype"] == "string":
-            rows[key] = np.asarray(mine[key].tolist(), dtype=object)
-            continue
-        rows[key] = column_values(mine[key]).astype(feature["dtype"], copy=False).reshape(len(mine), *feature["shape"])
-    return rows
+    def __init__(self, source: SourceVersion) -> None:
+        self.source = source
+        self._path: str | None = None
+        self._table = self._codes = None
+
+    def of(self, index: int) -> dict[str, np.ndarray]:
+        from flywheel.tables import column_values, read_arrow_backed
+
+        path = self.source.data_path(index)
+        if path != self._path:
+            self._table = read_arrow_backed(self.source.root / path)
+            self._codes, self._path = column_values(self._table["episode_index"]), path
+        mine = self._table[self._codes == index]
+        mine = mine.iloc[np.argsort(column_values(mine["frame_index"]), kind="stable")]
+        rows = {}
+        for key, feature in self.source.info["features"].items():
+            if key in POSITIONAL or feature["dtype"] in ("video", "image"):
+                continue
+            if feature["dtype"] == "string":
+                rows[key] = np.asarray(mine[key].tolist(), dtype=object)
+                continue
+            rows[key] = column_values(mine[key]).astype(feature["dtype"], copy=False).reshape(len(mine), *feature["shape"])
+        return rows
 
 
 def _frames_at(source: SourceVersion, key: str, index: int, picks: np.ndarray) -> Iterator[np.ndarray]:

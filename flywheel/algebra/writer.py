@@ -219,10 +219,8 @@ def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarra
 
 
 def _positions(codes: np.ndarray, pick: EpisodePick, frame_step: int) -> np.ndarray:
-    positions = np.flatnonzero(codes == pick.episode)
-    if pick.frames is not None:
-        positions = positions[pick.frames[0]:pick.frames[1]]
-    return positions[::frame_step]
+    """The rows of the pick's kept frames in its source data file (an episode's rows are stored in frame order)."""
+    return np.flatnonzero(codes == pick.episode)[pick.kept_frames(frame_step)]
 
 
 def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int,

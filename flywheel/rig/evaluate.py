@@ -7,6 +7,7 @@ trial ends when the judge says it succeeded (checked every half second) or at th
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -98,6 +99,10 @@ class EvalReport:
                 "success_rate": self.successes / count if count else None, "touched": self.touched,
                 "lifted": self.lifted, "median_closest_m": self.median_closest_m, "wall_s": round(self.wall_s, 2),
                 "request": self.request, "provenance": self.provenance, "results": [asdict(t) for t in self.trials]}
+
+    def write(self, path: Path) -> None:
+        """The summary as the JSON file `flywheel eval --report` writes and `flywheel report` reads."""
+        Path(path).write_text(json.dumps(self.summary(), indent=2) + "\n", encoding="utf-8")
 
 
 def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | None = None) -> EvalReport:

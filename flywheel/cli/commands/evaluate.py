@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from contextlib import nullcontext
 from pathlib import Path
@@ -58,7 +57,7 @@ def run_eval(ctx: Context) -> int:
         report = evaluate(request, on_trial=lambda trial: progress(trial, stream))
     summary = report.summary()
     if args.report:
-        Path(args.report).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        report.write(Path(args.report))
     ctx.emit(summary, lambda: print(f"{report.policy}: {report.successes}/{len(report.trials)} trials succeeded "
                                     f"({args.mode}, {args.objects} objects, seeds {args.seed}.."
                                     f"{args.seed + args.trials - 1}), {report.wall_s:.0f} s\n"
