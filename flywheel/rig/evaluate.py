@@ -126,7 +126,7 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
                          options=dict(request.policy_options), device=request.device)
     world = build_world(request, driver)
     report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"},
-                        provenance=policy_provenance(Path(request.policies), request.policy))
+                        provenance=policy_provenance(Path(request.policies), driver.label))  # the exact version
     started = time.perf_counter()
     try:
         for trial in range(request.trials):
