@@ -21,6 +21,7 @@ from flywheel.algebra.decode import iter_frames
 from flywheel.algebra.source import SourceVersion
 from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import UsageError
+from flywheel.progress import progress_bar
 from flywheel.recording import EpisodeWriter
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
@@ -113,10 +114,14 @@ def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into:
     codec = _source_codec(source)
     with staging(store) as area:
         writer = EpisodeWriter(area.path, fps, features=features, codec=codec, robot_type=source.info.get("robot_type"))
+        frames = sum(record.length for record in source.records.values())
         try:
             rows = _EpisodeRows(source)
-            for index in sorted(source.records):
-                _write_episode(writer, source, index, rows.of(index), fps=fps)
+            with progress_bar(total=frames, description=f"re-timing {source.label}", enabled=store.progress,
+                              unit="frame") as advance:
+                for index in sorted(source.records):
+                    _write_episode(writer, source, index, rows.of(index), fps=fps)
+                    advance(source.records[index].length)
         except BaseException:
             writer.discard()
             raise
