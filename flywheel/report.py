@@ -148,12 +148,17 @@ def compare_reports(paths: list[Path]) -> Comparison:
     return Comparison(first_benchmark, tuple(iterations), tuple(changes))
 
 
+def checked_threshold(fail_below: float | None) -> float | None:
+    """A --fail-below value as given, or a clear refusal when it is not a success rate."""
+    if fail_below is not None and not 0 <= fail_below <= 1:
+        raise UsageError(f"--fail-below {fail_below:g}: a success rate between 0 and 1, e.g. 0.8")
+    return fail_below
+
+
 def check_gates(comparison: Comparison, *, fail_below: float | None = None, fail_on_regression: bool = False) -> None:
     """Raise GateFailed, naming the gate, when the newest iteration does not pass it."""
     newest = comparison.iterations[-1]
-    if fail_below is not None and not 0 <= fail_below <= 1:
-        raise UsageError(f"--fail-below {fail_below:g}: a success rate between 0 and 1, e.g. 0.8")
-    if fail_below is not None and newest.rate < fail_below:
+    if checked_threshold(fail_below) is not None and newest.rate < fail_below:
         raise GateFailed(f"{newest.policy}: {newest.successes}/{len(newest.outcomes)} ({newest.rate:.0%}) is below "
                          f"--fail-below {fail_below:g}")
     if fail_on_regression and comparison.changes:

@@ -1,6 +1,6 @@
 """How a comparison of iterations is written out: Markdown for people and CI pages, SVG for the plot.
 
-Renderers are registered by the name `flywheel report --format` takes.
+Renderers are registered by name (`markdown`, `svg`); `flywheel report --markdown FILE --svg FILE` uses them.
 """
 
 from __future__ import annotations

@@ -18,5 +18,8 @@ def test_report_writes_markdown_and_svg_and_gates_by_exit_code(cli, write_report
     code, out, err = cli("report", str(new), str(old), "--fail-below", "0.9")
     assert code == EXIT_CODES[GateFailed] == 8 and "6/10" in out  # the table is printed before the gate says no
     assert err.count("\n") == 1 and "is below --fail-below 0.9" in err
+    code, out, err = cli("report", str(old), "--fail-below", "80", "--markdown", "bad.md")
+    assert code == EXIT_CODES[UsageError] and "between 0 and 1" in err and out == ""
+    assert not (tmp_path / "bad.md").exists()  # refused before anything was written
     code, _, err = cli("report", str(old), "nowhere.json")
     assert code == EXIT_CODES[UsageError] and "nowhere.json: no such report" in err and err.count("\n") == 1

@@ -25,10 +25,11 @@ def register(subparsers, common) -> None:
 
 
 def run_report(ctx: Context) -> int:
-    from flywheel.report import check_gates, compare_reports
+    from flywheel.report import check_gates, checked_threshold, compare_reports
     from flywheel.report_render import describe_benchmark, render, table_rows
 
     args = ctx.args
+    checked_threshold(args.fail_below)  # before any file is written or anything printed
     comparison = compare_reports(list(args.reports))
     for name, target in (("markdown", args.markdown), ("svg", args.svg)):
         if target is not None:
