@@ -191,6 +191,20 @@ def rig_session(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def trained(rig_session, tmp_path_factory):
+    """(policies folder, a uni-ahfe policy and an lstm policy) trained a few steps on `rig_session`."""
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.train.run import TrainSettings, train
+
+    store, report = rig_session
+    root = tmp_path_factory.mktemp("policies")
+    data = [str(report.commit.version.key)]
+    vla = train(store, PolicyRegistry(root), "uni-ahfe", data, into="pi_uni", settings=TrainSettings(steps=4, batch_size=4))
+    lstm = train(store, PolicyRegistry(root), "lstm", data, into="hand", settings=TrainSettings(steps=2, batch_size=2))
+    return root, vla, lstm
+
+
+@pytest.fixture(scope="session")
 def rig_world():
     """One headless rig (arm + XHand) for physics and sensing tests; tests reset it with their own scene."""
     from flywheel.rig.cameras import CameraSetup

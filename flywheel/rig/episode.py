@@ -29,6 +29,14 @@ class Interrupted(Exception):
     """The session was asked to stop; the episode in progress is dropped."""
 
 
+@dataclass(frozen=True)
+class Takeover:
+    """Where a corrector took over from a policy (corrective sessions)."""
+
+    frame: int  # the first frame the corrector commanded
+    reason: str
+
+
 @dataclass
 class EpisodeOutcome:
     success: bool
@@ -36,6 +44,16 @@ class EpisodeOutcome:
     frames: int
     sim_seconds: float
     operator_active_s: float
+    takeover: Takeover | None = None
+
+    def frame_ranges(self) -> dict[str, list[int] | None]:
+        """The failure context (the policy's frames) and the recovery (the corrector's) as [START, END) ranges;
+        None where there was no takeover or the part is empty."""
+        if self.takeover is None:
+            return {"failure_frames": None, "recovery_frames": None}
+        at = self.takeover.frame
+        return {"failure_frames": [0, at] if at else None,
+                "recovery_frames": [at, self.frames] if self.frames > at else None}
 
 
 @dataclass
@@ -64,21 +82,31 @@ def _code(name: str) -> np.ndarray:
 
 def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutcome:
     """Run and record one episode (the writer's episode is left open: the caller ends or discards it)."""
-    world, mode, operator, copilot = setup.world, setup.mode, setup.operator, setup.copilot
-    world.reset(scene)
-    embodiment = world.config.embodiment
-    copilot.reset(embodiment)
+    setup.world.reset(scene)
+    mode = setup.mode
+    arm_source = "operator" if mode.operator_is_human else "script"
+    return operate(setup, seed=seed, arm_source=arm_source, intervention=mode.operator_is_human)
+
+
+def operate(setup: EpisodeSetup, *, seed: int, arm_source: str, intervention: bool, first_tick: int = 0,
+            frames: int = 0, operator_started: bool = False) -> EpisodeOutcome:
+    """The operator drives the arm (through the clutch and the IK) and the copilot the hand, from `first_tick`
+    of an episode that has recorded `frames` frames so far, until the operator says done (and the scene
+    settles) or `setup.max_seconds` have passed since `first_tick`."""
+    world, operator, copilot = setup.world, setup.operator, setup.copilot
+    copilot.reset(world.config.embodiment)
     if setup.ik is not None:
         setup.ik.reset(world.arm_q())
     clutch = Clutch(world.tcp_pose())
-    operator.start(WorldView(world, 0.0), seed=seed, task=mode.script)
-    arm_code = _code("operator" if mode.operator_is_human else "script")
-    hand_code = _code("copilot" if copilot.autonomous else "operator")
-    intervention = np.array([int(mode.operator_is_human or not copilot.autonomous)], dtype=np.int64)
-    grip, done_at, active, frames, last_frame = 0.0, None, 0.0, 0, None
-    total = int(setup.max_seconds * PHYSICS_HZ)
+    if not operator_started:
+        operator.start(WorldView(world, first_tick / PHYSICS_HZ), seed=seed, task=setup.mode.script)
+    arm_code = _code(arm_source)
+    hand_code = _code("copilot" if copilot.autonomous else arm_source)
+    flag = np.array([int(intervention or not copilot.autonomous)], dtype=np.int64)
+    grip, done_at, active, last_frame = 0.0, None, 0.0, None
     copilot_every = round(PHYSICS_HZ / copilot.rate_hz)  # 50 Hz for the rule; a learned copilot at its data's rate
-    for tick in range(total):
+    tick = first_tick
+    for tick in range(first_tick, first_tick + int(setup.max_seconds * PHYSICS_HZ)):
         t = tick / PHYSICS_HZ
         if tick % (PHYSICS_HZ // TELEOP_HZ) == 0:
             command = operator.command(WorldView(world, t))
@@ -94,21 +122,21 @@ def run_episode(setup: EpisodeSetup, scene: Scene, *, seed: int) -> EpisodeOutco
         if tick % copilot_every == 0:
             positions, torques = world.hand_state()
             view = HandView(t, world.actuated_q(), positions, torques, world.tactile(grid=False).force, grip,
-                            last_frame, mode.instruction)
+                            last_frame, setup.mode.instruction)
             world.set_hand_target(copilot.act(view))
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
                 raise Interrupted
             if frames == 10:
                 crashpoint(setup.crash_label)
-            frame = last_frame = recorded_frame(world, clutch.target, arm_code, hand_code, intervention, grip=grip,
+            frame = last_frame = recorded_frame(world, clutch.target, arm_code, hand_code, flag, grip=grip,
                                                 grid=setup.record_grid)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
         world.step()
         if done_at is not None and t >= done_at + SETTLE_S:
             break
-    success, reason = judge(world, mode.script)
+    success, reason = judge(world, setup.mode.script)
     if done_at is None:
         reason = f"timed out after {setup.max_seconds:g} s; {reason}"
     return EpisodeOutcome(success, reason, frames, (tick + 1) / PHYSICS_HZ, active)
@@ -125,6 +153,10 @@ class WorldView:
     @cached_property
     def tcp(self) -> np.ndarray:
         return self._world.tcp_pose()
+
+    @cached_property
+    def home(self) -> np.ndarray:
+        return self._world.home_tool
 
     @cached_property
     def objects(self) -> list[tuple[np.ndarray, np.ndarray]]:

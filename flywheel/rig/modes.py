@@ -20,6 +20,7 @@ class Mode:
     operator_is_human: bool  # False: an autonomous script positions the arm (force-control)
     default_copilot: str
     description: str
+    policy_drives: bool = False  # a trained policy drives first; the operator corrects it (--policy)
 
 
 MODES = {m.name: m for m in (
@@ -31,6 +32,9 @@ MODES = {m.name: m for m in (
          "the operator moves a free-floating hand; the copilot grasps (D_hand)"),
     Mode("shared-autonomy", PICK_PLACE, "pick-place", False, True, "force",
          "the operator drives the arm, the copilot the hand (D_uni)"),
+    Mode("corrective", PICK_PLACE, "pick-place", False, True, "force",
+         "a trained policy drives arm and hand; on failure the operator takes over with the copilot (D^(k))",
+         policy_drives=True),
 )}
 
 

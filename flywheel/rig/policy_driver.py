@@ -7,7 +7,7 @@ import dataclasses
 import io
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -105,15 +105,40 @@ def register_driver(policy_type: str, factory: DriverFactory) -> None:
     DRIVERS[policy_type] = factory
 
 
-def load_driver(policies_root: Path, reference: str, *, instruction: str,
-                options: dict[str, Any] | None = None, device: str = "cpu") -> PolicyDriver:
-    """The driver for a registered policy version, chosen by the policy type its card records."""
+class DriverSpec(NamedTuple):
+    """What a registered policy reads, from its files alone (no weights loaded)."""
+
+    label: str
+    cameras: tuple[str, ...]
+    resolution: int
+
+
+def drivable(policies_root: Path, reference: str):
+    """The registered policy version `reference` names, refused unless it can drive the arm and hand."""
     from flywheel.policies.registry import PolicyRegistry
 
     version = PolicyRegistry(policies_root).resolve(reference)
     policy_type = version.card.get("config", {}).get("policy_type")
     if policy_type not in DRIVERS:
         raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
-                         f"hand; evaluate a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
+                         f"hand; use a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
                          f"policy is a copilot: flywheel collect --copilot lstm:{version.label})")
+    return version, policy_type
+
+
+def driver_spec(policies_root: Path, reference: str) -> DriverSpec:
+    """The cameras and image size a drivable policy reads, from its LeRobot config.json."""
+    import json
+
+    version, _ = drivable(policies_root, reference)
+    features = json.loads((version.path / "config.json").read_text(encoding="utf-8")).get("input_features", {})
+    images = sorted(key for key in features if key.startswith("observation.images."))
+    return DriverSpec(version.label, tuple(key.rsplit(".", 1)[-1] for key in images),
+                      int(features[images[0]]["shape"][-1]) if images else 64)
+
+
+def load_driver(policies_root: Path, reference: str, *, instruction: str,
+                options: dict[str, Any] | None = None, device: str = "cpu") -> PolicyDriver:
+    """The driver for a registered policy version, chosen by the policy type its card records."""
+    version, policy_type = drivable(policies_root, reference)
     return DRIVERS[policy_type](version, instruction, options or {}, device)

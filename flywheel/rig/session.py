@@ -39,7 +39,7 @@ class CollectRequest:
     operator: str = "scripted"
     copilot: str | None = None  # default: the mode's
     embodiment: str = "xhand"
-    resolution: int = 128
+    resolution: int | None = None  # camera images are PX x PX; default: the policy's in corrective mode, else 128
     cameras: tuple[str, ...] = ("left", "right", "wrist")
     occluded: tuple[str, ...] = ()
     renderer: str = "auto"
@@ -48,7 +48,9 @@ class CollectRequest:
     record_grid: bool = True
     gui: bool = False
     sim: str | None = None
-    policies: str | None = None  # where learned copilots (--copilot lstm:NAME) are looked up
+    policies: str | None = None  # where policies (--policy, --copilot lstm:NAME) are looked up
+    policy: str | None = None  # corrective mode: the trained policy that drives until the corrector takes over
+    takeover_after: float = 8.0  # corrective mode: the policy's time (simulated seconds) before the corrector
     message: str = ""
     user: str = ""
 
@@ -66,6 +68,7 @@ class EpisodeSummary:
     frames: int
     wall_s: float
     operator_active_s: float
+    takeover: str | None = None  # corrective sessions: why the corrector took over (None: the policy finished)
 
 
 @dataclass
@@ -77,6 +80,7 @@ class SessionReport:
     interrupted: bool = False
     error: str | None = None
     recovered: list[CommitResult] = field(default_factory=list)  # interrupted sessions registered first
+    mode_policy_drives: bool = False  # a corrective session: its summary says what the policy did alone
 
     @property
     def successes(self) -> int:
@@ -95,8 +99,33 @@ class SessionReport:
                 "operator_active_s": round(sum(e.operator_active_s for e in self.episodes), 2),
                 "frames": self.frames, "frames_per_second": self.frames / self.wall_s if self.wall_s else None,
                 "wall_s": round(self.wall_s, 2), "renderer": self.renderer, "interrupted": self.interrupted,
-                "error": self.error,
+                "error": self.error, "corrective": self.corrective(),
                 "version": self.commit.version.key if self.commit else None}
+
+    def corrective(self) -> dict[str, int] | None:
+        """What the policy of a corrective session did alone and what the corrections added; None otherwise."""
+        if not self.mode_policy_drives:
+            return None
+        taken = [e for e in self.episodes if e.takeover is not None]
+        return {"policy_successes": sum(e.success for e in self.episodes if e.takeover is None),
+                "taken_over": len(taken), "corrected_successes": sum(e.success for e in taken)}
+
+
+DEFAULT_RESOLUTION = 128
+
+
+def resolved(request: CollectRequest) -> CollectRequest:
+    """`request` with its defaults settled: in corrective mode the policy pinned to its exact version (the
+    lineage and every episode name it) and the resolution, unless given, the policy's; else 128 px."""
+    from flywheel.rig.modes import mode
+
+    if mode(request.mode).policy_drives and request.policy and request.policies:
+        from flywheel.rig.policy_driver import driver_spec
+
+        spec = driver_spec(Path(request.policies), request.policy)
+        return replace(request, policy=spec.label,
+                       resolution=spec.resolution if request.resolution is None else request.resolution)
+    return request if request.resolution is not None else replace(request, resolution=DEFAULT_RESOLUTION)
 
 
 def validate_request(request: CollectRequest) -> None:
@@ -138,6 +167,35 @@ def validate_request(request: CollectRequest) -> None:
         register_copilot("vla", vla_copilot_factory(Path(request.policies)))
     make_copilot(request.copilot or mode(request.mode).default_copilot)
     operator_kind(request.operator)  # the operator itself opens sockets or the terminal: built by the worker
+    validate_policy(request)
+
+
+def validate_policy(request: CollectRequest) -> None:
+    """A corrective session names a policy that can drive this rig as it records; no other mode takes one."""
+    from flywheel.rig.modes import mode
+    from flywheel.rig.takeover import check_budget
+
+    if not mode(request.mode).policy_drives:
+        if request.policy is not None:
+            raise UsageError(f"--policy {request.policy}: only --mode corrective runs a policy; drop --policy or "
+                             "collect with --mode corrective")
+        return
+    if request.policy is None:
+        raise UsageError("--mode corrective needs the policy to correct: add --policy NAME[@vN] (a uni or uni-ahfe "
+                         "policy, see `flywheel policies list`)")
+    if not request.policies:
+        raise UsageError("--mode corrective: no policy registry given; run inside a workspace or give --workspace")
+    check_budget(request.takeover_after)
+    from flywheel.rig.policy_driver import driver_spec
+
+    spec = driver_spec(Path(request.policies), request.policy)
+    missing = [camera for camera in spec.cameras if camera not in request.cameras]
+    if missing:
+        raise UsageError(f"--policy {spec.label} reads camera {missing[0]!r}, which this session does not record "
+                         f"(it records {', '.join(request.cameras)})")
+    if request.resolution != spec.resolution:
+        raise UsageError(f"--resolution {request.resolution}: policy {spec.label} reads {spec.resolution} px images; "
+                         f"collect with --resolution {spec.resolution} (or leave it out)")
 
 
 def refuse_unappendable(store: Store, request: CollectRequest) -> set[str]:
@@ -196,8 +254,11 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
     from flywheel.algebra.append import commit_episodes
     from flywheel.rig.journal import SessionJournal, recover_sessions
 
+    request = resolved(request)
     validate_request(request)
-    report = SessionReport(recovered=recover_sessions(store))
+    from flywheel.rig.modes import mode
+
+    report = SessionReport(recovered=recover_sessions(store), mode_policy_drives=mode(request.mode).policy_drives)
     held = refuse_unappendable(store, request)
     request = replace(request, video_codec=session_codec(request, held))
     session_id = uuid.uuid4().hex

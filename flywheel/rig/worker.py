@@ -51,6 +51,21 @@ def build_rig(request):
     return world, chosen, make_operator(request.operator), copilot, ik, features
 
 
+def episode_runner(request, chosen) -> Callable:
+    """(setup, scene, seed) -> outcome: the operator's episode, or in corrective mode the policy's, corrected."""
+    from flywheel.rig.episode import run_episode
+
+    if not chosen.policy_drives:
+        return lambda setup, scene, seed: run_episode(setup, scene, seed=seed)
+    from flywheel.rig.corrective import run_corrective_episode
+    from flywheel.rig.policy_driver import load_driver
+    from flywheel.rig.takeover import FailureWatch
+
+    driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction)
+    watch = FailureWatch(budget_s=request.takeover_after)
+    return lambda setup, scene, seed: run_corrective_episode(setup, scene, driver=driver, watch=watch, seed=seed)
+
+
 def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[], bool],
              report: Callable[[str, Any], None]) -> str | None:
     """Run episodes `indices`, each written and finalized as its own dataset under `root` as soon as it ends
@@ -60,7 +75,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
     from flywheel.algebra.append import WrittenPart
     from flywheel.recording import EpisodeWriter
     from flywheel.rig.journal import mark_complete, part_root
-    from flywheel.rig.episode import EpisodeSetup, Interrupted, run_episode
+    from flywheel.rig.episode import EpisodeSetup, Interrupted
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.scenes import make_scene
     from flywheel.rig.session import DEFAULT_VIDEO_CODEC, EpisodeSummary
@@ -73,6 +88,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     setup = EpisodeSetup(world, chosen, operator, copilot, ik, None, max_seconds=request.max_seconds,
                          record_grid=request.record_grid, should_stop=should_stop)
+    run = episode_runner(request, chosen)
     try:
         for index in indices:
             if should_stop():
@@ -84,7 +100,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
                                                 codec=request.video_codec or DEFAULT_VIDEO_CODEC)
             setup.crash_label = f"rig-episode-{index}"
             try:
-                outcome = run_episode(setup, scene, seed=seed)
+                outcome = run(setup, scene, seed)
             except Interrupted:
                 writer.discard()
                 break
@@ -96,7 +112,8 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
                                task=chosen.instruction, wait=False)  # the encoders finish while the tables are written
             writer.finalize()
             summary = EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
-                                     outcome.operator_active_s)
+                                     outcome.operator_active_s,
+                                     takeover=outcome.takeover.reason if outcome.takeover else None)
             part = WrittenPart(writer.root, writer.metadata, f"session episode {index}")
             mark_complete(root, index, part, dataclasses.asdict(summary))
             report("episode", (summary, part))
@@ -122,5 +139,14 @@ def _metadata(request, chosen, operator, copilot, scene, seed, index, outcome, w
         "success": outcome.success, "outcome": outcome.reason, "embodiment": request.embodiment,
         "session_episode": index, "resolution": request.resolution, "occluded": sorted(request.occluded),
         "renderer": world.renderer.name, "operator_active_s": round(outcome.operator_active_s, 3),
-        "failure_frames": None, "recovery_frames": None,
+        "failure_frames": None, "recovery_frames": None, **_corrective_metadata(request, chosen, outcome),
     }
+
+
+def _corrective_metadata(request, chosen, outcome) -> dict[str, Any]:
+    """A corrective session's episode: who finished it, why the corrector took over, its two parts' frames."""
+    if not chosen.policy_drives:
+        return {}
+    takeover = outcome.takeover
+    return {"mode": "corrective" if takeover else "policy", "policy": request.policy,
+            "takeover": takeover.reason if takeover else None, **outcome.frame_ranges()}

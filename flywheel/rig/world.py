@@ -123,6 +123,7 @@ class World:
         for _ in range(PHYSICS_HZ // 2):  # let the objects settle
             p.stepSimulation(physicsClientId=c)
         self.start_poses = [self.object_pose(i) for i in range(len(self.objects))]
+        self.home_tool = self.tcp_pose()  # where the tool starts, upright: correctors aim their grasps from it
 
     def _static_box(self, size, position, rgba) -> int:
         import pybullet as p

@@ -17,20 +17,6 @@ from flywheel.samples import quiet_native_stderr
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def trained(rig_session, tmp_path_factory):
-    """(policies folder, a uni-ahfe policy and an lstm policy) trained a few steps on the rig session."""
-    from flywheel.policies.registry import PolicyRegistry
-    from flywheel.train.run import TrainSettings, train
-
-    store, report = rig_session
-    root = tmp_path_factory.mktemp("policies")
-    data = [str(report.commit.version.key)]
-    vla = train(store, PolicyRegistry(root), "uni-ahfe", data, into="pi_uni", settings=TrainSettings(steps=4, batch_size=4))
-    lstm = train(store, PolicyRegistry(root), "lstm", data, into="hand", settings=TrainSettings(steps=2, batch_size=2))
-    return root, vla, lstm
-
-
 def _request(root, **overrides) -> EvalRequest:
     return EvalRequest(**{"policy": "pi_uni", "policies": str(root), "trials": 2, "seed": 50, "renderer": "tiny",
                           "max_seconds": 1.0, **overrides})

@@ -9,7 +9,7 @@ from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, version_json
 from flywheel.cli.parsing import add_command
 
-MODES = ("force-control", "teleop", "handheld", "shared-autonomy")
+MODES = ("force-control", "teleop", "handheld", "shared-autonomy", "corrective")
 
 
 def register(subparsers, common) -> None:
@@ -29,8 +29,15 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy|lstm:POLICY",
                      help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise); "
                           "lstm:POLICY[@vN] runs a policy trained with `flywheel train lstm`")
+    cmd.add_argument("--policy", metavar="POLICY[@vN]",
+                     help="corrective mode: the trained uni/uni-ahfe policy that drives arm and hand until the "
+                          "operator takes over")
+    cmd.add_argument("--takeover-after", type=float, default=8.0, metavar="SECONDS",
+                     help="corrective mode: the policy's time to finish alone before the corrector takes over "
+                          "(it also takes over when the policy stalls or drops the object; default 8)")
     cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
-    cmd.add_argument("--resolution", type=int, default=128, metavar="PX", help="camera images are PX x PX")
+    cmd.add_argument("--resolution", type=int, metavar="PX",
+                     help="camera images are PX x PX (default: the policy's in corrective mode, else 128)")
     cmd.add_argument("--occlude", action="append", default=[], metavar="CAMERA",
                      help="record black frames for CAMERA (left, right, wrist); repeatable")
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
@@ -55,7 +62,8 @@ def run_collect(ctx: Context) -> int:
                              occluded=tuple(args.occlude), renderer=args.renderer,
                              video_codec=args.video_codec, max_seconds=args.max_seconds,
                              record_grid=not args.no_grid, gui=args.gui, message=args.message,
-                             policies=str(ctx.config.policies_root),
+                             policies=str(ctx.config.policies_root), policy=args.policy,
+                             takeover_after=args.takeover_after,
                              user=ctx.config.user)
 
     def progress(episode, stream) -> None:
@@ -81,6 +89,10 @@ def run_collect(ctx: Context) -> int:
               f"({version.id[:SHORT_ID]})" + (" - interrupted, finished episodes kept" if report.interrupted else ""))
         print(f"  {s['demos_per_hour']:.0f} demos/h, operator active {s['operator_active_s']:.1f} s, "
               f"{s['frames_per_second']:.1f} frames/s, renderer {s['renderer']}")
+        if s["corrective"] is not None:
+            c = s["corrective"]
+            print(f"  the policy finished {c['policy_successes']} alone; the corrector took over {c['taken_over']} "
+                  f"and finished {c['corrected_successes']} of them")
         if report.error:
             print(f"  stopped early: {report.error}")
 

@@ -19,7 +19,8 @@ class OperatorInput(NamedTuple):
 
 
 class RigView(Protocol):
-    """What an operator perceives: time, the robot's tool pose, the scene and whether the hand holds.
+    """What an operator perceives: time, the robot's tool pose (and the upright pose it starts episodes in),
+    the scene and whether the hand holds.
 
     The rig's own view (`flywheel.rig.episode.WorldView`) reads the world when an attribute is first asked
     for, so an operator pays only for what it looks at; `RigSnapshot` holds given values.
@@ -32,6 +33,7 @@ class RigView(Protocol):
     box: tuple[float, float]
     scene: Scene
     extras: dict
+    home: np.ndarray | None  # the tool pose each episode starts from; None: the current one
 
 
 @dataclass
@@ -45,11 +47,15 @@ class RigSnapshot:
     box: tuple[float, float]
     scene: Scene
     extras: dict = field(default_factory=dict)
+    home: np.ndarray | None = None
 
 
 class Operator(Protocol):
     name: str
     human: bool  # a person (or its scripted stand-in) rather than an autonomous script
+    # a person who watches a policy and takes over by engaging the clutch (corrective sessions); False: the
+    # operator is started when the failure watch hands over
+    intervenes: bool
 
     def start(self, view: RigView, *, seed: int, task: str) -> None: ...
 

@@ -44,6 +44,7 @@ class KeyState:
 class KeyboardOperator:
     name = "keyboard"
     human = True
+    intervenes = True
 
     def __init__(self) -> None:
         if not sys.stdin.isatty():

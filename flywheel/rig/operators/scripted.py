@@ -34,6 +34,7 @@ class _Phase:
 class ScriptedOperator:
     name = "scripted"
     human = True
+    intervenes = False  # in corrective sessions it is started when the failure watch hands over
 
     def __init__(self, *, speed: float = 0.25, tremor_m: float = 0.0015, latency_s: tuple[float, float] = (0.15, 0.35),
                  noise: bool = True) -> None:
@@ -49,6 +50,8 @@ class ScriptedOperator:
         self.vr_origin[:3, :3] = rotation_z(self.rng.uniform(-math.pi, math.pi))
         self.vr_origin[:3, 3] = self.rng.uniform([-0.2, -0.2, 1.0], [0.2, 0.2, 1.4])
         self.robot_origin = view.tcp.copy()
+        # grasps are aimed top-down from the upright start pose, also when taking over from a tilted tool
+        self.upright = (view.home if view.home is not None else view.tcp)[:3, :3].copy()
         self._to_controller = self.vr_origin @ np.linalg.inv(self.robot_origin)
         self.drift = np.zeros(3)
         self.pose = view.tcp.copy()
@@ -96,7 +99,7 @@ class ScriptedOperator:
         x, y, z, w = orientation
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         turn = (yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
-        return rotation_z(turn) @ self.robot_origin[:3, :3]
+        return rotation_z(turn) @ self.upright
 
     def _next(self, view: RigView) -> None:
         self.index += 1

@@ -45,6 +45,7 @@ def pose_matrix_from(values: np.ndarray) -> np.ndarray:
 
 class _StreamBase:
     human = True
+    intervenes = True  # a person behind the stream takes over from a policy by engaging the clutch
     latest: dict | None = None
 
     def start(self, view: RigView, *, seed: int, task: str) -> None:
