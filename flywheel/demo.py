@@ -83,6 +83,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
         evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
+        corrected = _corrective_tour(store, config.policies_root, evaluated["policy"], log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -96,6 +97,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "collected": collected,
         "policy": policy,
         "evaluated": evaluated,
+        "corrected": corrected,
         "verify_ok": report.ok,
         "result": "ok" if report.ok else "verify failed",
     }
@@ -195,6 +197,28 @@ def _closed_loop_tour(store: Store, policies: Path, reports: Path, *, log: Log) 
         f"30 steps of training are a smoke test, not a policy)")
     written = _report_tour(report, reports, log=log)
     return {"policy": version.label, "trials": len(report.trials), "successes": report.successes, "report": written}
+
+
+def _corrective_tour(store: Store, policies: Path, policy: str, *, log: Log) -> list[str]:
+    """One corrective episode (the policy drives, the scripted corrector takes over), then the next iteration's
+    training set: D_uni ∪ D^(1) (DESIGN.md §1.7)."""
+    from flywheel.algebra.merge import merge_versions
+    from flywheel.rig.session import CollectRequest, collect
+
+    with quiet_native_stderr((1, 2)):
+        report = collect(store, CollectRequest(mode="corrective", policy=policy, policies=str(policies), episodes=1,
+                                               takeover_after=2.0, into="D_corr", seed=10_000, renderer="tiny",
+                                               user="demo", message="demo corrective session"))
+    version, episode = report.commit.version, store.catalog.episodes(report.commit.version.key)[0]
+    meta = episode.metadata
+    log(f"\n== flywheel collect --mode corrective --policy {policy} --takeover-after 2 --into D_corr: "
+        f"{version.key}, {meta['mode']} episode ({meta['takeover'] or 'no takeover'}); failure frames "
+        f"{meta['failure_frames']}, recovery frames {meta['recovery_frames']}, success {meta['success']}")
+    union = merge_versions(store, ["D_uni_rig", "D_corr"], into="D_uni_1", user="demo",
+                           message="iteration 1: D_uni + D^(1)").commit.version
+    log(f"== flywheel merge D_uni_rig D_corr --into D_uni_1: {union.key}, {union.summary.episodes} episodes, "
+        f"the next iteration's training set")
+    return [str(version.key), str(union.key)]
 
 
 def _report_tour(report: "EvalReport", folder: Path, *, log: Log) -> str:

@@ -18,13 +18,13 @@ import numpy as np
 from flywheel.errors import UsageError
 from flywheel.rig.episode import (RECORD_HZ, SETTLE_S, TELEOP_HZ, EpisodeOutcome, EpisodeSetup, Interrupted, Takeover,
                                   WorldView, operate, recorded_frame)
+from flywheel.rig.evaluate import SUCCESS_CHECK_FRAMES
 from flywheel.rig.features import CONTROL_SOURCES
+from flywheel.rig.policy_driver import drive
 from flywheel.rig.scenes import Scene
 from flywheel.rig.success import judge
 from flywheel.rig.takeover import FailureWatch
 from flywheel.rig.world import PHYSICS_HZ
-
-SUCCESS_CHECK_FRAMES = 15  # the judge looks every half second, as in `flywheel eval`
 
 
 def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: FailureWatch,
@@ -40,7 +40,6 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
     if intervenes:  # a person watches from the start and may take over at any moment
         operator.start(WorldView(world, 0.0), seed=seed, task=setup.mode.script)
     policy_code = np.array([CONTROL_SOURCES.index("policy")], dtype=np.int64)
-    arm_width = len(world.arm_indices)
     start_z = float(world.object_pose(0)[0][2])
     frames, solved_at, reason = 0, None, None
     tick = 0
@@ -61,9 +60,7 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
             frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),
                                    grip=0.0, grid=setup.record_grid)
             if solved_at is None:
-                action = _checked(driver, driver.act(frame), arm_width + len(world.config.embodiment.actuated))
-                world.set_arm_target(action[:arm_width])
-                world.set_hand_target(action[arm_width:])
+                drive(world, driver, frame)
             frame["action"] = np.concatenate([world.arm_target, world.hand_target]).astype(np.float32)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
@@ -78,10 +75,3 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
     recovered = operate(setup, seed=seed, arm_source="corrector", intervention=True, first_tick=tick, frames=frames,
                         operator_started=intervenes)
     return replace(recovered, reason=f"{reason}; corrected: {recovered.reason}", takeover=Takeover(frames, reason))
-
-
-def _checked(driver, action: np.ndarray, width: int) -> np.ndarray:
-    if len(action) != width:
-        raise UsageError(f"policy {driver.label} outputs {len(action)} action values; this rig's arm and hand "
-                         f"take {width}")
-    return action

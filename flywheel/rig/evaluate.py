@@ -176,12 +176,12 @@ def run_trial(world, driver, scene, *, script: str, max_seconds: float, seed: in
     """One closed-loop trial: the judge's verdict and how close the policy came."""
     from flywheel.rig.episode import RECORD_HZ, recorded_frame
     from flywheel.rig.features import CONTROL_SOURCES
+    from flywheel.rig.policy_driver import drive
     from flywheel.rig.success import judge
     from flywheel.rig.world import PHYSICS_HZ
 
     world.reset(scene)
     driver.reset(seed)
-    arm_width, hand_width = len(world.arm_indices), len(world.config.embodiment.actuated)
     policy_code = np.array([CONTROL_SOURCES.index("policy")], dtype=np.int64)
     grid = "observation.tactile.grid" in driver.inputs
     frames, tick = 0, 0
@@ -194,12 +194,7 @@ def run_trial(world, driver, scene, *, script: str, max_seconds: float, seed: in
             lifted = max(lifted, float(position[2] - start_z))
             frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),
                                    grip=0.0, grid=grid)
-            action = driver.act(frame)
-            if len(action) != arm_width + hand_width:
-                raise UsageError(f"policy {driver.label} outputs {len(action)} action values; this rig's arm and "
-                                 f"{world.config.embodiment.name} hand take {arm_width + hand_width}")
-            world.set_arm_target(action[:arm_width])
-            world.set_hand_target(action[arm_width:])
+            drive(world, driver, frame)
             frames += 1
             if frames % SUCCESS_CHECK_FRAMES == 0 and judge(world, script)[0]:
                 break

@@ -105,6 +105,18 @@ def register_driver(policy_type: str, factory: DriverFactory) -> None:
     DRIVERS[policy_type] = factory
 
 
+def drive(world, driver: PolicyDriver, frame: dict[str, Any]) -> np.ndarray:
+    """One policy step: the action for the recorded `frame`, sent to the arm's and the hand's targets."""
+    action = driver.act(frame)
+    arm_width, hand_width = len(world.arm_indices), len(world.config.embodiment.actuated)
+    if len(action) != arm_width + hand_width:
+        raise UsageError(f"policy {driver.label} outputs {len(action)} action values; this rig's arm and "
+                         f"{world.config.embodiment.name} hand take {arm_width + hand_width}")
+    world.set_arm_target(action[:arm_width])
+    world.set_hand_target(action[arm_width:])
+    return action
+
+
 class DriverSpec(NamedTuple):
     """What a registered policy reads, from its files alone (no weights loaded)."""
 
