@@ -9,6 +9,9 @@ from flywheel.errors import UsageError
 PICK_PLACE = "pick up the object on the table and place it in the box"
 PICK_ELSEWHERE = "pick up the object on the table and place it elsewhere"
 GRASP_HOLD = "grasp the object on the table and hold it"
+# corrective mode: the policy's time alone; as long as a `flywheel eval` trial, so an episode the policy finishes
+# alone is one an evaluation would count
+DEFAULT_TAKEOVER_S = 20.0
 
 
 @dataclass(frozen=True)

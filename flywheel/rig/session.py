@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from flywheel.errors import ConflictError, FlywheelError, UsageError
+from flywheel.rig.modes import DEFAULT_TAKEOVER_S
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, crashpoint, staging
@@ -50,7 +51,7 @@ class CollectRequest:
     sim: str | None = None
     policies: str | None = None  # where policies (--policy, --copilot lstm:NAME) are looked up
     policy: str | None = None  # corrective mode: the trained policy that drives until the corrector takes over
-    takeover_after: float = 8.0  # corrective mode: the policy's time (simulated seconds) before the corrector
+    takeover_after: float = DEFAULT_TAKEOVER_S  # corrective mode: the policy's time alone (simulated seconds)
     message: str = ""
     user: str = ""
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flywheel.errors import UsageError
+from flywheel.rig.modes import DEFAULT_TAKEOVER_S
 
 DROP_LIFT_M = 0.03  # the object rose at least this far...
 DROP_FLOOR_M = 0.01  # ...and is back within this of its start height, untouched: dropped
@@ -24,7 +25,7 @@ DROP_FLOOR_M = 0.01  # ...and is back within this of its start height, untouched
 class FailureWatch:
     """Decides, frame by frame, whether the policy has failed; `reset()` before each episode."""
 
-    budget_s: float = 8.0  # the policy's time to solve the task alone
+    budget_s: float = DEFAULT_TAKEOVER_S  # the policy's time to solve the task alone
     stall_s: float = 2.5  # no progress: the tool moved less than `stall_m` over this long...
     stall_m: float = 0.01
     grace_s: float = 1.0  # ...not counted in the policy's first second, when it may still be starting
@@ -63,4 +64,4 @@ def check_budget(seconds: float) -> None:
     """A usable `--takeover-after`: finite and positive (simulated seconds)."""
     if not (math.isfinite(seconds) and seconds > 0):
         raise UsageError(f"--takeover-after {seconds:g}: give the policy a positive time in simulated seconds, "
-                         "e.g. 8")
+                         "e.g. 20")

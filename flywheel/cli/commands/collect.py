@@ -8,6 +8,7 @@ from contextlib import nullcontext
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, version_json
 from flywheel.cli.parsing import add_command
+from flywheel.rig.modes import DEFAULT_TAKEOVER_S
 
 MODES = ("force-control", "teleop", "handheld", "shared-autonomy", "corrective")
 
@@ -32,9 +33,10 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--policy", metavar="POLICY[@vN]",
                      help="corrective mode: the trained uni/uni-ahfe policy that drives arm and hand until the "
                           "operator takes over")
-    cmd.add_argument("--takeover-after", type=float, default=8.0, metavar="SECONDS",
+    cmd.add_argument("--takeover-after", type=float, default=DEFAULT_TAKEOVER_S, metavar="SECONDS",
                      help="corrective mode: the policy's time to finish alone before the corrector takes over "
-                          "(it also takes over when the policy stalls or drops the object; default 8)")
+                          "(it also takes over when the policy stalls or drops the object; default 20, as long "
+                          "as an eval trial)")
     cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
     cmd.add_argument("--resolution", type=int, metavar="PX",
                      help="camera images are PX x PX (default: the policy's in corrective mode, else 128)")
