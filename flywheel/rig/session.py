@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from flywheel.errors import ConflictError, FlywheelError, UsageError
-from flywheel.rig.modes import DEFAULT_TAKEOVER_S
+from flywheel.rig.modes import DEFAULT_TAKEOVER_S, mode
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, crashpoint, staging
@@ -118,8 +118,6 @@ DEFAULT_RESOLUTION = 128
 def resolved(request: CollectRequest) -> CollectRequest:
     """`request` with its defaults settled: in corrective mode the policy pinned to its exact version (the
     lineage and every episode name it) and the resolution, unless given, the policy's; else 128 px."""
-    from flywheel.rig.modes import mode
-
     if mode(request.mode).policy_drives and request.policy and request.policies:
         from flywheel.rig.policy_driver import driver_spec
 
@@ -134,7 +132,6 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.copilots import make_copilot
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.episode import check_time_limit
-    from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.operators import operator_kind
     from flywheel.rig.scenes import SCENES
@@ -173,7 +170,6 @@ def validate_request(request: CollectRequest) -> None:
 
 def validate_policy(request: CollectRequest) -> None:
     """A corrective session names a policy that can drive this rig as it records; no other mode takes one."""
-    from flywheel.rig.modes import mode
     from flywheel.rig.takeover import check_budget
 
     if not mode(request.mode).policy_drives:
@@ -209,7 +205,6 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> set[str]:
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.features import session_features
-    from flywheel.rig.modes import mode
 
     latest = store.catalog.latest(request.into)
     if latest is None:
@@ -257,8 +252,6 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
 
     request = resolved(request)
     validate_request(request)
-    from flywheel.rig.modes import mode
-
     report = SessionReport(recovered=recover_sessions(store), mode_policy_drives=mode(request.mode).policy_drives)
     held = refuse_unappendable(store, request)
     request = replace(request, video_codec=session_codec(request, held))
