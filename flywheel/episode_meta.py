@@ -103,6 +103,11 @@ def remap_frame_ranges(metadata: dict[str, Any], positions: Sequence[float]) -> 
     return remapped
 
 
+def ranges_of(value: Any) -> list[list[int]]:
+    """A frame-range field's value as a list of [START, END) ranges (it holds one range or a list of them)."""
+    return [value] if _is_range(value) else list(value)
+
+
 def _is_range(value: Any) -> bool:
     return isinstance(value, list) and len(value) == 2 and all(_is_integer(v) for v in value)
 

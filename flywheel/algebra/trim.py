@@ -34,6 +34,24 @@ def resolve_range(bounds: tuple[int | None, int | None], length: int, *, episode
     return start, end
 
 
+def range_cuts(store: Store, reference: str, field: str) -> dict[int, tuple[int, int]]:
+    """Cuts that keep, of each episode holding a `field` frame range (e.g. `recovery_frames`), the frames from
+    its first range's start to its last range's end; episodes without one are not cut."""
+    from flywheel.episode_meta import FRAME_RANGE_FIELDS, ranges_of
+
+    if field not in FRAME_RANGE_FIELDS:
+        raise UsageError(f"--to {field}: trim to a frame-range field, one of {', '.join(FRAME_RANGE_FIELDS)}")
+    cuts = {}
+    for record in SourceVersion(store, store.resolve(reference)).records.values():
+        value = record.metadata.get(field)
+        if value is not None:
+            ranges = ranges_of(value)
+            cuts[record.index] = (int(ranges[0][0]), int(ranges[-1][1]))
+    if not cuts:
+        raise UsageError(f"--to {field}: no episode of {reference} has {field}; nothing was created")
+    return cuts
+
+
 def trim_version(
     store: Store, reference: str, *, cuts: Mapping[int, tuple[int | None, int | None]], into: str,
     message: str = "", user: str = "",

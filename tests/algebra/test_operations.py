@@ -12,7 +12,7 @@ from flywheel.algebra.filter import filter_version
 from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.resample import resample_version
 from flywheel.algebra.split import Part, split_version
-from flywheel.algebra.trim import trim_version
+from flywheel.algebra.trim import range_cuts, trim_version
 from flywheel.errors import ConflictError, UsageError
 from flywheel.store.verify import verify
 
@@ -227,6 +227,23 @@ def test_trim_and_resample_move_frame_ranges_onto_the_frames_they_keep(algebra_s
     assert (cut[0].metadata["failure_frames"], cut[0].metadata["recovery_frames"]) == ([0, 2], [[2, 4], [5, 6]])
     assert (cut[1].metadata["failure_frames"], cut[1].metadata["recovery_frames"]) == (None, None)
     assert (half[0].metadata["failure_frames"], half[0].metadata["recovery_frames"]) == ([1, 3], [[3, 4]])
+
+
+def test_trim_to_a_frame_range_keeps_each_episodes_own_span(assert_stats, algebra_store):
+    store = algebra_store
+    set_metadata(store, "D_a", episodes=[0], values={"failure_frames": [0, 4], "recovery_frames": [4, 9]})
+    set_metadata(store, "D_a", episodes=[1], values={"recovery_frames": [[1, 3], [5, 8]]})
+    cuts = range_cuts(store, "D_a", "recovery_frames")
+    assert cuts == {0: (4, 9), 1: (1, 8)}  # a list of ranges keeps the span from the first to the last
+    trim_version(store, "D_a", cuts=cuts, into="D_rec")
+    records = store.catalog.episodes(store.resolve("D_rec").key)
+    assert [r.length for r in records] == [5, 7]
+    assert (records[0].metadata["failure_frames"], records[0].metadata["recovery_frames"]) == (None, [0, 5])
+    assert records[1].metadata["recovery_frames"] == [[0, 2], [4, 7]]
+    assert_stats(store, "D_rec")
+    assert range_cuts(store, "D_a", "failure_frames") == {0: (0, 4)}  # episode 1 has none: kept whole
+    with pytest.raises(UsageError, match="no episode of D_rec has failure_frames"):
+        range_cuts(store, "D_rec", "failure_frames")
 
 
 def test_diff_reports_episodes_schema_and_stats(algebra_store):

@@ -24,6 +24,9 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     assert [p["episodes"] for p in json.loads(out)] == [3, 2]
     code, out, _ = cli("trim", "D_ab", "--episode", "1", "--frames", "2:6", "--into", "D_cut", "--json")
     assert json.loads(out)["frames"] == 44 - 10 + 4
+    cli("episodes", "set", "D_cut", "--episode", "2", "recovery_frames=[3,7]")
+    code, out, _ = cli("trim", "D_cut", "--to", "recovery_frames", "--into", "D_rec", "--json")
+    assert code == 0 and json.loads(out)["frames"] == 38 - 8 + 4  # episode 2 (8 frames) cut to 4
     code, out, _ = cli("resample", "D_a", "--fps", "10", "--into", "D_10", "--json")
     assert json.loads(out)["fps"] == 10
     code, out, _ = cli("resample", "D_a", "--fps", "20", "--interpolate", "--into", "D_20", "--json")
@@ -45,6 +48,10 @@ def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_s
         (["filter", "D_a", "--where", "length >", "--into", "D_x"], UsageError, "expected"),
         (["filter", "D_a", "--where", "colour == 1", "--into", "D_x"], UsageError, "known fields:"),
         (["trim", "D_a", "--episode", "0", "--frames", "9:3", "--into", "D_x"], UsageError, "leaves no frames"),
+        (["trim", "D_a", "--to", "recovery_frames", "--into", "D_x"], UsageError, "no episode of D_a has recovery"),
+        (["trim", "D_a", "--to", "outcome", "--into", "D_x"], UsageError, "trim to a frame-range field"),
+        (["trim", "D_a", "--to", "recovery_frames", "--episode", "0", "--into", "D_x"], UsageError, "without --episode"),
+        (["trim", "D_a", "--into", "D_x"], UsageError, "or --to FIELD"),
         (["resample", "D_a", "--fps", "7", "--into", "D_x"], UsageError, "does not divide 30"),
         (["resample", "D_a", "--fps", "12.5", "--interpolate", "--into", "D_x"], UsageError, "whole number"),
         (["split", "D_a", "--into", "D_x=2"], UsageError, "(0, 1]"),

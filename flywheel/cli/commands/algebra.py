@@ -37,12 +37,16 @@ def register(subparsers, common) -> None:
     _message(split)
 
     trim = command("trim", "cut frames from episodes (others kept as they are)",
-                   "flywheel trim D_uni --episode 3 --frames 10:250 --into D_uni_trimmed", run_trim)
+                   "flywheel trim D_uni --episode 3 --frames 10:250 --into D_uni_trimmed\n"
+                   "  flywheel trim D_corr --to recovery_frames --into D_corr_recoveries", run_trim)
     trim.add_argument("reference", metavar="REF")
-    trim.add_argument("--episode", type=int, action="append", required=True, metavar="N",
+    trim.add_argument("--episode", type=int, action="append", metavar="N",
                       help="episode to cut (repeatable; pair each with a --frames)")
-    trim.add_argument("--frames", action="append", required=True, metavar="START:END",
+    trim.add_argument("--frames", action="append", metavar="START:END",
                       help="frames to keep, END exclusive; one for all episodes or one per --episode")
+    trim.add_argument("--to", metavar="FIELD",
+                      help="instead: cut every episode to its FIELD frame range (recovery_frames or failure_frames); "
+                           "episodes without one are kept whole")
     trim.add_argument("--into", required=True, metavar="NAME")
     _message(trim)
 
@@ -121,17 +125,26 @@ def run_split(ctx: Context) -> int:
 
 
 def run_trim(ctx: Context) -> int:
-    from flywheel.algebra.trim import parse_range, trim_version
+    from flywheel.algebra.trim import parse_range, range_cuts, trim_version
     from flywheel.errors import UsageError
 
     args = ctx.args
-    ranges = [parse_range(text) for text in args.frames]
-    if len(ranges) == 1:
-        ranges = ranges * len(args.episode)
-    if len(ranges) != len(args.episode):
-        raise UsageError(f"{len(args.episode)} --episode but {len(args.frames)} --frames; give one --frames or one per --episode")
-    _created(ctx, trim_version(ctx.store, args.reference, cuts=dict(zip(args.episode, ranges)), into=args.into,
-                               message=args.message, user=ctx.config.user))
+    if args.to is not None:
+        if args.episode or args.frames:
+            raise UsageError("--to cuts every episode to its own range; give it without --episode and --frames")
+        cuts = range_cuts(ctx.store, args.reference, args.to)
+    else:
+        if not args.episode or not args.frames:
+            raise UsageError("trim needs --episode N --frames START:END (repeatable), or --to FIELD")
+        ranges = [parse_range(text) for text in args.frames]
+        if len(ranges) == 1:
+            ranges = ranges * len(args.episode)
+        if len(ranges) != len(args.episode):
+            raise UsageError(f"{len(args.episode)} --episode but {len(args.frames)} --frames; give one --frames or one "
+                             "per --episode")
+        cuts = dict(zip(args.episode, ranges))
+    _created(ctx, trim_version(ctx.store, args.reference, cuts=cuts, into=args.into, message=args.message,
+                               user=ctx.config.user))
     return 0
 
 
