@@ -2,8 +2,8 @@
 over with the copilot through the shared-autonomy interface and recovers.
 
 The policy acts at the recording rate on the observation a session records, as in `flywheel eval`. The
-failure watch (`flywheel.rig.takeover`) hands over when the policy runs out of time, stalls or drops the
-object; an operator that is a person (keyboard, pose stream) may also take over at any moment by engaging
+failure watch (`flywheel.rig.takeover`) hands over when the policy runs out of time, stalls, makes no
+progress towards the object or drops it; an operator that is a person (keyboard, pose stream) may also take over at any moment by engaging
 the clutch. The frames before the takeover are the failure context, the frames after it the recovery: they
 are recorded as the episode's `failure_frames` and `recovery_frames`, and `intervention` is 1 exactly on
 the recovery's frames.
@@ -53,8 +53,8 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
                 raise Interrupted
             if solved_at is None and reason is None:
                 position = world.object_pose(0)[0]
-                reason = watch.failure(t, tool=world.tcp_pose()[:3, 3], lift_m=float(position[2]) - start_z,
-                                       touching=world.hand_touches(0))
+                reason = watch.failure(t, tool=world.tcp_pose()[:3, 3], target=position,
+                                       lift_m=float(position[2]) - start_z, touching=world.hand_touches(0))
             if reason is not None:
                 break
             frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),

@@ -15,13 +15,17 @@ from flywheel.samples import quiet_native_stderr
 FRAME_S = 1 / 30
 
 
-def _watch_until_failure(watch: FailureWatch, path, *, lift=lambda t: 0.0, touching=lambda t: False,
-                         seconds: float = 20.0):
+FAR_AHEAD = (100.0, 0.0, 0.3)  # an object the paths along +x keep coming closer to
+
+
+def _watch_until_failure(watch: FailureWatch, path, *, target=FAR_AHEAD, lift=lambda t: 0.0,
+                         touching=lambda t: False, seconds: float = 20.0):
     """(time, reason) of the first failure the watch reports along a tool path `path(t)`, or (None, None)."""
     watch.reset()
     for frame in range(int(seconds / FRAME_S)):
         t = frame * FRAME_S
-        reason = watch.failure(t, tool=np.asarray(path(t), dtype=float), lift_m=lift(t), touching=touching(t))
+        reason = watch.failure(t, tool=np.asarray(path(t), dtype=float), target=np.asarray(target, dtype=float),
+                               lift_m=lift(t), touching=touching(t))
         if reason is not None:
             return t, reason
     return None, None
@@ -57,10 +61,31 @@ def test_the_watch_hands_over_when_the_object_is_dropped_but_not_while_it_is_hel
     assert "did not finish" in reason
 
 
+def test_the_watch_hands_over_when_the_tool_gets_no_closer_to_the_object():
+    # 10 cm/s straight at an object 36 cm away, then hovering 3 cm short of it without lifting it
+    start, goal = np.array([0.0, 0.0, 0.3]), np.array([0.3, 0.0, 0.1])
+    heading = (goal - start) / np.linalg.norm(goal - start)
+    arrive_s = (np.linalg.norm(goal - start) - 0.03) / 0.1
+    path = lambda t: start + heading * 0.1 * min(t, arrive_s)  # noqa: E731
+    hovering = lambda t: path(t) + (0.0, 0.0, 0.02 * np.sin(3 * t))  # bobbing: not a stall  # noqa: E731
+    t, reason = _watch_until_failure(FailureWatch(), hovering, target=goal)
+    assert reason.startswith("the policy made no progress: the tool came less than 2 cm closer")
+    # the last 2 cm of the approach were done 0.2 s before arriving; 5 s after that, none since
+    assert t == pytest.approx(arrive_s - 0.2 + 5.0, abs=0.1)
+    # circling the object at a constant distance: moving, but no closer
+    circling = lambda t: goal + 0.2 * np.array([np.cos(t), np.sin(t), 0.0])  # noqa: E731
+    t, reason = _watch_until_failure(FailureWatch(), circling, target=goal)
+    assert t == pytest.approx(6.0, abs=FRAME_S) and reason.startswith("the policy made no progress")
+    # the same hover while the object is lifted is carrying it, not failing
+    t, reason = _watch_until_failure(FailureWatch(budget_s=12.0), hovering, target=goal, lift=lambda t: 0.05)
+    assert "did not finish" in reason
+
+
 @given(speed=st.floats(0.006, 0.5), budget=st.floats(1.0, 10.0), heading=st.floats(0, 2 * np.pi))
-def test_a_tool_that_keeps_moving_is_never_called_stalled(speed, budget, heading):
+def test_a_tool_that_keeps_heading_for_the_object_is_left_to_the_budget(speed, budget, heading):
     direction = np.array([np.cos(heading), np.sin(heading), 0.0])
-    t, reason = _watch_until_failure(FailureWatch(budget_s=budget), lambda t: direction * speed * t, seconds=budget + 1)
+    t, reason = _watch_until_failure(FailureWatch(budget_s=budget), lambda t: direction * speed * t,
+                                     target=direction * 1000.0, seconds=budget + 1)
     assert reason == f"the policy did not finish in {budget:g} s" and t == pytest.approx(budget, abs=FRAME_S)
 
 
