@@ -125,8 +125,9 @@ class DriverSpec(NamedTuple):
     resolution: int
 
 
-def drivable(policies_root: Path, reference: str):
-    """The registered policy version `reference` names, refused unless it can drive the arm and hand."""
+def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
+    """(version, policy type) of the registered policy `reference` names, refused unless it can drive the arm
+    and hand."""
     from flywheel.policies.registry import PolicyRegistry
 
     version = PolicyRegistry(policies_root).resolve(reference)

@@ -35,8 +35,8 @@ def register(subparsers, common) -> None:
                           "operator takes over")
     cmd.add_argument("--takeover-after", type=float, default=DEFAULT_TAKEOVER_S, metavar="SECONDS",
                      help="corrective mode: the policy's time to finish alone before the corrector takes over "
-                          "(it also takes over when the policy stalls or drops the object; default 20, as long "
-                          "as an eval trial)")
+                          "(it also takes over when the policy stalls, makes no progress towards the object or "
+                          "drops it; default 20, as long as an eval trial)")
     cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
     cmd.add_argument("--resolution", type=int, metavar="PX",
                      help="camera images are PX x PX (default: the policy's in corrective mode, else 128)")
