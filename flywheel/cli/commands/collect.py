@@ -46,7 +46,8 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--video-codec", choices=("av1", "h264"),
                      help="how cameras are encoded (default: NAME's, else h264, the cheapest to record; "
                           "av1 is LeRobot's default)")
-    cmd.add_argument("--max-seconds", type=float, default=25.0, help="an episode's time limit (simulated)")
+    cmd.add_argument("--max-seconds", type=float, default=25.0, help="an episode's time limit (simulated); in corrective mode the corrector's, from the "
+                          "takeover")
     cmd.add_argument("--no-grid", action="store_true", help="do not record the raw taxel grids")
     cmd.add_argument("--gui", action="store_true", help="show pybullet's GUI (needs a display)")
     cmd.add_argument("-m", "--message", default="")
