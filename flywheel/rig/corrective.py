@@ -23,7 +23,7 @@ from flywheel.rig.features import CONTROL_SOURCES
 from flywheel.rig.policy_driver import drive
 from flywheel.rig.scenes import Scene
 from flywheel.rig.success import judge
-from flywheel.rig.takeover import FailureWatch
+from flywheel.rig.takeover import Failure, FailureWatch
 from flywheel.rig.world import PHYSICS_HZ
 
 
@@ -41,21 +41,21 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
         operator.start(WorldView(world, 0.0), seed=seed, task=setup.mode.script)
     policy_code = np.array([CONTROL_SOURCES.index("policy")], dtype=np.int64)
     start_z = float(world.object_pose(0)[0][2])
-    frames, solved_at, reason = 0, None, None
+    frames, solved_at, failure = 0, None, None
     tick = 0
     # the watch hands over at the budget; a policy that solved the task just before it still settles
     for tick in range(int((watch.budget_s + SETTLE_S + 1.0) * PHYSICS_HZ)):
         t = tick / PHYSICS_HZ
         if intervenes and tick % (PHYSICS_HZ // TELEOP_HZ) == 0 and operator.command(WorldView(world, t)).clutch:
-            reason = f"the operator took over at {t:.1f} s"
+            failure = Failure("operator", f"the operator took over at {t:.1f} s")
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
                 raise Interrupted
-            if solved_at is None and reason is None:
+            if solved_at is None and failure is None:
                 position = world.object_pose(0)[0]
-                reason = watch.failure(t, tool=world.tcp_pose()[:3, 3], target=position,
+                failure = watch.failure(t, tool=world.tcp_pose()[:3, 3], target=position,
                                        lift_m=float(position[2]) - start_z, touching=world.hand_touches(0))
-            if reason is not None:
+            if failure is not None:
                 break
             frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),
                                    grip=0.0, grid=setup.record_grid)
@@ -69,9 +69,10 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
         world.step()
         if solved_at is not None and t >= solved_at + SETTLE_S:
             break
-    if reason is None:  # solved: the watch fires at the budget otherwise
+    if failure is None:  # solved: the watch fires at the budget otherwise
         success, verdict = judge(world, setup.mode.script)
         return EpisodeOutcome(success, f"the policy alone: {verdict}", frames, (tick + 1) / PHYSICS_HZ, 0.0)
     recovered = operate(setup, seed=seed, arm_source="corrector", intervention=True, first_tick=tick, frames=frames,
                         operator_started=intervenes)
-    return replace(recovered, reason=f"{reason}; corrected: {recovered.reason}", takeover=Takeover(frames, reason))
+    return replace(recovered, reason=f"{failure.reason}; corrected: {recovered.reason}",
+                   takeover=Takeover(frames, failure.reason, failure.rule))

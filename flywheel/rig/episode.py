@@ -35,6 +35,7 @@ class Takeover:
 
     frame: int  # the first frame the corrector commanded
     reason: str
+    rule: str  # which rule of the failure watch fired (flywheel.rig.takeover.Failure)
 
 
 @dataclass

@@ -69,7 +69,7 @@ class EpisodeSummary:
     frames: int
     wall_s: float
     operator_active_s: float
-    takeover: str | None = None  # corrective sessions: why the corrector took over (None: the policy finished)
+    takeover: str | None = None  # corrective sessions: the watch's rule that handed over (None: the policy finished)
 
 
 @dataclass
@@ -103,13 +103,15 @@ class SessionReport:
                 "error": self.error, "corrective": self.corrective(),
                 "version": self.commit.version.key if self.commit else None}
 
-    def corrective(self) -> dict[str, int] | None:
+    def corrective(self) -> dict[str, Any] | None:
         """What the policy of a corrective session did alone and what the corrections added; None otherwise."""
         if not self.mode_policy_drives:
             return None
         taken = [e for e in self.episodes if e.takeover is not None]
+        rules = sorted({e.takeover for e in taken})
         return {"policy_successes": sum(e.success for e in self.episodes if e.takeover is None),
-                "taken_over": len(taken), "corrected_successes": sum(e.success for e in taken)}
+                "taken_over": len(taken), "corrected_successes": sum(e.success for e in taken),
+                "takeovers": {rule: sum(e.takeover == rule for e in taken) for rule in rules}}
 
 
 DEFAULT_RESOLUTION = 128

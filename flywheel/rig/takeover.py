@@ -11,11 +11,19 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from flywheel.errors import UsageError
 from flywheel.rig.modes import DEFAULT_TAKEOVER_S
+
+class Failure(NamedTuple):
+    """Why the corrector takes over: the rule that fired (for queries) and the reason (for people)."""
+
+    rule: str  # budget, stall, no-progress, drop, or operator (a person engaged the clutch)
+    reason: str
+
 
 DROP_LIFT_M = 0.03  # the object rose at least this far...
 DROP_FLOOR_M = 0.01  # ...and is back within this of its start height, untouched: dropped
@@ -48,7 +56,7 @@ class FailureWatch:
         self._highest = 0.0
 
     def failure(self, t: float, *, tool: np.ndarray, target: np.ndarray, lift_m: float,
-                touching: bool) -> str | None:
+                touching: bool) -> Failure | None:
         """Why the policy failed by time `t` (seconds since it started), or None while it has not.
 
         `tool` is the tool centre's position, `target` the object's, `lift_m` the object's height above
@@ -57,9 +65,9 @@ class FailureWatch:
         tool = np.asarray(tool, dtype=np.float64)
         self._highest = max(self._highest, lift_m)
         if self._highest >= DROP_LIFT_M and lift_m < DROP_FLOOR_M and not touching:
-            return f"the policy dropped the object at {t:.1f} s"
+            return Failure("drop", f"the policy dropped the object at {t:.1f} s")
         if t >= self.budget_s:
-            return f"the policy did not finish in {self.budget_s:g} s"
+            return Failure("budget", f"the policy did not finish in {self.budget_s:g} s")
         distance = float(np.linalg.norm(tool - np.asarray(target, dtype=np.float64)))
         closest = min(distance, self._closest[-1][1]) if self._closest else distance
         _keep(self._tool, (t, tool), since=t - self.stall_s)
@@ -67,10 +75,11 @@ class FailureWatch:
         if lift_m >= DROP_LIFT_M:
             return None
         if t >= self.grace_s + self.stall_s and _spread(self._tool) < self.stall_m:
-            return f"the policy stalled: the tool moved less than {self.stall_m * 100:g} cm in {self.stall_s:g} s"
+            return Failure("stall", f"the policy stalled: the tool moved less than {self.stall_m * 100:g} cm in "
+                                    f"{self.stall_s:g} s")
         if t >= self.grace_s + self.progress_s and self._closest[0][1] - closest < self.progress_m:
-            return (f"the policy made no progress: the tool came less than {self.progress_m * 100:g} cm closer to "
-                    f"the object in {self.progress_s:g} s")
+            return Failure("no-progress", f"the policy made no progress: the tool came less than "
+                                          f"{self.progress_m * 100:g} cm closer to the object in {self.progress_s:g} s")
         return None
 
 

@@ -113,7 +113,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
             writer.finalize()
             summary = EpisodeSummary(index, outcome.success, outcome.reason, outcome.frames, _now() - started,
                                      outcome.operator_active_s,
-                                     takeover=outcome.takeover.reason if outcome.takeover else None)
+                                     takeover=outcome.takeover.rule if outcome.takeover else None)
             part = WrittenPart(writer.root, writer.metadata, f"session episode {index}")
             mark_complete(root, index, part, dataclasses.asdict(summary))
             report("episode", (summary, part))
@@ -149,4 +149,5 @@ def _corrective_metadata(request, chosen, outcome) -> dict[str, Any]:
         return {}
     takeover = outcome.takeover
     return {"mode": "corrective" if takeover else "policy", "policy": request.policy,
-            "takeover": takeover.reason if takeover else None, **outcome.frame_ranges()}
+            "takeover": takeover.reason if takeover else None, "takeover_rule": takeover.rule if takeover else None,
+            **outcome.frame_ranges()}

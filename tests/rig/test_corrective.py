@@ -20,15 +20,21 @@ FAR_AHEAD = (100.0, 0.0, 0.3)  # an object the paths along +x keep coming closer
 
 def _watch_until_failure(watch: FailureWatch, path, *, target=FAR_AHEAD, lift=lambda t: 0.0,
                          touching=lambda t: False, seconds: float = 20.0):
-    """(time, reason) of the first failure the watch reports along a tool path `path(t)`, or (None, None)."""
+    """(time, reason) of the first failure the watch reports along a tool path `path(t)`, or (None, None);
+    the rule that fired is checked against the reason's wording."""
     watch.reset()
     for frame in range(int(seconds / FRAME_S)):
         t = frame * FRAME_S
-        reason = watch.failure(t, tool=np.asarray(path(t), dtype=float), target=np.asarray(target, dtype=float),
-                               lift_m=lift(t), touching=touching(t))
-        if reason is not None:
-            return t, reason
+        failure = watch.failure(t, tool=np.asarray(path(t), dtype=float), target=np.asarray(target, dtype=float),
+                                lift_m=lift(t), touching=touching(t))
+        if failure is not None:
+            assert failure.reason.startswith(RULE_WORDING[failure.rule]), failure
+            return t, failure.reason
     return None, None
+
+
+RULE_WORDING = {"budget": "the policy did not finish", "stall": "the policy stalled",
+                "no-progress": "the policy made no progress", "drop": "the policy dropped the object"}
 
 
 def test_the_watch_hands_over_at_the_budget_when_the_policy_keeps_moving():
@@ -156,7 +162,7 @@ def test_a_stalled_policy_is_taken_over_and_every_frame_says_who_commanded(rig_w
         outcome = run_corrective_episode(_setup(rig_world, make_operator("scripted"), frames), _scene(2),
                                          driver=policy, watch=FailureWatch(), seed=2)
     at = outcome.takeover.frame
-    assert outcome.takeover.reason.startswith("the policy stalled") and at == round(3.5 * 30)
+    assert outcome.takeover.rule == "stall" and at == round(3.5 * 30)
     assert policy.calls == at  # the policy acted on every frame it commanded, never after
     assert outcome.frames == len(frames.rows) and outcome.frame_ranges() == {
         "failure_frames": [0, at], "recovery_frames": [at, outcome.frames]}
@@ -199,6 +205,7 @@ def test_a_person_takes_over_by_engaging_the_clutch(rig_world):
         outcome = run_corrective_episode(_setup(rig_world, person, frames), _scene(0), driver=_FixedPolicy(),
                                          watch=FailureWatch(), seed=0)
     assert outcome.takeover.reason == "the operator took over at 1.0 s" and outcome.takeover.frame == 30
+    assert outcome.takeover.rule == "operator"
     assert person.started == 1  # started once, at the episode's start, and watched from then on
     assert set(frames.column("intervention")[30:]) == {1} and not outcome.success
 
@@ -235,6 +242,7 @@ def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_
     summary = report.summary()["corrective"]
     assert summary["taken_over"] == 2  # four training steps cannot place an object within two seconds
     assert summary["corrected_successes"] == sum(e.success for e in report.episodes if e.takeover)
+    assert summary["takeovers"] == {"budget": 2}
     table = pd.concat([read_parquet(path) for path in sorted((store.path(version) / "data").rglob("*.parquet"))])
     for record in store.catalog.episodes(version.key):
         meta = record.metadata
@@ -245,7 +253,8 @@ def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_
         if meta["mode"] == "policy":
             assert meta["takeover"] is None and set(flags) == {0}
             continue
-        assert meta["mode"] == "corrective" and meta["takeover"]
+        assert meta["mode"] == "corrective" and meta["takeover"] == "the policy did not finish in 2 s"
+        assert meta["takeover_rule"] == "budget"
         start, end = meta["recovery_frames"]
         assert meta["failure_frames"] == [0, start] and end == record.length
         assert set(flags[:start]) == {0} and set(flags[start:]) == {1}

@@ -94,8 +94,9 @@ def run_collect(ctx: Context) -> int:
               f"{s['frames_per_second']:.1f} frames/s, renderer {s['renderer']}")
         if s["corrective"] is not None:
             c = s["corrective"]
+            rules = ", ".join(f"{count} {rule}" for rule, count in c["takeovers"].items())
             print(f"  the policy finished {c['policy_successes']} alone; the corrector took over {c['taken_over']} "
-                  f"and finished {c['corrected_successes']} of them")
+                  f"({rules or 'none'}) and finished {c['corrected_successes']} of them")
         if report.error:
             print(f"  stopped early: {report.error}")
 
