@@ -100,3 +100,25 @@ def test_steady_scripted_operator_has_no_latency_or_tremor():
     assert not all(np.array_equal(a, b) for a, b in zip(human_a, human_b))
     with pytest.raises(UsageError, match="scripted:steady"):
         make_operator("scripted:jittery")
+
+
+def test_a_scripted_corrector_aims_its_grasp_from_the_upright_start_pose_not_a_tilted_tool():
+    from types import SimpleNamespace
+
+    from flywheel.rig.teleop import rotation_z
+
+    scene = SimpleNamespace(target=SimpleNamespace(object=SimpleNamespace(height=0.05)))
+    home = np.eye(4)
+    home[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool pointing down
+    tilted = home.copy()
+    tilted[:3, :3] = home[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(0.5), -np.sin(0.5)], [0, np.sin(0.5), np.cos(0.5)]])
+    objects = [(np.array([0.35, 0.1, 0.8]), np.array([0.0, 0.0, 0.0, 1.0]))]  # yaw 0
+    aims = {}
+    for label, given_home in (("taking over", home), ("no home given", None)):
+        operator = make_operator("scripted:steady")
+        operator.start(RigSnapshot(t=0.0, tcp=tilted, objects=objects, holding=False, box=(0.2, -0.2), scene=scene,
+                                   home=given_home), seed=0, task="pick-place")
+        aims[label] = operator.phase.target[:3, :3]
+    assert operator.phase.name == "approach"
+    assert np.allclose(aims["taking over"], rotation_z(0.0) @ home[:3, :3])  # top-down, whatever the tool's tilt
+    assert np.allclose(aims["no home given"], tilted[:3, :3])  # without a home it keeps the tool's own attitude
