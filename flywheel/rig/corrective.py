@@ -3,10 +3,10 @@ over with the copilot through the shared-autonomy interface and recovers.
 
 The policy acts at the recording rate on the observation a session records, as in `flywheel eval`. The
 failure watch (`flywheel.rig.takeover`) hands over when the policy runs out of time, stalls, makes no
-progress towards the object or drops it; an operator that is a person (keyboard, pose stream) may also take over at any moment by engaging
-the clutch. The frames before the takeover are the failure context, the frames after it the recovery: they
-are recorded as the episode's `failure_frames` and `recovery_frames`, and `intervention` is 1 exactly on
-the recovery's frames.
+progress towards the object or drops it; an operator that is a person (keyboard, pose stream) may also
+take over at any moment by engaging the clutch. The frames before the takeover are the failure context,
+the frames after it the recovery: they are recorded as the episode's `failure_frames` and
+`recovery_frames`, and `intervention` is 1 exactly on the recovery's frames.
 """
 
 from __future__ import annotations
@@ -51,14 +51,15 @@ def run_corrective_episode(setup: EpisodeSetup, scene: Scene, *, driver, watch: 
         if tick % (PHYSICS_HZ // RECORD_HZ) == 0:
             if setup.should_stop():
                 raise Interrupted
+            tool = world.tcp_pose()
             if solved_at is None and failure is None:
                 position = world.object_pose(0)[0]
-                failure = watch.failure(t, tool=world.tcp_pose()[:3, 3], target=position,
-                                       lift_m=float(position[2]) - start_z, touching=world.hand_touches(0))
+                failure = watch.failure(t, tool=tool[:3, 3], target=position, lift_m=float(position[2]) - start_z,
+                                        touching=world.hand_touches(0))
             if failure is not None:
                 break
-            frame = recorded_frame(world, world.tcp_pose(), policy_code, policy_code, np.zeros(1, dtype=np.int64),
-                                   grip=0.0, grid=setup.record_grid)
+            frame = recorded_frame(world, tool, policy_code, policy_code, np.zeros(1, dtype=np.int64), grip=0.0,
+                                   grid=setup.record_grid)
             if solved_at is None:
                 drive(world, driver, frame)
             frame["action"] = np.concatenate([world.arm_target, world.hand_target]).astype(np.float32)

@@ -18,6 +18,7 @@ import numpy as np
 from flywheel.errors import UsageError
 from flywheel.rig.modes import DEFAULT_TAKEOVER_S
 
+
 class Failure(NamedTuple):
     """Why the corrector takes over: the rule that fired (for queries) and the reason (for people)."""
 
