@@ -176,6 +176,28 @@ def test_a_stalled_policy_is_taken_over_and_every_frame_says_who_commanded(rig_w
     assert outcome.operator_active_s > 0
 
 
+@pytest.mark.slow
+def test_a_policy_that_finishes_alone_is_recorded_without_a_takeover(rig_world, monkeypatch):
+    import flywheel.rig.corrective as corrective
+    from flywheel.rig.episode import SETTLE_S
+    from flywheel.rig.operators import make_operator
+
+    # the judge (tested on its own) says the task is done from the first look on, as it would for a policy that
+    # placed the object: the policy's branch is what is under test here
+    monkeypatch.setattr(corrective, "judge", lambda world, script: (True, "placed in the box"))
+    policy, frames = _FixedPolicy(), _Frames()
+    with quiet_native_stderr():
+        outcome = corrective.run_corrective_episode(_setup(rig_world, make_operator("scripted"), frames), _scene(1),
+                                                    driver=policy, watch=FailureWatch(), seed=1)
+    assert outcome.takeover is None and outcome.success and outcome.reason == "the policy alone: placed in the box"
+    assert policy.calls == corrective.SUCCESS_CHECK_FRAMES  # judged done at the first check, then no more actions
+    assert outcome.frames == len(frames.rows) == corrective.SUCCESS_CHECK_FRAMES + round(SETTLE_S * 30)
+    assert set(frames.column("intervention")) == {0}
+    assert set(frames.column("control.arm")) == {CONTROL_SOURCES.index("policy")}
+    assert outcome.frame_ranges() == {"failure_frames": None, "recovery_frames": None}
+    assert outcome.operator_active_s == 0.0
+
+
 class _WatchingPerson:
     """An operator who watches the policy and engages the clutch at `at_s`, then holds the controller still."""
 
