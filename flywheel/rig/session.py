@@ -101,7 +101,7 @@ class SessionReport:
                 "frames": self.frames, "frames_per_second": self.frames / self.wall_s if self.wall_s else None,
                 "wall_s": round(self.wall_s, 2), "renderer": self.renderer, "interrupted": self.interrupted,
                 "error": self.error, "corrective": self.corrective(),
-                "version": self.commit.version.key if self.commit else None}
+                "version": str(self.commit.version.key) if self.commit else None}
 
     def corrective(self) -> dict[str, Any] | None:
         """What the policy of a corrective session did alone and what the corrections added; None otherwise."""

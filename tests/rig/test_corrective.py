@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -284,6 +286,7 @@ def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_
     kept = [r.index for r in store.catalog.episodes(version.key)
             if r.metadata["mode"] == "corrective" or r.metadata["success"]]
     assert len(kept) >= summary["taken_over"]
+    assert json.loads(json.dumps(report.summary()))["version"] == "D_corr@v1"  # plain JSON, as the CLI prints it
 
 
 def test_corrective_requests_are_checked_before_anything_runs(store, rig_request, trained):
