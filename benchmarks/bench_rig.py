@@ -37,7 +37,7 @@ from flywheel.rig.session import CollectRequest, collect
 from flywheel.rig.world import PHYSICS_HZ, RigConfig, World
 from flywheel.samples import quiet_native_stderr
 from flywheel.store.store import Store
-from flywheel.video_encoder import VIDEO_CODECS
+from flywheel.video_codecs import VIDEO_CODECS
 
 
 class Commands(NamedTuple):

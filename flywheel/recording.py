@@ -20,7 +20,8 @@ from flywheel.algebra import stats as S
 from flywheel.dataset_files import (source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
-from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, idle_encoder, video_codec
+from flywheel.video_codecs import video_codec
+from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, idle_encoder
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
@@ -61,7 +62,7 @@ class EpisodeWriter:
     root: Path
     fps: int | float
     features: dict[str, dict[str, Any]] | None = None
-    codec: str = "av1"  # a name in flywheel.video_encoder.VIDEO_CODECS
+    codec: str = "av1"  # a name in flywheel.video_codecs.VIDEO_CODECS
     robot_type: str | None = None
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)

@@ -28,7 +28,9 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from flywheel.errors import InvalidDatasetError, UsageError
+from flywheel.errors import InvalidDatasetError
+from flywheel.frame_pixels import contiguous_pixels, value_counts
+from flywheel.video_codecs import VideoCodec
 
 OPEN, FRAME, CLOSE, DISCARD, REPLY_OK, REPLY_ERROR = b"O", b"F", b"C", b"D", b"K", b"E"
 _HEADER = struct.Struct("<cI")
@@ -38,41 +40,6 @@ PIPE_BYTES = 1 << 20  # room for a few frames, so the recorder rarely waits on t
 # sample are known and only those are counted: a third of a rig episode's frames, and counting took half
 # of the encoder's CPU per frame (0.17 of 0.35 ms at 128 px). Past it, every frame is counted on arrival.
 HELD_BYTES = 64 << 20
-STATS_MAX_SIDE = 300  # LeRobot's auto_downsample_height_width: strided to ~150 px from this size up
-STATS_TARGET_SIDE = 150
-
-
-@dataclass(frozen=True)
-class VideoCodec:
-    """How a recording encodes its cameras (registered under the name info.json records as video.codec)."""
-
-    encoder: str  # the FFmpeg encoder PyAV opens
-    options: dict[str, str]
-
-
-def _lerobot_av1() -> dict[str, str]:
-    from lerobot.datasets.video_utils import _get_codec_options
-
-    return _get_codec_options("libsvtav1", 2, 30)
-
-
-# av1: LeRobot's own recording settings. h264: x264's fastest preset, a keyframe every 2 frames as LeRobot
-# uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
-# 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
-# One thread: frames this small gain nothing from x264's threads, which cost a tenth more CPU (0.39 against
-# 0.43 ms per frame), and with two workers that CPU is the other worker's core.
-_CODECS = {
-    "av1": lambda: VideoCodec("libsvtav1", _lerobot_av1()),
-    "h264": lambda: VideoCodec("libx264", {"g": "2", "crf": "26", "preset": "ultrafast", "threads": "1"}),
-}
-VIDEO_CODECS = tuple(_CODECS)
-
-
-def video_codec(name: str) -> VideoCodec:
-    """The registered codec `name`; a UsageError listing the known ones otherwise."""
-    if name not in _CODECS:
-        raise UsageError(f"unknown video codec {name!r}; choose one of {', '.join(VIDEO_CODECS)}")
-    return _CODECS[name]()
 
 
 @dataclass(frozen=True)
@@ -105,37 +72,6 @@ class PendingVideo:
         return self._outcome
 
 
-def stats_view(frame: np.ndarray) -> np.ndarray:
-    """The (H, W, C) frame as LeRobot measures it: strided down to about 150 px when a side reaches 300."""
-    height, width = frame.shape[:2]
-    if max(height, width) < STATS_MAX_SIDE:
-        return frame
-    step = int(width / STATS_TARGET_SIDE) if width > height else int(height / STATS_TARGET_SIDE)
-    return frame[::step, ::step]
-
-
-def value_counts(frame: np.ndarray) -> np.ndarray:
-    """(C, 256) occurrences of each uint8 value per channel of an (H, W, C) frame."""
-    view = stats_view(frame)
-    channels = view.shape[2]
-    pixels = view.reshape(-1, channels)
-    counts = np.empty((channels, 256), dtype=np.int64)
-    for channel in range(channels):  # half the time of stacking per-channel copies (0.07 against 0.14 ms)
-        counts[channel] = np.bincount(pixels[:, channel], minlength=256)
-    return counts
-
-
-def contiguous_pixels(image: np.ndarray) -> np.ndarray:
-    """`image` as contiguous uint8 (H, W, C). A renderer's RGB view of its RGBA buffer is copied channel by
-    channel: a third of the time numpy's strided copy of 3-byte pixels takes (0.05 against 0.14 ms at 128 px)."""
-    if image.dtype != np.uint8 or image.ndim != 3:
-        return np.ascontiguousarray(image, dtype=np.uint8)
-    if image.flags.c_contiguous:
-        return image
-    copy = np.empty(image.shape, dtype=np.uint8)
-    for channel in range(image.shape[2]):
-        copy[:, :, channel] = image[:, :, channel]
-    return copy
 
 
 class EncoderProcess:

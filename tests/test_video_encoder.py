@@ -10,7 +10,9 @@ import pytest
 
 from flywheel.algebra.decode import decode_range
 from flywheel.errors import InvalidDatasetError, UsageError
-from flywheel.video_encoder import VIDEO_CODECS, EncoderProcess, idle_encoder, value_counts, video_codec
+from flywheel.frame_pixels import value_counts
+from flywheel.video_codecs import VIDEO_CODECS, video_codec
+from flywheel.video_encoder import EncoderProcess, idle_encoder
 
 OPTIONS = video_codec("av1")  # LeRobot's libsvtav1 options
 

@@ -27,7 +27,7 @@ from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
-from flywheel.video_encoder import VIDEO_CODECS
+from flywheel.video_codecs import VIDEO_CODECS
 
 POSITIONAL = ("timestamp", "frame_index", "episode_index", "index", "task_index")  # LeRobot writes these itself
 

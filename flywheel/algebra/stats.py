@@ -32,7 +32,7 @@ def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
 
 def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:
     """LeRobot's per-episode image statistics from decoded uint8 frames (N, C, H, W), sampled as it samples."""
-    from flywheel.video_encoder import value_counts
+    from flywheel.frame_pixels import value_counts
 
     return video_stats_from_counts(np.stack([value_counts(frame.transpose(1, 2, 0)) for frame in frames]))
 

@@ -137,7 +137,7 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.operators import operator_kind
     from flywheel.rig.scenes import SCENES
-    from flywheel.video_encoder import video_codec
+    from flywheel.video_codecs import video_codec
 
     validate_name(request.into)
     mode(request.mode)

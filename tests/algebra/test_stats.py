@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flywheel.algebra.stats import video_stats_from_counts, video_stats_from_frames
-from flywheel.video_encoder import value_counts
+from flywheel.frame_pixels import value_counts
 
 
 def _lerobot(frames: np.ndarray, dtype) -> dict[str, np.ndarray]:

@@ -1,0 +1,40 @@
+"""The codecs a recording can encode its cameras with, registered under the name info.json records."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from flywheel.errors import UsageError
+
+
+@dataclass(frozen=True)
+class VideoCodec:
+    """How a recording encodes its cameras (registered under the name info.json records as video.codec)."""
+
+    encoder: str  # the FFmpeg encoder PyAV opens
+    options: dict[str, str]
+
+
+def _lerobot_av1() -> dict[str, str]:
+    from lerobot.datasets.video_utils import _get_codec_options
+
+    return _get_codec_options("libsvtav1", 2, 30)
+
+
+# av1: LeRobot's own recording settings. h264: x264's fastest preset, a keyframe every 2 frames as LeRobot
+# uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
+# 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
+# One thread: frames this small gain nothing from x264's threads, which cost a tenth more CPU (0.39 against
+# 0.43 ms per frame), and with two workers that CPU is the other worker's core.
+_CODECS = {
+    "av1": lambda: VideoCodec("libsvtav1", _lerobot_av1()),
+    "h264": lambda: VideoCodec("libx264", {"g": "2", "crf": "26", "preset": "ultrafast", "threads": "1"}),
+}
+VIDEO_CODECS = tuple(_CODECS)
+
+
+def video_codec(name: str) -> VideoCodec:
+    """The registered codec `name`; a UsageError listing the known ones otherwise."""
+    if name not in _CODECS:
+        raise UsageError(f"unknown video codec {name!r}; choose one of {', '.join(VIDEO_CODECS)}")
+    return _CODECS[name]()
