@@ -18,6 +18,7 @@ DEFAULTS: dict[str, Any] = {
     "policies.path": "policies",
     "user.name": "",
     "ui.progress": True,
+    "remote.path": "",
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off", ""}
@@ -58,6 +59,11 @@ class Config:
     @property
     def policies_root(self) -> Path:
         return self._path("policies.path")
+
+    @property
+    def remote_root(self) -> Path | None:
+        """The default store to push to and pull from; None when `remote.path` is empty."""
+        return self._path("remote.path") if str(self.value("remote.path")).strip() else None
 
     @property
     def user(self) -> str:
@@ -155,5 +161,7 @@ def default_config_text() -> str:
         "[user]\n"
         'name = ""              # recorded in lineage; empty means the login name\n\n'
         "[ui]\n"
-        "progress = true        # progress bars on a terminal\n"
+        "progress = true        # progress bars on a terminal\n\n"
+        "[remote]\n"
+        'path = ""              # the store `datasets push` / `pull` use without --to / --from (e.g. a shared mount)\n'
     )

@@ -18,6 +18,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from flywheel import __version__
+from flywheel.errors import ConflictError, IntegrityError
 from flywheel.progress import Advance, progress_bar
 from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
 from flywheel.store.manifest import FileEntry, hash_file, hash_file_beside, hash_stream, version_id, walk_files
@@ -44,11 +45,17 @@ class StagingArea:
     hashing: dict[str, Future] = field(default_factory=dict)
     _hasher: ThreadPoolExecutor | None = None
 
-    def ingest(self, source: Path, relative: str, *, advance: Advance | None = None) -> FileEntry:
-        """Copy one file into the version (hashing in the same pass) and store its body once."""
+    def ingest(self, source: Path, relative: str, *, advance: Advance | None = None,
+               expected: str | None = None) -> FileEntry:
+        """Copy one file into the version (hashing in the same pass) and store its body once. With `expected`
+        (a sha256), bytes that hash otherwise raise IntegrityError and are not stored."""
         target = self._target(relative)
         with open(source, "rb") as reader, open(target, "xb") as writer:
             sha256, size = hash_stream(reader, sink=writer, progress=advance)
+        if expected is not None and sha256 != expected:
+            target.unlink()
+            raise IntegrityError(f"{source}: content changed since it was stored; "
+                                 "run `flywheel datasets verify` in the store it came from")
         crashpoint("ingest")
         self._adopt(target, sha256, size)
         return self._remember(relative, sha256, size)
@@ -162,8 +169,9 @@ def commit(
     episodes: Sequence[EpisodeRecord],
     lineage: Lineage,
     parents: Sequence[Version] = (),
+    seq: int | None = None,
 ) -> CommitResult:
-    """Register the staged folder as the next version of `name`, atomically."""
+    """Register the staged folder as the next version of `name` (or as `name@v<seq>`), atomically."""
     with progress_bar(total=None, description="hashing", enabled=store.progress) as advance:
         entries = area.finish(advance=advance)
     vid = version_id(entries)
@@ -180,7 +188,9 @@ def commit(
     )
     (store.root / name).mkdir(exist_ok=True)
     with store.catalog.transaction():
-        key = VersionKey(name, store.catalog.next_seq(name))
+        key = VersionKey(name, store.catalog.next_seq(name) if seq is None else seq)
+        if seq is not None and store.catalog.by_seq(name, seq) is not None:
+            raise ConflictError(f"{key} already exists in {store.root}; it was written while this one was being built")
         destination = store.layout.version_path(key)
         if destination.exists():
             # left by a writer killed between rename and commit; uncatalogued, so nobody reads it

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
-from flywheel.errors import IntegrityError
+from flywheel.errors import IntegrityError, UsageError
 from flywheel.cli.parsing import add_command, add_group
 
 
@@ -62,6 +62,18 @@ def register(subparsers, common) -> None:
 
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
+
+    for direction, preposition in (("push", "to"), ("pull", "from")):
+        other = "another store (a shared mount, a training machine's)" if direction == "push" else "another store"
+        move = verb(direction, f"copy versions and the history they came from {preposition} {other}",
+                    f"flywheel datasets {direction} D_uni@v3 --{preposition} /mnt/team/flywheel", run_transfer, True)
+        move.add_argument("references", metavar="REF", nargs="+",
+                          help="versions to copy (their ancestors come along)" + (", named in the other store" if direction == "pull" else ""))
+        move.add_argument(f"--{preposition}", dest="remote", metavar="DIR", type=Path,
+                          help="the other store's folder (default: remote.path in flywheel.toml)")
+        move.add_argument("--renumber", action="store_true",
+                          help="where the other store uses a version's number for other content, take its next free one")
+        move.set_defaults(direction=direction)
 
 
 def run_add(ctx: Context) -> int:
@@ -205,4 +217,33 @@ def run_gc(ctx: Context) -> int:
     ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers},
              lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s); "
                            f"removed {report.leftovers} leftover(s)"))
+    return 0
+
+
+def run_transfer(ctx: Context) -> int:
+    from flywheel.store.transfer import open_remote, transfer
+
+    pushing = ctx.args.direction == "push"
+    root = ctx.args.remote or ctx.config.remote_root
+    if root is None:
+        flag = "--to" if pushing else "--from"
+        raise UsageError(f"no other store given: pass {flag} DIR, or set [remote] path in flywheel.toml")
+    with open_remote(root, create=pushing, progress=ctx.config.progress) as remote:
+        source, target = (ctx.store, remote) if pushing else (remote, ctx.store)
+        report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber)
+        target_root = target.root
+    data = {"direction": ctx.args.direction, "store": str(target_root if pushing else source.root),
+            "copied": [str(key) for key in report.copied], "present": [str(key) for key in report.present],
+            "renumbered": {str(here): str(there) for here, there in report.renumbered.items()},
+            "bytes_copied": report.bytes_copied, "bytes_linked": report.bytes_linked}
+
+    def human() -> None:
+        for key in report.copied:
+            moved = f" as {report.renumbered[key]}" if key in report.renumbered else ""
+            print(f"copied {key}{moved}")
+        verb = "pushed to" if pushing else "pulled from"
+        print(f"{verb} {data['store']}: {len(report.copied)} version(s) copied, {len(report.present)} already there; "
+              f"{human_bytes(report.bytes_copied)} copied, {human_bytes(report.bytes_linked)} already held")
+
+    ctx.emit(data, human)
     return 0

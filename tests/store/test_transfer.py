@@ -1,0 +1,168 @@
+"""Pushing and pulling versions, with their history, between two stores."""
+
+import json
+import os
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
+from flywheel.store.add import add_dataset
+from flywheel.store.store import Store
+from flywheel.store.transfer import ancestry_order, open_remote, transfer
+from flywheel.store.verify import verify
+
+
+@pytest.fixture
+def merged_store(algebra_store):
+    """The algebra store plus D_ab = D_a ∪ D_b: a version with two parents."""
+    from flywheel.algebra.merge import merge_versions
+
+    merge_versions(algebra_store, ["D_a", "D_b"], into="D_ab")
+    return algebra_store
+
+
+@pytest.fixture
+def remote(tmp_path):
+    with open_remote(tmp_path / "remote", create=True) as opened:
+        yield opened
+
+
+def _snapshot(store):
+    """What the catalog says about every version, as comparable values."""
+    return {str(v.key): (v.id, v.lineage, [str(p.key) for p in v.parents], store.catalog.episodes(v.key))
+            for v in store.catalog.versions()}
+
+
+def test_push_carries_the_version_and_its_history(merged_store, remote):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    report = transfer(merged_store, remote, ["D_ab"])
+    assert [str(key) for key in report.copied] == ["D_a@v1", "D_b@v1", "D_ab@v1"]
+    assert report.present == [] and report.renumbered == {}
+    assert report.bytes_linked > 0  # the merge shares its parents' video bodies: each body crosses once
+    assert report.bytes_copied + report.bytes_linked == sum(v.bytes for v in merged_store.catalog.versions())
+    assert _snapshot(remote) == _snapshot(merged_store)  # ids, lineage (user, time), parents, episode records
+    assert verify(remote).ok
+    here = merged_store.resolve("D_ab")
+    there = LeRobotDataset("local/D_ab", root=remote.path(remote.resolve("D_ab@v1")), video_backend="pyav")
+    assert there.num_episodes == here.summary.episodes and there.num_frames == here.summary.frames
+
+
+def test_a_second_transfer_copies_nothing_and_pulling_back_gives_the_same_ids(merged_store, remote, tmp_path):
+    transfer(merged_store, remote, ["D_ab"])
+    again = transfer(merged_store, remote, ["D_ab", "D_a"])
+    assert again.copied == [] and [str(key) for key in again.present] == ["D_a@v1", "D_b@v1", "D_ab@v1"]
+    assert again.bytes_copied == 0
+    with Store.open(tmp_path / "laptop") as laptop:
+        transfer(remote, laptop, ["D_ab@v1"])
+        assert _snapshot(laptop) == _snapshot(merged_store)
+
+
+def test_a_diverged_history_is_refused_before_anything_is_copied(merged_store, remote, other_source):
+    add_dataset(remote, "D_a", other_source)  # D_a@v1 there is other content
+    before = _snapshot(remote)
+    objects_before = sorted(remote.layout.objects.rglob("*"))
+    with pytest.raises(ConflictError, match=r"D_a@v1 in .* is other content .*--renumber"):
+        transfer(merged_store, remote, ["D_ab"])
+    assert _snapshot(remote) == before
+    assert sorted(remote.layout.objects.rglob("*")) == objects_before
+    assert not any(remote.layout.staging.iterdir())
+
+    report = transfer(merged_store, remote, ["D_ab"], renumber=True)
+    assert {str(k): str(v) for k, v in report.renumbered.items()} == {"D_a@v1": "D_a@v2"}
+    assert remote.resolve("D_a@v2").id == merged_store.resolve("D_a@v1").id
+    assert [str(p.key) for p in remote.resolve("D_ab").parents] == ["D_a@v2", "D_b@v1"]
+    assert verify(remote).ok
+
+
+def test_a_damaged_body_is_not_carried(algebra_store, remote):
+    version = algebra_store.resolve("D_a")
+    entry = next(e for e in algebra_store.catalog.files(version.key) if e.path.startswith("data/"))
+    damaged = algebra_store.path(version) / entry.path
+    os.chmod(damaged, 0o644)
+    with open(damaged, "r+b") as stream:  # same size, one byte flipped
+        stream.seek(entry.size // 2)
+        byte = stream.read(1)
+        stream.seek(entry.size // 2)
+        stream.write(bytes([byte[0] ^ 0xFF]))
+    with pytest.raises(IntegrityError, match=r"data/.*content changed since it was stored"):
+        transfer(algebra_store, remote, ["D_a"])
+    assert remote.catalog.versions() == []
+    assert not remote.layout.object_path(entry.sha256).exists()
+    assert transfer(algebra_store, remote, ["D_b"]).copied  # the undamaged one still goes
+
+
+def test_what_is_not_a_store_is_refused(algebra_store, tmp_path):
+    crowded = tmp_path / "crowded"
+    crowded.mkdir()
+    (crowded / "notes.txt").write_text("not a store")
+    with pytest.raises(UsageError, match="not a Flywheel store and not empty"):
+        open_remote(crowded, create=True)
+    with pytest.raises(NotFoundError, match="no Flywheel store there"):
+        open_remote(tmp_path / "missing", create=False)
+    assert not (tmp_path / "missing").exists()
+    with pytest.raises(UsageError, match="both ends"):
+        transfer(algebra_store, algebra_store, ["D_a"])
+    with open_remote(tmp_path / "fresh", create=True) as fresh, pytest.raises(NotFoundError, match="D_zz"):
+        transfer(algebra_store, fresh, ["D_zz"])
+
+
+@st.composite
+def histories(draw):
+    """A random version graph: node i's parents are some of the nodes before it; some nodes are asked for."""
+    size = draw(st.integers(1, 12))
+    parents = {i: draw(st.lists(st.integers(0, i - 1), unique=True, max_size=3)) if i else [] for i in range(size)}
+    roots = draw(st.lists(st.integers(0, size - 1), min_size=1, max_size=4))
+    return parents, roots
+
+
+@given(histories())
+def test_ancestry_order_puts_every_parent_first_once(history):
+    parents, roots = history
+    ordered = ancestry_order(roots, lambda node: parents[node])
+    closure, pending = set(), list(roots)
+    while pending:
+        node = pending.pop()
+        if node not in closure:
+            closure.add(node)
+            pending.extend(parents[node])
+    assert len(ordered) == len(set(ordered)) and set(ordered) == closure
+    position = {node: i for i, node in enumerate(ordered)}
+    assert all(position[parent] < position[node] for node in ordered for parent in parents[node])
+
+
+def test_push_and_pull_commands(cli, workspace, sample_source, tmp_path):
+    shared = tmp_path / "shared"
+    config = workspace / "flywheel.toml"
+    config.write_text(config.read_text().replace('[remote]\npath = ""', f'[remote]\npath = "{shared}"'))
+    assert cli("datasets", "add", "D_uni", str(sample_source), "--tag", "baseline")[0] == 0
+    code, out, _ = cli("datasets", "push", "D_uni@baseline", "--json")
+    assert code == 0
+    pushed = json.loads(out)
+    assert pushed["copied"] == ["D_uni@v1"] and pushed["store"] == str(shared) and pushed["bytes_copied"] > 0
+    code, out, _ = cli("datasets", "push", "D_uni")
+    assert code == 0 and "0 version(s) copied, 1 already there" in out
+
+    laptop = tmp_path / "laptop"
+    code, out, _ = cli("--store", str(laptop), "datasets", "pull", "D_uni@v1", "--from", str(shared))
+    assert code == 0 and "copied D_uni@v1" in out
+    code, out, err = cli("--store", str(laptop), "datasets", "pull", "D_uni@v2", "--from", str(shared))
+    assert code != 0 and err.count("\n") == 1 and "D_uni has no version v2" in err
+    code, _, err = cli("datasets", "pull", "D_uni", "--from", str(tmp_path / "nowhere"))
+    assert code != 0 and "no Flywheel store there" in err
+
+
+def test_a_number_taken_while_the_version_was_built_is_refused(algebra_store, other_source):
+    from flywheel.store.records import Lineage
+    from flywheel.store.staging import commit, staging
+
+    held = algebra_store.resolve("D_a")
+    with staging(algebra_store) as area, pytest.raises(ConflictError, match="D_b@v1 already exists"):
+        for entry in algebra_store.catalog.files(held.key):
+            area.link(entry)
+        commit(algebra_store, area, "D_b", summary=held.summary, episodes=algebra_store.catalog.episodes(held.key),
+               lineage=Lineage("copy"), seq=1)
+    assert [str(v.key) for v in algebra_store.catalog.versions()] == ["D_a@v1", "D_b@v1"]
+    assert algebra_store.resolve("D_b").id != held.id
