@@ -84,6 +84,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         policy = _train_tour(store, config.policies_root, log=log)
         evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
         corrected = _corrective_tour(store, config.policies_root, evaluated["policy"], log=log)
+        shared = _share_tour(store, workspace / "team-store", corrected[-1], log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -98,8 +99,9 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "policy": policy,
         "evaluated": evaluated,
         "corrected": corrected,
-        "verify_ok": report.ok,
-        "result": "ok" if report.ok else "verify failed",
+        "shared": shared,
+        "verify_ok": report.ok and shared["verify_ok"],
+        "result": "ok" if report.ok and shared["verify_ok"] else "verify failed",
     }
 
 
@@ -219,6 +221,20 @@ def _corrective_tour(store: Store, policies: Path, policy: str, *, log: Log) -> 
     log(f"== flywheel merge D_uni_rig D_corr --into D_uni_1: {union.key}, {union.summary.episodes} episodes, "
         f"the next iteration's training set")
     return [str(version.key), str(union.key)]
+
+
+def _share_tour(store: Store, team: Path, reference: str, *, log: Log) -> dict[str, Any]:
+    """The next training set pushed to a team store (as to a shared mount), with the history it came from."""
+    from flywheel.store.transfer import open_remote, transfer
+
+    shutil.rmtree(team, ignore_errors=True)
+    with open_remote(team, create=True) as remote:
+        report = transfer(store, remote, [reference])
+        checked = verify(remote)
+    log(f"\n== flywheel datasets push {reference} --to {team.name}: {len(report.copied)} versions (it and its "
+        f"ancestors), {human_bytes(report.bytes_copied)} copied, {human_bytes(report.bytes_linked)} shared; "
+        f"verify there: {'ok' if checked.ok else checked.problems}")
+    return {"store": str(team), "copied": [str(key) for key in report.copied], "verify_ok": checked.ok}
 
 
 def _report_tour(report: "EvalReport", folder: Path, *, log: Log) -> str:

@@ -21,6 +21,7 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     page = tmp_path / "demo-ws" / "eval" / "report.md"
     assert summary["evaluated"]["report"] == str(page) and "| 1 | pi_uni@v1 | D_uni_rig@v1 |" in page.read_text()
     assert summary["corrected"] == ["D_corr@v1", "D_uni_1@v1"]  # a corrective session, and the next training set
+    assert summary["shared"]["copied"][-1] == "D_uni_1@v1" and summary["shared"]["verify_ok"]  # pushed, with history
 
 
 def test_ci_runs_the_readme_test_command_verbatim():
