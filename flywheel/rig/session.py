@@ -115,11 +115,19 @@ class SessionReport:
 
 
 DEFAULT_RESOLUTION = 128
+LEARNED_COPILOTS = ("lstm", "vla")  # copilots that are trained policies, named as KIND:POLICY[@vN]
 
 
 def resolved(request: CollectRequest) -> CollectRequest:
-    """`request` with its defaults settled: in corrective mode the policy pinned to its exact version (the
-    lineage and every episode name it) and the resolution, unless given, the policy's; else 128 px."""
+    """`request` with its defaults settled: a learned copilot and, in corrective mode, the policy pinned to
+    their exact versions (the lineage and every episode name them); the resolution, unless given, the
+    policy's, else 128 px."""
+    kind, _, argument = (request.copilot or "").partition(":")
+    if kind in LEARNED_COPILOTS and argument and request.policies:
+        from flywheel.policies.registry import PolicyRegistry
+
+        label = PolicyRegistry(Path(request.policies)).resolve(argument).label
+        request = replace(request, copilot=f"{kind}:{label}")
     if mode(request.mode).policy_drives and request.policy and request.policies:
         from flywheel.rig.policy_driver import driver_spec
 

@@ -68,6 +68,7 @@ def test_a_session_runs_with_the_lstm_copilot(lstm_policy, store, rig_request):
         report = collect(store, request)
     record = store.catalog.episodes(report.commit.version.key)[0]
     assert record.metadata["copilot"] == "lstm:hand@v1" and record.metadata["mode"] == "force-control"
+    assert report.commit.version.lineage.params["copilot"] == "lstm:hand@v1"  # pinned: lineage names the version
 
 
 @pytest.fixture(scope="module")
