@@ -84,6 +84,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         policy = _train_tour(store, config.policies_root, log=log)
         evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
         corrected = _corrective_tour(store, config.policies_root, evaluated["policy"], log=log)
+        _lineage_tour(store, config.policies_root, corrected[-1], log=log)
         shared = _share_tour(store, workspace / "team-store", corrected[-1], log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
@@ -221,6 +222,16 @@ def _corrective_tour(store: Store, policies: Path, policy: str, *, log: Log) -> 
     log(f"== flywheel merge D_uni_rig D_corr --into D_uni_1: {union.key}, {union.summary.episodes} episodes, "
         f"the next iteration's training set")
     return [str(version.key), str(union.key)]
+
+
+def _lineage_tour(store: Store, policies: Path, reference: str, *, log: Log) -> None:
+    """The loop as a tree: the training set, the sessions in it, the policy that collected one, its data."""
+    from flywheel.lineage import lineage
+    from flywheel.policies.registry import PolicyRegistry
+
+    log(f"== flywheel datasets lineage {reference}")
+    for line in lineage(store, PolicyRegistry(policies), reference).lines():
+        log(f"   {line}")
 
 
 def _share_tour(store: Store, team: Path, reference: str, *, log: Log) -> dict[str, Any]:

@@ -63,6 +63,12 @@ def register(subparsers, common) -> None:
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
 
+    lineage = verb("lineage", "the tree of versions and policies a version came from (or, with --down, led to)",
+                   "flywheel datasets lineage D_uni_1 --down", run_lineage, True)
+    lineage.add_argument("reference", metavar="REF")
+    lineage.add_argument("--down", action="store_true",
+                         help="descendants: versions derived from it, policies trained on it, what they collected")
+
     for direction, preposition in (("push", "to"), ("pull", "from")):
         other = "another store (a shared mount, a training machine's)" if direction == "push" else "another store"
         move = verb(direction, f"copy versions and the history they came from {preposition} {other}",
@@ -246,4 +252,14 @@ def run_transfer(ctx: Context) -> int:
               f"{human_bytes(report.bytes_copied)} copied, {human_bytes(report.bytes_linked)} already held")
 
     ctx.emit(data, human)
+    return 0
+
+
+def run_lineage(ctx: Context, *, policy: bool = False) -> int:
+    from flywheel.lineage import lineage
+    from flywheel.policies.registry import PolicyRegistry
+
+    tree = lineage(ctx.store, PolicyRegistry(ctx.config.policies_root), ctx.args.reference, policy=policy,
+                   descendants=ctx.args.down)
+    ctx.emit(tree.to_json(), lambda: print("\n".join(tree.lines())))
     return 0

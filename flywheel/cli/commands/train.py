@@ -46,6 +46,12 @@ def register(subparsers, common) -> None:
         if name != "list":
             parser.add_argument("reference", metavar="REF")
         parser.set_defaults(handler=handler)
+    lineage = add_command(verbs, "lineage", help="the datasets a policy was trained on and where they came from "
+                          "(or, with --down, what it collected)", example="flywheel policies lineage pi_uni --down",
+                          common=common, json_output=True)
+    lineage.add_argument("reference", metavar="REF")
+    lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
+    lineage.set_defaults(handler=run_lineage)
 
 
 def _registry(ctx: Context):
@@ -102,3 +108,9 @@ def run_show(ctx: Context) -> int:
 def run_path(ctx: Context) -> int:
     print(_registry(ctx).resolve(ctx.args.reference).path)
     return 0
+
+
+def run_lineage(ctx: Context) -> int:
+    from flywheel.cli.commands.datasets import run_lineage as show_lineage
+
+    return show_lineage(ctx, policy=True)

@@ -1,0 +1,161 @@
+"""Where a dataset version or a policy came from, or what came of it: the flywheel's loop as a tree.
+
+Dataset versions link to their parents (merge, filter, ...); a collection session links to the trained
+policies that acted in it (the corrective policy, a learned copilot), which its lineage names by exact
+version; a policy links to the dataset versions its card says it was trained on. Upwards (ancestors) a
+tree answers "which bytes and which policies is this made of"; downwards (descendants), "what was derived
+from, trained on or collected with this". A node reached twice is expanded once and marked the next time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from flywheel.errors import FlywheelError
+from flywheel.policies.registry import PolicyRegistry, PolicyVersion
+from flywheel.store.records import Version
+from flywheel.store.store import Store
+
+DATASET, POLICY = "dataset", "policy"
+POLICY_PARAMS = ("policy", "copilot")  # collect's parameters that name a trained policy
+_LEARNED_PREFIXES = ("lstm:", "vla:")
+
+
+@dataclass
+class LineageNode:
+    """One dataset version or policy in the tree, with what it links to in the tree's direction."""
+
+    kind: str  # DATASET | POLICY
+    label: str  # NAME@vN
+    detail: str  # the operation (datasets) or recipe and steps (policies), in words
+    id: str | None = None  # a dataset version's id
+    note: str = ""  # "shown above" for a node already expanded; why a linked node is missing
+    links: list[LineageNode] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": self.kind, "ref": self.label, "id": self.id, "detail": self.detail, "note": self.note or None,
+                "links": [link.to_json() for link in self.links]}
+
+    def lines(self) -> Iterator[str]:
+        """The tree as text, one node per line, drawn as `tree` draws folders."""
+        yield self._line()
+        yield from self._branches("")
+
+    def _line(self) -> str:
+        kind = "policy " if self.kind == POLICY else ""
+        ident = f"  {self.id[:12]}" if self.id else ""
+        note = f"  ({self.note})" if self.note else ""
+        return f"{kind}{self.label}{ident}  {self.detail}{note}".rstrip()
+
+    def _branches(self, prefix: str) -> Iterator[str]:
+        for position, link in enumerate(self.links):
+            last = position == len(self.links) - 1
+            yield f"{prefix}{'└── ' if last else '├── '}{link._line()}"
+            yield from link._branches(prefix + ("    " if last else "│   "))
+
+
+@dataclass
+class _Graph:
+    store: Store
+    registry: PolicyRegistry
+    descendants: bool
+    expanded: set[tuple[str, str]] = field(default_factory=set)
+    _policies: list[PolicyVersion] | None = None
+
+    @property
+    def policies(self) -> list[PolicyVersion]:
+        if self._policies is None:
+            self._policies = self.registry.versions()
+        return self._policies
+
+    def dataset(self, version: Version) -> LineageNode:
+        node = LineageNode(DATASET, str(version.key), dataset_detail(version), id=version.id)
+        if self._seen(DATASET, version.id):
+            node.note = "shown above"
+            return node
+        if self.descendants:
+            for child in self.store.catalog.children(version.key):
+                node.links.append(self.dataset(self.store.resolve(str(child))))
+            for policy in self.policies:
+                if any(entry.get("id") == version.id for entry in policy.card.get("datasets", [])):
+                    node.links.append(self.policy(policy))
+        else:
+            for parent in version.parents:
+                node.links.append(self.dataset(self.store.resolve(str(parent.key))))
+            for label in policies_named(version):
+                node.links.append(self._policy_by_label(label))
+        return node
+
+    def policy(self, version: PolicyVersion) -> LineageNode:
+        node = LineageNode(POLICY, version.label, policy_detail(version))
+        if self._seen(POLICY, version.label):
+            node.note = "shown above"
+            return node
+        if self.descendants:
+            for dataset in self.store.catalog.versions():
+                if version.label in policies_named(dataset):
+                    node.links.append(self.dataset(dataset))
+        else:
+            for entry in version.card.get("datasets", []):
+                node.links.append(self._dataset_by_entry(entry))
+        return node
+
+    def _seen(self, kind: str, identity: str) -> bool:
+        key = (kind, identity)
+        seen = key in self.expanded
+        self.expanded.add(key)
+        return seen
+
+    def _policy_by_label(self, label: str) -> LineageNode:
+        try:
+            return self.policy(self.registry.resolve(label))
+        except FlywheelError:  # removed, or trained in another workspace
+            return LineageNode(POLICY, label, "", note=f"not in {self.registry.root}")
+
+    def _dataset_by_entry(self, entry: dict[str, Any]) -> LineageNode:
+        ref, version_id = str(entry.get("ref", "?")), entry.get("id")
+        name = ref.split("@", 1)[0]
+        found = self.store.catalog.by_id(name, version_id) if version_id else None
+        if found is None:
+            return LineageNode(DATASET, ref, "", id=version_id, note=f"not in {self.store.root}")
+        return self.dataset(found)
+
+
+def policies_named(version: Version) -> list[str]:
+    """The exact policy versions a dataset version's lineage says acted in its collection."""
+    found = []
+    for key in POLICY_PARAMS:
+        value = version.lineage.params.get(key) if version.lineage.operation == "collect" else None
+        if not isinstance(value, str) or not value:
+            continue
+        if key == "copilot":
+            if not value.startswith(_LEARNED_PREFIXES):
+                continue  # a rule (force-adaptive, synergy), not a trained policy
+            value = value.split(":", 1)[1]
+        found.append(value)
+    return found
+
+
+def dataset_detail(version: Version) -> str:
+    params = version.lineage.params
+    words = [version.lineage.operation]
+    if version.lineage.operation == "collect" and params.get("mode"):
+        words.append(str(params["mode"]))
+    if params.get("where"):
+        words.append(f"where {params['where']}")
+    episodes = version.summary.episodes
+    words.append(f"· {episodes} episode{'s' if episodes != 1 else ''}")
+    return " ".join(words)
+
+
+def policy_detail(version: PolicyVersion) -> str:
+    return f"{version.card.get('recipe', '?')}, {version.card.get('steps', '?')} steps"
+
+
+def lineage(store: Store, registry: PolicyRegistry, reference: str, *, policy: bool = False,
+            descendants: bool = False) -> LineageNode:
+    """The tree from the dataset version `reference` names (a policy version when `policy`), up or down."""
+    graph = _Graph(store, registry, descendants)
+    return graph.policy(registry.resolve(reference)) if policy else graph.dataset(store.resolve(reference))

@@ -1,0 +1,88 @@
+"""The lineage tree: dataset versions, the policies that collected them, the datasets those were trained on."""
+
+import json
+
+import pytest
+
+from flywheel.lineage import lineage
+from flywheel.policies.registry import PolicyRegistry
+from flywheel.store.records import Lineage
+from flywheel.store.staging import commit, staging
+from flywheel.store.store import Store
+from flywheel.store.transfer import transfer
+
+
+def _version(store, name, *, like, operation, params, parents=()):
+    """A version with `like`'s files and the given lineage (what a session or a merge would record)."""
+    with staging(store) as area:
+        for entry in store.catalog.files(like.key):
+            area.link(entry)
+        (area.path / "NOTES.txt").write_text(name)
+        return commit(store, area, name, summary=like.summary, episodes=store.catalog.episodes(like.key),
+                      lineage=Lineage(operation, params), parents=list(parents)).version
+
+
+@pytest.fixture
+def loop(trained, rig_session, tmp_path):
+    """One turn of the flywheel in a store: D_uni, a corrective session by pi_uni (trained on D_uni), a
+    force-control session with the LSTM copilot `hand`, and their union D_next."""
+    root, vla, lstm = trained
+    with Store.open(tmp_path / "datasets") as store:
+        transfer(rig_session[0], store, [str(rig_session[1].commit.version.key)])
+        uni = store.resolve("D_uni")
+        corr = _version(store, "D_corr", like=uni, operation="collect",
+                        params={"mode": "corrective", "policy": vla.label, "copilot": "force"})
+        hand = _version(store, "D_hand", like=uni, operation="collect",
+                        params={"mode": "force-control", "copilot": f"lstm:{lstm.label}"})
+        _version(store, "D_next", like=uni, operation="merge", params={}, parents=[uni, corr, hand])
+        yield store, PolicyRegistry(root), vla, lstm
+
+
+def _labels(node):
+    return [link.label for link in node.links]
+
+
+def test_ancestors_cross_into_the_policies_that_collected_the_data(loop):
+    store, registry, vla, lstm = loop
+    tree = lineage(store, registry, "D_next")
+    assert tree.label == "D_next@v1" and tree.detail.startswith("merge")
+    assert _labels(tree) == ["D_uni@v1", "D_corr@v1", "D_hand@v1"]
+    uni, corr, hand = tree.links
+    assert _labels(corr) == [vla.label] and corr.links[0].kind == "policy"  # the copilot "force" is a rule
+    assert _labels(corr.links[0]) == ["D_uni@v1"] and corr.links[0].links[0].note == "shown above"
+    assert _labels(hand) == [lstm.label] and hand.links[0].links[0].note == "shown above"
+    text = list(tree.lines())
+    assert text[0].startswith("D_next@v1  ") and f"│   └── policy {vla.label}  uni-ahfe, 4 steps" in text
+    assert json.loads(json.dumps(tree.to_json()))["links"][1]["links"][0]["ref"] == vla.label
+
+
+def test_descendants_follow_training_and_collection(loop):
+    store, registry, vla, lstm = loop
+    down = lineage(store, registry, "D_uni", descendants=True)
+    assert _labels(down) == ["D_next@v1", lstm.label, vla.label]  # derived versions, then policies by name
+    assert [_labels(policy) for policy in down.links[1:]] == [["D_hand@v1"], ["D_corr@v1"]]
+    assert down.links[2].links[0].links[0].note == "shown above"  # D_next, reached again through pi_uni
+    collected = lineage(store, registry, vla.label, policy=True, descendants=True)
+    assert _labels(collected) == ["D_corr@v1"] and _labels(collected.links[0]) == ["D_next@v1"]
+
+
+def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path):
+    store, registry, vla, _ = loop
+    uni = store.resolve("D_uni")
+    _version(store, "D_elsewhere", like=uni, operation="collect", params={"mode": "corrective", "policy": "gone@v3"})
+    tree = lineage(store, registry, "D_elsewhere")
+    assert tree.links[0].label == "gone@v3" and tree.links[0].note.startswith("not in ")
+    with Store.open(tmp_path / "empty") as empty:
+        orphan = lineage(empty, registry, vla.label, policy=True)
+        assert orphan.links[0].label == "D_uni@v1" and orphan.links[0].note.startswith("not in ")
+
+
+def test_lineage_commands(loop, cli, monkeypatch):
+    store, registry, vla, _ = loop
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(registry.root))
+    code, out, _ = cli("--store", str(store.root), "datasets", "lineage", "D_next")
+    assert code == 0 and out.splitlines()[0].startswith("D_next@v1") and f"policy {vla.label}" in out
+    code, out, _ = cli("--store", str(store.root), "policies", "lineage", vla.label, "--down", "--json")
+    assert code == 0 and json.loads(out)["links"][0]["ref"] == "D_corr@v1"
+    code, _, err = cli("--store", str(store.root), "datasets", "lineage", "D_nope")
+    assert code == 4 and "no dataset named 'D_nope'" in err
