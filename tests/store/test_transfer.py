@@ -166,3 +166,23 @@ def test_a_number_taken_while_the_version_was_built_is_refused(algebra_store, ot
                lineage=Lineage("copy"), seq=1)
     assert [str(v.key) for v in algebra_store.catalog.versions()] == ["D_a@v1", "D_b@v1"]
     assert algebra_store.resolve("D_b").id != held.id
+
+
+@pytest.mark.parametrize("point", ["ingest", "after-rename", "after-commit"])
+def test_a_killed_push_leaves_whole_versions_and_a_rerun_finishes_it(merged_store, tmp_path, flywheel_process, point):
+    from flywheel.store.staging import CRASH_ENV
+
+    shared = tmp_path / "shared"
+    push = ("--store", str(merged_store.root), "datasets", "push", "D_ab", "--to", str(shared))
+    killed = flywheel_process(*push, env={CRASH_ENV: point})
+    assert killed.returncode == -9
+    with open_remote(shared, create=False) as remote:
+        assert [str(v.key) for v in remote.catalog.versions()] == (["D_a@v1"] if point == "after-commit" else [])
+        assert verify(remote).ok
+    again = flywheel_process(*push, "--json")
+    assert again.returncode == 0, again.stderr
+    done = json.loads(again.stdout)
+    assert done["copied"] == (["D_b@v1", "D_ab@v1"] if point == "after-commit" else ["D_a@v1", "D_b@v1", "D_ab@v1"])
+    with open_remote(shared, create=False) as remote:
+        assert _snapshot(remote) == _snapshot(merged_store) and verify(remote).ok
+        assert not any(remote.layout.staging.iterdir())
