@@ -3,22 +3,65 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
-from flywheel.algebra.derive import matching
+from flywheel.algebra.derive import known_fields, matching
 from flywheel.algebra.source import SourceVersion
 from flywheel.episode_meta import METADATA_FILE, checked_value
 from flywheel.errors import UsageError
-from flywheel.store.records import EpisodeRecord, Lineage
+from flywheel.store.records import BUILTIN_EPISODE_FIELDS, EpisodeRecord, Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
 
 
-def list_episodes(store: Store, reference: str, *, where: str | None = None) -> list[EpisodeRecord]:
+class EpisodeGroup(NamedTuple):
+    """The episodes that share one value of a field: how many, their frames, how their success is labelled."""
+
+    value: Any
+    episodes: int
+    frames: int
+    succeeded: int
+    failed: int
+    unlabelled: int
+
+
+def list_episodes(store: Store, reference: str, *, where: str | None = None,
+                  fields: Sequence[str] | None = None) -> list[EpisodeRecord]:
+    """The episodes `where` keeps; with `fields`, their metadata cut to those fields (built-in ones stay)."""
     source = SourceVersion(store, store.resolve(reference))
-    return [record for _, record in matching([source], where)]
+    if fields is not None:
+        _check_known(fields, known_fields([source]), option="--fields")
+    kept = [record for _, record in matching([source], where)]
+    if fields is None:
+        return kept
+    return [dataclasses.replace(record, metadata={key: record.metadata.get(key) for key in fields
+                                                  if key not in BUILTIN_EPISODE_FIELDS}) for record in kept]
+
+
+def group_episodes(store: Store, reference: str, *, by: str, where: str | None = None) -> list[EpisodeGroup]:
+    """The episodes `where` keeps, counted by their value of `by`: the most frequent value first."""
+    source = SourceVersion(store, store.resolve(reference))
+    _check_known([by], known_fields([source]), option="--by")
+    groups: dict[str, tuple[Any, list[EpisodeRecord]]] = {}
+    for _, record in matching([source], where):
+        value = record.fields().get(by)
+        groups.setdefault(json.dumps(value, sort_keys=True), (value, []))[1].append(record)
+    counted = [EpisodeGroup(value, len(records), sum(r.length for r in records),
+                            sum(r.metadata.get("success") is True for r in records),
+                            sum(r.metadata.get("success") is False for r in records),
+                            sum(r.metadata.get("success") is None for r in records))
+               for value, records in groups.values()]
+    return sorted(counted, key=lambda group: (-group.episodes, json.dumps(group.value, sort_keys=True)))
+
+
+def _check_known(fields: Sequence[str], known: set[str], *, option: str) -> None:
+    unknown = [field for field in fields if field not in known]
+    if not fields or unknown:
+        what = f"unknown field {unknown[0]!r}" if unknown else "no field given"
+        raise UsageError(f"{option} {','.join(fields)!r}: {what}; known fields: {', '.join(sorted(known))}")
 
 
 def set_metadata(

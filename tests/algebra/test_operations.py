@@ -257,6 +257,25 @@ def test_diff_reports_episodes_schema_and_stats(algebra_store):
     assert back.removed == [0, 1] and back.added == []
 
 
+def test_episodes_are_listed_with_chosen_fields_and_counted_by_a_field(algebra_store):
+    from flywheel.algebra.episodes import EpisodeGroup, group_episodes
+
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[0, 1], values={"object": "mug", "success": True})
+    set_metadata(store, "D_b", episodes=[2], values={"object": "cup", "success": False, "reviewer": "ana"})
+    assert group_episodes(store, "D_b", by="object") == [EpisodeGroup("mug", 2, 16, 2, 0, 0),
+                                                         EpisodeGroup("cup", 1, 8, 0, 1, 0)]
+    assert group_episodes(store, "D_b@v1", by="success") == [EpisodeGroup(None, 3, 24, 0, 0, 3)]
+    assert group_episodes(store, "D_b", by="reviewer", where="object == 'mug'") == [EpisodeGroup(None, 2, 16, 2, 0, 0)]
+    assert group_episodes(store, "D_b", by="length") == [EpisodeGroup(8, 3, 24, 2, 1, 0)]
+    chosen = list_episodes(store, "D_b", fields=["object", "length"], where="success")
+    assert [(e.index, e.length, e.metadata) for e in chosen] == [(0, 8, {"object": "mug"}), (1, 8, {"object": "mug"})]
+    with pytest.raises(UsageError, match=r"--fields 'object,weight': unknown field 'weight'; known fields: .*reviewer"):
+        list_episodes(store, "D_b", fields=["object", "weight"])
+    with pytest.raises(UsageError, match=r"--by 'weight': unknown field"):
+        group_episodes(store, "D_b", by="weight")
+
+
 def test_episode_metadata_edits_make_a_new_version_sharing_every_other_file(algebra_store):
     store = algebra_store
     before = store.resolve("D_a")

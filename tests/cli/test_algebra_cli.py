@@ -18,6 +18,14 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     code, out, _ = cli("episodes", "D_ab", "--where", "success == true", "--json")
     assert [e["episode_index"] for e in json.loads(out)] == [0, 3]
     assert "OPERATOR" in cli("episodes", "D_ab")[1]
+    code, out, _ = cli("episodes", "D_ab", "--fields", "operator,length")
+    assert code == 0 and out.splitlines()[0].split() == ["EPISODE", "OPERATOR", "LENGTH"]
+    code, out, _ = cli("episodes", "D_ab", "--by", "operator")
+    assert code == 0 and [line.split() for line in out.splitlines()[1:3]] == [["-", "3", "26", "0", "0", "3"],
+                                                                             ["ana", "2", "18", "2", "0", "0"]]
+    assert out.splitlines()[-1].split() == ["total", "5", "44", "2", "0", "3"]
+    code, _, err = cli("episodes", "D_ab", "--by", "weight")
+    assert code == EXIT_CODES[UsageError] and err.count("\n") == 1 and "unknown field 'weight'" in err
     code, out, _ = cli("filter", "D_ab", "--where", "operator == 'ana'", "--into", "D_ana")
     assert code == 0 and "created D_ana@v1" in out and "2 episodes" in out
     code, out, _ = cli("split", "D_ab", "--into", "D_tr=0.6", "--into", "D_va=0.4", "--seed", "1", "--json")

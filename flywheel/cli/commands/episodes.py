@@ -1,4 +1,4 @@
-"""`flywheel episodes [list] REF [--where EXPR]` and `flywheel episodes set REF --episode N key=value ...`."""
+"""`flywheel episodes [list] REF [--where EXPR] [--fields F,... | --by F]` and `flywheel episodes set REF --episode N key=value ...`."""
 
 from __future__ import annotations
 
@@ -17,6 +17,11 @@ def register(subparsers, common) -> None:
                           common=common, json_output=True)
     listing.add_argument("reference", metavar="REF")
     listing.add_argument("--where", metavar="EXPR")
+    shape = listing.add_mutually_exclusive_group()
+    shape.add_argument("--fields", metavar="FIELD,...", type=_field_list,
+                       help="the columns to show, in order (metadata fields, length, task, content_hash)")
+    shape.add_argument("--by", metavar="FIELD",
+                       help="count the episodes by their value of FIELD instead: episodes, frames, success labels")
     listing.set_defaults(handler=run_list)
     edit = add_command(verbs, "set", help="new version with edited episode metadata (e.g. relabel success)",
                        example="flywheel episodes set D_uni --episode 4 success=false reviewer=alice",
@@ -39,18 +44,44 @@ def normalise_argv(argv: list[str]) -> list[str]:
     return argv
 
 
+def _field_list(text: str) -> list[str]:
+    return [field.strip() for field in text.split(",") if field.strip()]
+
+
 def run_list(ctx: Context) -> int:
     from flywheel.algebra.episodes import list_episodes
 
-    records = list_episodes(ctx.store, ctx.args.reference, where=ctx.args.where)
+    if ctx.args.by is not None:
+        return _run_groups(ctx)
+    fields = ctx.args.fields
+    records = list_episodes(ctx.store, ctx.args.reference, where=ctx.args.where, fields=fields)
 
     def human() -> None:
+        if fields is not None:
+            rows = [(str(r.index), *(_cell(r.fields().get(k)) for k in fields)) for r in records]
+            print(table(rows, ("EPISODE", *(k.upper() for k in fields))))
+            return
         keys = sorted({k for r in records for k in r.metadata})
         rows = [(str(r.index), str(r.length), r.content_hash[:SHORT_ID], *(_cell(r.metadata.get(k)) for k in keys),
                  r.task or "") for r in records]
         print(table(rows, ("EPISODE", "LENGTH", "CONTENT", *(k.upper() for k in keys), "TASK")))
 
     ctx.emit([r.to_json() for r in records], human)
+    return 0
+
+
+def _run_groups(ctx: Context) -> int:
+    from flywheel.algebra.episodes import EpisodeGroup, group_episodes
+
+    groups = group_episodes(ctx.store, ctx.args.reference, by=ctx.args.by, where=ctx.args.where)
+
+    def human() -> None:
+        counts = EpisodeGroup._fields[1:]
+        rows = [(_cell(g.value), *(str(getattr(g, count)) for count in counts)) for g in groups]
+        rows.append(("total", *(str(sum(getattr(g, count) for g in groups)) for count in counts)))
+        print(table(rows, (ctx.args.by.upper(), *(count.upper() for count in counts))))
+
+    ctx.emit([g._asdict() for g in groups], human)
     return 0
 
 
