@@ -19,6 +19,7 @@ DEFAULTS: dict[str, Any] = {
     "user.name": "",
     "ui.progress": True,
     "remote.path": "",
+    "remote.policies": "",
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off", ""}
@@ -64,6 +65,11 @@ class Config:
     def remote_root(self) -> Path | None:
         """The default store to push to and pull from; None when `remote.path` is empty."""
         return self._path("remote.path") if str(self.value("remote.path")).strip() else None
+
+    @property
+    def remote_policies(self) -> Path | None:
+        """The default policies folder to push to and pull from; None when `remote.policies` is empty."""
+        return self._path("remote.policies") if str(self.value("remote.policies")).strip() else None
 
     @property
     def user(self) -> str:
@@ -164,4 +170,5 @@ def default_config_text() -> str:
         "progress = true        # progress bars on a terminal\n\n"
         "[remote]\n"
         'path = ""              # the store `datasets push` / `pull` use without --to / --from (e.g. a shared mount)\n'
+        'policies = ""          # the policies folder `policies push` / `pull` use without --to / --from\n'
     )

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flywheel.errors import NotFoundError
+from flywheel.errors import ConflictError, NotFoundError
 from flywheel.store.refs import parse_reference, sequence_number
 
 CARD = "card.json"
@@ -74,13 +74,17 @@ class PolicyRegistry:
             fcntl.flock(lock, fcntl.LOCK_EX)
             yield
 
-    def register(self, name: str, staged: Path, card: dict[str, Any]) -> PolicyVersion:
-        """Move a staged folder (weights written) into place as the next version of `name`, with its card."""
+    def register(self, name: str, staged: Path, card: dict[str, Any], *, seq: int | None = None) -> PolicyVersion:
+        """Move a staged folder (weights written) into place as the next version of `name` (or as
+        `name@v<seq>`, which must be free), with its card."""
         parse_reference(name)
         (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
         with self._locked():
             existing = self.versions(name)
-            seq = existing[-1].seq + 1 if existing else 1
+            if seq is None:
+                seq = existing[-1].seq + 1 if existing else 1
+            elif (self.root / name / f"v{seq}").exists():
+                raise ConflictError(f"{name}@v{seq} already exists in {self.root}")
             target = self.root / name / f"v{seq}"
             target.parent.mkdir(parents=True, exist_ok=True)
             card = {**card, "name": name, "version": f"v{seq}"}

@@ -1,0 +1,94 @@
+"""`policies push` / `pull`: copy trained policy versions between two policies folders, unchanged.
+
+A policy keeps its name and version number, so `pi_uni@v2` and its card (recipe, steps, the dataset
+version ids it was trained on) mean the same weights on the training machine and at the rig. A version
+the other folder already holds with the same files is skipped; one whose number there holds other
+files is refused unless `renumber`. Files are hashed before and while they are copied, and a version
+appears there complete or not at all (staged, then renamed into place under the folder's lock).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
+from flywheel.policies.registry import CARD, PolicyRegistry, PolicyVersion
+from flywheel.store.manifest import FileEntry, hash_file, hash_stream, walk_files
+
+
+@dataclass
+class PolicyTransferReport:
+    """What a transfer did: versions copied, versions already there, and bytes moved."""
+
+    copied: list[str] = field(default_factory=list)
+    present: list[str] = field(default_factory=list)
+    renumbered: dict[str, str] = field(default_factory=dict)  # here -> there, under `renumber`
+    bytes_copied: int = 0
+
+
+def open_policies(root: Path, *, create: bool) -> PolicyRegistry:
+    """The policies folder at `root`; a missing one is made only when `create` (pushing, not pulling)."""
+    root = Path(root).expanduser().absolute()
+    if root.exists() and not root.is_dir():
+        raise UsageError(f"{root}: a file, not a policies folder")
+    if not root.exists():
+        if not create:
+            raise NotFoundError(f"{root}: no policies folder there; check the path")
+        root.mkdir(parents=True)
+    registry = PolicyRegistry(root)
+    if any(root.iterdir()) and not registry.versions() and not (root / ".lock").exists():
+        raise UsageError(f"{root}: a folder that holds no policies and is not empty; give a policies folder")
+    return registry
+
+
+def manifest(folder: Path) -> list[FileEntry]:
+    """Every file of a policy version with its sha256 and size, sorted by path."""
+    return [FileEntry(relative, *hash_file(folder / relative)) for relative in walk_files(folder)]
+
+
+def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references: Sequence[str], *,
+                      renumber: bool = False) -> PolicyTransferReport:
+    """Copy the policy versions `references` name in `source` into `target`; all are checked before any is copied."""
+    if Path(source.root).absolute() == Path(target.root).absolute():
+        raise UsageError(f"{source.root} is both ends of the transfer; push to or pull from another policies folder")
+    if not references:
+        raise UsageError("name at least one policy version to transfer (NAME or NAME@v2)")
+    report = PolicyTransferReport()
+    asked = list({version.label: version for version in (source.resolve(r) for r in references)}.values())
+    plan: list[tuple[PolicyVersion, list[FileEntry], int | None]] = []
+    for version in asked:
+        files = manifest(version.path)
+        there = Path(target.root) / version.name / f"v{version.seq}"
+        if not (there / CARD).is_file():
+            plan.append((version, files, version.seq))
+        elif manifest(there) == files:
+            report.present.append(version.label)
+        elif renumber:
+            plan.append((version, files, None))
+        else:
+            raise ConflictError(f"{version.label} in {target.root} holds other files: the two folders' histories of "
+                                f"{version.name} diverge; pass --renumber to give it the next free number there")
+    for version, files, seq in plan:
+        copied = _copy(version, files, target, seq=seq)
+        report.copied.append(version.label)
+        report.bytes_copied += sum(entry.size for entry in files)
+        if copied.label != version.label:
+            report.renumbered[version.label] = copied.label
+    return report
+
+
+def _copy(version: PolicyVersion, files: Sequence[FileEntry], target: PolicyRegistry, *, seq: int | None) -> PolicyVersion:
+    staged = target.staging()
+    try:
+        for entry in files:
+            destination = staged / entry.path
+            destination.parent.mkdir(parents=True, exist_ok=True)
+            with open(version.path / entry.path, "rb") as reader, open(destination, "xb") as writer:
+                sha256, _ = hash_stream(reader, sink=writer)
+            if sha256 != entry.sha256:
+                raise IntegrityError(f"{version.path / entry.path}: changed while it was copied; copy it again")
+        return target.register(version.name, staged, version.card, seq=seq)
+    finally:
+        target.discard(staged)  # gone once registered (renamed away); what is left of a failed copy

@@ -1,0 +1,83 @@
+"""Pushing and pulling trained policy versions between policies folders."""
+
+import json
+import shutil
+
+import pytest
+
+from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
+from flywheel.policies.registry import PolicyRegistry
+from flywheel.policies.transfer import _copy, manifest, open_policies, transfer_policies
+
+
+@pytest.fixture
+def here(trained, tmp_path):
+    """A private copy of the trained policies (pi_uni@v1, hand@v1), so tests may change it."""
+    root, _, _ = trained
+    shutil.copytree(root, tmp_path / "here")
+    return PolicyRegistry(tmp_path / "here")
+
+
+def test_push_copies_versions_unchanged_and_once(here, tmp_path):
+    there = open_policies(tmp_path / "there", create=True)
+    report = transfer_policies(here, there, ["pi_uni", "hand@v1", "pi_uni@v1"])
+    assert report.copied == ["pi_uni@v1", "hand@v1"] and report.present == [] and report.bytes_copied > 0
+    for label in report.copied:
+        assert manifest(there.resolve(label).path) == manifest(here.resolve(label).path)
+        assert there.resolve(label).card == here.resolve(label).card
+    again = transfer_policies(here, there, ["pi_uni"])
+    assert again.copied == [] and again.present == ["pi_uni@v1"]
+    back = transfer_policies(there, open_policies(tmp_path / "laptop", create=True), ["hand"])
+    assert back.copied == ["hand@v1"]
+
+
+def test_a_diverged_version_is_refused_unless_renumbered(here, trained, tmp_path):
+    root, _, _ = trained
+    shutil.copytree(root, tmp_path / "there")
+    there = PolicyRegistry(tmp_path / "there")
+    card = there.resolve("pi_uni@v1").path / "card.json"
+    card.write_text(card.read_text().replace('"steps": 4', '"steps": 5'))  # another run of the same name
+    with pytest.raises(ConflictError, match=r"pi_uni@v1 in .* holds other files.*--renumber"):
+        transfer_policies(here, there, ["hand", "pi_uni"])
+    assert [v.label for v in there.versions()] == ["hand@v1", "pi_uni@v1"]  # nothing copied, not even hand
+    report = transfer_policies(here, there, ["pi_uni"], renumber=True)
+    assert report.renumbered == {"pi_uni@v1": "pi_uni@v2"}
+    moved = there.resolve("pi_uni@v2")
+    assert moved.card["version"] == "v2" and moved.card["datasets"] == here.resolve("pi_uni@v1").card["datasets"]
+
+
+def test_a_file_changed_while_copying_registers_nothing(here, tmp_path):
+    there = open_policies(tmp_path / "there", create=True)
+    version = here.resolve("hand")
+    files = manifest(version.path)
+    weights = version.path / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[::-1])
+    with pytest.raises(IntegrityError, match="model.safetensors: changed while it was copied"):
+        _copy(version, files, there, seq=version.seq)
+    assert there.versions() == [] and not any((there.root / ".staging").iterdir())
+
+
+def test_what_is_not_a_policies_folder_is_refused(here, tmp_path):
+    crowded = tmp_path / "crowded"
+    crowded.mkdir()
+    (crowded / "notes.txt").write_text("not policies")
+    with pytest.raises(UsageError, match="holds no policies and is not empty"):
+        open_policies(crowded, create=True)
+    with pytest.raises(NotFoundError, match="no policies folder there"):
+        open_policies(tmp_path / "missing", create=False)
+    with pytest.raises(UsageError, match="both ends"):
+        transfer_policies(here, PolicyRegistry(here.root), ["hand"])
+
+
+def test_policy_push_and_pull_commands(cli, workspace, here, tmp_path, monkeypatch):
+    shared = tmp_path / "shared-policies"
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(here.root))
+    monkeypatch.setenv("FLYWHEEL_REMOTE_POLICIES", str(shared))
+    code, out, _ = cli("policies", "push", "pi_uni", "--json")
+    assert code == 0 and json.loads(out)["copied"] == ["pi_uni@v1"] and json.loads(out)["folder"] == str(shared)
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(tmp_path / "rig-policies"))
+    code, out, _ = cli("policies", "pull", "pi_uni@v1")
+    assert code == 0 and "copied pi_uni@v1" in out
+    assert cli("policies", "show", "pi_uni@v1")[0] == 0
+    code, _, err = cli("policies", "pull", "hand", "--from", str(tmp_path / "nowhere"))
+    assert code == 4 and err.count("\n") == 1 and "no policies folder there" in err
