@@ -109,6 +109,8 @@ class _Graph:
         return seen
 
     def _policy_by_label(self, label: str) -> LineageNode:
+        if "@" not in label:  # recorded before copilots were pinned: the latest version may not be the one
+            return LineageNode(POLICY, label, "", note="version not recorded")
         try:
             return self.policy(self.registry.resolve(label))
         except FlywheelError:  # removed, or trained in another workspace

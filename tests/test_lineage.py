@@ -72,6 +72,9 @@ def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path)
     _version(store, "D_elsewhere", like=uni, operation="collect", params={"mode": "corrective", "policy": "gone@v3"})
     tree = lineage(store, registry, "D_elsewhere")
     assert tree.links[0].label == "gone@v3" and tree.links[0].note.startswith("not in ")
+    _version(store, "D_unpinned", like=uni, operation="collect", params={"mode": "force-control", "copilot": "lstm:hand"})
+    unpinned = lineage(store, registry, "D_unpinned").links[0]
+    assert (unpinned.label, unpinned.note, unpinned.links) == ("hand", "version not recorded", [])
     with Store.open(tmp_path / "empty") as empty:
         orphan = lineage(empty, registry, vla.label, policy=True)
         assert orphan.links[0].label == "D_uni@v1" and orphan.links[0].note.startswith("not in ")
