@@ -63,6 +63,10 @@ def register(subparsers, common) -> None:
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
 
+    du = verb("du", "bytes per version, those no other version shares (what rm then gc frees), and the store's total",
+              "flywheel datasets du D_uni", run_du, True)
+    du.add_argument("name", metavar="NAME", nargs="?", help="one dataset's versions (default: all)")
+
     lineage = verb("lineage", "the tree of versions and policies a version came from (or, with --down, led to)",
                    "flywheel datasets lineage D_uni_1 --down", run_lineage, True)
     lineage.add_argument("reference", metavar="REF")
@@ -262,4 +266,24 @@ def run_lineage(ctx: Context, *, policy: bool = False) -> int:
     tree = lineage(ctx.store, PolicyRegistry(ctx.config.policies_root), ctx.args.reference, policy=policy,
                    descendants=ctx.args.down)
     ctx.emit(tree.to_json(), lambda: print("\n".join(tree.lines())))
+    return 0
+
+
+def run_du(ctx: Context) -> int:
+    from flywheel.store.usage import disk_usage
+
+    report = disk_usage(ctx.store, ctx.args.name)
+    data = {"versions": [{"version": str(v.key), "bytes": v.bytes, "unique_bytes": v.unique_bytes, "tags": list(v.tags)}
+                         for v in report.versions],
+            "version_bytes": report.version_bytes, "stored_bytes": report.stored_bytes,
+            "unused_bytes": report.unused_bytes}
+
+    def human() -> None:
+        rows = [(str(v.key), human_bytes(v.bytes), human_bytes(v.unique_bytes), ",".join(v.tags) or "-")
+                for v in report.versions]
+        print(table(rows, ("VERSION", "SIZE", "ONLY HERE", "TAGS")))
+        print(f"store: {human_bytes(report.version_bytes)} in versions, {human_bytes(report.stored_bytes)} stored "
+              f"(each body once), {human_bytes(report.unused_bytes)} unused (`flywheel datasets gc` frees it)")
+
+    ctx.emit(data, human)
     return 0

@@ -1,0 +1,48 @@
+"""`datasets du`: how much each version holds, how much of it no other version shares, and the store's total."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+from flywheel.store.layout import store_lock
+from flywheel.store.records import VersionKey
+from flywheel.store.store import Store
+
+
+@dataclass(frozen=True)
+class VersionUsage:
+    """One version's bytes: all its files, and those no other version uses (what `rm` then `gc` would free)."""
+
+    key: VersionKey
+    bytes: int
+    unique_bytes: int
+    tags: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class UsageReport:
+    """Per-version usage, with the store's totals: bytes in versions, distinct bodies kept, and unused bodies."""
+
+    versions: list[VersionUsage]
+    version_bytes: int  # every version's files counted in full
+    stored_bytes: int  # the distinct bodies versions use, each once
+    unused_bytes: int  # bodies no version uses any more (`flywheel datasets gc` frees them)
+
+
+def disk_usage(store: Store, name: str | None = None) -> UsageReport:
+    """Usage of every version (of `name`, if given) and of the whole store."""
+    every = store.catalog.versions()
+    bodies = {key: {entry.sha256: entry.size for entry in store.catalog.files(key)} for key in (v.key for v in every)}
+    users = Counter(sha256 for held in bodies.values() for sha256 in held)
+    sizes = {sha256: size for held in bodies.values() for sha256, size in held.items()}
+    shown = store.versions(name) if name is not None else every
+    rows = [VersionUsage(v.key, v.bytes, sum(size for sha256, size in bodies[v.key].items() if users[sha256] == 1),
+                         v.tags) for v in shown]
+    unused = 0
+    with store_lock(store.layout, exclusive=False):  # gc, which removes bodies, waits
+        for bucket in store.layout.objects.iterdir() if store.layout.objects.exists() else ():
+            for body in bucket.iterdir():
+                if bucket.name + body.name not in sizes:
+                    unused += body.stat().st_size
+    return UsageReport(rows, sum(v.bytes for v in every), sum(sizes.values()), unused)

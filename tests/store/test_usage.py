@@ -1,0 +1,30 @@
+"""`datasets du`: per-version bytes, the bytes only a version holds, and the store's totals."""
+
+from flywheel.store.remove import collect_garbage, remove_version
+from flywheel.store.usage import disk_usage
+
+
+def _on_disk(store) -> int:
+    return sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
+
+
+def test_only_here_is_what_rm_then_gc_frees(algebra_store, cli):
+    from flywheel.algebra.merge import merge_versions
+
+    store = algebra_store
+    merge_versions(store, ["D_a", "D_b"], into="D_ab")
+    report = disk_usage(store)
+    by_key = {str(v.key): v for v in report.versions}
+    assert list(by_key) == ["D_a@v1", "D_ab@v1", "D_b@v1"]
+    assert report.version_bytes == sum(v.bytes for v in report.versions)
+    assert report.stored_bytes == _on_disk(store) < report.version_bytes and report.unused_bytes == 0
+    merged = by_key["D_ab@v1"]
+    assert 0 < merged.unique_bytes < merged.bytes  # it links its parents' videos and D_a's data file
+    remove_version(store, "D_ab")
+    assert disk_usage(store).unused_bytes == merged.unique_bytes
+    assert collect_garbage(store).bytes == merged.unique_bytes
+    after = disk_usage(store, "D_a")
+    assert [str(v.key) for v in after.versions] == ["D_a@v1"] and after.unused_bytes == 0
+    assert after.versions[0].unique_bytes > by_key["D_a@v1"].unique_bytes  # what it shared with D_ab is its own now
+    code, out, _ = cli("--store", str(store.root), "datasets", "du", "D_b")
+    assert code == 0 and out.splitlines()[1].startswith("D_b@v1") and "0 B unused" in out
