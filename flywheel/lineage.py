@@ -72,7 +72,7 @@ class _Graph:
 
     def dataset(self, version: Version) -> LineageNode:
         node = LineageNode(DATASET, str(version.key), dataset_detail(version), id=version.id)
-        if self._seen(DATASET, version.id):
+        if self._seen(DATASET, str(version.key)):  # by place: a filter that keeps all has its source's id
             node.note = "shown above"
             return node
         if self.descendants:

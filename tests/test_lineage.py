@@ -12,12 +12,13 @@ from flywheel.store.store import Store
 from flywheel.store.transfer import transfer
 
 
-def _version(store, name, *, like, operation, params, parents=()):
-    """A version with `like`'s files and the given lineage (what a session or a merge would record)."""
+def _version(store, name, *, like, operation, params, parents=(), same_content=False):
+    """A version with `like`'s files (and a note, unless `same_content`) and the given lineage."""
     with staging(store) as area:
         for entry in store.catalog.files(like.key):
             area.link(entry)
-        (area.path / "NOTES.txt").write_text(name)
+        if not same_content:
+            (area.path / "NOTES.txt").write_text(name)
         return commit(store, area, name, summary=like.summary, episodes=store.catalog.episodes(like.key),
                       lineage=Lineage(operation, params), parents=list(parents)).version
 
@@ -64,6 +65,16 @@ def test_descendants_follow_training_and_collection(loop):
     assert down.links[2].links[0].links[0].note == "shown above"  # D_next, reached again through pi_uni
     collected = lineage(store, registry, vla.label, policy=True, descendants=True)
     assert _labels(collected) == ["D_corr@v1"] and _labels(collected.links[0]) == ["D_next@v1"]
+
+
+def test_versions_with_one_content_under_two_names_are_two_nodes(loop):
+    store, registry, _, _ = loop
+    uni = store.resolve("D_uni")
+    kept = _version(store, "D_all", like=uni, operation="filter", params={"where": "true"}, parents=[uni],
+                    same_content=True)
+    assert kept.id == uni.id  # a filter that keeps every episode: the same bytes, so the same id
+    tree = lineage(store, registry, "D_all")
+    assert tree.detail.startswith("filter where true") and _labels(tree) == ["D_uni@v1"] and tree.links[0].note == ""
 
 
 def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path):
