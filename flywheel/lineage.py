@@ -79,7 +79,7 @@ class _Graph:
             for child in self.store.catalog.children(version.key):
                 node.links.append(self.dataset(self.store.resolve(str(child))))
             for policy in self.policies:
-                if any(entry.get("id") == version.id for entry in policy.card.get("datasets", [])):
+                if any(_names(entry, version) for entry in policy.card.get("datasets", [])):
                     node.links.append(self.policy(policy))
         else:
             for parent in version.parents:
@@ -123,6 +123,12 @@ class _Graph:
         if found is None:
             return LineageNode(DATASET, ref, "", id=version_id, note=f"not in {self.store.root}")
         return self.dataset(found)
+
+
+def _names(entry: dict[str, Any], version: Version) -> bool:
+    """Whether a card's dataset entry is this version: its id, under its name (a filter that keeps all
+    episodes has its source's id)."""
+    return entry.get("id") == version.id and str(entry.get("ref", "")).split("@", 1)[0] == version.name
 
 
 def policies_named(version: Version) -> list[str]:

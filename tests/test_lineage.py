@@ -75,6 +75,7 @@ def test_versions_with_one_content_under_two_names_are_two_nodes(loop):
     assert kept.id == uni.id  # a filter that keeps every episode: the same bytes, so the same id
     tree = lineage(store, registry, "D_all")
     assert tree.detail.startswith("filter where true") and _labels(tree) == ["D_uni@v1"] and tree.links[0].note == ""
+    assert _labels(lineage(store, registry, "D_all", descendants=True)) == []  # the policies were trained on D_uni
 
 
 def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path):
