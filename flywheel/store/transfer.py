@@ -10,7 +10,9 @@ so an interrupted transfer leaves complete versions only, and running it again c
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable, Iterable, Sequence
+import tempfile
+from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
@@ -55,26 +57,46 @@ def ancestry_order(roots: Iterable[Node], parents: Callable[[Node], Sequence[Nod
     return ordered
 
 
-def open_remote(root: Path, *, create: bool, progress: bool = False) -> Store:
-    """The store at `root`; a new or empty folder becomes one only when `create` (pushing, not pulling)."""
+def is_store(root: Path, *, create: bool) -> bool:
+    """Whether `root` holds a store; False for a new or empty folder that may become one (only when `create`,
+    pushing, not pulling); anything else is refused."""
     root = Path(root).expanduser().absolute()
-    layout = StoreLayout(root)
-    if layout.catalog.is_file():
-        return Store.open(root, progress=progress)
+    if StoreLayout(root).catalog.is_file():
+        return True
     if root.exists() and not root.is_dir():
         raise UsageError(f"{root}: a file, not a Flywheel store; give a store's folder")
     if not create:
         raise NotFoundError(f"{root}: no Flywheel store there (no .flywheel/catalog.sqlite); check the path")
     if root.exists() and any(root.iterdir()):
         raise UsageError(f"{root}: a folder that is not a Flywheel store and not empty; push to a store or a new folder")
-    return Store.open(root, progress=progress)
+    return False
 
 
-def transfer(source: Store, target: Store, references: Sequence[str], *, renumber: bool = False) -> TransferReport:
+def open_remote(root: Path, *, create: bool, progress: bool = False) -> Store:
+    """The store at `root`; a new or empty folder becomes one only when `create` (pushing, not pulling)."""
+    is_store(root, create=create)
+    return Store.open(Path(root).expanduser().absolute(), progress=progress)
+
+
+@contextmanager
+def remote_store(root: Path, *, create: bool, dry_run: bool = False, progress: bool = False) -> Iterator[Store]:
+    """`open_remote` for one transfer; a dry run against a folder that is no store yet sees an empty store
+    and creates nothing."""
+    if dry_run and not is_store(root, create=create):
+        with tempfile.TemporaryDirectory(prefix="flywheel-dry-run-") as scratch, Store.open(Path(scratch)) as empty:
+            yield empty
+        return
+    with open_remote(root, create=create, progress=progress) as store:
+        yield store
+
+
+def transfer(source: Store, target: Store, references: Sequence[str], *, renumber: bool = False,
+             dry_run: bool = False) -> TransferReport:
     """Copy the versions `references` name in `source`, and their ancestors, into `target`.
 
     A sequence number that `target` already uses for other content is a divergence: refused, before anything
-    is copied, unless `renumber`, which gives such versions the next free number there."""
+    is copied, unless `renumber`, which gives such versions the next free number there. With `dry_run` the
+    report says what would be copied and linked, and nothing is written."""
     if source.root == target.root:
         raise UsageError(f"{source.root} is both ends of the transfer; push to or pull from another store")
     if not references:
@@ -90,6 +112,9 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
 
         history = [known[key] for key in ancestry_order(list(known), parent_keys)]
         placement = _place(target, history, renumber=renumber, report=report)
+        if dry_run:
+            _preview(source, target, history, placement, report)
+            return report
         total = sum(version.bytes for version in history if version.key not in report.present)
         with progress_bar(total=total, description=f"copying into {target.root.name}",
                           enabled=source.progress or target.progress) as advance:
@@ -103,6 +128,28 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
                 if there.key != version.key:
                     report.renumbered[version.key] = there.key
     return report
+
+
+def _preview(source: Store, target: Store, history: Sequence[Version], placement: dict[VersionKey, int | None],
+             report: TransferReport) -> None:
+    """Fill `report` as the transfer would, writing nothing: bodies a version before it brings count as held."""
+    held: set[str] = set()
+    numbers = {version.name: {v.seq for v in target.catalog.versions(version.name)} for version in history}
+    for version in history:
+        if version.key in report.present:
+            continue
+        seq = placement[version.key]
+        if seq is None:  # the next free number at its turn, as the commit will take it
+            seq = max(numbers[version.name], default=0) + 1
+            report.renumbered[version.key] = VersionKey(version.name, seq)
+        numbers[version.name].add(seq)
+        report.copied.append(version.key)
+        for entry in source.catalog.files(version.key):
+            if entry.sha256 in held or target.layout.object_path(entry.sha256).is_file():
+                report.bytes_linked += entry.size
+            else:
+                held.add(entry.sha256)
+                report.bytes_copied += entry.size
 
 
 def _parents(store: Store, version: Version) -> list[Version]:

@@ -50,6 +50,16 @@ def test_push_carries_the_version_and_its_history(merged_store, remote):
     assert there.num_episodes == here.summary.episodes and there.num_frames == here.summary.frames
 
 
+def test_a_dry_run_reports_what_the_transfer_then_does_and_writes_nothing(merged_store, remote):
+    preview = transfer(merged_store, remote, ["D_ab"], dry_run=True)
+    assert remote.catalog.versions() == [] and not any(remote.layout.objects.iterdir())
+    done = transfer(merged_store, remote, ["D_ab"])
+    assert (preview.copied, preview.bytes_copied, preview.bytes_linked) == (done.copied, done.bytes_copied,
+                                                                            done.bytes_linked)
+    again = transfer(merged_store, remote, ["D_ab"], dry_run=True)
+    assert again.copied == [] and len(again.present) == 3
+
+
 def test_a_second_transfer_copies_nothing_and_pulling_back_gives_the_same_ids(merged_store, remote, tmp_path):
     transfer(merged_store, remote, ["D_ab"])
     again = transfer(merged_store, remote, ["D_ab", "D_a"])
@@ -70,8 +80,11 @@ def test_a_diverged_history_is_refused_before_anything_is_copied(merged_store, r
     assert sorted(remote.layout.objects.rglob("*")) == objects_before
     assert not any(remote.layout.staging.iterdir())
 
+    preview = transfer(merged_store, remote, ["D_ab"], renumber=True, dry_run=True)
+    assert _snapshot(remote) == before
     report = transfer(merged_store, remote, ["D_ab"], renumber=True)
-    assert {str(k): str(v) for k, v in report.renumbered.items()} == {"D_a@v1": "D_a@v2"}
+    assert {str(k): str(v) for k, v in report.renumbered.items()} == {"D_a@v1": "D_a@v2"} == \
+        {str(k): str(v) for k, v in preview.renumbered.items()}
     assert remote.resolve("D_a@v2").id == merged_store.resolve("D_a@v1").id
     assert [str(p.key) for p in remote.resolve("D_ab").parents] == ["D_a@v2", "D_b@v1"]
     assert verify(remote).ok
@@ -144,6 +157,8 @@ def test_push_and_pull_commands(cli, workspace, sample_source, tmp_path):
     assert pushed["copied"] == ["D_uni@v1"] and pushed["store"] == str(shared) and pushed["bytes_copied"] > 0
     code, out, _ = cli("datasets", "push", "D_uni")
     assert code == 0 and "0 version(s) copied, 1 already there" in out
+    code, out, _ = cli("datasets", "push", "D_uni", "--to", str(tmp_path / "new"), "--dry-run")
+    assert code == 0 and "would copy D_uni@v1" in out and not (tmp_path / "new").exists()
 
     laptop = tmp_path / "laptop"
     code, out, _ = cli("--store", str(laptop), "datasets", "pull", "D_uni@v1", "--from", str(shared))

@@ -83,6 +83,7 @@ def register(subparsers, common) -> None:
                           help="the other store's folder (default: remote.path in flywheel.toml)")
         move.add_argument("--renumber", action="store_true",
                           help="where the other store uses a version's number for other content, take its next free one")
+        move.add_argument("--dry-run", action="store_true", help="say what would be copied and linked; write nothing")
         move.set_defaults(direction=direction)
 
 
@@ -231,29 +232,31 @@ def run_gc(ctx: Context) -> int:
 
 
 def run_transfer(ctx: Context) -> int:
-    from flywheel.store.transfer import open_remote, transfer
+    from flywheel.store.transfer import remote_store, transfer
 
     pushing = ctx.args.direction == "push"
     root = ctx.args.remote or ctx.config.remote_root
     if root is None:
         flag = "--to" if pushing else "--from"
         raise UsageError(f"no other store given: pass {flag} DIR, or set [remote] path in flywheel.toml")
-    with open_remote(root, create=pushing, progress=ctx.config.progress) as remote:
+    with remote_store(root, create=pushing, dry_run=ctx.args.dry_run, progress=ctx.config.progress) as remote:
         source, target = (ctx.store, remote) if pushing else (remote, ctx.store)
-        report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber)
-        target_root = target.root
-    data = {"direction": ctx.args.direction, "store": str(target_root if pushing else source.root),
+        report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=ctx.args.dry_run)
+    data = {"direction": ctx.args.direction, "dry_run": ctx.args.dry_run, "store": str(Path(root).expanduser().absolute()),
             "copied": [str(key) for key in report.copied], "present": [str(key) for key in report.present],
             "renumbered": {str(here): str(there) for here, there in report.renumbered.items()},
             "bytes_copied": report.bytes_copied, "bytes_linked": report.bytes_linked}
 
     def human() -> None:
+        dry = ctx.args.dry_run
         for key in report.copied:
             moved = f" as {report.renumbered[key]}" if key in report.renumbered else ""
-            print(f"copied {key}{moved}")
-        verb = "pushed to" if pushing else "pulled from"
-        print(f"{verb} {data['store']}: {len(report.copied)} version(s) copied, {len(report.present)} already there; "
-              f"{human_bytes(report.bytes_copied)} copied, {human_bytes(report.bytes_linked)} already held")
+            print(f"{'would copy' if dry else 'copied'} {key}{moved}")
+        verb = f"{'would ' if dry else ''}{'push' if pushing else 'pull'}{'' if dry else 'ed'} {'to' if pushing else 'from'}"
+        done = "to copy" if dry else "copied"
+        print(f"{verb} {data['store']}: {len(report.copied)} version(s) {done}, {len(report.present)} already there; "
+              f"{human_bytes(report.bytes_copied)} {done}, {human_bytes(report.bytes_linked)} already held"
+              + (" (nothing written)" if dry else ""))
 
     ctx.emit(data, human)
     return 0
