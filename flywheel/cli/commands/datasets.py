@@ -75,7 +75,7 @@ def register(subparsers, common) -> None:
 
     for direction, preposition in (("push", "to"), ("pull", "from")):
         other = "another store (a shared mount, a training machine's)" if direction == "push" else "another store"
-        move = verb(direction, f"copy versions and the history they came from {preposition} {other}",
+        move = verb(direction, f"copy versions, with the history they came from, {preposition} {other}",
                     f"flywheel datasets {direction} D_uni@v3 --{preposition} /mnt/team/flywheel", run_transfer, True)
         move.add_argument("references", metavar="REF", nargs="+",
                           help="versions to copy (their ancestors come along)" + (", named in the other store" if direction == "pull" else ""))
