@@ -4,7 +4,7 @@ import json
 import os
 
 import pytest
-from hypothesis import given
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
@@ -201,3 +201,34 @@ def test_a_killed_push_leaves_whole_versions_and_a_rerun_finishes_it(merged_stor
     with open_remote(shared, create=False) as remote:
         assert _snapshot(remote) == _snapshot(merged_store) and verify(remote).ok
         assert not any(remote.layout.staging.iterdir())
+
+
+def _commit_text(store, name, body, parents):
+    """A small version of two text files (one body shared by every version), with the given parents."""
+    from flywheel.store.records import DatasetSummary, Lineage
+    from flywheel.store.staging import commit, staging
+
+    with staging(store) as area:
+        (area.path / "data.txt").write_text(body)
+        (area.path / "shared.txt").write_text("the same bytes in every version")
+        summary = DatasetSummary("v3.0", 30.0, 0, 0, {}, ())
+        return commit(store, area, name, summary=summary, episodes=[], lineage=Lineage("derive", {"body": body}),
+                      parents=parents).version
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(history=histories())
+def test_any_history_arrives_whole_and_each_body_crosses_once(history, tmp_path_factory):
+    parents, roots = history
+    scratch = tmp_path_factory.mktemp("histories")
+    with Store.open(scratch / "here") as source, Store.open(scratch / "there") as target:
+        versions = {}
+        for node in range(len(parents)):
+            versions[node] = _commit_text(source, f"D_{node % 3}", f"node {node}", [versions[p] for p in parents[node]])
+        report = transfer(source, target, [str(versions[root].key) for root in roots])
+        closure = set(ancestry_order(roots, lambda node: parents[node]))
+        carried = {str(versions[node].key) for node in closure}
+        assert sorted(map(str, report.copied)) == sorted(carried) and report.present == []
+        assert _snapshot(target) == {key: value for key, value in _snapshot(source).items() if key in carried}
+        bodies = {e.sha256: e.size for node in closure for e in source.catalog.files(versions[node].key)}
+        assert report.bytes_copied == sum(bodies.values()) and verify(target).ok
