@@ -108,6 +108,7 @@ def read_iteration(path: Path) -> tuple[Iteration, dict[str, Any], tuple[int, ..
     try:
         request, results = report["request"], report["results"]
         benchmark = {name: request[name] for name in BENCHMARK_FIELDS}
+        benchmark["name"] = request.get("benchmark")  # a label: reports compare by the settings themselves
         seeds = tuple(int(r["seed"]) for r in results)
         outcomes = tuple(bool(r["success"]) for r in results)
         provenance = report.get("provenance") or {}

@@ -36,9 +36,10 @@ def render(name: str, comparison: Comparison) -> str:
 def describe_benchmark(benchmark: dict) -> str:
     occluded = f", {', '.join(benchmark['occluded'])} occluded" if benchmark["occluded"] else ""
     last = benchmark["seed"] + benchmark["trials"] - 1
-    return (f"{benchmark['mode']}, {benchmark['objects']} objects, {benchmark['scene']} scene, {benchmark['embodiment']}"
+    named = f"{benchmark['name']} (" if benchmark.get("name") else ""
+    return (f"{named}{benchmark['mode']}, {benchmark['objects']} objects, {benchmark['scene']} scene, {benchmark['embodiment']}"
             f"{occluded}; {benchmark['trials']} trials, seeds {benchmark['seed']}..{last}, "
-            f"{benchmark['max_seconds']:g} s each")
+            f"{benchmark['max_seconds']:g} s each" + (")" if named else ""))
 
 
 def _closest(iteration: Iteration) -> str:

@@ -36,6 +36,7 @@ class EvalRequest:
     sim: str | None = None
     policy_options: tuple[tuple[str, Any], ...] = ()  # inference settings over the policy's config
     device: str = "cpu"  # where the policy runs (cuda for π0 policies); the rig always runs on the CPU
+    benchmark: str | None = None  # the named benchmark (sim/benchmarks/) whose settings these are
 
 
 class TrialOutcome(NamedTuple):

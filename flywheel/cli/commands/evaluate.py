@@ -8,6 +8,7 @@ from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import add_command
+from flywheel.rig.benchmarks import EVAL_MODES
 
 
 def register(subparsers, common) -> None:
@@ -16,22 +17,25 @@ def register(subparsers, common) -> None:
                       json_output=True)
     cmd.add_argument("policy", metavar="POLICY",
                      help="a policy version trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe")
-    cmd.add_argument("--trials", type=int, default=30)
-    cmd.add_argument("--seed", type=int, default=10_000, help="trial i uses scene seed SEED + i")
-    cmd.add_argument("--mode", default="shared-autonomy", choices=("shared-autonomy", "teleop", "force-control"),
+    cmd.add_argument("--benchmark", metavar="NAME|FILE",
+                     help="a named benchmark (`flywheel benchmarks`) that fixes the settings below up to --renderer")
+    cmd.add_argument("--trials", type=int, help="default 30")
+    cmd.add_argument("--seed", type=int, help="trial i uses scene seed SEED + i (default 10000)")
+    cmd.add_argument("--mode", choices=EVAL_MODES,
                      help="whose task and success judgement: pick-and-place (default) or grasp-and-hold")
-    cmd.add_argument("--objects", default="seen", metavar="seen|unseen|FILE")
-    cmd.add_argument("--scene", default="random", choices=("random", "grid", "clutter", "corner"))
-    cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
-    cmd.add_argument("--occlude", action="append", default=[], metavar="CAMERA")
+    cmd.add_argument("--objects", metavar="seen|unseen|FILE", help="default seen")
+    cmd.add_argument("--scene", choices=("random", "grid", "clutter", "corner"), help="default random")
+    cmd.add_argument("--embodiment", choices=("xhand", "ryh2"), help="default xhand")
+    cmd.add_argument("--occlude", action="append", metavar="CAMERA")
+    cmd.add_argument("--max-seconds", type=float, help="a trial's time limit (simulated; default 20)")
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
-    cmd.add_argument("--max-seconds", type=float, default=20.0, help="a trial's time limit (simulated)")
     cmd.add_argument("--report", metavar="FILE", help="also write the JSON report to FILE")
     cmd.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="where the policy runs (the rig: CPU)")
     cmd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
                      help="how the policy acts, over its config: n_action_steps, num_steps, sample_average or "
                           "temporal_ensemble (e.g. sample_average=8); repeatable")
     cmd.set_defaults(handler=run_eval)
+    register_benchmarks(subparsers, common)
 
 
 def run_eval(ctx: Context) -> int:
@@ -40,10 +44,8 @@ def run_eval(ctx: Context) -> int:
     from flywheel.samples import quiet_native_stderr
 
     args = ctx.args
-    request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), trials=args.trials,
-                          seed=args.seed, mode=args.mode, objects=args.objects, scene=args.scene,
-                          embodiment=args.embodiment, renderer=args.renderer, occluded=tuple(args.occlude),
-                          max_seconds=args.max_seconds, device=args.device,
+    request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), renderer=args.renderer,
+                          device=args.device, **_settings(args),
                           policy_options=tuple(parse_assignment(option, reserved=(), example="sample_average=8")
                                                for option in args.options))
 
@@ -58,9 +60,50 @@ def run_eval(ctx: Context) -> int:
     summary = report.summary()
     if args.report:
         report.write(Path(args.report))
+    on = f"benchmark {request.benchmark}: " if request.benchmark else ""
     ctx.emit(summary, lambda: print(f"{report.policy}: {report.successes}/{len(report.trials)} trials succeeded "
-                                    f"({args.mode}, {args.objects} objects, seeds {args.seed}.."
-                                    f"{args.seed + args.trials - 1}), {report.wall_s:.0f} s\n"
+                                    f"({on}{request.mode}, {request.objects} objects, seeds {request.seed}.."
+                                    f"{request.seed + request.trials - 1}), {report.wall_s:.0f} s\n"
                                     f"  touched the object in {report.touched}, lifted it in {report.lifted}, "
                                     f"median closest approach {100 * report.median_closest_m:.1f} cm"))
+    return 0
+
+
+_FIXED = {"trials": "trials", "seed": "seed", "mode": "mode", "objects": "objects", "scene": "scene",
+          "embodiment": "embodiment", "occlude": "occluded", "max_seconds": "max_seconds"}  # flag -> request field
+
+
+def _settings(args) -> dict:
+    """The request's benchmark settings: the named benchmark's (no flag may change them), else the flags'."""
+    from flywheel.errors import UsageError
+    from flywheel.rig.benchmarks import Benchmark, load_benchmark
+
+    given = {flag: getattr(args, flag) for flag in _FIXED if getattr(args, flag) is not None}
+    if args.benchmark is not None:
+        if given:
+            flag = "--" + next(iter(given)).replace("_", "-")
+            raise UsageError(f"{flag} with --benchmark {args.benchmark}: a benchmark's settings are fixed, so that its "
+                             "reports compare; drop the flag, or evaluate without --benchmark")
+        benchmark = load_benchmark(args.benchmark)
+        return {**benchmark.settings(), "benchmark": benchmark.name}
+    defaults = Benchmark(name="", description="", trials=30, seed=10_000).settings()
+    return {**defaults, **{_FIXED[flag]: tuple(value) if flag == "occlude" else value for flag, value in given.items()}}
+
+
+def register_benchmarks(subparsers, common) -> None:
+    cmd = add_command(subparsers, "benchmarks", help="the named evaluation benchmarks `flywheel eval --benchmark` runs",
+                      example="flywheel benchmarks --json", common=common, json_output=True)
+    cmd.set_defaults(handler=run_benchmarks)
+
+
+def run_benchmarks(ctx: Context) -> int:
+    from flywheel.cli.formatting import table
+    from flywheel.rig.benchmarks import benchmarks
+
+    found = benchmarks()
+    rows = [(b.name, str(b.trials), f"{b.seed}..{b.seed + b.trials - 1}", b.mode, b.objects, b.scene,
+             ",".join(b.occluded) or "-", b.description) for b in found]
+    ctx.emit([{"name": b.name, "description": b.description, **b.settings()} for b in found],
+             lambda: print(table(rows, ("NAME", "TRIALS", "SEEDS", "MODE", "OBJECTS", "SCENE", "OCCLUDED",
+                                        "DESCRIPTION"))))
     return 0
