@@ -9,6 +9,7 @@ every iteration on one named benchmark makes their reports comparable by constru
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,22 @@ def benchmarks(sim: Path | None = None) -> list[Benchmark]:
     """Every benchmark in sim/benchmarks/, by name."""
     folder = benchmark_folder(sim)
     return [load_benchmark(str(path)) for path in sorted(folder.glob("*.toml"))] if folder.is_dir() else []
+
+
+DEFAULT = Benchmark(name="", description="flywheel eval without flags", trials=30, seed=10_000)
+
+
+def request_settings(benchmark: str | None, given: Mapping[str, Any]) -> dict[str, Any]:
+    """An evaluation request's fixed settings (and its `benchmark` name): those of the named benchmark, which
+    none of `given` may change, so that its reports compare; without one, the defaults with `given` over them."""
+    if benchmark is None:
+        return {**DEFAULT.settings(), **given}
+    if given:
+        flag = "--" + {"occluded": "occlude"}.get(next(iter(given)), next(iter(given))).replace("_", "-")
+        raise UsageError(f"{flag} with --benchmark {benchmark}: a benchmark's settings are fixed, so that its reports "
+                         "compare; drop the flag, or evaluate without --benchmark")
+    found = load_benchmark(benchmark)
+    return {**found.settings(), "benchmark": found.name}
 
 
 def _parse(path: Path, data: dict[str, Any]) -> Benchmark:

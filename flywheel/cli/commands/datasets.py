@@ -252,7 +252,8 @@ def run_transfer(ctx: Context) -> int:
         for key in report.copied:
             moved = f" as {report.renumbered[key]}" if key in report.renumbered else ""
             print(f"{'would copy' if dry else 'copied'} {key}{moved}")
-        verb = f"{'would ' if dry else ''}{'push' if pushing else 'pull'}{'' if dry else 'ed'} {'to' if pushing else 'from'}"
+        verb = {(True, False): "pushed to", (False, False): "pulled from",
+                (True, True): "would push to", (False, True): "would pull from"}[pushing, dry]
         done = "to copy" if dry else "copied"
         print(f"{verb} {data['store']}: {len(report.copied)} version(s) {done}, {len(report.present)} already there; "
               f"{human_bytes(report.bytes_copied)} {done}, {human_bytes(report.bytes_linked)} already held"

@@ -74,20 +74,12 @@ _FIXED = {"trials": "trials", "seed": "seed", "mode": "mode", "objects": "object
 
 
 def _settings(args) -> dict:
-    """The request's benchmark settings: the named benchmark's (no flag may change them), else the flags'."""
-    from flywheel.errors import UsageError
-    from flywheel.rig.benchmarks import Benchmark, load_benchmark
+    from flywheel.rig.benchmarks import request_settings
 
-    given = {flag: getattr(args, flag) for flag in _FIXED if getattr(args, flag) is not None}
-    if args.benchmark is not None:
-        if given:
-            flag = "--" + next(iter(given)).replace("_", "-")
-            raise UsageError(f"{flag} with --benchmark {args.benchmark}: a benchmark's settings are fixed, so that its "
-                             "reports compare; drop the flag, or evaluate without --benchmark")
-        benchmark = load_benchmark(args.benchmark)
-        return {**benchmark.settings(), "benchmark": benchmark.name}
-    defaults = Benchmark(name="", description="", trials=30, seed=10_000).settings()
-    return {**defaults, **{_FIXED[flag]: tuple(value) if flag == "occlude" else value for flag, value in given.items()}}
+    given = {_FIXED[flag]: getattr(args, flag) for flag in _FIXED if getattr(args, flag) is not None}
+    if "occluded" in given:
+        given["occluded"] = tuple(given["occluded"])
+    return request_settings(args.benchmark, given)
 
 
 def register_benchmarks(subparsers, common) -> None:
