@@ -8,6 +8,7 @@ from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
 from flywheel.errors import IntegrityError, UsageError
 from flywheel.cli.parsing import add_command, add_group
+from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied
 
 
 def register(subparsers, common) -> None:
@@ -73,18 +74,14 @@ def register(subparsers, common) -> None:
     lineage.add_argument("--down", action="store_true",
                          help="descendants: versions derived from it, policies trained on it, what they collected")
 
-    for direction, preposition in (("push", "to"), ("pull", "from")):
+    for direction, preposition in PREPOSITIONS.items():
         other = "another store (a shared mount, a training machine's)" if direction == "push" else "another store"
         move = verb(direction, f"copy versions, with the history they came from, {preposition} {other}",
                     f"flywheel datasets {direction} D_uni@v3 --{preposition} /mnt/team/flywheel", run_transfer, True)
-        move.add_argument("references", metavar="REF", nargs="+",
-                          help="versions to copy (their ancestors come along)" + (", named in the other store" if direction == "pull" else ""))
-        move.add_argument(f"--{preposition}", dest="remote", metavar="DIR", type=Path,
-                          help="the other store's folder (default: remote.path in flywheel.toml)")
-        move.add_argument("--renumber", action="store_true",
-                          help="where the other store uses a version's number for other content, take its next free one")
+        add_transfer_arguments(move, direction, other="store", setting="remote.path",
+                               refs_help="versions to copy (their ancestors come along)"
+                               + (", named in the other store" if direction == "pull" else ""))
         move.add_argument("--dry-run", action="store_true", help="say what would be copied and linked; write nothing")
-        move.set_defaults(direction=direction)
 
 
 def run_add(ctx: Context) -> int:
@@ -235,23 +232,18 @@ def run_transfer(ctx: Context) -> int:
     from flywheel.store.transfer import remote_store, transfer
 
     pushing = ctx.args.direction == "push"
-    root = ctx.args.remote or ctx.config.remote_root
-    if root is None:
-        flag = "--to" if pushing else "--from"
-        raise UsageError(f"no other store given: pass {flag} DIR, or set [remote] path in flywheel.toml")
+    root = other_end(ctx.args, ctx.config.remote_root, other="store", setting="remote.path")
     with remote_store(root, create=pushing, dry_run=ctx.args.dry_run, progress=ctx.config.progress) as remote:
         source, target = (ctx.store, remote) if pushing else (remote, ctx.store)
         report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=ctx.args.dry_run)
-    data = {"direction": ctx.args.direction, "dry_run": ctx.args.dry_run, "store": str(Path(root).expanduser().absolute()),
+    data = {"direction": ctx.args.direction, "dry_run": ctx.args.dry_run, "store": str(root),
             "copied": [str(key) for key in report.copied], "present": [str(key) for key in report.present],
             "renumbered": {str(here): str(there) for here, there in report.renumbered.items()},
             "bytes_copied": report.bytes_copied, "bytes_linked": report.bytes_linked}
 
     def human() -> None:
         dry = ctx.args.dry_run
-        for key in report.copied:
-            moved = f" as {report.renumbered[key]}" if key in report.renumbered else ""
-            print(f"{'would copy' if dry else 'copied'} {key}{moved}")
+        print_copied(report.copied, report.renumbered, dry_run=dry)
         verb = {(True, False): "pushed to", (False, False): "pulled from",
                 (True, True): "would push to", (False, True): "would pull from"}[pushing, dry]
         done = "to copy" if dry else "copied"

@@ -7,6 +7,7 @@ from pathlib import Path
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import table
 from flywheel.cli.parsing import add_command, add_group
+from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied
 
 
 def register(subparsers, common) -> None:
@@ -54,16 +55,13 @@ def register(subparsers, common) -> None:
     lineage.add_argument("reference", metavar="REF")
     lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
     lineage.set_defaults(handler=run_lineage)
-    for direction, preposition in (("push", "to"), ("pull", "from")):
+    for direction, preposition in PREPOSITIONS.items():
         move = add_command(verbs, direction, help=f"copy policy versions {preposition} another policies folder, unchanged",
                            example=f"flywheel policies {direction} pi_uni@v2 --{preposition} /mnt/team/policies",
                            common=common, json_output=True)
-        move.add_argument("references", metavar="REF", nargs="+")
-        move.add_argument(f"--{preposition}", dest="remote", metavar="DIR", type=Path,
-                          help="the other policies folder (default: remote.policies in flywheel.toml)")
-        move.add_argument("--renumber", action="store_true",
-                          help="where the other folder uses a version's number for other files, take its next free one")
-        move.set_defaults(handler=run_transfer, direction=direction)
+        add_transfer_arguments(move, direction, other="policies folder", setting="remote.policies",
+                               refs_help="policy versions to copy")
+        move.set_defaults(handler=run_transfer)
 
 
 def _registry(ctx: Context):
@@ -130,14 +128,10 @@ def run_lineage(ctx: Context) -> int:
 
 def run_transfer(ctx: Context) -> int:
     from flywheel.cli.formatting import human_bytes
-    from flywheel.errors import UsageError
     from flywheel.policies.transfer import open_policies, transfer_policies
 
     pushing = ctx.args.direction == "push"
-    root = ctx.args.remote or ctx.config.remote_policies
-    if root is None:
-        flag = "--to" if pushing else "--from"
-        raise UsageError(f"no other policies folder given: pass {flag} DIR, or set [remote] policies in flywheel.toml")
+    root = other_end(ctx.args, ctx.config.remote_policies, other="policies folder", setting="remote.policies")
     here, there = _registry(ctx), open_policies(root, create=pushing)
     source, target = (here, there) if pushing else (there, here)
     report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber)
@@ -145,9 +139,7 @@ def run_transfer(ctx: Context) -> int:
             "present": report.present, "renumbered": report.renumbered, "bytes_copied": report.bytes_copied}
 
     def human() -> None:
-        for label in report.copied:
-            moved = f" as {report.renumbered[label]}" if label in report.renumbered else ""
-            print(f"copied {label}{moved}")
+        print_copied(report.copied, report.renumbered)
         verb = "pushed to" if pushing else "pulled from"
         print(f"{verb} {there.root}: {len(report.copied)} version(s) copied ({human_bytes(report.bytes_copied)}), "
               f"{len(report.present)} already there")
