@@ -23,6 +23,7 @@ from flywheel.store.layout import StoreLayout, store_lock
 from flywheel.store.records import Version, VersionKey
 from flywheel.store.staging import commit, staging
 from flywheel.store.store import Store
+from flywheel.store.tag import tag_version
 
 Node = TypeVar("Node", bound=Hashable)
 
@@ -36,6 +37,7 @@ class TransferReport:
     renumbered: dict[VersionKey, VersionKey] = field(default_factory=dict)  # here -> there, under `renumber`
     bytes_copied: int = 0
     bytes_linked: int = 0  # bodies the receiving store already held
+    tagged: list[tuple[VersionKey, str]] = field(default_factory=list)  # tags set there (under `tags`)
 
 
 def ancestry_order(roots: Iterable[Node], parents: Callable[[Node], Sequence[Node]]) -> list[Node]:
@@ -91,12 +93,14 @@ def remote_store(root: Path, *, create: bool, dry_run: bool = False, progress: b
 
 
 def transfer(source: Store, target: Store, references: Sequence[str], *, renumber: bool = False,
-             dry_run: bool = False) -> TransferReport:
+             dry_run: bool = False, tags: bool = False) -> TransferReport:
     """Copy the versions `references` name in `source`, and their ancestors, into `target`.
 
     A sequence number that `target` already uses for other content is a divergence: refused, before anything
-    is copied, unless `renumber`, which gives such versions the next free number there. With `dry_run` the
-    report says what would be copied and linked, and nothing is written."""
+    is copied, unless `renumber`, which gives such versions the next free number there. With `tags` the
+    versions' tags are set there too; a tag there that names another version is refused before anything
+    is copied. With `dry_run` the report says what would be copied, linked and tagged, and nothing is
+    written."""
     if source.root == target.root:
         raise UsageError(f"{source.root} is both ends of the transfer; push to or pull from another store")
     if not references:
@@ -112,8 +116,10 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
 
         history = [known[key] for key in ancestry_order(list(known), parent_keys)]
         placement = _place(target, history, renumber=renumber, report=report)
+        wanted = _tags_to_set(target, history) if tags else []
         if dry_run:
             _preview(source, target, history, placement, report)
+            report.tagged = [(report.renumbered.get(version.key, version.key), tag) for version, tag in wanted]
             return report
         total = sum(version.bytes for version in history if version.key not in report.present)
         with progress_bar(total=total, description=f"copying into {target.root.name}",
@@ -127,7 +133,26 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
                 report.copied.append(version.key)
                 if there.key != version.key:
                     report.renumbered[version.key] = there.key
+        for version, tag in wanted:
+            there = _counterpart(target, version, report)
+            tag_version(target, str(there.key), tag)
+            report.tagged.append((there.key, tag))
     return report
+
+
+def _tags_to_set(target: Store, history: Sequence[Version]) -> list[tuple[Version, str]]:
+    """The history's tags that `target` lacks; a tag there on other content is a ConflictError."""
+    wanted = []
+    for version in history:
+        for tag in version.tags:
+            held = target.catalog.by_tag(version.name, tag)
+            if held is None:
+                wanted.append((version, tag))
+            elif held.id != version.id:
+                raise ConflictError(f"tag {version.name}@{tag} in {target.root} names {held.key} (id {held.id[:12]}), "
+                                    f"here {version.key} (id {version.id[:12]}); move one of them "
+                                    "(`flywheel datasets tag`), or transfer without --tags")
+    return wanted
 
 
 def _preview(source: Store, target: Store, history: Sequence[Version], placement: dict[VersionKey, int | None],

@@ -232,3 +232,26 @@ def test_any_history_arrives_whole_and_each_body_crosses_once(history, tmp_path_
         assert _snapshot(target) == {key: value for key, value in _snapshot(source).items() if key in carried}
         bodies = {e.sha256: e.size for node in closure for e in source.catalog.files(versions[node].key)}
         assert report.bytes_copied == sum(bodies.values()) and verify(target).ok
+
+
+def test_tags_travel_when_asked_and_a_tag_on_other_content_is_refused(merged_store, remote, tmp_path, other_source):
+    from flywheel.store.tag import tag_version
+
+    tag_version(merged_store, "D_ab@v1", "release")
+    tag_version(merged_store, "D_a@v1", "raw")
+    transfer(merged_store, remote, ["D_ab"])
+    assert all(not v.tags for v in remote.catalog.versions())  # tags stay unless asked for
+    preview = transfer(merged_store, remote, ["D_ab"], tags=True, dry_run=True)
+    assert [(str(k), t) for k, t in preview.tagged] == [("D_a@v1", "raw"), ("D_ab@v1", "release")]
+    assert all(not v.tags for v in remote.catalog.versions())
+    done = transfer(merged_store, remote, ["D_ab"], tags=True)
+    assert done.tagged == preview.tagged and remote.resolve("D_ab@release").id == merged_store.resolve("D_ab").id
+    assert transfer(merged_store, remote, ["D_ab"], tags=True).tagged == []
+
+    with open_remote(tmp_path / "elsewhere", create=True) as elsewhere:
+        add_dataset(elsewhere, "D_ab", other_source)
+        tag_version(elsewhere, "D_ab@v1", "release")
+        before = _snapshot(elsewhere)
+        with pytest.raises(ConflictError, match=r"tag D_ab@release in .* names D_ab@v1 .* here D_ab@v1"):
+            transfer(merged_store, elsewhere, ["D_ab"], renumber=True, tags=True)
+        assert _snapshot(elsewhere) == before

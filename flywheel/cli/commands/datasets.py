@@ -81,6 +81,8 @@ def register(subparsers, common) -> None:
         add_transfer_arguments(move, direction, other="store", setting="remote.path",
                                refs_help="versions to copy (their ancestors come along)"
                                + (", named in the other store" if direction == "pull" else ""))
+        move.add_argument("--tags", action="store_true",
+                          help="set the versions' tags there too (a tag there on other content is refused)")
         move.add_argument("--dry-run", action="store_true", help="say what would be copied and linked; write nothing")
 
 
@@ -235,15 +237,19 @@ def run_transfer(ctx: Context) -> int:
     root = other_end(ctx.args, ctx.config.remote_root, other="store", setting="remote.path")
     with remote_store(root, create=pushing, dry_run=ctx.args.dry_run, progress=ctx.config.progress) as remote:
         source, target = (ctx.store, remote) if pushing else (remote, ctx.store)
-        report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=ctx.args.dry_run)
+        report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=ctx.args.dry_run,
+                          tags=ctx.args.tags)
     data = {"direction": ctx.args.direction, "dry_run": ctx.args.dry_run, "store": str(root),
             "copied": [str(key) for key in report.copied], "present": [str(key) for key in report.present],
             "renumbered": {str(here): str(there) for here, there in report.renumbered.items()},
-            "bytes_copied": report.bytes_copied, "bytes_linked": report.bytes_linked}
+            "bytes_copied": report.bytes_copied, "bytes_linked": report.bytes_linked,
+            "tagged": [f"{key.name}@{tag} -> {key}" for key, tag in report.tagged]}
 
     def human() -> None:
         dry = ctx.args.dry_run
         print_copied(report.copied, report.renumbered, dry_run=dry)
+        for key, tag in report.tagged:
+            print(f"{'would tag' if dry else 'tagged'} {key} as {tag}")
         verb = {(True, False): "pushed to", (False, False): "pulled from",
                 (True, True): "would push to", (False, True): "would pull from"}[pushing, dry]
         done = "to copy" if dry else "copied"
