@@ -153,7 +153,8 @@ def test_init_refuses_an_existing_workspace(cli, tmp_path):
 
 READ_ONLY = [["datasets", "list"], ["datasets", "show", "D_uni"], ["datasets", "log", "D_uni"],
              ["datasets", "path", "D_uni"], ["--version"], ["datasets", "--help"], ["config"],
-             ["episodes", "D_uni", "--where", "length > 3"]]
+             ["episodes", "D_uni", "--where", "length > 3"], ["episodes", "D_uni", "--by", "source"],
+             ["datasets", "du"], ["datasets", "lineage", "D_uni"], ["benchmarks"]]
 
 
 def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source, flywheel_process):
