@@ -108,11 +108,12 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
     report = TransferReport()
     with store_lock(source.layout, exclusive=False):  # the source's gc waits until its bodies are read
         known = {version.key: version for version in (source.resolve(reference) for reference in references)}
+        parents: dict[VersionKey, list[Version]] = {}
 
         def parent_keys(key: VersionKey) -> list[VersionKey]:
-            found = _parents(source, known[key])
-            known.update((parent.key, parent) for parent in found)
-            return [parent.key for parent in found]
+            parents[key] = _parents(source, known[key])
+            known.update((parent.key, parent) for parent in parents[key])
+            return [parent.key for parent in parents[key]]
 
         history = [known[key] for key in ancestry_order(list(known), parent_keys)]
         placement = _place(target, history, renumber=renumber, report=report)
@@ -128,7 +129,7 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
                 if version.key in report.present:
                     continue
                 there = _copy(source, target, version, seq=placement[version.key],
-                              parents=[_counterpart(target, parent, report) for parent in _parents(source, version)],
+                              parents=[_counterpart(target, parent, report) for parent in parents[version.key]],
                               report=report, advance=advance)
                 report.copied.append(version.key)
                 if there.key != version.key:
@@ -189,7 +190,8 @@ def _parents(store: Store, version: Version) -> list[Version]:
 
 
 def _place(target: Store, history: Sequence[Version], *, renumber: bool, report: TransferReport) -> dict[VersionKey, int | None]:
-    """Where each version goes in `target`: its own number, or None (the next free one) when renumbered."""
+    """Where each version not yet in `target` goes: its own number, or None (the next free one) when renumbered;
+    those already there are listed in `report`."""
     placement: dict[VersionKey, int | None] = {}
     for version in history:
         held = target.catalog.by_id(version.name, version.id)
@@ -197,7 +199,6 @@ def _place(target: Store, history: Sequence[Version], *, renumber: bool, report:
             report.present.append(version.key)
             if held.key != version.key:
                 report.renumbered[version.key] = held.key
-            placement[version.key] = held.seq
             continue
         occupant = target.catalog.by_seq(version.name, version.seq)
         if occupant is not None and not renumber:
