@@ -112,9 +112,10 @@ class _Graph:
         if "@" not in label:  # recorded before copilots were pinned: the latest version may not be the one
             return LineageNode(POLICY, label, "", note="version not recorded")
         try:
-            return self.policy(self.registry.resolve(label))
+            found = self.registry.resolve(label)
         except FlywheelError:  # removed, or trained in another workspace
             return LineageNode(POLICY, label, "", note=f"not in {self.registry.root}")
+        return self.policy(found)
 
     def _dataset_by_entry(self, entry: dict[str, Any]) -> LineageNode:
         ref, version_id = str(entry.get("ref", "?")), entry.get("id")
