@@ -61,15 +61,18 @@ class Config:
     def policies_root(self) -> Path:
         return self._path("policies.path")
 
+    def _optional_path(self, key: str) -> Path | None:
+        return self._path(key) if str(self.value(key)).strip() else None
+
     @property
     def remote_root(self) -> Path | None:
         """The default store to push to and pull from; None when `remote.path` is empty."""
-        return self._path("remote.path") if str(self.value("remote.path")).strip() else None
+        return self._optional_path("remote.path")
 
     @property
     def remote_policies(self) -> Path | None:
         """The default policies folder to push to and pull from; None when `remote.policies` is empty."""
-        return self._path("remote.policies") if str(self.value("remote.policies")).strip() else None
+        return self._optional_path("remote.policies")
 
     @property
     def user(self) -> str:
