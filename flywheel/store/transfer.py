@@ -229,8 +229,11 @@ def _copy(source: Store, target: Store, version: Version, *, seq: int | None, pa
                 report.bytes_linked += entry.size
                 advance(entry.size)
             else:
-                area.ingest(folder / entry.path, entry.path, advance=advance,
-                            expected=entry.sha256)
+                try:
+                    area.ingest(folder / entry.path, entry.path, advance=advance, expected=entry.sha256)
+                except FileNotFoundError:
+                    raise IntegrityError(f"{folder / entry.path}: missing from the store; run `flywheel datasets "
+                                         f"verify {version.key}` there") from None
                 report.bytes_copied += entry.size
         result = commit(target, area, version.name, summary=version.summary,
                         episodes=source.catalog.episodes(version.key), lineage=version.lineage, parents=parents,

@@ -105,6 +105,10 @@ def test_a_damaged_body_is_not_carried(algebra_store, remote):
     assert remote.catalog.versions() == []
     assert not remote.layout.object_path(entry.sha256).exists()
     assert transfer(algebra_store, remote, ["D_b"]).copied  # the undamaged one still goes
+    damaged.unlink()
+    with pytest.raises(IntegrityError, match=r"data/.*missing from the store; run `flywheel datasets verify D_a@v1`"):
+        transfer(algebra_store, remote, ["D_a"])
+    assert [str(v.key) for v in remote.catalog.versions()] == ["D_b@v1"]
 
 
 def test_what_is_not_a_store_is_refused(algebra_store, tmp_path):
