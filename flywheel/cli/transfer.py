@@ -36,3 +36,9 @@ def print_copied(copied: Sequence[Any], renumbered: Mapping[Any, Any], *, dry_ru
     for item in copied:
         moved = f" as {renumbered[item]}" if item in renumbered else ""
         print(f"{'would copy' if dry_run else 'copied'} {item}{moved}")
+
+
+def summary_verb(direction: str, *, dry_run: bool) -> str:
+    """`pushed to`, `would pull from`, ...: how a transfer's summary line starts."""
+    done = {"push": "pushed", "pull": "pulled"}[direction]
+    return f"{'would ' + direction if dry_run else done} {PREPOSITIONS[direction]}"

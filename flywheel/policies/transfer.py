@@ -28,14 +28,17 @@ class PolicyTransferReport:
     bytes_copied: int = 0
 
 
-def open_policies(root: Path, *, create: bool) -> PolicyRegistry:
-    """The policies folder at `root`; a missing one is made only when `create` (pushing, not pulling)."""
+def open_policies(root: Path, *, create: bool, dry_run: bool = False) -> PolicyRegistry:
+    """The policies folder at `root`; a missing one is made only when `create` (pushing, not pulling), and
+    not for a dry run, which sees it empty."""
     root = Path(root).expanduser().absolute()
     if root.exists() and not root.is_dir():
         raise UsageError(f"{root}: a file, not a policies folder")
     if not root.exists():
         if not create:
             raise NotFoundError(f"{root}: no policies folder there; check the path")
+        if dry_run:
+            return PolicyRegistry(root)
         root.mkdir(parents=True)
     registry = PolicyRegistry(root)
     if any(root.iterdir()) and not registry.versions() and not (root / ".lock").exists():
@@ -49,8 +52,9 @@ def manifest(folder: Path) -> list[FileEntry]:
 
 
 def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references: Sequence[str], *,
-                      renumber: bool = False) -> PolicyTransferReport:
-    """Copy the policy versions `references` name in `source` into `target`; all are checked before any is copied."""
+                      renumber: bool = False, dry_run: bool = False) -> PolicyTransferReport:
+    """Copy the policy versions `references` name in `source` into `target`; all are checked before any is
+    copied. With `dry_run` the report says what would be copied, and nothing is written."""
     if Path(source.root).absolute() == Path(target.root).absolute():
         raise UsageError(f"{source.root} is both ends of the transfer; push to or pull from another policies folder")
     if not references:
@@ -70,12 +74,18 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
         else:
             raise ConflictError(f"{version.label} in {target.root} holds other files: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
+    taken = {version.name: max((v.seq for v in target.versions(version.name)), default=0) for version, _, _ in plan}
     for version, files, seq in plan:
-        copied = _copy(version, files, target, seq=seq)
+        if dry_run:  # the number the registry would give: its own, else one past the highest there
+            number = seq if seq is not None else taken[version.name] + 1
+            taken[version.name] = max(taken[version.name], number)
+            label = f"{version.name}@v{number}"
+        else:
+            label = _copy(version, files, target, seq=seq).label
         report.copied.append(version.label)
         report.bytes_copied += sum(entry.size for entry in files)
-        if copied.label != version.label:
-            report.renumbered[version.label] = copied.label
+        if label != version.label:
+            report.renumbered[version.label] = label
     return report
 
 

@@ -40,8 +40,11 @@ def test_a_diverged_version_is_refused_unless_renumbered(here, trained, tmp_path
     with pytest.raises(ConflictError, match=r"pi_uni@v1 in .* holds other files.*--renumber"):
         transfer_policies(here, there, ["hand", "pi_uni"])
     assert [v.label for v in there.versions()] == ["hand@v1", "pi_uni@v1"]  # nothing copied, not even hand
+    preview = transfer_policies(here, there, ["pi_uni"], renumber=True, dry_run=True)
+    assert [v.label for v in there.versions()] == ["hand@v1", "pi_uni@v1"]
     report = transfer_policies(here, there, ["pi_uni"], renumber=True)
-    assert report.renumbered == {"pi_uni@v1": "pi_uni@v2"}
+    assert report.renumbered == {"pi_uni@v1": "pi_uni@v2"} == preview.renumbered
+    assert (preview.copied, preview.bytes_copied) == (report.copied, report.bytes_copied)
     moved = there.resolve("pi_uni@v2")
     assert moved.card["version"] == "v2" and moved.card["datasets"] == here.resolve("pi_uni@v1").card["datasets"]
 
@@ -73,6 +76,8 @@ def test_policy_push_and_pull_commands(cli, workspace, here, tmp_path, monkeypat
     shared = tmp_path / "shared-policies"
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(here.root))
     monkeypatch.setenv("FLYWHEEL_REMOTE_POLICIES", str(shared))
+    code, out, _ = cli("policies", "push", "pi_uni", "--dry-run")
+    assert code == 0 and "would copy pi_uni@v1" in out and not shared.exists()
     code, out, _ = cli("policies", "push", "pi_uni", "--json")
     assert code == 0 and json.loads(out)["copied"] == ["pi_uni@v1"] and json.loads(out)["folder"] == str(shared)
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(tmp_path / "rig-policies"))

@@ -8,7 +8,7 @@ from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
 from flywheel.errors import IntegrityError, UsageError
 from flywheel.cli.parsing import add_command, add_group
-from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied
+from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied, summary_verb
 
 
 def register(subparsers, common) -> None:
@@ -250,8 +250,7 @@ def run_transfer(ctx: Context) -> int:
         print_copied(report.copied, report.renumbered, dry_run=dry)
         for key, tag in report.tagged:
             print(f"{'would tag' if dry else 'tagged'} {key} as {tag}")
-        verb = {(True, False): "pushed to", (False, False): "pulled from",
-                (True, True): "would push to", (False, True): "would pull from"}[pushing, dry]
+        verb = summary_verb(ctx.args.direction, dry_run=dry)
         done = "to copy" if dry else "copied"
         print(f"{verb} {data['store']}: {len(report.copied)} version(s) {done}, {len(report.present)} already there; "
               f"{human_bytes(report.bytes_copied)} {done}, {human_bytes(report.bytes_linked)} already held"

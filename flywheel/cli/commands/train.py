@@ -7,7 +7,7 @@ from pathlib import Path
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import table
 from flywheel.cli.parsing import add_command, add_group
-from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied
+from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied, summary_verb
 
 
 def register(subparsers, common) -> None:
@@ -61,6 +61,7 @@ def register(subparsers, common) -> None:
                            common=common, json_output=True)
         add_transfer_arguments(move, direction, other="policies folder", setting="remote.policies",
                                refs_help="policy versions to copy")
+        move.add_argument("--dry-run", action="store_true", help="say what would be copied; write nothing")
         move.set_defaults(handler=run_transfer)
 
 
@@ -132,17 +133,19 @@ def run_transfer(ctx: Context) -> int:
 
     pushing = ctx.args.direction == "push"
     root = other_end(ctx.args, ctx.config.remote_policies, other="policies folder", setting="remote.policies")
-    here, there = _registry(ctx), open_policies(root, create=pushing)
+    dry = ctx.args.dry_run
+    here, there = _registry(ctx), open_policies(root, create=pushing, dry_run=dry)
     source, target = (here, there) if pushing else (there, here)
-    report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber)
-    data = {"direction": ctx.args.direction, "folder": str(there.root), "copied": report.copied,
+    report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=dry)
+    data = {"direction": ctx.args.direction, "dry_run": dry, "folder": str(there.root), "copied": report.copied,
             "present": report.present, "renumbered": report.renumbered, "bytes_copied": report.bytes_copied}
 
     def human() -> None:
-        print_copied(report.copied, report.renumbered)
-        verb = "pushed to" if pushing else "pulled from"
-        print(f"{verb} {there.root}: {len(report.copied)} version(s) copied ({human_bytes(report.bytes_copied)}), "
-              f"{len(report.present)} already there")
+        print_copied(report.copied, report.renumbered, dry_run=dry)
+        verb = summary_verb(ctx.args.direction, dry_run=dry)
+        done = "to copy" if dry else "copied"
+        print(f"{verb} {there.root}: {len(report.copied)} version(s) {done} ({human_bytes(report.bytes_copied)}), "
+              f"{len(report.present)} already there" + (" (nothing written)" if dry else ""))
 
     ctx.emit(data, human)
     return 0
