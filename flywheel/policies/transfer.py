@@ -74,7 +74,8 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
         else:
             raise ConflictError(f"{version.label} in {target.root} holds other files: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
-    taken = {version.name: max((v.seq for v in target.versions(version.name)), default=0) for version, _, _ in plan}
+    taken = {version.name: max((v.seq for v in target.versions(version.name)), default=0)
+             for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers
     for version, files, seq in plan:
         if dry_run:  # the number the registry would give: its own, else one past the highest there
             number = seq if seq is not None else taken[version.name] + 1
