@@ -155,6 +155,7 @@ READ_ONLY = [["datasets", "list"], ["datasets", "show", "D_uni"], ["datasets", "
              ["datasets", "path", "D_uni"], ["--version"], ["datasets", "--help"], ["config"],
              ["episodes", "D_uni", "--where", "length > 3"], ["episodes", "D_uni", "--by", "source"],
              ["datasets", "du"], ["datasets", "lineage", "D_uni"], ["benchmarks"]]
+READ_DATA = [["episodes", "show", "D_uni", "--episode", "0", "--svg", "episode.svg"]]  # parquet and video: no more
 
 
 def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source, flywheel_process):
@@ -170,6 +171,9 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
     for args in READ_ONLY:
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         assert "HEAVY=\n" in done.stderr, (args, done.stderr)
+    for args in READ_DATA:
+        done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
+        assert "HEAVY=av,pandas\n" in done.stderr, (args, done.stderr)
 
 
 def test_paths_that_cannot_be_written_are_named_in_one_line(cli, workspace, sample_source, tmp_path):

@@ -252,6 +252,7 @@ def test_the_free_hand_has_no_policy_to_correct():
 def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_request, trained):
     import pandas as pd
 
+    from flywheel.algebra.episode_view import episode_view
     from flywheel.rig.session import CollectRequest, collect
     from flywheel.tables import read_parquet
 
@@ -274,14 +275,16 @@ def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_
         rows = table[table["episode_index"] == record.index]
         flags = rows["intervention"].to_numpy()
         assert len(flags) == record.length
+        spans = episode_view(store, "D_corr", episode=record.index).interventions  # what `episodes show` reports
         if meta["mode"] == "policy":
-            assert meta["takeover"] is None and set(flags) == {0}
+            assert meta["takeover"] is None and set(flags) == {0} and spans == []
             continue
         assert meta["mode"] == "corrective" and meta["takeover"] == "the policy did not finish in 2 s"
         assert meta["takeover_rule"] == "budget"
         start, end = meta["recovery_frames"]
         assert meta["failure_frames"] == [0, start] and end == record.length
         assert set(flags[:start]) == {0} and set(flags[start:]) == {1}
+        assert spans == [(start, end)]
     # D^(k) = D_success ∪ D_corrective: the policy's successes and the corrected episodes, by metadata
     kept = [r.index for r in store.catalog.episodes(version.key)
             if r.metadata["mode"] == "corrective" or r.metadata["success"]]

@@ -1,12 +1,16 @@
-"""`flywheel episodes [list] REF [--where EXPR] [--fields F,... | --by F]` and `flywheel episodes set REF --episode N key=value ...`."""
+"""`flywheel episodes [list] REF [--where EXPR] [--fields F,... | --by F]`, `flywheel episodes show REF --episode N
+[--svg FILE]` and `flywheel episodes set REF --episode N key=value ...`."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, table, version_json
 from flywheel.cli.parsing import add_command, add_group
+from flywheel.errors import UsageError
 
-VERBS = ("list", "set")
+VERBS = ("list", "show", "set")
 
 
 def register(subparsers, common) -> None:
@@ -23,6 +27,16 @@ def register(subparsers, common) -> None:
     shape.add_argument("--by", metavar="FIELD",
                        help="count the episodes by their value of FIELD instead: episodes, frames, success labels")
     listing.set_defaults(handler=run_list)
+    show = add_command(verbs, "show", help="one episode: metadata, features, intervention spans (--svg: frames and plots)",
+                       example="flywheel episodes show D_corr --episode 3 --svg ep3.svg", common=common, json_output=True)
+    show.add_argument("reference", metavar="REF")
+    show.add_argument("--episode", type=int, required=True, metavar="N")
+    show.add_argument("--svg", metavar="FILE", type=Path,
+                      help="also draw the episode: camera frames above, each feature over time below, interventions shaded")
+    show.add_argument("--features", metavar="FEATURE,...", type=_field_list,
+                      help="the features to plot (default: every numeric one of at most 64 values)")
+    show.add_argument("--frames", type=int, default=6, metavar="K", help="camera frames per camera in the SVG (default 6)")
+    show.set_defaults(handler=run_show)
     edit = add_command(verbs, "set", help="new version with edited episode metadata (e.g. relabel success)",
                        example="flywheel episodes set D_uni --episode 4 success=false reviewer=alice",
                        common=common, json_output=True)
@@ -83,6 +97,64 @@ def _run_groups(ctx: Context) -> int:
 
     ctx.emit([g._asdict() for g in groups], human)
     return 0
+
+
+def run_show(ctx: Context) -> int:
+    from flywheel.algebra.episode_view import checked_plot_features, episode_view
+
+    args = ctx.args
+    if args.frames < 0:
+        raise UsageError(f"--frames {args.frames}: give a count of 0 or more")
+    view = episode_view(ctx.store, args.reference, episode=args.episode)
+    plotted = checked_plot_features(view, args.features) if args.svg or args.features else None
+    if args.svg:
+        _write_episode_svg(view, plotted, frames=args.frames, target=args.svg)
+    ctx.emit({**view.to_json(), "svg": None if args.svg is None else str(args.svg)},
+             lambda: _print_view(view, svg=args.svg))
+    return 0
+
+
+def _write_episode_svg(view, plotted: list[str], *, frames: int, target: Path) -> None:
+    from flywheel.algebra.episode_view import episode_frames, episode_signals
+    from flywheel.episode_plot import episode_svg
+
+    if not target.parent.is_dir():
+        raise UsageError(f"--svg {target}: folder {target.parent} does not exist")
+    picture = episode_svg(view, episode_signals(view, plotted), episode_frames(view, count=frames))
+    partial = target.with_name(f".{target.name}.partial")
+    partial.write_text(picture, encoding="utf-8")
+    partial.replace(target)
+
+
+def _print_view(view, *, svg: Path | None) -> None:
+    record = view.record
+    print(f"{view.version} episode {record.index}: {record.length} frames ({record.length / view.fps:.2f} s at "
+          f"{view.fps:g} fps), task {record.task!r}")
+    width = max([12, *(len(key) for key in record.metadata)])
+    print(f"  {'content':<{width}} {record.content_hash}")
+    print(f"  {'data':<{width}} {view.data_path}")
+    for key, value in sorted(record.metadata.items()):
+        print(f"  {key:<{width}} {_cell(value)}")
+    if view.interventions is None:
+        print(f"  {'intervention':<{width}} (no intervention feature)")
+    else:
+        flagged = sum(end - start for start, end in view.interventions)
+        spans = ", ".join(f"{start}:{end}" for start, end in view.interventions) or "none"
+        print(f"  {'intervention':<{width}} {flagged} of {record.length} frames; spans {spans}")
+    rows = []
+    for feature in view.features:
+        if feature.dtype == "video":
+            clip = next(v for v in view.videos if v.key == feature.name)
+            where = f"{clip.path} {clip.start_s:.3f}..{clip.end_s:.3f} s"
+            rows.append((feature.name, "video", "x".join(map(str, feature.shape)), "-", "-", where))
+        elif feature.name in view.numeric:
+            stats = feature.stats
+            low = f"{float(stats['min'].min()):.4g}" if "min" in stats else "-"
+            high = f"{float(stats['max'].max()):.4g}" if "max" in stats else "-"
+            rows.append((feature.name, feature.dtype, "x".join(map(str, feature.shape)), low, high, ""))
+    print(table(rows, ("FEATURE", "DTYPE", "SHAPE", "MIN", "MAX", "VIDEO")))
+    if svg is not None:
+        print(f"wrote {svg}")
 
 
 def _cell(value) -> str:
