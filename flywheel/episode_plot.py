@@ -36,14 +36,21 @@ def episode_svg(view: EpisodeView, signals: dict[str, np.ndarray],
              f'<text x="{LEFT}" y="36" fill="#555">{escape(_legend(view))}</text>']
     for camera, shots in frames.items():
         parts += _thumbnails(camera, shots, top=top, x=x)
-        top += THUMB_HEIGHT + 30
+        top += THUMB_HEIGHT + 44
+    ticks = sorted({index for shots in frames.values() for index, _ in shots}) or _even_ticks(length)
     for name, values in signals.items():
-        parts += _panel(view, name, values, top=top, x=x)
+        parts += _panel(view, name, values, top=top, x=x, ticks=ticks)
         top += PANEL_HEIGHT + PANEL_GAP
-    parts.append(f'<text x="{LEFT + plot_width / 2}" y="{top}" text-anchor="middle">frame (at {view.fps:g} fps)</text>')
+    parts += [f'<text x="{x(tick):.1f}" y="{top - PANEL_GAP + 14}" text-anchor="middle">{tick}</text>' for tick in ticks]
+    parts.append(f'<text x="{LEFT + plot_width / 2}" y="{top + 6}" text-anchor="middle">frame (at {view.fps:g} fps)</text>')
+    top += 12
     head = (f'<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink" width="{WIDTH}" '
             f'height="{top + 16}" font-family="sans-serif" font-size="11">')
     return "\n".join([head, f"<title>{escape(_title(view))}</title>", *parts, "</svg>"]) + "\n"
+
+
+def _even_ticks(length: int) -> list[int]:
+    return sorted({round(k * (length - 1) / 5) for k in range(6)}) if length > 1 else [0]
 
 
 def _title(view: EpisodeView) -> str:
@@ -82,7 +89,7 @@ def _thumbnails(camera: str, shots: list[tuple[int, np.ndarray]], *, top: float,
     return parts
 
 
-def _panel(view: EpisodeView, name: str, values: np.ndarray, *, top: float, x) -> list[str]:
+def _panel(view: EpisodeView, name: str, values: np.ndarray, *, top: float, x, ticks: list[int]) -> list[str]:
     bottom = top + PANEL_HEIGHT
     low, high = float(np.nanmin(values)), float(np.nanmax(values))
     if high - low < 1e-12:
@@ -91,8 +98,11 @@ def _panel(view: EpisodeView, name: str, values: np.ndarray, *, top: float, x) -
     def y(value: np.ndarray) -> np.ndarray:
         return bottom - PANEL_HEIGHT * (value - low) / (high - low)
 
-    parts = [f'<text x="{LEFT}" y="{top - 6}">{escape(name)} ({values.shape[1]} values)</text>']
+    count = values.shape[1]
+    parts = [f'<text x="{LEFT}" y="{top - 6}">{escape(name)} ({count} value{"s" if count != 1 else ""})</text>']
     parts += _bands(view, top=top, x=x)
+    parts += [f'<line x1="{x(tick):.1f}" y1="{top}" x2="{x(tick):.1f}" y2="{bottom}" stroke="#bbb" '
+              'stroke-dasharray="2,3"/>' for tick in ticks]
     parts += [f'<rect x="{LEFT}" y="{top}" width="{WIDTH - LEFT - RIGHT}" height="{PANEL_HEIGHT}" fill="none" '
               'stroke="#999"/>',
               f'<text x="{LEFT - 6}" y="{top + 10}" text-anchor="end">{high:.3g}</text>',
