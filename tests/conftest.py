@@ -204,6 +204,22 @@ def trained(rig_session, tmp_path_factory):
     return root, vla, lstm
 
 
+@pytest.fixture
+def turn_workspace(workspace, rig_session, trained):
+    """A workspace holding `trained`'s policies (a private copy) and the version they were trained on, with a
+    two-trial benchmark spec: what `flywheel iterate` turns."""
+    from flywheel.store.transfer import transfer
+
+    rig_store, report = rig_session
+    with Store.open(workspace / "datasets") as store:
+        transfer(rig_store, store, [str(report.commit.version.key)])
+    shutil.rmtree(workspace / "policies")
+    shutil.copytree(trained[0], workspace / "policies")
+    (workspace / "short.toml").write_text('description = "two short trials"\ntrials = 2\nseed = 10000\n'
+                                          'max_seconds = 2.0\n')
+    return workspace
+
+
 @pytest.fixture(scope="session")
 def rig_world():
     """One headless rig (arm + XHand) for physics and sensing tests; tests reset it with their own scene."""

@@ -16,6 +16,7 @@ from flywheel.cli.commands import evaluate as evaluate_command
 from flywheel.cli.commands import collect as collect_command
 from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
+from flywheel.cli.commands import iterate as iterate_command
 from flywheel.cli.commands import report as report_command
 from flywheel.cli.commands import train as train_command
 from flywheel.cli.context import Context
@@ -44,7 +45,7 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 GENERIC_ERROR = 1
 INTERRUPTED = 130
 COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command, collect_command,
-            train_command, evaluate_command, report_command, demo_command)
+            train_command, evaluate_command, report_command, iterate_command, demo_command)
 
 
 def exit_code(error: FlywheelError) -> int:

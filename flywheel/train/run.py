@@ -57,11 +57,7 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
         for reference in references:
             check_features(store.resolve(reference), recipe.features)
     version = _training_version(store, references, into=into, user=user)
-    checkpoints = RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
-        "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
-        "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder,
-        **({"pretrained": settings.pretrained} if settings.pretrained else {}),
-        "options": [list(option) for option in settings.policy_options]})
+    checkpoints = run_checkpoints(registry, recipe_name, version, into=into, settings=settings)
     if recipe is None:
         policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
                             progress=progress, checkpoints=checkpoints)
@@ -70,6 +66,16 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
                                progress=progress, checkpoints=checkpoints)
     checkpoints.clear()
     return policy
+
+
+def run_checkpoints(registry: PolicyRegistry, recipe_name: str, version, *, into: str,
+                    settings: TrainSettings) -> RunCheckpoints:
+    """Where a run of these settings on `version` keeps its checkpoints (`latest()` is None when none was cut short)."""
+    return RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
+        "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
+        "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder,
+        **({"pretrained": settings.pretrained} if settings.pretrained else {}),
+        "options": [list(option) for option in settings.policy_options]})
 
 
 def _train_recipe(store, registry, recipe, version, *, into, settings: TrainSettings, user, progress,
@@ -111,6 +117,7 @@ def _card(recipe: str, config: dict, settings: TrainSettings, losses: dict, vers
             "seed": settings.seed, "device": settings.device,
             "learning_rate": (settings.learning_rate or DEFAULT_LEARNING_RATE) if learning_rate is None else learning_rate,
             "losses": losses, "datasets": [{"ref": str(version.key), "id": version.id}],
+            "options": [list(option) for option in settings.policy_options], "tactile_encoder": settings.tactile_encoder,
             "flywheel_version": __version__, "user": user, "resumed": settings.resume,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "init": "fresh"}
 

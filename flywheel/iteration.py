@@ -1,0 +1,304 @@
+"""`flywheel iterate POLICY`: one turn of the flywheel, π^(k) → π^(k+1) (DESIGN.md §1.7), resumable.
+
+    collect   a corrective session: π^(k) acts, the corrector takes over where it fails (D^(k))
+    merge     π^(k)'s exact training data ∪ D^(k), recorded as a version (so every turn accumulates)
+    train     π^(k)'s recipe and settings on that union, from a fresh start, into π^(k+1)
+    evaluate  π^(k) (unless an earlier turn already did, on the same benchmark) and π^(k+1)
+    report    the two compared trial by trial, with the CI gates of `flywheel report`
+
+The turn's plan and each finished stage are written to `<policies>/.iterations/<name>/from-v<k>.json`
+after every stage. Running the same command again after an interruption finishes the turn: finished
+stages are skipped, a stage whose result reached the store before the crash is adopted rather than
+redone, and an interrupted training run continues from its newest checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from flywheel.errors import ConflictError, NotFoundError, UsageError
+from flywheel.policies.registry import PolicyRegistry, PolicyVersion
+from flywheel.store.staging import crashpoint
+from flywheel.store.store import Store
+
+STAGES = ("collect", "merge", "train", "evaluate", "report")
+STATE_FOLDER = ".iterations"
+DEFAULT_BENCHMARK, DEFAULT_EPISODES = "pick-place-seen", 30
+FIRST_COLLECT_SEED = 50_000  # far from the shipped benchmarks' seeds (9000, 10000, 30000 and up)
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class IterationPlan:
+    """Everything that decides what a turn produces; a recorded turn is resumed only with the same plan."""
+
+    policy: str
+    recipe: str
+    training_data: str
+    training_data_id: str
+    corrections: str
+    union: str
+    episodes: int
+    collect_seed: int
+    takeover_after: float
+    benchmark: str
+    steps: int
+    batch_size: int
+    seed: int
+    learning_rate: float | None
+    options: tuple[tuple[str, Any], ...] = ()
+    tactile_encoder: str | None = None
+    pretrained: str | None = None
+    device: str = "cpu"
+    eval_options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def name(self) -> str:
+        return self.policy.partition("@")[0]
+
+    def to_json(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "options": [list(o) for o in self.options],
+                "eval_options": [list(o) for o in self.eval_options]}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> IterationPlan:
+        return cls(**{**data, "options": tuple(tuple(o) for o in data["options"]),
+                      "eval_options": tuple(tuple(o) for o in data["eval_options"])})
+
+
+@dataclass(frozen=True)
+class IterationRequest:
+    """What the command line asks for; None takes π^(k)'s card (training) or the defaults."""
+
+    policy: str
+    benchmark: str | None = None  # default pick-place-seen
+    episodes: int | None = None  # default 30
+    collect_seed: int | None = None
+    takeover_after: float | None = None
+    corrections: str | None = None  # default D_<policy name>_corr
+    union: str | None = None  # default D_<policy name>
+    steps: int | None = None
+    batch_size: int | None = None
+    seed: int | None = None
+    learning_rate: float | None = None
+    options: tuple[tuple[str, Any], ...] | None = None
+    eval_options: tuple[tuple[str, Any], ...] | None = None
+    device: str | None = None  # default: where π^(k) was trained
+    workers: int = 1
+    checkpoint_every: int = 100  # training steps between the checkpoints an interrupted turn resumes from
+    renderer: str = "auto"
+    restart: bool = False
+    user: str = ""
+
+
+@dataclass
+class IterationState:
+    """A turn on disk: its plan, and per finished stage what it produced."""
+
+    path: Path
+    plan: IterationPlan
+    done: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def finished(self) -> bool:
+        return all(stage in self.done for stage in STAGES)
+
+    def record(self, stage: str, result: Any) -> None:
+        self.done[stage] = result
+        self.save()
+
+    def save(self) -> None:
+        partial = self.path.with_name(f".{self.path.name}.partial")
+        partial.write_text(json.dumps({"plan": self.plan.to_json(), "done": self.done}, indent=2) + "\n",
+                           encoding="utf-8")
+        os.replace(partial, self.path)
+
+    @classmethod
+    def read(cls, path: Path) -> IterationState:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            return cls(path, IterationPlan.from_json(data["plan"]), dict(data["done"]))
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise ConflictError(f"{path}: not a readable iteration record ({error}); remove it to start the turn "
+                                "over (the versions it made stay in the store)") from None
+
+
+@dataclass(frozen=True)
+class IterationResult:
+    plan: IterationPlan
+    state_path: Path
+    done: dict[str, Any]
+    resumed: tuple[str, ...]  # stages already finished before this call
+
+    def to_json(self) -> dict[str, Any]:
+        return {"plan": self.plan.to_json(), "state": str(self.state_path), **self.done,
+                "already_done": list(self.resumed)}
+
+
+def iteration_folder(registry: PolicyRegistry, name: str) -> Path:
+    return registry.root / STATE_FOLDER / name
+
+
+def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationRequest) -> IterationPlan:
+    """The turn from `request.policy`: its card's recipe, training data and settings, with the request's over them."""
+    from flywheel.rig.benchmarks import load_benchmark
+
+    current = registry.resolve(request.policy)
+    card = current.card
+    datasets = card.get("datasets") or []
+    if len(datasets) != 1 or "recipe" not in card:
+        raise UsageError(f"{current.label}: its card names no single training version; iterate a policy trained "
+                         "with `flywheel train`")
+    data = datasets[0]
+    try:
+        held = store.resolve(data["ref"])
+    except NotFoundError:
+        held = None
+    if held is None or held.id != data["id"]:
+        raise NotFoundError(f"{current.label} was trained on {data['ref']} ({data['id'][:12]}), which this store does "
+                            f"not hold; `flywheel datasets pull {data['ref']} --from DIR` brings it")
+    benchmark = benchmark_reference(request.benchmark or DEFAULT_BENCHMARK)
+    load_benchmark(benchmark)  # refused now, not after collecting and training
+    episodes = DEFAULT_EPISODES if request.episodes is None else request.episodes
+    if episodes < 1:
+        raise UsageError(f"--episodes {episodes}: a corrective session needs at least one episode")
+    options = request.options if request.options is not None else tuple(tuple(o) for o in card.get("options", []))
+    return IterationPlan(
+        policy=current.label, recipe=card["recipe"], training_data=data["ref"], training_data_id=data["id"],
+        corrections=request.corrections or f"D_{current.name}_corr", union=request.union or f"D_{current.name}",
+        episodes=episodes,
+        collect_seed=request.collect_seed if request.collect_seed is not None else FIRST_COLLECT_SEED
+        + 1000 * (current.seq - 1),
+        takeover_after=request.takeover_after if request.takeover_after is not None else _default_takeover(),
+        benchmark=benchmark, steps=request.steps or int(card["steps"]),
+        batch_size=request.batch_size or int(card["batch_size"]),
+        seed=request.seed if request.seed is not None else int(card["seed"]),
+        learning_rate=request.learning_rate or card.get("learning_rate"), options=tuple(options),
+        tactile_encoder=card.get("tactile_encoder"), pretrained=_pretrained(card),
+        device=request.device or card.get("device", "cpu"),
+        eval_options=tuple(request.eval_options or ()))
+
+
+def iterate(store: Store, registry: PolicyRegistry, request: IterationRequest, *, log: Log = lambda _: None,
+            progress: bool = False) -> IterationResult:
+    """Run (or finish) one turn from `request.policy`; every stage's result is recorded as it completes."""
+    from flywheel.iteration_stages import RUNNERS
+
+    folder = iteration_folder(registry, registry.resolve(request.policy).name)
+    folder.mkdir(parents=True, exist_ok=True)
+    with _locked(folder):
+        state = _state(store, registry, request, folder)
+        resumed = tuple(stage for stage in STAGES if stage in state.done)
+        for stage in STAGES:
+            if stage not in state.done:
+                log(f"{stage}: {_describe(stage, state.plan)}")
+                result = RUNNERS[stage](store, registry, state, request, progress)
+                crashpoint(f"iterate-{stage}-done")  # the crash tests' kill -9: done, but not yet recorded
+                state.record(stage, result)
+        return IterationResult(state.plan, state.path, dict(state.done), resumed)
+
+
+def gates(result: IterationResult, *, fail_below: float | None, fail_on_regression: bool) -> None:
+    """`flywheel report`'s CI gates on the turn's comparison (GateFailed names the one not passed)."""
+    from flywheel.report import check_gates, compare_reports
+
+    reports = result.done["report"]["reports"]
+    check_gates(compare_reports([Path(p) for p in reports]), fail_below=fail_below,
+                fail_on_regression=fail_on_regression)
+
+
+def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, folder: Path) -> IterationState:
+    """The turn to run: this policy's unfinished recorded one (finished first), else a new one from the request."""
+    pinned = registry.resolve(request.policy).label if "@" in request.policy else None
+    unfinished = [s for s in map(IterationState.read, sorted(folder.glob("from-v*.json"))) if not s.finished]
+    for recorded in unfinished:
+        if request.restart:
+            recorded.path.unlink()
+        elif pinned is not None and pinned != recorded.plan.policy:
+            raise ConflictError(f"the turn from {recorded.plan.policy} is unfinished ({recorded.path}); finish it with "
+                                f"`flywheel iterate {recorded.plan.policy}`, or add --restart to drop it")
+        else:
+            _check_same(_explicit(request), recorded)
+            return recorded
+    plan = plan_iteration(store, registry, request)
+    path = folder / f"from-v{plan.policy.rpartition('@v')[2]}.json"
+    if path.exists() and not request.restart:
+        state = IterationState.read(path)
+        _check_same(_explicit(request), state)
+        return state
+    state = IterationState(path, plan)
+    state.save()  # from now on an interruption leaves a turn to finish
+    return state
+
+
+# request fields that are plan fields of the same name; None (not given) agrees with any recorded value
+_PLANNED = ("benchmark", "episodes", "collect_seed", "takeover_after", "corrections", "union", "steps", "batch_size",
+            "seed", "learning_rate", "options", "eval_options", "device")
+
+
+def benchmark_reference(text: str) -> str:
+    """A benchmark as a plan records it: a name, or a spec file's absolute path (a turn may resume elsewhere)."""
+    return str(Path(text).resolve()) if text.endswith(".toml") else text
+
+
+def _explicit(request: IterationRequest) -> dict[str, Any]:
+    given = {key: getattr(request, key) for key in _PLANNED if getattr(request, key) is not None}
+    if "benchmark" in given:
+        given["benchmark"] = benchmark_reference(given["benchmark"])
+    return {key: [list(o) for o in value] if key.endswith("options") else value for key, value in given.items()}
+
+
+def _check_same(asked: dict[str, Any], recorded: IterationState) -> None:
+    planned = recorded.plan.to_json()
+    for key, value in asked.items():
+        if planned[key] != value:
+            then = ("it is done; add --restart to run it again with these" if recorded.finished else
+                    "run it with its settings (or none) to finish it, or add --restart to start it over")
+            raise ConflictError(f"the turn from {recorded.plan.policy} recorded in {recorded.path} has {key} = "
+                                f"{planned[key]!r}, not {value!r}; {then} (the versions it made stay in the store)")
+
+
+def _describe(stage: str, plan: IterationPlan) -> str:
+    return {"collect": f"{plan.episodes} corrective episodes with {plan.policy} into {plan.corrections} "
+                       f"(seeds {plan.collect_seed}..{plan.collect_seed + plan.episodes - 1})",
+            "merge": f"{plan.training_data} ∪ the session into {plan.union}",
+            "train": f"{plan.recipe}, {plan.steps} steps, batch {plan.batch_size}, seed {plan.seed}, from a fresh start",
+            "evaluate": f"benchmark {plan.benchmark}",
+            "report": "the two iterations, trial by trial"}[stage]
+
+
+def _pretrained(card: dict[str, Any]) -> str | None:
+    """The π0 weights a π0 recipe's run started from (the others start fresh and record none)."""
+    path = (card.get("config") or {}).get("pretrained_path")
+    return str(path) if path is not None and str(card["recipe"]).startswith("pi0") else None
+
+
+def _default_takeover() -> float:
+    from flywheel.rig.modes import DEFAULT_TAKEOVER_S
+
+    return DEFAULT_TAKEOVER_S
+
+
+class _locked:
+    """One turn of a policy at a time: a second `iterate` on it is refused, not interleaved."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / "lock"
+
+    def __enter__(self) -> None:
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self.fd)
+            raise ConflictError(f"another `flywheel iterate` is turning {self.path.parent.name} "
+                                f"(it holds {self.path}); wait for it to finish") from None
+
+    def __exit__(self, *exc) -> None:
+        os.close(self.fd)

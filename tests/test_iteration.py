@@ -1,0 +1,129 @@
+"""`flywheel iterate`: a whole turn of the loop in the rig, its record, resuming after kill -9, and refusals."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from flywheel.errors import ConflictError, NotFoundError, UsageError
+from flywheel.iteration import STAGES, IterationRequest, iteration_folder, iterate
+from flywheel.policies.registry import PolicyRegistry
+from flywheel.samples import quiet_native_stderr
+from flywheel.store.store import Store
+
+TINY = dict(episodes=1, takeover_after=1.0, renderer="tiny")
+
+
+def turn(workspace: Path, policy: str, **given):
+    with Store.open(workspace / "datasets") as store, quiet_native_stderr():
+        return iterate(store, PolicyRegistry(workspace / "policies"),
+                       IterationRequest(policy=policy, **{"benchmark": str(workspace / "short.toml"), **TINY, **given}))
+
+
+def test_a_turn_retrains_from_a_fresh_start_on_the_union_and_compares_both_iterations(turn_workspace):
+    ws = turn_workspace
+    registry = PolicyRegistry(ws / "policies")
+    first = registry.resolve("pi_uni@v1")
+    result = turn(ws, "pi_uni")
+    done = result.done
+    assert result.plan.policy == "pi_uni@v1" and result.resumed == () and set(done) == set(STAGES)
+    with Store.open(ws / "datasets") as store:
+        session = store.resolve(done["collect"]["version"])
+        assert session.lineage.params["mode"] == "corrective" and session.lineage.params["policy"] == "pi_uni@v1"
+        union = store.resolve(done["merge"]["version"])
+        assert [p.id for p in union.parents] == [first.card["datasets"][0]["id"], session.id]
+        assert union.summary.episodes == 2 + 1
+    second = registry.resolve(done["train"]["policy"])
+    assert second.label == "pi_uni@v2" and second.card["datasets"] == [{"ref": str(union.key), "id": union.id}]
+    for key in ("recipe", "steps", "batch_size", "seed", "options", "learning_rate"):
+        assert second.card[key] == first.card[key], key
+    assert second.card["init"] == "fresh" and second.card["resumed"] is False
+    reports = {label: json.loads(Path(path).read_text()) for label, path in done["evaluate"]["reports"].items()}
+    assert [r["policy"] for r in reports.values()] == ["pi_uni@v1", "pi_uni@v2"]
+    assert [r["successes"] for r in reports.values()] == done["report"]["successes"]
+    assert all([t["seed"] for t in r["results"]] == [10000, 10001] for r in reports.values())
+    assert "pi_uni@v2" in Path(done["report"]["markdown"]).read_text()
+
+    again = turn(ws, "pi_uni@v1")  # a recorded turn is read back, not run again
+    assert again.resumed == STAGES and again.done == done and len(registry.versions("pi_uni")) == 2
+
+    following = turn(ws, "pi_uni")  # the next turn starts from the newest iteration and accumulates the data
+    assert following.plan.policy == "pi_uni@v2" and following.plan.training_data == str(union.key)
+    assert following.plan.collect_seed == result.plan.collect_seed + 1000  # new scenes every turn
+    assert following.done["evaluate"]["reports"]["pi_uni@v2"] == done["evaluate"]["reports"]["pi_uni@v2"]  # reused
+    with Store.open(ws / "datasets") as store:
+        grown = store.resolve(following.done["merge"]["version"])
+        assert grown.key.seq == 2 and grown.parents[0].id == union.id
+        assert grown.summary.episodes == union.summary.episodes + 1
+
+
+def test_a_killed_turn_finishes_without_redoing_what_it_had_done(turn_workspace, flywheel_process):
+    ws = turn_workspace
+    command = ["iterate", "pi_uni", "--benchmark", "short.toml", "--episodes", "1", "--takeover-after", "1",
+               "--renderer", "tiny", "--steps", "5", "--checkpoint-every", "2", "--json"]
+    for point in ("iterate-collect-done", "train-step-3", "iterate-train-done"):
+        killed = flywheel_process(*command, cwd=ws, env={"FLYWHEEL_TEST_CRASH_AT": point})
+        assert killed.returncode == -9, (point, killed.stderr)
+    finished = flywheel_process(*command, cwd=ws)
+    assert finished.returncode == 0, finished.stderr
+    done = json.loads(finished.stdout)
+    assert done["collect"]["adopted"] is True and done["train"]["adopted"] is True
+    assert done["already_done"] == ["collect", "merge"]
+    with Store.open(ws / "datasets") as store:
+        assert len(store.versions("D_pi_uni_corr")) == 1 and len(store.versions("D_pi_uni")) == 1
+    registry = PolicyRegistry(ws / "policies")
+    assert [v.label for v in registry.versions("pi_uni")] == ["pi_uni@v1", "pi_uni@v2"]
+    assert registry.resolve("pi_uni@v2").card["resumed"] is True  # the killed run went on from its checkpoint
+    assert not list((ws / "policies" / ".runs").iterdir())
+
+
+def test_turns_are_refused_before_anything_runs(turn_workspace):
+    ws = turn_workspace
+    for given, error, message in (
+            (dict(benchmark="no-such-benchmark"), UsageError, "benchmark 'no-such-benchmark'"),
+            (dict(episodes=0), UsageError, "--episodes 0"),
+            (dict(policy="nobody"), NotFoundError, "no policy named 'nobody'")):
+        with pytest.raises(error, match=message):
+            turn(ws, given.pop("policy", "pi_uni"), **given)
+    registry = PolicyRegistry(ws / "policies")
+    card = registry.resolve("pi_uni@v1").path / "card.json"
+    data = json.loads(card.read_text())
+    card.write_text(json.dumps({**data, "datasets": [{"ref": "D_elsewhere@v1", "id": "ab" * 32}]}))
+    with pytest.raises(NotFoundError, match=r"trained on D_elsewhere@v1 .*flywheel datasets pull D_elsewhere@v1"):
+        turn(ws, "pi_uni")
+    card.write_text(json.dumps(data))
+    folder = iteration_folder(registry, "pi_uni")
+    with Store.open(ws / "datasets") as store:
+        assert store.catalog.versions("D_pi_uni_corr") == []  # nothing was collected by the refused turns
+    assert list(folder.glob("from-v*.json")) == []  # nor a turn recorded
+    fd = os.open(folder / "lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        with pytest.raises(ConflictError, match="another `flywheel iterate` is turning pi_uni"):
+            turn(ws, "pi_uni")
+    finally:
+        os.close(fd)
+
+
+def test_an_unfinished_turn_is_finished_first_and_only_with_its_settings(turn_workspace, monkeypatch):
+    import flywheel.iteration_stages as stages
+
+    ws = turn_workspace
+
+    def interrupted(*_args, **_kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(stages.RUNNERS, "train", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        turn(ws, "pi_uni")
+    monkeypatch.undo()
+    with pytest.raises(ConflictError, match=r"has episodes = 1, not 2; run it with its settings \(or none\)"):
+        turn(ws, "pi_uni", episodes=2)
+    result = turn(ws, "pi_uni", episodes=None, takeover_after=None)  # what is not given agrees with the record
+    assert result.resumed == ("collect", "merge") and result.done["train"]["policy"] == "pi_uni@v2"
+    with pytest.raises(ConflictError, match="it is done; add --restart"):
+        turn(ws, "pi_uni@v1", episodes=2)
