@@ -30,6 +30,7 @@ from flywheel.store.store import Store
 STAGES = ("collect", "merge", "train", "evaluate", "report")
 STATE_FOLDER = ".iterations"
 DEFAULT_BENCHMARK, DEFAULT_EPISODES = "pick-place-seen", 30
+ARM_RECIPES = ("uni", "uni-ahfe", "pi0-uni", "pi0-uni-ahfe")  # the policies a corrective session runs
 FIRST_COLLECT_SEED = 50_000  # far from the shipped benchmarks' seeds (9000, 10000, 30000 and up)
 Log = Callable[[str], None]
 
@@ -163,6 +164,15 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
     if held is None or held.id != data["id"]:
         raise NotFoundError(f"{current.label} was trained on {data['ref']} ({data['id'][:12]}), which this store does "
                             f"not hold; `flywheel datasets pull {data['ref']} --from DIR` brings it")
+    if card["recipe"] not in ARM_RECIPES:
+        raise UsageError(f"{current.label} is a {card['recipe']!r} policy; a turn runs an arm-hand policy "
+                         f"({', '.join(ARM_RECIPES)}) in corrective sessions (copilots are collected with --copilot)")
+    for flag, value in (("--steps", request.steps), ("--batch-size", request.batch_size),
+                        ("--checkpoint-every", request.checkpoint_every)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} {value}: must be at least 1")
+    if request.learning_rate is not None and not request.learning_rate > 0:
+        raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
     benchmark = benchmark_reference(request.benchmark or DEFAULT_BENCHMARK)
     load_benchmark(benchmark)  # refused now, not after collecting and training
     episodes = DEFAULT_EPISODES if request.episodes is None else request.episodes
@@ -176,10 +186,11 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
         collect_seed=request.collect_seed if request.collect_seed is not None else FIRST_COLLECT_SEED
         + 1000 * (current.seq - 1),
         takeover_after=request.takeover_after if request.takeover_after is not None else _default_takeover(),
-        benchmark=benchmark, steps=request.steps or int(card["steps"]),
-        batch_size=request.batch_size or int(card["batch_size"]),
+        benchmark=benchmark, steps=int(card["steps"]) if request.steps is None else request.steps,
+        batch_size=int(card["batch_size"]) if request.batch_size is None else request.batch_size,
         seed=request.seed if request.seed is not None else int(card["seed"]),
-        learning_rate=request.learning_rate or card.get("learning_rate"), options=tuple(options),
+        learning_rate=card.get("learning_rate") if request.learning_rate is None else request.learning_rate,
+        options=tuple(options),
         tactile_encoder=card.get("tactile_encoder"), pretrained=_pretrained(card),
         device=request.device or card.get("device", "cpu"),
         eval_options=tuple(request.eval_options or ()))

@@ -86,6 +86,8 @@ def test_turns_are_refused_before_anything_runs(turn_workspace):
     for given, error, message in (
             (dict(benchmark="no-such-benchmark"), UsageError, "benchmark 'no-such-benchmark'"),
             (dict(episodes=0), UsageError, "--episodes 0"),
+            (dict(steps=0), UsageError, "--steps 0: must be at least 1"),
+            (dict(policy="hand"), UsageError, "hand@v1 is a 'lstm' policy; a turn runs an arm-hand policy"),
             (dict(policy="nobody"), NotFoundError, "no policy named 'nobody'")):
         with pytest.raises(error, match=message):
             turn(ws, given.pop("policy", "pi_uni"), **given)
