@@ -178,7 +178,7 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
     episodes = DEFAULT_EPISODES if request.episodes is None else request.episodes
     if episodes < 1:
         raise UsageError(f"--episodes {episodes}: a corrective session needs at least one episode")
-    options = request.options if request.options is not None else tuple(tuple(o) for o in card.get("options", []))
+    options = request.options if request.options is not None else _card_options(card)
     return IterationPlan(
         policy=current.label, recipe=card["recipe"], training_data=data["ref"], training_data_id=data["id"],
         corrections=request.corrections or f"D_{current.name}_corr", union=request.union or f"D_{current.name}",
@@ -282,6 +282,15 @@ def _describe(stage: str, plan: IterationPlan) -> str:
             "train": f"{plan.recipe}, {plan.steps} steps, batch {plan.batch_size}, seed {plan.seed}, from a fresh start",
             "evaluate": f"benchmark {plan.benchmark}",
             "report": "the two iterations, trial by trial"}[stage]
+
+
+def _card_options(card: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """The --set values π^(k) was trained with: recorded on its card, or read back from its config (older cards)."""
+    if "options" in card:
+        return tuple(tuple(option) for option in card["options"])
+    from flywheel.train.vla import options_from_config
+
+    return options_from_config(card["recipe"], card.get("config") or {})
 
 
 def _pretrained(card: dict[str, Any]) -> str | None:

@@ -129,3 +129,23 @@ def test_an_unfinished_turn_is_finished_first_and_only_with_its_settings(turn_wo
     assert result.resumed == ("collect", "merge") and result.done["train"]["policy"] == "pi_uni@v2"
     with pytest.raises(ConflictError, match="it is done; add --restart"):
         turn(ws, "pi_uni@v1", episodes=2)
+
+
+def test_a_turn_trains_with_the_set_values_of_its_policy_also_from_older_cards(turn_workspace):
+    from flywheel.iteration import plan_iteration
+
+    ws = turn_workspace
+    registry = PolicyRegistry(ws / "policies")
+    card_path = registry.resolve("pi_uni@v1").path / "card.json"
+    card = json.loads(card_path.read_text())
+    with Store.open(ws / "datasets") as store:
+        request = IterationRequest(policy="pi_uni")
+        assert card["options"] == [] and plan_iteration(store, registry, request).options == ()
+        card_path.write_text(json.dumps({**card, "options": [["image_size", 32], ["num_steps", 4]]}))
+        assert plan_iteration(store, registry, request).options == (("image_size", 32), ("num_steps", 4))
+        older = {key: value for key, value in card.items() if key != "options"}  # cards before they recorded --set
+        older["config"] = {**card["config"], "image_size": 64, "chunk_size": 32}
+        card_path.write_text(json.dumps(older))
+        assert plan_iteration(store, registry, request).options == (("chunk_size", 32), ("image_size", 64))
+        given = IterationRequest(policy="pi_uni", options=(("image_size", 32),))
+        assert plan_iteration(store, registry, given).options == (("image_size", 32),)

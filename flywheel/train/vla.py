@@ -120,6 +120,27 @@ def _config(config_class, name: str, settings, options: dict[str, Any]):
         raise UsageError(f"recipe {name!r} with {dict(settings.policy_options)}: {invalid}") from None
 
 
+# config values `flywheel train --set` is used for, which a policy card's config records as they were
+SETTABLE = ("chunk_size", "n_action_steps", "dim", "heads", "layers", "image_size", "num_steps", "ahfe_weight",
+            "object_weight", "sample_average", "temporal_ensemble")
+
+
+def options_from_config(name: str, config: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """The --set values a VLA run was given, read back from its card's config: those of SETTABLE that differ
+    from the recipe's own (for cards written before cards recorded the --set values themselves)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    if name not in VLA_RECIPES and name not in PI0_RECIPES:
+        return ()
+    register_third_party_plugins()
+    fields = {f.name: f for f in dataclasses.fields(PreTrainedConfig.get_choice_class(_policy_type(name)))}
+    own = {**{key: f.default for key, f in fields.items() if f.default is not dataclasses.MISSING},
+           **(CPU_SIZE if name in VLA_RECIPES else {})}
+    return tuple((key, config[key]) for key in SETTABLE
+                 if key in config and key in own and config[key] != own[key])
+
+
 def _policy_type(name: str) -> str:
     return "flywheel_pi0" if name in PI0_RECIPES else "flywheel_vla"
 
