@@ -83,7 +83,8 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
         evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
-        corrected = _corrective_tour(store, config.policies_root, evaluated["policy"], log=log)
+        turned = _corrective_tour(store, config.policies_root, evaluated["policy"], workspace / "eval", log=log)
+        corrected = turned["corrected"]
         _lineage_tour(store, config.policies_root, corrected[-1], log=log)
         shared = _share_tour(store, workspace / "team-store", corrected[-1], log=log)
         logical = sum(v.bytes for v in store.versions())
@@ -100,6 +101,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "policy": policy,
         "evaluated": evaluated,
         "corrected": corrected,
+        "iterated": turned,
         "shared": shared,
         "verify_ok": report.ok and shared["verify_ok"],
         "result": "ok" if report.ok and shared["verify_ok"] else "verify failed",
@@ -202,26 +204,34 @@ def _closed_loop_tour(store: Store, policies: Path, reports: Path, *, log: Log) 
     return {"policy": version.label, "trials": len(report.trials), "successes": report.successes, "report": written}
 
 
-def _corrective_tour(store: Store, policies: Path, policy: str, *, log: Log) -> list[str]:
-    """One corrective episode (the policy drives, the scripted corrector takes over), then the next iteration's
-    training set: D_uni ∪ D^(1) (DESIGN.md §1.7)."""
-    from flywheel.algebra.merge import merge_versions
-    from flywheel.rig.session import CollectRequest, collect
+def _corrective_tour(store: Store, policies: Path, policy: str, reports: Path, *, log: Log) -> dict[str, Any]:
+    """One turn of the loop with `flywheel iterate`: a corrective episode (the policy drives, the scripted
+    corrector takes over), D_uni ∪ D^(1), π^(2) trained afresh on it, both iterations evaluated and compared."""
+    from flywheel.iteration import IterationRequest, iterate
+    from flywheel.policies.registry import PolicyRegistry
 
-    with quiet_native_stderr((1, 2)):
-        report = collect(store, CollectRequest(mode="corrective", policy=policy, policies=str(policies), episodes=1,
-                                               takeover_after=2.0, into="D_corr", seed=10_000, renderer="tiny",
-                                               user="demo", message="demo corrective session"))
-    version, episode = report.commit.version, store.catalog.episodes(report.commit.version.key)[0]
-    meta = episode.metadata
-    log(f"\n== flywheel collect --mode corrective --policy {policy} --takeover-after 2 --into D_corr: "
-        f"{version.key}, {meta['mode']} episode ({meta['takeover'] or 'no takeover'}); failure frames "
+    spec = reports / "demo-benchmark.toml"
+    spec.write_text('description = "the demo\'s one short trial"\ntrials = 1\nseed = 10000\nmax_seconds = 3.0\n',
+                    encoding="utf-8")
+    request = IterationRequest(policy=policy, benchmark=str(spec), episodes=1, takeover_after=2.0, corrections="D_corr",
+                               union="D_uni_1", renderer="tiny", user="demo")
+    log(f"\n== flywheel iterate {policy} --benchmark {spec.name} --episodes 1 --takeover-after 2 "
+        "--corrections D_corr --into D_uni_1")
+    stages: list[str] = []
+    with quiet_native_stderr((1, 2)):  # pybullet's notes on 1: the stage lines are shown once it is done
+        turn = iterate(store, PolicyRegistry(policies), request, log=stages.append)
+    for line in stages:
+        log(f"   {line}")
+    session = store.resolve(turn.done["collect"]["version"])
+    meta = store.catalog.episodes(session.key)[-1].metadata
+    log(f"== {session.key}: a {meta['mode']} episode ({meta['takeover'] or 'no takeover'}); failure frames "
         f"{meta['failure_frames']}, recovery frames {meta['recovery_frames']}, success {meta['success']}")
-    union = merge_versions(store, ["D_uni_rig", "D_corr"], into="D_uni_1", user="demo",
-                           message="iteration 1: D_uni + D^(1)").commit.version
-    log(f"== flywheel merge D_uni_rig D_corr --into D_uni_1: {union.key}, {union.summary.episodes} episodes, "
-        f"the next iteration's training set")
-    return [str(version.key), str(union.key)]
+    merged, report = turn.done["merge"], turn.done["report"]
+    log(f"== {merged['version']}: {merged['episodes']} episodes, on which {turn.done['train']['policy']} was trained "
+        f"from a fresh start; {policy} {report['successes'][0]}/{report['trials']} -> "
+        f"{turn.done['train']['policy']} {report['successes'][1]}/{report['trials']}; {report['markdown']}")
+    return {"corrected": [str(session.key), merged["version"]], "policy": turn.done["train"]["policy"],
+            "report": report["markdown"], "record": str(turn.state_path)}
 
 
 def _lineage_tour(store: Store, policies: Path, reference: str, *, log: Log) -> None:

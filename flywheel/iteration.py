@@ -276,7 +276,7 @@ def _check_same(asked: dict[str, Any], recorded: IterationState) -> None:
 
 
 def _describe(stage: str, plan: IterationPlan) -> str:
-    return {"collect": f"{plan.episodes} corrective episodes with {plan.policy} into {plan.corrections} "
+    return {"collect": f"{plan.episodes} corrective episode{'s' if plan.episodes != 1 else ''} with {plan.policy} into {plan.corrections} "
                        f"(seeds {plan.collect_seed}..{plan.collect_seed + plan.episodes - 1})",
             "merge": f"{plan.training_data} ∪ the session into {plan.union}",
             "train": f"{plan.recipe}, {plan.steps} steps, batch {plan.batch_size}, seed {plan.seed}, from a fresh start",

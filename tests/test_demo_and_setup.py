@@ -21,6 +21,9 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     page = tmp_path / "demo-ws" / "eval" / "report.md"
     assert summary["evaluated"]["report"] == str(page) and "| 1 | pi_uni@v1 | D_uni_rig@v1 |" in page.read_text()
     assert summary["corrected"] == ["D_corr@v1", "D_uni_1@v1"]  # a corrective session, and the next training set
+    turn = summary["iterated"]  # one `flywheel iterate` turn made them, then π^(2) and the comparison
+    assert turn["policy"] == "pi_uni@v2" and "pi_uni@v2" in Path(turn["report"]).read_text()
+    assert json.loads(Path(turn["record"]).read_text())["done"]["merge"]["version"] == "D_uni_1@v1"
     assert summary["shared"]["copied"][-1] == "D_uni_1@v1" and summary["shared"]["verify_ok"]  # pushed, with history
 
 
