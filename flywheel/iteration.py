@@ -173,6 +173,7 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
             raise UsageError(f"{flag} {value}: must be at least 1")
     if request.learning_rate is not None and not request.learning_rate > 0:
         raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
+    request = _with_previous_turn(request, registry, current)
     benchmark = benchmark_reference(request.benchmark or DEFAULT_BENCHMARK)
     load_benchmark(benchmark)  # refused now, not after collecting and training
     episodes = DEFAULT_EPISODES if request.episodes is None else request.episodes
@@ -208,11 +209,18 @@ def iterate(store: Store, registry: PolicyRegistry, request: IterationRequest, *
         resumed = tuple(stage for stage in STAGES if stage in state.done)
         for stage in STAGES:
             if stage not in state.done:
-                log(f"{stage}: {_describe(stage, state.plan)}")
+                log(f"{stage}: {describe_stage(stage, state.plan)}")
                 result = RUNNERS[stage](store, registry, state, request, progress)
                 crashpoint(f"iterate-{stage}-done")  # the crash tests' kill -9: done, but not yet recorded
                 state.record(stage, result)
         return IterationResult(state.plan, state.path, dict(state.done), resumed)
+
+
+def preview(store: Store, registry: PolicyRegistry, request: IterationRequest) -> IterationResult:
+    """What `iterate` would run (`--dry-run`): the plan, and the stages a recorded turn has done; writes nothing."""
+    folder = iteration_folder(registry, registry.resolve(request.policy).name)
+    state = _state(store, registry, request, folder, write=False)
+    return IterationResult(state.plan, state.path, dict(state.done), tuple(s for s in STAGES if s in state.done))
 
 
 def gates(result: IterationResult, *, fail_below: float | None, fail_on_regression: bool) -> None:
@@ -224,13 +232,16 @@ def gates(result: IterationResult, *, fail_below: float | None, fail_on_regressi
                 fail_on_regression=fail_on_regression)
 
 
-def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, folder: Path) -> IterationState:
-    """The turn to run: this policy's unfinished recorded one (finished first), else a new one from the request."""
+def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, folder: Path, *,
+           write: bool = True) -> IterationState:
+    """The turn to run: this policy's unfinished recorded one (finished first), else a new one from the request.
+    Without `write`, what it would be: nothing dropped, nothing recorded."""
     pinned = registry.resolve(request.policy).label if "@" in request.policy else None
     unfinished = [s for s in map(IterationState.read, sorted(folder.glob("from-v*.json"))) if not s.finished]
     for recorded in unfinished:
         if request.restart:
-            recorded.path.unlink()
+            if write:
+                recorded.path.unlink()
         elif pinned is not None and pinned != recorded.plan.policy:
             raise ConflictError(f"the turn from {recorded.plan.policy} is unfinished ({recorded.path}); finish it with "
                                 f"`flywheel iterate {recorded.plan.policy}`, or add --restart to drop it")
@@ -244,7 +255,8 @@ def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, fo
         _check_same(_explicit(request), state)
         return state
     state = IterationState(path, plan)
-    state.save()  # from now on an interruption leaves a turn to finish
+    if write:
+        state.save()  # from now on an interruption leaves a turn to finish
     return state
 
 
@@ -275,13 +287,29 @@ def _check_same(asked: dict[str, Any], recorded: IterationState) -> None:
                                 f"{planned[key]!r}, not {value!r}; {then} (the versions it made stay in the store)")
 
 
-def _describe(stage: str, plan: IterationPlan) -> str:
+def describe_stage(stage: str, plan: IterationPlan) -> str:
     return {"collect": f"{plan.episodes} corrective episode{'s' if plan.episodes != 1 else ''} with {plan.policy} into {plan.corrections} "
                        f"(seeds {plan.collect_seed}..{plan.collect_seed + plan.episodes - 1})",
             "merge": f"{plan.training_data} ∪ the session into {plan.union}",
             "train": f"{plan.recipe}, {plan.steps} steps, batch {plan.batch_size}, seed {plan.seed}, from a fresh start",
             "evaluate": f"benchmark {plan.benchmark}",
             "report": "the two iterations, trial by trial"}[stage]
+
+
+# what a turn takes from the turn that made its policy, where the request leaves it open: so `flywheel iterate
+# NAME`, run again and again, keeps the session, the dataset names and the benchmark of the first turn
+INHERITED = ("benchmark", "episodes", "takeover_after", "corrections", "union", "eval_options")
+
+
+def _with_previous_turn(request: IterationRequest, registry: PolicyRegistry, current: PolicyVersion) -> IterationRequest:
+    folder = iteration_folder(registry, current.name)
+    for path in sorted(folder.glob("from-v*.json")) if folder.is_dir() else ():
+        earlier = IterationState.read(path)
+        if earlier.done.get("train", {}).get("policy") == current.label:
+            recorded = dataclasses.asdict(earlier.plan)
+            return dataclasses.replace(request, **{key: recorded[key] for key in INHERITED
+                                                   if getattr(request, key) is None})
+    return request
 
 
 def _card_options(card: dict[str, Any]) -> tuple[tuple[str, Any], ...]:

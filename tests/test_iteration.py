@@ -24,11 +24,22 @@ def turn(workspace: Path, policy: str, **given):
                        IterationRequest(policy=policy, **{"benchmark": str(workspace / "short.toml"), **TINY, **given}))
 
 
+def preview_turn(workspace: Path, policy: str, **given):
+    from flywheel.iteration import preview
+
+    with Store.open(workspace / "datasets") as store:
+        return preview(store, PolicyRegistry(workspace / "policies"),
+                       IterationRequest(policy=policy, **{"benchmark": str(workspace / "short.toml"), **TINY, **given}))
+
+
 def test_a_turn_retrains_from_a_fresh_start_on_the_union_and_compares_both_iterations(turn_workspace):
     ws = turn_workspace
     registry = PolicyRegistry(ws / "policies")
     first = registry.resolve("pi_uni@v1")
-    result = turn(ws, "pi_uni")
+    planned = preview_turn(ws, "pi_uni", union="D_next")  # --dry-run: the plan, nothing written
+    assert planned.plan.policy == "pi_uni@v1" and planned.done == {} and not planned.state_path.exists()
+    result = turn(ws, "pi_uni", union="D_next")
+    assert result.plan == planned.plan
     done = result.done
     assert result.plan.policy == "pi_uni@v1" and result.resumed == () and set(done) == set(STAGES)
     with Store.open(ws / "datasets") as store:
@@ -51,13 +62,17 @@ def test_a_turn_retrains_from_a_fresh_start_on_the_union_and_compares_both_itera
     again = turn(ws, "pi_uni@v1")  # a recorded turn is read back, not run again
     assert again.resumed == STAGES and again.done == done and len(registry.versions("pi_uni")) == 2
 
-    following = turn(ws, "pi_uni")  # the next turn starts from the newest iteration and accumulates the data
+    # the next turn starts from the newest iteration, keeps the first turn's session, names and benchmark,
+    # and accumulates the data
+    following = turn(ws, "pi_uni", benchmark=None, episodes=None, takeover_after=None)
     assert following.plan.policy == "pi_uni@v2" and following.plan.training_data == str(union.key)
+    for key in ("benchmark", "episodes", "takeover_after", "union", "corrections"):
+        assert getattr(following.plan, key) == getattr(result.plan, key), key
     assert following.plan.collect_seed == result.plan.collect_seed + 1000  # new scenes every turn
     assert following.done["evaluate"]["reports"]["pi_uni@v2"] == done["evaluate"]["reports"]["pi_uni@v2"]  # reused
     with Store.open(ws / "datasets") as store:
         grown = store.resolve(following.done["merge"]["version"])
-        assert grown.key.seq == 2 and grown.parents[0].id == union.id
+        assert str(grown.key) == "D_next@v2" and grown.parents[0].id == union.id
         assert grown.summary.episodes == union.summary.episodes + 1
 
 
@@ -65,6 +80,9 @@ def test_a_killed_turn_finishes_without_redoing_what_it_had_done(turn_workspace,
     ws = turn_workspace
     command = ["iterate", "pi_uni", "--benchmark", "short.toml", "--episodes", "1", "--takeover-after", "1",
                "--renderer", "tiny", "--steps", "5", "--checkpoint-every", "2", "--json"]
+    dry = flywheel_process(*command, "--dry-run", cwd=ws)
+    assert dry.returncode == 0 and json.loads(dry.stdout)["dry_run"] is True, dry.stderr
+    assert not (ws / "policies" / ".iterations").exists()  # a dry run writes nothing
     for point in ("iterate-collect-done", "train-step-3", "iterate-train-done"):
         killed = flywheel_process(*command, cwd=ws, env={"FLYWHEEL_TEST_CRASH_AT": point})
         assert killed.returncode == -9, (point, killed.stderr)

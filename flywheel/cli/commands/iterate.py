@@ -37,6 +37,8 @@ def register(subparsers, common) -> None:
                      help="training steps between the checkpoints an interrupted turn resumes from")
     cmd.add_argument("--renderer", default="auto", choices=("auto", "egl", "tiny"))
     cmd.add_argument("--restart", action="store_true", help="drop the unfinished turn's record and plan it anew")
+    cmd.add_argument("--dry-run", action="store_true",
+                     help="print the plan (every default resolved) and what a recorded turn has done; run nothing")
     cmd.add_argument("--fail-below", type=float, metavar="RATE", help="exit 8 when π^(k+1)'s success rate is below RATE")
     cmd.add_argument("--fail-on-regression", action="store_true",
                      help="exit 8 when π^(k+1) lost significantly more trials than it gained (McNemar p < 0.05)")
@@ -45,7 +47,7 @@ def register(subparsers, common) -> None:
 
 def run_iterate(ctx: Context) -> int:
     from flywheel.episode_meta import parse_assignment
-    from flywheel.iteration import IterationRequest, gates, iterate
+    from flywheel.iteration import IterationRequest, gates, iterate, preview
     from flywheel.policies.registry import PolicyRegistry
     from flywheel.report import checked_threshold
 
@@ -61,11 +63,27 @@ def run_iterate(ctx: Context) -> int:
         batch_size=args.batch_size, seed=args.seed, learning_rate=args.lr,
         options=assignments(args.options, "image_size=64"), eval_options=assignments(args.eval_options, "sample_average=8"),
         device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every, renderer=args.renderer, restart=args.restart, user=ctx.config.user)
-    result = iterate(ctx.store, PolicyRegistry(ctx.config.policies_root), request, log=ctx.say,
-                     progress=ctx.config.progress and not ctx.json)
+    registry = PolicyRegistry(ctx.config.policies_root)
+    if args.dry_run:
+        planned = preview(ctx.store, registry, request)
+        ctx.emit({**planned.to_json(), "dry_run": True}, lambda: _print_plan(planned))
+        return 0
+    result = iterate(ctx.store, registry, request, log=ctx.say, progress=ctx.config.progress and not ctx.json)
     ctx.emit(result.to_json(), lambda: _print_turn(result))
     gates(result, fail_below=args.fail_below, fail_on_regression=args.fail_on_regression)
     return 0
+
+
+def _print_plan(planned) -> None:
+    from flywheel.iteration import STAGES, describe_stage
+
+    plan = planned.plan
+    print(f"the turn from {plan.policy} ({planned.state_path}{', recorded' if planned.resumed else ''}):")
+    for stage in STAGES:
+        state = "done" if stage in planned.done else "to run"
+        print(f"  {stage:<9} {state:<7} {describe_stage(stage, plan)}")
+    options = " ".join(f"{key}={value}" for key, value in plan.options) or "none"
+    print(f"  training --set: {options}; learning rate {plan.learning_rate}; device {plan.device}")
 
 
 def _print_turn(result) -> None:
