@@ -95,7 +95,7 @@ def evaluate_stage(store: Store, registry: PolicyRegistry, state: IterationState
     plan = state.plan
     reports = {}
     for label in (plan.policy, state.done["train"]["policy"]):
-        path = state.path.parent / f"eval-{label.replace('@', '-')}-{_eval_key(plan)}.json"
+        path = _report_path(state, label)
         if not _complete_report(path):
             _write_report(_evaluation(registry, plan, label, request, progress=progress), path)
         reports[label] = str(path)
@@ -104,11 +104,12 @@ def evaluate_stage(store: Store, registry: PolicyRegistry, state: IterationState
 
 def report_stage(store: Store, registry: PolicyRegistry, state: IterationState, request: IterationRequest,
                  progress: bool) -> dict[str, Any]:
-    """The two iterations compared trial by trial; Markdown and SVG beside the record."""
+    """Every iteration of the loop so far on this benchmark, compared trial by trial (the last two decide the
+    gates); Markdown and SVG beside the record."""
     from flywheel.report import compare_reports
     from flywheel.report_render import render
 
-    paths = [Path(p) for p in state.done["evaluate"]["reports"].values()]
+    paths = [*_earlier_reports(state), *(Path(p) for p in state.done["evaluate"]["reports"].values())]
     comparison = compare_reports(paths)
     stem = state.path.parent / f"report-{state.done['train']['policy'].replace('@', '-')}"
     written = {}
@@ -116,11 +117,30 @@ def report_stage(store: Store, registry: PolicyRegistry, state: IterationState, 
         target = stem.with_suffix(suffix)
         _replace_text(target, render(kind, comparison))
         written[kind] = str(target)
-    before, after = comparison.iterations
-    change = comparison.changes[0]
+    before, after = comparison.iterations[-2:]
+    change = comparison.changes[-1]
     return {"reports": [str(p) for p in paths], **written,
             "successes": [before.successes, after.successes], "trials": len(after.outcomes),
-            "gained": list(change.gained), "lost": list(change.lost), "p_value": change.p_value}
+            "gained": list(change.gained), "lost": list(change.lost), "p_value": change.p_value,
+            "history": [[it.policy, it.successes] for it in comparison.iterations]}
+
+
+def _earlier_reports(state: IterationState) -> list[Path]:
+    """The reports of the iterations before π^(k) on the same settings, oldest first, along the turns that made them."""
+    turns = {}
+    for path in state.path.parent.glob("from-v*.json"):
+        earlier = IterationState.read(path)
+        if "evaluate" in earlier.done:
+            turns[earlier.done["train"]["policy"]] = earlier
+    found, label = [], state.plan.policy
+    while label in turns and len(found) < len(turns):
+        previous = turns[label].plan.policy
+        report = _report_path(state, previous)
+        if str(report) not in turns[label].done["evaluate"]["reports"].values() or not _complete_report(report):
+            break
+        found.insert(0, report)
+        label = previous
+    return found
 
 
 RUNNERS = {"collect": collect_stage, "merge": merge_stage, "train": train_stage, "evaluate": evaluate_stage,
@@ -155,6 +175,10 @@ def _exact(store: Store, recorded: dict[str, Any]) -> Version:
         raise ConflictError(f"{recorded['version']} is no longer the version this turn made ({recorded['id'][:12]}); "
                             "it was removed and its number reused — start the turn over with --restart")
     return version
+
+
+def _report_path(state: IterationState, label: str) -> Path:
+    return state.path.parent / f"eval-{label.replace('@', '-')}-{_eval_key(state.plan)}.json"
 
 
 def _eval_key(plan: IterationPlan) -> str:

@@ -70,6 +70,8 @@ def test_a_turn_retrains_from_a_fresh_start_on_the_union_and_compares_both_itera
         assert getattr(following.plan, key) == getattr(result.plan, key), key
     assert following.plan.collect_seed == result.plan.collect_seed + 1000  # new scenes every turn
     assert following.done["evaluate"]["reports"]["pi_uni@v2"] == done["evaluate"]["reports"]["pi_uni@v2"]  # reused
+    assert [label for label, _ in following.done["report"]["history"]] == ["pi_uni@v1", "pi_uni@v2", "pi_uni@v3"]
+    assert following.done["report"]["reports"][:2] == list(done["evaluate"]["reports"].values())  # the whole loop
     with Store.open(ws / "datasets") as store:
         grown = store.resolve(following.done["merge"]["version"])
         assert str(grown.key) == "D_next@v2" and grown.parents[0].id == union.id

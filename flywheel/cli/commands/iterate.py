@@ -100,5 +100,8 @@ def _print_turn(result) -> None:
     before, after = report["successes"]
     print(f"  {Path(plan.benchmark).stem}: {before}/{report['trials']} -> {after}/{report['trials']}, "
           f"+{len(report['gained'])} / -{len(report['lost'])} trials (McNemar p = {report['p_value']:.2f})")
+    if len(report.get("history", [])) > 2:
+        print("  the loop     " + " -> ".join(f"{policy} {successes}/{report['trials']}"
+                                            for policy, successes in report["history"]))
     print(f"  report       {report['markdown']}, {report['svg']}")
     print(f"  record       {result.state_path}")
