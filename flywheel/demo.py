@@ -226,12 +226,28 @@ def _corrective_tour(store: Store, policies: Path, policy: str, reports: Path, *
     meta = store.catalog.episodes(session.key)[-1].metadata
     log(f"== {session.key}: a {meta['mode']} episode ({meta['takeover'] or 'no takeover'}); failure frames "
         f"{meta['failure_frames']}, recovery frames {meta['recovery_frames']}, success {meta['success']}")
+    picture = _episode_picture(store, str(session.key), reports, log=log)
     merged, report = turn.done["merge"], turn.done["report"]
     log(f"== {merged['version']}: {merged['episodes']} episodes, on which {turn.done['train']['policy']} was trained "
         f"from a fresh start; {policy} {report['successes'][0]}/{report['trials']} -> "
         f"{turn.done['train']['policy']} {report['successes'][1]}/{report['trials']}; {report['markdown']}")
     return {"corrected": [str(session.key), merged["version"]], "policy": turn.done["train"]["policy"],
-            "report": report["markdown"], "record": str(turn.state_path)}
+            "report": report["markdown"], "record": str(turn.state_path), "episode_svg": picture}
+
+
+def _episode_picture(store: Store, reference: str, folder: Path, *, log: Log) -> str:
+    """`flywheel episodes show REF --episode 0 --svg FILE`: where the corrector took over, drawn for review."""
+    from flywheel.algebra.episode_view import checked_plot_features, episode_frames, episode_signals, episode_view
+    from flywheel.episode_plot import episode_svg
+
+    view = episode_view(store, reference, episode=0)
+    signals = episode_signals(view, checked_plot_features(view, ["observation.state", "action", "observation.grip"]))
+    target = folder / "D_corr-episode-0.svg"
+    target.write_text(episode_svg(view, signals, episode_frames(view, count=6)), encoding="utf-8")
+    spans = ", ".join(f"{start}:{end}" for start, end in view.interventions or ()) or "none"
+    log(f"== flywheel episodes show {reference} --episode 0 --svg {target.name}: intervention frames {spans}, "
+        "drawn with the cameras and the arm's and hand's joints")
+    return str(target)
 
 
 def _lineage_tour(store: Store, policies: Path, reference: str, *, log: Log) -> None:

@@ -24,6 +24,7 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     turn = summary["iterated"]  # one `flywheel iterate` turn made them, then π^(2) and the comparison
     assert turn["policy"] == "pi_uni@v2" and "pi_uni@v2" in Path(turn["report"]).read_text()
     assert json.loads(Path(turn["record"]).read_text())["done"]["merge"]["version"] == "D_uni_1@v1"
+    assert Path(turn["episode_svg"]).read_text().count("<image ") == 6 * 3  # the session's episode, for review
     assert summary["shared"]["copied"][-1] == "D_uni_1@v1" and summary["shared"]["verify_ok"]  # pushed, with history
 
 
