@@ -35,6 +35,16 @@ def lerobot_episode(store, ref, index):
     return [dataset[row["dataset_from_index"] + i] for i in range(row["length"])]
 
 
+def assert_frames_as_lerobot_decodes(store, ref, index, count):
+    view = episode_view(store, ref, episode=index)
+    frames = lerobot_episode(store, ref, index)
+    shots = episode_frames(view, count=count)[VIDEO_KEY]
+    for at, image in shots:
+        expected = np.round(frames[at][VIDEO_KEY].numpy() * 255).astype(np.uint8).transpose(1, 2, 0)
+        np.testing.assert_array_equal(image, expected)
+    return [at for at, _ in shots]
+
+
 def test_an_episode_of_a_merge_reads_as_lerobot_reads_it(algebra_store):
     store = algebra_store
     merge_versions(store, ["D_a", "D_b"], into="D_all")
@@ -51,11 +61,14 @@ def test_an_episode_of_a_merge_reads_as_lerobot_reads_it(algebra_store):
         np.testing.assert_allclose(stats["mean"].reshape(-1), per_value.mean(axis=0), rtol=1e-5)
     flags = signals["intervention"][:, 0] != 0
     assert view.interventions == true_spans(flags) == [(0, 1), (5, 6)]
-    shots = episode_frames(view, count=3)[VIDEO_KEY]
-    assert [index for index, _ in shots] == [0, 4, 7]
-    for index, image in shots:
-        expected = np.round(frames[index][VIDEO_KEY].numpy() * 255).astype(np.uint8).transpose(1, 2, 0)
-        np.testing.assert_array_equal(image, expected)
+    assert assert_frames_as_lerobot_decodes(store, "D_all", 3, 3) == [0, 4, 7]
+
+
+def test_frames_of_a_trimmed_episode_start_where_its_video_span_does(algebra_store):
+    from flywheel.algebra.trim import trim_version
+
+    trim_version(algebra_store, "D_a", cuts={1: (3, 9)}, into="D_cut")  # remuxed from the keyframe before
+    assert assert_frames_as_lerobot_decodes(algebra_store, "D_cut", 1, 6) == [0, 1, 2, 3, 4, 5]
 
 
 def test_plot_features_default_to_the_readable_numeric_ones_and_refuse_the_rest(algebra_store):
