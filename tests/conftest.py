@@ -38,6 +38,14 @@ def other_source(tmp_path_factory) -> Path:
         return create_sample_dataset(root, SampleSpec(episodes=3, frames_per_episode=8, seed=7), repo_id="test/b")
 
 
+@pytest.fixture(scope="session")
+def long_source(tmp_path_factory) -> Path:
+    """Ten 20-frame episodes with taxel grids: long enough for the LSTM's window, enough to hold some out."""
+    root = tmp_path_factory.mktemp("long") / "src"
+    with quiet_native_stderr():
+        return create_sample_dataset(root, SampleSpec(episodes=10, frames_per_episode=20, seed=3, tactile_grid=True))
+
+
 @pytest.fixture
 def source_copy(sample_source, tmp_path) -> Path:
     """A private, writable copy of `sample_source` that a test may damage."""

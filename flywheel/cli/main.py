@@ -18,6 +18,7 @@ from flywheel.cli.commands import imports as imports_command
 from flywheel.cli.commands import init as init_command
 from flywheel.cli.commands import iterate as iterate_command
 from flywheel.cli.commands import report as report_command
+from flywheel.cli.commands import status as status_command
 from flywheel.cli.commands import train as train_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
@@ -44,7 +45,7 @@ EXIT_CODES: dict[type[FlywheelError], int] = {
 }
 GENERIC_ERROR = 1
 INTERRUPTED = 130
-COMMANDS = (init_command, config_command, datasets_command, episodes_command, algebra_command, imports_command, collect_command,
+COMMANDS = (init_command, config_command, status_command, datasets_command, episodes_command, algebra_command, imports_command, collect_command,
             train_command, evaluate_command, report_command, iterate_command, demo_command)
 
 

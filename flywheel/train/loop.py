@@ -21,22 +21,21 @@ import torch
 from flywheel.errors import UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.staging import crashpoint
+from flywheel.train import LATEST, RUN_FILE, RUNS
 
-RUNS = ".runs"
-LATEST = "latest"
 StepFunction = Callable[[], tuple[torch.Tensor, dict[str, float]]]
 
 
 class RunCheckpoints:
     """The checkpoints of one training run."""
 
-    def __init__(self, folder: Path, *, every: int) -> None:
-        self.folder, self.every = folder, every
+    def __init__(self, folder: Path, *, every: int, identity: dict[str, Any] | None = None) -> None:
+        self.folder, self.every, self.identity = folder, every, identity
 
     @classmethod
     def for_run(cls, policies_root: Path, *, into: str, identity: dict[str, Any], every: int) -> RunCheckpoints:
         key = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:12]
-        return cls(Path(policies_root) / RUNS / f"{into}-{key}", every=every)
+        return cls(Path(policies_root) / RUNS / f"{into}-{key}", every=every, identity={"into": into, **identity})
 
     def latest(self) -> Path | None:
         pointer = self.folder / LATEST
@@ -55,6 +54,8 @@ class RunCheckpoints:
         torch.save(optimizer.state_dict(), target / "optimizer.pt")
         torch.save({"generator": generator.get_state(), "torch": torch.get_rng_state()}, target / "rng.pt")
         (target / "logs.json").write_text(json.dumps({"step": step, "logs": logs}), encoding="utf-8")
+        if self.identity is not None:  # what `flywheel status` says the interrupted run was
+            (target / RUN_FILE).write_text(json.dumps(self.identity, default=str), encoding="utf-8")
         pointer = self.folder / f".{LATEST}.tmp"
         pointer.write_text(name, encoding="utf-8")
         os.replace(pointer, self.folder / LATEST)  # the switch to the new checkpoint is atomic

@@ -13,13 +13,6 @@ from flywheel.store.add import add_dataset
 from flywheel.train.run import TrainSettings, train
 
 
-@pytest.fixture(scope="module")
-def long_source(tmp_path_factory):
-    with quiet_native_stderr():
-        return create_sample_dataset(tmp_path_factory.mktemp("long") / "src",
-                                     SampleSpec(episodes=10, frames_per_episode=20, seed=3, tactile_grid=True))
-
-
 def test_lstm_recipe_trains_registers_and_is_deterministic(store, tmp_path, long_source):
     add_dataset(store, "D_lstm", long_source)
     registry = PolicyRegistry(tmp_path / "policies")

@@ -1,0 +1,31 @@
+"""`flywheel status`: the workspace's datasets and policies, and the work in flight or cut short."""
+
+from __future__ import annotations
+
+from flywheel.cli.context import Context
+from flywheel.cli.parsing import add_command
+
+
+def register(subparsers, common) -> None:
+    cmd = add_command(subparsers, "status", help="what the workspace holds, and collection sessions, training runs "
+                      "and iterate turns that are running or were interrupted (with the command that finishes each)",
+                      example="flywheel status --json", common=common, json_output=True)
+    cmd.set_defaults(handler=run_status)
+
+
+def run_status(ctx: Context) -> int:
+    from flywheel.cli.formatting import human_bytes
+    from flywheel.status import workspace_status
+
+    status = workspace_status(ctx.store, ctx.config.policies_root)
+
+    def human() -> None:
+        print(f"datasets  {status.datasets} ({status.versions} versions, {human_bytes(status.bytes)})  {ctx.store.root}")
+        print(f"policies  {status.policies} ({status.policy_versions} versions)  {ctx.config.policies_root}")
+        if not status.unfinished:
+            print("nothing running or interrupted")
+        for item in status.unfinished:
+            print(f"{item.kind:<9} {item.state}: {item.what}\n          -> {item.finish}")
+
+    ctx.emit(status.to_json(), human)
+    return 0

@@ -1,0 +1,150 @@
+"""`flywheel status`: what the workspace holds, and the work that is still in flight or was cut short.
+
+Read-only: it registers, resumes and removes nothing, and says for each unfinished piece of work the
+command that finishes it. Collection sessions, training runs and `flywheel iterate` turns each leave a
+record on disk while they run (a journal, checkpoints, a turn record); one whose process is gone is
+listed as interrupted.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flywheel.store.store import Store
+
+
+@dataclass(frozen=True)
+class Unfinished:
+    """One piece of work in flight (`running`) or cut short (`interrupted`), and how to finish it."""
+
+    kind: str  # session, training, turn
+    state: str  # running, interrupted
+    what: str
+    finish: str
+    path: str
+
+
+@dataclass(frozen=True)
+class WorkspaceStatus:
+    datasets: int
+    versions: int
+    bytes: int
+    policies: int
+    policy_versions: int
+    unfinished: list[Unfinished] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"datasets": self.datasets, "versions": self.versions, "bytes": self.bytes, "policies": self.policies,
+                "policy_versions": self.policy_versions, "unfinished": [vars(u) for u in self.unfinished]}
+
+
+def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
+    from flywheel.policies.registry import PolicyRegistry
+
+    versions = store.catalog.versions()
+    policies = PolicyRegistry(policies_root).versions() if Path(policies_root).is_dir() else []
+    names = {version.id: str(version.key) for version in versions}
+    unfinished = [*_sessions(store), *_training_runs(Path(policies_root), names), *_turns(Path(policies_root))]
+    return WorkspaceStatus(datasets=len({v.name for v in versions}), versions=len(versions),
+                           bytes=sum(v.bytes for v in versions), policies=len({p.name for p in policies}),
+                           policy_versions=len(policies), unfinished=unfinished)
+
+
+def _sessions(store: Store) -> list[Unfinished]:
+    from flywheel.rig.journal import LOCK_FILE, SESSION_FILE
+
+    found = []
+    folder = store.layout.sessions
+    for journal in sorted(folder.iterdir()) if folder.is_dir() else ():
+        if journal.name.startswith("."):
+            continue  # still being set up, or gone before it recorded anything
+        try:
+            into = json.loads((journal / SESSION_FILE).read_text(encoding="utf-8"))["into"]
+        except (OSError, ValueError, KeyError):
+            into = "?"
+        episodes = len(list(journal.glob("episode-*.json")))
+        running = _held(journal / LOCK_FILE)
+        found.append(Unfinished(
+            "session", "running" if running else "interrupted",
+            f"collection into {into}: {episodes} finished episode{'s' if episodes != 1 else ''}",
+            "wait for it to end (it registers its episodes)" if running else
+            "the next `flywheel collect` (or `flywheel iterate`) registers them as a version of " + into,
+            str(journal)))
+    return found
+
+
+def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinished]:
+    from flywheel.train import LATEST, RUN_FILE, RUNS
+
+    found = []
+    for run in sorted((policies_root / RUNS).iterdir()) if (policies_root / RUNS).is_dir() else ():
+        pointer = run / LATEST
+        if not pointer.is_file():
+            continue
+        checkpoint = run / pointer.read_text(encoding="utf-8").strip()
+        step = _json(checkpoint / "logs.json").get("step", "?")
+        identity = _json(checkpoint / RUN_FILE)  # empty for runs interrupted before runs recorded it
+        into = identity.get("into", run.name.rpartition("-")[0])
+        if not identity:
+            found.append(Unfinished("training", "interrupted", f"a run into {into} (settings not recorded): "
+                                    f"checkpoint at step {step}", f"flywheel train RECIPE --data REF --into {into} "
+                                    "--resume, with that run's settings", str(run)))
+            continue
+        data = names.get(identity.get("data", ""), "(a version no longer in this store)")
+        flags = "".join(f" --{flag} {identity[key]}" for key, flag in
+                        (("batch_size", "batch-size"), ("seed", "seed"), ("learning_rate", "lr"), ("device", "device"),
+                         ("tactile", "tactile-encoder"), ("pretrained", "pretrained"))
+                        if identity.get(key) is not None)
+        flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
+        found.append(Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint "
+                                f"at step {step}", f"flywheel train {identity['recipe']} --data {data} --into {into}"
+                                f"{flags} --steps N --resume", str(run)))
+    return found
+
+
+def _json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def _turns(policies_root: Path) -> list[Unfinished]:
+    from flywheel.iteration import STAGES, STATE_FOLDER, IterationState
+
+    found = []
+    for record in sorted((policies_root / STATE_FOLDER).glob("*/from-v*.json")):
+        try:
+            turn = IterationState.read(record)
+        except Exception as unreadable:  # noqa: BLE001 - a damaged record is itself worth listing
+            found.append(Unfinished("turn", "interrupted", f"unreadable record ({unreadable})", "remove it", str(record)))
+            continue
+        if turn.finished:
+            continue
+        following = next(stage for stage in STAGES if stage not in turn.done)
+        running = _held(record.parent / "lock")
+        found.append(Unfinished("turn", "running" if running else "interrupted",
+                                f"flywheel iterate from {turn.plan.policy}: next stage {following}",
+                                "wait for it" if running else f"flywheel iterate {turn.plan.policy}", str(record)))
+    return found
+
+
+def _held(lock: Path) -> bool:
+    """Whether a live process holds this lock file (taken and released at once when it does not)."""
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)

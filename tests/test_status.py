@@ -1,0 +1,76 @@
+"""`flywheel status`: the workspace's contents and its unfinished work, each with the command that finishes it."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import shlex
+
+from flywheel.iteration import IterationPlan, IterationState
+from flywheel.status import workspace_status
+from flywheel.store.store import Store
+
+
+def status(workspace):
+    with Store.open(workspace / "datasets") as store:
+        return workspace_status(store, workspace / "policies")
+
+
+def test_an_interrupted_training_run_is_listed_with_the_command_that_resumes_it(workspace, long_source,
+                                                                               flywheel_process):
+    assert flywheel_process("datasets", "add", "D", str(long_source), cwd=workspace).returncode == 0
+    quiet = flywheel_process("status", cwd=workspace)
+    assert quiet.returncode == 0 and "datasets  1 (1 versions" in quiet.stdout
+    assert "nothing running or interrupted" in quiet.stdout
+    train = ["train", "lstm", "--data", "D", "--into", "hand", "--steps", "6", "--batch-size", "2", "--seed", "3",
+             "--checkpoint-every", "2"]
+    killed = flywheel_process(*train, cwd=workspace, env={"FLYWHEEL_TEST_CRASH_AT": "train-step-5"})
+    assert killed.returncode == -9
+    (run,) = status(workspace).unfinished
+    assert (run.kind, run.state) == ("training", "interrupted")
+    assert run.what == "lstm into hand on D@v1: checkpoint at step 4"
+    command = shlex.split(run.finish.replace("--steps N", "--steps 6"))
+    assert command[:2] == ["flywheel", "train"] and "--seed" in command and "--resume" in command
+    resumed = flywheel_process(*command[1:], "--json", cwd=workspace)  # the command it gives does resume the run
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads(resumed.stdout)["resumed"] is True and status(workspace).unfinished == []
+
+
+def test_interrupted_sessions_and_turns_are_listed_and_running_ones_told_apart(workspace, flywheel_process):
+    killed = flywheel_process("collect", "--mode", "shared-autonomy", "--episodes", "2", "--into", "D_rig",
+                              "--resolution", "32", "--renderer", "tiny", "--no-grid", cwd=workspace,
+                              env={"FLYWHEEL_TEST_CRASH_AT": "session-after-episode-0"})
+    assert killed.returncode == -9
+    plan = IterationPlan(policy="pi@v1", recipe="uni-ahfe", training_data="D_rig@v1", training_data_id="0" * 64,
+                         corrections="D_pi_corr", union="D_pi", episodes=30, collect_seed=50000, takeover_after=20.0,
+                         benchmark="pick-place-seen", steps=10, batch_size=2, seed=0, learning_rate=None)
+    turns = workspace / "policies" / ".iterations" / "pi"
+    turns.mkdir(parents=True)
+    turn = IterationState(turns / "from-v1.json", plan)
+    turn.record("collect", {"version": "D_pi_corr@v1", "id": "1" * 64})
+    by_kind = {item.kind: item for item in status(workspace).unfinished}
+    assert by_kind["session"].state == "interrupted"
+    finished = int(re.fullmatch(r"collection into D_rig: (\d+) finished episodes?", by_kind["session"].what)[1])
+    assert finished >= 1 and "the next `flywheel collect`" in by_kind["session"].finish
+    assert by_kind["turn"].what == "flywheel iterate from pi@v1: next stage merge"
+    assert (by_kind["turn"].state, by_kind["turn"].finish) == ("interrupted", "flywheel iterate pi@v1")
+    fd = os.open(turns / "lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # as a live `flywheel iterate` holds it
+    try:
+        assert [u.state for u in status(workspace).unfinished if u.kind == "turn"] == ["running"]
+    finally:
+        os.close(fd)
+    shown = flywheel_process("status", "--json", cwd=workspace)
+    assert shown.returncode == 0 and len(json.loads(shown.stdout)["unfinished"]) == 2
+    turn.record("merge", {})
+    for stage in ("train", "evaluate", "report"):
+        turn.record(stage, {})
+    assert [u.kind for u in status(workspace).unfinished] == ["session"]  # a finished turn is not work
+    again = flywheel_process("collect", "--mode", "shared-autonomy", "--episodes", "1", "--into", "D_other",
+                             "--resolution", "32", "--renderer", "tiny", "--no-grid", cwd=workspace)
+    assert again.returncode == 0, again.stderr
+    with Store.open(workspace / "datasets") as store:  # as status said: registered, with the episodes it counted
+        assert store.resolve("D_rig@v1").summary.episodes == finished
+    assert status(workspace).unfinished == []
