@@ -31,6 +31,12 @@ CREATE TABLE IF NOT EXISTS versions (
     UNIQUE (name, seq),
     UNIQUE (name, id)
 );
+CREATE TABLE IF NOT EXISTS retired (
+    name TEXT NOT NULL,
+    seq INTEGER NOT NULL,
+    id TEXT NOT NULL,
+    PRIMARY KEY (name, seq)
+);
 CREATE TABLE IF NOT EXISTS parents (
     child INTEGER NOT NULL REFERENCES versions (pk) ON DELETE CASCADE,
     parent INTEGER NOT NULL REFERENCES versions (pk),
@@ -206,8 +212,14 @@ class Catalog:
 
     # -- writing (call inside `transaction()`) ------------------------------------------------
     def next_seq(self, name: str) -> int:
-        (highest,) = self._db.execute("SELECT max(seq) FROM versions WHERE name = ?", (name,)).fetchone()
+        """One past the highest number `name` has used: a removed version's number is never given again."""
+        (highest,) = self._db.execute("SELECT max(seq) FROM (SELECT seq FROM versions WHERE name = ? "
+                                      "UNION ALL SELECT seq FROM retired WHERE name = ?)", (name, name)).fetchone()
         return (highest or 0) + 1
+
+    def retired(self, name: str) -> dict[int, str]:
+        """The numbers of `name`'s removed versions, with the id each named."""
+        return dict(self._db.execute("SELECT seq, id FROM retired WHERE name = ?", (name,)).fetchall())
 
     def insert_version(
         self,
@@ -265,5 +277,8 @@ class Catalog:
         return self._db.execute("DELETE FROM tags WHERE name = ? AND tag = ?", (name, tag)).rowcount > 0
 
     def delete_version(self, key: VersionKey) -> None:
+        """Remove a version's records; its number stays retired, with the id it named."""
+        self._db.execute("INSERT OR REPLACE INTO retired (name, seq, id) SELECT name, seq, id FROM versions "
+                         "WHERE name = ? AND seq = ?", (key.name, key.seq))
         if self._db.execute("DELETE FROM versions WHERE name = ? AND seq = ?", (key.name, key.seq)).rowcount != 1:
             raise NotFoundError(f"no version {key} to remove")

@@ -59,7 +59,9 @@ class Store:
         if seq is not None:
             found = self.catalog.by_seq(ref.name, seq)
             if found is None:
-                raise NotFoundError(f"{ref.name} has no version v{seq} (latest is v{latest.seq}); see `flywheel datasets log {ref.name}`")
+                gone = " (it was removed)" if seq in self.catalog.retired(ref.name) else ""
+                raise NotFoundError(f"{ref.name} has no version v{seq}{gone} (latest is v{latest.seq}); "
+                                    f"see `flywheel datasets log {ref.name}`")
             return found
         tagged = self.catalog.by_tag(ref.name, ref.selector)
         if tagged is not None:

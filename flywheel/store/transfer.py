@@ -160,7 +160,8 @@ def _preview(source: Store, target: Store, history: Sequence[Version], placement
              report: TransferReport) -> None:
     """Fill `report` as the transfer would, writing nothing: bodies a version before it brings count as held."""
     held: set[str] = set()
-    numbers = {version.name: {v.seq for v in target.catalog.versions(version.name)} for version in history}
+    numbers = {version.name: {v.seq for v in target.catalog.versions(version.name)} | set(target.catalog.retired(version.name))
+               for version in history}
     for version in history:
         if version.key in report.present:
             continue
@@ -201,12 +202,17 @@ def _place(target: Store, history: Sequence[Version], *, renumber: bool, report:
                 report.renumbered[version.key] = held.key
             continue
         occupant = target.catalog.by_seq(version.name, version.seq)
-        if occupant is not None and not renumber:
-            raise ConflictError(
-                f"{version.key} in {target.root} is other content (id {occupant.id[:12]}, this one {version.id[:12]}): "
-                f"the two stores' histories of {version.name} diverge; pass --renumber to give it the next free "
-                "number there")
-        placement[version.key] = None if occupant is not None else version.seq
+        other = occupant.id if occupant is not None else target.catalog.retired(version.name).get(version.seq)
+        if other is not None and other != version.id:  # a removed version's number stays its own
+            if not renumber:
+                held_as = "is" if occupant is not None else "was (removed since)"
+                raise ConflictError(
+                    f"{version.key} in {target.root} {held_as} other content (id {other[:12]}, this one "
+                    f"{version.id[:12]}): the two stores' histories of {version.name} diverge; pass --renumber to "
+                    "give it the next free number there")
+            placement[version.key] = None
+        else:
+            placement[version.key] = version.seq
     return placement
 
 

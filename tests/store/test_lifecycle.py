@@ -84,6 +84,17 @@ def test_rm_refuses_tagged_versions_and_parents(store, sample_source):
     assert verify(store).ok
 
 
+def test_a_removed_versions_number_is_never_given_again(store, sample_source, other_source):
+    add_dataset(store, "D_uni", sample_source)
+    removed = add_dataset(store, "D_uni", other_source).version
+    remove_version(store, "D_uni@v2")
+    with pytest.raises(NotFoundError, match=r"D_uni has no version v2 \(it was removed\) \(latest is v1\)"):
+        store.resolve("D_uni@v2")
+    again = add_dataset(store, "D_uni", other_source).version  # reports and cards that said D_uni@v2 meant that
+    assert str(again.key) == "D_uni@v3" and again.id == removed.id
+    assert store.catalog.retired("D_uni") == {2: removed.id}
+
+
 def test_gc_frees_only_bytes_no_version_uses(store, sample_source, tmp_path, variant):
     a = add_dataset(store, "D_uni", variant(sample_source, tmp_path / "a", "a", extra_bytes=4096)).version
     b = add_dataset(store, "D_uni", variant(sample_source, tmp_path / "b", "b", extra_bytes=8192)).version

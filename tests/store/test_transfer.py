@@ -90,6 +90,24 @@ def test_a_diverged_history_is_refused_before_anything_is_copied(merged_store, r
     assert verify(remote).ok
 
 
+def test_a_number_removed_there_still_names_its_content(merged_store, remote, sample_source, other_source):
+    from flywheel.store.remove import remove_version
+
+    transfer(merged_store, remote, ["D_a"])
+    remove_version(remote, "D_a@v1")
+    assert [str(k) for k in transfer(merged_store, remote, ["D_a"]).copied] == ["D_a@v1"]  # the same content returns
+    add_dataset(remote, "D_c", other_source)
+    remove_version(remote, "D_c@v1")
+    add_dataset(merged_store, "D_c", sample_source)  # D_c@v1 here is other content than the one removed there
+    with pytest.raises(ConflictError, match=r"D_c@v1 in .* was \(removed since\) other content .*--renumber"):
+        transfer(merged_store, remote, ["D_c"])
+    preview = transfer(merged_store, remote, ["D_c"], renumber=True, dry_run=True)
+    report = transfer(merged_store, remote, ["D_c"], renumber=True)
+    assert {str(k): str(v) for k, v in report.renumbered.items()} == {"D_c@v1": "D_c@v2"} == \
+        {str(k): str(v) for k, v in preview.renumbered.items()}
+    assert verify(remote).ok
+
+
 def test_a_damaged_body_is_not_carried(algebra_store, remote):
     version = algebra_store.resolve("D_a")
     entry = next(e for e in algebra_store.catalog.files(version.key) if e.path.startswith("data/"))
