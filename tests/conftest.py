@@ -228,6 +228,25 @@ def turn_workspace(workspace, rig_session, trained):
     return workspace
 
 
+@pytest.fixture
+def version_like():
+    """Makes a version with another version's files (and a note, unless `same_content`) and the given lineage,
+    as a merge or a collection session would record it, without running one."""
+    from flywheel.store.records import Lineage
+    from flywheel.store.staging import commit, staging
+
+    def make(store, name, *, like, operation, params, parents=(), same_content=False):
+        with staging(store) as area:
+            for entry in store.catalog.files(like.key):
+                area.link(entry)
+            if not same_content:
+                (area.path / "NOTES.txt").write_text(name)
+            return commit(store, area, name, summary=like.summary, episodes=store.catalog.episodes(like.key),
+                          lineage=Lineage(operation, params), parents=list(parents)).version
+
+    return make
+
+
 @pytest.fixture(scope="session")
 def rig_world():
     """One headless rig (arm + XHand) for physics and sensing tests; tests reset it with their own scene."""

@@ -6,36 +6,23 @@ import pytest
 
 from flywheel.lineage import lineage
 from flywheel.policies.registry import PolicyRegistry
-from flywheel.store.records import Lineage
-from flywheel.store.staging import commit, staging
 from flywheel.store.store import Store
 from flywheel.store.transfer import transfer
 
 
-def _version(store, name, *, like, operation, params, parents=(), same_content=False):
-    """A version with `like`'s files (and a note, unless `same_content`) and the given lineage."""
-    with staging(store) as area:
-        for entry in store.catalog.files(like.key):
-            area.link(entry)
-        if not same_content:
-            (area.path / "NOTES.txt").write_text(name)
-        return commit(store, area, name, summary=like.summary, episodes=store.catalog.episodes(like.key),
-                      lineage=Lineage(operation, params), parents=list(parents)).version
-
-
 @pytest.fixture
-def loop(trained, rig_session, tmp_path):
+def loop(trained, rig_session, tmp_path, version_like):
     """One turn of the flywheel in a store: D_uni, a corrective session by pi_uni (trained on D_uni), a
     force-control session with the LSTM copilot `hand`, and their union D_next."""
     root, vla, lstm = trained
     with Store.open(tmp_path / "datasets") as store:
         transfer(rig_session[0], store, [str(rig_session[1].commit.version.key)])
         uni = store.resolve("D_uni")
-        corr = _version(store, "D_corr", like=uni, operation="collect",
-                        params={"mode": "corrective", "policy": vla.label, "copilot": "force"})
-        hand = _version(store, "D_hand", like=uni, operation="collect",
-                        params={"mode": "force-control", "copilot": f"lstm:{lstm.label}"})
-        _version(store, "D_next", like=uni, operation="merge", params={}, parents=[uni, corr, hand])
+        corr = version_like(store, "D_corr", like=uni, operation="collect",
+                            params={"mode": "corrective", "policy": vla.label, "copilot": "force"})
+        hand = version_like(store, "D_hand", like=uni, operation="collect",
+                            params={"mode": "force-control", "copilot": f"lstm:{lstm.label}"})
+        version_like(store, "D_next", like=uni, operation="merge", params={}, parents=[uni, corr, hand])
         yield store, PolicyRegistry(root), vla, lstm
 
 
@@ -67,24 +54,26 @@ def test_descendants_follow_training_and_collection(loop):
     assert _labels(collected) == ["D_corr@v1"] and _labels(collected.links[0]) == ["D_next@v1"]
 
 
-def test_versions_with_one_content_under_two_names_are_two_nodes(loop):
+def test_versions_with_one_content_under_two_names_are_two_nodes(loop, version_like):
     store, registry, _, _ = loop
     uni = store.resolve("D_uni")
-    kept = _version(store, "D_all", like=uni, operation="filter", params={"where": "true"}, parents=[uni],
-                    same_content=True)
+    kept = version_like(store, "D_all", like=uni, operation="filter", params={"where": "true"}, parents=[uni],
+                        same_content=True)
     assert kept.id == uni.id  # a filter that keeps every episode: the same bytes, so the same id
     tree = lineage(store, registry, "D_all")
     assert tree.detail.startswith("filter where true") and _labels(tree) == ["D_uni@v1"] and tree.links[0].note == ""
     assert _labels(lineage(store, registry, "D_all", descendants=True)) == []  # the policies were trained on D_uni
 
 
-def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path):
+def test_a_policy_or_dataset_that_is_not_here_is_named_not_fatal(loop, tmp_path, version_like):
     store, registry, vla, _ = loop
     uni = store.resolve("D_uni")
-    _version(store, "D_elsewhere", like=uni, operation="collect", params={"mode": "corrective", "policy": "gone@v3"})
+    version_like(store, "D_elsewhere", like=uni, operation="collect",
+                 params={"mode": "corrective", "policy": "gone@v3"})
     tree = lineage(store, registry, "D_elsewhere")
     assert tree.links[0].label == "gone@v3" and tree.links[0].note.startswith("not in ")
-    _version(store, "D_unpinned", like=uni, operation="collect", params={"mode": "force-control", "copilot": "lstm:hand"})
+    version_like(store, "D_unpinned", like=uni, operation="collect",
+                 params={"mode": "force-control", "copilot": "lstm:hand"})
     unpinned = lineage(store, registry, "D_unpinned").links[0]
     assert (unpinned.label, unpinned.note, unpinned.links) == ("hand", "version not recorded", [])
     with Store.open(tmp_path / "empty") as empty:

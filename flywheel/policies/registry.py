@@ -22,6 +22,7 @@ from flywheel.store.refs import parse_reference, sequence_number
 
 CARD = "card.json"
 WEIGHTS = "model.safetensors"
+RETIRED = ".retired"  # per policy name: the numbers of removed versions, never used again
 _VERSION = re.compile(r"v([0-9]+)")
 
 
@@ -68,7 +69,7 @@ class PolicyRegistry:
         raise NotFoundError(f"{ref.name} has no version {ref.selector} (latest is v{versions[-1].seq})")
 
     @contextmanager
-    def _locked(self):
+    def locked(self):
         self.root.mkdir(parents=True, exist_ok=True)
         with open(self.root / ".lock", "a+") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
@@ -79,10 +80,10 @@ class PolicyRegistry:
         `name@v<seq>`, which must be free), with its card."""
         parse_reference(name)
         (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
-        with self._locked():
+        with self.locked():
             existing = self.versions(name)
             if seq is None:
-                seq = existing[-1].seq + 1 if existing else 1
+                seq = max([0, *(v.seq for v in existing), *self.retired(name)]) + 1
             elif (self.root / name / f"v{seq}").exists():
                 raise ConflictError(f"{name}@v{seq} already exists in {self.root}")
             target = self.root / name / f"v{seq}"
@@ -91,6 +92,14 @@ class PolicyRegistry:
             (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
             os.rename(staged, target)
         return PolicyVersion(name, seq, target, card)
+
+    def retired(self, name: str) -> list[int]:
+        """The numbers of `name`'s removed versions."""
+        try:
+            lines = (self.root / name / RETIRED).read_text(encoding="utf-8").split()
+        except OSError:
+            return []
+        return [int(line) for line in lines if line.isdigit()]
 
     def staging(self) -> Path:
         folder = self.root / ".staging" / uuid.uuid4().hex

@@ -74,10 +74,10 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
         else:
             raise ConflictError(f"{version.label} in {target.root} holds other files: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
-    taken = {version.name: max((v.seq for v in target.versions(version.name)), default=0)
+    taken = {version.name: max([0, *(v.seq for v in target.versions(version.name)), *target.retired(version.name)])
              for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers
     for version, files, seq in plan:
-        if dry_run:  # the number the registry would give: its own, else one past the highest there
+        if dry_run:  # the number the registry would give: its own, else one past the highest used there
             number = seq if seq is not None else taken[version.name] + 1
             taken[version.name] = max(taken[version.name], number)
             label = f"{version.name}@v{number}"

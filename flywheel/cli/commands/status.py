@@ -25,7 +25,7 @@ def run_status(ctx: Context) -> int:
         if not status.unfinished:
             print("nothing running or interrupted")
         for item in status.unfinished:
-            print(f"{item.kind:<9} {item.state}: {item.what}\n          -> {item.finish}")
+            print(f"{item.kind:<9} {item.state}: {item.what}\n          -> {item.finish}\n          at {item.path}")
 
     ctx.emit(status.to_json(), human)
     return 0

@@ -55,6 +55,12 @@ def register(subparsers, common) -> None:
     lineage.add_argument("reference", metavar="REF")
     lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
     lineage.set_defaults(handler=run_lineage)
+    remove = add_command(verbs, "rm", help="remove a policy version (its number is never reused); refused while a "
+                         "dataset was collected with it or an unfinished iterate turn uses it, unless --force",
+                         example="flywheel policies rm pi_uni@v1", common=common, json_output=True)
+    remove.add_argument("reference", metavar="REF")
+    remove.add_argument("--force", action="store_true", help="remove it even though lineage or a turn names it")
+    remove.set_defaults(handler=run_remove)
     for direction, preposition in PREPOSITIONS.items():
         move = add_command(verbs, direction, help=f"copy policy versions {preposition} another policies folder, unchanged",
                            example=f"flywheel policies {direction} pi_uni@v2 --{preposition} /mnt/team/policies",
@@ -118,6 +124,15 @@ def run_show(ctx: Context) -> int:
 
 def run_path(ctx: Context) -> int:
     print(_registry(ctx).resolve(ctx.args.reference).path)
+    return 0
+
+
+def run_remove(ctx: Context) -> int:
+    from flywheel.policies.remove import remove_policy
+
+    version = remove_policy(ctx.store, _registry(ctx), ctx.args.reference, force=ctx.args.force)
+    ctx.emit({"removed": version.label, "path": str(version.path)},
+             lambda: print(f"removed {version.label}; the number v{version.seq} stays retired"))
     return 0
 
 

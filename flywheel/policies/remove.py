@@ -1,0 +1,67 @@
+"""`policies rm`: remove a trained policy version; its number is retired, never given to other weights.
+
+Evaluation reports, iteration records and collected datasets' lineage name policies by `NAME@vN`, so a
+removed number that came back for a later training would make them name weights they never saw. The
+numbers removed are kept in `NAME/.retired`, which registration reads.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+from flywheel.errors import ConflictError
+from flywheel.lineage import policies_named
+from flywheel.policies.registry import RETIRED, PolicyRegistry, PolicyVersion
+from flywheel.store.store import Store
+
+TRASH = ".trash"
+
+
+def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) -> list[str]:
+    """What still names this policy version: dataset versions collected with it, unfinished iterate turns."""
+    from flywheel.iteration import STATE_FOLDER, IterationState
+
+    uses = [f"{dataset.key} was collected with it" for dataset in store.catalog.versions()
+            if version.label in policies_named(dataset)]
+    for record in sorted((registry.root / STATE_FOLDER / version.name).glob("from-v*.json")):
+        try:
+            turn = IterationState.read(record)
+        except ConflictError:
+            continue  # an unreadable record cannot be resumed, so it holds nothing
+        made = turn.done.get("train", {}).get("policy")
+        if not turn.finished and version.label in (turn.plan.policy, made):
+            uses.append(f"the unfinished turn {record} uses it (finish it: flywheel iterate {turn.plan.policy})")
+    return uses
+
+
+def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, force: bool = False) -> PolicyVersion:
+    """Remove one policy version; refused while a dataset's lineage or an unfinished turn names it, unless
+    `force` (lineage then marks it as not in this workspace)."""
+    version = registry.resolve(reference)
+    uses = policy_uses(store, registry, version)
+    if uses and not force:
+        more = f" (and {len(uses) - 1} more)" if len(uses) > 1 else ""
+        raise ConflictError(f"{version.label} is still named: {uses[0]}{more}; --force removes it all the same "
+                            "(lineage then shows it as missing)")
+    doomed = registry.root / TRASH / uuid.uuid4().hex
+    with registry.locked():
+        if not version.path.is_dir():
+            return version  # removed by another process while this one checked
+        for leftover in (registry.root / TRASH).glob("*"):  # of a removal cut short before it deleted them
+            shutil.rmtree(leftover, ignore_errors=True)
+        retire(registry.root / version.name, version.seq)
+        doomed.parent.mkdir(exist_ok=True)
+        os.rename(version.path, doomed)  # one rename: the version is there, whole, or gone
+    shutil.rmtree(doomed, ignore_errors=True)
+    return version
+
+
+def retire(folder: Path, seq: int) -> None:
+    """Record `seq` as used for good, durably, before the version's folder goes."""
+    with open(folder / RETIRED, "a", encoding="utf-8") as retired:
+        retired.write(f"{seq}\n")
+        retired.flush()
+        os.fsync(retired.fileno())

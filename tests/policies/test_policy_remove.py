@@ -1,0 +1,79 @@
+"""Removing trained policy versions: refused while something names them, numbers never reused."""
+
+import json
+import shutil
+
+import pytest
+
+from flywheel.errors import ConflictError, NotFoundError
+from flywheel.iteration import IterationPlan, IterationState
+from flywheel.lineage import lineage
+from flywheel.policies.registry import PolicyRegistry
+from flywheel.policies.remove import TRASH, remove_policy
+from flywheel.policies.transfer import transfer_policies
+from flywheel.store.store import Store
+from flywheel.store.transfer import transfer
+
+
+@pytest.fixture
+def used(trained, rig_session, tmp_path, version_like):
+    """A store and a private copy of `trained`'s policies, where D_corr was collected with pi_uni@v1 and an
+    unfinished iterate turn starts from hand@v1."""
+    shutil.copytree(trained[0], tmp_path / "policies")
+    registry = PolicyRegistry(tmp_path / "policies")
+    with Store.open(tmp_path / "datasets") as store:
+        transfer(rig_session[0], store, [str(rig_session[1].commit.version.key)])
+        uni = store.resolve("D_uni")
+        version_like(store, "D_corr", like=uni, operation="collect",
+                     params={"mode": "corrective", "policy": "pi_uni@v1", "copilot": "force"})
+        plan = IterationPlan(policy="hand@v1", recipe="lstm", training_data="D_uni@v1", training_data_id=uni.id,
+                             corrections="D_hand_corr", union="D_hand", episodes=2, collect_seed=50000,
+                             takeover_after=20.0, benchmark="pick-place-seen", steps=2, batch_size=2, seed=0,
+                             learning_rate=None)
+        (registry.root / ".iterations" / "hand").mkdir(parents=True)
+        turn = IterationState(registry.root / ".iterations" / "hand" / "from-v1.json", plan)
+        turn.record("collect", {"version": "D_hand_corr@v1", "id": "1" * 64})
+        yield store, registry, turn
+
+
+def test_removal_is_refused_while_named_and_forced_removal_retires_the_number(used):
+    store, registry, turn = used
+    with pytest.raises(ConflictError, match=r"pi_uni@v1 is still named: D_corr@v1 was collected with it; --force"):
+        remove_policy(store, registry, "pi_uni@v1")
+    with pytest.raises(ConflictError, match=r"hand@v1 is still named: the unfinished turn .*from-v1.json uses it "
+                                            r"\(finish it: flywheel iterate hand@v1\)"):
+        remove_policy(store, registry, "hand")
+    assert [v.label for v in registry.versions()] == ["hand@v1", "pi_uni@v1"]  # refusals change nothing
+
+    (registry.root / TRASH / "cut-short").mkdir(parents=True)  # what a removal killed mid-way leaves
+    removed = remove_policy(store, registry, "pi_uni@v1", force=True)
+    assert removed.label == "pi_uni@v1" and not removed.path.exists()
+    assert [v.label for v in registry.versions()] == ["hand@v1"] and not any((registry.root / TRASH).iterdir())
+    with pytest.raises(NotFoundError, match="no policy named 'pi_uni'"):
+        registry.resolve("pi_uni")
+    assert lineage(store, registry, "D_corr").links[-1].note.startswith("not in ")  # named, marked missing
+
+    staged = registry.staging()
+    shutil.copytree(registry.resolve("hand@v1").path, staged, dirs_exist_ok=True)
+    again = registry.register("pi_uni", staged, registry.resolve("hand@v1").card)
+    assert again.label == "pi_uni@v2" and registry.retired("pi_uni") == [1]  # v1 named other weights
+    preview = transfer_policies(registry, PolicyRegistry(registry.root.parent / "empty"), ["pi_uni"], dry_run=True)
+    assert preview.copied == ["pi_uni@v2"]
+
+    turn.record("merge", {})
+    for stage in ("train", "evaluate", "report"):
+        turn.record(stage, {"policy": "hand@v2"} if stage == "train" else {})
+    assert remove_policy(store, registry, "hand@v1").label == "hand@v1"  # a finished turn holds nothing
+
+
+def test_policies_rm_command(used, cli, monkeypatch):
+    store, registry, _ = used
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(registry.root))
+    code, _, err = cli("--store", str(store.root), "policies", "rm", "pi_uni@v1")
+    assert code == 6 and err.count("\n") == 1 and "D_corr@v1 was collected with it" in err
+    code, _, err = cli("--store", str(store.root), "policies", "rm", "pi_uni@v7")
+    assert code == 4 and "pi_uni has no version v7" in err
+    code, out, _ = cli("--store", str(store.root), "policies", "rm", "pi_uni@v1", "--force", "--json")
+    assert code == 0 and json.loads(out)["removed"] == "pi_uni@v1"
+    code, out, _ = cli("--store", str(store.root), "policies", "list", "--json")
+    assert code == 0 and [entry["name"] for entry in json.loads(out)] == ["hand"]
