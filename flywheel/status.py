@@ -27,6 +27,7 @@ class Unfinished:
     what: str
     finish: str
     path: str
+    bytes: int = 0  # what it keeps on disk (a training run's checkpoints)
 
 
 @dataclass(frozen=True)
@@ -36,11 +37,12 @@ class WorkspaceStatus:
     bytes: int
     policies: int
     policy_versions: int
+    policy_bytes: int
     unfinished: list[Unfinished] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return {"datasets": self.datasets, "versions": self.versions, "bytes": self.bytes, "policies": self.policies,
-                "policy_versions": self.policy_versions, "unfinished": [vars(u) for u in self.unfinished]}
+                "policy_versions": self.policy_versions, "policy_bytes": self.policy_bytes, "unfinished": [vars(u) for u in self.unfinished]}
 
 
 def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
@@ -52,7 +54,8 @@ def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
     unfinished = [*_sessions(store), *_training_runs(Path(policies_root), names), *_turns(Path(policies_root))]
     return WorkspaceStatus(datasets=len({v.name for v in versions}), versions=len(versions),
                            bytes=sum(v.bytes for v in versions), policies=len({p.name for p in policies}),
-                           policy_versions=len(policies), unfinished=unfinished)
+                           policy_versions=len(policies), policy_bytes=sum(p.bytes for p in policies),
+                           unfinished=unfinished)
 
 
 def _sessions(store: Store) -> list[Unfinished]:
@@ -79,6 +82,7 @@ def _sessions(store: Store) -> list[Unfinished]:
 
 
 def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinished]:
+    from flywheel.policies.registry import folder_bytes
     from flywheel.train import LATEST, RUN_FILE, RUNS
 
     found = []
@@ -93,7 +97,7 @@ def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinishe
         if not identity:
             found.append(Unfinished("training", "interrupted", f"a run into {into} (settings not recorded): "
                                     f"checkpoint at step {step}", f"flywheel train RECIPE --data REF --into {into} "
-                                    "--resume, with that run's settings", str(run)))
+                                    "--resume, with that run's settings", str(run), folder_bytes(run)))
             continue
         data = names.get(identity.get("data", ""), "(a version no longer in this store)")
         flags = "".join(f" --{flag} {identity[key]}" for key, flag in
@@ -103,7 +107,7 @@ def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinishe
         flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
         found.append(Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint "
                                 f"at step {step}", f"flywheel train {identity['recipe']} --data {data} --into {into}"
-                                f"{flags} --steps N --resume", str(run)))
+                                f"{flags} --steps N --resume", str(run), folder_bytes(run)))
     return found
 
 

@@ -30,12 +30,16 @@ def test_an_interrupted_training_run_is_listed_with_the_command_that_resumes_it(
     assert killed.returncode == -9
     (run,) = status(workspace).unfinished
     assert (run.kind, run.state) == ("training", "interrupted")
-    assert run.what == "lstm into hand on D@v1: checkpoint at step 4"
+    assert run.what == "lstm into hand on D@v1: checkpoint at step 4" and run.bytes > 0
+    shown = flywheel_process("status", cwd=workspace)
+    assert f"at {run.path} (" in shown.stdout and "policies  0 (0 versions, 0 B)" in shown.stdout
     command = shlex.split(run.finish.replace("--steps N", "--steps 6"))
     assert command[:2] == ["flywheel", "train"] and "--seed" in command and "--resume" in command
     resumed = flywheel_process(*command[1:], "--json", cwd=workspace)  # the command it gives does resume the run
     assert resumed.returncode == 0, resumed.stderr
     assert json.loads(resumed.stdout)["resumed"] is True and status(workspace).unfinished == []
+    assert status(workspace).policy_bytes == sum(p.stat().st_size for p in (workspace / "policies" / "hand").rglob("*")
+                                                 if p.is_file())
 
 
 def test_interrupted_sessions_and_turns_are_listed_and_running_ones_told_apart(workspace, flywheel_process):

@@ -37,6 +37,15 @@ class PolicyVersion:
     def label(self) -> str:
         return f"{self.name}@v{self.seq}"
 
+    @property
+    def bytes(self) -> int:
+        return folder_bytes(self.path)
+
+
+def folder_bytes(folder: Path) -> int:
+    """The size of every file under `folder`."""
+    return sum(path.stat().st_size for path in Path(folder).rglob("*") if path.is_file())
+
 
 class PolicyRegistry:
     def __init__(self, root: Path) -> None:

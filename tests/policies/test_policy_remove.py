@@ -76,4 +76,7 @@ def test_policies_rm_command(used, cli, monkeypatch):
     code, out, _ = cli("--store", str(store.root), "policies", "rm", "pi_uni@v1", "--force", "--json")
     assert code == 0 and json.loads(out)["removed"] == "pi_uni@v1"
     code, out, _ = cli("--store", str(store.root), "policies", "list", "--json")
-    assert code == 0 and [entry["name"] for entry in json.loads(out)] == ["hand"]
+    listed = json.loads(out)
+    assert code == 0 and [entry["name"] for entry in listed] == ["hand"]
+    hand = registry.resolve("hand")
+    assert listed[0]["bytes"] == hand.bytes > (hand.path / "model.safetensors").stat().st_size

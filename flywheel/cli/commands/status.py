@@ -21,11 +21,13 @@ def run_status(ctx: Context) -> int:
 
     def human() -> None:
         print(f"datasets  {status.datasets} ({status.versions} versions, {human_bytes(status.bytes)})  {ctx.store.root}")
-        print(f"policies  {status.policies} ({status.policy_versions} versions)  {ctx.config.policies_root}")
+        print(f"policies  {status.policies} ({status.policy_versions} versions, {human_bytes(status.policy_bytes)})  "
+              f"{ctx.config.policies_root}")
         if not status.unfinished:
             print("nothing running or interrupted")
         for item in status.unfinished:
-            print(f"{item.kind:<9} {item.state}: {item.what}\n          -> {item.finish}\n          at {item.path}")
+            kept = f" ({human_bytes(item.bytes)})" if item.bytes else ""
+            print(f"{item.kind:<9} {item.state}: {item.what}\n          -> {item.finish}\n          at {item.path}{kept}")
 
     ctx.emit(status.to_json(), human)
     return 0

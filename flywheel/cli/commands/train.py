@@ -106,11 +106,14 @@ def run_train(ctx: Context) -> int:
 
 
 def run_list(ctx: Context) -> int:
-    versions = _registry(ctx).versions()
+    from flywheel.cli.formatting import human_bytes
+
+    versions = [(version, version.bytes) for version in _registry(ctx).versions()]
     rows = [(v.label, v.card["recipe"], str(v.card["steps"]), ", ".join(d["ref"] for d in v.card["datasets"]),
-             v.card["created"]) for v in versions]
-    ctx.emit([{**v.card, "path": str(v.path)} for v in versions],
-             lambda: print(table(rows, ("POLICY", "RECIPE", "STEPS", "DATA", "CREATED")) if rows else "no policies yet"))
+             human_bytes(size), v.card["created"]) for v, size in versions]
+    ctx.emit([{**v.card, "path": str(v.path), "bytes": size} for v, size in versions],
+             lambda: print(table(rows, ("POLICY", "RECIPE", "STEPS", "DATA", "SIZE", "CREATED")) if rows
+                           else "no policies yet"))
     return 0
 
 
