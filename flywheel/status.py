@@ -83,7 +83,7 @@ def _sessions(store: Store) -> list[Unfinished]:
 
 def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinished]:
     from flywheel.policies.registry import folder_bytes
-    from flywheel.train import LATEST, RUN_FILE, RUNS
+    from flywheel.train import LATEST, RUN_FILE, RUNS, run_lock
 
     found = []
     for run in sorted((policies_root / RUNS).iterdir()) if (policies_root / RUNS).is_dir() else ():
@@ -94,21 +94,31 @@ def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinishe
         step = _json(checkpoint / "logs.json").get("step", "?")
         identity = _json(checkpoint / RUN_FILE)  # empty for runs interrupted before runs recorded it
         into = identity.get("into", run.name.rpartition("-")[0])
-        if not identity:
+        if _held(run_lock(run)):
+            found.append(Unfinished("training", "running", f"{identity.get('recipe', 'a run')} into {into}: "
+                                    f"checkpoint at step {step}", f"wait for it (it registers the next {into})",
+                                    str(run), folder_bytes(run)))
+        elif not identity:
             found.append(Unfinished("training", "interrupted", f"a run into {into} (settings not recorded): "
                                     f"checkpoint at step {step}", f"flywheel train RECIPE --data REF --into {into} "
                                     "--resume, with that run's settings", str(run), folder_bytes(run)))
-            continue
-        data = names.get(identity.get("data", ""), "(a version no longer in this store)")
-        flags = "".join(f" --{flag} {identity[key]}" for key, flag in
-                        (("batch_size", "batch-size"), ("seed", "seed"), ("learning_rate", "lr"), ("device", "device"),
-                         ("tactile", "tactile-encoder"), ("pretrained", "pretrained"))
-                        if identity.get(key) is not None)
-        flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
-        found.append(Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint "
-                                f"at step {step}", f"flywheel train {identity['recipe']} --data {data} --into {into}"
-                                f"{flags} --steps N --resume", str(run), folder_bytes(run)))
+        else:
+            found.append(_resumable(run, identity, names, into=into, step=step))
     return found
+
+
+def _resumable(run: Path, identity: dict[str, Any], names: dict[str, str], *, into: str, step: Any) -> Unfinished:
+    from flywheel.policies.registry import folder_bytes
+
+    data = names.get(identity.get("data", ""), "(a version no longer in this store)")
+    flags = "".join(f" --{flag} {identity[key]}" for key, flag in
+                    (("batch_size", "batch-size"), ("seed", "seed"), ("learning_rate", "lr"), ("device", "device"),
+                     ("tactile", "tactile-encoder"), ("pretrained", "pretrained"))
+                    if identity.get(key) is not None)
+    flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
+    return Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint at step "
+                      f"{step}", f"flywheel train {identity['recipe']} --data {data} --into {into}{flags} --steps N "
+                      "--resume", str(run), folder_bytes(run))
 
 
 def _json(path: Path) -> dict[str, Any]:

@@ -7,10 +7,12 @@ import json
 import os
 import re
 import shlex
+from pathlib import Path
 
 from flywheel.iteration import IterationPlan, IterationState
 from flywheel.status import workspace_status
 from flywheel.store.store import Store
+from flywheel.train import run_lock
 
 
 def status(workspace):
@@ -34,6 +36,14 @@ def test_an_interrupted_training_run_is_listed_with_the_command_that_resumes_it(
     shown = flywheel_process("status", cwd=workspace)
     assert f"at {run.path} (" in shown.stdout and "policies  0 (0 versions, 0 B)" in shown.stdout
     command = shlex.split(run.finish.replace("--steps N", "--steps 6"))
+    fd = os.open(run_lock(Path(run.path)), os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # as a live `flywheel train` of this run holds it
+    try:
+        assert [(u.kind, u.state) for u in status(workspace).unfinished] == [("training", "running")]
+        twice = flywheel_process(*command[1:], cwd=workspace)  # a second process would overwrite its checkpoints
+        assert twice.returncode == 6 and "another `flywheel train` of this run is in progress" in twice.stderr
+    finally:
+        os.close(fd)
     assert command[:2] == ["flywheel", "train"] and "--seed" in command and "--resume" in command
     resumed = flywheel_process(*command[1:], "--json", cwd=workspace)  # the command it gives does resume the run
     assert resumed.returncode == 0, resumed.stderr

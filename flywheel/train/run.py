@@ -58,13 +58,14 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
             check_features(store.resolve(reference), recipe.features)
     version = _training_version(store, references, into=into, user=user)
     checkpoints = run_checkpoints(registry, recipe_name, version, into=into, settings=settings)
-    if recipe is None:
-        policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
-                            progress=progress, checkpoints=checkpoints)
-    else:
-        policy = _train_recipe(store, registry, recipe, version, into=into, settings=settings, user=user,
-                               progress=progress, checkpoints=checkpoints)
-    checkpoints.clear()
+    with checkpoints.held():
+        if recipe is None:
+            policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
+                                progress=progress, checkpoints=checkpoints)
+        else:
+            policy = _train_recipe(store, registry, recipe, version, into=into, settings=settings, user=user,
+                                   progress=progress, checkpoints=checkpoints)
+        checkpoints.clear()
     return policy
 
 
