@@ -4,6 +4,8 @@ import json
 import shutil
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from flywheel.errors import ConflictError, NotFoundError
 from flywheel.iteration import IterationPlan, IterationState
@@ -80,3 +82,24 @@ def test_policies_rm_command(used, cli, monkeypatch):
     assert code == 0 and [entry["name"] for entry in listed] == ["hand"]
     hand = registry.resolve("hand")
     assert listed[0]["bytes"] == hand.bytes > (hand.path / "model.safetensors").stat().st_size
+
+
+@settings(max_examples=25, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(steps=st.lists(st.one_of(st.just("train"), st.integers(min_value=0, max_value=5)), max_size=12))
+def test_numbers_only_grow_whatever_is_trained_and_removed(steps, tmp_path_factory):
+    """Any sequence of registrations and removals (an integer removes the version at that position, if any)."""
+    root = tmp_path_factory.mktemp("numbers")
+    registry = PolicyRegistry(root / "policies")
+    used = []
+    with Store.open(root / "datasets") as store:
+        for step in steps:
+            present = registry.versions("p")
+            if step == "train":
+                staged = registry.staging()
+                (staged / "model.safetensors").write_bytes(b"weights")
+                made = registry.register("p", staged, {"recipe": "lstm", "steps": 1, "datasets": []})
+                assert all(made.seq > earlier for earlier in used)
+                used.append(made.seq)
+            elif step < len(present):
+                remove_policy(store, registry, present[step].label)
+            assert [v.seq for v in registry.versions("p")] == sorted(set(used) - set(registry.retired("p")))
