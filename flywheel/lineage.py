@@ -132,6 +132,12 @@ def _names(entry: dict[str, Any], version: Version) -> bool:
     return entry.get("id") == version.id and str(entry.get("ref", "")).split("@", 1)[0] == version.name
 
 
+def policies_trained_on(registry: PolicyRegistry, version: Version) -> list[str]:
+    """The policy versions whose cards say they were trained on this dataset version."""
+    return [policy.label for policy in registry.versions()
+            if any(_names(entry, version) for entry in policy.card.get("datasets", []))]
+
+
 def policies_named(version: Version) -> list[str]:
     """The exact policy versions a dataset version's lineage says acted in its collection."""
     found = []

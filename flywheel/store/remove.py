@@ -8,15 +8,24 @@ import uuid
 from dataclasses import dataclass
 
 from flywheel.errors import ConflictError
+from flywheel.lineage import policies_trained_on
+from flywheel.policies.registry import PolicyRegistry
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
 from flywheel.store.recovery import recover
 from flywheel.store.store import Store
 
 
-def remove_version(store: Store, reference: str) -> Version:
-    """Remove one version that is neither tagged nor a parent of another version."""
+def remove_version(store: Store, reference: str, *, policies: PolicyRegistry | None = None,
+                   force: bool = False) -> Version:
+    """Remove one version that is neither tagged nor a parent of another version, nor (unless `force`) the
+    training data of a policy in `policies`."""
     version = store.resolve(reference)
+    trained = policies_trained_on(policies, version) if policies is not None and not force else []
+    if trained:
+        more = f" (and {len(trained) - 1} more)" if len(trained) > 1 else ""
+        raise ConflictError(f"{version.key} is the training data of {trained[0]}{more}; --force removes it all the "
+                            "same (the policy's lineage then shows it as missing)")
     if version.tags:
         tags = ", ".join(version.tags)
         raise ConflictError(

@@ -13,6 +13,7 @@ from flywheel.lineage import lineage
 from flywheel.policies.registry import PolicyRegistry
 from flywheel.policies.remove import TRASH, remove_policy
 from flywheel.policies.transfer import transfer_policies
+from flywheel.store.remove import remove_version
 from flywheel.store.store import Store
 from flywheel.store.transfer import transfer
 
@@ -82,6 +83,20 @@ def test_policies_rm_command(used, cli, monkeypatch):
     assert code == 0 and [entry["name"] for entry in listed] == ["hand"]
     hand = registry.resolve("hand")
     assert listed[0]["bytes"] == hand.bytes > (hand.path / "model.safetensors").stat().st_size
+
+
+def test_a_policys_training_data_is_removed_only_when_forced(used, cli, monkeypatch):
+    store, registry, _ = used
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(registry.root))
+    with pytest.raises(ConflictError, match=r"D_uni@v1 is the training data of hand@v1 \(and 1 more\); --force"):
+        remove_version(store, "D_uni@v1", policies=registry)
+    assert store.resolve("D_uni@v1")
+    code, _, err = cli("--store", str(store.root), "datasets", "rm", "D_uni@v1")
+    assert code == 6 and err.count("\n") == 1 and "training data of hand@v1" in err
+    code, out, _ = cli("--store", str(store.root), "datasets", "rm", "D_uni@v1", "--force", "--json")
+    assert code == 0 and json.loads(out)["removed"] == "D_uni@v1"
+    trained_on = lineage(store, registry, "pi_uni@v1", policy=True).links
+    assert [(node.label, node.note.startswith("not in ")) for node in trained_on] == [("D_uni@v1", True)]
 
 
 @settings(max_examples=25, suppress_health_check=[HealthCheck.function_scoped_fixture])

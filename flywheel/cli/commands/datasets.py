@@ -57,9 +57,10 @@ def register(subparsers, common) -> None:
                   "flywheel datasets verify D_uni", run_verify, True)
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
 
-    rm = verb("rm", "remove a version that is untagged and no other version's parent",
-              "flywheel datasets rm D_uni@v1 && flywheel datasets gc", run_rm, True)
+    rm = verb("rm", "remove a version that is untagged, no other version's parent and no policy's training data "
+              "(its number is never reused)", "flywheel datasets rm D_uni@v1 && flywheel datasets gc", run_rm, True)
     rm.add_argument("reference", metavar="REF")
+    rm.add_argument("--force", action="store_true", help="remove it even though a policy was trained on it")
 
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
@@ -214,7 +215,10 @@ def run_verify(ctx: Context) -> int:
 def run_rm(ctx: Context) -> int:
     from flywheel.store.remove import remove_version
 
-    version = remove_version(ctx.store, ctx.args.reference)
+    from flywheel.policies.registry import PolicyRegistry
+
+    version = remove_version(ctx.store, ctx.args.reference, policies=PolicyRegistry(ctx.config.policies_root),
+                             force=ctx.args.force)
     ctx.emit({"removed": str(version.key), "id": version.id},
              lambda: print(f"removed {version.key}; `flywheel datasets gc` frees bytes no other version uses"))
     return 0
