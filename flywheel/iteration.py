@@ -142,6 +142,19 @@ class IterationResult:
                 "already_done": list(self.resumed)}
 
 
+def unfinished_turns(policies_root: Path, name: str = "*") -> list[IterationState]:
+    """The readable turn records (of policy `name`, or of every policy) that still have stages to run."""
+    turns = []
+    for record in sorted((Path(policies_root) / STATE_FOLDER).glob(f"{name}/from-v*.json")):
+        try:
+            turn = IterationState.read(record)
+        except ConflictError:
+            continue  # an unreadable record cannot be resumed, so it holds nothing
+        if not turn.finished:
+            turns.append(turn)
+    return turns
+
+
 def iteration_folder(registry: PolicyRegistry, name: str) -> Path:
     return registry.root / STATE_FOLDER / name
 

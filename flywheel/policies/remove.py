@@ -22,18 +22,13 @@ TRASH = ".trash"
 
 def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) -> list[str]:
     """What still names this policy version: dataset versions collected with it, unfinished iterate turns."""
-    from flywheel.iteration import STATE_FOLDER, IterationState
+    from flywheel.iteration import unfinished_turns
 
     uses = [f"{dataset.key} was collected with it" for dataset in store.catalog.versions()
             if version.label in policies_named(dataset)]
-    for record in sorted((registry.root / STATE_FOLDER / version.name).glob("from-v*.json")):
-        try:
-            turn = IterationState.read(record)
-        except ConflictError:
-            continue  # an unreadable record cannot be resumed, so it holds nothing
-        made = turn.done.get("train", {}).get("policy")
-        if not turn.finished and version.label in (turn.plan.policy, made):
-            uses.append(f"the unfinished turn {record} uses it (finish it: flywheel iterate {turn.plan.policy})")
+    for turn in unfinished_turns(registry.root, version.name):
+        if version.label in (turn.plan.policy, turn.done.get("train", {}).get("policy")):
+            uses.append(f"the unfinished turn {turn.path} uses it (finish it: flywheel iterate {turn.plan.policy})")
     return uses
 
 

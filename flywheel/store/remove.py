@@ -19,13 +19,13 @@ from flywheel.store.store import Store
 def remove_version(store: Store, reference: str, *, policies: PolicyRegistry | None = None,
                    force: bool = False) -> Version:
     """Remove one version that is neither tagged nor a parent of another version, nor (unless `force`) the
-    training data of a policy in `policies`."""
+    training data of a policy in `policies` or a version an unfinished iterate turn there needs."""
     version = store.resolve(reference)
-    trained = policies_trained_on(policies, version) if policies is not None and not force else []
-    if trained:
-        more = f" (and {len(trained) - 1} more)" if len(trained) > 1 else ""
-        raise ConflictError(f"{version.key} is the training data of {trained[0]}{more}; --force removes it all the "
-                            "same (the policy's lineage then shows it as missing)")
+    uses = _uses(policies, version) if policies is not None and not force else []
+    if uses:
+        more = f" (and {len(uses) - 1} more)" if len(uses) > 1 else ""
+        raise ConflictError(f"{version.key} is still needed: {uses[0]}{more}; --force removes it all the same "
+                            "(lineage then shows it as missing)")
     if version.tags:
         tags = ", ".join(version.tags)
         raise ConflictError(
@@ -50,6 +50,18 @@ def remove_version(store: Store, reference: str, *, policies: PolicyRegistry | N
         except OSError:
             pass
     return version
+
+
+def _uses(policies: PolicyRegistry, version: Version) -> list[str]:
+    """The policies trained on this version and the unfinished iterate turns that read or made it."""
+    from flywheel.iteration import unfinished_turns
+
+    uses = [f"{label} was trained on it" for label in policies_trained_on(policies, version)]
+    for turn in unfinished_turns(policies.root):
+        made = [turn.done.get(stage, {}).get("id") for stage in ("collect", "merge")]
+        if version.id in (turn.plan.training_data_id, *made):
+            uses.append(f"the unfinished turn {turn.path} uses it (finish it: flywheel iterate {turn.plan.policy})")
+    return uses
 
 
 @dataclass(frozen=True)

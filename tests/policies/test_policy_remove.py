@@ -1,6 +1,7 @@
 """Removing trained policy versions: refused while something names them, numbers never reused."""
 
 import json
+import re
 import shutil
 
 import pytest
@@ -11,7 +12,7 @@ from flywheel.errors import ConflictError, NotFoundError
 from flywheel.iteration import IterationPlan, IterationState
 from flywheel.lineage import lineage
 from flywheel.policies.registry import PolicyRegistry
-from flywheel.policies.remove import TRASH, remove_policy
+from flywheel.policies.remove import TRASH, policy_uses, remove_policy
 from flywheel.policies.transfer import transfer_policies
 from flywheel.store.remove import remove_version
 from flywheel.store.store import Store
@@ -21,7 +22,7 @@ from flywheel.store.transfer import transfer
 @pytest.fixture
 def used(trained, rig_session, tmp_path, version_like):
     """A store and a private copy of `trained`'s policies, where D_corr was collected with pi_uni@v1 and an
-    unfinished iterate turn starts from hand@v1."""
+    unfinished iterate turn from hand@v1 has collected D_hand_corr."""
     shutil.copytree(trained[0], tmp_path / "policies")
     registry = PolicyRegistry(tmp_path / "policies")
     with Store.open(tmp_path / "datasets") as store:
@@ -35,7 +36,9 @@ def used(trained, rig_session, tmp_path, version_like):
                              learning_rate=None)
         (registry.root / ".iterations" / "hand").mkdir(parents=True)
         turn = IterationState(registry.root / ".iterations" / "hand" / "from-v1.json", plan)
-        turn.record("collect", {"version": "D_hand_corr@v1", "id": "1" * 64})
+        corrections = version_like(store, "D_hand_corr", like=uni, operation="collect",
+                                   params={"mode": "corrective", "policy": "hand@v1"})
+        turn.record("collect", {"version": str(corrections.key), "id": corrections.id})
         yield store, registry, turn
 
 
@@ -43,9 +46,11 @@ def test_removal_is_refused_while_named_and_forced_removal_retires_the_number(us
     store, registry, turn = used
     with pytest.raises(ConflictError, match=r"pi_uni@v1 is still named: D_corr@v1 was collected with it; --force"):
         remove_policy(store, registry, "pi_uni@v1")
-    with pytest.raises(ConflictError, match=r"hand@v1 is still named: the unfinished turn .*from-v1.json uses it "
-                                            r"\(finish it: flywheel iterate hand@v1\)"):
+    with pytest.raises(ConflictError, match=r"hand@v1 is still named: D_hand_corr@v1 was collected with it "
+                                            r"\(and 1 more\)"):
         remove_policy(store, registry, "hand")
+    (collected, turn_use) = policy_uses(store, registry, registry.resolve("hand"))
+    assert re.fullmatch(r"the unfinished turn .*from-v1.json uses it \(finish it: flywheel iterate hand@v1\)", turn_use)
     assert [v.label for v in registry.versions()] == ["hand@v1", "pi_uni@v1"]  # refusals change nothing
 
     (registry.root / TRASH / "cut-short").mkdir(parents=True)  # what a removal killed mid-way leaves
@@ -66,7 +71,7 @@ def test_removal_is_refused_while_named_and_forced_removal_retires_the_number(us
     turn.record("merge", {})
     for stage in ("train", "evaluate", "report"):
         turn.record(stage, {"policy": "hand@v2"} if stage == "train" else {})
-    assert remove_policy(store, registry, "hand@v1").label == "hand@v1"  # a finished turn holds nothing
+    assert policy_uses(store, registry, registry.resolve("hand@v1")) == [collected]  # a finished turn holds nothing
 
 
 def test_policies_rm_command(used, cli, monkeypatch):
@@ -88,11 +93,15 @@ def test_policies_rm_command(used, cli, monkeypatch):
 def test_a_policys_training_data_is_removed_only_when_forced(used, cli, monkeypatch):
     store, registry, _ = used
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(registry.root))
-    with pytest.raises(ConflictError, match=r"D_uni@v1 is the training data of hand@v1 \(and 1 more\); --force"):
+    with pytest.raises(ConflictError, match=r"D_uni@v1 is still needed: hand@v1 was trained on it \(and 2 more\); "
+                                            r"--force"):
         remove_version(store, "D_uni@v1", policies=registry)
-    assert store.resolve("D_uni@v1")
+    with pytest.raises(ConflictError, match=r"D_hand_corr@v1 is still needed: the unfinished turn .*from-v1.json "
+                                            r"uses it \(finish it: flywheel iterate hand@v1\)"):
+        remove_version(store, "D_hand_corr@v1", policies=registry)
+    assert store.resolve("D_uni@v1") and store.resolve("D_hand_corr@v1")
     code, _, err = cli("--store", str(store.root), "datasets", "rm", "D_uni@v1")
-    assert code == 6 and err.count("\n") == 1 and "training data of hand@v1" in err
+    assert code == 6 and err.count("\n") == 1 and "hand@v1 was trained on it" in err
     code, out, _ = cli("--store", str(store.root), "datasets", "rm", "D_uni@v1", "--force", "--json")
     assert code == 0 and json.loads(out)["removed"] == "D_uni@v1"
     trained_on = lineage(store, registry, "pi_uni@v1", policy=True).links
