@@ -42,7 +42,8 @@ class WorkspaceStatus:
 
     def to_json(self) -> dict[str, Any]:
         return {"datasets": self.datasets, "versions": self.versions, "bytes": self.bytes, "policies": self.policies,
-                "policy_versions": self.policy_versions, "policy_bytes": self.policy_bytes, "unfinished": [vars(u) for u in self.unfinished]}
+                "policy_versions": self.policy_versions, "policy_bytes": self.policy_bytes,
+                "unfinished": [vars(u) for u in self.unfinished]}
 
 
 def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:

@@ -57,10 +57,12 @@ def register(subparsers, common) -> None:
                   "flywheel datasets verify D_uni", run_verify, True)
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
 
-    rm = verb("rm", "remove a version that is untagged, no other version's parent and no policy's training data "
-              "(its number is never reused)", "flywheel datasets rm D_uni@v1 && flywheel datasets gc", run_rm, True)
+    rm = verb("rm", "remove a version that is untagged, no other version's parent, no policy's training data and "
+              "not needed by an unfinished iterate turn (its number is never reused)",
+              "flywheel datasets rm D_uni@v1 && flywheel datasets gc", run_rm, True)
     rm.add_argument("reference", metavar="REF")
-    rm.add_argument("--force", action="store_true", help="remove it even though a policy was trained on it")
+    rm.add_argument("--force", action="store_true", help="remove it even though a policy was trained on it or an "
+                    "unfinished iterate turn needs it")
 
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
@@ -213,9 +215,8 @@ def run_verify(ctx: Context) -> int:
 
 
 def run_rm(ctx: Context) -> int:
-    from flywheel.store.remove import remove_version
-
     from flywheel.policies.registry import PolicyRegistry
+    from flywheel.store.remove import remove_version
 
     version = remove_version(ctx.store, ctx.args.reference, policies=PolicyRegistry(ctx.config.policies_root),
                              force=ctx.args.force)
