@@ -15,7 +15,6 @@ redone, and an interrupted training run continues from its newest checkpoint.
 from __future__ import annotations
 
 import dataclasses
-import fcntl
 import json
 import os
 from dataclasses import dataclass, field
@@ -23,12 +22,14 @@ from pathlib import Path
 from typing import Any, Callable
 
 from flywheel.errors import ConflictError, NotFoundError, UsageError
+from flywheel.locks import held_exclusively
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.staging import crashpoint
 from flywheel.store.store import Store
 
 STAGES = ("collect", "merge", "train", "evaluate", "report")
 STATE_FOLDER = ".iterations"
+LOCK = "lock"  # in a policy's turn folder: one turn of a policy at a time, a second is refused
 DEFAULT_BENCHMARK, DEFAULT_EPISODES = "pick-place-seen", 30
 ARM_RECIPES = ("uni", "uni-ahfe", "pi0-uni", "pi0-uni-ahfe")  # the policies a corrective session runs
 FIRST_COLLECT_SEED = 50_000  # far from the shipped benchmarks' seeds (9000, 10000, 30000 and up)
@@ -142,14 +143,18 @@ class IterationResult:
                 "already_done": list(self.resumed)}
 
 
-def unfinished_turns(policies_root: Path, name: str = "*") -> list[IterationState]:
-    """The readable turn records (of policy `name`, or of every policy) that still have stages to run."""
+def unfinished_turns(policies_root: Path, name: str = "*", *,
+                     unreadable: list[tuple[Path, str]] | None = None) -> list[IterationState]:
+    """The turn records (of policy `name`, or of every policy) that still have stages to run; records that
+    cannot be read (and so cannot be resumed) are left out, or listed with why in `unreadable`."""
     turns = []
     for record in sorted((Path(policies_root) / STATE_FOLDER).glob(f"{name}/from-v*.json")):
         try:
             turn = IterationState.read(record)
-        except ConflictError:
-            continue  # an unreadable record cannot be resumed, so it holds nothing
+        except ConflictError as error:
+            if unreadable is not None:
+                unreadable.append((record, str(error)))
+            continue
         if not turn.finished:
             turns.append(turn)
     return turns
@@ -217,7 +222,8 @@ def iterate(store: Store, registry: PolicyRegistry, request: IterationRequest, *
 
     folder = iteration_folder(registry, registry.resolve(request.policy).name)
     folder.mkdir(parents=True, exist_ok=True)
-    with _locked(folder):
+    with held_exclusively(folder / LOCK, busy=f"another `flywheel iterate` is turning {folder.name} (it holds "
+                          f"{folder / LOCK}); wait for it to finish"):
         state = _state(store, registry, request, folder)
         resumed = tuple(stage for stage in STAGES if stage in state.done)
         for stage in STAGES:
@@ -344,22 +350,3 @@ def _default_takeover() -> float:
     from flywheel.rig.modes import DEFAULT_TAKEOVER_S
 
     return DEFAULT_TAKEOVER_S
-
-
-class _locked:
-    """One turn of a policy at a time: a second `iterate` on it is refused, not interleaved."""
-
-    def __init__(self, folder: Path) -> None:
-        self.path = folder / "lock"
-
-    def __enter__(self) -> None:
-        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(self.fd)
-            raise ConflictError(f"another `flywheel iterate` is turning {self.path.parent.name} "
-                                f"(it holds {self.path}); wait for it to finish") from None
-
-    def __exit__(self, *exc) -> None:
-        os.close(self.fd)

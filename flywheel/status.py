@@ -8,13 +8,12 @@ listed as interrupted.
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flywheel.locks import is_held
 from flywheel.store.store import Store
 
 
@@ -72,7 +71,7 @@ def _sessions(store: Store) -> list[Unfinished]:
         except (OSError, ValueError, KeyError):
             into = "?"
         episodes = len(list(journal.glob("episode-*.json")))
-        running = _held(journal / LOCK_FILE)
+        running = is_held(journal / LOCK_FILE)
         found.append(Unfinished(
             "session", "running" if running else "interrupted",
             f"collection into {into}: {episodes} finished episode{'s' if episodes != 1 else ''}",
@@ -95,7 +94,7 @@ def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinishe
         step = _json(checkpoint / "logs.json").get("step", "?")
         identity = _json(checkpoint / RUN_FILE)  # empty for runs interrupted before runs recorded it
         into = identity.get("into", run.name.rpartition("-")[0])
-        if _held(run_lock(run)):
+        if is_held(run_lock(run)):
             found.append(Unfinished("training", "running", f"{identity.get('recipe', 'a run')} into {into}: "
                                     f"checkpoint at step {step}", f"wait for it (it registers the next {into})",
                                     str(run), folder_bytes(run)))
@@ -130,36 +129,14 @@ def _json(path: Path) -> dict[str, Any]:
 
 
 def _turns(policies_root: Path) -> list[Unfinished]:
-    from flywheel.iteration import STAGES, STATE_FOLDER, IterationState
+    from flywheel.iteration import LOCK, STAGES, unfinished_turns
 
-    found = []
-    for record in sorted((policies_root / STATE_FOLDER).glob("*/from-v*.json")):
-        try:
-            turn = IterationState.read(record)
-        except Exception as unreadable:  # noqa: BLE001 - a damaged record is itself worth listing
-            found.append(Unfinished("turn", "interrupted", f"unreadable record ({unreadable})", "remove it", str(record)))
-            continue
-        if turn.finished:
-            continue
+    found, unreadable = [], []
+    for turn in unfinished_turns(policies_root, unreadable=unreadable):
         following = next(stage for stage in STAGES if stage not in turn.done)
-        running = _held(record.parent / "lock")
+        running = is_held(turn.path.parent / LOCK)
         found.append(Unfinished("turn", "running" if running else "interrupted",
                                 f"flywheel iterate from {turn.plan.policy}: next stage {following}",
-                                "wait for it" if running else f"flywheel iterate {turn.plan.policy}", str(record)))
-    return found
-
-
-def _held(lock: Path) -> bool:
-    """Whether a live process holds this lock file (taken and released at once when it does not)."""
-    try:
-        fd = os.open(lock, os.O_RDONLY)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
+                                "wait for it" if running else f"flywheel iterate {turn.plan.policy}", str(turn.path)))
+    return found + [Unfinished("turn", "interrupted", f"unreadable record ({why})", "remove it", str(record))
+                    for record, why in unreadable]

@@ -8,19 +8,18 @@ ends with the weights an uninterrupted one would have. The folder is removed onc
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from flywheel.errors import ConflictError, UsageError
+from flywheel.errors import UsageError
+from flywheel.locks import held_exclusively
 from flywheel.progress import progress_bar
 from flywheel.store.staging import crashpoint
 from flywheel.train import LATEST, RUN_FILE, RUNS, run_lock
@@ -39,28 +38,12 @@ class RunCheckpoints:
         key = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:12]
         return cls(Path(policies_root) / RUNS / f"{into}-{key}", every=every, identity={"into": into, **identity})
 
-    @contextmanager
-    def held(self) -> Iterator[None]:
+    def held(self):
         """Own this run for the duration: two processes training the same run would overwrite each other's
         checkpoints, and `flywheel status` tells a running run from an interrupted one by this lock."""
-        path = run_lock(self.folder)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        while True:
-            lock = open(path, "a+")
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                lock.close()
-                raise ConflictError(f"another `flywheel train` of this run is in progress ({self.folder}); wait "
-                                    "for it, or train with another --seed or --into") from None
-            if path.exists() and os.stat(path).st_ino == os.fstat(lock.fileno()).st_ino:
-                break
-            lock.close()  # the file was removed by the run that held it as it ended: lock the new one
-        try:
-            yield
-        finally:
-            path.unlink(missing_ok=True)  # while still held, so a process waiting on this file retries
-            lock.close()
+        return held_exclusively(run_lock(self.folder), remove=True, busy=(
+            f"another `flywheel train` of this run is in progress ({self.folder}); wait for it, or train with "
+            "another --seed or --into"))
 
     def latest(self) -> Path | None:
         pointer = self.folder / LATEST
