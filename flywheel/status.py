@@ -49,7 +49,7 @@ def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
     from flywheel.policies.registry import PolicyRegistry
 
     versions = store.catalog.versions()
-    policies = PolicyRegistry(policies_root).versions() if Path(policies_root).is_dir() else []
+    policies = PolicyRegistry(policies_root).versions()
     names = {version.id: str(version.key) for version in versions}
     unfinished = [*_sessions(store), *_training_runs(Path(policies_root), names), *_turns(Path(policies_root))]
     return WorkspaceStatus(datasets=len({v.name for v in versions}), versions=len(versions),
@@ -94,22 +94,22 @@ def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinishe
         step = _json(checkpoint / "logs.json").get("step", "?")
         identity = _json(checkpoint / RUN_FILE)  # empty for runs interrupted before runs recorded it
         into = identity.get("into", run.name.rpartition("-")[0])
+        size = folder_bytes(run)
         if is_held(run_lock(run)):
             found.append(Unfinished("training", "running", f"{identity.get('recipe', 'a run')} into {into}: "
                                     f"checkpoint at step {step}", f"wait for it (it registers the next {into})",
-                                    str(run), folder_bytes(run)))
+                                    str(run), size))
         elif not identity:
             found.append(Unfinished("training", "interrupted", f"a run into {into} (settings not recorded): "
                                     f"checkpoint at step {step}", f"flywheel train RECIPE --data REF --into {into} "
-                                    "--resume, with that run's settings", str(run), folder_bytes(run)))
+                                    "--resume, with that run's settings", str(run), size))
         else:
-            found.append(_resumable(run, identity, names, into=into, step=step))
+            found.append(_resumable(run, identity, names, into=into, step=step, size=size))
     return found
 
 
-def _resumable(run: Path, identity: dict[str, Any], names: dict[str, str], *, into: str, step: Any) -> Unfinished:
-    from flywheel.policies.registry import folder_bytes
-
+def _resumable(run: Path, identity: dict[str, Any], names: dict[str, str], *, into: str, step: Any,
+               size: int) -> Unfinished:
     data = names.get(identity.get("data", ""), "(a version no longer in this store)")
     flags = "".join(f" --{flag} {identity[key]}" for key, flag in
                     (("batch_size", "batch-size"), ("seed", "seed"), ("learning_rate", "lr"), ("device", "device"),
@@ -118,7 +118,7 @@ def _resumable(run: Path, identity: dict[str, Any], names: dict[str, str], *, in
     flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
     return Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint at step "
                       f"{step}", f"flywheel train {identity['recipe']} --data {data} --into {into}{flags} --steps N "
-                      "--resume", str(run), folder_bytes(run))
+                      "--resume", str(run), size)
 
 
 def _json(path: Path) -> dict[str, Any]:

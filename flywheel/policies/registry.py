@@ -110,6 +110,13 @@ class PolicyRegistry:
             return []
         return [int(line) for line in lines if line.isdigit()]
 
+    def retire(self, name: str, seq: int) -> None:
+        """Record `seq` as used for good, durably, before its version's folder goes (call under `locked()`)."""
+        with open(self.root / name / RETIRED, "a", encoding="utf-8") as retired:
+            retired.write(f"{seq}\n")
+            retired.flush()
+            os.fsync(retired.fileno())
+
     def staging(self) -> Path:
         folder = self.root / ".staging" / uuid.uuid4().hex
         folder.mkdir(parents=True)

@@ -2,7 +2,7 @@
 
 Evaluation reports, iteration records and collected datasets' lineage name policies by `NAME@vN`, so a
 removed number that came back for a later training would make them name weights they never saw. The
-numbers removed are kept in `NAME/.retired`, which registration reads.
+numbers removed are kept in `NAME/.retired` (`PolicyRegistry.retire`), which registration reads.
 """
 
 from __future__ import annotations
@@ -10,11 +10,10 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
-from pathlib import Path
 
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_named
-from flywheel.policies.registry import RETIRED, PolicyRegistry, PolicyVersion
+from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.store import Store
 
 TRASH = ".trash"
@@ -47,16 +46,9 @@ def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, for
             return version  # removed by another process while this one checked
         for leftover in (registry.root / TRASH).glob("*"):  # of a removal cut short before it deleted them
             shutil.rmtree(leftover, ignore_errors=True)
-        retire(registry.root / version.name, version.seq)
+        registry.retire(version.name, version.seq)
         doomed.parent.mkdir(exist_ok=True)
         os.rename(version.path, doomed)  # one rename: the version is there, whole, or gone
     shutil.rmtree(doomed, ignore_errors=True)
     return version
 
-
-def retire(folder: Path, seq: int) -> None:
-    """Record `seq` as used for good, durably, before the version's folder goes."""
-    with open(folder / RETIRED, "a", encoding="utf-8") as retired:
-        retired.write(f"{seq}\n")
-        retired.flush()
-        os.fsync(retired.fileno())
