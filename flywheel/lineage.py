@@ -140,9 +140,14 @@ def policies_trained_on(registry: PolicyRegistry, version: Version) -> list[str]
 
 def policies_named(version: Version) -> list[str]:
     """The exact policy versions a dataset version's lineage says acted in its collection."""
+    return policies_in(version.lineage.operation, version.lineage.params)
+
+
+def policies_in(operation: str, params: dict[str, Any]) -> list[str]:
+    """The exact policy versions an operation's parameters name as acting (only a collection has them)."""
     found = []
     for key in POLICY_PARAMS:
-        value = version.lineage.params.get(key) if version.lineage.operation == "collect" else None
+        value = params.get(key) if operation == "collect" else None
         if not isinstance(value, str) or not value:
             continue
         if key == "copilot":

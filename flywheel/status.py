@@ -59,26 +59,15 @@ def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
 
 
 def _sessions(store: Store) -> list[Unfinished]:
-    from flywheel.rig.journal import LOCK_FILE, SESSION_FILE
+    from flywheel.rig.journal import sessions_on_disk
 
-    found = []
-    folder = store.layout.sessions
-    for journal in sorted(folder.iterdir()) if folder.is_dir() else ():
-        if journal.name.startswith("."):
-            continue  # still being set up, or gone before it recorded anything
-        try:
-            into = json.loads((journal / SESSION_FILE).read_text(encoding="utf-8"))["into"]
-        except (OSError, ValueError, KeyError):
-            into = "?"
-        episodes = len(list(journal.glob("episode-*.json")))
-        running = is_held(journal / LOCK_FILE)
-        found.append(Unfinished(
-            "session", "running" if running else "interrupted",
-            f"collection into {into}: {episodes} finished episode{'s' if episodes != 1 else ''}",
-            "wait for it to end (it registers its episodes)" if running else
-            "the next `flywheel collect` (or `flywheel iterate`) registers them as a version of " + into,
-            str(journal)))
-    return found
+    return [Unfinished("session", "running" if session.running else "interrupted",
+                       f"collection into {session.into}: {session.episodes} finished "
+                       f"episode{'s' if session.episodes != 1 else ''}",
+                       "wait for it to end (it registers its episodes)" if session.running else
+                       "the next `flywheel collect` (or `flywheel iterate`) registers them as a version of "
+                       + session.into, str(session.path))
+            for session in sessions_on_disk(store)]
 
 
 def _training_runs(policies_root: Path, names: dict[str, str]) -> list[Unfinished]:

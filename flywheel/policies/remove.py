@@ -12,7 +12,7 @@ import shutil
 import uuid
 
 from flywheel.errors import ConflictError
-from flywheel.lineage import policies_named
+from flywheel.lineage import policies_in, policies_named
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.store import Store
 
@@ -20,11 +20,18 @@ TRASH = ".trash"
 
 
 def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) -> list[str]:
-    """What still names this policy version: dataset versions collected with it, unfinished iterate turns."""
+    """What still names this policy version: dataset versions collected with it, collection sessions running
+    with it or cut short (the next collect registers their episodes), unfinished iterate turns."""
     from flywheel.iteration import unfinished_turns
+    from flywheel.rig.journal import sessions_on_disk
 
     uses = [f"{dataset.key} was collected with it" for dataset in store.catalog.versions()
             if version.label in policies_named(dataset)]
+    for session in sessions_on_disk(store):
+        if version.label in policies_in(session.record.get("operation", ""), session.record.get("params", {})):
+            uses.append(f"the {'running' if session.running else 'interrupted'} collection into {session.into} "
+                        f"({session.path}) acts with it" + ("" if session.running else
+                                                            " (the next flywheel collect registers it)"))
     for turn in unfinished_turns(registry.root, version.name):
         if version.label in (turn.plan.policy, turn.done.get("train", {}).get("policy")):
             uses.append(f"the unfinished turn {turn.path} uses it (finish it: flywheel iterate {turn.plan.policy})")

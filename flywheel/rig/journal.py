@@ -81,6 +81,38 @@ def complete_parts(journal: Path) -> list[tuple[int, WrittenPart, dict[str, Any]
     return found
 
 
+@dataclass(frozen=True)
+class SessionOnDisk:
+    """A session's journal as another process sees it: what it records into, and whether it still runs."""
+
+    path: Path
+    record: dict[str, Any]  # session.json; empty when unreadable (the session died setting it up)
+    episodes: int
+    running: bool
+
+    @property
+    def into(self) -> str:
+        return str(self.record.get("into", "?"))
+
+
+def sessions_on_disk(store: Store) -> list[SessionOnDisk]:
+    """Every running or interrupted session's journal (those still being set up left out), by id."""
+    from flywheel.locks import is_held
+
+    found = []
+    folder = store.layout.sessions
+    for journal in sorted(folder.iterdir()) if folder.is_dir() else ():
+        if journal.name.startswith("."):
+            continue
+        try:
+            record = json.loads((journal / SESSION_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            record = {}
+        found.append(SessionOnDisk(journal, record if isinstance(record, dict) else {},
+                                   len(list(journal.glob("episode-*.json"))), is_held(journal / LOCK_FILE)))
+    return found
+
+
 def recover_sessions(store: Store) -> list[CommitResult]:
     """Register the finished episodes of every session whose process died; the versions made."""
     made = []

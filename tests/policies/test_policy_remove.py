@@ -1,6 +1,7 @@
 """Removing trained policy versions: refused while something names them, numbers never reused."""
 
 import json
+import os
 import re
 import shutil
 
@@ -14,6 +15,8 @@ from flywheel.lineage import lineage
 from flywheel.policies.registry import PolicyRegistry
 from flywheel.policies.remove import TRASH, policy_uses, remove_policy
 from flywheel.policies.transfer import transfer_policies
+from flywheel.rig.journal import SessionJournal
+from flywheel.store.records import Lineage
 from flywheel.store.remove import remove_version
 from flywheel.store.store import Store
 from flywheel.store.transfer import transfer
@@ -72,6 +75,25 @@ def test_removal_is_refused_while_named_and_forced_removal_retires_the_number(us
     for stage in ("train", "evaluate", "report"):
         turn.record(stage, {"policy": "hand@v2"} if stage == "train" else {})
     assert policy_uses(store, registry, registry.resolve("hand@v1")) == [collected]  # a finished turn holds nothing
+
+
+def test_a_policy_a_collection_session_acts_with_is_kept_while_it_runs_and_after_it_was_cut_short(used):
+    store, registry, _ = used
+    copilot = Lineage(operation="collect", params={"mode": "shared-autonomy", "copilot": "vla:pi_uni@v1"})
+    rule = Lineage(operation="collect", params={"mode": "shared-autonomy", "copilot": "force"})
+    journal = SessionJournal.start(store, "s-copilot", into="D_more", lineage=copilot)
+    SessionJournal.start(store, "s-rule", into="D_rule", lineage=rule).close()
+    kept = SessionJournal.start(store, "s-rule-running", into="D_rule", lineage=rule)
+    running = policy_uses(store, registry, registry.resolve("pi_uni@v1"))
+    assert running[1:] == [f"the running collection into D_more ({journal.path}) acts with it"]
+    os.close(journal.lock_fd)  # the session's process is gone; its journal stays for the next collect
+    assert policy_uses(store, registry, registry.resolve("pi_uni@v1"))[1:] == [
+        f"the interrupted collection into D_more ({journal.path}) acts with it (the next flywheel collect registers it)"]
+    assert "D_more" not in " ".join(policy_uses(store, registry, registry.resolve("hand@v1")))
+    remove_version(store, "D_corr@v1", policies=registry)  # the session is now all that names pi_uni@v1
+    with pytest.raises(ConflictError, match=r"pi_uni@v1 is still named: the interrupted collection into D_more"):
+        remove_policy(store, registry, "pi_uni@v1")
+    kept.close()
 
 
 def test_policies_rm_command(used, cli, monkeypatch):

@@ -56,10 +56,11 @@ def register(subparsers, common) -> None:
     lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
     lineage.set_defaults(handler=run_lineage)
     remove = add_command(verbs, "rm", help="remove a policy version (its number is never reused); refused while a "
-                         "dataset was collected with it or an unfinished iterate turn uses it, unless --force",
+                         "dataset was collected with it, a collection session acts with it or an unfinished iterate "
+                         "turn uses it, unless --force",
                          example="flywheel policies rm pi_uni@v1", common=common, json_output=True)
     remove.add_argument("reference", metavar="REF")
-    remove.add_argument("--force", action="store_true", help="remove it even though lineage or a turn names it")
+    remove.add_argument("--force", action="store_true", help="remove it even though lineage, a session or a turn names it")
     remove.set_defaults(handler=run_remove)
     for direction, preposition in PREPOSITIONS.items():
         move = add_command(verbs, direction, help=f"copy policy versions {preposition} another policies folder, unchanged",
