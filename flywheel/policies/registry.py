@@ -7,22 +7,25 @@ under an exclusive lock, which also orders the sequence numbers of concurrent tr
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import re
 import shutil
 import uuid
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from flywheel.errors import ConflictError, NotFoundError
+from flywheel.store.manifest import FileEntry, hash_file, walk_files
 from flywheel.store.refs import parse_reference, sequence_number
 
 CARD = "card.json"
 WEIGHTS = "model.safetensors"
-RETIRED = ".retired"  # per policy name: the numbers of removed versions, never used again
+RETIRED = ".retired"  # per policy name: "<seq> <fingerprint>" per removed version; the number is its own for good
 _VERSION = re.compile(r"v([0-9]+)")
 
 
@@ -47,6 +50,16 @@ def folder_bytes(folder: Path) -> int:
     return sum(path.stat().st_size for path in Path(folder).rglob("*") if path.is_file())
 
 
+def manifest(folder: Path) -> list[FileEntry]:
+    """Every file of a policy version with its sha256 and size, sorted by path."""
+    return [FileEntry(relative, *hash_file(folder / relative)) for relative in walk_files(folder)]
+
+
+def fingerprint(files: Sequence[FileEntry]) -> str:
+    """One sha256 over a version's manifest: equal exactly when two versions hold the same files."""
+    return hashlib.sha256(json.dumps([list(entry) for entry in files]).encode()).hexdigest()
+
+
 class PolicyRegistry:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
@@ -68,6 +81,8 @@ class PolicyRegistry:
         ref = parse_reference(text)
         versions = self.versions(ref.name)
         if not versions:
+            if self.retired(ref.name):
+                raise NotFoundError(f"no version of {ref.name} is left in {self.root} (every one was removed)")
             raise NotFoundError(f"no policy named {ref.name!r} in {self.root}; `flywheel policies list` shows them")
         if ref.selector is None:
             return versions[-1]
@@ -75,7 +90,8 @@ class PolicyRegistry:
         for version in versions:
             if version.seq == seq:
                 return version
-        raise NotFoundError(f"{ref.name} has no version {ref.selector} (latest is v{versions[-1].seq})")
+        gone = " (it was removed)" if seq in self.retired(ref.name) else ""
+        raise NotFoundError(f"{ref.name} has no version {ref.selector}{gone} (latest is v{versions[-1].seq})")
 
     @contextmanager
     def locked(self):
@@ -102,18 +118,25 @@ class PolicyRegistry:
             os.rename(staged, target)
         return PolicyVersion(name, seq, target, card)
 
-    def retired(self, name: str) -> list[int]:
-        """The numbers of `name`'s removed versions."""
+    def retired(self, name: str) -> dict[int, str]:
+        """The numbers of `name`'s removed versions, each with the fingerprint of the files it held ("" where
+        its removal predates recording them)."""
         try:
-            lines = (self.root / name / RETIRED).read_text(encoding="utf-8").split()
+            lines = (self.root / name / RETIRED).read_text(encoding="utf-8").splitlines()
         except OSError:
-            return []
-        return [int(line) for line in lines if line.isdigit()]
+            return {}
+        found = {}
+        for line in lines:
+            seq, _, files = line.strip().partition(" ")
+            if seq.isdigit():
+                found[int(seq)] = files.strip()
+        return found
 
-    def retire(self, name: str, seq: int) -> None:
-        """Record `seq` as used for good, durably, before its version's folder goes (call under `locked()`)."""
+    def retire(self, name: str, seq: int, files: str) -> None:
+        """Record `seq` as used for good by the files fingerprinted `files`, durably, before its version's
+        folder goes (call under `locked()`)."""
         with open(self.root / name / RETIRED, "a", encoding="utf-8") as retired:
-            retired.write(f"{seq}\n")
+            retired.write(f"{seq} {files}\n")
             retired.flush()
             os.fsync(retired.fileno())
 

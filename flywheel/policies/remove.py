@@ -2,7 +2,8 @@
 
 Evaluation reports, iteration records and collected datasets' lineage name policies by `NAME@vN`, so a
 removed number that came back for a later training would make them name weights they never saw. The
-numbers removed are kept in `NAME/.retired` (`PolicyRegistry.retire`), which registration reads.
+numbers removed are kept in `NAME/.retired` (`PolicyRegistry.retire`), which registration reads, each with
+a fingerprint of its files: a pull may bring those same files back to their number, and no others.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import uuid
 
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_in, policies_named
-from flywheel.policies.registry import PolicyRegistry, PolicyVersion
+from flywheel.policies.registry import PolicyRegistry, PolicyVersion, fingerprint, manifest
 from flywheel.store.store import Store
 
 TRASH = ".trash"
@@ -47,13 +48,14 @@ def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, for
         more = f" (and {len(uses) - 1} more)" if len(uses) > 1 else ""
         raise ConflictError(f"{version.label} is still named: {uses[0]}{more}; --force removes it all the same "
                             "(lineage then shows it as missing)")
+    files = fingerprint(manifest(version.path))  # so the same weights, and only they, may come back to it
     doomed = registry.root / TRASH / uuid.uuid4().hex
     with registry.locked():
         if not version.path.is_dir():
             return version  # removed by another process while this one checked
         for leftover in (registry.root / TRASH).glob("*"):  # of a removal cut short before it deleted them
             shutil.rmtree(leftover, ignore_errors=True)
-        registry.retire(version.name, version.seq)
+        registry.retire(version.name, version.seq, files)
         doomed.parent.mkdir(exist_ok=True)
         os.rename(version.path, doomed)  # one rename: the version is there, whole, or gone
     shutil.rmtree(doomed, ignore_errors=True)

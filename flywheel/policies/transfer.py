@@ -3,7 +3,7 @@
 A policy keeps its name and version number, so `pi_uni@v2` and its card (recipe, steps, the dataset
 version ids it was trained on) mean the same weights on the training machine and at the rig. A version
 the other folder already holds with the same files is skipped; one whose number there holds other
-files is refused unless `renumber`. Files are hashed before and while they are copied, and a version
+files (or held them before it was removed) is refused unless `renumber`. Files are hashed before and while they are copied, and a version
 appears there complete or not at all (staged, then renamed into place under the folder's lock).
 """
 
@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
-from flywheel.policies.registry import CARD, PolicyRegistry, PolicyVersion
-from flywheel.store.manifest import FileEntry, hash_file, hash_stream, walk_files
+from flywheel.policies.registry import CARD, PolicyRegistry, PolicyVersion, fingerprint, manifest
+from flywheel.store.manifest import FileEntry, hash_stream
 
 
 @dataclass
@@ -46,11 +46,6 @@ def open_policies(root: Path, *, create: bool, dry_run: bool = False) -> PolicyR
     return registry
 
 
-def manifest(folder: Path) -> list[FileEntry]:
-    """Every file of a policy version with its sha256 and size, sorted by path."""
-    return [FileEntry(relative, *hash_file(folder / relative)) for relative in walk_files(folder)]
-
-
 def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references: Sequence[str], *,
                       renumber: bool = False, dry_run: bool = False) -> PolicyTransferReport:
     """Copy the policy versions `references` name in `source` into `target`; all are checked before any is
@@ -65,14 +60,17 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
     for version in asked:
         files = manifest(version.path)
         there = Path(target.root) / version.name / f"v{version.seq}"
-        if not (there / CARD).is_file():
-            plan.append((version, files, version.seq))
-        elif manifest(there) == files:
+        removed = target.retired(version.name).get(version.seq)
+        if not (there / CARD).is_file() and removed in (None, fingerprint(files)):
+            plan.append((version, files, version.seq))  # a free number, or the removed version coming back
+        elif (there / CARD).is_file() and manifest(there) == files:
             report.present.append(version.label)
         elif renumber:
             plan.append((version, files, None))
         else:
-            raise ConflictError(f"{version.label} in {target.root} holds other files: the two folders' histories of "
+            held = ("holds other files" if (there / CARD).is_file() else "was removed there and held other files"
+                    if removed else "was removed there (its files were not recorded)")
+            raise ConflictError(f"{version.label} in {target.root} {held}: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
     taken = {version.name: max([0, *(v.seq for v in target.versions(version.name)), *target.retired(version.name)])
              for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers

@@ -60,14 +60,16 @@ def test_removal_is_refused_while_named_and_forced_removal_retires_the_number(us
     removed = remove_policy(store, registry, "pi_uni@v1", force=True)
     assert removed.label == "pi_uni@v1" and not removed.path.exists()
     assert [v.label for v in registry.versions()] == ["hand@v1"] and not any((registry.root / TRASH).iterdir())
-    with pytest.raises(NotFoundError, match="no policy named 'pi_uni'"):
+    with pytest.raises(NotFoundError, match=r"no version of pi_uni is left in .* \(every one was removed\)"):
         registry.resolve("pi_uni")
+    with pytest.raises(NotFoundError, match=r"hand has no version v2 \(latest is v1\)"):
+        registry.resolve("hand@v2")
     assert lineage(store, registry, "D_corr").links[-1].note.startswith("not in ")  # named, marked missing
 
     staged = registry.staging()
     shutil.copytree(registry.resolve("hand@v1").path, staged, dirs_exist_ok=True)
     again = registry.register("pi_uni", staged, registry.resolve("hand@v1").card)
-    assert again.label == "pi_uni@v2" and registry.retired("pi_uni") == [1]  # v1 named other weights
+    assert again.label == "pi_uni@v2" and list(registry.retired("pi_uni")) == [1]  # v1 named other weights
     preview = transfer_policies(registry, PolicyRegistry(registry.root.parent / "empty"), ["pi_uni"], dry_run=True)
     assert preview.copied == ["pi_uni@v2"]
 
@@ -149,3 +151,39 @@ def test_numbers_only_grow_whatever_is_trained_and_removed(steps, tmp_path_facto
             elif step < len(present):
                 remove_policy(store, registry, present[step].label)
             assert [v.seq for v in registry.versions("p")] == sorted(set(used) - set(registry.retired("p")))
+
+
+def _tiny_policy(registry: PolicyRegistry, name: str, weights: bytes) -> str:
+    staged = registry.staging()
+    (staged / "model.safetensors").write_bytes(weights)
+    return registry.register(name, staged, {"recipe": "lstm", "steps": 1, "datasets": []}).label
+
+
+def test_a_removed_number_takes_back_its_own_files_from_another_folder_and_no_others(tmp_path):
+    here, team, other = (PolicyRegistry(tmp_path / folder) for folder in ("here", "team", "other"))
+    _tiny_policy(here, "p", b"ours")
+    _tiny_policy(here, "p", b"later")
+    transfer_policies(here, team, ["p@v1"])
+    _tiny_policy(other, "p", b"theirs")  # another folder's p@v1: other weights under the same number
+    with Store.open(tmp_path / "datasets") as store:
+        remove_policy(store, here, "p@v1")
+        with pytest.raises(NotFoundError, match=r"p has no version v1 \(it was removed\)"):
+            here.resolve("p@v1")
+        for dry_run in (True, False):
+            with pytest.raises(ConflictError, match=r"p@v1 in .*here was removed there and held other files: .*"
+                                                    r"--renumber"):
+                transfer_policies(other, here, ["p@v1"], dry_run=dry_run)
+        assert transfer_policies(team, here, ["p@v1"]).copied == ["p@v1"]  # its own files return to the number
+        assert (here.resolve("p@v1").path / "model.safetensors").read_bytes() == b"ours"
+        assert transfer_policies(team, here, ["p@v1"]).present == ["p@v1"]
+        assert transfer_policies(other, here, ["p@v1"], renumber=True).renumbered == {"p@v1": "p@v3"}
+
+        remove_policy(store, here, "p@v1")
+        (here.root / "p" / ".retired").write_text("1\n", encoding="utf-8")  # as removals recorded it before
+        with pytest.raises(ConflictError, match=r"p@v1 in .*here was removed there \(its files were not recorded\)"):
+            transfer_policies(team, here, ["p@v1"])
+        assert [v.label for v in here.versions("p")] == ["p@v2", "p@v3"] and _tiny_policy(here, "p", b"new") == "p@v4"
+        for label in ("p@v2", "p@v3", "p@v4"):
+            remove_policy(store, here, label)
+        with pytest.raises(NotFoundError, match=r"no version of p is left in .*here \(every one was removed\)"):
+            here.resolve("p")
