@@ -185,6 +185,11 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
     if card["recipe"] not in ARM_RECIPES:
         raise UsageError(f"{current.label} is a {card['recipe']!r} policy; a turn runs an arm-hand policy "
                          f"({', '.join(ARM_RECIPES)}) in corrective sessions (copilots are collected with --copilot)")
+    if card["recipe"].startswith("pi0"):
+        from flywheel.policies.pi0_support import running_unavailable
+
+        if (missing := running_unavailable(current.label, card["recipe"])) is not None:
+            raise missing  # its corrective session runs it, and π^(k+1) is π0 fine-tuned: refused before either
     for flag, value in (("--steps", request.steps), ("--batch-size", request.batch_size),
                         ("--checkpoint-every", request.checkpoint_every)):
         if value is not None and value < 1:

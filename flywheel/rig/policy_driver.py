@@ -136,6 +136,11 @@ def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
         raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
                          f"hand; use a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
                          f"policy is a copilot: flywheel collect --copilot lstm:{version.label})")
+    if policy_type == "flywheel_pi0":
+        from flywheel.policies.pi0_support import running_unavailable
+
+        if (missing := running_unavailable(version.label, str(version.card.get("recipe")))) is not None:
+            raise missing  # before a session or an evaluation starts, not as LeRobot's error in a worker
     return version, policy_type
 
 

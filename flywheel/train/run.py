@@ -38,10 +38,11 @@ DEFAULT_LEARNING_RATE = 1e-3  # lstm and cae; the VLA recipes take their config'
 def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: Sequence[str], *, into: str,
           settings: TrainSettings = TrainSettings(), user: str = "", progress: bool = False) -> PolicyVersion:
     """Train `recipe_name` on the union of `references` (recorded in the store) and register the result."""
-    from flywheel.train.vla import HAND_ONLY, PI0_RECIPES, VLA_RECIPES, pi0_unavailable
+    from flywheel.policies.pi0_support import training_unavailable
+    from flywheel.train.vla import HAND_ONLY, PI0_RECIPES, VLA_RECIPES
 
     recipe = None if recipe_name in VLA_RECIPES or recipe_name in PI0_RECIPES else find_recipe(recipe_name)
-    if recipe_name in PI0_RECIPES and (missing := pi0_unavailable(recipe_name)) is not None:
+    if recipe_name in PI0_RECIPES and (missing := training_unavailable(recipe_name)) is not None:
         raise missing
     if settings.tactile_encoder and recipe_name not in HAND_ONLY:
         raise UsageError(f"--tactile-encoder is for the hand recipes ({', '.join(HAND_ONLY)}), not {recipe_name!r}")

@@ -35,19 +35,6 @@ CPU_SIZE = {"chunk_size": 16, "n_action_steps": 8, "dim": 96, "heads": 4, "layer
 DEFAULT_PI0_BASE = "lerobot/pi0_base"
 
 
-def pi0_unavailable(name: str) -> UsageError | None:
-    """The one-line answer for π0 recipes where LeRobot's π0 cannot be built; None where it can."""
-    try:
-        from transformers.models.siglip import check  # present only in lerobot[pi]'s patched transformers
-    except ImportError:
-        check = None
-    if check is None or not check.check_whether_transformers_replace_is_installed_correctly():
-        return UsageError(f"recipe {name!r} needs LeRobot's π0, which needs the patched transformers of "
-                          "`pip install 'lerobot[pi]==0.4.4'` and π0 weights (e.g. lerobot/pi0_base) on a GPU "
-                          "machine; neither is available here — use 'uni' or 'uni-ahfe' on CPU")
-    return None
-
-
 @dataclass(frozen=True)
 class VlaRun:
     policy: Any

@@ -9,18 +9,10 @@ weights and which checkpoints load.
 import pytest
 import torch
 
+from flywheel.policies.pi0_support import pi0_available
 from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 
-
-def _patched_transformers() -> bool:
-    try:
-        from transformers.models.siglip import check
-    except ImportError:
-        return False
-    return bool(check.check_whether_transformers_replace_is_installed_correctly())
-
-
-needs_pi0 = pytest.mark.skipif(not _patched_transformers(),
+needs_pi0 = pytest.mark.skipif(not pi0_available(),
                                reason="LeRobot's π0 needs lerobot[pi]'s patched transformers (not on PyPI), "
                                       "the PaliGemma tokenizer and a GPU-sized machine")
 
@@ -202,3 +194,33 @@ def test_pi0_trains_acts_and_round_trips(two_camera_meta, tmp_path, ahfe):
     assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), loaded.state_dict().values()))
     chunk = loaded.predict_action_chunk(batch)
     assert chunk.shape == (2, 4, 18)
+
+
+@pytest.mark.skipif(pi0_available(), reason="lerobot[pi]'s patched transformers are installed: π0 policies run here")
+def test_a_pi0_policy_is_refused_up_front_where_pi0_cannot_run(turn_workspace, cli):
+    """A π0 policy pulled onto a machine without lerobot[pi]: eval, a corrective session and a turn each say so
+    in one line before anything runs, rather than failing inside LeRobot or a rig worker."""
+    import json
+    import shutil
+
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.store.store import Store
+
+    registry = PolicyRegistry(turn_workspace / "policies")
+    uni = registry.resolve("pi_uni@v1")
+    staged = registry.staging()
+    shutil.copytree(uni.path, staged, dirs_exist_ok=True)
+    card = {**uni.card, "recipe": "pi0-uni-ahfe", "config": {**uni.card["config"], "policy_type": "flywheel_pi0"}}
+    label = registry.register("pi0", staged, card).label
+    workspace = ("--workspace", str(turn_workspace))
+    for command in (("eval", label, "--trials", "1"),
+                    ("collect", "--mode", "corrective", "--policy", label, "--episodes", "1", "--into", "D_c"),
+                    ("iterate", label, "--benchmark", str(turn_workspace / "short.toml"), "--episodes", "1")):
+        code, _, err = cli(*workspace, *command)
+        assert code == 2 and err.count("\n") == 1, (command, err)
+        assert f"policy {label} is a π0 policy ('pi0-uni-ahfe' recipe)" in err and "lerobot[pi]==0.4.4" in err
+    with Store.open(turn_workspace / "datasets") as store:
+        assert store.catalog.versions("D_c") == [] and store.catalog.versions("D_pi0_corr") == []
+    assert not (turn_workspace / "policies" / ".iterations" / "pi0").exists() or not any(
+        (turn_workspace / "policies" / ".iterations" / "pi0").glob("from-v*.json"))
+    assert json.loads((registry.resolve(label).path / "card.json").read_text())["recipe"] == "pi0-uni-ahfe"
