@@ -40,6 +40,10 @@ class _Paths:
     def show(self, relative: str) -> str:
         return str(self.shown / relative)
 
+    def reason(self, error: BaseException) -> str:
+        """The first line of a reader's error, naming the user's path where it names the staged copy."""
+        return _first_line(error).replace(str(self.root), str(self.shown))
+
 
 def read_info(root: Path, *, shown_as: Path | None = None) -> dict[str, Any]:
     """Load and sanity-check `meta/info.json`; cheap, so `add` runs it before copying anything."""
@@ -132,7 +136,7 @@ def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None
     except FileNotFoundError:
         raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
     except Exception as error:  # noqa: BLE001 - any reader failure means the file is unusable
-        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({_first_line(error)})") from None
+        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({paths.reason(error)})") from None
 
 
 def _read_tasks(paths: _Paths, info: dict[str, Any]) -> list[str]:
@@ -200,7 +204,7 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
         try:
             rows = get_parquet_num_frames(path)
         except Exception as error:  # noqa: BLE001
-            raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({_first_line(error)})") from None
+            raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({paths.reason(error)})") from None
         if rows != frames:
             raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
         if digests is not None:
@@ -281,7 +285,7 @@ def _video_duration(paths: _Paths, relative: str, spans, digests) -> float:
     except InvalidDatasetError:
         raise
     except Exception as error:  # noqa: BLE001
-        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({_first_line(error)})") from None
+        raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({paths.reason(error)})") from None
 
 
 def _first_line(error: BaseException) -> str:

@@ -32,6 +32,7 @@ DAMAGE = {
     "not finalized": (lambda r: shutil.rmtree(r / "meta/episodes"), "not finalized"),
     "missing parquet": (lambda r: (r / DATA).unlink(), f"{DATA}: missing"),
     "unreadable parquet": (lambda r: _truncate(r / DATA), f"{DATA}: unreadable parquet"),
+    "not parquet": (lambda r: (r / "meta/tasks.parquet").write_bytes(b"garbage"), "meta/tasks.parquet: unreadable parquet"),
     "stray parquet": (lambda r: shutil.copy(r / DATA, r / "data/chunk-000/file-001.parquet"), "not referenced by any episode"),
     "missing video": (lambda r: (r / VIDEO).unlink(), f"{VIDEO}: missing"),
     "truncated video": (lambda r: _truncate(r / VIDEO, 0.3), VIDEO),
@@ -57,6 +58,7 @@ def test_invalid_folders_are_refused_naming_the_file_and_nothing_is_registered(s
     message = str(caught.value)
     assert expected in message
     assert str(source_copy) in message and "\n" not in message
+    assert str(store.layout.staging) not in message  # the user's folder, never the store's staged copy of it
     assert store.catalog.versions() == []
     assert not (store.root / "D_uni").exists() or not any((store.root / "D_uni").iterdir())
     assert list(store.layout.staging.iterdir()) == []

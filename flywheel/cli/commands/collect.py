@@ -27,9 +27,10 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--operator", default="scripted", metavar="scripted|keyboard|stream:PORT",
                      help="also scripted:steady (no reaction latency, no tremor), stream:PORT:record=FILE and "
                           "stream:replay=FILE")
-    cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy|lstm:POLICY",
+    cmd.add_argument("--copilot", metavar="force|force:GAIN|synergy|lstm:POLICY|vla:POLICY",
                      help="the hand's copilot (default: the mode's: synergy for teleop, force otherwise); "
-                          "lstm:POLICY[@vN] runs a policy trained with `flywheel train lstm`")
+                          "lstm:POLICY[@vN] runs a policy trained with `flywheel train lstm`, vla:POLICY[@vN] "
+                          "one trained with `flywheel train hand-vla`")
     cmd.add_argument("--policy", metavar="POLICY[@vN]",
                      help="corrective mode: the trained uni/uni-ahfe policy that drives arm and hand until the "
                           "operator takes over")
