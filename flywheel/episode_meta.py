@@ -51,6 +51,9 @@ def default_metadata() -> dict[str, Any]:
 TEXT_FIELDS = ("source", "mode", "operator", "object", "object_set", "scene", "embodiment", "source_file",
                "source_hash")
 FRAME_RANGE_FIELDS = ("failure_frames", "recovery_frames")
+# what the standard and built-in fields hold, for `--where` to refuse literals they never equal
+FIELD_KINDS = {"success": "boolean", "seed": "number", "length": "number", "episode_index": "number",
+               "task": "text", "content_hash": "text", **{key: "text" for key in TEXT_FIELDS}}
 
 
 def checked_value(key: str, value: Any, *, length: int) -> Any:

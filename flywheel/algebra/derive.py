@@ -9,6 +9,7 @@ from flywheel.algebra.append import commit_written
 from flywheel.algebra.expr import compile_where
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick, write_dataset
+from flywheel.episode_meta import FIELD_KINDS
 from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage, Version
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
@@ -26,7 +27,7 @@ def known_fields(sources: Sequence[SourceVersion]) -> set[str]:
 
 def matching(sources: Sequence[SourceVersion], where: str | None) -> list[tuple[SourceVersion, EpisodeRecord]]:
     """Every (source, episode) in order, kept when `where` holds (all when it is None)."""
-    keep = compile_where(where, known_fields(sources)) if where else (lambda _row: True)
+    keep = compile_where(where, known_fields(sources), FIELD_KINDS) if where else (lambda _row: True)
     return [(s, r) for s in sources for r in sorted(s.records.values(), key=lambda r: r.index) if keep(r.fields())]
 
 

@@ -256,8 +256,43 @@ def _truth(value: Any) -> bool:
     return value is True or (not isinstance(value, bool) and value is not None and bool(value))
 
 
-def compile_where(text: str, known: Collection[str]) -> Callable[[Mapping[str, Any]], bool]:
-    """Parse, check fields and return a predicate over episode rows."""
+KIND_WORDS = {"boolean": "true, false or unknown", "number": "a number", "text": "text (quote it)"}
+
+
+def _kind_of(value: Any) -> str:
+    return "boolean" if isinstance(value, bool) else "number" if isinstance(value, (int, float)) else "text"
+
+
+def _compared(node: Node) -> list[tuple[str, Any]]:
+    """Every (field, literal) the expression compares directly, `in` lists included."""
+    if isinstance(node, Compare):
+        pairs = [(node.left.name, node.right.value)] if isinstance(node.left, Field) and isinstance(node.right, Literal) \
+            else [(node.right.name, node.left.value)] if isinstance(node.right, Field) and isinstance(node.left, Literal) \
+            else []
+        return pairs + _compared(node.left) + _compared(node.right)
+    if isinstance(node, Member):
+        return [(node.item.name, option) for option in node.options] if isinstance(node.item, Field) else []
+    if isinstance(node, Not):
+        return _compared(node.operand)
+    if isinstance(node, Bool):
+        return [pair for operand in node.operands for pair in _compared(operand)]
+    return []
+
+
+def check_kinds(node: Node, kinds: Mapping[str, str], *, text: str) -> None:
+    """Refuse a literal that a field of known kind (`KIND_WORDS`) never holds: `success == "yes"` matches no
+    episode, which is a typo, not a query."""
+    for name, value in _compared(node):
+        kind = kinds.get(name)
+        if kind is not None and value is not None and _kind_of(value) != kind:
+            raise UsageError(f"--where {text!r}: {name} is {KIND_WORDS[kind]}, never {value!r}")
+
+
+def compile_where(text: str, known: Collection[str], kinds: Mapping[str, str] | None = None,
+                  ) -> Callable[[Mapping[str, Any]], bool]:
+    """Parse, check fields (and the literals compared with fields of known kind) and return a predicate over
+    episode rows."""
     node = parse(text)
     check_fields(node, known, text=text)
+    check_kinds(node, kinds or {}, text=text)
     return lambda row: _truth(evaluate(node, row))

@@ -95,6 +95,29 @@ def test_unknown_fields_list_the_known_ones():
         compile_where("sucess == true", FIELDS)
 
 
+@pytest.mark.parametrize("text, message", [
+    ('success == "yes"', "success is true, false or unknown, never 'yes'"),
+    ("success in [true, 'no']", "success is true, false or unknown, never 'no'"),
+    ("length > '3'", "length is a number, never '3'"),
+    ("mode == 3", "mode is text (quote it), never 3"),
+    ("not (1.5 == mode)", "mode is text (quote it), never 1.5"),
+    ("seed >= 2 and object == true", "object is text (quote it), never True"),
+])
+def test_a_literal_a_standard_field_never_holds_is_refused(text, message):
+    kinds = {"success": "boolean", "length": "number", "seed": "number", "mode": "text", "object": "text"}
+    with pytest.raises(UsageError) as caught:
+        compile_where(text, FIELDS, kinds)
+    assert str(caught.value) == f"--where {text!r}: {message}"
+
+
+def test_literals_of_the_fields_kind_or_null_pass_the_kind_check():
+    kinds = {"success": "boolean", "length": "number", "seed": "number", "mode": "text", "object": "text"}
+    keep = compile_where("success == unknown or (length > 2.5 and mode in ['teleop', null] and 3 < seed)", FIELDS,
+                         kinds)
+    assert keep({"success": None}) and keep({"length": 3, "mode": "teleop", "seed": 4})
+    assert not keep({"success": True, "length": 3, "mode": "teleop", "seed": 2})
+
+
 def test_true_is_not_one_and_missing_fields_are_null():
     assert not evaluate(parse("seed == true"), {"seed": 1})
     assert evaluate(parse("object == null"), {})
