@@ -65,8 +65,8 @@ def _sessions(store: Store) -> list[Unfinished]:
                        f"collection into {session.into}: {session.episodes} finished "
                        f"episode{'s' if session.episodes != 1 else ''}",
                        "wait for it to end (it registers its episodes)" if session.running else
-                       "the next `flywheel collect` (or `flywheel iterate`) registers them as a version of "
-                       + session.into, str(session.path))
+                       "`flywheel datasets recover` (or the next collect or iterate) registers them as a version "
+                       f"of {session.into}", str(session.path))
             for session in sessions_on_disk(store)]
 
 

@@ -10,7 +10,9 @@ import shlex
 from pathlib import Path
 
 from flywheel.iteration import IterationPlan, IterationState
+from flywheel.rig.journal import SessionJournal
 from flywheel.status import workspace_status
+from flywheel.store.records import Lineage
 from flywheel.store.store import Store
 from flywheel.train import run_lock
 
@@ -67,7 +69,8 @@ def test_interrupted_sessions_and_turns_are_listed_and_running_ones_told_apart(w
     by_kind = {item.kind: item for item in status(workspace).unfinished}
     assert by_kind["session"].state == "interrupted"
     finished = int(re.fullmatch(r"collection into D_rig: (\d+) finished episodes?", by_kind["session"].what)[1])
-    assert finished >= 1 and "the next `flywheel collect`" in by_kind["session"].finish
+    assert finished >= 1 and by_kind["session"].finish == ("`flywheel datasets recover` (or the next collect or "
+                                                           "iterate) registers them as a version of D_rig")
     assert by_kind["turn"].what == "flywheel iterate from pi@v1: next stage merge"
     assert (by_kind["turn"].state, by_kind["turn"].finish) == ("interrupted", "flywheel iterate pi@v1")
     fd = os.open(turns / "lock", os.O_RDWR | os.O_CREAT)
@@ -82,9 +85,17 @@ def test_interrupted_sessions_and_turns_are_listed_and_running_ones_told_apart(w
     for stage in ("train", "evaluate", "report"):
         turn.record(stage, {})
     assert [u.kind for u in status(workspace).unfinished] == ["session"]  # a finished turn is not work
-    again = flywheel_process("collect", "--mode", "shared-autonomy", "--episodes", "1", "--into", "D_other",
-                             "--resolution", "32", "--renderer", "tiny", "--no-grid", cwd=workspace)
-    assert again.returncode == 0, again.stderr
+    with Store.open(workspace / "datasets") as store:  # a live session beside it is left to register its own
+        live = SessionJournal.start(store, "live", into="D_live", lineage=Lineage(operation="collect"))
+    recovered = flywheel_process("datasets", "recover", "--json", cwd=workspace)
+    assert recovered.returncode == 0, recovered.stderr
+    answer = json.loads(recovered.stdout)
+    assert [(v["name"], v["version"], v["episodes"]) for v in answer["registered"]] == [("D_rig", "v1", finished)]
+    assert answer["running"] == 1
     with Store.open(workspace / "datasets") as store:  # as status said: registered, with the episodes it counted
-        assert store.resolve("D_rig@v1").summary.episodes == finished
+        assert store.resolve("D_rig@v1").summary.episodes == finished and store.catalog.versions("D_live") == []
+    assert [u.state for u in status(workspace).unfinished] == ["running"]
+    live.close()
+    again = flywheel_process("datasets", "recover", cwd=workspace)
+    assert again.returncode == 0 and again.stdout == "no interrupted session to register\n"
     assert status(workspace).unfinished == []

@@ -20,6 +20,12 @@ def register(subparsers, common) -> None:
         parser.set_defaults(handler=handler)
         return parser
 
+    _add_version_verbs(verb)
+    _add_maintenance_verbs(verb)
+    _add_transfer_verbs(verb)
+
+
+def _add_version_verbs(verb) -> None:
     add = verb("add", "validate a LeRobot v3.0 dataset folder and register it as NAME's next version",
                "flywheel datasets add D_uni ./recordings/d_uni -m 'first 100 demos' --tag baseline", run_add, True)
     add.add_argument("name", metavar="NAME")
@@ -53,6 +59,9 @@ def register(subparsers, common) -> None:
     export.add_argument("reference", metavar="REF")
     export.add_argument("directory", metavar="DIR", type=Path)
 
+
+
+def _add_maintenance_verbs(verb) -> None:
     verify = verb("verify", "re-hash versions; list changed, missing or extra files (non-zero exit on any)",
                   "flywheel datasets verify D_uni", run_verify, True)
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
@@ -67,6 +76,9 @@ def register(subparsers, common) -> None:
     verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
          "flywheel datasets gc --json", run_gc, True)
 
+    verb("recover", "register the finished episodes of collection sessions whose process died (what the next "
+         "collect does first), collecting nothing", "flywheel datasets recover --json", run_recover, True)
+
     du = verb("du", "bytes per version, those no other version shares (what rm then gc frees), and the store's total",
               "flywheel datasets du D_uni", run_du, True)
     du.add_argument("name", metavar="NAME", nargs="?", help="one dataset's versions (default: all)")
@@ -77,6 +89,8 @@ def register(subparsers, common) -> None:
     lineage.add_argument("--down", action="store_true",
                          help="descendants: versions derived from it, policies trained on it, what they collected")
 
+
+def _add_transfer_verbs(verb) -> None:
     for direction, preposition in PREPOSITIONS.items():
         other = "another store (a shared mount, a training machine's)" if direction == "push" else "another store"
         move = verb(direction, f"copy versions, with the history they came from, {preposition} {other}",
@@ -232,6 +246,27 @@ def run_gc(ctx: Context) -> int:
     ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers},
              lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s); "
                            f"removed {report.leftovers} leftover(s)"))
+    return 0
+
+
+def run_recover(ctx: Context) -> int:
+    from flywheel.rig.journal import recover_sessions, sessions_on_disk
+
+    made = recover_sessions(ctx.store)
+    running = sum(session.running for session in sessions_on_disk(ctx.store))
+
+    def human() -> None:
+        for result in made:
+            version = result.version
+            print(f"registered {version.summary.episodes} episode(s) of an interrupted session as {version.key} "
+                  f"({version.id[:SHORT_ID]})")
+        if not made:
+            print("no interrupted session to register")
+        if running:
+            print(f"{running} session(s) still running: each registers its own episodes when it ends")
+
+    ctx.emit({"registered": [version_json(r.version, ctx.store.path(r.version)) for r in made], "running": running},
+             human)
     return 0
 
 
