@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
+from flywheel.errors import InvalidDatasetError
 from flywheel.tables import collector_paused, dense
 
 
@@ -185,6 +186,25 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
 
 def video_features(info: dict[str, Any]) -> list[str]:
     return [key for key, feature in info["features"].items() if feature["dtype"] == "video"]
+
+
+def image_features(info: dict[str, Any]) -> list[str]:
+    """Cameras stored as encoded images in the data files (`use_videos=False`) rather than as video."""
+    return [key for key, feature in info["features"].items() if feature["dtype"] == "image"]
+
+
+def encoded_images(column, *, label: str, key: str) -> list[bytes]:
+    """The encoded bytes of an image feature's cells (`{"bytes": ..., "path": ...}`), as its data file holds them."""
+    import pandas as pd
+
+    if isinstance(column.dtype, pd.ArrowDtype):
+        found = column.struct.field("bytes").tolist()
+    else:
+        found = [cell.get("bytes") if isinstance(cell, dict) else None for cell in column.tolist()]
+    if any(not isinstance(cell, bytes) for cell in found):
+        raise InvalidDatasetError(f"{label}: {key} holds images by path rather than embedded in its data files; "
+                                  "re-save the dataset with LeRobot (it embeds them) and add it again")
+    return found
 
 
 def episode_column_order(names) -> list[str]:

@@ -37,10 +37,11 @@ class SampleSpec:
     task: str = PICK_AND_PLACE
     tactile_grid: bool = False  # add the raw 5 x 10 x 12 x 3 taxel grid
     object_pose: bool = False  # add the rig's ground truth of the object's pose
+    camera_dtype: str = "video"  # or "image": frames embedded in the data files (LeRobot's use_videos=False)
 
 
 def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False,
-                      object_pose: bool = False) -> dict[str, dict]:
+                      object_pose: bool = False, camera_dtype: str = "video") -> dict[str, dict]:
     """LeRobot feature specs for the arm-hand data contract."""
     joint_names = list(ARM_JOINTS + HAND_JOINTS)
     features: dict[str, dict] = {
@@ -56,7 +57,7 @@ def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid
         features[OBJECT_POSE] = {"dtype": "float32", "shape": (len(POSE_NAMES),), "names": POSE_NAMES}
     for camera in cameras:
         features[f"observation.images.{camera}"] = {
-            "dtype": "video",
+            "dtype": camera_dtype,
             "shape": (image_size, image_size, 3),
             "names": ["height", "width", "channels"],
         }
@@ -74,10 +75,10 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
         repo_id=repo_id,
         fps=spec.fps,
         features=contract_features(image_size=spec.image_size, cameras=spec.cameras, tactile_grid=spec.tactile_grid,
-                                   object_pose=spec.object_pose),
+                                   object_pose=spec.object_pose, camera_dtype=spec.camera_dtype),
         root=root,
         robot_type="ur3e_xhand",
-        use_videos=True,
+        use_videos=spec.camera_dtype == "video",
         video_backend="pyav",
     )
     for _ in range(spec.episodes):

@@ -46,6 +46,15 @@ def long_source(tmp_path_factory) -> Path:
         return create_sample_dataset(root, SampleSpec(episodes=10, frames_per_episode=20, seed=3, tactile_grid=True))
 
 
+@pytest.fixture(scope="session")
+def image_sources(tmp_path_factory) -> tuple[Path, Path]:
+    """Two datasets of the same schema whose camera is stored as images in the data files (use_videos=False)."""
+    folder = tmp_path_factory.mktemp("images")
+    return tuple(create_sample_dataset(folder / name, SampleSpec(episodes=episodes, frames_per_episode=frames, seed=seed,
+                                                                 camera_dtype="image"), repo_id=f"test/{name}")
+                 for name, episodes, frames, seed in (("a", 2, 10, 0), ("b", 3, 8, 7)))
+
+
 @pytest.fixture
 def source_copy(sample_source, tmp_path) -> Path:
     """A private, writable copy of `sample_source` that a test may damage."""

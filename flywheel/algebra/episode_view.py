@@ -22,6 +22,7 @@ from flywheel.store.store import Store
 INTERVENTION = "intervention"
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 PLOTTED_VALUES_MAX = 64  # lines in one panel beyond which a plot says nothing
+CAMERA_DTYPES = ("video", "image")  # a camera as video files, or as images in the data files
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class FeatureSummary:
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape)) if self.dtype != "video" else 0
+        return int(np.prod(self.shape)) if self.dtype not in CAMERA_DTYPES else 0
 
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "dtype": self.dtype, "shape": list(self.shape), "names": self.names,
@@ -69,7 +70,7 @@ class EpisodeView:
     @property
     def numeric(self) -> list[str]:
         """Features that can be plotted over time (not video, not LeRobot's bookkeeping columns)."""
-        return [f.name for f in self.features if f.dtype not in ("video", "string") and f.name not in BOOKKEEPING]
+        return [f.name for f in self.features if f.dtype not in (*CAMERA_DTYPES, "string") and f.name not in BOOKKEEPING]
 
     def feature(self, name: str) -> FeatureSummary:
         return next(f for f in self.features if f.name == name)
@@ -125,7 +126,7 @@ def checked_plot_features(view: EpisodeView, requested: Sequence[str] | None) ->
             raise UsageError(f"--features {name!r}: {view.version} has no such feature; "
                              f"numeric features: {', '.join(numeric)}")
         if name not in numeric:
-            raise UsageError(f"--features {name!r} is a {view.feature(name).dtype} feature, not plotted over time "
+            raise UsageError(f"--features {name!r} is {_article(view.feature(name).dtype)} {view.feature(name).dtype} feature, not plotted over time "
                              "(camera frames are drawn with --frames)")
         if view.feature(name).size > PLOTTED_VALUES_MAX:
             raise UsageError(f"--features {name!r} has {view.feature(name).size} values per frame; a plot draws at "
@@ -152,7 +153,29 @@ def episode_frames(view: EpisodeView, *, count: int) -> dict[str, list[tuple[int
         path = view.root / clip.path
         frames[clip.key] = [(index, next(iter_frames(path, clip.start_s + index / view.fps, 1, fps=view.fps)))
                             for index in picked]
+    for feature in view.features:
+        if feature.dtype == "image":
+            frames[feature.name] = list(zip(picked, _stored_images(view, feature.name, picked)))
     return frames
+
+
+def _stored_images(view: EpisodeView, key: str, picked: Sequence[int]) -> list[np.ndarray]:
+    """Frames `picked` of a camera stored as images in the data file, decoded to (H, W, 3) uint8."""
+    import io
+
+    from PIL import Image
+
+    from flywheel.dataset_files import encoded_images
+    from flywheel.tables import read_arrow_backed
+
+    table = read_arrow_backed(view.root / view.data_path, columns=["episode_index", "frame_index", key])
+    rows = table[(table["episode_index"] == view.record.index).to_numpy(dtype=bool)].sort_values("frame_index",
+                                                                                                 kind="stable")
+    decoded = []
+    for encoded in encoded_images(rows[key].iloc[list(picked)], label=view.version, key=key):
+        with Image.open(io.BytesIO(encoded)) as image:
+            decoded.append(np.asarray(image.convert("RGB")))
+    return decoded
 
 
 def true_spans(flags: np.ndarray) -> list[tuple[int, int]]:
@@ -171,3 +194,7 @@ def _summary(source: SourceVersion, name: str, spec: dict[str, Any], position: i
     names = spec.get("names")
     return FeatureSummary(name=name, dtype=str(spec["dtype"]), shape=tuple(int(n) for n in spec.get("shape") or ()),
                           names=list(names) if isinstance(names, list) else None, stats=stats)
+
+
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"

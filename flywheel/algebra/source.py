@@ -63,6 +63,11 @@ class DatasetSource:
     def video_keys(self) -> list[str]:
         return [key for key, f in self.info["features"].items() if f["dtype"] == "video"]
 
+    @property
+    def camera_keys(self) -> list[str]:
+        """Every camera, stored as video or as images in the data files."""
+        return [key for key, f in self.info["features"].items() if f["dtype"] in ("video", "image")]
+
     def data_path(self, episode: int) -> str:
         row = self.episodes[episode]
         return self.info["data_path"].format(chunk_index=int(row["data/chunk_index"]), file_index=int(row["data/file_index"]))

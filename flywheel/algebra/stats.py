@@ -1,15 +1,16 @@
 """Statistics of derived datasets, computed from the output's own frames the way LeRobot defines them.
 
 Numeric features: per-episode and global statistics are recomputed from scratch with LeRobot's
-`get_feature_stats` (same axes, same histogram quantiles), never averaged from parts. Video features:
-LeRobot's per-episode statistics come from sampled decoded frames; an episode whose frames are
-unchanged keeps them, a trimmed one is decoded and sampled again, and the global figures are pooled
-with LeRobot's `aggregate_feature_stats` (exact for count, mean, std, min and max).
+`get_feature_stats` (same axes, same histogram quantiles), never averaged from parts. Camera features,
+stored as video or as images in the data files: LeRobot's per-episode statistics come from sampled
+frames; an episode whose frames are unchanged keeps them, a trimmed or resampled one is decoded and
+sampled again, and the global figures are pooled with LeRobot's `aggregate_feature_stats` (exact for
+count, mean, std, min and max).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,25 @@ def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
 
     sampled = sample_indices(len(counts))
     return sampled_video_stats(counts[sampled].sum(axis=0), frames=len(sampled))
+
+
+def image_stats_from_encoded(images: Sequence[bytes]) -> dict[str, np.ndarray]:
+    """LeRobot's per-episode image statistics of an episode's encoded images (PNG or JPEG bytes, as an image
+    feature's data column holds them): only the frames LeRobot samples are decoded."""
+    import io
+
+    from lerobot.datasets.compute_stats import sample_indices
+    from PIL import Image
+
+    from flywheel.frame_pixels import value_counts
+
+    sampled = sample_indices(len(images))
+    counts = None
+    for index in sampled:
+        with Image.open(io.BytesIO(images[index])) as image:
+            found = value_counts(np.asarray(image.convert("RGB")))  # as LeRobot's load_image_as_numpy reads it
+        counts = found if counts is None else counts + found
+    return sampled_video_stats(counts, frames=len(sampled))
 
 
 def sampled_video_stats(counts: np.ndarray, *, frames: int) -> dict[str, np.ndarray]:

@@ -22,8 +22,8 @@ from flywheel.algebra.video import Span, remux_spans
 from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.staging import StagingArea
-from flywheel.dataset_files import (episode_cell, source_stamps_path, stored_columns, video_features, write_episode_files,
-                                    write_table)
+from flywheel.dataset_files import (encoded_images, episode_cell, image_features, source_stamps_path, stored_columns,
+                                    video_features, write_episode_files, write_table)
 from flywheel.tables import column_values, dense, read_arrow_backed, read_parquet
 
 
@@ -130,6 +130,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
     A file whose rows would come out exactly as stored (all kept, in order, nothing renumbered) is linked.
     """
     numeric = S.numeric_features(info["features"])
+    image_keys = image_features(info)
     next_index = 0
     for file_index, run in enumerate(_runs(picks, lambda p: p.source.data_path(p.episode))):
         source = picks[run[0]].source
@@ -158,6 +159,10 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
                         "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
             stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
+            if not output.carried[i]:  # its frames changed: so did its images' statistics
+                for key in image_keys:
+                    stats[key] = S.image_stats_from_encoded(
+                        encoded_images(frame[key].iloc[offsets[slot]:offsets[slot + 1]], label=source.label, key=key))
             for key, found in stats.items():
                 row.update({f"stats/{key}/{stat}": value for stat, value in found.items()})
         relative = _output_data_path(info, file_index)
@@ -314,7 +319,7 @@ def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_f
     stored = _stored_rows(picks) if all(output.carried) else []
     columns = {name: _episode_column(name, picks, output, stored) for name in _episode_column_names(picks, output)}
     video_stats = {}
-    for key in video_features(info):
+    for key in video_features(info) + image_features(info):
         values = {name.rpartition("/")[2]: _episode_values(name, picks, output)
                   for name in columns if name.startswith(f"stats/{key}/")}
         video_stats[key] = [S.as_image_stats({stat: found[i] for stat, found in values.items()}) for i in range(len(picks))]

@@ -61,8 +61,8 @@ class ChunkSamples:
 def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_size: int, chunk: int,
                        episodes: Sequence[int], cache_root: Path, cache_id: str) -> ChunkSamples:
     """Samples of `episodes`; `features` are the numeric observation features and the action to read."""
-    video_keys = list(source.video_keys)
-    numeric_keys = [key for key in features if key not in video_keys]
+    camera_keys = list(source.camera_keys)
+    numeric_keys = [key for key in features if key not in camera_keys]
     columns = ["index", "episode_index", "task_index", *numeric_keys]
     tables = [read_parquet(path, columns=columns) for path in sorted((source.root / "data").glob("*/*.parquet"))]
     values: dict[str, list[np.ndarray]] = {key: [] for key in columns}
@@ -79,7 +79,7 @@ def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_
     for start, stop in spans.values():
         episode_end[start:stop] = stop
     images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id)
-              for key in video_keys if key in features}
+              for key in camera_keys if key in features}
     return ChunkSamples(
         numeric={key: torch.from_numpy(joined[key].astype(np.float32)) for key in numeric_keys},
         images=images, episode_end=torch.from_numpy(episode_end),

@@ -31,7 +31,8 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
 
 
 def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Path, cache_id: str) -> np.ndarray:
-    """Every frame of video feature `key` in global frame order, resized; decoded on first use only."""
+    """Every frame of camera `key` (video, or images in the data files) in global frame order, resized; decoded
+    on first use only."""
     path = cache_root / "frames" / cache_id / f"{key}-{size}.npy"
     if path.exists():
         return np.load(path, mmap_mode="r")
@@ -48,6 +49,8 @@ def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Pat
 
 def decode_feature(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
     """Decode each video file of `key` once and place every episode's frames at its global indices."""
+    if source.info["features"][key]["dtype"] == "image":
+        return _decode_images(source, key, size=size)
     fps = float(source.info["fps"])
     total = int(source.info["total_frames"])
     out = np.zeros((total, 3, size, size), dtype=np.uint8)
@@ -64,6 +67,29 @@ def decode_feature(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
                 raise FlywheelError(f"{relative}: episode {episode} needs frames {first}..{first + stop - start - 1} "
                                     f"but the video has {len(decoded)}; run `flywheel datasets verify`")
             out[start:stop] = decoded[first:first + stop - start]
+    return out
+
+
+def _decode_images(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
+    """Every image of a camera stored as images in the data files, at its global index, resized."""
+    import io
+
+    from PIL import Image
+
+    from flywheel.dataset_files import encoded_images
+    from flywheel.tables import column_values, read_arrow_backed
+
+    out = np.zeros((int(source.info["total_frames"]), 3, size, size), dtype=np.uint8)
+    for path in sorted((source.root / "data").glob("*/*.parquet")):
+        table = read_arrow_backed(path, columns=["index", key])
+        indices = column_values(table["index"])
+        images = encoded_images(table[key], label=source.label, key=key)
+        for start in range(0, len(images), RESIZE_BATCH):
+            batch = []
+            for encoded in images[start:start + RESIZE_BATCH]:
+                with Image.open(io.BytesIO(encoded)) as image:  # RGB, as LeRobot's load_image_as_numpy reads it
+                    batch.append(np.asarray(image.convert("RGB")).transpose(2, 0, 1))
+            out[indices[start:start + RESIZE_BATCH]] = resize_frames(np.stack(batch), size)
     return out
 
 

@@ -71,13 +71,24 @@ def test_frames_of_a_trimmed_episode_start_where_its_video_span_does(algebra_sto
     assert assert_frames_as_lerobot_decodes(algebra_store, "D_cut", 1, 6) == [0, 1, 2, 3, 4, 5]
 
 
+def test_a_camera_stored_as_images_is_drawn_as_lerobot_reads_it(store, image_sources):
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "I_b", image_sources[1])
+    assert assert_frames_as_lerobot_decodes(store, "I_b", 2, 3) == [0, 4, 7]
+    view = episode_view(store, "I_b", episode=2)
+    assert VIDEO_KEY not in view.numeric and view.videos == []
+    with pytest.raises(UsageError, match="is an image feature, not plotted over time"):
+        checked_plot_features(view, [VIDEO_KEY])
+
+
 def test_plot_features_default_to_the_readable_numeric_ones_and_refuse_the_rest(algebra_store):
     view = episode_view(algebra_store, "D_a", episode=0)
     assert checked_plot_features(view, None) == ["observation.state", "observation.effort",
                                                  "observation.tactile.force", "action"]
     assert checked_plot_features(view, ["action"]) == ["action"]
     for requested, error in ((["colour"], "no such feature; numeric features: observation.state"),
-                             ([VIDEO_KEY], "is a video feature"), (["frame_index"], "is a int64 feature")):
+                             ([VIDEO_KEY], "is a video feature"), (["frame_index"], "is an int64 feature")):
         with pytest.raises(UsageError, match=error):
             checked_plot_features(view, requested)
     with pytest.raises(UsageError, match=r"--episode 2: D_a@v1 has episodes 0..1"):

@@ -57,3 +57,12 @@ def test_outputs_of_every_operation_train_with_act(algebra_store):
     ]
     for version in outputs:
         train_act_steps(store.path(version))
+
+
+@pytest.mark.slow
+def test_a_trimmed_dataset_whose_camera_is_stored_as_images_trains_with_act(store, image_sources):
+    """ACT normalises its camera input with the output's image statistics: they must be in stats.json."""
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "I_a", image_sources[0])
+    train_act_steps(store.path(trim_version(store, "I_a", cuts={0: (1, 9)}, into="I_t").version))

@@ -43,6 +43,18 @@ def test_cached_frames_match_lerobot_decoding_resized(stored, store):
             assert np.abs(cached[index].astype(int) - resize_frames(decoded, 24)[0].astype(int)).max() <= 1
 
 
+def test_a_camera_stored_as_images_is_cached_as_lerobot_reads_it(store, image_sources):
+    add_dataset(store, "I_b", image_sources[1])
+    stored = SourceVersion(store, store.resolve("I_b"))
+    dataset = _lerobot(stored.root)
+    for size in (32, 20):
+        cached = cached_frames(stored, WRIST, size=size, cache_root=store.layout.cache, cache_id=stored.version.id)
+        assert cached.shape == (dataset.meta.total_frames, 3, size, size)
+        for index in range(dataset.meta.total_frames):  # exact: images are not lossy-coded like the videos
+            expected = resize_frames((dataset[index][WRIST] * 255).round().to(torch.uint8).numpy()[None], size)[0]
+            assert np.array_equal(cached[index], expected), (size, index)
+
+
 def test_cache_is_built_once_and_survives_reopening(stored, store, monkeypatch):
     first = cached_frames(stored, WRIST, size=16, cache_root=store.layout.cache, cache_id=stored.version.id)
     import flywheel.train.frames as frames

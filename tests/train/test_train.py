@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -106,6 +107,15 @@ def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_pa
     state = json.loads((store.path(store.resolve("D_uni")) / "meta" / "stats.json").read_text())["observation.state"]
     assert stats["action"]["mean"].tolist() == pytest.approx(state["mean"], rel=1e-6)
     assert stats["action"]["std"].tolist() == pytest.approx(state["std"], rel=1e-6)
+
+
+def test_an_arm_policy_trains_on_a_dataset_whose_camera_is_stored_as_images(store, tmp_path, image_sources):
+    add_dataset(store, "I_b", image_sources[1])
+    version = train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["I_b"], into="pi_images",
+                    settings=TrainSettings(steps=2, batch_size=4, seed=1))
+    config = json.loads((version.path / "config.json").read_text())
+    assert config["input_features"]["observation.images.wrist"]["type"] == "VISUAL"
+    assert np.isfinite(version.card["losses"]["train_last"]) and np.isfinite(version.card["losses"]["l_main_last"])
 
 
 def test_arm_recipes_learn_to_locate_the_object_where_the_rig_recorded_it(store, tmp_path):

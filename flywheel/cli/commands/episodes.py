@@ -147,11 +147,12 @@ def _print_view(view, *, svg: Path | None) -> None:
             clip = next(v for v in view.videos if v.key == feature.name)
             where = f"{clip.path} {clip.start_s:.3f}..{clip.end_s:.3f} s"
             rows.append((feature.name, "video", "x".join(map(str, feature.shape)), "-", "-", where))
-        elif feature.name in view.numeric:
+        elif feature.name in view.numeric or feature.dtype == "image":
             stats = feature.stats
             low = f"{float(stats['min'].min()):.4g}" if "min" in stats else "-"
             high = f"{float(stats['max'].max()):.4g}" if "max" in stats else "-"
-            rows.append((feature.name, feature.dtype, "x".join(map(str, feature.shape)), low, high, ""))
+            where = "images in the data file" if feature.dtype == "image" else ""
+            rows.append((feature.name, feature.dtype, "x".join(map(str, feature.shape)), low, high, where))
     print(table(rows, ("FEATURE", "DTYPE", "SHAPE", "MIN", "MAX", "VIDEO")))
     if svg is not None:
         print(f"wrote {svg}")
