@@ -38,6 +38,9 @@ class SampleSpec:
     tactile_grid: bool = False  # add the raw 5 x 10 x 12 x 3 taxel grid
     object_pose: bool = False  # add the rig's ground truth of the object's pose
     camera_dtype: str = "video"  # or "image": frames embedded in the data files (LeRobot's use_videos=False)
+    files_size_mb: int | None = None  # LeRobot's size limit of data and video files (default 100 / 200 MB)
+    chunks_size: int | None = None  # files per chunk folder (LeRobot's default 1000)
+    camera_noise: int = 16  # amplitude of the cameras' per-pixel noise; 256 makes frames all but incompressible
 
 
 def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False,
@@ -81,6 +84,9 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
         use_videos=spec.camera_dtype == "video",
         video_backend="pyav",
     )
+    if spec.files_size_mb is not None or spec.chunks_size is not None:  # a large dataset's layout, in small
+        dataset.meta.update_chunk_settings(chunks_size=spec.chunks_size, data_files_size_in_mb=spec.files_size_mb,
+                                           video_files_size_in_mb=spec.files_size_mb)
     for _ in range(spec.episodes):
         state = rng.uniform(-1.0, 1.0, size=18).astype(np.float32)
         for frame_index in range(spec.frames_per_episode):
@@ -99,18 +105,19 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
             if spec.tactile_grid:
                 frame["observation.tactile.grid"] = rng.uniform(0.0, 1.5, size=(5, 10, 12, 3)).astype(np.float32)
             for camera in spec.cameras:
-                frame[f"observation.images.{camera}"] = _camera_frame(rng, spec.image_size, frame_index)
+                frame[f"observation.images.{camera}"] = _camera_frame(rng, spec.image_size, frame_index,
+                                                                      noise=spec.camera_noise)
             dataset.add_frame(frame)
         dataset.save_episode()
     dataset.finalize()
     return Path(root)
 
 
-def _camera_frame(rng: np.random.Generator, size: int, frame_index: int) -> np.ndarray:
+def _camera_frame(rng: np.random.Generator, size: int, frame_index: int, *, noise: int = 16) -> np.ndarray:
     """A smooth moving gradient plus noise: compressible like a camera image, different every frame."""
     ys, xs = np.mgrid[0:size, 0:size]
     base = np.stack([(xs * 4 + frame_index * 3) % 256, (ys * 4) % 256, ((xs + ys) * 2) % 256], axis=-1)
-    noise = rng.integers(0, 16, size=(size, size, 3))
+    noise = rng.integers(0, noise, size=(size, size, 3))
     return np.clip(base + noise, 0, 255).astype(np.uint8)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -44,6 +45,18 @@ def long_source(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("long") / "src"
     with quiet_native_stderr():
         return create_sample_dataset(root, SampleSpec(episodes=10, frames_per_episode=20, seed=3, tactile_grid=True))
+
+
+@pytest.fixture(scope="session")
+def multi_file_sources(tmp_path_factory) -> tuple[Path, Path]:
+    """Two datasets laid out as a large one is, in small: episodes spread over several data and video files in
+    several chunk folders (1 MB files, two per chunk; incompressible camera noise and taxel grids fill them)."""
+    folder = tmp_path_factory.mktemp("multi_file")
+    spec = SampleSpec(episodes=6, frames_per_episode=40, image_size=96, tactile_grid=True, files_size_mb=1,
+                      chunks_size=2, camera_noise=256)
+    with quiet_native_stderr():
+        return tuple(create_sample_dataset(folder / name, dataclasses.replace(spec, seed=seed), repo_id=f"test/{name}")
+                     for name, seed in (("a", 0), ("b", 1)))
 
 
 @pytest.fixture(scope="session")
