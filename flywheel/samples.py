@@ -41,6 +41,7 @@ class SampleSpec:
     files_size_mb: int | None = None  # LeRobot's size limit of data and video files (default 100 / 200 MB)
     chunks_size: int | None = None  # files per chunk folder (LeRobot's default 1000)
     camera_noise: int = 16  # amplitude of the cameras' per-pixel noise; 256 makes frames all but incompressible
+    second_task: str | None = None  # the task of each episode's second half (LeRobot keeps a task per frame)
 
 
 def contract_features(*, image_size: int, cameras: tuple[str, ...], tactile_grid: bool = False,
@@ -97,7 +98,8 @@ def create_sample_dataset(root: Path, spec: SampleSpec = SampleSpec(), *, repo_i
                 "observation.tactile.force": rng.uniform(0.0, 15.0, size=(5, 3)).astype(np.float32),
                 "action": (state + rng.normal(0.0, 0.01, size=18)).astype(np.float32),
                 "intervention": np.array([int(frame_index % 5 == 0)], dtype=np.int64),
-                "task": spec.task,
+                "task": spec.second_task if spec.second_task and frame_index >= spec.frames_per_episode // 2
+                else spec.task,
             }
             if spec.object_pose:
                 position = rng.uniform(-0.3, 0.3, size=3)

@@ -60,6 +60,14 @@ def multi_file_sources(tmp_path_factory) -> tuple[Path, Path]:
 
 
 @pytest.fixture(scope="session")
+def two_task_source(tmp_path_factory) -> Path:
+    """Two 10-frame episodes whose first five frames are one task ("reach") and last five another ("grasp")."""
+    with quiet_native_stderr():
+        return create_sample_dataset(tmp_path_factory.mktemp("tasks") / "src",
+                                     SampleSpec(episodes=2, frames_per_episode=10, task="reach", second_task="grasp"))
+
+
+@pytest.fixture(scope="session")
 def image_sources(tmp_path_factory) -> tuple[Path, Path]:
     """Two datasets of the same schema whose camera is stored as images in the data files (use_videos=False)."""
     folder = tmp_path_factory.mktemp("images")

@@ -158,6 +158,9 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
                         "dataset_from_index": next_index + int(offsets[slot]),
                         "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
+            if not (picks[i].unchanged and frame_step == 1):  # a cut episode holds only its kept frames' tasks
+                kept = renumbered["task_index"][offsets[slot]:offsets[slot + 1]].tolist()
+                row["tasks"] = [tasks[task] for task in dict.fromkeys(kept)]
             stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
             if not output.carried[i]:  # its frames changed: so did its images' statistics
                 for key in image_keys:
@@ -315,7 +318,8 @@ def _write_meta(area: StagingArea, picks, info, tasks, output: _Output, *, out_f
     import pandas as pd
 
     for index, (pick, row) in enumerate(zip(picks, output.rows)):
-        row.update({"episode_index": index, "tasks": list(pick.source.records[pick.episode].tasks)})
+        row["episode_index"] = index
+        row.setdefault("tasks", list(pick.source.records[pick.episode].tasks))
     stored = _stored_rows(picks) if all(output.carried) else []
     columns = {name: _episode_column(name, picks, output, stored) for name in _episode_column_names(picks, output)}
     video_stats = {}

@@ -229,6 +229,29 @@ def test_trim_and_resample_move_frame_ranges_onto_the_frames_they_keep(algebra_s
     assert (half[0].metadata["failure_frames"], half[0].metadata["recovery_frames"]) == ([1, 3], [[3, 4]])
 
 
+def test_a_cut_episode_lists_only_the_tasks_of_the_frames_it_keeps(store, two_task_source, cli):
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_two", two_task_source)
+    assert [set(r.tasks) for r in store.catalog.episodes(store.resolve("D_two").key)] == [{"reach", "grasp"}] * 2
+    trim_version(store, "D_two", cuts={0: (6, 10), 1: (0, 5)}, into="D_cut")
+    trim_version(store, "D_two", cuts={0: (3, 8)}, into="D_both")
+    resample_version(store, "D_two", fps=15, into="D_half")
+    tasks = {name: [r.tasks for r in store.catalog.episodes(store.resolve(name).key)]
+             for name in ("D_cut", "D_both", "D_half")}
+    assert tasks["D_cut"] == [("grasp",), ("reach",)]
+    assert tasks["D_half"] == [("reach", "grasp")] * 2  # in the order the kept frames first show them
+    assert tasks["D_both"][0] == ("reach", "grasp") and set(tasks["D_both"][1]) == {"reach", "grasp"}
+    frames = load(store, "D_cut")
+    assert [frames[i]["task"] for i in (0, 3, 4, 8)] == ["grasp", "grasp", "reach", "reach"]  # as the rows say
+    kept = filter_version(store, "D_cut", where="task == 'reach'", into="D_reach").version
+    assert kept.summary.episodes == 1
+    code, out, _ = cli("--store", str(store.root), "episodes", "D_both")
+    assert code == 0 and out.splitlines()[1].endswith("reach | grasp")  # every task of an episode is listed
+    code, out, _ = cli("--store", str(store.root), "episodes", "show", "D_cut", "--episode", "0")
+    assert code == 0 and out.splitlines()[0].endswith("task 'grasp'")
+
+
 def test_trim_to_a_frame_range_keeps_each_episodes_own_span(assert_stats, algebra_store):
     store = algebra_store
     set_metadata(store, "D_a", episodes=[0], values={"failure_frames": [0, 4], "recovery_frames": [4, 9]})

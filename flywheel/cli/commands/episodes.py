@@ -77,7 +77,7 @@ def run_list(ctx: Context) -> int:
             return
         keys = sorted({k for r in records for k in r.metadata})
         rows = [(str(r.index), str(r.length), r.content_hash[:SHORT_ID], *(_cell(r.metadata.get(k)) for k in keys),
-                 r.task or "") for r in records]
+                 " | ".join(r.tasks)) for r in records]
         print(table(rows, ("EPISODE", "LENGTH", "CONTENT", *(k.upper() for k in keys), "TASK")))
 
     ctx.emit([r.to_json() for r in records], human)
@@ -129,7 +129,7 @@ def _write_episode_svg(view, plotted: list[str], *, frames: int, target: Path) -
 def _print_view(view, *, svg: Path | None) -> None:
     record = view.record
     print(f"{view.version} episode {record.index}: {record.length} frames ({record.length / view.fps:.2f} s at "
-          f"{view.fps:g} fps), task {record.task!r}")
+          f"{view.fps:g} fps), task{'s' if len(record.tasks) > 1 else ''} {', '.join(map(repr, record.tasks))}")
     width = max([12, *(len(key) for key in record.metadata)])
     print(f"  {'content':<{width}} {record.content_hash}")
     print(f"  {'data':<{width}} {view.data_path}")
