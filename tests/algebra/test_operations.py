@@ -246,6 +246,10 @@ def test_a_cut_episode_lists_only_the_tasks_of_the_frames_it_keeps(store, two_ta
     assert [frames[i]["task"] for i in (0, 3, 4, 8)] == ["grasp", "grasp", "reach", "reach"]  # as the rows say
     kept = filter_version(store, "D_cut", where="task == 'reach'", into="D_reach").version
     assert kept.summary.episodes == 1
+    with pytest.raises(UsageError, match=r"D_two@v1 episode 0 has 2 tasks; --interpolate re-times episodes of one"):
+        resample_version(store, "D_two", fps=20, interpolate=True, into="D_20")
+    single = resample_version(store, "D_cut", fps=20, interpolate=True, into="D_20").version  # as that error advises
+    assert [r.tasks for r in store.catalog.episodes(single.key)] == [("grasp",), ("reach",)]
     code, out, _ = cli("--store", str(store.root), "episodes", "D_both")
     assert code == 0 and out.splitlines()[1].endswith("reach | grasp")  # every task of an episode is listed
     code, out, _ = cli("--store", str(store.root), "episodes", "show", "D_cut", "--episode", "0")
