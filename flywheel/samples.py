@@ -14,11 +14,12 @@ import numpy as np
 
 from flywheel.rig.features import OBJECT_POSE, POSE_NAMES
 
+# the rig's names (its UR3e and XHand-like hand), so samples combine with what the rig records
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 HAND_JOINTS = (
-    "thumb_bend", "thumb_rot1", "thumb_rot2",
-    "index_abd", "index_j1", "index_j2",
-    "middle_j1", "middle_j2", "ring_j1", "ring_j2", "little_j1", "little_j2",
+    "thumb_rota1", "thumb_rota2", "thumb_bend",
+    "index_abduction", "index_joint1", "index_joint2",
+    "middle_joint1", "middle_joint2", "ring_joint1", "ring_joint2", "little_joint1", "little_joint2",
 )
 FINGERTIPS = ("thumb", "index", "middle", "ring", "little")
 PICK_AND_PLACE = "pick up the object on the table and place it in the box"

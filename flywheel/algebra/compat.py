@@ -23,7 +23,30 @@ def feature_difference(a: Mapping[str, Mapping[str, Any]], b: Mapping[str, Mappi
             return f"feature {name!r} has dtype {a[name]['dtype']} vs {b[name]['dtype']}"
         if tuple(a[name]["shape"]) != tuple(b[name]["shape"]):
             return f"feature {name!r} has shape {tuple(a[name]['shape'])} vs {tuple(b[name]['shape'])}"
+        reordered = _reordered_value(a[name], b[name])
+        if reordered is not None:
+            value, first, second = reordered
+            return (f"feature {name!r} orders its values differently: {value!r} is value {first} in {a_label} and "
+                    f"value {second} in {b_label}")
     return None
+
+
+def _reordered_value(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, int, int] | None:
+    """A value name both vectors have at different positions (the same joints in another order would mix
+    one joint's values into another's), or None. Wholly different names say nothing and pass: a real
+    robot's joints may be named otherwise than the rig's."""
+    first, second = a.get("names"), b.get("names")
+    if len(a["shape"]) != 1 or not _value_names(first, a) or not _value_names(second, b):
+        return None  # n-d features name axes (finger, axis), cameras name height, width, channels
+    position = {value: index for index, value in enumerate(second)}
+    for index, value in enumerate(first):
+        if value in position and position[value] != index:
+            return value, index, position[value]
+    return None
+
+
+def _value_names(names: Any, feature: Mapping[str, Any]) -> bool:
+    return isinstance(names, list) and len(names) == feature["shape"][0] and all(isinstance(n, str) for n in names)
 
 
 def first_difference(a: DatasetSource, b: DatasetSource) -> str | None:

@@ -1,0 +1,46 @@
+"""Which features combine: names in another order are other values; other names alone say nothing."""
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flywheel.algebra.compat import feature_difference
+
+JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "thumb_rota1", "thumb_bend"]
+
+
+def _vector(names):
+    return {"state": {"dtype": "float32", "shape": (len(names),), "names": names}}
+
+
+def _difference(a, b):
+    return feature_difference(a, b, a_label="A@v1", b_label="B@v1")
+
+
+@given(st.permutations(JOINTS))
+def test_the_same_joints_in_another_order_are_refused_naming_one(order):
+    found = _difference(_vector(JOINTS), _vector(list(order)))
+    if list(order) == JOINTS:
+        assert found is None
+    else:
+        moved = next(name for name, other in zip(JOINTS, order) if name != other)
+        assert found == (f"feature 'state' orders its values differently: {moved!r} is value {JOINTS.index(moved)} "
+                         f"in A@v1 and value {list(order).index(moved)} in B@v1")
+
+
+def test_other_names_unnamed_values_and_axis_names_pass():
+    real_robot = [f"right_{name}" for name in JOINTS]
+    assert _difference(_vector(JOINTS), _vector(real_robot)) is None
+    assert _difference(_vector(JOINTS), {"state": {"dtype": "float32", "shape": (5,), "names": None}}) is None
+    axes = {"force": {"dtype": "float32", "shape": (5, 3), "names": ["finger", "axis"]}}
+    assert _difference(axes, {"force": {"dtype": "float32", "shape": (5, 3), "names": ["axis", "finger"]}}) is None
+
+
+def test_the_sample_datasets_name_their_joints_as_the_rig_records_them():
+    from flywheel.rig.embodiment import XHAND
+    from flywheel.rig.features import session_features
+    from flywheel.samples import contract_features
+
+    rig = session_features(XHAND, floating=False, cameras=("wrist",), resolution=32)
+    samples = contract_features(image_size=32, cameras=("wrist",))
+    for key in ("observation.state", "action", "observation.effort"):
+        assert samples[key]["names"] == rig[key]["names"], key
