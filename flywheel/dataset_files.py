@@ -184,6 +184,9 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
     write_info(info, root)
 
 
+CAMERA_DTYPES = ("video", "image")  # a camera as video files, or as encoded images in the data files
+
+
 def video_features(info: dict[str, Any]) -> list[str]:
     return [key for key, feature in info["features"].items() if feature["dtype"] == "video"]
 

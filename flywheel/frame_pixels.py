@@ -41,3 +41,14 @@ def contiguous_pixels(image: np.ndarray) -> np.ndarray:
     for channel in range(image.shape[2]):
         copy[:, :, channel] = image[:, :, channel]
     return copy
+
+
+def decode_image(encoded: bytes) -> np.ndarray:
+    """An image feature's encoded cell (PNG or JPEG bytes) as (H, W, 3) uint8 RGB, as LeRobot's
+    `load_image_as_numpy` reads it."""
+    import io
+
+    from PIL import Image
+
+    with Image.open(io.BytesIO(encoded)) as image:
+        return np.asarray(image.convert("RGB"))

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra.source import SourceVersion
+from flywheel.dataset_files import CAMERA_DTYPES
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.records import EpisodeRecord
 from flywheel.store.store import Store
@@ -22,7 +23,6 @@ from flywheel.store.store import Store
 INTERVENTION = "intervention"
 BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 PLOTTED_VALUES_MAX = 64  # lines in one panel beyond which a plot says nothing
-CAMERA_DTYPES = ("video", "image")  # a camera as video files, or as images in the data files
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,8 @@ def checked_plot_features(view: EpisodeView, requested: Sequence[str] | None) ->
             raise UsageError(f"--features {name!r}: {view.version} has no such feature; "
                              f"numeric features: {', '.join(numeric)}")
         if name not in numeric:
-            raise UsageError(f"--features {name!r} is {_article(view.feature(name).dtype)} {view.feature(name).dtype} feature, not plotted over time "
+            dtype = view.feature(name).dtype
+            raise UsageError(f"--features {name!r} is {_article(dtype)} {dtype} feature, not plotted over time "
                              "(camera frames are drawn with --frames)")
         if view.feature(name).size > PLOTTED_VALUES_MAX:
             raise UsageError(f"--features {name!r} has {view.feature(name).size} values per frame; a plot draws at "
@@ -161,21 +162,15 @@ def episode_frames(view: EpisodeView, *, count: int) -> dict[str, list[tuple[int
 
 def _stored_images(view: EpisodeView, key: str, picked: Sequence[int]) -> list[np.ndarray]:
     """Frames `picked` of a camera stored as images in the data file, decoded to (H, W, 3) uint8."""
-    import io
-
-    from PIL import Image
-
     from flywheel.dataset_files import encoded_images
+    from flywheel.frame_pixels import decode_image
     from flywheel.tables import read_arrow_backed
 
     table = read_arrow_backed(view.root / view.data_path, columns=["episode_index", "frame_index", key])
     rows = table[(table["episode_index"] == view.record.index).to_numpy(dtype=bool)].sort_values("frame_index",
                                                                                                  kind="stable")
-    decoded = []
-    for encoded in encoded_images(rows[key].iloc[list(picked)], label=view.version, key=key):
-        with Image.open(io.BytesIO(encoded)) as image:
-            decoded.append(np.asarray(image.convert("RGB")))
-    return decoded
+    return [decode_image(encoded) for encoded in encoded_images(rows[key].iloc[list(picked)], label=view.version,
+                                                                 key=key)]
 
 
 def true_spans(flags: np.ndarray) -> list[tuple[int, int]]:

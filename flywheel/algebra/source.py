@@ -66,7 +66,9 @@ class DatasetSource:
     @property
     def camera_keys(self) -> list[str]:
         """Every camera, stored as video or as images in the data files."""
-        return [key for key, f in self.info["features"].items() if f["dtype"] in ("video", "image")]
+        from flywheel.dataset_files import CAMERA_DTYPES
+
+        return [key for key, f in self.info["features"].items() if f["dtype"] in CAMERA_DTYPES]
 
     def data_path(self, episode: int) -> str:
         row = self.episodes[episode]

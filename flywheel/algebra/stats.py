@@ -49,19 +49,12 @@ def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
 def image_stats_from_encoded(images: Sequence[bytes]) -> dict[str, np.ndarray]:
     """LeRobot's per-episode image statistics of an episode's encoded images (PNG or JPEG bytes, as an image
     feature's data column holds them): only the frames LeRobot samples are decoded."""
-    import io
-
     from lerobot.datasets.compute_stats import sample_indices
-    from PIL import Image
 
-    from flywheel.frame_pixels import value_counts
+    from flywheel.frame_pixels import decode_image, value_counts
 
     sampled = sample_indices(len(images))
-    counts = None
-    for index in sampled:
-        with Image.open(io.BytesIO(images[index])) as image:
-            found = value_counts(np.asarray(image.convert("RGB")))  # as LeRobot's load_image_as_numpy reads it
-        counts = found if counts is None else counts + found
+    counts = sum(value_counts(decode_image(images[index])) for index in sampled)
     return sampled_video_stats(counts, frames=len(sampled))
 
 

@@ -158,11 +158,10 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
                         "dataset_from_index": next_index + int(offsets[slot]),
                         "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
             part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
-            if not (picks[i].unchanged and frame_step == 1):  # a cut episode holds only its kept frames' tasks
+            stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
+            if not output.carried[i]:  # its frames changed: so did its tasks and its images' statistics
                 kept = renumbered["task_index"][offsets[slot]:offsets[slot + 1]].tolist()
                 row["tasks"] = [tasks[task] for task in dict.fromkeys(kept)]
-            stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
-            if not output.carried[i]:  # its frames changed: so did its images' statistics
                 for key in image_keys:
                     stats[key] = S.image_stats_from_encoded(
                         encoded_images(frame[key].iloc[offsets[slot]:offsets[slot + 1]], label=source.label, key=key))

@@ -72,11 +72,8 @@ def decode_feature(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
 
 def _decode_images(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
     """Every image of a camera stored as images in the data files, at its global index, resized."""
-    import io
-
-    from PIL import Image
-
     from flywheel.dataset_files import encoded_images
+    from flywheel.frame_pixels import decode_image
     from flywheel.tables import column_values, read_arrow_backed
 
     out = np.zeros((int(source.info["total_frames"]), 3, size, size), dtype=np.uint8)
@@ -85,11 +82,8 @@ def _decode_images(source: DatasetSource, key: str, *, size: int) -> np.ndarray:
         indices = column_values(table["index"])
         images = encoded_images(table[key], label=source.label, key=key)
         for start in range(0, len(images), RESIZE_BATCH):
-            batch = []
-            for encoded in images[start:start + RESIZE_BATCH]:
-                with Image.open(io.BytesIO(encoded)) as image:  # RGB, as LeRobot's load_image_as_numpy reads it
-                    batch.append(np.asarray(image.convert("RGB")).transpose(2, 0, 1))
-            out[indices[start:start + RESIZE_BATCH]] = resize_frames(np.stack(batch), size)
+            batch = np.stack([decode_image(encoded).transpose(2, 0, 1) for encoded in images[start:start + RESIZE_BATCH]])
+            out[indices[start:start + RESIZE_BATCH]] = resize_frames(batch, size)
     return out
 
 

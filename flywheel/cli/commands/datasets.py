@@ -60,7 +60,6 @@ def _add_version_verbs(verb) -> None:
     export.add_argument("directory", metavar="DIR", type=Path)
 
 
-
 def _add_maintenance_verbs(verb) -> None:
     verify = verb("verify", "re-hash versions; list changed, missing or extra files (non-zero exit on any)",
                   "flywheel datasets verify D_uni", run_verify, True)
