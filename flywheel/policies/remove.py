@@ -32,7 +32,7 @@ def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) 
         if version.label in policies_in(session.record.get("operation", ""), session.record.get("params", {})):
             uses.append(f"the {'running' if session.running else 'interrupted'} collection into {session.into} "
                         f"({session.path}) acts with it" + ("" if session.running else
-                                                            " (the next flywheel collect registers it)"))
+                                                            " (`flywheel datasets recover` registers it)"))
     for turn in unfinished_turns(registry.root, version.name):
         if version.label in (turn.plan.policy, turn.done.get("train", {}).get("policy")):
             uses.append(f"the unfinished turn {turn.path} uses it (finish it: flywheel iterate {turn.plan.policy})")

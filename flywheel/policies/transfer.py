@@ -3,8 +3,9 @@
 A policy keeps its name and version number, so `pi_uni@v2` and its card (recipe, steps, the dataset
 version ids it was trained on) mean the same weights on the training machine and at the rig. A version
 the other folder already holds with the same files is skipped; one whose number there holds other
-files (or held them before it was removed) is refused unless `renumber`. Files are hashed before and while they are copied, and a version
-appears there complete or not at all (staged, then renamed into place under the folder's lock).
+files (or held them before it was removed) is refused unless `renumber`. Files are hashed before and
+while they are copied, and a version appears there complete or not at all (staged, then renamed into
+place under the folder's lock).
 """
 
 from __future__ import annotations
@@ -60,16 +61,16 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
     for version in asked:
         files = manifest(version.path)
         there = Path(target.root) / version.name / f"v{version.seq}"
-        removed = target.retired(version.name).get(version.seq)
-        if not (there / CARD).is_file() and removed in (None, fingerprint(files)):
+        occupied, removed = (there / CARD).is_file(), target.retired(version.name).get(version.seq)
+        if not occupied and removed in (None, fingerprint(files)):
             plan.append((version, files, version.seq))  # a free number, or the removed version coming back
-        elif (there / CARD).is_file() and manifest(there) == files:
+        elif occupied and manifest(there) == files:
             report.present.append(version.label)
         elif renumber:
             plan.append((version, files, None))
         else:
-            held = ("holds other files" if (there / CARD).is_file() else "was removed there and held other files"
-                    if removed else "was removed there (its files were not recorded)")
+            held = ("holds other files" if occupied else "was removed there and held other files" if removed
+                    else "was removed there (its files were not recorded)")
             raise ConflictError(f"{version.label} in {target.root} {held}: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
     taken = {version.name: max([0, *(v.seq for v in target.versions(version.name)), *target.retired(version.name)])

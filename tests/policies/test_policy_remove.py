@@ -90,7 +90,7 @@ def test_a_policy_a_collection_session_acts_with_is_kept_while_it_runs_and_after
     assert running[1:] == [f"the running collection into D_more ({journal.path}) acts with it"]
     os.close(journal.lock_fd)  # the session's process is gone; its journal stays for the next collect
     assert policy_uses(store, registry, registry.resolve("pi_uni@v1"))[1:] == [
-        f"the interrupted collection into D_more ({journal.path}) acts with it (the next flywheel collect registers it)"]
+        f"the interrupted collection into D_more ({journal.path}) acts with it (`flywheel datasets recover` registers it)"]
     assert "D_more" not in " ".join(policy_uses(store, registry, registry.resolve("hand@v1")))
     remove_version(store, "D_corr@v1", policies=registry)  # the session is now all that names pi_uni@v1
     with pytest.raises(ConflictError, match=r"pi_uni@v1 is still named: the interrupted collection into D_more"):
