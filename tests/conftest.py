@@ -68,6 +68,14 @@ def two_task_source(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def single_frame_source(tmp_path_factory) -> Path:
+    """Two episodes of one frame each: LeRobot stores their n-d statistics in the feature's shape, (5, 3)."""
+    with quiet_native_stderr():
+        return create_sample_dataset(tmp_path_factory.mktemp("single") / "src",
+                                     SampleSpec(episodes=2, frames_per_episode=1, seed=5), repo_id="test/single")
+
+
+@pytest.fixture(scope="session")
 def image_sources(tmp_path_factory) -> tuple[Path, Path]:
     """Two datasets of the same schema whose camera is stored as images in the data files (use_videos=False)."""
     folder = tmp_path_factory.mktemp("images")
@@ -187,7 +195,11 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
         episodes = np.asarray(table["episode_index"])
         for index in range(dataset.meta.total_episodes):
             part = values[episodes == index]
-            per_episode = get_feature_stats(part, axis=0, keepdims=part.ndim == 1)
+            if part.ndim > 2 and len(part) == 1:  # LeRobot keeps one frame's shape; reduced like several frames
+                per_episode = {**get_feature_stats(part[0], axis=0, keepdims=False), "count": np.array([1])}
+            else:
+                per_episode = get_feature_stats(part, axis=0, keepdims=part.ndim == 1)
+            assert np.shape(per_episode["mean"]) == np.shape(expected["mean"]), f"{ref} {key} episode {index}"
             row = rows[index]
             for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
                 np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),

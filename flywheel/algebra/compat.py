@@ -35,8 +35,8 @@ def _reordered_value(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, i
     """A value name both vectors have at different positions (the same joints in another order would mix
     one joint's values into another's), or None. Wholly different names say nothing and pass: a real
     robot's joints may be named otherwise than the rig's."""
-    first, second = a.get("names"), b.get("names")
-    if len(a["shape"]) != 1 or not _value_names(first, a) or not _value_names(second, b):
+    first, second = value_names(a), value_names(b)
+    if first is None or second is None:
         return None  # n-d features name axes (finger, axis), cameras name height, width, channels
     position = {value: index for index, value in enumerate(second)}
     for index, value in enumerate(first):
@@ -45,8 +45,15 @@ def _reordered_value(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[str, i
     return None
 
 
-def _value_names(names: Any, feature: Mapping[str, Any]) -> bool:
-    return isinstance(names, list) and len(names) == feature["shape"][0] and all(isinstance(n, str) for n in names)
+def value_names(feature: Mapping[str, Any]) -> list[str] | None:
+    """The names of a 1-D feature's values, as a list or in the `{"motors": [...]}` form of LeRobot's older
+    datasets (kept by its v2.1 to v3.0 conversion); None where the feature does not name each value."""
+    names = feature.get("names")
+    if isinstance(names, Mapping) and len(names) == 1:
+        names = next(iter(names.values()))
+    if len(feature["shape"]) != 1 or not isinstance(names, list) or len(names) != feature["shape"][0]:
+        return None
+    return names if all(isinstance(n, str) for n in names) else None
 
 
 def first_difference(a: DatasetSource, b: DatasetSource) -> str | None:

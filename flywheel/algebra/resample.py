@@ -44,9 +44,6 @@ def resample_version(store: Store, reference: str, *, fps: float, into: str, int
         from flywheel.algebra.interpolate import checked_rate, interpolated_version
 
         return interpolated_version(store, source, fps=checked_rate(float(fps)), into=into, message=message, user=user)
-    short = [i for i in source.records if source.records[i].length < step]
-    if short:
-        raise UsageError(f"episode {short[0]} has fewer than {step} frames; it would be empty at {fps:g} fps")
     picks = [EpisodePick(source, index) for index in sorted(source.records)]
     return derive_version(store, into, picks, operation="resample", message=message, user=user, fps=fps,
                           frame_step=step, params={"source": str(source.version.key), "fps": fps, "step": step})

@@ -10,6 +10,7 @@ count, mean, std, min and max).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -25,10 +26,21 @@ def numeric_features(features: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
-    """LeRobot's statistics of one numeric feature over frames (axis 0), as compute_episode_stats does."""
+    """LeRobot's statistics of one numeric feature over frames (axis 0), as compute_episode_stats does.
+
+    LeRobot reduces an n-d feature's frames over every axis but the last (a (5, 3) feature has (3,)
+    statistics), except for a single frame, whose statistics keep the feature's shape: one such episode would
+    then not combine with the others (its table cannot be written), so a single frame is reduced the same way.
+    """
     from lerobot.datasets.compute_stats import get_feature_stats
 
-    return get_feature_stats(array, axis=0, keepdims=array.ndim == 1)
+    array = np.asarray(array)
+    with warnings.catch_warnings():  # numpy's histogram of a bool feature (next.done) warns on every episode
+        warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
+        if array.ndim > 2 and len(array) == 1:
+            stats = get_feature_stats(array.reshape(-1, array.shape[-1]), axis=0, keepdims=False)
+            return {**stats, "count": np.array([1])}
+        return get_feature_stats(array, axis=0, keepdims=array.ndim == 1)
 
 
 def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:

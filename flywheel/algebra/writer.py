@@ -235,7 +235,9 @@ def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int
     """Per-episode statistics to write, and whether the episode's other statistics are carried as stored.
 
     An unchanged episode keeps its own: renumbered columns are shifted, which moves every location statistic by
-    the same amount and leaves the spread. Anything else is computed from its frames.
+    the same amount and leaves the spread. Anything else is computed from its frames, and so is a single frame
+    of an n-d feature, whose statistics LeRobot stores in another shape than every other episode's
+    (`stats.numeric_stats`).
     """
     if not (pick.unchanged and frame_step == 1):
         return {key: S.numeric_stats(values) for key, values in part.items()}, False
@@ -248,9 +250,10 @@ def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int
     for key, values in part.items():
         stored = source.stats_columns.get(key)
         shift = shifts.get(key, 0)
-        if stored and shift == 0:
+        single_nd_frame = values.ndim > 2 and len(values) == 1
+        if stored and shift == 0 and not single_nd_frame:
             continue
-        if not stored or shift is None:
+        if not stored or shift is None or single_nd_frame:
             found[key] = S.numeric_stats(values)
             continue
         found[key] = {stat: source.column_values(column)[position] + (0 if stat in ("std", "count") else shift)

@@ -62,6 +62,17 @@ def hand_action_indices(names: list[str]) -> list[int]:
     return indices
 
 
+def _value_names(features: dict, key: str) -> list[str]:
+    """The names of a feature's values, which the recipes find the arm's and the hand's joints by."""
+    from flywheel.algebra.compat import value_names
+
+    names = value_names(features[key]) if key in features else None
+    if names is None:
+        raise UsageError(f"the dataset's {key!r} does not name each of its values (meta/info.json features.{key}.names); "
+                         "this recipe finds the arm's and hand's joints by name: give it one name per value")
+    return names
+
+
 def arm_references(features: dict, *, hand: bool = False) -> list[int]:
     """Per action value, the state index of the same arm joint (with `hand`, also of the same hand joint), else -1.
 
@@ -73,10 +84,11 @@ def arm_references(features: dict, *, hand: bool = False) -> list[int]:
     state = features.get("observation.state")
     if state is None:
         raise UsageError("the dataset has no observation.state; an arm policy predicts actions relative to it")
-    names = list(features["action"]["names"])
-    references = state_references(names, state["names"], relative=names if hand else ARM_JOINTS)
+    names, state_names = _value_names(features, "action"), _value_names(features, "observation.state")
+    references = state_references(names, state_names, relative=names if hand else ARM_JOINTS)
     if all(references[i] < 0 for i, n in enumerate(names) if n in ARM_JOINTS):
-        raise UsageError(f"the action ({', '.join(names)}) has no arm joints of the state's")
+        raise UsageError(f"the action ({', '.join(names)}) has no arm joints of the state's; this recipe predicts "
+                         f"the arm relative to the state and knows its joints by the names {', '.join(ARM_JOINTS)}")
     return references
 
 
@@ -203,7 +215,7 @@ def _recipe_options(name: str, features: dict, *, pretrained: str | None,
     if options.pop("locate_object", False) and OBJECT_POSE in features:
         options["object_feature"] = OBJECT_POSE
     if name in HAND_ONLY:
-        options["action_indices"] = hand_action_indices(list(features["action"]["names"]))
+        options["action_indices"] = hand_action_indices(_value_names(features, "action"))
     if tactile_encoder is not None:
         options.update(tactile_encoder=True, tactile_scale=tactile_encoder.scale)
     return options

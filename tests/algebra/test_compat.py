@@ -35,6 +35,15 @@ def test_other_names_unnamed_values_and_axis_names_pass():
     assert _difference(axes, {"force": {"dtype": "float32", "shape": (5, 3), "names": ["axis", "finger"]}}) is None
 
 
+def test_names_in_lerobots_older_motors_form_are_read_as_value_names():
+    motors = {"state": {"dtype": "float32", "shape": (5,), "names": {"motors": JOINTS}}}
+    swapped = {"state": {"dtype": "float32", "shape": (5,), "names": {"motors": [JOINTS[1], JOINTS[0], *JOINTS[2:]]}}}
+    assert _difference(motors, swapped) == ("feature 'state' orders its values differently: 'shoulder_pan' is value 0 "
+                                            "in A@v1 and value 1 in B@v1")
+    assert _difference(motors, _vector(JOINTS)) is None
+    assert _difference(_vector(JOINTS), swapped) is not None
+
+
 def test_the_sample_datasets_name_their_joints_as_the_rig_records_them():
     from flywheel.rig.embodiment import XHAND
     from flywheel.rig.features import session_features

@@ -218,6 +218,30 @@ def test_resample_decimates_and_keeps_frames_at_the_same_times(assert_stats, alg
         resample_version(store, "D_a", fps=60, into="D_60")
 
 
+def test_an_episode_shorter_than_the_step_keeps_its_first_frame(assert_stats, algebra_store):
+    store = algebra_store
+    trim_version(store, "D_a", cuts={0: (3, 4), 1: (0, 5)}, into="D_short")  # 1 and 5 frames
+    result = resample_version(store, "D_short", fps=10, into="D_10hz")  # every third frame
+    assert [r.length for r in store.catalog.episodes(result.version.key)] == [1, 2]
+    out, short = load(store, "D_10hz"), load(store, "D_short")
+    assert_same_frames(episode(out, 0), episode(short, 0))
+    assert_same_frames(episode(out, 1), episode(short, 1)[::3])
+    assert_stats(store, "D_10hz")
+
+
+def test_single_frame_episodes_merge_with_longer_ones(assert_stats, algebra_store, single_frame_source):
+    from flywheel.store.add import add_dataset
+
+    store = algebra_store
+    add_dataset(store, "D_single", single_frame_source)
+    for order in (["D_single", "D_a"], ["D_a", "D_single"]):  # carried first, and renumbered
+        name = "D_" + "_".join(order)
+        merge_versions(store, order, into=name)
+        assert [r.length for r in store.catalog.episodes(store.resolve(name).key)] == sorted([1, 1, 10, 10],
+                                                                                            reverse=order[0] == "D_a")
+        assert_stats(store, name)
+
+
 def test_trim_and_resample_move_frame_ranges_onto_the_frames_they_keep(algebra_store):
     store = algebra_store
     set_metadata(store, "D_a", episodes=[0, 1], values={"failure_frames": [2, 6], "recovery_frames": [[6, 8], [9, 10]]})

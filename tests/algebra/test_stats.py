@@ -1,4 +1,4 @@
-"""Image statistics from pixel counts against LeRobot's own computation over the same sampled frames."""
+"""Statistics against LeRobot's own computation: images from pixel counts, numeric features from their frames."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flywheel.algebra.stats import video_stats_from_counts, video_stats_from_frames
+from flywheel.algebra.stats import numeric_stats, video_stats_from_counts, video_stats_from_frames
 from flywheel.frame_pixels import value_counts
 
 
@@ -49,3 +49,24 @@ def test_counts_per_frame_are_what_the_encoder_returns():
     assert counts.shape == (5, 3, 256) and (counts.sum(axis=2) == 40 * 40).all()
     ours = video_stats_from_counts(counts)
     assert ours["count"].tolist() == [5]
+
+
+@settings(max_examples=25)
+@given(frames=st.integers(1, 30), shape=st.sampled_from([(), (4,), (5, 3), (2, 2, 3)]), seed=st.integers(0, 2**31))
+def test_numeric_statistics_have_one_shape_whatever_the_number_of_frames(frames, shape, seed):
+    from lerobot.datasets.compute_stats import get_feature_stats
+
+    values = np.random.default_rng(seed).normal(size=(frames, *shape)).astype(np.float32)
+    ours = numeric_stats(values)
+    assert ours["count"].tolist() == [frames]
+    reference = get_feature_stats(np.concatenate([values, values]), axis=0, keepdims=values.ndim == 1)
+    assert all(np.shape(ours[key]) == np.shape(reference[key]) for key in ("mean", "std", "min", "max", "q50"))
+    if frames > 1 or values.ndim <= 2:  # as LeRobot computes them, which keeps a single n-d frame's shape
+        theirs = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
+        assert all(np.array_equal(ours[key], theirs[key]) for key in theirs)
+
+
+def test_a_bool_feature_is_counted_without_numpys_warning(recwarn):
+    done = np.array([[False], [False], [True]])
+    assert numeric_stats(done)["mean"].tolist() == [1 / 3]
+    assert not [w for w in recwarn if "bool" in str(w.message)]
