@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 from flywheel.algebra.derive import known_fields, matching
+from flywheel.algebra.expr import FIELD_NAME_RULE, is_field_name
 from flywheel.algebra.source import SourceVersion
 from flywheel.episode_meta import METADATA_FILE, checked_value
 from flywheel.errors import UsageError
@@ -82,6 +83,10 @@ def set_metadata(
     missing = sorted(set(episodes) - set(source.records))
     if missing:
         raise UsageError(f"--episode {missing[0]}: {source.version.key} has episodes 0..{len(source.records) - 1}")
+    unnamed = [key for key in values if not is_field_name(key)]
+    if unnamed:
+        raise UsageError(f"{unnamed[0]!r}: a metadata field is named with {FIELD_NAME_RULE}, so --where can name it")
+
     def edited(record: EpisodeRecord) -> EpisodeRecord:
         checked = {key: checked_value(key, value, length=record.length) for key, value in values.items()}
         return dataclasses.replace(record, metadata={**record.metadata, **checked})

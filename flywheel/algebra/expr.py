@@ -27,10 +27,19 @@ _TOKEN = re.compile(
     re.VERBOSE,
 )
 _KEYWORDS = {"and", "or", "not", "in", "true", "false", "null", "unknown"}
+_FIELD_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*")
+FIELD_NAME_RULE = ("letters, digits, _ and . (not starting with a digit, and none of "
+                   f"{', '.join(sorted(_KEYWORDS))})")
 _CONSTANTS = {"true": True, "false": False, "null": None, "unknown": None}
 COMPARISONS: dict[str, Callable[[Any, Any], bool]] = {
     "==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
 }
+
+
+def is_field_name(name: str) -> bool:
+    """Whether an expression can name `name` as a field: letters, digits, _ and ., not starting with a digit,
+    and not one of the language's words."""
+    return bool(_FIELD_NAME.fullmatch(name)) and name not in _KEYWORDS
 
 
 @dataclass(frozen=True)

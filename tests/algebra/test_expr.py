@@ -2,7 +2,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flywheel.algebra.expr import Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate, parse
+from flywheel.algebra.expr import Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate, is_field_name, parse
 from flywheel.errors import UsageError
 
 FIELDS = ["success", "length", "object", "mode", "seed"]
@@ -123,3 +123,13 @@ def test_true_is_not_one_and_missing_fields_are_null():
     assert evaluate(parse("object == null"), {})
     assert evaluate(parse("length >= 30 and task == 'pick'"), {"length": 30, "task": "pick"})
     assert not evaluate(parse("length > 'x'"), {"length": 3})
+
+
+@given(st.text(max_size=8))
+def test_a_name_fit_for_a_field_is_one_an_expression_can_name(name):
+    try:
+        node = parse(f"{name} == 1")
+    except UsageError:
+        node = None
+    named = isinstance(node, Compare) and node.left == Field(name)
+    assert is_field_name(name) == named

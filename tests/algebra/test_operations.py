@@ -126,6 +126,13 @@ def test_merge_refuses_incompatible_inputs_naming_the_difference(algebra_store, 
     assert "D_bad" not in algebra_store.catalog.names()
 
 
+@pytest.mark.parametrize("key", ["bad key", "2nd_review", "in", "reviewer:"])
+def test_a_metadata_field_where_cannot_name_is_refused(algebra_store, key):
+    with pytest.raises(UsageError, match=f"^'{key}': a metadata field is named with letters"):
+        set_metadata(algebra_store, "D_b", episodes=[0], values={key: 1})
+    assert len(algebra_store.catalog.versions("D_b")) == 1
+
+
 def test_filter_drops_episodes_by_remuxing_video_pixel_identically(assert_stats, algebra_store):
     store = algebra_store
     set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "operator": "alice"})
