@@ -99,6 +99,8 @@ def _parse(path: Path, data: dict[str, Any]) -> Benchmark:
         values[key] = _checked(path, key, value)
     if values["trials"] < 1:
         raise UsageError(f"{path}: trials = {values['trials']}; a benchmark runs at least one trial")
+    if values["seed"] < 0:
+        raise UsageError(f"{path}: seed = {values['seed']}; scene seeds are non-negative integers")
     if values.get("max_seconds", 1.0) <= 0:
         raise UsageError(f"{path}: max_seconds = {values['max_seconds']}; a trial needs a positive time limit")
     if values.get("mode", "shared-autonomy") not in EVAL_MODES:

@@ -22,6 +22,8 @@ STATIC_EYES = {"left": (-0.60, 0.30, 0.32), "right": (-0.60, -0.22, 0.32)}
 # origin, from home, it saw an object at 9 of that grid's 25 points, here at 18.
 WRIST_BACK_M, WRIST_SIDE_M = 0.06, 0.05
 
+MAX_RESOLUTION = 4096
+
 
 @dataclass(frozen=True)
 class CameraSetup:
@@ -39,6 +41,8 @@ class CameraSetup:
             raise UsageError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
         if self.resolution < 32:
             raise UsageError(f"--resolution {self.resolution}: at least 32 px (the video encoder needs it)")
+        if self.resolution > MAX_RESOLUTION:  # 100 000 px aborted the renderer; 4096 px took 6 s a frame here
+            raise UsageError(f"--resolution {self.resolution}: at most {MAX_RESOLUTION} px")
 
 
 def load_egl(client: int) -> bool:

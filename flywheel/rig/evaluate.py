@@ -112,13 +112,14 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.policy_driver import load_driver
-    from flywheel.rig.scenes import SCENES, make_scene
+    from flywheel.rig.scenes import SCENES, check_seed, make_scene
 
     chosen = mode(request.mode)
     if chosen.floating_hand:
         raise UsageError(f"--mode {request.mode}: closed-loop evaluation drives the arm; choose an arm mode")
     if request.trials < 1:
         raise UsageError(f"--trials {request.trials}: run at least one trial")
+    check_seed(request.seed)
     check_time_limit(request.max_seconds)
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")

@@ -97,3 +97,9 @@ def make_scene(kind: str, objects: ObjectSet, seed: int) -> Scene:
     except KeyError:
         raise UsageError(f"unknown scene {kind!r}; choose one of {', '.join(SCENES)}") from None
     return generator(objects, seed)
+
+
+def check_seed(seed: int) -> None:
+    """Refuse a first scene seed the scene generators cannot take (numpy seeds are non-negative)."""
+    if seed < 0:
+        raise UsageError(f"--seed {seed}: scene seeds are non-negative integers (episode i uses SEED + i)")

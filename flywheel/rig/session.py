@@ -144,7 +144,7 @@ def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.episode import check_time_limit
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.operators import operator_kind
-    from flywheel.rig.scenes import SCENES
+    from flywheel.rig.scenes import SCENES, check_seed
     from flywheel.video_codecs import video_codec
 
     validate_name(request.into)
@@ -154,6 +154,7 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--episodes {request.episodes}: collect at least one episode")
     if request.workers < 1:
         raise UsageError(f"--workers {request.workers}: at least one worker")
+    check_seed(request.seed)
     check_time_limit(request.max_seconds)
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")

@@ -33,6 +33,7 @@ def test_the_grid_benchmark_visits_every_cell_upright_and_inverted_once():
     ('description = "x"\nseed = 1\n', "no 'trials'"),
     ('description = "x"\ntrials = 0\nseed = 1\n', "trials = 0; a benchmark runs at least one trial"),
     ('description = "x"\ntrials = "ten"\nseed = 1\n', "trials = 'ten'; it must be a whole number"),
+    ('description = "x"\ntrials = 3\nseed = -5\n', "seed = -5; scene seeds are non-negative integers"),
     ('description = "x"\ntrials = 3\nseed = 1\nmode = "handheld"\n', "mode = 'handheld'; choose one of"),
     ('description = "x"\ntrials = 3\nseed = 1\noccluded = "right"\n', "it must be a list of camera names"),
     ("trials = [", "not a readable TOML benchmark"),

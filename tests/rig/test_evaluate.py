@@ -84,6 +84,8 @@ def test_bad_requests_fail_with_one_line(trained):
         evaluate(_request(root, mode="handheld"))
     with pytest.raises(UsageError, match="--trials 0"):
         evaluate(_request(root, trials=0))
+    with pytest.raises(UsageError, match="--seed -3: scene seeds are non-negative"):
+        evaluate(_request(root, seed=-3))
     with pytest.raises(UsageError, match="--max-seconds 0: give a positive time limit"):
         evaluate(_request(root, max_seconds=0.0))
     with pytest.raises(UsageError, match="--set dim: not a setting of how pi_uni@v1 acts; choose from n_action_steps"):

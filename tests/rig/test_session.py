@@ -191,6 +191,8 @@ def test_collect_refuses_to_fork_from_a_process_that_used_egl(store, rig_request
     ({"mode": "juggling"}, "unknown mode"),
     ({"objects": "nowhere.toml"}, "nowhere.toml"),
     ({"resolution": 16}, "at least 32 px"),
+    ({"resolution": 100_000}, "--resolution 100000: at most 4096 px"),
+    ({"seed": -1}, r"--seed -1: scene seeds are non-negative integers \(episode i uses SEED \+ i\)"),
     ({"video_codec": "vp9"}, "unknown video codec 'vp9'; choose one of av1, h264"),
     ({"workers": 2, "operator": "keyboard"}, "only the scripted operator"),
     ({"into": "bad name"}, "bad name"),
