@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import re
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
@@ -59,7 +61,7 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
             check_features(store.resolve(reference), recipe.features)
     version = _training_version(store, references, into=into, user=user)
     checkpoints = run_checkpoints(registry, recipe_name, version, into=into, settings=settings)
-    with checkpoints.held():
+    with checkpoints.held(), _memory_named(settings):
         if recipe is None:
             policy = _train_vla(store, registry, recipe_name, version, into=into, settings=settings, user=user,
                                 progress=progress, checkpoints=checkpoints)
@@ -68,6 +70,25 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
                                    progress=progress, checkpoints=checkpoints)
         checkpoints.clear()
     return policy
+
+
+@contextmanager
+def _memory_named(settings: TrainSettings) -> Iterator[None]:
+    """Running out of memory as one line that names the batch size (torch says it in a traceback)."""
+    try:
+        yield
+    except (torch.OutOfMemoryError, RuntimeError) as error:
+        text = str(error)
+        if not isinstance(error, torch.OutOfMemoryError) and "can't allocate memory" not in text:
+            raise
+        asked = re.search(r"allocate (\d+) bytes", text) or re.search(r"allocate ([\d.]+ [KMGT]iB)", text)
+        amount = f" (it asked for {_amount(asked.group(1))})" if asked else ""
+        raise UsageError(f"--batch-size {settings.batch_size}: out of memory on {settings.device}{amount}; "
+                         "lower --batch-size") from None
+
+
+def _amount(text: str) -> str:
+    return f"{int(text) / 2**30:.1f} GiB" if text.isdigit() else text
 
 
 def run_checkpoints(registry: PolicyRegistry, recipe_name: str, version, *, into: str,
@@ -97,7 +118,7 @@ def _train_recipe(store, registry, recipe, version, *, into, settings: TrainSett
     logs = run_steps(model=model, optimizer=optimizer, generator=generator, steps=settings.steps, step=step,
                      checkpoints=checkpoints, resume=settings.resume, progress=progress,
                      description=f"training {recipe.name}")
-    validation_loss = _evaluate(recipe, model, validation or train_set, settings, generator)
+    validation_loss = None if validation is None else _evaluate(recipe, model, validation, settings, generator)
     return _register(registry, model, into=into, card=_card(recipe.name, recipe.config(), settings,
                                                             _losses(logs, validation_loss), version, user))
 

@@ -30,6 +30,40 @@ def test_lstm_recipe_trains_registers_and_is_deterministic(store, tmp_path, long
     assert registry.resolve("copilot").seq == 2 and registry.resolve("copilot@v1").path == first.path
 
 
+def test_fewer_than_ten_episodes_hold_none_out_and_report_no_validation_loss(store, tmp_path, long_source):
+    from flywheel.algebra.split import Part, split_version
+
+    add_dataset(store, "D_lstm", long_source)
+    split_version(store, "D_lstm", parts=[Part("D_few", 0.5), Part("D_rest", 0.5)], seed=0)
+    version = train(store, PolicyRegistry(tmp_path / "policies"), "lstm", ["D_few"], into="copilot",
+                    settings=TrainSettings(steps=3, batch_size=4))
+    assert version.card["losses"]["validation"] is None  # not the training loss under another name
+
+
+@pytest.mark.parametrize("error, message", [
+    (RuntimeError("[enforce fail at alloc_cpu.cpp:127] err == 0. DefaultCPUAllocator: can't allocate memory: you "
+                  "tried to allocate 33856000000 bytes. Error code 12 (Cannot allocate memory)"), r"\(it asked for 31.5 GiB\)"),
+    (torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB."), r"\(it asked for 20.00 GiB\)"),
+])
+def test_running_out_of_memory_names_the_batch_size(store, tmp_path, long_source, monkeypatch, error, message):
+    from flywheel.train.recipes import LstmRecipe
+
+    def raising(failure):
+        def batch(*args, **kwargs):
+            raise failure  # as torch raises it for a batch too large for the machine
+        return batch
+
+    add_dataset(store, "D_lstm", long_source)
+    registry = PolicyRegistry(tmp_path / "policies")
+    monkeypatch.setattr(LstmRecipe, "batch", raising(error))
+    with pytest.raises(UsageError, match=f"^--batch-size 4: out of memory on cpu {message}; lower --batch-size$"):
+        train(store, registry, "lstm", ["D_lstm"], into="copilot", settings=TrainSettings(steps=3, batch_size=4))
+    monkeypatch.setattr(LstmRecipe, "batch", raising(RuntimeError("shape mismatch")))
+    with pytest.raises(RuntimeError, match="shape mismatch"):  # any other failure is not called memory
+        train(store, registry, "lstm", ["D_lstm"], into="copilot", settings=TrainSettings(steps=3, batch_size=4))
+    assert registry.versions("copilot") == []
+
+
 def test_several_data_references_are_merged_into_a_recorded_version(store, tmp_path, long_source, variant):
     add_dataset(store, "D_a", long_source)
     add_dataset(store, "D_b", variant(long_source, tmp_path / "b", "other"))
