@@ -36,6 +36,17 @@ COMPARISONS: dict[str, Callable[[Any, Any], bool]] = {
 }
 
 
+_ESCAPE = re.compile(r"\\(x[0-9a-fA-F]{2}|.)", re.DOTALL)
+_ESCAPES = {"n": "\n", "t": "\t", "r": "\r"}
+
+
+def _unescaped(match: re.Match) -> str:
+    """A string literal's escape as the listings write control characters (\\n, \\t, \\r, \\x1b); any other
+    escaped character stands for itself (\\' \\" \\\\)."""
+    code = match.group(1)
+    return chr(int(code[1:], 16)) if len(code) == 3 else _ESCAPES.get(code, code)
+
+
 def is_field_name(name: str) -> bool:
     """Whether an expression can name `name` as a field: letters, digits, _ and ., not starting with a digit,
     and not one of the language's words."""
@@ -94,7 +105,7 @@ def _tokens(text: str) -> list[tuple[str, Any, int]]:
         if kind == "number":
             found.append(("literal", float(raw) if any(c in raw for c in ".eE") else int(raw), start))
         elif kind == "string":
-            found.append(("literal", re.sub(r"\\(.)", r"\1", raw[1:-1]), start))
+            found.append(("literal", _ESCAPE.sub(_unescaped, raw[1:-1]), start))
         elif kind == "word" and raw in _CONSTANTS:
             found.append(("literal", _CONSTANTS[raw], start))
         elif kind == "word" and raw in _KEYWORDS:

@@ -133,3 +133,11 @@ def test_a_name_fit_for_a_field_is_one_an_expression_can_name(name):
         node = None
     named = isinstance(node, Compare) and node.left == Field(name)
     assert is_field_name(name) == named
+
+
+@given(st.text(max_size=12))
+def test_a_task_written_as_the_listing_shows_it_is_matched(task):
+    from flywheel.cli.formatting import one_line
+
+    written = one_line(task.replace("\\", "\\\\").replace('"', '\\"'))  # the listing's escapes, quotes escaped
+    assert evaluate(parse(f'task == "{written}"'), {"task": task})
