@@ -16,6 +16,11 @@ from flywheel.store.store import Store
 from flywheel.store.tag import tag_version
 
 
+# the state of the tools a dataset was fetched with, not the dataset: a git clone's history (a second copy of
+# every LFS file) and the `.cache/huggingface` download records a hub download leaves (which change each time)
+TOOL_FOLDERS = (".git", ".cache")
+
+
 def add_dataset(
     store: Store,
     name: str,
@@ -25,14 +30,15 @@ def add_dataset(
     tags: Sequence[str] = (),
     user: str = "",
 ) -> CommitResult:
-    """Copy `source` into the store (each distinct file body once), validate the copy, commit it."""
+    """Copy `source` into the store (each distinct file body once), validate the copy, commit it. Files linked
+    to their bodies (the hub's cache) are copied from them; the tools' folders `TOOL_FOLDERS` are left out."""
     validate_name(name)
     for tag in tags:
         validate_tag(tag)
     source = Path(source).absolute()
     read_info(source)  # fail fast, before copying gigabytes of video
     try:
-        relatives = list(walk_files(source))
+        relatives = list(walk_files(source, follow_links=True, skip=TOOL_FOLDERS))
         total = sum((source / r).stat().st_size for r in relatives)
     except OSError as error:
         raise InvalidDatasetError(f"{source}: {error}") from None

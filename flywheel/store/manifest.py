@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import mmap
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
@@ -63,16 +63,23 @@ def hash_file_beside(path: Path) -> tuple[str, int]:
     return digest.hexdigest(), size
 
 
-def walk_files(root: Path) -> Iterator[str]:
-    """Every regular file under `root`, as sorted POSIX paths relative to it; links are refused."""
+def walk_files(root: Path, *, follow_links: bool = False, skip: Collection[str] = ()) -> Iterator[str]:
+    """Every regular file under `root`, as sorted POSIX paths relative to it, leaving out the top-level
+    folders named in `skip`. Links are refused unless `follow_links`, which lists a link to a regular file
+    as that file (the Hugging Face hub's cache links every file of a download to its blob)."""
     for directory, subdirs, files in os.walk(root):
+        if Path(directory) == root:
+            subdirs[:] = [name for name in subdirs if name not in skip]
+        linked = next((name for name in subdirs if (Path(directory) / name).is_symlink()), None)
+        if linked is not None:  # os.walk would pass over it: its files would be left out without a word
+            raise OSError(f"{Path(directory) / linked}: a link to a folder (copy the folder itself in its place)")
         subdirs.sort()
         for name in sorted(files):
             full = Path(directory) / name
             relative = full.relative_to(root).as_posix()
             if "\n" in relative or "\r" in relative:
                 raise OSError(f"{full!r}: file names with line breaks cannot be stored")
-            if full.is_symlink() or not full.is_file():
+            if (full.is_symlink() and not follow_links) or not full.is_file():
                 raise OSError(f"{full}: not a regular file (links and special files cannot be stored)")
             yield relative
 

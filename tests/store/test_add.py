@@ -73,6 +73,24 @@ def test_versions_are_numbered_per_name_and_identical_content_is_not_a_new_versi
     assert elsewhere.created and elsewhere.version.seq == 1 and elsewhere.version.id == first.version.id
 
 
+def test_a_hub_download_is_added_as_its_files_without_the_tools_folders(store, sample_source, tmp_path):
+    """The hub's cache links each file to its blob; a `local_dir` download leaves `.cache/huggingface`, a clone
+    `.git`: the version is the dataset's files alone, the same version as the folder they came from."""
+    snapshot, blobs = tmp_path / "snapshot", tmp_path / "blobs"
+    blobs.mkdir()
+    for relative in walk_files(sample_source):
+        blob = blobs / str(len(list(blobs.iterdir())))
+        blob.write_bytes((sample_source / relative).read_bytes())
+        (snapshot / relative).parent.mkdir(parents=True, exist_ok=True)
+        (snapshot / relative).symlink_to(blob)
+    for tool_file in (".cache/huggingface/download/meta/info.json.metadata", ".git/lfs/objects/ab/cd/x"):
+        (snapshot / tool_file).parent.mkdir(parents=True, exist_ok=True)
+        (snapshot / tool_file).write_text("a download's record")
+    version = add_dataset(store, "D_hub", snapshot).version
+    assert version.id == add_dataset(store, "D_local", sample_source).version.id
+    assert not any(p.is_symlink() for p in store.path(version).rglob("*"))
+
+
 def test_identical_files_are_stored_once_and_are_read_only(store, sample_source, tmp_path, variant):
     source_b = variant(sample_source, tmp_path / "b", "second copy")
     a = add_dataset(store, "D_uni", sample_source).version

@@ -68,6 +68,19 @@ def test_walk_files_is_sorted_and_refuses_links(tmp_path):
         raise AssertionError("a symlink was accepted")
 
 
+def test_walk_files_follows_file_links_when_asked_and_never_passes_over_a_folder_link(tmp_path):
+    (tmp_path / "blob").write_text("a")
+    (tmp_path / "root" / "data").mkdir(parents=True)
+    (tmp_path / "root" / "data" / "a.txt").symlink_to(tmp_path / "blob")
+    (tmp_path / "root" / ".git" / "lfs").mkdir(parents=True)
+    (tmp_path / "root" / ".git" / "lfs" / "x").write_text("x")
+    assert list(walk_files(tmp_path / "root", follow_links=True, skip=(".git",))) == ["data/a.txt"]
+    (tmp_path / "root" / "data" / "more").symlink_to(tmp_path / "root" / ".git")
+    for follow in (False, True):
+        with pytest.raises(OSError, match="data/more: a link to a folder"):
+            list(walk_files(tmp_path / "root", follow_links=follow))
+
+
 @pytest.mark.parametrize("size", [0, 1, 4097, BESIDE_CHUNK, BESIDE_CHUNK + 13])
 def test_hash_file_beside_is_the_files_sha256(size, tmp_path):
     body = bytes(range(256)) * (size // 256) + bytes(size % 256)
