@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
@@ -73,6 +74,20 @@ def single_frame_source(tmp_path_factory) -> Path:
     with quiet_native_stderr():
         return create_sample_dataset(tmp_path_factory.mktemp("single") / "src",
                                      SampleSpec(episodes=2, frames_per_episode=1, seed=5), repo_id="test/single")
+
+
+@pytest.fixture(scope="session")
+def motors_source(tmp_path_factory) -> Path:
+    """The sample dataset with its value names in the `{"motors": [...]}` form of LeRobot's older datasets."""
+    root = tmp_path_factory.mktemp("motors") / "src"
+    with quiet_native_stderr():
+        create_sample_dataset(root, SampleSpec(episodes=2, frames_per_episode=10, seed=0), repo_id="test/motors")
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    for key in ("observation.state", "action"):
+        info["features"][key]["names"] = {"motors": info["features"][key]["names"]}
+    info_path.write_text(json.dumps(info, indent=4))
+    return root
 
 
 @pytest.fixture(scope="session")

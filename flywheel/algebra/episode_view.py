@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from flywheel.algebra.compat import value_names
 from flywheel.algebra.source import SourceVersion
 from flywheel.dataset_files import CAMERA_DTYPES
 from flywheel.errors import InvalidDatasetError, UsageError
@@ -186,9 +187,10 @@ def _summary(source: SourceVersion, name: str, spec: dict[str, Any], position: i
         values = source.column_values(column)
         if values is not None and stat in ("min", "max", "mean", "std"):
             stats[stat] = np.asarray(values[position])
-    names = spec.get("names")
+    names = spec.get("names")  # the value names, also in the {"motors": [...]} form; else axis names as stored
+    names = value_names(spec) or (list(names) if isinstance(names, list) else None)
     return FeatureSummary(name=name, dtype=str(spec["dtype"]), shape=tuple(int(n) for n in spec.get("shape") or ()),
-                          names=list(names) if isinstance(names, list) else None, stats=stats)
+                          names=names, stats=stats)
 
 
 def _article(word: str) -> str:

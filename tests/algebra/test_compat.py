@@ -1,9 +1,17 @@
 """Which features combine: names in another order are other values; other names alone say nothing."""
 
+import json
+import shutil
+
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from flywheel.algebra.compat import feature_difference
+from flywheel.algebra.episode_view import episode_view
+from flywheel.algebra.merge import merge_versions
+from flywheel.errors import ConflictError
+from flywheel.store.add import add_dataset
 
 JOINTS = ["shoulder_pan", "shoulder_lift", "elbow", "thumb_rota1", "thumb_bend"]
 
@@ -53,3 +61,18 @@ def test_the_sample_datasets_name_their_joints_as_the_rig_records_them():
     samples = contract_features(image_size=32, cameras=("wrist",))
     for key in ("observation.state", "action", "observation.effort"):
         assert samples[key]["names"] == rig[key]["names"], key
+
+
+def test_a_merge_of_older_named_datasets_refuses_their_joints_in_another_order(store, motors_source, tmp_path):
+    swapped = tmp_path / "swapped"
+    shutil.copytree(motors_source, swapped)
+    info = json.loads((swapped / "meta" / "info.json").read_text())
+    motors = info["features"]["observation.state"]["names"]["motors"]
+    motors[0], motors[1] = motors[1], motors[0]
+    (swapped / "meta" / "info.json").write_text(json.dumps(info))
+    add_dataset(store, "D_old", motors_source)
+    add_dataset(store, "D_swapped", swapped)
+    with pytest.raises(ConflictError, match="'shoulder_pan' is value 0 in D_old@v1 and value 1 in D_swapped@v1"):
+        merge_versions(store, ["D_old", "D_swapped"], into="D_mixed")
+    view = episode_view(store, "D_old", episode=0)
+    assert view.feature("observation.state").names[:2] == ["shoulder_pan", "shoulder_lift"]  # each value's name
