@@ -78,6 +78,10 @@ def load_mapping(path: Path, *, fps: float | None = None, task: str | None = Non
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
         raise UsageError(f"{path}: invalid TOML ({error})") from None
     where = str(path)
+    if fps is not None and not fps > 0:
+        raise UsageError(f"--fps {fps:g}: the dataset's frame rate must be a positive number")
+    if task is not None and not task.strip():
+        raise UsageError(f"--task {task!r}: give the instruction every imported frame carries")
     rate = fps if fps is not None else data.get("fps")
     if not isinstance(rate, (int, float)) or isinstance(rate, bool) or rate <= 0:
         raise UsageError(f"{where}: 'fps' must be a positive number (or pass --fps)")
@@ -88,8 +92,11 @@ def load_mapping(path: Path, *, fps: float | None = None, task: str | None = Non
     if unknown:
         raise UsageError(f"{where}: unknown key {unknown[0]!r}; known: fps, task, features")
     parsed = tuple(_feature(where, name, spec) for name, spec in features.items())
-    return ImportMapping(fps=float(rate), task=str(task if task is not None else data.get("task", "")),
-                         features=parsed, text=text)
+    instruction = task if task is not None else data.get("task")
+    if not isinstance(instruction, str) or not instruction.strip():
+        raise UsageError(f"{where}: 'task' must be the instruction every imported frame carries, e.g. "
+                         "task = \"pick up the cube\" (or pass --task)")
+    return ImportMapping(fps=float(rate), task=instruction, features=parsed, text=text)
 
 
 def _feature(where: str, name: str, spec: Any) -> FeatureMapping:

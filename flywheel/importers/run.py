@@ -45,8 +45,11 @@ def import_recordings(
     skip_bad: bool = False, message: str = "", user: str = "",
 ) -> ImportReport:
     validate_name(into)
-    if splitting.on_topic and splitting.gap_s:
+    if splitting.on_topic and splitting.gap_s is not None:
         raise UsageError("give --split-on or --split-gap, not both")
+    if splitting.gap_s is not None and not splitting.gap_s > 0:
+        raise UsageError(f"--split-gap {splitting.gap_s:g}: give the silence, in seconds (more than 0), that "
+                         "starts a new episode")
     report = ImportReport()
     latest = store.catalog.latest(into)
     mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()

@@ -109,13 +109,26 @@ def test_mapping_problems_name_the_topic_or_key(store, tmp_path, recordings, map
     missing_topic = mapping_file("/no/such/camera")
     with pytest.raises(InvalidDatasetError, match="topic '/no/such/camera'.*not in the recording"):
         import_recordings(store, [str(bag)], load_mapping(missing_topic), into="D_x")
-    bad_field = mapping_file(text='fps = 30\n[features."action"]\nsources = [{ topic = "/wrist/wrench", field = "wrench.oops" }]\n')
+    bad_field = mapping_file(text='fps = 30\ntask = "t"\n[features."action"]\nsources = [{ topic = "/wrist/wrench", '
+                                  'field = "wrench.oops" }]\n')
     with pytest.raises(InvalidDatasetError, match="no field 'wrench.oops'"):
         import_recordings(store, [str(bag)], load_mapping(bad_field), into="D_x")
     for text, fragment in [("fps = 0\n", "'fps' must be"), ('fps = 30\n[features."a"]\nsync = "hold"\n', "'sources'"),
                            ('fps = 30\n[features."a"]\nsources = [{ topic = "/t" }]\nsync = "cubic"\n', "sync 'cubic'")]:
         with pytest.raises(UsageError, match=fragment):
             load_mapping(mapping_file(text=text))
+    untasked = mapping_file(text='fps = 30\n[features."a"]\nsources = [{ topic = "/t", field = "data" }]\n')
+    with pytest.raises(UsageError, match=r"'task' must be the instruction every imported frame carries"):
+        load_mapping(untasked)
+    assert load_mapping(untasked, task="wipe the table").task == "wipe the table"
+    with pytest.raises(UsageError, match=r"^--task '  ': give the instruction"):
+        load_mapping(mapping_file(), task="  ")
+    with pytest.raises(UsageError, match=r"^--fps 0: the dataset's frame rate must be a positive number$"):
+        load_mapping(mapping_file(), fps=0)
+    for gap in (0.0, -1.0):
+        with pytest.raises(UsageError, match=f"^--split-gap {gap:g}: give the silence"):
+            import_recordings(store, [str(bag)], load_mapping(mapping_file()), into="D_x",
+                              splitting=Splitting(gap_s=gap))
 
 
 @pytest.mark.parametrize("kind", FORMATS)
@@ -159,6 +172,7 @@ def test_original_sample_times_follow_the_frames_through_dataset_operations(stor
 def test_interp_lies_between_the_two_samples_whose_stamps_are_kept(store, tmp_path, recordings, mapping_file, truth):
     text = '''
 fps = 30
+task = "t"
 [features."observation.state"]
 sources = [{ topic = "/arm/joint_states", field = "position" }]
 sync = "interp"

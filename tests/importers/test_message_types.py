@@ -105,7 +105,7 @@ def test_images_too_small_to_encode_are_refused(store, tmp_path):
     from flywheel.sample_recordings import write_mcap
 
     path = write_mcap(tmp_path / "scene.mcap")
-    (tmp_path / "tiny.toml").write_text('fps = 30\n[features."observation.images.wrist"]\n'
+    (tmp_path / "tiny.toml").write_text('fps = 30\ntask = "t"\n[features."observation.images.wrist"]\n'
                                        'sources = [{ topic = "/wrist/image" }]\nresize = [8, 8]\n')
     with pytest.raises(InvalidDatasetError, match="scene.mcap: feature observation.images.wrist: .*too small to encode"):
         import_recordings(store, [str(path)], load_mapping(tmp_path / "tiny.toml"), into="D_tiny")
@@ -131,7 +131,8 @@ def test_json_encoded_mcap(store, tmp_path):
             body = json.dumps({"q": [k * 0.1, 1.0], "header": {"stamp": {"sec": 1, "nanosec": k * 100_000_000}}})
             writer.add_message(channel, log_time=10**9 + k * 10**8, publish_time=0, data=body.encode(), sequence=k)
         writer.finish()
-    (tmp_path / "json.toml").write_text('fps = 10\n[features."observation.state"]\nsources = [{ topic = "/arm", field = "q" }]\n')
+    (tmp_path / "json.toml").write_text('fps = 10\ntask = "t"\n[features."observation.state"]\n'
+                                        'sources = [{ topic = "/arm", field = "q" }]\n')
     version = import_recordings(store, [str(path)], load_mapping(tmp_path / "json.toml"), into="D_json").commit.version
     assert version.summary.frames == 10
 
@@ -183,7 +184,8 @@ def test_ros1_encoded_mcap_and_string_feature(store, tmp_path):
                 writer.add_message(channel, log_time=t, publish_time=t, data=ts.serialize_ros1(message, kind), sequence=k)
         writer.finish()
     (tmp_path / "ros1.toml").write_text(
-        'fps = 20\n[features."observation.state"]\nsources = [{ topic = "/joints", field = "position", names = ["b", "a"] }]\n'
+        'fps = 20\ntask = "t"\n[features."observation.state"]\n'
+        'sources = [{ topic = "/joints", field = "position", names = ["b", "a"] }]\n'
         '[features."phase"]\nsources = [{ topic = "/phase" }]\nstamp = "log"\n')
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -226,7 +228,7 @@ def test_depth_images_become_exact_numeric_features(store, tmp_path):
                 "header": {"stamp": _stamp(t), "frame_id": "cam"}, "height": 48, "width": 64, "encoding": "16UC1",
                 "is_bigendian": 0, "step": 128, "data": (depth + k).astype("<u2").tobytes()}, log_time=t, publish_time=t)
         writer.finish()
-    (tmp_path / "depth.toml").write_text('fps = 10\n[features."observation.depth.wrist"]\n'
+    (tmp_path / "depth.toml").write_text('fps = 10\ntask = "t"\n[features."observation.depth.wrist"]\n'
                                          'sources = [{ topic = "/depth" }]\nresize = [24, 32]\n')
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
