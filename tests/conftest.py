@@ -91,6 +91,56 @@ def motors_source(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def bframe_source(tmp_path_factory) -> Path:
+    """Three 30-frame episodes whose video is H.264 with B-frames (x264's medium preset, a keyframe every
+    12 frames), as cameras and other tools record it: packets come in decode order, not in frame order."""
+    import av
+
+    root = tmp_path_factory.mktemp("bframes") / "src"
+    with quiet_native_stderr():
+        create_sample_dataset(root, SampleSpec(episodes=3, frames_per_episode=30, image_size=64, seed=4),
+                              repo_id="test/bframes")
+    video = next(root.glob("videos/*/*/*.mp4"))
+    with av.open(str(video)) as source:
+        frames = [frame.to_ndarray(format="rgb24") for frame in source.decode(video=0)]
+    encoded = video.with_suffix(".h264.mp4")
+    with av.open(str(encoded), "w", format="mp4") as output:
+        stream = output.add_stream("libx264", rate=30, options={"g": "12", "bf": "3", "preset": "medium"})
+        stream.width, stream.height, stream.pix_fmt = 64, 64, "yuv420p"
+        for pixels in frames:
+            output.mux(stream.encode(av.VideoFrame.from_ndarray(pixels, format="rgb24")))
+        output.mux(stream.encode())
+    encoded.replace(video)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["features"]["observation.images.wrist"]["info"]["video.codec"] = "h264"
+    info_path.write_text(json.dumps(info, indent=4))
+    return root
+
+
+@pytest.fixture(scope="session")
+def hevc_source(tmp_path_factory) -> Path:
+    """Two 30-frame episodes recorded by LeRobot with `vcodec="hevc"`: x265 opens its GOPs (frames shown
+    before a keyframe refer to the GOP before it)."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("hevc") / "src"
+    camera = {"dtype": "video", "shape": (64, 64, 3), "names": ["height", "width", "channels"]}
+    with quiet_native_stderr():
+        dataset = LeRobotDataset.create(repo_id="test/hevc", fps=30, root=root, vcodec="hevc", features={
+            "observation.images.wrist": camera, "action": {"dtype": "float32", "shape": (2,), "names": None}})
+        scene = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        for _ in range(2):
+            for frame in range(30):
+                dataset.add_frame({"observation.images.wrist": np.roll(scene, frame, axis=1),
+                                   "action": np.zeros(2, np.float32), "task": "pan"})
+            dataset.save_episode()
+        dataset.finalize()
+    return root
+
+
+@pytest.fixture(scope="session")
 def image_sources(tmp_path_factory) -> tuple[Path, Path]:
     """Two datasets of the same schema whose camera is stored as images in the data files (use_videos=False)."""
     folder = tmp_path_factory.mktemp("images")

@@ -13,7 +13,7 @@ from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.resample import resample_version
 from flywheel.algebra.split import Part, split_version
 from flywheel.algebra.trim import range_cuts, trim_version
-from flywheel.errors import ConflictError, UsageError
+from flywheel.errors import ConflictError, InvalidDatasetError, UsageError
 from flywheel.store.verify import verify
 
 VIDEO_KEY = "observation.images.wrist"
@@ -247,6 +247,37 @@ def test_single_frame_episodes_merge_with_longer_ones(assert_stats, algebra_stor
         assert [r.length for r in store.catalog.episodes(store.resolve(name).key)] == sorted([1, 1, 10, 10],
                                                                                             reverse=order[0] == "D_a")
         assert_stats(store, name)
+
+
+@pytest.mark.parametrize("cuts", [
+    {0: (4, 23), 1: (27, 28), 2: (8, 12)},  # one-frame span; spans ending between keyframes
+    {0: (15, 28), 1: (14, 30), 2: (20, 27)},
+    {0: (28, 30), 1: (0, 1), 2: (13, 14)},
+])
+def test_video_with_b_frames_is_cut_pixel_identically(assert_stats, store, bframe_source, cuts):
+    """Frames coded out of order: a span needs the packets its B-frames refer to, shown after it or not."""
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_b", bframe_source)
+    trim_version(store, "D_b", cuts=cuts, into="D_cut")
+    filter_version(store, "D_b", where="episode_index != 1", into="D_kept")
+    cut, kept, source = load(store, "D_cut"), load(store, "D_kept"), load(store, "D_b")
+    for index, (start, end) in cuts.items():
+        assert_same_frames(episode(cut, index), episode(source, index)[start:end])
+    assert_same_frames(episode(kept, 1), episode(source, 2))
+    assert_stats(store, "D_cut")
+
+
+def test_video_with_open_gops_is_refused_rather_than_cut_wrongly(store, hevc_source):
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_hevc", hevc_source)
+    with pytest.raises(InvalidDatasetError, match=r"file-000.mp4: its keyframes open their GOPs .* re-encode its "
+                                                  r"videos with closed GOPs"):
+        trim_version(store, "D_hevc", cuts={0: (4, 23), 1: (27, 28)}, into="D_cut")
+    assert store.catalog.latest("D_cut") is None
+    whole = filter_version(store, "D_hevc", where="true", into="D_all").version  # files kept whole are linked
+    assert whole.summary.episodes == 2
 
 
 def test_trim_and_resample_move_frame_ranges_onto_the_frames_they_keep(algebra_store):
