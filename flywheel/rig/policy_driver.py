@@ -125,6 +125,15 @@ class DriverSpec(NamedTuple):
     resolution: int
 
 
+# what a policy that cannot drive the arm is for, as the refusal to drive it says
+_OTHER_USES = {
+    "lstm": "an lstm policy is a hand copilot: flywheel collect --copilot lstm:{label}",
+    "hand-vla": "a hand-vla policy is a hand copilot: flywheel collect --copilot vla:{label}",
+    "pi0-hand": "a pi0-hand policy is a hand copilot: flywheel collect --copilot vla:{label}",
+    "cae": "a cae policy encodes touch for the hand recipes: flywheel train hand-vla --tactile-encoder {label}",
+}
+
+
 def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
     """(version, policy type) of the registered policy `reference` names, refused unless it can drive the arm
     and hand."""
@@ -132,14 +141,15 @@ def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
 
     version = PolicyRegistry(policies_root).resolve(reference)
     policy_type = version.card.get("config", {}).get("policy_type")
-    if policy_type not in DRIVERS:
-        raise UsageError(f"policy {version.label} ({version.card.get('recipe')} recipe) cannot drive the arm and "
-                         f"hand; use a policy trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe (an lstm "
-                         f"policy is a copilot: flywheel collect --copilot lstm:{version.label})")
+    recipe = str(version.card.get("recipe"))
+    if policy_type not in DRIVERS or recipe in _OTHER_USES:  # a hand recipe's actions hold no arm joints
+        use = _OTHER_USES.get(recipe, "").format(label=version.label)
+        raise UsageError(f"policy {version.label} ({recipe} recipe) cannot drive the arm and hand; use a policy "
+                         f"trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe{f' ({use})' if use else ''}")
     if policy_type == "flywheel_pi0":
         from flywheel.policies.pi0_support import running_unavailable
 
-        if (missing := running_unavailable(version.label, str(version.card.get("recipe")))) is not None:
+        if (missing := running_unavailable(version.label, recipe)) is not None:
             raise missing  # before a session or an evaluation starts, not as LeRobot's error in a worker
     return version, policy_type
 

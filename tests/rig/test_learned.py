@@ -115,3 +115,12 @@ def test_a_session_runs_with_the_hand_vla_copilot(hand_vla_policy, store, rig_re
     assert report.error is None and len(report.episodes) == 1
     record = store.catalog.episodes(report.commit.version.key)[0]
     assert record.metadata["copilot"] == "vla:pi_hand@v1" and record.metadata["mode"] == "shared-autonomy"
+
+
+def test_a_hand_policy_is_refused_as_an_arm_driver_and_pointed_to_its_use(hand_vla_policy):
+    from flywheel.rig.policy_driver import drivable
+
+    root, _ = hand_vla_policy
+    with pytest.raises(UsageError, match=r"pi_hand@v1 \(hand-vla recipe\) cannot drive the arm and hand; .* \(a "
+                                         r"hand-vla policy is a hand copilot: flywheel collect --copilot vla:pi_hand@v1\)"):
+        drivable(root, "pi_hand")
