@@ -68,8 +68,9 @@ def _value_names(features: dict, key: str) -> list[str]:
 
     names = value_names(features[key]) if key in features else None
     if names is None:
-        raise UsageError(f"the dataset's {key!r} does not name each of its values (meta/info.json features.{key}.names); "
-                         "this recipe finds the arm's and hand's joints by name: give it one name per value")
+        raise UsageError(f"the dataset's {key!r} does not name each of its values (meta/info.json "
+                         f"features.{key}.names); this recipe finds the arm's and hand's joints by name: give it "
+                         "one name per value")
     return names
 
 
