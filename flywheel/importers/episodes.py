@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.errors import InvalidDatasetError
-from flywheel.importers.mapping import FeatureMapping, ImportMapping
+from flywheel.importers.mapping import FeatureMapping, ImportMapping, Source
 from flywheel.recording import MIN_VIDEO_SIDE, EpisodeWriter
 
 
@@ -16,6 +16,7 @@ from flywheel.recording import MIN_VIDEO_SIDE, EpisodeWriter
 class MappedEpisodeWriter(EpisodeWriter):
     mapping: ImportMapping | None = None
     image_features: set[str] = field(default_factory=set)
+    joint_names: dict[Source, tuple[str, ...]] = field(default_factory=dict)  # JointState names, learned once
 
     def infer_features(self, values: dict[str, Any], *, where: str) -> dict[str, dict[str, Any]]:
         return {spec.name: self._feature(spec, values[spec.name], where=where) for spec in self.mapping.features}
@@ -34,6 +35,7 @@ class MappedEpisodeWriter(EpisodeWriter):
         if isinstance(value, str):
             return {"dtype": "string", "shape": (1,), "names": None}
         names = None
-        if all(source.names for source in spec.sources) and spec.shape is None:
-            names = [name for source in spec.sources for name in source.names]
+        parts = [source.names or self.joint_names.get(source) for source in spec.sources]
+        if all(parts) and spec.shape is None:
+            names = [name for part in parts for name in part]
         return {"dtype": "float32", "shape": tuple(np.shape(value)), "names": names}

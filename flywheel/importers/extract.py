@@ -41,8 +41,10 @@ def extract(message: Any, msgtype: str, source: Source, *, where: str) -> np.nda
     return extractor(msgtype, source)(message, where)
 
 
-def extractor(msgtype: str, source: Source) -> Callable[[Any, Any], np.ndarray | str]:
-    """`extract` for one message type and source, chosen once (an import calls it per message, 100 Hz+)."""
+def extractor(msgtype: str, source: Source, *,
+              learned: dict[Source, tuple[str, ...]] | None = None) -> Callable[[Any, Any], np.ndarray | str]:
+    """`extract` for one message type and source, chosen once (an import calls it per message, 100 Hz+).
+    `learned` holds the joint names of JointState sources the mapping names none for (see `_JointReader`)."""
     kind = message_kind(msgtype)
     if kind == "std_msgs/String" and source.field in (None, "data"):
         return lambda message, where: str(message.data)
@@ -51,7 +53,7 @@ def extractor(msgtype: str, source: Source) -> Callable[[Any, Any], np.ndarray |
     if kind == "sensor_msgs/CompressedImage":
         return lambda message, where: _compressed_image(message, where=where)
     if kind == "sensor_msgs/JointState" and source.field in JOINT_FIELDS:
-        return _JointReader(source)
+        return _JointReader(source, learned)
     if not source.field:
         def missing(message: Any, where: Any):
             raise InvalidDatasetError(f"{where}: {msgtype} needs a 'field' (e.g. field = \"data\")")
@@ -103,22 +105,31 @@ def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:
 
 
 class _JointReader:
-    """One JointState field, with `names` selecting and ordering joints (the same names arrive every message)."""
+    """One JointState field, with `names` selecting and ordering joints (the same names arrive every message).
 
-    __slots__ = ("field", "wanted", "names", "order")
+    Without mapped names, the joints are those of the source's first message, in its order, learned once per
+    import in `learned` (so every file's values line up with the feature's names); later messages are read
+    by name, as drivers that merge joint states may change the order. Messages without names are positional.
+    """
 
-    def __init__(self, source: Source) -> None:
-        self.field, self.wanted = source.field, tuple(source.names) if source.names is not None else None
+    __slots__ = ("source", "learned", "wanted", "names", "order")
+
+    def __init__(self, source: Source, learned: dict[Source, tuple[str, ...]] | None = None) -> None:
+        self.source, self.learned = source, learned
+        self.wanted = tuple(source.names) if source.names is not None else None
         self.names: list[str] | None = None
         self.order: np.ndarray | None = None
 
     def __call__(self, message: Any, where: Any) -> np.ndarray:
-        values = np.asarray(getattr(message, self.field), dtype=np.float32)
+        values = np.asarray(getattr(message, self.source.field), dtype=np.float32)
+        names = message.name
+        if self.wanted is None and self.learned is not None and len(names):
+            self.wanted = self.learned.setdefault(self.source, tuple(names))
         if self.wanted is None:
             return values
-        names = message.name
         if len(values) != len(names):
-            raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} {self.field} values")
+            raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} "
+                                      f"{self.source.field} values")
         if names != self.names:
             names = list(names)
             missing = [n for n in self.wanted if n not in names]

@@ -237,7 +237,7 @@ class _EpisodeState:
     def _reader(self, slot: int, msgtype: str):
         """How `slot` reads a message of `msgtype`: an extractor, or None for images (decided per message)."""
         spec, source = self.pairs[slot]
-        read = None if is_image_type(msgtype) else extractor(msgtype, source)
+        read = None if is_image_type(msgtype) else extractor(msgtype, source, learned=self.writer.joint_names)
         self.readers[(slot, msgtype)] = read
         return read
 

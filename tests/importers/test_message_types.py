@@ -236,3 +236,46 @@ def test_depth_images_become_exact_numeric_features(store, tmp_path):
     assert version.summary.features["observation.depth.wrist"].shape == (24, 32)
     frame = LeRobotDataset("t/d", root=store.path(version), video_backend="pyav")[2]["observation.depth.wrist"].numpy()
     np.testing.assert_array_equal(frame, (depth + 2)[1::2, 1::2].astype(np.float32))  # nearest: pixel centres
+
+
+def _joint_states_mcap(path, orders):
+    """A ROS 1-encoded MCAP of /joints JointStates at 20 Hz, message k naming its joints in orders[k % len]."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    kind = "sensor_msgs/msg/JointState"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        text, _ = ts.generate_msgdef(kind, ros_version=1)
+        schema = writer.register_schema(name="sensor_msgs/JointState", encoding="ros1msg", data=text.encode())
+        channel = writer.register_channel(topic="/joints", message_encoding="ros1", schema_id=schema)
+        T = ts.types
+        for k in range(20):
+            t = 10**9 + k * 50_000_000
+            names = orders[k % len(orders)]
+            stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+            position = np.array([{"elbow": k, "shoulder": -k, "wrist": 100 + k}[n] for n in names], dtype=np.float64)
+            message = T["sensor_msgs/msg/JointState"](header=T["std_msgs/msg/Header"](seq=k, stamp=stamp, frame_id=""),
+                                                      name=list(names), position=position,
+                                                      velocity=np.zeros(len(names)), effort=np.zeros(len(names)))
+            writer.add_message(channel, log_time=t, publish_time=t, data=ts.serialize_ros1(message, kind), sequence=k)
+        writer.finish()
+    return path
+
+
+def test_joints_without_mapped_names_are_named_and_read_by_the_messages_names(store, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    first = _joint_states_mcap(tmp_path / "a.mcap", [("shoulder", "elbow", "wrist"), ("wrist", "shoulder", "elbow")])
+    second = _joint_states_mcap(tmp_path / "b.mcap", [("elbow", "wrist", "shoulder")])  # another order throughout
+    (tmp_path / "joints.toml").write_text('fps = 20\ntask = "t"\n[features."observation.state"]\n'
+                                          'sources = [{ topic = "/joints", field = "position" }]\n')
+    version = import_recordings(store, [str(first), str(second)], load_mapping(tmp_path / "joints.toml"),
+                                into="D_joints").commit.version
+    dataset = LeRobotDataset("t/joints", root=store.path(version), video_backend="pyav")
+    assert dataset.meta.features["observation.state"]["names"] == ["shoulder", "elbow", "wrist"]  # the first message's
+    for index in (0, 1, 7, 20, 33):  # frames of both files, from messages in either order
+        k = int(dataset[index]["frame_index"])
+        np.testing.assert_array_equal(dataset[index]["observation.state"].numpy(), [-k, k, 100 + k])
