@@ -12,6 +12,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from flywheel.errors import UsageError
+from flywheel.train import HAND_ONLY
 
 
 class PolicyDriver(Protocol):
@@ -142,7 +143,7 @@ def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
     version = PolicyRegistry(policies_root).resolve(reference)
     policy_type = version.card.get("config", {}).get("policy_type")
     recipe = str(version.card.get("recipe"))
-    if policy_type not in DRIVERS or recipe in _OTHER_USES:  # a hand recipe's actions hold no arm joints
+    if policy_type not in DRIVERS or recipe in HAND_ONLY:
         use = _OTHER_USES.get(recipe, "").format(label=version.label)
         raise UsageError(f"policy {version.label} ({recipe} recipe) cannot drive the arm and hand; use a policy "
                          f"trained with uni, uni-ahfe, pi0-uni or pi0-uni-ahfe{f' ({use})' if use else ''}")

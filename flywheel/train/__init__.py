@@ -12,3 +12,7 @@ RUN_FILE = "run.json"
 def run_lock(run: Path) -> Path:
     """The lock a training run holds while it trains: beside its folder, which a fresh start removes."""
     return run.with_name(f".{run.name}.lock")
+
+# the recipes whose policies act for the hand alone (their actions hold no arm joints), named here so that the
+# rig can refuse them as arm drivers without importing torch
+HAND_ONLY = ("hand-vla", "pi0-hand")

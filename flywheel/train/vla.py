@@ -12,6 +12,7 @@ import torch
 
 from flywheel.errors import UsageError
 from flywheel.rig.features import OBJECT_POSE
+from flywheel.train import HAND_ONLY
 from flywheel.train.loop import run_steps
 from flywheel.train.chunks import load_chunk_samples
 from flywheel.train.data import split_episodes
@@ -30,7 +31,6 @@ PI0_RECIPES: dict[str, dict[str, Any]] = {
     "pi0-uni-ahfe": {"ahfe": True},
     "pi0-hand": {"ahfe": False, "cameras": ["wrist"]},
 }
-HAND_ONLY = ("hand-vla", "pi0-hand")
 CPU_SIZE = {"chunk_size": 16, "n_action_steps": 8, "dim": 96, "heads": 4, "layers": 2, "image_size": 48}
 DEFAULT_PI0_BASE = "lerobot/pi0_base"
 
