@@ -139,43 +139,111 @@ class _JointReader:
         return values[self.order]
 
 
+# how each sensor_msgs/Image encoding (REP 118 and OpenCV's names) is laid out: its channels, the order
+# to take them in for RGB, and the bytes per channel; 16-bit colour keeps its high byte
+_COLOUR = {
+    "rgb8": (3, (0, 1, 2), 1), "bgr8": (3, (2, 1, 0), 1), "8UC3": (3, (2, 1, 0), 1),
+    "rgba8": (4, (0, 1, 2), 1), "bgra8": (4, (2, 1, 0), 1), "8UC4": (4, (2, 1, 0), 1),
+    "mono8": (1, (0, 0, 0), 1), "8UC1": (1, (0, 0, 0), 1),
+    "rgb16": (3, (0, 1, 2), 2), "bgr16": (3, (2, 1, 0), 2), "rgba16": (4, (0, 1, 2), 2),
+    "bgra16": (4, (2, 1, 0), 2), "mono16": (1, (0, 0, 0), 2),
+}
+_YUV422 = {"yuv422": (1, 0, 2), "uyvy": (1, 0, 2), "yuv422_yuy2": (0, 1, 3), "yuyv": (0, 1, 3)}  # Y, U, V offsets
+_DEPTH = {"16UC1": "u2", "32FC1": "f4"}
+_COMPRESSED_DEPTH_HEADER = 12  # compressed_depth_image_transport's format and quantisation, before the PNG
+SUPPORTED_ENCODINGS = (*_COLOUR, *_YUV422)
+
+
 def is_depth(message: Any, msgtype: str) -> bool:
-    return message_kind(msgtype) == "sensor_msgs/Image" and str(getattr(message, "encoding", "")) == "16UC1"
+    kind = message_kind(msgtype)
+    if kind == "sensor_msgs/CompressedImage":
+        return "compresseddepth" in str(getattr(message, "format", "")).lower()
+    return kind == "sensor_msgs/Image" and str(getattr(message, "encoding", "")) in _DEPTH
 
 
 def depth_image(message: Any, size: tuple[int, int] | None, *, where: str) -> np.ndarray:
-    """A 16UC1 depth image as float32 (H, W) in its own units (exact: every uint16 is a float32);
-    resized by nearest neighbour, so no depth is invented between surfaces."""
-    height, width = int(message.height), int(message.width)
-    step = int(getattr(message, "step", 0)) or width * 2
-    data = np.frombuffer(bytes(message.data), dtype=">u2" if getattr(message, "is_bigendian", 0) else "<u2")
-    if data.size * 2 < step * height:
-        raise InvalidDatasetError(f"{where}: depth image data holds {data.size * 2} bytes, needs {step * height}")
-    depth = data[: step * height // 2].reshape(height, step // 2)[:, :width]
+    """A depth image as float32 (H, W) in its own units (16UC1: exact, every uint16 is a float32; 32FC1:
+    NaN and infinity, REP 118's "no reading", become 0 as in 16UC1); resized by nearest neighbour, so no
+    depth is invented between surfaces. A compressedDepth message is a 16UC1 PNG behind a 12-byte header."""
+    if not hasattr(message, "encoding"):
+        depth = _compressed_depth(message, where=where)
+    else:
+        depth = _raw_depth(message, where=where)
     if size is not None and depth.shape != tuple(size):
         from PIL import Image
 
-        depth = np.asarray(Image.fromarray(depth.astype(np.int32), mode="I").resize((size[1], size[0]), Image.NEAREST))
-    return depth.astype(np.float32)
+        depth = np.asarray(Image.fromarray(depth, mode="F").resize((size[1], size[0]), Image.NEAREST))
+    return depth
+
+
+def _raw_depth(message: Any, *, where: str) -> np.ndarray:
+    height, width, encoding = int(message.height), int(message.width), str(message.encoding)
+    kind = _DEPTH[encoding]
+    item = int(kind[1])
+    step = int(getattr(message, "step", 0)) or width * item
+    data = np.frombuffer(bytes(message.data), dtype=(">" if getattr(message, "is_bigendian", 0) else "<") + kind)
+    if data.size * item < step * height or step % item:
+        raise InvalidDatasetError(f"{where}: {encoding} depth image data holds {data.size * item} bytes, "
+                                  f"needs {step * height} (step {step})")
+    depth = data[: step * height // item].reshape(height, step // item)[:, :width].astype(np.float32)
+    depth[~np.isfinite(depth)] = 0.0
+    return depth
+
+
+def _compressed_depth(message: Any, *, where: str) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    form = str(getattr(message, "format", ""))
+    if not form.startswith("16UC1"):
+        raise InvalidDatasetError(f"{where}: compressedDepth format {form!r} is not supported (16UC1 PNG only; "
+                                  "record the raw 32FC1 topic, or 16UC1)")
+    try:
+        with Image.open(io.BytesIO(bytes(message.data)[_COMPRESSED_DEPTH_HEADER:])) as picture:
+            return np.asarray(picture, dtype=np.float32)
+    except (UnidentifiedImageError, OSError) as error:
+        raise InvalidDatasetError(f"{where}: cannot decode compressedDepth image ({error})") from None
 
 
 def _raw_image(message: Any, *, where: str) -> np.ndarray:
     height, width, encoding = int(message.height), int(message.width), str(message.encoding)
-    data = np.frombuffer(bytes(message.data), dtype=np.uint8)
-    step = int(getattr(message, "step", 0)) or width * {"mono8": 1}.get(encoding, 3)
-    channels = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(encoding)
-    if channels is None:
-        raise InvalidDatasetError(f"{where}: image encoding {encoding!r} is not supported (rgb8, bgr8, mono8; "
-                                  "16UC1 depth becomes a numeric (H, W) feature)")
-    if data.size < step * height:
-        raise InvalidDatasetError(f"{where}: image data holds {data.size} bytes, needs {step * height}")
-    rows = data[: step * height].reshape(height, step)[:, : width * channels]
-    image = rows.reshape(height, width, channels)
-    if encoding == "bgr8":
-        image = image[:, :, ::-1]
-    if channels == 1:
-        image = np.repeat(image, 3, axis=2)
+    if encoding in _YUV422:
+        return _yuv422_image(message, encoding, where=where)
+    layout = _COLOUR.get(encoding)
+    if layout is None:
+        raise InvalidDatasetError(f"{where}: image encoding {encoding!r} is not supported "
+                                  f"({', '.join(SUPPORTED_ENCODINGS)}; 16UC1, 32FC1 depth become numeric (H, W) features)")
+    channels, order, item = layout
+    step = int(getattr(message, "step", 0)) or width * channels * item
+    rows = _rows(message, height, step, width * channels * item, where=where)
+    if item == 2:  # the high byte of each 16-bit value
+        rows = rows[:, 0::2] if getattr(message, "is_bigendian", 0) else rows[:, 1::2]
+    image = rows.reshape(height, width, channels)[:, :, list(order)]
     return np.ascontiguousarray(image)
+
+
+def _yuv422_image(message: Any, encoding: str, *, where: str) -> np.ndarray:
+    """Packed 4:2:2 (two pixels in four bytes) to RGB with BT.601's studio-range coefficients, as OpenCV does."""
+    height, width = int(message.height), int(message.width)
+    if width % 2:
+        raise InvalidDatasetError(f"{where}: {encoding} image width {width} is odd; 4:2:2 pairs pixels")
+    step = int(getattr(message, "step", 0)) or width * 2
+    pairs = _rows(message, height, step, width * 2, where=where).reshape(height, width // 2, 4).astype(np.float32)
+    y_first, u_at, v_at = _YUV422[encoding]
+    luma = np.stack([pairs[..., y_first], pairs[..., y_first + 2]], axis=-1).reshape(height, width)
+    u = np.repeat(pairs[..., u_at], 2, axis=1) - 128.0
+    v = np.repeat(pairs[..., v_at], 2, axis=1) - 128.0
+    y = (luma - 16.0) * 1.164
+    rgb = np.stack([y + 1.596 * v, y - 0.392 * u - 0.813 * v, y + 2.017 * u], axis=-1)
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+
+
+def _rows(message: Any, height: int, step: int, row_bytes: int, *, where: str) -> np.ndarray:
+    """The image's rows as bytes (H, row_bytes), dropping the padding `step` leaves at each row's end."""
+    data = np.frombuffer(bytes(message.data), dtype=np.uint8)
+    if step < row_bytes or data.size < step * height:
+        raise InvalidDatasetError(f"{where}: {message.encoding} image data holds {data.size} bytes, needs "
+                                  f"{max(step, row_bytes) * height} ({height} rows of {row_bytes}, step {step})")
+    return data[: step * height].reshape(height, step)[:, :row_bytes]
 
 
 def _compressed_image(message: Any, *, where: str) -> np.ndarray:

@@ -279,3 +279,112 @@ def test_joints_without_mapped_names_are_named_and_read_by_the_messages_names(st
     for index in (0, 1, 7, 20, 33):  # frames of both files, from messages in either order
         k = int(dataset[index]["frame_index"])
         np.testing.assert_array_equal(dataset[index]["observation.state"].numpy(), [-k, k, 100 + k])
+
+
+def _image_message(encoding, data, *, height, width, step, is_bigendian=0):
+    from rosbags.typesys import Stores, get_typestore
+
+    T = get_typestore(Stores.ROS2_HUMBLE).types
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="cam")
+    return T["sensor_msgs/msg/Image"](header=header, height=height, width=width, encoding=encoding,
+                                      is_bigendian=is_bigendian, step=step, data=np.frombuffer(data, np.uint8))
+
+
+@pytest.mark.parametrize("encoding, channels, order", [
+    ("rgb8", 3, [0, 1, 2]), ("bgr8", 3, [2, 1, 0]), ("8UC3", 3, [2, 1, 0]), ("rgba8", 4, [0, 1, 2]),
+    ("bgra8", 4, [2, 1, 0]), ("8UC4", 4, [2, 1, 0]), ("mono8", 1, [0, 0, 0]), ("8UC1", 1, [0, 0, 0]),
+])
+def test_eight_bit_encodings_arrive_as_rgb_with_row_padding_dropped(encoding, channels, order):
+    from flywheel.importers.extract import extract
+    from flywheel.importers.mapping import Source
+
+    pixels = np.random.default_rng(0).integers(0, 256, (5, 6, channels), dtype=np.uint8)
+    padded = np.concatenate([pixels.reshape(5, 6 * channels), np.full((5, 3), 77, np.uint8)], axis=1)  # 3 bytes of padding
+    message = _image_message(encoding, padded.tobytes(), height=5, width=6, step=6 * channels + 3)
+    image = extract(message, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+    np.testing.assert_array_equal(image, pixels[:, :, order])
+
+
+@pytest.mark.parametrize("encoding", ["rgb16", "bgr16", "mono16"])
+@pytest.mark.parametrize("big_endian", [0, 1])
+def test_sixteen_bit_encodings_keep_their_high_byte(encoding, big_endian):
+    from flywheel.importers.extract import extract
+    from flywheel.importers.mapping import Source
+
+    channels = 1 if encoding == "mono16" else 3
+    values = np.random.default_rng(1).integers(0, 65536, (4, 6, channels)).astype(">u2" if big_endian else "<u2")
+    message = _image_message(encoding, values.tobytes(), height=4, width=6, step=6 * channels * 2, is_bigendian=big_endian)
+    image = extract(message, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+    expected = (values.astype(np.int64) >> 8).astype(np.uint8)
+    expected = {"rgb16": expected, "bgr16": expected[:, :, ::-1], "mono16": np.repeat(expected, 3, axis=2)}[encoding]
+    np.testing.assert_array_equal(image, expected)
+
+
+@pytest.mark.parametrize("encoding, opencv_code", [("yuv422", "COLOR_YUV2RGB_UYVY"), ("uyvy", "COLOR_YUV2RGB_UYVY"),
+                                                   ("yuv422_yuy2", "COLOR_YUV2RGB_YUYV"), ("yuyv", "COLOR_YUV2RGB_YUYV")])
+def test_packed_yuv422_converts_as_opencv_does(encoding, opencv_code):
+    import cv2
+
+    from flywheel.importers.extract import extract
+    from flywheel.importers.mapping import Source
+
+    packed = np.random.default_rng(2).integers(16, 236, (6, 8, 2), dtype=np.uint8)  # 8 pixels a row, two bytes each
+    message = _image_message(encoding, packed.tobytes(), height=6, width=8, step=16)
+    image = extract(message, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+    reference = cv2.cvtColor(packed, getattr(cv2, opencv_code))
+    assert image.shape == reference.shape == (6, 8, 3)
+    assert np.abs(image.astype(int) - reference.astype(int)).max() <= 2  # OpenCV rounds in fixed point
+
+
+def test_unsupported_and_short_images_are_refused_naming_the_encoding():
+    from flywheel.importers.extract import extract
+    from flywheel.importers.mapping import Source
+
+    bayer = _image_message("bayer_rggb8", bytes(24), height=4, width=6, step=6)
+    with pytest.raises(InvalidDatasetError, match=r"f.mcap: image encoding 'bayer_rggb8' is not supported \(rgb8, bgr8"):
+        extract(bayer, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+    short = _image_message("rgba8", bytes(90), height=4, width=6, step=24)
+    with pytest.raises(InvalidDatasetError, match=r"f.mcap: rgba8 image data holds 90 bytes, needs 96 \(4 rows of 24"):
+        extract(short, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+    odd = _image_message("yuv422", bytes(30), height=3, width=5, step=10)
+    with pytest.raises(InvalidDatasetError, match="width 5 is odd"):
+        extract(odd, "sensor_msgs/msg/Image", Source(topic="/cam"), where="f.mcap")
+
+
+def test_float_and_compressed_depth_become_numeric_features(store, tmp_path):
+    """32FC1 (metres, NaN where nothing was measured: REP 118) and compressed_depth_image_transport's
+    16UC1 PNG behind its 12-byte header, as depth cameras' ROS drivers publish them."""
+    import cv2
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    metres = np.linspace(0.3, 4.0, 12 * 16, dtype=np.float32).reshape(12, 16)
+    metres[2, 3], metres[5, 7] = np.nan, np.inf
+    millimetres = (np.arange(12 * 16, dtype=np.uint16).reshape(12, 16) * 97) % 6000
+    encoded, png = cv2.imencode(".png", millimetres)  # what the transport itself calls (cv::imencode)
+    assert encoded
+    path = tmp_path / "depth.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        raw = writer.register_msgdef("sensor_msgs/msg/Image", ts.generate_msgdef("sensor_msgs/msg/Image", ros_version=2)[0])
+        packed = writer.register_msgdef("sensor_msgs/msg/CompressedImage",
+                                        ts.generate_msgdef("sensor_msgs/msg/CompressedImage", ros_version=2)[0])
+        for k in range(5):
+            t = 10**9 + k * 100_000_000
+            header = {"stamp": _stamp(t), "frame_id": "cam"}
+            writer.write_message("/depth/float", raw, {"header": header, "height": 12, "width": 16, "encoding": "32FC1",
+                                                       "is_bigendian": 0, "step": 64, "data": (metres + k).tobytes()},
+                                 log_time=t, publish_time=t)
+            writer.write_message("/depth/compressed", packed, {"header": header, "format": "16UC1; compressedDepth png",
+                                                               "data": bytes(12) + png.tobytes()}, log_time=t, publish_time=t)
+        writer.finish()
+    (tmp_path / "depth.toml").write_text('fps = 10\ntask = "t"\n[features."observation.depth.float"]\n'
+                                         'sources = [{ topic = "/depth/float" }]\n'
+                                         '[features."observation.depth.packed"]\nsources = [{ topic = "/depth/compressed" }]\n')
+    version = import_recordings(store, [str(path)], load_mapping(tmp_path / "depth.toml"), into="D_depth").commit.version
+    frame = LeRobotDataset("t/d", root=store.path(version), video_backend="pyav")[3]
+    expected = np.where(np.isfinite(metres), metres + 3, 0.0).astype(np.float32)
+    np.testing.assert_array_equal(frame["observation.depth.float"].numpy(), expected)
+    np.testing.assert_array_equal(frame["observation.depth.packed"].numpy(), millimetres.astype(np.float32))
