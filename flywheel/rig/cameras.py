@@ -41,6 +41,9 @@ class CameraSetup:
             raise UsageError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
         if self.resolution < 32:
             raise UsageError(f"--resolution {self.resolution}: at least 32 px (the video encoder needs it)")
+        if self.resolution % 2:  # 4:2:0 video shares each colour sample between two pixels of a row and a column
+            raise UsageError(f"--resolution {self.resolution}: give an even number of px (the video encoders "
+                             f"need one), e.g. {self.resolution + 1}")
         if self.resolution > MAX_RESOLUTION:  # 100 000 px aborted the renderer; 4096 px took 6 s a frame here
             raise UsageError(f"--resolution {self.resolution}: at most {MAX_RESOLUTION} px")
 

@@ -94,9 +94,21 @@ class SynergyCopilot:
 
 
 COPILOTS: dict[str, Callable[[str | None], Copilot]] = {
-    "force": lambda argument: ForceAdaptiveCopilot(**({"gain": float(argument)} if argument else {})),
+    "force": lambda argument: ForceAdaptiveCopilot(**({"gain": _gain(argument)} if argument else {})),
     "synergy": lambda argument: SynergyCopilot(),
 }
+
+
+def _gain(text: str) -> float:
+    """force:GAIN's k, in 1/N: a finite number, zero or more (0 closes at the free-space rate whatever it touches)."""
+    try:
+        gain = float(text)
+    except ValueError:
+        gain = float("nan")
+    if not np.isfinite(gain) or gain < 0:
+        raise ValueError(f"the gain {text!r} is not a number of 1/N, 0 or more (the default is "
+                         f"{ForceAdaptiveCopilot.gain}, e.g. force:0.8)")
+    return gain
 
 
 def register_copilot(name: str, factory: Callable[[str | None], Copilot]) -> None:

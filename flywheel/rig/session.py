@@ -51,7 +51,7 @@ class CollectRequest:
     sim: str | None = None
     policies: str | None = None  # where policies (--policy, --copilot lstm:NAME) are looked up
     policy: str | None = None  # corrective mode: the trained policy that drives until the corrector takes over
-    takeover_after: float = DEFAULT_TAKEOVER_S  # corrective mode: the policy's time alone (simulated seconds)
+    takeover_after: float | None = None  # corrective mode: the policy's time alone (simulated s; default 20)
     message: str = ""
     user: str = ""
 
@@ -133,7 +133,8 @@ def resolved(request: CollectRequest) -> CollectRequest:
 
         spec = driver_spec(Path(request.policies), request.policy)
         return replace(request, policy=spec.label,
-                       resolution=spec.resolution if request.resolution is None else request.resolution)
+                       resolution=spec.resolution if request.resolution is None else request.resolution,
+                       takeover_after=DEFAULT_TAKEOVER_S if request.takeover_after is None else request.takeover_after)
     return request if request.resolution is not None else replace(request, resolution=DEFAULT_RESOLUTION)
 
 
@@ -187,6 +188,9 @@ def validate_policy(request: CollectRequest) -> None:
         if request.policy is not None:
             raise UsageError(f"--policy {request.policy}: only --mode corrective runs a policy; drop --policy or "
                              "collect with --mode corrective")
+        if request.takeover_after is not None:
+            raise UsageError(f"--takeover-after {request.takeover_after:g}: only --mode corrective hands over from a "
+                             "policy; drop --takeover-after or collect with --mode corrective")
         return
     if request.policy is None:
         raise UsageError("--mode corrective needs the policy to correct: add --policy NAME[@vN] (a uni or uni-ahfe "

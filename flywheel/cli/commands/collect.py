@@ -34,10 +34,10 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--policy", metavar="POLICY[@vN]",
                      help="corrective mode: the trained uni/uni-ahfe policy that drives arm and hand until the "
                           "operator takes over")
-    cmd.add_argument("--takeover-after", type=float, default=DEFAULT_TAKEOVER_S, metavar="SECONDS",
+    cmd.add_argument("--takeover-after", type=float, metavar="SECONDS",
                      help="corrective mode: the policy's time to finish alone before the corrector takes over "
                           "(it also takes over when the policy stalls, makes no progress towards the object or "
-                          "drops it; default 20, as long as an eval trial)")
+                          f"drops it; default {DEFAULT_TAKEOVER_S:g}, as long as an eval trial)")
     cmd.add_argument("--embodiment", default="xhand", choices=("xhand", "ryh2"))
     cmd.add_argument("--resolution", type=int, metavar="PX",
                      help="camera images are PX x PX (default: the policy's in corrective mode, else 128)")
