@@ -92,6 +92,9 @@ def test_bad_requests_fail_with_one_line(trained):
         evaluate(_request(root, policy_options=(("dim", 8),)))
     with pytest.raises(UsageError, match="n_action_steps 99 exceeds chunk_size"):
         evaluate(_request(root, policy_options=(("n_action_steps", 99),)))
+    for name, value in (("n_action_steps", 0), ("num_steps", 0), ("sample_average", 1.5)):  # were tracebacks
+        with pytest.raises(UsageError, match=f"{name} {value} must be a whole number, at least 1"):
+            evaluate(_request(root, policy_options=((name, value),)))
     with pytest.raises(UsageError, match="temporal_ensemble 'fast' must be a finite number"):
         evaluate(_request(root, policy_options=(("temporal_ensemble", "fast"),)))
     if not torch.cuda.is_available():

@@ -102,10 +102,11 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        for name in ("chunk_size", "n_action_steps", "num_steps", "sample_average"):  # 0 left the action queue empty at the first step
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} {getattr(self, name)!r} must be a whole number, at least 1")
         if self.n_action_steps > self.chunk_size:
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
-        if self.sample_average < 1:
-            raise ValueError(f"sample_average {self.sample_average} must be at least 1")
         if self.temporal_ensemble is not None:
             checked_coefficient(self.temporal_ensemble)
         if self.dim % 2 or self.dim % self.heads:
