@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -24,6 +23,7 @@ from typing import Any, Callable
 from flywheel.errors import ConflictError, NotFoundError, UsageError
 from flywheel.locks import held_exclusively
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
+from flywheel.text_files import replace_text
 from flywheel.store.staging import crashpoint
 from flywheel.store.store import Store
 
@@ -116,10 +116,7 @@ class IterationState:
         self.save()
 
     def save(self) -> None:
-        partial = self.path.with_name(f".{self.path.name}.partial")
-        partial.write_text(json.dumps({"plan": self.plan.to_json(), "done": self.done}, indent=2) + "\n",
-                           encoding="utf-8")
-        os.replace(partial, self.path)
+        replace_text(self.path, json.dumps({"plan": self.plan.to_json(), "done": self.done}, indent=2) + "\n")
 
     @classmethod
     def read(cls, path: Path) -> IterationState:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from flywheel.iteration import IterationPlan, IterationRequest, IterationState
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.records import Version
 from flywheel.store.store import Store
+from flywheel.text_files import replace_text
 
 GRID = "observation.tactile.grid"
 
@@ -97,7 +97,7 @@ def evaluate_stage(store: Store, registry: PolicyRegistry, state: IterationState
     for label in (plan.policy, state.done["train"]["policy"]):
         path = _report_path(state, label)
         if not _complete_report(path):
-            _write_report(_evaluation(registry, plan, label, request, progress=progress), path)
+            _evaluation(registry, plan, label, request, progress=progress).write(path)
         reports[label] = str(path)
     return {"reports": reports}
 
@@ -115,7 +115,7 @@ def report_stage(store: Store, registry: PolicyRegistry, state: IterationState, 
     written = {}
     for kind, suffix in (("markdown", ".md"), ("svg", ".svg")):
         target = stem.with_suffix(suffix)
-        _replace_text(target, render(kind, comparison))
+        replace_text(target, render(kind, comparison))
         written[kind] = str(target)
     before, after = comparison.iterations[-2:]
     change = comparison.changes[-1]
@@ -212,12 +212,3 @@ def _complete_report(path: Path) -> bool:
     except (OSError, ValueError):
         return False
 
-
-def _write_report(report, path: Path) -> None:
-    _replace_text(path, json.dumps(report.summary(), indent=2) + "\n")
-
-
-def _replace_text(path: Path, text: str) -> None:
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(text, encoding="utf-8")
-    os.replace(partial, path)

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
+
+from flywheel.errors import UsageError
 
 
 def common_options() -> argparse.ArgumentParser:
@@ -36,3 +40,16 @@ def add_group(subparsers, name: str, *, help: str, example: str, common: argpars
     parser = add_command(subparsers, name, help=help, example=example, common=common)
     verbs = parser.add_subparsers(dest=f"{name}_verb", metavar="VERB", required=True)
     return parser, verbs
+
+
+def checked_output(flag: str, path: Path | str) -> Path:
+    """A file an option will write, refused now if it cannot be (before a long run whose result it holds)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{flag} {path}: is a folder; give a file name inside it, e.g. {path / 'out'}")
+    if not path.parent.is_dir():
+        raise UsageError(f"{flag} {path}: folder {path.parent} does not exist; create it or write elsewhere")
+    if not os.access(path.parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UsageError(f"{flag} {path}: not writable here; choose another place")
+    return path
+

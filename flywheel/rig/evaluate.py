@@ -103,7 +103,9 @@ class EvalReport:
 
     def write(self, path: Path) -> None:
         """The summary as the JSON file `flywheel eval --report` writes and `flywheel report` reads."""
-        Path(path).write_text(json.dumps(self.summary(), indent=2) + "\n", encoding="utf-8")
+        from flywheel.text_files import replace_text
+
+        replace_text(path, json.dumps(self.summary(), indent=2) + "\n")  # whole or not at all: CI reads it
 
 
 def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | None = None) -> EvalReport:

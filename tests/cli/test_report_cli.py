@@ -23,3 +23,6 @@ def test_report_writes_markdown_and_svg_and_gates_by_exit_code(cli, write_report
     assert not (tmp_path / "bad.md").exists()  # refused before anything was written
     code, _, err = cli("report", str(old), "nowhere.json")
     assert code == EXIT_CODES[UsageError] and "nowhere.json: no such report" in err and err.count("\n") == 1
+    code, out, err = cli("report", str(old), "--markdown", "r.md", "--svg", "missing/r.svg")
+    assert code == EXIT_CODES[UsageError] and "--svg missing/r.svg: folder missing does not exist" in err and out == ""
+    assert "| 2 | pi@v2 |" in (tmp_path / "r.md").read_text()  # neither file written: the earlier one stays

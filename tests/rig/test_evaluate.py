@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -133,6 +134,20 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     assert code == 0 and "/1 trials succeeded" in out and "touched the object in 0, lifted it in 0, median closest" in out
     code, _, err = cli("eval", "nope", "--trials", "1")
     assert code == 4 and "no policy named 'nope'" in err
+
+
+def test_eval_refuses_a_report_it_could_not_write_before_any_trial(trained, cli, workspace, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(trained[0]))
+    import flywheel.rig.evaluate as evaluation
+
+    def no_trials(*args, **kwargs):
+        raise AssertionError("trials ran although their report could not be written")
+
+    monkeypatch.setattr(evaluation, "evaluate", no_trials)
+    for target, message in ((tmp_path / "no" / "eval.json", "folder .*no does not exist; create it"),
+                            (tmp_path, "is a folder; give a file name inside it")):
+        code, _, err = cli("eval", "pi_uni", "--trials", "1", "--renderer", "tiny", "--report", str(target))
+        assert code != 0 and re.search(rf"--report .*: {message}", err) and len(err.strip().splitlines()) == 1
 
 
 def test_a_trial_starts_from_the_observation_a_session_recorded_for_that_seed(rig_session, rig_request):

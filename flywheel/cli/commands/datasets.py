@@ -6,7 +6,7 @@ from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
-from flywheel.errors import IntegrityError, UsageError
+from flywheel.errors import IntegrityError
 from flywheel.cli.parsing import add_command, add_group
 from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied, summary_verb
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, table, version_json
-from flywheel.cli.parsing import add_command, add_group
+from flywheel.cli.parsing import add_command, add_group, checked_output
+from flywheel.text_files import replace_text
 from flywheel.errors import UsageError
 
 VERBS = ("list", "show", "set")
@@ -118,12 +119,8 @@ def _write_episode_svg(view, plotted: list[str], *, frames: int, target: Path) -
     from flywheel.algebra.episode_view import episode_frames, episode_signals
     from flywheel.episode_plot import episode_svg
 
-    if not target.parent.is_dir():
-        raise UsageError(f"--svg {target}: folder {target.parent} does not exist")
-    picture = episode_svg(view, episode_signals(view, plotted), episode_frames(view, count=frames))
-    partial = target.with_name(f".{target.name}.partial")
-    partial.write_text(picture, encoding="utf-8")
-    partial.replace(target)
+    checked_output("--svg", target)
+    replace_text(target, episode_svg(view, episode_signals(view, plotted), episode_frames(view, count=frames)))
 
 
 def _print_view(view, *, svg: Path | None) -> None:

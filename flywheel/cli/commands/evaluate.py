@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import sys
 from contextlib import nullcontext
-from pathlib import Path
 
 from flywheel.cli.context import Context
-from flywheel.cli.parsing import add_command
+from flywheel.cli.parsing import add_command, checked_output
 from flywheel.rig.benchmarks import EVAL_MODES
 
 
@@ -44,6 +43,7 @@ def run_eval(ctx: Context) -> int:
     from flywheel.samples import quiet_native_stderr
 
     args = ctx.args
+    report_path = checked_output("--report", args.report) if args.report else None  # before the trials, not after
     request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), renderer=args.renderer,
                           device=args.device, **_settings(args),
                           policy_options=tuple(parse_assignment(option, reserved=(), example="sample_average=8")
@@ -58,8 +58,8 @@ def run_eval(ctx: Context) -> int:
     with nullcontext(sys.stderr) if getattr(args, "debug", False) else quiet_native_stderr() as stream:
         report = evaluate(request, on_trial=lambda trial: progress(trial, stream))
     summary = report.summary()
-    if args.report:
-        report.write(Path(args.report))
+    if report_path is not None:
+        report.write(report_path)
     on = f"benchmark {request.benchmark}: " if request.benchmark else ""
     ctx.emit(summary, lambda: print(f"{report.policy}: {report.successes}/{len(report.trials)} trials succeeded "
                                     f"({on}{request.mode}, {request.objects} objects, seeds {request.seed}.."

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from flywheel.cli.context import Context
-from flywheel.cli.parsing import add_command
+from flywheel.cli.parsing import add_command, checked_output
+from flywheel.text_files import replace_text
 
 
 def register(subparsers, common) -> None:
@@ -30,10 +31,11 @@ def run_report(ctx: Context) -> int:
 
     args = ctx.args
     checked_threshold(args.fail_below)  # before any file is written or anything printed
+    targets = {name: checked_output(f"--{name}", target) for name, target in (("markdown", args.markdown),
+                                                                               ("svg", args.svg)) if target is not None}
     comparison = compare_reports(list(args.reports))
-    for name, target in (("markdown", args.markdown), ("svg", args.svg)):
-        if target is not None:
-            target.write_text(render(name, comparison), encoding="utf-8")
+    for name, target in targets.items():
+        replace_text(target, render(name, comparison))
 
     def human() -> None:
         rows = table_rows(comparison)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import table
