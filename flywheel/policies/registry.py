@@ -78,7 +78,7 @@ class PolicyRegistry:
         return sorted(found, key=lambda v: (v.name, v.seq))
 
     def resolve(self, text: str) -> PolicyVersion:
-        ref = parse_reference(text)
+        ref = parse_reference(text, what="policy name")
         versions = self.versions(ref.name)
         if not versions:
             if self.retired(ref.name):
@@ -103,7 +103,7 @@ class PolicyRegistry:
     def register(self, name: str, staged: Path, card: dict[str, Any], *, seq: int | None = None) -> PolicyVersion:
         """Move a staged folder (weights written) into place as the next version of `name` (or as
         `name@v<seq>`, which must be free), with its card."""
-        parse_reference(name)
+        parse_reference(name, what="policy name")
         (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
         with self.locked():
             existing = self.versions(name)

@@ -45,10 +45,10 @@ def validate_tag(tag: str) -> str:
     return tag
 
 
-def parse_reference(text: str) -> Reference:
+def parse_reference(text: str, *, what: str = "dataset name") -> Reference:
     """Parse `NAME[@SELECTOR]`; the selector is checked for syntax only."""
     name, sep, selector = text.partition("@")
-    validate_name(name)
+    validate_name(name, what=what)
     if not sep:
         return Reference(name, None)
     if not selector:

@@ -14,6 +14,7 @@ import torch
 from flywheel import __version__
 from flywheel.errors import UsageError
 from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
+from flywheel.store.refs import validate_name
 from flywheel.store.store import Store
 from flywheel.train.data import Episodes, check_features, load_episodes, split_episodes
 from flywheel.train.loop import RunCheckpoints, run_steps
@@ -43,6 +44,7 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
     from flywheel.policies.pi0_support import training_unavailable
     from flywheel.train.vla import HAND_ONLY, PI0_RECIPES, VLA_RECIPES
 
+    validate_name(into, what="policy name")
     recipe = None if recipe_name in VLA_RECIPES or recipe_name in PI0_RECIPES else find_recipe(recipe_name)
     if recipe_name in PI0_RECIPES and (missing := training_unavailable(recipe_name)) is not None:
         raise missing

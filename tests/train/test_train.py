@@ -249,6 +249,14 @@ def test_vla_settings_and_learning_rate_come_from_the_command_line(cli, workspac
     with pytest.raises(UsageError, match="n_action_steps 9 exceeds chunk_size"):
         train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
               settings=TrainSettings(steps=1, policy_options=(("n_action_steps", 9), ("chunk_size", 4))))
+    for name, value, message in (("image_size", 4, "image_size 4 must be a whole number, at least 8 px"),
+                                 ("image_size", 0, "at least 8 px"), ("dim", 0, "dim 0 must be a whole number"),
+                                 ("heads", 0, "heads 0 must be"), ("n_action_steps", 0, "n_action_steps 0 must be")):
+        with pytest.raises(UsageError, match=message):  # were tracebacks from torch, or a zero division
+            train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
+                  settings=TrainSettings(steps=1, policy_options=((name, value),)))
+    with pytest.raises(UsageError, match="invalid policy name 'bad name'"):
+        train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="bad name", settings=TrainSettings(steps=1))
     assert cli("datasets", "add", "D_cli", str(long_source))[0] == 0
     code, out, _ = cli("train", "uni", "--data", "D_cli", "--into", "cli", "--steps", "1", "--batch-size", "2",
                        "--lr", "2e-4", "--set", "cameras=[\"wrist\"]", "--set", "dim=32", "--json")

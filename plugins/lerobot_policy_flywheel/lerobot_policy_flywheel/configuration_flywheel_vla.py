@@ -13,6 +13,7 @@ from flywheel.policies.ensemble import checked_coefficient
 TACTILE_FORCE = "observation.tactile.force"
 TACTILE_LATENT = "observation.tactile.latent"
 TACTILE_GRID = "observation.tactile.grid"
+MIN_IMAGE_SIZE = 8  # px; two stride-2 convolutions leave a 2 x 2 map for the spatial softmax
 
 
 @dataclass
@@ -55,6 +56,11 @@ class FlywheelOptions:
         read = {"observation.state", TACTILE_FORCE, TACTILE_LATENT, *self.used_image_keys,
                 *((TACTILE_GRID,) if self.tactile_encoder else ())}
         return [key for key in self.input_features if key in read]
+
+
+def _check_whole(name: str, value: object, *, least: int, why: str = "") -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise ValueError(f"{name} {value!r} must be a whole number, at least {least}{why}")
 
 
 @PreTrainedConfig.register_subclass("flywheel_vla")
@@ -102,9 +108,10 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("chunk_size", "n_action_steps", "num_steps", "sample_average"):  # 0 left the action queue empty at the first step
-            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ValueError(f"{name} {getattr(self, name)!r} must be a whole number, at least 1")
+        for name in ("chunk_size", "n_action_steps", "num_steps", "sample_average", "dim", "heads", "layers"):
+            _check_whole(name, getattr(self, name), least=1)  # n_action_steps 0 left the action queue empty
+        _check_whole("image_size", self.image_size, least=MIN_IMAGE_SIZE,
+                     why=" px (the encoder's two stride-2 convolutions leave smaller images nothing to locate)")
         if self.n_action_steps > self.chunk_size:
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
         if self.temporal_ensemble is not None:
