@@ -118,11 +118,25 @@ def _tokens(text: str) -> list[tuple[str, Any, int]]:
     return found
 
 
+MAX_NESTING = 100  # far beyond a hand-written query, well inside Python's recursion limit
+
+
 class _Parser:
     def __init__(self, text: str) -> None:
         self.text = text
         self.tokens = _tokens(text)
         self.at = 0
+        self.depth = 0  # open parentheses and `not`s: the parser recurses once for each
+
+    def nested(self, parse: Callable[[], Node]) -> Node:
+        if self.depth >= MAX_NESTING:
+            raise UsageError(f"--where: the expression nests parentheses and 'not' more than {MAX_NESTING} deep "
+                             f"(at {self.tokens[self.at][2]}); write it flatter")
+        self.depth += 1
+        try:
+            return parse()
+        finally:
+            self.depth -= 1
 
     def fail(self, expected: str) -> UsageError:
         if self.at < len(self.tokens):
@@ -167,7 +181,7 @@ class _Parser:
     def negation(self) -> Node:
         if self.peek("keyword", "not"):
             self.at += 1
-            return Not(self.negation())
+            return Not(self.nested(self.negation))
         return self.comparison()
 
     def comparison(self) -> Node:
@@ -207,7 +221,7 @@ class _Parser:
             return Field(self.take("field"))
         if self.peek("op", "("):
             self.at += 1
-            node = self.disjunction()
+            node = self.nested(self.disjunction)
             self.take("op", ")", expected="')'")
             return node
         raise self.fail("a field, a literal or '('")

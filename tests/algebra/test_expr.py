@@ -90,6 +90,15 @@ def test_malformed_expressions_are_refused_with_a_position(text):
     assert "--where" in str(caught.value)
 
 
+@pytest.mark.parametrize("depth, wrap", [(5000, lambda inner, n: "(" * n + inner + ")" * n),
+                                         (5000, lambda inner, n: "not " * n + inner)])
+def test_deep_nesting_is_refused_in_one_line_and_a_hundred_levels_parse(depth, wrap):
+    with pytest.raises(UsageError, match="nests parentheses and 'not' more than 100 deep"):  # was a RecursionError
+        compile_where(wrap("length > 3", depth), FIELDS)
+    matches = compile_where(wrap("length > 3", 100), FIELDS)
+    assert matches({"length": 4}) is True
+
+
 def test_unknown_fields_list_the_known_ones():
     with pytest.raises(UsageError, match="unknown field 'sucess'; known fields: length, mode, object, seed, success"):
         compile_where("sucess == true", FIELDS)
