@@ -119,6 +119,19 @@ def _is_integer(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)  # JSON's true is no seed or frame
 
 
+def parse_assignments(texts: Sequence[str], *, reserved: Collection[str] = RESERVED,
+                      example: str = "success=true or operator=alice") -> tuple[tuple[str, Any], ...]:
+    """Several `key=value`s, each key once (a repeated one is refused, not the later silently taken)."""
+    pairs = tuple(parse_assignment(text, reserved=reserved, example=example) for text in texts)
+    keys = [key for key, _ in pairs]
+    repeated = next((key for key in keys if keys.count(key) > 1), None)
+    if repeated is not None:
+        raise UsageError(f"{repeated!r} is given {keys.count(repeated)} times "
+                         f"({', '.join(repr(text) for text in texts if text.partition('=')[0].strip() == repeated)}); "
+                         "give it once")
+    return pairs
+
+
 def parse_assignment(text: str, *, reserved: Collection[str] = RESERVED,
                      example: str = "success=true or operator=alice") -> tuple[str, Any]:
     """`key=value` from the command line; values are JSON when they parse (true, 3, null), else strings."""

@@ -25,3 +25,18 @@ def test_a_remapped_range_holds_exactly_the_output_frames_whose_source_frame_it_
     remapped = remap_frame_ranges({"recovery_frames": source}, positions)["recovery_frames"] or []
     expected = [[j for j, p in enumerate(positions) if start <= p < end] for start, end in source]
     assert [list(range(*r)) for r in remapped] == [frames for frames in expected if frames]
+
+
+@given(st.lists(st.sampled_from(["success", "operator", "seed", "note"]), min_size=1, max_size=6))
+def test_a_key_given_twice_is_refused_and_keys_given_once_are_kept_in_order(keys):
+    import pytest
+
+    from flywheel.episode_meta import parse_assignments
+    from flywheel.errors import UsageError
+
+    texts = [f"{key}={index}" for index, key in enumerate(keys)]
+    if len(set(keys)) < len(keys):  # the later value used to win silently
+        with pytest.raises(UsageError, match="is given [0-9]+ times .*; give it once"):
+            parse_assignments(texts)
+    else:
+        assert parse_assignments(texts) == tuple((key, index) for index, key in enumerate(keys))

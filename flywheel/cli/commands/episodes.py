@@ -161,9 +161,9 @@ def _cell(value) -> str:
 
 def run_set(ctx: Context) -> int:
     from flywheel.algebra.episodes import set_metadata
-    from flywheel.episode_meta import parse_assignment
+    from flywheel.episode_meta import parse_assignments
 
-    values = dict(parse_assignment(text) for text in ctx.args.assignments)
+    values = dict(parse_assignments(ctx.args.assignments))
     result = set_metadata(ctx.store, ctx.args.reference, episodes=ctx.args.episode, values=values, into=ctx.args.into,
                           message=ctx.args.message, user=ctx.config.user)
     version = result.version

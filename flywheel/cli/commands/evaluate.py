@@ -38,7 +38,7 @@ def register(subparsers, common) -> None:
 
 
 def run_eval(ctx: Context) -> int:
-    from flywheel.episode_meta import parse_assignment
+    from flywheel.episode_meta import parse_assignments
     from flywheel.rig.evaluate import EvalRequest, evaluate
     from flywheel.samples import quiet_native_stderr
 
@@ -46,8 +46,7 @@ def run_eval(ctx: Context) -> int:
     report_path = checked_output("--report", args.report) if args.report else None  # before the trials, not after
     request = EvalRequest(policy=args.policy, policies=str(ctx.config.policies_root), renderer=args.renderer,
                           device=args.device, **_settings(args),
-                          policy_options=tuple(parse_assignment(option, reserved=(), example="sample_average=8")
-                                               for option in args.options))
+                          policy_options=parse_assignments(args.options, reserved=(), example="sample_average=8"))
 
     def progress(trial, stream) -> None:
         if not ctx.json and not ctx.quiet:

@@ -46,7 +46,7 @@ def register(subparsers, common) -> None:
 
 
 def run_iterate(ctx: Context) -> int:
-    from flywheel.episode_meta import parse_assignment
+    from flywheel.episode_meta import parse_assignments
     from flywheel.iteration import IterationRequest, gates, iterate, preview
     from flywheel.policies.registry import PolicyRegistry
     from flywheel.report import checked_threshold
@@ -55,7 +55,7 @@ def run_iterate(ctx: Context) -> int:
     checked_threshold(args.fail_below)
 
     def assignments(given: list[str] | None, example: str):
-        return None if given is None else tuple(parse_assignment(o, reserved=(), example=example) for o in given)
+        return None if given is None else parse_assignments(given, reserved=(), example=example)
 
     request = IterationRequest(
         policy=args.policy, benchmark=args.benchmark, episodes=args.episodes, collect_seed=args.collect_seed,

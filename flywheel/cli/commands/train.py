@@ -78,7 +78,7 @@ def _registry(ctx: Context):
 
 
 def run_train(ctx: Context) -> int:
-    from flywheel.episode_meta import parse_assignment
+    from flywheel.episode_meta import parse_assignments
     from flywheel.errors import UsageError
     from flywheel.train.run import TrainSettings, train
 
@@ -93,9 +93,8 @@ def run_train(ctx: Context) -> int:
                                            checkpoint_every=args.checkpoint_every,
                                            tactile_encoder=args.tactile_encoder, learning_rate=args.lr,
                                            pretrained=args.pretrained,
-                                           policy_options=tuple(parse_assignment(option, reserved=(),
-                                                                                 example="image_size=64")
-                                                                for option in args.options)),
+                                           policy_options=parse_assignments(args.options, reserved=(),
+                                                                            example="image_size=64")),
                     progress=ctx.config.progress)
     losses = version.card["losses"]
     validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
