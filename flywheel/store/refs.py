@@ -37,11 +37,16 @@ def validate_name(name: str, *, what: str = "dataset name") -> str:
     return name
 
 
+LATEST = "latest"  # NAME@latest is NAME: the newest version, never a tag that could lag behind it
+
+
 def validate_tag(tag: str) -> str:
     """Return `tag` if usable as a tag: a valid name that cannot be read as a sequence number."""
     validate_name(tag, what="tag")
     if _SEQUENCE.fullmatch(tag):
         raise UsageError(f"invalid tag {tag!r}: 'v<number>' is reserved for version numbers")
+    if tag == LATEST:
+        raise UsageError(f"invalid tag {tag!r}: NAME@{LATEST} always means the newest version; choose another tag")
     return tag
 
 
@@ -54,7 +59,7 @@ def parse_reference(text: str, *, what: str = "dataset name") -> Reference:
     if not selector:
         raise UsageError(f"empty version in reference {text!r}: use NAME@v3, NAME@<id prefix> or NAME@<tag>")
     validate_name(selector, what="version selector")
-    return Reference(name, selector)
+    return Reference(name, None if selector == LATEST else selector)
 
 
 def sequence_number(selector: str) -> int | None:

@@ -110,6 +110,7 @@ def test_tags_on_add_and_every_reference_form(store, sample_source, other_source
     v2 = add_dataset(store, "D_uni", other_source).version
     assert store.resolve("D_uni").key == v2.key
     assert store.resolve("D_uni@v1").key == v1.key
+    assert store.resolve("D_uni@latest").key == v2.key
     assert store.resolve("D_uni@baseline").key == v1.key
     assert store.resolve(f"D_uni@{v2.id[:8]}").key == v2.key
     assert store.resolve(f"D_uni@{v1.id}").key == v1.key

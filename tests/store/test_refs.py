@@ -8,10 +8,16 @@ from flywheel.store.refs import Reference, looks_like_id_prefix, parse_reference
 names = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,40}", fullmatch=True)
 
 
-@given(name=names, selector=st.one_of(st.none(), names))
+@given(name=names, selector=st.one_of(st.none(), names.filter(lambda selector: selector != "latest")))
 def test_parse_roundtrips_every_valid_reference(name, selector):
     ref = Reference(name, selector)
     assert parse_reference(str(ref)) == ref
+
+
+def test_latest_names_the_newest_version_and_cannot_be_a_tag():
+    assert parse_reference("D_uni@latest") == parse_reference("D_uni") == Reference("D_uni", None)
+    with pytest.raises(UsageError, match="NAME@latest always means the newest version; choose another tag"):
+        validate_tag("latest")  # a tag of that name pointed at an old version while the messages said "latest is v5"
 
 
 @given(text=st.text(min_size=1, max_size=30).filter(lambda t: "@" not in t))

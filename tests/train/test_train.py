@@ -28,6 +28,7 @@ def test_lstm_recipe_trains_registers_and_is_deterministic(store, tmp_path, long
     a, b = load_file(str(first.path / "model.safetensors")), load_file(str(second.path / "model.safetensors"))
     assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)  # same seed, same weights
     assert registry.resolve("copilot").seq == 2 and registry.resolve("copilot@v1").path == first.path
+    assert registry.resolve("copilot@latest").seq == 2
 
 
 def test_fewer_than_ten_episodes_hold_none_out_and_report_no_validation_loss(store, tmp_path, long_source):
