@@ -36,7 +36,7 @@ class TransferReport:
     present: list[VersionKey] = field(default_factory=list)
     renumbered: dict[VersionKey, VersionKey] = field(default_factory=dict)  # here -> there, under `renumber`
     bytes_copied: int = 0
-    bytes_linked: int = 0  # bodies the receiving store already held
+    bytes_linked: int = 0  # bodies linked, not copied: held there before, or copied for an earlier version
     tagged: list[tuple[VersionKey, str]] = field(default_factory=list)  # tags set there (under `tags`)
 
 

@@ -292,7 +292,8 @@ def run_transfer(ctx: Context) -> int:
         verb = summary_verb(ctx.args.direction, dry_run=dry)
         done = "to copy" if dry else "copied"
         print(f"{verb} {data['store']}: {len(report.copied)} version(s) {done}, {len(report.present)} already there; "
-              f"{human_bytes(report.bytes_copied)} {done}, {human_bytes(report.bytes_linked)} already held"
+              f"{human_bytes(report.bytes_copied)} {done}, {human_bytes(report.bytes_linked)} linked (held there, "
+              "or copied once already for another version)"
               + (" (nothing written)" if dry else ""))
 
     ctx.emit(data, human)
