@@ -130,19 +130,21 @@ def write_rosbag1(path: Path, *, compressed: bool = False, **options) -> Path:
     return path
 
 
-def write_mcap(path: Path, *, compressed: bool = False, stored_order: str = "time", **options) -> Path:
+def write_mcap(path: Path, *, compressed: bool = False, stored_order: str = "time", chunk_bytes: int | None = None,
+               **options) -> Path:
     """A plain MCAP file written with mcap_ros2's writer (ROS 2 CDR), message definitions embedded.
 
     `stored_order` "time" writes messages in log-time order, as recorders do; "reversed" writes them last to
     first, in one chunk; "reversed-chunks" writes each message in a chunk of its own, last to first, so the
-    chunk index itself is out of time order. Both are legal MCAP: readers order by log time.
+    chunk index itself is out of time order. Both are legal MCAP: readers order by log time. `chunk_bytes`
+    sets the writer's chunk size (a recorder's files hold many chunks).
     """
     from mcap_ros2.writer import Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     events = scene(compressed=compressed, **options)
-    chunk_size = {"time": 1024 * 1024, "reversed": 2**30, "reversed-chunks": 1}[stored_order]
+    chunk_size = chunk_bytes or {"time": 1024 * 1024, "reversed": 2**30, "reversed-chunks": 1}[stored_order]
     if stored_order != "time":
         events = events[::-1]
     with open(path, "wb") as stream:

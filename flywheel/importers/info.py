@@ -40,6 +40,7 @@ class TopicInfo:
 class RecordingInfo:
     path: Path
     topics: list[TopicInfo]
+    cut: str | None = None  # where a cut MCAP file ends (the topics count what comes before)
 
     @property
     def start_ns(self) -> int | None:
@@ -56,12 +57,13 @@ class RecordingInfo:
         return {"path": str(self.path), "start": origin / 1e9 if self.start_ns is not None else None,
                 "end": self.end_ns / 1e9 if self.end_ns is not None else None,
                 "duration": (self.end_ns - origin) / 1e9 if self.end_ns is not None else 0.0,
-                "messages": sum(t.count for t in self.topics), "topics": [t.to_json(origin) for t in self.topics]}
+                "messages": sum(t.count for t in self.topics), "cut": self.cut,
+                "topics": [t.to_json(origin) for t in self.topics]}
 
 
 def recording_info(path: Path) -> RecordingInfo:
     """Counts, rates, time span and largest gaps of every topic (one pass over message times)."""
-    recording = open_recording(path)
+    recording = open_recording(path, recover=True)  # a cut file: what is readable, and where it was cut
     try:
         infos = {name: TopicInfo(name, summary.msgtype) for name, summary in sorted(recording.topics().items())}
         previous: dict[str, int] = {}
@@ -80,6 +82,7 @@ def recording_info(path: Path) -> RecordingInfo:
             previous[topic] = stamp
         for name, info in infos.items():
             info.gaps = sorted(gaps[name], reverse=True)
-        return RecordingInfo(Path(path), list(infos.values()))
+        cut = getattr(recording, "cut", None)
+        return RecordingInfo(Path(path), list(infos.values()), cut=cut.describe() if cut is not None else None)
     finally:
         recording.close()

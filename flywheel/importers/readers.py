@@ -15,6 +15,7 @@ from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
 from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
+from flywheel.importers.mcap_recover import CutMcapRecording, CutRecordingError, starts_like_mcap
 
 
 class BagMessage(NamedTuple):
@@ -107,13 +108,17 @@ class McapRecording:
         self.path = path
         try:
             self._stream = open(path, "rb")
-            self._factories = [_ros2_factory(), JsonDecoderFactory(), Ros1DecoderFactory()]
+            self._factories = mcap_decoder_factories()
             self._reader = make_reader(self._stream, decoder_factories=self._factories)
             self._summary = self._reader.get_summary()
         except Exception as error:  # noqa: BLE001
+            self._stream.close()
+            if starts_like_mcap(path):
+                raise _cut(path) from None
             raise _fail(path, error) from None
         if self._summary is None:
-            raise InvalidDatasetError(f"{path}: MCAP file has no summary (truncated?); re-record or run `mcap recover`")
+            self._stream.close()
+            raise _cut(path)
         chunks = time_ordered_chunks(self._summary)
         self._indexed = IndexedMcap(self._stream, path, chunks) if chunks is not None else None  # None: mcap's reader
 
@@ -176,6 +181,14 @@ class McapRecording:
                                   f"{channel.message_encoding!r}, which no decoder here reads")
 
 
+def _cut(path: Path) -> CutRecordingError:
+    return CutRecordingError(f"{path}: MCAP summary unreadable")  # open_recording reads such a file front to back
+
+
+def mcap_decoder_factories() -> list:
+    return [_ros2_factory(), JsonDecoderFactory(), Ros1DecoderFactory()]
+
+
 def _ros2_factory():
     from mcap_ros2.decoder import DecoderFactory
 
@@ -224,14 +237,23 @@ READERS: list[tuple[Callable[[Path], bool], Callable[[Path], Recording]]] = [
 ]
 
 
-def open_recording(path: Path) -> Recording:
-    """The reader for a `.bag` file, a ROS 2 bag folder or an `.mcap` file."""
+def open_recording(path: Path, *, recover: bool = False) -> Recording:
+    """The reader for a `.bag` file, a ROS 2 bag folder or an `.mcap` file; with `recover`, an MCAP file cut
+    off before its summary is read up to the cut (the reader's `cut` says where), else refused."""
     path = Path(path)
     if not path.exists():
         raise InvalidDatasetError(f"{path}: no such file or folder")
     for accepts, factory in READERS:
         if accepts(path):
-            return factory(path)
+            try:
+                return factory(path)
+            except CutRecordingError:
+                recording = CutMcapRecording(path, mcap_decoder_factories())
+                if recording.cut is not None and not recover:
+                    raise CutRecordingError(f"{path}: MCAP file {recording.cut.describe()}: the recorder stopped "
+                                            "before closing it? `flywheel bag info` lists what is readable, "
+                                            "`flywheel import --recover` imports the complete messages") from None
+                return recording
     raise InvalidDatasetError(f"{path}: not a ROS 1 bag (.bag), ROS 2 bag folder (with metadata.yaml) or MCAP file (.mcap)")
 
 

@@ -32,6 +32,7 @@ class ImportReport:
     imported: list[str] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)  # (file, why)
     bad: list[tuple[str, str]] = field(default_factory=list)  # (file, error)
+    recovered: list[tuple[str, str]] = field(default_factory=list)  # (file, where it was cut) under `recover`
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ class Splitting:
 
 def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
-    skip_bad: bool = False, message: str = "", user: str = "",
+    skip_bad: bool = False, recover: bool = False, message: str = "", user: str = "",
 ) -> ImportReport:
     validate_name(into)
     if splitting.on_topic and splitting.gap_s is not None:
@@ -61,7 +62,7 @@ def import_recordings(
         writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
         try:
             _import_all(paths, writer, report, known, latest=latest, into=into, mapping=mapping,
-                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad)
+                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad, recover=recover)
         finally:
             for pending in digests.values():
                 pending.cancel()  # an error stops the hashing of files not reached
@@ -74,7 +75,8 @@ def import_recordings(
         known.hash_the_rest()
         report.commit = _register(store, area, writer, latest, into=into, mapping=mapping, message=message, user=user,
                                   params={"files": report.imported, "skipped": len(report.skipped),
-                                          "bad": [b[0] for b in report.bad], "mapping": mapping.text})
+                                          "bad": [b[0] for b in report.bad], "recovered": dict(report.recovered),
+                                          "mapping": mapping.text})
     return report
 
 
@@ -85,7 +87,8 @@ def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, mess
 
 
 def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: KnownRecordings, *, latest, into: str,
-                mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool) -> None:
+                mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool,
+                recover: bool) -> None:
     """Import each file in turn; bad ones raise (or are listed), ones imported before are skipped undecoded."""
     for path in paths:
         kept = len(writer.episodes)
@@ -96,7 +99,7 @@ def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: Known
                 report.skipped.append((str(path), f"already imported into {latest.key if latest else into} "
                                                   f"(from {earlier})"))
                 continue
-            _import_file(path, mapping, mapping_hash, writer, splitting)
+            cut = _import_file(path, mapping, mapping_hash, writer, splitting, recover=recover)
         except InvalidDatasetError as error:
             writer.discard()
             writer.drop_since(kept)
@@ -106,11 +109,14 @@ def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: Known
             continue
         known.add(path, size, digest, writer.episodes[kept:])
         report.imported.append(str(path))
+        if cut is not None:
+            report.recovered.append((str(path), cut.describe()))
 
 
 def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
-                 splitting: Splitting) -> None:
-    recording = open_recording(path)
+                 splitting: Splitting, *, recover: bool):
+    """Stream one recording into `writer`; returns where a cut MCAP file was cut (None for a whole one)."""
+    recording = open_recording(path, recover=recover)
     try:
         _check_topics(path, recording, mapping, splitting)
         before = len(writer.metadata)
@@ -119,6 +125,7 @@ def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: 
         _stream(path, recording, mapping, writer, splitting, metadata=metadata)
         if len(writer.metadata) == before:
             raise InvalidDatasetError(f"{path}: no frame where every mapped feature has a sample; check the topics")
+        return getattr(recording, "cut", None)
     finally:
         recording.close()
 

@@ -29,6 +29,9 @@ def register(subparsers, common) -> None:
     split.add_argument("--split-on", metavar="TOPIC", help="start a new episode at each message on TOPIC")
     split.add_argument("--split-gap", type=float, metavar="SECONDS", help="start a new episode after a silence")
     imp.add_argument("--skip-bad", action="store_true", help="import the good files and list the bad ones")
+    imp.add_argument("--recover", action="store_true",
+                     help="read MCAP files cut off before their summary (a killed recorder) up to the cut, as "
+                          "`mcap recover` does, and list each with what was lost")
     imp.add_argument("-m", "--message", default="")
     imp.add_argument("--example-mapping", action="store_true", help="print a commented example mapping and exit")
     imp.set_defaults(handler=run_import)
@@ -43,6 +46,9 @@ def run_info(ctx: Context) -> int:
     def human() -> None:
         for info in infos:
             print(f"{info['path']}: {info['messages']} messages, {info['duration']:.3f} s")
+            if info["cut"]:
+                print(f"  {info['cut']}: the recorder stopped before closing it? `flywheel import --recover` "
+                      "imports these messages")
             rows = [(t["topic"], t["type"], str(t["count"]), f"{t['rate_hz']:.1f}",
                      ", ".join(f"{g['seconds']:.3f}s@{g['at']:.2f}" for g in t["largest_gaps"]) or "-")
                     for t in info["topics"]]
@@ -69,12 +75,14 @@ def run_import(ctx: Context) -> int:
     with nullcontext() if getattr(args, "debug", False) else quiet_native_stderr():
         report = import_recordings(ctx.store, args.paths, mapping, into=args.into,
                                    splitting=Splitting(on_topic=args.split_on, gap_s=args.split_gap),
-                                   skip_bad=args.skip_bad, message=args.message, user=ctx.config.user)
+                                   skip_bad=args.skip_bad, recover=args.recover, message=args.message,
+                                   user=ctx.config.user)
     version = report.commit.version if report.commit else None
     data = {"version": version_json(version, ctx.store.path(version)) if version else None,
             "episodes": report.episodes, "imported": report.imported,
             "skipped": [{"path": p, "reason": r} for p, r in report.skipped],
-            "bad": [{"path": p, "error": e} for p, e in report.bad]}
+            "bad": [{"path": p, "error": e} for p, e in report.bad],
+            "recovered": [{"path": p, "cut": c} for p, c in report.recovered]}
 
     def human() -> None:
         if version:
@@ -84,6 +92,8 @@ def run_import(ctx: Context) -> int:
             print(f"  skipped {path}: {reason}")
         for path, error in report.bad:
             print(f"  bad     {path}: {error}")
+        for path, cut in report.recovered:
+            print(f"  recovered {path}: {cut}; what came after is lost")
 
     ctx.emit(data, human)
     return 0
