@@ -268,6 +268,10 @@ def expand_paths(patterns: list[str]) -> list[Path]:
             if match.is_dir() and not (match / "metadata.yaml").is_file():
                 inner = sorted([*match.glob("*.bag"), *match.glob("*.mcap"),
                                 *(d for d in match.iterdir() if (d / "metadata.yaml").is_file())])
+                if not inner and any(match.glob("*.db3")):
+                    raise InvalidDatasetError(f"{match}: a ROS 2 bag folder without its metadata.yaml (its recorder "
+                                              f"stopped before writing it?); run `ros2 bag reindex {match}` to "
+                                              "restore it, then import again")
                 if not inner:
                     raise InvalidDatasetError(f"{match}: folder holds no .bag, .mcap or ROS 2 bag folder")
                 found.extend(inner)
