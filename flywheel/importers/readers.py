@@ -64,6 +64,9 @@ class RosbagsRecording:
             self._reader = AnyReader([path], default_typestore=get_typestore(store))
             self._reader.open()
         except Exception as error:  # noqa: BLE001 - every reader failure means the same to the user
+            if path.suffix == ".bag" and "index" in str(error).lower():
+                raise _fail(path, error, "unreadable ROS 1 bag; if rosbag record was stopped before closing it, "
+                                         f"`rosbag reindex {path}` restores its index") from None
             raise _fail(path, error) from None
 
     def close(self) -> None:
@@ -254,6 +257,9 @@ def open_recording(path: Path, *, recover: bool = False) -> Recording:
                                             "before closing it? `flywheel bag info` lists what is readable, "
                                             "`flywheel import --recover` imports the complete messages") from None
                 return recording
+    if path.name.endswith(".bag.active"):
+        raise InvalidDatasetError(f"{path}: an unfinished ROS 1 bag (rosbag record was stopped before closing it); "
+                                  f"run `rosbag reindex {path}`, rename it to .bag and import that")
     raise InvalidDatasetError(f"{path}: not a ROS 1 bag (.bag), ROS 2 bag folder (with metadata.yaml) or MCAP file (.mcap)")
 
 

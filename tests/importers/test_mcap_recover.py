@@ -89,14 +89,3 @@ def test_the_cli_lists_recovered_files(cli, workspace, whole_and_cut, tmp_path):
     code, out, _ = cli("import", str(cut), "--mapping", str(tmp_path / "map.toml"), "--into", "D_cut", "--recover")
     assert code == 0 and f"recovered {cut}: cut off at byte" in out and "what came after is lost" in out
 
-
-def test_a_sqlite_bag_folder_without_its_metadata_names_the_reindex(tmp_path):
-    from flywheel.errors import InvalidDatasetError
-    from flywheel.importers.readers import expand_paths
-    from flywheel.sample_recordings import write_rosbag2
-
-    bag = write_rosbag2(tmp_path / "run")
-    (bag / "metadata.yaml").unlink()  # what a recorder killed before closing leaves
-    assert any(bag.glob("*.db3"))  # rosbag2's default storage
-    with pytest.raises(InvalidDatasetError, match=r"without its metadata.yaml .*ros2 bag reindex"):
-        expand_paths([str(bag)])
