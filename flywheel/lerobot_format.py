@@ -49,10 +49,13 @@ def read_info(root: Path, *, shown_as: Path | None = None) -> dict[str, Any]:
     """Load and sanity-check `meta/info.json`; cheap, so `add` runs it before copying anything."""
     paths = _Paths(root, shown_as)
     info_path = root / INFO
+    recording = root.suffix in (".mcap", ".bag") or (root / "metadata.yaml").is_file()  # a ROS 2 bag folder
+    hint = "; robot recordings become datasets with `flywheel import`" if recording else ""
     if not root.is_dir():
-        raise InvalidDatasetError(f"{paths.shown}: not a folder; give the root folder of a LeRobot v3.0 dataset")
+        raise InvalidDatasetError(f"{paths.shown}: not a folder; give the root folder of a LeRobot v3.0 dataset{hint}")
     if not info_path.is_file():
-        raise InvalidDatasetError(f"{paths.show(INFO)}: missing; is {paths.shown} the root of a LeRobot v3.0 dataset?")
+        raise InvalidDatasetError(f"{paths.show(INFO)}: missing; is {paths.shown} the root of a LeRobot v3.0 "
+                                  f"dataset?{hint}")
     try:
         info = json.loads(info_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:

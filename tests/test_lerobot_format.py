@@ -67,3 +67,14 @@ def test_invalid_folders_are_refused_naming_the_file_and_nothing_is_registered(s
 def test_a_missing_folder_is_refused(store, tmp_path):
     with pytest.raises(InvalidDatasetError, match="not a folder"):
         add_dataset(store, "D_uni", tmp_path / "nowhere")
+
+
+def test_a_recording_given_as_a_dataset_points_to_import(store, tmp_path):
+    from flywheel.sample_recordings import write_mcap, write_rosbag2
+
+    for recording in (write_mcap(tmp_path / "run.mcap"), write_rosbag2(tmp_path / "run_ros2")):
+        with pytest.raises(InvalidDatasetError, match="robot recordings become datasets with `flywheel import`"):
+            add_dataset(store, "D_uni", recording)
+    with pytest.raises(InvalidDatasetError) as plain:
+        add_dataset(store, "D_uni", tmp_path / "nowhere")
+    assert "flywheel import" not in str(plain.value)
