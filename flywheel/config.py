@@ -25,6 +25,9 @@ _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off", ""}
 
 
+REQUIRED_PATHS = ("store.path", "policies.path")
+
+
 def env_name(key: str) -> str:
     """`store.path` -> `FLYWHEEL_STORE_PATH`."""
     return "FLYWHEEL_" + key.replace(".", "_").upper()
@@ -156,6 +159,8 @@ def _coerce(key: str, value: Any, *, origin: str) -> Any:
         raise WorkspaceError(f"{origin}: {key} must be true or false, not {value!r}")
     if not isinstance(value, str):
         raise WorkspaceError(f"{origin}: {key} must be a string, not {value!r}")
+    if key in REQUIRED_PATHS and not value.strip():  # "" named the workspace itself, store and all
+        raise WorkspaceError(f"{origin}: {key} is empty; give a folder (the default is {DEFAULTS[key]!r})")
     return value
 
 

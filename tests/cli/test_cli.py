@@ -141,6 +141,9 @@ def test_bad_config_is_named(cli, workspace):
     (workspace / "flywheel.toml").write_text("[store]\npth = 1\n")
     code, _, err = cli("config")
     assert code == EXIT_CODES[WorkspaceError] and "unknown setting 'store.pth'" in err
+    (workspace / "flywheel.toml").write_text('[store]\npath = ""\n')  # was the workspace folder itself
+    code, _, err = cli("datasets", "list")
+    assert code == EXIT_CODES[WorkspaceError] and "store.path is empty; give a folder (the default is 'datasets')" in err
 
 
 def test_init_refuses_an_existing_workspace(cli, tmp_path):
