@@ -200,14 +200,15 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
     if episodes < 1:
         raise UsageError(f"--episodes {episodes}: a corrective session needs at least one episode")
     options = request.options if request.options is not None else _card_options(card)
+    takeover_after = request.takeover_after if request.takeover_after is not None else _default_takeover()
+    _check_settings(current, card, options=options, request=request, takeover_after=takeover_after)
     return IterationPlan(
         policy=current.label, recipe=card["recipe"], training_data=data["ref"], training_data_id=data["id"],
         corrections=request.corrections or f"D_{current.name}_corr", union=request.union or f"D_{current.name}",
         episodes=episodes,
         collect_seed=request.collect_seed if request.collect_seed is not None else FIRST_COLLECT_SEED
         + 1000 * (current.seq - 1),
-        takeover_after=request.takeover_after if request.takeover_after is not None else _default_takeover(),
-        benchmark=benchmark, steps=int(card["steps"]) if request.steps is None else request.steps,
+        takeover_after=takeover_after, benchmark=benchmark, steps=int(card["steps"]) if request.steps is None else request.steps,
         batch_size=int(card["batch_size"]) if request.batch_size is None else request.batch_size,
         seed=request.seed if request.seed is not None else int(card["seed"]),
         learning_rate=card.get("learning_rate") if request.learning_rate is None else request.learning_rate,
@@ -215,6 +216,20 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
         tactile_encoder=card.get("tactile_encoder"), pretrained=_pretrained(card),
         device=request.device or card.get("device", "cpu"),
         eval_options=tuple(request.eval_options or ()))
+
+
+def _check_settings(current: PolicyVersion, card: dict[str, Any], *, options, request: IterationRequest,
+                    takeover_after: float) -> None:
+    """The corrective session's, the training's and the evaluations' settings, refused before the turn starts."""
+    from flywheel.rig.policy_driver import check_inference_settings
+    from flywheel.rig.takeover import check_budget
+    from flywheel.train.run import TrainSettings
+    from flywheel.train.vla import VLA_RECIPES, check_settings
+
+    check_budget(takeover_after)
+    if card["recipe"] in VLA_RECIPES:
+        check_settings(card["recipe"], TrainSettings(policy_options=tuple(options), learning_rate=request.learning_rate))
+        check_inference_settings(current, dict(request.eval_options or ()), flag="--eval-set")
 
 
 def iterate(store: Store, registry: PolicyRegistry, request: IterationRequest, *, log: Log = lambda _: None,

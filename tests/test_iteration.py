@@ -107,6 +107,11 @@ def test_turns_are_refused_before_anything_runs(turn_workspace):
             (dict(benchmark="no-such-benchmark"), UsageError, "benchmark 'no-such-benchmark'"),
             (dict(episodes=0), UsageError, "--episodes 0"),
             (dict(steps=0), UsageError, "--steps 0: must be at least 1"),
+            # each of these failed only at its stage, after the corrective session had run
+            (dict(options=(("image_size", 4),)), UsageError, "image_size 4 must be a whole number, at least 8 px"),
+            (dict(eval_options=(("n_action_steps", 0),)), UsageError, "--eval-set .*n_action_steps 0 must be"),
+            (dict(eval_options=(("dim", 8),)), UsageError, "--eval-set dim: not a setting of how pi_uni@v1 acts"),
+            (dict(takeover_after=-1.0), UsageError, "--takeover-after -1: give the policy a positive time"),
             (dict(policy="hand"), UsageError, "hand@v1 is a 'lstm' policy; a turn runs an arm-hand policy"),
             (dict(policy="nobody"), NotFoundError, "no policy named 'nobody'")):
         with pytest.raises(error, match=message):

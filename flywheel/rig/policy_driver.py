@@ -77,18 +77,27 @@ class LeRobotPolicyDriver:
         return action[0].numpy().astype(np.float64)
 
 
-def with_inference_settings(config, options: dict[str, Any], *, label: str):
+def check_inference_settings(version, options: dict[str, Any], *, flag: str = "--set") -> None:
+    """Refuse `options` for a registered policy version as loading it to act would (config only, no weights)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    with_inference_settings(PreTrainedConfig.from_pretrained(version.path), options, label=version.label, flag=flag)
+
+
+def with_inference_settings(config, options: dict[str, Any], *, label: str, flag: str = "--set"):
     """`config` with the settings that change how a trained policy acts (not what it learned) replaced."""
     unknown = sorted(set(options) - set(INFERENCE_SETTINGS))
     if unknown:
-        raise UsageError(f"--set {unknown[0]}: not a setting of how {label} acts; choose from "
+        raise UsageError(f"{flag} {unknown[0]}: not a setting of how {label} acts; choose from "
                          f"{', '.join(INFERENCE_SETTINGS)}")
     if not options:
         return config
     try:
         return dataclasses.replace(config, **options)
     except (TypeError, ValueError) as invalid:
-        raise UsageError(f"--set {options} for {label}: {invalid}") from None
+        raise UsageError(f"{flag} {options} for {label}: {invalid}") from None
 
 
 INFERENCE_SETTINGS = ("n_action_steps", "num_steps", "sample_average", "temporal_ensemble")

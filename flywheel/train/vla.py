@@ -120,6 +120,18 @@ def _config(config_class, name: str, settings, options: dict[str, Any]):
         raise UsageError(f"recipe {name!r} with {dict(settings.policy_options)}: {invalid}") from None
 
 
+def check_settings(name: str, settings) -> None:
+    """Refuse `settings`' --set and --lr for VLA recipe `name` as training would, without a dataset (what
+    `flywheel iterate` checks before its corrective session, not after it)."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    unresolved = ("relative_hand", "relative_arm", "locate_object")  # filled in from the dataset's features
+    options = {key: value for key, value in VLA_RECIPES[name].items() if key not in unresolved}
+    _config(PreTrainedConfig.get_choice_class(_policy_type(name)), name, settings, options)
+
+
 # config values `flywheel train --set` is used for, which a policy card's config records as they were
 SETTABLE = ("chunk_size", "n_action_steps", "dim", "heads", "layers", "image_size", "num_steps", "ahfe_weight",
             "object_weight", "sample_average", "temporal_ensemble")
