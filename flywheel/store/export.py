@@ -17,6 +17,8 @@ def export_version(store: Store, reference: str, destination: Path) -> Path:
     """Copy a version's files to `destination` (new or empty); appears there complete or not at all."""
     version = store.resolve(reference)
     destination = Path(destination).absolute()
+    if destination.resolve().is_relative_to(store.root.resolve()):  # a folder there is the store's to number
+        raise UsageError(f"{destination}: inside the store {store.root}; export to a folder outside it")
     if destination.exists() and (not destination.is_dir() or any(destination.iterdir())):
         raise ConflictError(f"{destination}: exists and is not an empty folder; choose a new path")
     source = store.path(version)

@@ -121,6 +121,10 @@ def test_export_is_a_plain_writable_copy_that_lerobot_loads(store, sample_source
     assert len(LeRobotDataset("test/exported", root=destination, video_backend="pyav")) == 20
     with pytest.raises(ConflictError, match="not an empty folder"):
         export_version(store, "D_uni", destination)
+    for inside in (store.root / "D_uni" / "v9", store.root / ".flywheel" / "copy"):  # v9 would collide later
+        with pytest.raises(UsageError, match="inside the store .*; export to a folder outside it"):
+            export_version(store, "D_uni", inside)
+        assert not inside.exists()
 
 
 def test_export_refuses_to_copy_damaged_bytes(store, sample_source, tmp_path):
