@@ -22,14 +22,21 @@ def add_transfer_arguments(parser, direction: str, *, other: str, setting: str, 
     parser.set_defaults(direction=direction)
 
 
-def other_end(args, configured: Path | None, *, other: str, setting: str) -> Path:
-    """The folder given with --to/--from, else the configured one; a one-line error when there is neither."""
+def other_end(args, configured: Path | None, *, local: Path, other: str, setting: str) -> Path:
+    """The folder given with --to/--from, else the configured one; a one-line error when there is neither, or
+    when one end lies inside the other (before either is opened: opening creates the folder)."""
     root = args.remote or configured
     if root is None:
         section, key = setting.split(".")
         raise UsageError(f"no other {other} given: pass --{PREPOSITIONS[args.direction]} DIR, or set [{section}] {key} "
                          "in flywheel.toml")
-    return Path(root).expanduser().absolute()
+    root = Path(root).expanduser().absolute()
+    here, there = Path(local).resolve(), root.resolve()
+    if here != there and (there.is_relative_to(here) or here.is_relative_to(there)):
+        inner, outer = (there, here) if there.is_relative_to(here) else (here, there)
+        raise UsageError(f"{inner} lies inside {outer}, whose names it would shadow; {args.direction} "
+                         f"{PREPOSITIONS[args.direction]} a {other} outside it")
+    return root
 
 
 def print_copied(copied: Sequence[Any], renumbered: Mapping[Any, Any], *, dry_run: bool = False) -> None:

@@ -86,3 +86,5 @@ def test_policy_push_and_pull_commands(cli, workspace, here, tmp_path, monkeypat
     assert cli("policies", "show", "pi_uni@v1")[0] == 0
     code, _, err = cli("policies", "pull", "hand", "--from", str(tmp_path / "nowhere"))
     assert code == 4 and err.count("\n") == 1 and "no policies folder there" in err
+    code, _, err = cli("policies", "push", "pi_uni", "--to", str(tmp_path / "rig-policies" / "copy"))
+    assert code != 0 and "lies inside" in err and not (tmp_path / "rig-policies" / "copy").exists()

@@ -189,6 +189,9 @@ def test_push_and_pull_commands(cli, workspace, sample_source, tmp_path):
     assert code != 0 and err.count("\n") == 1 and "D_uni has no version v2" in err
     code, _, err = cli("datasets", "pull", "D_uni", "--from", str(tmp_path / "nowhere"))
     assert code != 0 and "no Flywheel store there" in err
+    inner = workspace / "datasets" / "mirror"  # a store there would sit where a dataset named mirror goes
+    code, _, err = cli("datasets", "push", "D_uni", "--to", str(inner))
+    assert code != 0 and "lies inside" in err and "push to a store outside it" in err and not inner.exists()
 
 
 def test_a_number_taken_while_the_version_was_built_is_refused(algebra_store, other_source):

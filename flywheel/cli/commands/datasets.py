@@ -273,7 +273,7 @@ def run_transfer(ctx: Context) -> int:
     from flywheel.store.transfer import remote_store, transfer
 
     pushing = ctx.args.direction == "push"
-    root = other_end(ctx.args, ctx.config.remote_root, other="store", setting="remote.path")
+    root = other_end(ctx.args, ctx.config.remote_root, local=ctx.store.root, other="store", setting="remote.path")
     with remote_store(root, create=pushing, dry_run=ctx.args.dry_run, progress=ctx.config.progress) as remote:
         source, target = (ctx.store, remote) if pushing else (remote, ctx.store)
         report = transfer(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=ctx.args.dry_run,

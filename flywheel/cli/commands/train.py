@@ -149,7 +149,8 @@ def run_transfer(ctx: Context) -> int:
     from flywheel.policies.transfer import open_policies, transfer_policies
 
     pushing = ctx.args.direction == "push"
-    root = other_end(ctx.args, ctx.config.remote_policies, other="policies folder", setting="remote.policies")
+    root = other_end(ctx.args, ctx.config.remote_policies, local=ctx.config.policies_root, other="policies folder",
+                     setting="remote.policies")
     dry = ctx.args.dry_run
     here, there = _registry(ctx), open_policies(root, create=pushing, dry_run=dry)
     source, target = (here, there) if pushing else (there, here)
