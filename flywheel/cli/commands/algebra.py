@@ -43,7 +43,9 @@ def register(subparsers, common) -> None:
     trim.add_argument("--episode", type=int, action="append", metavar="N",
                       help="episode to cut (repeatable; pair each with a --frames)")
     trim.add_argument("--frames", action="append", metavar="START:END",
-                      help="frames to keep, END exclusive; one for all episodes or one per --episode")
+                      help="frames to keep, END exclusive, either may be left out; negative counts from the "
+                           "episode's end, written with '=' (--frames=-30: keeps the last 30); one for all episodes "
+                           "or one per --episode")
     trim.add_argument("--to", metavar="FIELD",
                       help="instead: cut every episode to its FIELD frame range (recovery_frames or failure_frames); "
                            "episodes without one are kept whole")
