@@ -108,9 +108,11 @@ class EpisodeWriter:
     def _start_camera(self, name: str, image: np.ndarray) -> EncoderProcess:
         if self.episodes:
             self.episodes[-1].settle()  # its encoders answer first, and are then idle for this episode
+        codec = video_codec(self.codec)
+        codec.check_rate(self.fps, what=f"camera {name}")  # refused in one line, not as the encoder's errno
         encoder = idle_encoder(name)
         encoder.open(self.root / SCRATCH / name / f"episode-{len(self.episodes):06d}.mp4", fps=self.fps,
-                     width=image.shape[1], height=image.shape[0], codec=video_codec(self.codec))
+                     width=image.shape[1], height=image.shape[0], codec=codec)
         self._cameras[name] = encoder
         return encoder
 

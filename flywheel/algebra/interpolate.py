@@ -27,7 +27,7 @@ from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
-from flywheel.video_codecs import VIDEO_CODECS
+from flywheel.video_codecs import VIDEO_CODECS, video_codec
 
 POSITIONAL = ("timestamp", "frame_index", "episode_index", "index", "task_index")  # LeRobot writes these itself
 
@@ -112,6 +112,8 @@ def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into:
     validate_name(into)
     features = recorded_features(source)
     codec = _source_codec(source)
+    if source.video_keys:
+        video_codec(codec).check_rate(fps, what=f"--fps {fps}")
     with staging(store) as area:
         writer = EpisodeWriter(area.path, fps, features=features, codec=codec, robot_type=source.info.get("robot_type"))
         frames = sum(record.length for record in source.records.values())

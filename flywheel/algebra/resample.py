@@ -17,6 +17,9 @@ def decimation_step(source_fps: float, target_fps: float, *, interpolate: bool =
     asked for; otherwise a clear refusal."""
     if not target_fps > 0:
         raise UsageError(f"--fps {target_fps:g}: must be positive")
+    if not float(target_fps).is_integer():  # 10 / 4 = 2.5 fps decimated, and LeRobot's tools expect whole rates
+        raise UsageError(f"--fps {target_fps:g}: give a whole number of frames per second (LeRobot records fps as "
+                         "an integer)")
     if target_fps == source_fps:
         raise UsageError(f"--fps {target_fps:g}: the dataset is already at {source_fps:g} fps")
     step = source_fps / target_fps

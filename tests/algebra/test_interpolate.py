@@ -99,7 +99,9 @@ def test_a_rate_that_divides_is_kept_frame_for_frame_even_when_interpolation_is_
     (20, False, "does not divide 30 fps; choose one of 15, 10, .* or pass --interpolate"),
     (60, False, "invents frames; pass --interpolate"),
     (30, True, "already at 30 fps"),
-    (22.5, True, "positive whole number"),
+    (22.5, True, "whole number of frames per second"),
+    (7.5, False, "whole number of frames per second"),  # 30 / 4: decimated, it wrote fps 7.5 into info.json
+    (1000, True, r"--fps 1000: 1000 fps is more than libsvtav1 encodes \(at most 240 fps\)"),  # was an errno
     (0, True, "must be positive"),
 ])
 def test_rates_that_cannot_be_reached_are_refused_and_nothing_is_created(algebra_store, fps, interpolate, error):

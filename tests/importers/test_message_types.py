@@ -111,6 +111,19 @@ def test_images_too_small_to_encode_are_refused(store, tmp_path):
         import_recordings(store, [str(path)], load_mapping(tmp_path / "tiny.toml"), into="D_tiny")
 
 
+def test_a_camera_rate_the_av1_encoder_refuses_is_named(store, tmp_path):
+    from flywheel.errors import UsageError
+    from flywheel.sample_recordings import write_mcap
+
+    path = write_mcap(tmp_path / "scene.mcap")
+    (tmp_path / "fast.toml").write_text('fps = 500\ntask = "t"\n[features."observation.images.wrist"]\n'
+                                       'sources = [{ topic = "/wrist/image" }]\n')
+    with pytest.raises(UsageError, match=r"camera observation.images.wrist: 500 fps is more than libsvtav1 encodes "
+                                         r"\(at most 240 fps\)"):  # was "Invalid argument: 'avcodec_open2(libsvtav1)'"
+        import_recordings(store, [str(path)], load_mapping(tmp_path / "fast.toml"), into="D_fast")
+    assert store.catalog.latest("D_fast") is None
+
+
 def test_time_going_backwards_is_named(store, tmp_path):
     path = write_various(tmp_path / "backwards.mcap", backwards_at=10)
     (tmp_path / "various.toml").write_text(VARIOUS)
