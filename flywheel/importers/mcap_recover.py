@@ -52,24 +52,26 @@ class CutMcapRecording:
         self._schemas: dict[int, Any] = {}
         self._channels: dict[int, Any] = {}
         self._counts: dict[int, int] = {}
-        self._in_time_order, last_ns, readable, reason = True, None, len(MAGIC), None
+        from mcap.records import Channel, Message, Schema
+
+        self._in_time_order, last_ns, readable, reason, record = True, None, len(MAGIC), None, Ellipsis
         self._complete = 0  # records before the cut: a second pass reads exactly these, never the cut one
         try:
             for record, readable in _complete_records(self.path):
                 if record is None:
                     break
                 self._complete += 1
-                if isinstance(record, _types().Schema):
+                if isinstance(record, Schema):
                     self._schemas[record.id] = record
-                elif isinstance(record, _types().Channel):
+                elif isinstance(record, Channel):
                     self._channels[record.id] = record
-                elif isinstance(record, _types().Message):
+                elif isinstance(record, Message):
                     self._counts[record.channel_id] = self._counts.get(record.channel_id, 0) + 1
                     self._in_time_order &= last_ns is None or record.log_time >= last_ns
                     last_ns = record.log_time
         except Exception as error:  # noqa: BLE001 - any reader failure is where the complete records end
             reason = (f"{type(error).__name__}: {error}" if str(error) else type(error).__name__)[:100]
-        else:
+        else:  # no error: the data section's end was reached, or the file ended between records
             reason = reason if record is None else "the file ends without its data section's end record"
         # None: every record is there (an MCAP file may leave out its summary and index)
         self.cut = None if reason is None else Cut(readable_bytes=readable, size=self.path.stat().st_size,
@@ -95,26 +97,20 @@ class CutMcapRecording:
         decoders: dict[int, tuple[str, Callable[[bytes], Any]]] = {}
         for channel, message in self._messages(topics):
             if channel.id not in decoders:
-                decoders[channel.id] = self._decoder(channel)
+                schema = self._schemas.get(channel.schema_id) if channel.schema_id else None
+                decoders[channel.id] = channel_decoder(self.path, channel, schema, self._factories)
             msgtype, decode = decoders[channel.id]
             yield BagMessage(channel.topic, msgtype, message.log_time, decode(message.data))
 
     def _messages(self, topics: Collection[str]) -> Iterator[tuple[Any, Any]]:
+        from mcap.records import Message
+
         wanted = {i for i, c in self._channels.items() if not topics or c.topic in topics}
-        message_type = _types().Message
         found = ((self._channels[record.channel_id], record)
                  for record, _ in itertools.islice(_complete_records(self.path), self._complete)
-                 if isinstance(record, message_type) and record.channel_id in wanted)
+                 if isinstance(record, Message) and record.channel_id in wanted)
         yield from found if self._in_time_order else sorted(found, key=lambda pair: pair[1].log_time)
 
-    def _decoder(self, channel) -> tuple[str, Callable[[bytes], Any]]:
-        schema = self._schemas.get(channel.schema_id) if channel.schema_id else None
-        for factory in self._factories:
-            decoder = factory.decoder_for(channel.message_encoding, schema)
-            if decoder is not None:
-                return (schema.name if schema else ""), decoder
-        raise InvalidDatasetError(f"{self.path}: topic {channel.topic} has message encoding "
-                                  f"{channel.message_encoding!r}, which no decoder here reads")
 
 
 def _complete_records(path: Path) -> Iterator[tuple[Any, int]]:
@@ -131,7 +127,11 @@ def _complete_records(path: Path) -> Iterator[tuple[Any, int]]:
             yield record, stream.tell()
 
 
-def _types():
-    import mcap.records
-
-    return mcap.records
+def channel_decoder(path: Path, channel, schema, factories: list) -> tuple[str, Callable[[bytes], Any]]:
+    """(type name, decode) for an MCAP channel: the first of `factories` that reads its encoding."""
+    for factory in factories:
+        decoder = factory.decoder_for(channel.message_encoding, schema)
+        if decoder is not None:
+            return (schema.name if schema else ""), decoder
+    raise InvalidDatasetError(f"{path}: topic {channel.topic} has message encoding {channel.message_encoding!r}, "
+                              "which no decoder here reads")

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
 from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
-from flywheel.importers.mcap_recover import CutMcapRecording, CutRecordingError, starts_like_mcap
+from flywheel.importers.mcap_recover import CutMcapRecording, CutRecordingError, channel_decoder, starts_like_mcap
 
 
 class BagMessage(NamedTuple):
@@ -176,12 +176,7 @@ class McapRecording:
     def _channel_reader(self, channel_id: int) -> tuple[str, str, Callable[[bytes], Any]]:
         channel = self._summary.channels[channel_id]
         schema = self._summary.schemas.get(channel.schema_id) if channel.schema_id else None
-        for factory in self._factories:
-            decoder = factory.decoder_for(channel.message_encoding, schema)
-            if decoder is not None:
-                return channel.topic, schema.name if schema else "", decoder
-        raise InvalidDatasetError(f"{self.path}: topic {channel.topic} has message encoding "
-                                  f"{channel.message_encoding!r}, which no decoder here reads")
+        return (channel.topic, *channel_decoder(self.path, channel, schema, self._factories))
 
 
 def _cut(path: Path) -> CutRecordingError:
