@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flywheel.errors import UsageError
-from flywheel.rig.operators import make_operator
+from flywheel.rig.operators import make_operator, operator_kind
 from flywheel.rig.operators.base import RigSnapshot, RigView
 from flywheel.rig.operators.keyboard import KeyState
 
@@ -52,6 +52,11 @@ def test_bad_stream_input_is_named(tmp_path):
         make_operator(f"stream:replay={bad}")
     with pytest.raises(UsageError, match="the port must be a number"):
         make_operator("stream:abc")
+    for spec, message in (("stream:99999", "from 1 to 65535"),  # was an OverflowError from bind() in a worker
+                          (f"stream:replay={tmp_path / 'none.jsonl'}", "none.jsonl is not a file"),
+                          (f"stream:9870:record={tmp_path / 'no' / 'r.jsonl'}", "does not exist; create it first")):
+        with pytest.raises(UsageError, match=message):
+            operator_kind(spec)  # what collect checks before its workers start
     with pytest.raises(UsageError, match="unknown operator"):
         make_operator("telepathy")
 

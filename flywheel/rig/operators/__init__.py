@@ -41,6 +41,10 @@ def operator_kind(spec: str) -> str:
     if kind not in OPERATORS:
         raise UsageError(f"unknown operator {spec!r}; use scripted, scripted:steady, keyboard, stream:PORT or "
                          "stream:replay=FILE")
+    if kind == "stream":  # refused here, before the workers start, not as a socket's error inside one
+        from flywheel.rig.operators.stream import parse_stream_spec
+
+        parse_stream_spec(argument or None)
     return kind
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import socket
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -121,16 +122,38 @@ class ReplayOperator(_StreamBase):
         return None
 
 
-def stream_operator(argument: str | None):
-    """'PORT', 'PORT:record=FILE' or 'replay=FILE'."""
+class StreamSpec(NamedTuple):
+    """What `stream:...` names: a UDP port (and a file to record it to), or a recording to replay."""
+
+    port: int | None
+    record: Path | None
+    replay: Path | None
+
+
+def parse_stream_spec(argument: str | None) -> StreamSpec:
+    """'PORT', 'PORT:record=FILE' or 'replay=FILE', checked without opening anything (before workers start)."""
     if not argument:
         raise UsageError("stream needs a port (stream:9870) or a recording (stream:replay=FILE)")
     if argument.startswith("replay="):
-        return ReplayOperator(Path(argument.removeprefix("replay=")))
+        replay = Path(argument.removeprefix("replay="))
+        if not replay.is_file():
+            raise UsageError(f"stream:{argument}: {replay} is not a file; give a stream recorded with "
+                             "stream:PORT:record=FILE")
+        return StreamSpec(None, None, replay)
     port, _, option = argument.partition(":")
-    if not port.isdigit():
-        raise UsageError(f"stream:{argument}: the port must be a number")
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise UsageError(f"stream:{argument}: the port must be a number from 1 to 65535")
     record = Path(option.removeprefix("record=")) if option.startswith("record=") else None
     if option and record is None:
         raise UsageError(f"stream:{argument}: unknown option {option!r}; use record=FILE")
-    return UdpStreamOperator(int(port), record=record)
+    if record is not None and not record.absolute().parent.is_dir():
+        raise UsageError(f"stream:{argument}: folder {record.absolute().parent} does not exist; create it first")
+    return StreamSpec(int(port), record, None)
+
+
+def stream_operator(argument: str | None):
+    """The operator `stream:ARGUMENT` names: a live UDP stream (optionally recorded) or a replayed one."""
+    spec = parse_stream_spec(argument)
+    if spec.replay is not None:
+        return ReplayOperator(spec.replay)
+    return UdpStreamOperator(spec.port, record=spec.record)
