@@ -52,7 +52,7 @@ def test_bad_stream_input_is_named(tmp_path):
         make_operator(f"stream:replay={bad}")
     with pytest.raises(UsageError, match="the port must be a number"):
         make_operator("stream:abc")
-    for spec, message in (("stream:99999", "from 1 to 65535"),  # was an OverflowError from bind() in a worker
+    for spec, message in (("stream:99999", "from 0 to 65535"),  # was an OverflowError from bind() in a worker
                           (f"stream:replay={tmp_path / 'none.jsonl'}", "none.jsonl is not a file"),
                           (f"stream:9870:record={tmp_path / 'no' / 'r.jsonl'}", "does not exist; create it first")):
         with pytest.raises(UsageError, match=message):

@@ -141,8 +141,8 @@ def parse_stream_spec(argument: str | None) -> StreamSpec:
                              "stream:PORT:record=FILE")
         return StreamSpec(None, None, replay)
     port, _, option = argument.partition(":")
-    if not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise UsageError(f"stream:{argument}: the port must be a number from 1 to 65535")
+    if not port.isdigit() or int(port) > 65535:  # 0: any free port (the tests use it)
+        raise UsageError(f"stream:{argument}: the port must be a number from 0 to 65535")
     record = Path(option.removeprefix("record=")) if option.startswith("record=") else None
     if option and record is None:
         raise UsageError(f"stream:{argument}: unknown option {option!r}; use record=FILE")
