@@ -117,8 +117,10 @@ def read_iteration(path: Path) -> tuple[Iteration, dict[str, Any], tuple[int, ..
             trained_on=tuple(d["ref"] for d in provenance.get("datasets", [])), recipe=provenance.get("recipe"),
             settings=tuple(tuple(s) for s in request.get("policy_options", [])), outcomes=outcomes,
             touched=int(report["touched"]), lifted=int(report["lifted"]), median_closest_m=report["median_closest_m"])
-    except (KeyError, TypeError, ValueError) as error:
-        raise UsageError(f"{path}: field {error} is missing or malformed; is it a `flywheel eval --report` file?") from None
+    except KeyError as error:
+        raise UsageError(f"{path}: field {error} is missing; is it a `flywheel eval --report` file?") from None
+    except (TypeError, ValueError, AttributeError) as error:  # a list, or a field of another type
+        raise UsageError(f"{path}: not laid out as a `flywheel eval --report` file ({error})") from None
     if not outcomes or len(outcomes) != benchmark["trials"]:
         raise UsageError(f"{path}: holds {len(outcomes)} trial results for a request of {benchmark['trials']} trials")
     return iteration, benchmark, seeds

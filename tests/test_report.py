@@ -66,6 +66,9 @@ def test_malformed_reports_are_named(tmp_path):
         compare_reports([tmp_path / "other.json"])
     with pytest.raises(UsageError, match="missing.json: no such report"):
         compare_reports([tmp_path / "missing.json"])
+    (tmp_path / "list.json").write_text("[1, 2]")  # said "field list indices must be integers ... is missing"
+    with pytest.raises(UsageError, match=r"list.json: not laid out as a `flywheel eval --report` file \(list indices"):
+        compare_reports([tmp_path / "list.json"])
 
 
 def test_gates_pass_and_fail_on_the_newest_iteration(write_report, tmp_path):
