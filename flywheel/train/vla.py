@@ -196,6 +196,9 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
                                    cache_id=version.id)
+    if batch_size > len(train_set):  # drawn with replacement it repeats samples; at 100 000 the kernel killed it
+        raise UsageError(f"--batch-size {batch_size}: more than the {len(train_set)} training samples of "
+                         f"{version.key} (one per frame of its training episodes); use at most {len(train_set)}")
     if getattr(config, "action_reference", None) is not None:
         policy.set_relative_scale(_relative_scale(train_set, config.action_reference, meta.stats))
     # the vision encoder of π0 is frozen: only what trains gets optimizer state

@@ -256,6 +256,9 @@ def test_vla_settings_and_learning_rate_come_from_the_command_line(cli, workspac
         with pytest.raises(UsageError, match=message):  # were tracebacks from torch, or a zero division
             train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
                   settings=TrainSettings(steps=1, policy_options=((name, value),)))
+    with pytest.raises(UsageError, match=r"--batch-size 1000000: more than the \d+ training samples of D_uni@v1"):
+        train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="x",
+              settings=TrainSettings(steps=1, batch_size=10**6))  # the kernel killed such a run for memory
     with pytest.raises(UsageError, match="invalid policy name 'bad name'"):
         train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="bad name", settings=TrainSettings(steps=1))
     assert cli("datasets", "add", "D_cli", str(long_source))[0] == 0
