@@ -49,9 +49,12 @@ def version_json(version: Version, path: Path) -> dict[str, Any]:
     }
 
 
+MAX_CELL = 200  # characters of a table cell; a longer one (a 100 000-character note) ends in "..." (--json: all)
+
+
 def table(rows: Sequence[Sequence[object]], headers: Sequence[str]) -> str:
     """Left-aligned columns separated by two spaces, a row per line (a task's newline is shown as \\n)."""
-    cells = [[one_line(cell) for cell in row] for row in (headers, *rows)]
+    cells = [[_shortened(one_line(cell)) for cell in row] for row in (headers, *rows)]
     widths = [max(len(cell) for cell in column) for column in zip(*cells)]
     return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in cells)
 
@@ -63,6 +66,10 @@ def one_line(value: object) -> str:
 
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def _shortened(text: str) -> str:
+    return text if len(text) <= MAX_CELL else text[: MAX_CELL - 3] + "..."
 
 
 def describe_version(version: Version, path: Path) -> str:

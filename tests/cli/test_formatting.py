@@ -3,16 +3,27 @@
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flywheel.cli.formatting import one_line, table
+from flywheel.cli.formatting import MAX_CELL, one_line, table
 
 
-@given(st.lists(st.lists(st.text(), min_size=2, max_size=2), max_size=5))
+def shown(cell: str) -> str:
+    text = one_line(cell)
+    return text if len(text) <= MAX_CELL else text[: MAX_CELL - 3] + "..."
+
+
+@given(st.lists(st.lists(st.text(max_size=300), min_size=2, max_size=2), max_size=5))
 def test_every_row_is_one_line_and_its_cells_line_up(rows):
     lines = table(rows, ("EPISODE", "TASK")).split("\n")
     assert len(lines) == len(rows) + 1
     start = len(lines[0]) - len("TASK")
-    assert all(line[:start].rstrip() == one_line(row[0]).rstrip() for line, row in zip(lines[1:], rows))
-    assert all(line[start:] == one_line(row[1]).rstrip() for line, row in zip(lines[1:], rows))
+    assert all(line[:start].rstrip() == shown(row[0]).rstrip() for line, row in zip(lines[1:], rows))
+    assert all(line[start:] == shown(row[1]).rstrip() for line, row in zip(lines[1:], rows))
+
+
+def test_a_long_cell_is_cut_short_and_a_hash_is_not():
+    note, digest = "x" * 100_000, "ab" * 32  # a 100 000-character note made every line that long
+    line = table([[digest, note]], ("HASH", "NOTE")).split("\n")[1]
+    assert line == f"{digest}  {'x' * (MAX_CELL - 3)}..."
 
 
 def test_control_characters_are_escaped_as_python_writes_them():
