@@ -82,7 +82,7 @@ def recording_info(path: Path) -> RecordingInfo:
             previous[topic] = stamp
         for name, info in infos.items():
             info.gaps = sorted(gaps[name], reverse=True)
-        cut = getattr(recording, "cut", None)
-        return RecordingInfo(Path(path), list(infos.values()), cut=cut.describe() if cut is not None else None)
+        cut = recording.cut.describe() if recording.cut is not None else None
+        return RecordingInfo(Path(path), list(infos.values()), cut=cut)
     finally:
         recording.close()

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
 from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
-from flywheel.importers.mcap_recover import CutMcapRecording, CutRecordingError, channel_decoder, starts_like_mcap
+from flywheel.importers.mcap_recover import Cut, CutMcapRecording, CutRecordingError, channel_decoder, starts_like_mcap
 
 
 class BagMessage(NamedTuple):
@@ -36,6 +36,7 @@ class TopicSummary:
 
 class Recording(Protocol):
     path: Path
+    cut: Cut | None  # where a file its recorder never closed ends (None: the file is whole)
 
     def topics(self) -> dict[str, TopicSummary]: ...
 
@@ -53,6 +54,8 @@ def _fail(path: Path, error: BaseException, what: str = "unreadable recording") 
 
 class RosbagsRecording:
     """A ROS 1 `.bag` file or a ROS 2 bag folder (sqlite3 or mcap storage), through rosbags' AnyReader."""
+
+    cut = None  # rosbags reads only whole bags (a cut one is refused, naming the reindex that restores it)
 
     def __init__(self, path: Path) -> None:
         from rosbags.highlevel import AnyReader
@@ -104,6 +107,8 @@ class McapRecording:
     Messages are read through the file's message indexes where its chunks allow (`mcap_index`), else with
     mcap's reader; both give the same messages in the same order.
     """
+
+    cut = None  # a file without a readable summary is read by `CutMcapRecording` instead
 
     def __init__(self, path: Path) -> None:
         from mcap.reader import make_reader
@@ -180,7 +185,7 @@ class McapRecording:
 
 
 def _cut(path: Path) -> CutRecordingError:
-    return CutRecordingError(f"{path}: MCAP summary unreadable")  # open_recording reads such a file front to back
+    return CutRecordingError(f"{path}: MCAP summary unreadable")  # `_open_mcap` reads such a file front to back
 
 
 def mcap_decoder_factories() -> list:
@@ -228,10 +233,18 @@ def _ros2_name(name: str) -> str:
     return name if "/msg/" in name else name.replace("/", "/msg/", 1)
 
 
+def _open_mcap(path: Path) -> Recording:
+    """The file through its summary and indexes, or, where it has no readable summary, front to back."""
+    try:
+        return McapRecording(path)
+    except CutRecordingError:
+        return CutMcapRecording(path, mcap_decoder_factories())
+
+
 READERS: list[tuple[Callable[[Path], bool], Callable[[Path], Recording]]] = [
     (lambda p: p.is_file() and p.suffix == ".bag", RosbagsRecording),
     (lambda p: p.is_dir() and (p / "metadata.yaml").is_file(), RosbagsRecording),
-    (lambda p: p.is_file() and p.suffix == ".mcap", McapRecording),
+    (lambda p: p.is_file() and p.suffix == ".mcap", _open_mcap),
 ]
 
 
@@ -243,15 +256,13 @@ def open_recording(path: Path, *, recover: bool = False) -> Recording:
         raise InvalidDatasetError(f"{path}: no such file or folder")
     for accepts, factory in READERS:
         if accepts(path):
-            try:
-                return factory(path)
-            except CutRecordingError:
-                recording = CutMcapRecording(path, mcap_decoder_factories())
-                if recording.cut is not None and not recover:
-                    raise CutRecordingError(f"{path}: MCAP file {recording.cut.describe()}: the recorder stopped "
-                                            "before closing it? `flywheel bag info` lists what is readable, "
-                                            "`flywheel import --recover` imports the complete messages") from None
-                return recording
+            recording = factory(path)
+            if recording.cut is not None and not recover:
+                recording.close()
+                raise CutRecordingError(f"{path}: MCAP file {recording.cut.describe()}: the recorder stopped "
+                                        "before closing it? `flywheel bag info` lists what is readable, "
+                                        "`flywheel import --recover` imports the complete messages")
+            return recording
     if path.name.endswith(".bag.active"):
         raise InvalidDatasetError(f"{path}: an unfinished ROS 1 bag (rosbag record was stopped before closing it); "
                                   f"run `rosbag reindex {path}`, rename it to .bag and import that")

@@ -125,7 +125,7 @@ def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: 
         _stream(path, recording, mapping, writer, splitting, metadata=metadata)
         if len(writer.metadata) == before:
             raise InvalidDatasetError(f"{path}: no frame where every mapped feature has a sample; check the topics")
-        return getattr(recording, "cut", None)
+        return recording.cut
     finally:
         recording.close()
 
