@@ -208,7 +208,8 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
         episodes=episodes,
         collect_seed=request.collect_seed if request.collect_seed is not None else FIRST_COLLECT_SEED
         + 1000 * (current.seq - 1),
-        takeover_after=takeover_after, benchmark=benchmark, steps=int(card["steps"]) if request.steps is None else request.steps,
+        takeover_after=takeover_after, benchmark=benchmark,
+        steps=int(card["steps"]) if request.steps is None else request.steps,
         batch_size=int(card["batch_size"]) if request.batch_size is None else request.batch_size,
         seed=request.seed if request.seed is not None else int(card["seed"]),
         learning_rate=card.get("learning_rate") if request.learning_rate is None else request.learning_rate,

@@ -127,9 +127,7 @@ def check_settings(name: str, settings) -> None:
     from lerobot.utils.import_utils import register_third_party_plugins
 
     register_third_party_plugins()
-    unresolved = ("relative_hand", "relative_arm", "locate_object")  # filled in from the dataset's features
-    options = {key: value for key, value in VLA_RECIPES[name].items() if key not in unresolved}
-    _config(PreTrainedConfig.get_choice_class(_policy_type(name)), name, settings, options)
+    _config(PreTrainedConfig.get_choice_class(_policy_type(name)), name, settings, _static_options(name))
 
 
 # config values `flywheel train --set` is used for, which a policy card's config records as they were
@@ -219,16 +217,25 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     return VlaRun(policy, preprocess, postprocess, losses, validation)
 
 
+DATASET_RESOLVED = ("relative_hand", "relative_arm", "locate_object")  # recipe flags a dataset's features resolve
+
+
+def _static_options(name: str) -> dict:
+    """The recipe's config values that need no dataset."""
+    recipe = VLA_RECIPES.get(name) or PI0_RECIPES[name]
+    return {key: value for key, value in recipe.items() if key not in DATASET_RESOLVED}
+
+
 def _recipe_options(name: str, features: dict, *, pretrained: str | None,
                     tactile_encoder: TactileEncoder | None) -> dict:
     """The recipe's config values, resolved against the dataset's features (action references, object, hand)."""
-    options = dict(VLA_RECIPES.get(name) or PI0_RECIPES[name])
+    recipe = VLA_RECIPES.get(name) or PI0_RECIPES[name]
+    options = _static_options(name)
     if name in PI0_RECIPES:
         options["pretrained_path"] = pretrained or DEFAULT_PI0_BASE
-    relative_hand = options.pop("relative_hand", False)
-    if options.pop("relative_arm", False):
-        options["action_reference"] = arm_references(features, hand=relative_hand)
-    if options.pop("locate_object", False) and OBJECT_POSE in features:
+    if recipe.get("relative_arm", False):
+        options["action_reference"] = arm_references(features, hand=recipe.get("relative_hand", False))
+    if recipe.get("locate_object", False) and OBJECT_POSE in features:
         options["object_feature"] = OBJECT_POSE
     if name in HAND_ONLY:
         options["action_indices"] = hand_action_indices(_value_names(features, "action"))
