@@ -22,8 +22,10 @@ TRASH = ".trash"
 
 def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) -> list[str]:
     """What still names this policy version: dataset versions collected with it, collection sessions running
-    with it or cut short (the next collect registers their episodes), unfinished iterate turns."""
+    with it or cut short (the next collect registers their episodes), evaluations running it, unfinished
+    iterate turns."""
     from flywheel.iteration import unfinished_turns
+    from flywheel.rig.evaluate import running_evaluations
     from flywheel.rig.journal import sessions_on_disk
 
     uses = [f"{dataset.key} was collected with it" for dataset in store.catalog.versions()
@@ -33,6 +35,9 @@ def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) 
             uses.append(f"the {'running' if session.running else 'interrupted'} collection into {session.into} "
                         f"({session.path}) acts with it" + ("" if session.running else
                                                             " (`flywheel datasets recover` registers it)"))
+    evaluations = running_evaluations(registry.root, version.label)
+    if evaluations:
+        uses.append(f"{evaluations} running evaluation(s) (`flywheel eval`) drive it")
     for turn in unfinished_turns(registry.root, version.name):
         if version.label in (turn.plan.policy, turn.done.get("train", {}).get("policy")):
             uses.append(f"the unfinished turn {turn.path} uses it (finish it: flywheel iterate {turn.plan.policy})")

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import json
 import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -128,29 +131,57 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction,
                          options=dict(request.policy_options), device=request.device)
-    world = build_world(request, driver)
     report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"},
                         provenance=policy_provenance(Path(request.policies), driver.label))  # the exact version
-    started = time.perf_counter()
-    try:
-        for trial in range(request.trials):
-            seed = request.seed + trial
-            scene = make_scene(request.scene, objects, seed)
-            begun = time.perf_counter()
-            outcome = run_trial(world, driver, scene, script=chosen.script, max_seconds=request.max_seconds,
-                                seed=seed)
-            target = scene.target
-            result = TrialResult(trial, seed, target.object.id, scene.cell, target.inverted, outcome.success,
-                                 outcome.reason, outcome.frames, round(outcome.sim_seconds, 3),
-                                 round(outcome.closest_m, 4), outcome.touched, round(outcome.lifted_m, 4),
-                                 round(time.perf_counter() - begun, 2))
-            report.trials.append(result)
-            if on_trial is not None:
-                on_trial(result)
-    finally:
-        report.wall_s = time.perf_counter() - started
-        world.close()
+    with running_evaluation(Path(request.policies), driver.label):  # `policies rm` refuses it meanwhile
+        world = build_world(request, driver)
+        started = time.perf_counter()
+        try:
+            for trial in range(request.trials):
+                result = _trial(world, driver, request, chosen, make_scene(request.scene, objects, request.seed + trial),
+                                trial=trial)
+                report.trials.append(result)
+                if on_trial is not None:
+                    on_trial(result)
+        finally:
+            report.wall_s = time.perf_counter() - started
+            world.close()
     return report
+
+
+def _trial(world, driver, request: EvalRequest, chosen, scene, *, trial: int) -> TrialResult:
+    seed = request.seed + trial
+    begun = time.perf_counter()
+    outcome = run_trial(world, driver, scene, script=chosen.script, max_seconds=request.max_seconds, seed=seed)
+    target = scene.target
+    return TrialResult(trial, seed, target.object.id, scene.cell, target.inverted, outcome.success, outcome.reason,
+                       outcome.frames, round(outcome.sim_seconds, 3), round(outcome.closest_m, 4), outcome.touched,
+                       round(outcome.lifted_m, 4), round(time.perf_counter() - begun, 2))
+
+
+RUNNING = ".evaluations"  # in the policies folder: one lock file per running evaluation, named LABEL#ID
+
+
+@contextmanager
+def running_evaluation(policies: Path, label: str) -> Iterator[None]:
+    """Mark `label` as driven by this process for the block (an flock the kernel drops if the process dies)."""
+    from flywheel.locks import held_exclusively
+
+    with held_exclusively(policies / RUNNING / f"{label}#{uuid.uuid4().hex}", busy="", remove=True):
+        yield
+
+
+def running_evaluations(policies: Path, label: str) -> int:
+    """How many live processes evaluate `label` now; the marks of dead ones are cleared."""
+    from flywheel.locks import is_held
+
+    live = 0
+    for mark in (policies / RUNNING).glob(f"{label}#*"):
+        if is_held(mark):
+            live += 1
+        else:
+            mark.unlink(missing_ok=True)
+    return live
 
 
 def policy_provenance(policies: Path, reference: str) -> dict[str, Any]:

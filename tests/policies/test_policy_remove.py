@@ -98,6 +98,23 @@ def test_a_policy_a_collection_session_acts_with_is_kept_while_it_runs_and_after
     kept.close()
 
 
+def test_a_policy_under_evaluation_is_kept_while_the_evaluation_runs(used):
+    from flywheel.rig.evaluate import RUNNING, running_evaluation
+
+    store, registry, _ = used
+    remove_version(store, "D_corr@v1", policies=registry)  # an evaluation is then all that could name pi_uni@v1
+    with running_evaluation(registry.root, "pi_uni@v1"):  # what `flywheel eval` holds while its trials run
+        assert policy_uses(store, registry, registry.resolve("pi_uni@v1")) == [
+            "1 running evaluation(s) (`flywheel eval`) drive it"]
+        assert policy_uses(store, registry, registry.resolve("hand@v1"))[-1].startswith("the unfinished turn")
+        with pytest.raises(ConflictError, match=r"pi_uni@v1 is still named: 1 running evaluation\(s\)"):
+            remove_policy(store, registry, "pi_uni@v1")  # was removed from under the running evaluation
+    (registry.root / RUNNING / "pi_uni@v1#dead").touch()  # the mark of an evaluation whose process died
+    assert policy_uses(store, registry, registry.resolve("pi_uni@v1")) == []
+    assert list((registry.root / RUNNING).iterdir()) == []
+    assert remove_policy(store, registry, "pi_uni@v1").label == "pi_uni@v1"
+
+
 def test_policies_rm_command(used, cli, monkeypatch):
     store, registry, _ = used
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(registry.root))

@@ -25,8 +25,13 @@ def _request(root, **overrides) -> EvalRequest:
 
 def test_trials_are_reported_and_repeatable(trained):
     root, vla, _ = trained
+    from flywheel.rig.evaluate import running_evaluations
+
+    marked = []  # during each trial the evaluation is marked as running pi_uni@v1 (what `policies rm` asks)
     with quiet_native_stderr():
-        first, second = evaluate(_request(root)), evaluate(_request(root))
+        first = evaluate(_request(root), on_trial=lambda _: marked.append(running_evaluations(root, "pi_uni@v1")))
+        second = evaluate(_request(root))
+    assert marked == [1, 1] and running_evaluations(root, "pi_uni@v1") == 0
     summary = first.summary()
     assert summary["policy"] == "pi_uni@v1" and summary["trials"] == 2 and summary["successes"] == 0
     assert [r["seed"] for r in summary["results"]] == [50, 51]
