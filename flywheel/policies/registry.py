@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flywheel.errors import ConflictError, NotFoundError
+from flywheel.errors import ConflictError, IntegrityError, NotFoundError
 from flywheel.store.manifest import FileEntry, hash_file, walk_files
 from flywheel.store.refs import parse_reference, sequence_number
 
@@ -60,6 +60,31 @@ def fingerprint(files: Sequence[FileEntry]) -> str:
     return hashlib.sha256(json.dumps([list(entry) for entry in files]).encode()).hexdigest()
 
 
+@contextmanager
+def loading(path: Path):
+    """Turn a policy version's missing or damaged files, met while loading its weights, into one line."""
+    from safetensors import SafetensorError
+
+    try:
+        yield
+    except (OSError, SafetensorError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise IntegrityError(f"{path}: policy files missing or damaged ({reason}); bring the version back with "
+                             "`flywheel policies pull`, or retrain it") from None
+
+
+def _read_card(path: Path) -> dict[str, Any]:
+    try:
+        card = json.loads(path.read_text(encoding="utf-8"))
+        problem = None if isinstance(card, dict) else "not a JSON object"
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        problem = str(error)
+    if problem is not None:  # one damaged card must not hide every policy behind a traceback
+        raise IntegrityError(f"{path}: unreadable policy card ({problem}); bring the version back with "
+                             "`flywheel policies pull`, or remove its folder")
+    return card
+
+
 class PolicyRegistry:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
@@ -73,8 +98,7 @@ class PolicyRegistry:
             for version in sorted(folder.iterdir() if folder.is_dir() else [], key=lambda p: p.name):
                 match = _VERSION.fullmatch(version.name)
                 if match and (version / CARD).is_file():
-                    found.append(PolicyVersion(policy, int(match.group(1)), version,
-                                               json.loads((version / CARD).read_text(encoding="utf-8"))))
+                    found.append(PolicyVersion(policy, int(match.group(1)), version, _read_card(version / CARD)))
         return sorted(found, key=lambda v: (v.name, v.seq))
 
     def resolve(self, text: str) -> PolicyVersion:

@@ -28,6 +28,7 @@ class LstmCopilot:
         from safetensors.torch import load_file
 
         from flywheel.policies.lstm import LstmGraspPolicy, LstmPolicyConfig
+        from flywheel.policies.registry import loading
 
         if card.get("recipe") != "lstm":
             raise UsageError(f"{policy_path}: a {card.get('recipe')!r} policy, not an lstm one")
@@ -35,7 +36,8 @@ class LstmCopilot:
         self.window = int(card["config"]["window"])
         self.residual = bool(card["config"].get("residual", False))  # targets relative to the measured joints
         self.model = LstmGraspPolicy(LstmPolicyConfig(**card["config"]["model"]))
-        weights = load_file(str(policy_path / "model.safetensors"))
+        with loading(policy_path):
+            weights = load_file(str(policy_path / "model.safetensors"))
         for name in ("input_mean", "input_std"):
             self.model.register_buffer(name, weights[name])
         self.model.load_state_dict(weights)

@@ -40,13 +40,16 @@ class LeRobotPolicyDriver:
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
         from lerobot.utils.import_utils import register_third_party_plugins
 
+        from flywheel.policies.registry import loading
+
         register_third_party_plugins()
         torch.set_num_threads(1)  # beside the simulation: more threads only contend (and spin) for the cores
         config = with_inference_settings(PreTrainedConfig.from_pretrained(path), options or {}, label=label)
         if device != "cpu" and not torch.cuda.is_available():
             raise UsageError(f"--device {device}: no CUDA device here; use --device cpu")
         config.device = device
-        with contextlib.redirect_stdout(io.StringIO()):  # LeRobot prints "Loading weights..." (breaks --json)
+        # LeRobot prints "Loading weights..." (breaks --json)
+        with loading(path), contextlib.redirect_stdout(io.StringIO()):
             self.policy = get_policy_class(config.type).from_pretrained(path, config=config)
         self.policy.eval()
         # observations reach the policy's device in its preprocessor; actions come back to the CPU in the

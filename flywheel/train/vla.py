@@ -187,7 +187,10 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     if tactile_encoder is not None:
         from safetensors.torch import load_file
 
-        policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
+        from flywheel.policies.registry import loading
+
+        with loading(tactile_encoder.weights.parent):
+            policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
