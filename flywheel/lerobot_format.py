@@ -17,7 +17,7 @@ from typing import Any
 from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
 from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
-from flywheel.tables import dense, read_arrow_backed, read_parquet
+from flywheel.tables import UnreadableTable, dense, read_arrow_backed, read_parquet
 
 SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
 INFO = "meta/info.json"
@@ -136,8 +136,9 @@ def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None
         if arrow_backed:
             return read_arrow_backed(paths.root / relative, columns=columns)
         return read_parquet(paths.root / relative, columns=columns, dense_rows=dense_rows)
-    except FileNotFoundError:
-        raise InvalidDatasetError(f"{paths.show(relative)}: missing") from None
+    except UnreadableTable as error:
+        raise InvalidDatasetError(f"{paths.show(relative)}: " + ("missing" if error.missing else
+                                  f"unreadable parquet ({paths.reason(error.reason)})")) from None
     except Exception as error:  # noqa: BLE001 - any reader failure means the file is unusable
         raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({paths.reason(error)})") from None
 

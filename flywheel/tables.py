@@ -12,12 +12,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from flywheel.errors import IntegrityError
+
 
 def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bool = True):
     """A parquet file as pandas; with `dense_rows`, nested object cells become dense arrays (costly per row)."""
     import pandas as pd
 
-    with collector_paused():  # nested list columns arrive as many small object arrays
+    with collector_paused(), _named_failures(path):  # nested list columns arrive as many small object arrays
         return _densified(pd.read_parquet(path, columns=columns, use_threads=False), dense_rows)
 
 
@@ -30,7 +32,29 @@ def read_arrow_backed(path: Path, columns: list[str] | None = None):
     """
     import pandas as pd
 
-    return pd.read_parquet(path, columns=columns, dtype_backend="pyarrow")
+    with _named_failures(path):
+        return pd.read_parquet(path, columns=columns, dtype_backend="pyarrow")
+
+
+class UnreadableTable(IntegrityError):
+    """A parquet file that is missing or damaged; `reason` is the reader's own word for it."""
+
+    def __init__(self, path: Path, reason: str, *, missing: bool) -> None:
+        self.path, self.reason, self.missing = path, reason, missing
+        super().__init__(f"{path}: {'missing' if missing else f'unreadable parquet ({reason})'}; if it is a stored "
+                         "version's file, `flywheel datasets verify` lists what changed")
+
+
+@contextmanager
+def _named_failures(path: Path) -> Iterator[None]:
+    """A missing or damaged file as one line naming it, not a pyarrow traceback."""
+    import pyarrow
+
+    try:
+        yield
+    except (OSError, pyarrow.ArrowException) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise UnreadableTable(Path(path), reason, missing=isinstance(error, FileNotFoundError)) from None
 
 
 def column_values(series):

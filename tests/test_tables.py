@@ -106,3 +106,24 @@ def test_arrow_backed_columns_give_the_values_written_and_write_back_plainly(arr
     assert got.tobytes() == expected.tobytes()
     back = dense(plain["x"].to_numpy())
     assert back.dtype == expected.dtype and back.tobytes() == expected.tobytes()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "missing"])
+def test_a_damaged_stored_table_is_named_by_every_operation(algebra_store, damage):
+    """A version's data file damaged after it was stored (bit rot, a hand edit through the hardlink):
+    operations name the file and `datasets verify` in one line (they were pyarrow tracebacks)."""
+    import os
+
+    from flywheel.algebra.filter import filter_version
+    from flywheel.algebra.merge import merge_versions
+    from flywheel.errors import IntegrityError
+
+    data = algebra_store.path(algebra_store.resolve("D_b")) / "data" / "chunk-000" / "file-000.parquet"
+    os.chmod(data, 0o644)
+    data.write_bytes(b"garbage") if damage == "truncated" else data.unlink()
+    expected = r"file-000.parquet: (unreadable parquet \(.*\)|missing); if it is a stored version's file, .*verify"
+    for operation in (lambda: merge_versions(algebra_store, ["D_a", "D_b"], into="D_ab"),
+                      lambda: filter_version(algebra_store, "D_b", where="length > 1", into="D_f")):
+        with pytest.raises(IntegrityError, match=expected):
+            operation()
+    assert algebra_store.catalog.latest("D_ab") is None and algebra_store.catalog.latest("D_f") is None
