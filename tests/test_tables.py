@@ -127,3 +127,20 @@ def test_a_damaged_stored_table_is_named_by_every_operation(algebra_store, damag
         with pytest.raises(IntegrityError, match=expected):
             operation()
     assert algebra_store.catalog.latest("D_ab") is None and algebra_store.catalog.latest("D_f") is None
+
+
+def test_a_damaged_stored_video_is_named_where_it_is_decoded(algebra_store):
+    """Half of a stored version's video file gone: resample (which decodes for statistics) names the stored
+    file and `datasets verify` in one line (it was av's InvalidDataError traceback)."""
+    import os
+
+    from flywheel.algebra.resample import resample_version
+    from flywheel.errors import InvalidDatasetError
+
+    version = algebra_store.resolve("D_b")
+    video = next((algebra_store.path(version) / "videos").rglob("*.mp4"))
+    os.chmod(video, 0o644)
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    with pytest.raises(InvalidDatasetError, match=rf"{algebra_store.path(version)}/videos/.*\.mp4: .*decode.*verify"):
+        resample_version(algebra_store, "D_b", fps=15, into="D_r")
+    assert algebra_store.catalog.latest("D_r") is None

@@ -17,16 +17,20 @@ def iter_frames(path: Path, start: float, count: int, *, fps: float) -> Iterator
     import av
 
     produced = 0
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        container.seek(max(0, int(start / stream.time_base)), stream=stream, backward=True, any_frame=False)
-        for frame in container.decode(stream):
-            if produced == count:
-                return
-            if float(frame.pts * stream.time_base) < start + produced / fps - TOLERANCE_S:
-                continue
-            produced += 1
-            yield frame.to_ndarray(format="rgb24")
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            container.seek(max(0, int(start / stream.time_base)), stream=stream, backward=True, any_frame=False)
+            for frame in container.decode(stream):
+                if produced == count:
+                    return
+                if float(frame.pts * stream.time_base) < start + produced / fps - TOLERANCE_S:
+                    continue
+                produced += 1
+                yield frame.to_ndarray(format="rgb24")
+    except av.FFmpegError as error:  # damaged bytes: the decoder's errno, not a traceback
+        raise InvalidDatasetError(f"{path}: frame {produced} from {start:.3f} s does not decode "
+                                  f"({str(error).splitlines()[0]}); run `flywheel datasets verify` on the version") from None
     if produced != count:
         raise InvalidDatasetError(f"{path}: only {produced} of {count} frames from {start:.3f} s decode; "
                                   "run `flywheel datasets verify` on the version")

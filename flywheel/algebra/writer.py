@@ -298,7 +298,8 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output, *, f
                 if not output.carried[i]:  # the frames are the stored ones, its other statistics are not
                     output.rows[i].update(_stored_stats(picks[i], key))
             else:
-                decoded = _video_episode_stats(picks[i], start, area.path / relative, frame_step=frame_step)
+                written = first.source.root / source_relative if whole else area.path / relative  # a link: its source
+                decoded = _video_episode_stats(picks[i], start, written, frame_step=frame_step)
                 output.rows[i].update({f"stats/{key}/{k}": v for k, v in decoded.items()})
 
 
