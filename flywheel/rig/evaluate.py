@@ -11,7 +11,7 @@ import json
 import time
 import uuid
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -167,7 +167,12 @@ def running_evaluation(policies: Path, label: str) -> Iterator[None]:
     """Mark `label` as driven by this process for the block (an flock the kernel drops if the process dies)."""
     from flywheel.locks import held_exclusively
 
-    with held_exclusively(policies / RUNNING / f"{label}#{uuid.uuid4().hex}", busy="", remove=True):
+    with ExitStack() as marks:
+        try:
+            marks.enter_context(held_exclusively(policies / RUNNING / f"{label}#{uuid.uuid4().hex}", busy="",
+                                                 remove=True))
+        except OSError:
+            pass  # a read-only policies folder (a shared mount): nothing can be removed from it either
         yield
 
 

@@ -204,3 +204,17 @@ def test_a_removed_number_takes_back_its_own_files_from_another_folder_and_no_ot
             remove_policy(store, here, label)
         with pytest.raises(NotFoundError, match=r"no version of p is left in .*here \(every one was removed\)"):
             here.resolve("p")
+
+
+def test_an_evaluation_from_a_read_only_policies_folder_runs_unmarked(tmp_path, monkeypatch):
+    import flywheel.locks
+    from flywheel.rig.evaluate import running_evaluation, running_evaluations
+
+    def read_only(path, **_):  # what a read-only mount answers (permission bits do not stop root, who runs CI)
+        raise PermissionError(13, "Read-only file system", str(path))
+
+    monkeypatch.setattr(flywheel.locks, "held_exclusively", read_only)
+    ran = []
+    with running_evaluation(tmp_path / "shared", "pi_uni@v1"):  # the evaluation goes on, unmarked
+        ran.append(running_evaluations(tmp_path / "shared", "pi_uni@v1"))
+    assert ran == [0]
