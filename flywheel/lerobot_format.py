@@ -40,7 +40,7 @@ class _Paths:
     def show(self, relative: str) -> str:
         return str(self.shown / relative)
 
-    def reason(self, error: BaseException) -> str:
+    def reason(self, error: BaseException | str) -> str:
         """The first line of a reader's error, naming the user's path where it names the staged copy."""
         return _first_line(error).replace(str(self.root), str(self.shown))
 
@@ -292,6 +292,6 @@ def _video_duration(paths: _Paths, relative: str, spans, digests) -> float:
         raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({paths.reason(error)})") from None
 
 
-def _first_line(error: BaseException) -> str:
+def _first_line(error: BaseException | str) -> str:
     text = str(error).strip().splitlines()
     return text[0] if text else type(error).__name__

@@ -98,14 +98,6 @@ def slerp(start: np.ndarray, end: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return blended / np.linalg.norm(blended, axis=1, keepdims=True)
 
 
-def checked_rate(fps: float) -> int:
-    """`fps` as the whole number LeRobot records, or a clear refusal."""
-    if not (np.isfinite(fps) and fps > 0 and float(fps).is_integer()):
-        raise UsageError(f"--fps {fps:g}: an interpolated rate is a positive whole number of frames per second "
-                         "(LeRobot records fps as an integer)")
-    return int(fps)
-
-
 def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into: str, message: str = "",
                          user: str = "") -> CommitResult:
     """A new version of `into` holding every episode of `source` re-timed to `fps`."""

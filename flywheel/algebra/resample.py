@@ -44,9 +44,10 @@ def resample_version(store: Store, reference: str, *, fps: float, into: str, int
     source = SourceVersion(store, store.resolve(reference))
     step = decimation_step(float(source.info["fps"]), float(fps), interpolate=interpolate)
     if step is None:
-        from flywheel.algebra.interpolate import checked_rate, interpolated_version
+        from flywheel.algebra.interpolate import interpolated_version
 
-        return interpolated_version(store, source, fps=checked_rate(float(fps)), into=into, message=message, user=user)
+        # decimation_step refused any rate that is not a positive whole number
+        return interpolated_version(store, source, fps=int(fps), into=into, message=message, user=user)
     picks = [EpisodePick(source, index) for index in sorted(source.records)]
     return derive_version(store, into, picks, operation="resample", message=message, user=user, fps=fps,
                           frame_step=step, params={"source": str(source.version.key), "fps": fps, "step": step})
