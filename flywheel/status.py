@@ -3,7 +3,7 @@
 Read-only: it registers, resumes and removes nothing, and says for each unfinished piece of work the
 command that finishes it. Collection sessions, training runs and `flywheel iterate` turns each leave a
 record on disk while they run (a journal, checkpoints, a turn record); one whose process is gone is
-listed as interrupted.
+listed as interrupted. A running `flywheel eval` is listed too (it has nothing to resume).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from flywheel.store.store import Store
 class Unfinished:
     """One piece of work in flight (`running`) or cut short (`interrupted`), and how to finish it."""
 
-    kind: str  # session, training, turn
+    kind: str  # session, training, turn, evaluation
     state: str  # running, interrupted
     what: str
     finish: str
@@ -51,7 +51,8 @@ def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
     versions = store.catalog.versions()
     policies = PolicyRegistry(policies_root).versions()
     names = {version.id: str(version.key) for version in versions}
-    unfinished = [*_sessions(store), *_training_runs(Path(policies_root), names), *_turns(Path(policies_root))]
+    unfinished = [*_sessions(store), *_training_runs(Path(policies_root), names), *_turns(Path(policies_root)),
+                  *_evaluations(Path(policies_root))]
     return WorkspaceStatus(datasets=len({v.name for v in versions}), versions=len(versions),
                            bytes=sum(v.bytes for v in versions), policies=len({p.name for p in policies}),
                            policy_versions=len(policies), policy_bytes=sum(p.bytes for p in policies),
@@ -129,3 +130,11 @@ def _turns(policies_root: Path) -> list[Unfinished]:
                                 "wait for it" if running else f"flywheel iterate {turn.plan.policy}", str(turn.path)))
     return found + [Unfinished("turn", "interrupted", f"unreadable record ({why})", "remove it", str(record))
                     for record, why in unreadable]
+
+
+def _evaluations(policies_root: Path) -> list[Unfinished]:
+    from flywheel.rig.evaluate import live_evaluation_marks
+
+    return [Unfinished("evaluation", "running", f"flywheel eval of {label}",
+                       f"wait for it to end (`flywheel policies rm {label}` is refused meanwhile)", str(mark))
+            for label, mark in live_evaluation_marks(policies_root)]

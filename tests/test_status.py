@@ -99,3 +99,17 @@ def test_interrupted_sessions_and_turns_are_listed_and_running_ones_told_apart(w
     again = flywheel_process("datasets", "recover", cwd=workspace)
     assert again.returncode == 0 and again.stdout == "no interrupted session to register\n"
     assert status(workspace).unfinished == []
+
+
+def test_a_running_evaluation_is_listed_and_a_dead_ones_mark_is_not(workspace):
+    from flywheel.rig.evaluate import RUNNING, running_evaluation
+
+    policies = workspace / "policies"
+    (policies / RUNNING).mkdir(parents=True, exist_ok=True)
+    (policies / RUNNING / "pi_old@v2#0123").touch()  # left by an evaluation whose process died
+    with running_evaluation(policies, "pi_uni@v1"):
+        (item,) = status(workspace).unfinished
+        assert (item.kind, item.state, item.what) == ("evaluation", "running", "flywheel eval of pi_uni@v1")
+        assert "flywheel policies rm pi_uni@v1" in item.finish and Path(item.path).parent == policies / RUNNING
+    assert status(workspace).unfinished == []
+    assert (policies / RUNNING / "pi_old@v2#0123").exists()  # status removes nothing

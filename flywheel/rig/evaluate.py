@@ -12,6 +12,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
+from glob import escape as glob_escape
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -181,12 +182,20 @@ def running_evaluations(policies: Path, label: str) -> int:
     from flywheel.locks import is_held
 
     live = 0
-    for mark in (policies / RUNNING).glob(f"{label}#*"):
+    for mark in (policies / RUNNING).glob(f"{glob_escape(label)}#*"):
         if is_held(mark):
             live += 1
         else:
             mark.unlink(missing_ok=True)
     return live
+
+
+def live_evaluation_marks(policies: Path) -> list[tuple[str, Path]]:
+    """(policy label, mark) of every evaluation running now, read only (dead marks are left for the next eval)."""
+    from flywheel.locks import is_held
+
+    marks = sorted((policies / RUNNING).glob("*#*")) if (policies / RUNNING).is_dir() else []
+    return [(mark.name.rpartition("#")[0], mark) for mark in marks if is_held(mark)]
 
 
 def policy_provenance(policies: Path, reference: str) -> dict[str, Any]:
