@@ -33,8 +33,10 @@ def decimation_step(source_fps: float, target_fps: float, *, interpolate: bool =
             "pass --interpolate to interpolate the numbers and repeat the nearest camera frames (re-encodes video)"
         )
     divisors = [f"{source_fps / k:g}" for k in range(2, int(source_fps) + 1) if (source_fps / k).is_integer()]
+    # an NTSC rate (29.97) has no whole divisor: only interpolation reaches a whole rate from it
+    choices = f"choose one of {', '.join(divisors)}, or pass" if divisors else "no whole rate does; pass"
     raise UsageError(
-        f"--fps {target_fps:g} does not divide {source_fps:g} fps; choose one of {', '.join(divisors)}, or pass "
+        f"--fps {target_fps:g} does not divide {source_fps:g} fps; {choices} "
         "--interpolate to interpolate the numbers and take the nearest camera frames (re-encodes video)"
     )
 

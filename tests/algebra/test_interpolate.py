@@ -110,6 +110,14 @@ def test_rates_that_cannot_be_reached_are_refused_and_nothing_is_created(algebra
     assert algebra_store.catalog.latest("D_x") is None
 
 
+def test_a_rate_without_whole_divisors_points_to_interpolation_alone():
+    from flywheel.algebra.resample import decimation_step
+
+    with pytest.raises(UsageError, match=r"^--fps 10 does not divide 29.97 fps; no whole rate does; pass --interpolate"):
+        decimation_step(29.97, 10)  # an NTSC recording's rate, as `flywheel import --fps 29.97` stores it
+    assert decimation_step(29.97, 10, interpolate=True) is None
+
+
 def test_quaternions_are_interpolated_on_the_sphere_the_short_way():
     from flywheel.algebra.interpolate import quaternion_blocks
 
