@@ -319,7 +319,8 @@ def check_kinds(node: Node, kinds: Mapping[str, str], *, text: str) -> None:
     for name, value in _compared(node):
         kind = kinds.get(name)
         if kind is not None and value is not None and _kind_of(value) != kind:
-            raise UsageError(f"--where {text!r}: {name} is {KIND_WORDS[kind]}, never {value!r}")
+            spelled = str(value).lower() if isinstance(value, bool) else repr(value)  # as the language writes it
+            raise UsageError(f"--where {text!r}: {name} is {KIND_WORDS[kind]}, never {spelled}")
 
 
 def compile_where(text: str, known: Collection[str], kinds: Mapping[str, str] | None = None,

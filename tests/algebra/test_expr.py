@@ -110,7 +110,8 @@ def test_unknown_fields_list_the_known_ones():
     ("length > '3'", "length is a number, never '3'"),
     ("mode == 3", "mode is text (quote it), never 3"),
     ("not (1.5 == mode)", "mode is text (quote it), never 1.5"),
-    ("seed >= 2 and object == true", "object is text (quote it), never True"),
+    ("seed >= 2 and object == true", "object is text (quote it), never true"),
+    ("length == false", "length is a number, never false"),
 ])
 def test_a_literal_a_standard_field_never_holds_is_refused(text, message):
     kinds = {"success": "boolean", "length": "number", "seed": "number", "mode": "text", "object": "text"}
