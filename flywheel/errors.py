@@ -31,5 +31,9 @@ class IntegrityError(FlywheelError):
     """Stored bytes that no longer match the catalog."""
 
 
+class DiskFullError(FlywheelError):
+    """A write that found its disk full (or over quota); what was being written is discarded."""
+
+
 class GateFailed(FlywheelError):
     """A CI gate of `flywheel report` (--fail-below, --fail-on-regression) that the newest iteration does not pass."""

@@ -58,6 +58,10 @@ class Context:
             self._store = Store.open(self.config.store_root, progress=self.config.progress)
         return self._store
 
+    @property
+    def opened_store(self) -> bool:
+        return self._store is not None
+
     def close(self) -> None:
         if self._store is not None:
             self._store.close()

@@ -22,6 +22,7 @@ from flywheel.cli.commands import status as status_command
 from flywheel.cli.commands import train as train_command
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import common_options
+from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import (
     ConflictError,
     FlywheelError,
@@ -88,6 +89,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         return GENERIC_ERROR
     except OSError as error:  # a path the user gave that cannot be read or written: name it, no traceback
+        if is_out_of_space(error) and not getattr(args, "debug", False):  # pyarrow's and write()'s name no file
+            full = disk_full(error.filename, store=ctx.store.root if ctx.opened_store else None)
+            print(f"flywheel: error: {full}", file=sys.stderr)
+            return exit_code(full)
         if getattr(args, "debug", False) or error.filename is None:
             raise
         print(f"flywheel: error: {error.filename}: {error.strerror or error}", file=sys.stderr)

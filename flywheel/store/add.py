@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import InvalidDatasetError
 from flywheel.lerobot_format import inspect_dataset, read_info
 from flywheel.progress import progress_bar
@@ -48,6 +49,8 @@ def add_dataset(
                 try:
                     area.ingest(source / relative, relative, advance=advance)
                 except OSError as error:
+                    if is_out_of_space(error):  # the store's disk, not the source
+                        raise disk_full(store.root, doing=f"adding {source}") from None
                     raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
         # validate the bytes we keep, not the source, which may change under us
         scan = inspect_dataset(area.path, shown_as=source)

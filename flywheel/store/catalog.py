@@ -80,11 +80,32 @@ class Catalog:
         self.path = path
         self._db = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA foreign_keys = ON")
-        self._db.execute("PRAGMA journal_mode = WAL")
-        self._db.execute("PRAGMA synchronous = FULL")
-        self._db.executescript(SCHEMA)
-        self._ensure_schema_version()
+        try:
+            with self._full_disk_named("opening the catalog (SQLite needs room for its shared-memory file)"):
+                self._db.execute("PRAGMA foreign_keys = ON")
+                self._db.execute("PRAGMA journal_mode = WAL")
+                self._db.execute("PRAGMA synchronous = FULL")
+                self._db.executescript(SCHEMA)
+                self._ensure_schema_version()
+        except BaseException:
+            self._db.close()
+            raise
+
+    @contextmanager
+    def _full_disk_named(self, doing: str) -> Iterator[None]:
+        """SQLite's 'database or disk is full', or the I/O error it gives when a full disk cannot hold its
+        shared-memory file, as the one-line full-disk error naming the catalog."""
+        from flywheel.disk_space import NEARLY_FULL_BYTES, disk_full, free_bytes
+
+        try:
+            yield
+        except sqlite3.OperationalError as error:
+            name = getattr(error, "sqlite_errorname", "")
+            free = free_bytes(self.path)
+            if name == "SQLITE_FULL" or (name.startswith("SQLITE_IOERR") and free is not None
+                                         and free < NEARLY_FULL_BYTES):
+                raise disk_full(self.path, doing=doing) from None
+            raise
 
     def _ensure_schema_version(self) -> None:
         (found,) = self._db.execute("PRAGMA user_version").fetchone()
@@ -101,16 +122,22 @@ class Catalog:
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
         """An immediate (write-locked) transaction: committed on success, rolled back on any error."""
-        self._db.execute("BEGIN IMMEDIATE")
-        try:
-            yield self._db
-        except BaseException:
-            if self._db.in_transaction:
-                self._db.execute("ROLLBACK")
-            raise
-        else:
-            if self._db.in_transaction:
-                self._db.execute("COMMIT")
+        with self._full_disk_named("writing the catalog"):
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                if self._db.in_transaction:
+                    self._db.execute("ROLLBACK")
+                raise
+            else:
+                if self._db.in_transaction:
+                    try:
+                        self._db.execute("COMMIT")
+                    except BaseException:  # e.g. a full disk: the transaction is still open
+                        if self._db.in_transaction:
+                            self._db.execute("ROLLBACK")
+                        raise
 
     # -- reading ---------------------------------------------------------------------------
     def names(self) -> list[str]:

@@ -187,24 +187,27 @@ def commit(
         flywheel_version=lineage.flywheel_version or __version__,
     )
     (store.root / name).mkdir(exist_ok=True)
-    with store.catalog.transaction():
-        key = VersionKey(name, store.catalog.next_seq(name) if seq is None else seq)
-        if seq is not None and store.catalog.by_seq(name, seq) is not None:
-            raise ConflictError(f"{key} already exists in {store.root}; it was written while this one was being built")
-        destination = store.layout.version_path(key)
-        if destination.exists():
-            # left by a writer killed between rename and commit; uncatalogued, so nobody reads it
-            os.rename(destination, store.layout.trash / uuid.uuid4().hex)
-        os.rename(area.path, destination)
-        try:
+    destination = None
+    try:
+        with store.catalog.transaction():
+            key = VersionKey(name, store.catalog.next_seq(name) if seq is None else seq)
+            if seq is not None and store.catalog.by_seq(name, seq) is not None:
+                raise ConflictError(f"{key} already exists in {store.root}; it was written while this one was being "
+                                    "built")
+            if store.layout.version_path(key).exists():
+                # left by a writer killed between rename and commit; uncatalogued, so nobody reads it
+                os.rename(store.layout.version_path(key), store.layout.trash / uuid.uuid4().hex)
+            os.rename(area.path, store.layout.version_path(key))
+            destination = store.layout.version_path(key)
             crashpoint("after-rename")
             store.catalog.insert_version(
                 key, version_id=vid, summary=summary, lineage=stamped, entries=entries,
                 parents=[parent.key for parent in parents], episodes=episodes,
             )
-        except BaseException:
+    except BaseException:  # also a COMMIT that failed (a full disk): the folder goes back to staging
+        if destination is not None:
             os.rename(destination, area.path)
-            raise
+        raise
     crashpoint("after-commit")
     version = store.catalog.by_seq(name, key.seq)
     assert version is not None
