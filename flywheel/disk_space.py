@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import os
 import shutil
 from pathlib import Path
 
@@ -14,7 +15,11 @@ NEARLY_FULL_BYTES = 1 << 20
 
 
 def is_out_of_space(error: BaseException) -> bool:
-    return isinstance(error, OSError) and error.errno in NO_SPACE
+    """An OSError with ENOSPC or EDQUOT, or a library's own error that carries the OS's words for them
+    (safetensors' SafetensorError: 'I/O error: No space left on device (os error 28)')."""
+    if isinstance(error, OSError):
+        return error.errno in NO_SPACE
+    return any(os.strerror(number) in str(error) for number in NO_SPACE)
 
 
 def free_bytes(path: Path) -> int | None:
@@ -28,11 +33,14 @@ def free_bytes(path: Path) -> int | None:
         return None
 
 
-def disk_full(where: Path | str | None, *, doing: str = "", store: Path | None = None) -> DiskFullError:
-    """The one-line error for a write that found no space (`where` if the writer named it, else the store the
-    command writes into); stored versions are never touched by one."""
+def disk_full(where: Path | str | None, *, doing: str = "", store: Path | None = None,
+              policies: Path | None = None) -> DiskFullError:
+    """The one-line error for a write that found no space: at `where` if the writer named it, else on the
+    disks of the workspace's store and policies; stored versions are never touched by one."""
     during = f" while {doing}" if doing else ""
-    disk = "that disk" if where else f"the disk it writes to (the store is {store})" if store else "the disk it writes to"
+    folders = "; ".join(f"{what} {folder}" for what, folder in (("the store is", store), ("policies are in", policies))
+                        if folder is not None)
+    disk = "that disk" if where else f"the disk it writes to ({folders})" if folders else "the disk it writes to"
     return DiskFullError(f"{f'{where}: ' if where else ''}no space left on device{during}; free space on {disk} and run "
                          "the command again (versions already stored are intact; `flywheel datasets gc` frees what no "
                          "version uses)")

@@ -61,6 +61,21 @@ def test_a_write_that_finds_no_space_is_one_line_naming_the_store(cli, workspace
     code, _, err = cli("trim", "D", "--episode", "0", "--frames", "2:8", "--into", "D_cut")
     assert code == 1 and err.count("\n") == 1, err  # was a traceback
     assert err.startswith("flywheel: error: no space left on device; free space on the disk it writes to (the store "
-                          f"is {workspace / 'datasets'}) and run the command again")
+                          f"is {workspace / 'datasets'}; policies are in {workspace / 'policies'}) and run the command "
+                          "again")
     store_versions = cli("datasets", "list", "--json")[1]
     assert "D_cut" not in store_versions and list((workspace / "datasets" / ".flywheel" / "staging").iterdir()) == []
+
+
+def test_the_errors_that_mean_a_full_disk_are_told_from_the_others():
+    from safetensors import SafetensorError
+
+    from flywheel.disk_space import is_out_of_space
+
+    assert is_out_of_space(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)))
+    assert is_out_of_space(OSError(errno.EDQUOT, os.strerror(errno.EDQUOT)))
+    # what saving a checkpoint on a full disk raised (a traceback before)
+    assert is_out_of_space(SafetensorError("Error while serializing: I/O error: No space left on device (os error 28)"))
+    assert not is_out_of_space(OSError(errno.ENOENT, os.strerror(errno.ENOENT), "model.safetensors"))
+    assert not is_out_of_space(SafetensorError("Error while deserializing header: HeaderTooLarge"))
+    assert not is_out_of_space(ValueError("disk"))

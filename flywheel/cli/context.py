@@ -62,6 +62,10 @@ class Context:
     def opened_store(self) -> bool:
         return self._store is not None
 
+    @property
+    def config_loaded(self) -> bool:
+        return "config" in self.__dict__  # the cached_property has run
+
     def close(self) -> None:
         if self._store is not None:
             self._store.close()

@@ -73,6 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _disk_full(ctx: Context, written: str | None) -> int:
+    full = disk_full(written, store=ctx.store.root if ctx.opened_store else None,
+                     policies=ctx.config.policies_root if ctx.config_loaded else None)
+    print(f"flywheel: error: {full}", file=sys.stderr)
+    return exit_code(full)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(episodes_command.normalise_argv(list(sys.argv[1:] if argv is None else argv)))
     ctx = Context(args)
@@ -89,13 +96,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         return GENERIC_ERROR
     except OSError as error:  # a path the user gave that cannot be read or written: name it, no traceback
-        if is_out_of_space(error) and not getattr(args, "debug", False):  # pyarrow's and write()'s name no file
-            full = disk_full(error.filename, store=ctx.store.root if ctx.opened_store else None)
-            print(f"flywheel: error: {full}", file=sys.stderr)
-            return exit_code(full)
-        if getattr(args, "debug", False) or error.filename is None:
+        if getattr(args, "debug", False) or (error.filename is None and not is_out_of_space(error)):
             raise
+        if is_out_of_space(error):  # pyarrow's and write()'s name no file
+            return _disk_full(ctx, error.filename)
         print(f"flywheel: error: {error.filename}: {error.strerror or error}", file=sys.stderr)
         return GENERIC_ERROR
+    except Exception as error:  # e.g. safetensors' own error for a full disk
+        if getattr(args, "debug", False) or not is_out_of_space(error):
+            raise
+        return _disk_full(ctx, None)
     finally:
         ctx.close()

@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
+from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import ConflictError, FlywheelError, UsageError
 from flywheel.rig.modes import DEFAULT_TAKEOVER_S, mode
 from flywheel.store.records import Lineage
@@ -381,5 +382,6 @@ def _worker_main(worker: int, request, indices, root, stop, results) -> None:
                             report=lambda kind, payload: results.put((worker, kind, payload)))
     except BaseException as error:  # noqa: BLE001 - reported to the parent, which registers the finished episodes
         results.put((worker, "error", str(error) if isinstance(error, FlywheelError)
+                     else str(disk_full(root, doing="recording")) if is_out_of_space(error)
                      else traceback.format_exc().strip().splitlines()[-1]))
     results.put((worker, "done", renderer))

@@ -6,6 +6,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable
 
+from flywheel.disk_space import disk_full, is_out_of_space
+
 
 def preload_worker_modules() -> None:
     """Import what a worker needs, so that workers forked afterwards share it instead of each importing it
@@ -106,7 +108,8 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
                 break
             except Exception as failure:  # noqa: BLE001 - the finished episodes are still registered
                 writer.discard()
-                report("error", f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}")
+                report("error", str(disk_full(root, doing=f"recording episode {index}")) if is_out_of_space(failure)
+                       else f"episode {index} (scene {request.scene}, seed {seed}) failed: {failure}")
                 break
             writer.end_episode(_metadata(request, chosen, operator, copilot, scene, seed, index, outcome, world),
                                task=chosen.instruction, wait=False)  # the encoders finish while the tables are written
