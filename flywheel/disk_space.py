@@ -5,6 +5,8 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from flywheel.errors import DiskFullError
@@ -19,6 +21,8 @@ def is_out_of_space(error: BaseException) -> bool:
     (safetensors' SafetensorError: 'I/O error: No space left on device (os error 28)')."""
     if isinstance(error, OSError):
         return error.errno in NO_SPACE
+    if isinstance(error, DiskFullError):
+        return False  # already says so, naming the place
     return any(os.strerror(number) in str(error) for number in NO_SPACE)
 
 
@@ -44,3 +48,15 @@ def disk_full(where: Path | str | None, *, doing: str = "", store: Path | None =
     return DiskFullError(f"{f'{where}: ' if where else ''}no space left on device{during}; free space on {disk} and run "
                          "the command again (versions already stored are intact; `flywheel datasets gc` frees what no "
                          "version uses)")
+
+
+@contextmanager
+def writing_into(folder: Path, *, doing: str) -> Iterator[None]:
+    """Name `folder` in the full-disk error of a write the block makes (one that goes to another disk than
+    the workspace's: an export's destination, the other end of a push or pull)."""
+    try:
+        yield
+    except Exception as error:  # noqa: BLE001 - only a full disk is turned into another error
+        if is_out_of_space(error):
+            raise disk_full(folder, doing=doing) from None
+        raise

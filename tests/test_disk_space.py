@@ -79,3 +79,22 @@ def test_the_errors_that_mean_a_full_disk_are_told_from_the_others():
     assert not is_out_of_space(OSError(errno.ENOENT, os.strerror(errno.ENOENT), "model.safetensors"))
     assert not is_out_of_space(SafetensorError("Error while deserializing header: HeaderTooLarge"))
     assert not is_out_of_space(ValueError("disk"))
+
+
+def test_an_export_onto_a_full_disk_names_its_destination_and_leaves_nothing_there(store, sample_source, tmp_path,
+                                                                                    monkeypatch):
+    import flywheel.store.export
+    from flywheel.store.export import export_version
+
+    add_dataset(store, "D_a", sample_source)
+
+    def full(reader, *, sink, progress=None):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(flywheel.store.export, "hash_stream", full)
+    out = tmp_path / "elsewhere"
+    out.mkdir()
+    with pytest.raises(DiskFullError, match=rf"^{out}: no space left on device while exporting D_a@v1; free space on "
+                                            "that disk"):  # it named the store's disk (or gave a traceback)
+        export_version(store, "D_a", out / "D_a")
+    assert list(out.iterdir()) == []  # the partial copy is gone

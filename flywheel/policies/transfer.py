@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
 from flywheel.policies.registry import CARD, PolicyRegistry, PolicyVersion, fingerprint, manifest
 from flywheel.store.manifest import FileEntry, hash_stream
@@ -81,7 +82,8 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
             taken[version.name] = max(taken[version.name], number)
             label = f"{version.name}@v{number}"
         else:
-            label = _copy(version, files, target, seq=seq).label
+            with writing_into(Path(target.root), doing=f"copying {version.label} into it"):
+                label = _copy(version, files, target, seq=seq).label
         report.copied.append(version.label)
         report.bytes_copied += sum(entry.size for entry in files)
         if label != version.label:

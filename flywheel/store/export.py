@@ -7,6 +7,7 @@ import shutil
 import uuid
 from pathlib import Path
 
+from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.manifest import hash_stream
@@ -29,7 +30,8 @@ def export_version(store: Store, reference: str, destination: Path) -> Path:
     except OSError as error:
         raise UsageError(f"{destination}: cannot create it there ({error.strerror}); choose a writable folder") from None
     try:
-        with progress_bar(total=version.bytes, description=f"exporting {version.key}", enabled=store.progress) as advance:
+        with progress_bar(total=version.bytes, description=f"exporting {version.key}", enabled=store.progress) as advance, \
+                writing_into(destination.parent, doing=f"exporting {version.key}"):
             for entry in entries:
                 target = partial / entry.path
                 target.parent.mkdir(parents=True, exist_ok=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
+from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.layout import StoreLayout, store_lock
@@ -124,7 +125,8 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
             return report
         total = sum(version.bytes for version in history if version.key not in report.present)
         with progress_bar(total=total, description=f"copying into {target.root.name}",
-                          enabled=source.progress or target.progress) as advance:
+                          enabled=source.progress or target.progress) as advance, \
+                writing_into(target.root, doing="copying versions into it"):
             for version in history:
                 if version.key in report.present:
                     continue
