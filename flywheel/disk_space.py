@@ -38,16 +38,16 @@ def free_bytes(path: Path) -> int | None:
 
 
 def disk_full(where: Path | str | None, *, doing: str = "", store: Path | None = None,
-              policies: Path | None = None) -> DiskFullError:
+              policies: Path | None = None, gc_can_run: bool = True) -> DiskFullError:
     """The one-line error for a write that found no space: at `where` if the writer named it, else on the
     disks of the workspace's store and policies; stored versions are never touched by one."""
     during = f" while {doing}" if doing else ""
     folders = "; ".join(f"{what} {folder}" for what, folder in (("the store is", store), ("policies are in", policies))
                         if folder is not None)
     disk = "that disk" if where else f"the disk it writes to ({folders})" if folders else "the disk it writes to"
+    gc = "; `flywheel datasets gc` frees what no version uses" if gc_can_run else ""
     return DiskFullError(f"{f'{where}: ' if where else ''}no space left on device{during}; free space on {disk} and run "
-                         "the command again (versions already stored are intact; `flywheel datasets gc` frees what no "
-                         "version uses)")
+                         f"the command again (versions already stored are intact{gc})")
 
 
 @contextmanager

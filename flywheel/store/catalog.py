@@ -81,7 +81,8 @@ class Catalog:
         self._db = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         self._db.row_factory = sqlite3.Row
         try:
-            with self._full_disk_named("opening the catalog (SQLite needs room for its shared-memory file)"):
+            with self._full_disk_named("opening the catalog (SQLite needs room for its shared-memory file)",
+                                       gc_can_run=False):  # gc too opens the catalog
                 self._db.execute("PRAGMA foreign_keys = ON")
                 self._db.execute("PRAGMA journal_mode = WAL")
                 self._db.execute("PRAGMA synchronous = FULL")
@@ -92,7 +93,7 @@ class Catalog:
             raise
 
     @contextmanager
-    def _full_disk_named(self, doing: str) -> Iterator[None]:
+    def _full_disk_named(self, doing: str, *, gc_can_run: bool = True) -> Iterator[None]:
         """SQLite's 'database or disk is full', or the I/O error it gives when a full disk cannot hold its
         shared-memory file, as the one-line full-disk error naming the catalog."""
         from flywheel.disk_space import NEARLY_FULL_BYTES, disk_full, free_bytes
@@ -104,7 +105,7 @@ class Catalog:
             free = free_bytes(self.path)
             if name == "SQLITE_FULL" or (name.startswith("SQLITE_IOERR") and free is not None
                                          and free < NEARLY_FULL_BYTES):
-                raise disk_full(self.path, doing=doing) from None
+                raise disk_full(self.path, doing=doing, gc_can_run=gc_can_run) from None
             raise
 
     def _ensure_schema_version(self) -> None:
