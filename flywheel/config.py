@@ -28,6 +28,16 @@ _FALSE = {"0", "false", "no", "off", ""}
 REQUIRED_PATHS = ("store.path", "policies.path")
 
 
+CACHE_ENV = "FLYWHEEL_CACHE_DIR"
+
+
+def user_cache_dir() -> Path:
+    """This user's cache folder for what Flywheel derives outside any workspace ($FLYWHEEL_CACHE_DIR, else
+    $XDG_CACHE_HOME/flywheel, else ~/.cache/flywheel)."""
+    root = os.environ.get(CACHE_ENV)
+    return Path(root) if root else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "flywheel"
+
+
 def env_name(key: str) -> str:
     """`store.path` -> `FLYWHEEL_STORE_PATH`."""
     return "FLYWHEEL_" + key.replace(".", "_").upper()

@@ -15,16 +15,14 @@ import platform
 from functools import lru_cache
 from pathlib import Path
 
-CACHE_ENV = "FLYWHEEL_CACHE_DIR"
+from flywheel.config import user_cache_dir
+
 FILE_NAME = "renderers.json"
 RENDERER_NAMES = ("egl", "tiny")
 
 
 def cache_file() -> Path:
-    root = os.environ.get(CACHE_ENV)
-    if not root:
-        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "flywheel"
-    return Path(root) / FILE_NAME
+    return user_cache_dir() / FILE_NAME
 
 
 @lru_cache(maxsize=1)

@@ -268,6 +268,7 @@ def collect(store: Store, request: CollectRequest, *, on_episode: Callable[[Epis
 
     request = resolved(request)
     validate_request(request)
+    store.refuse_if_read_only()  # before the workers record minutes of episodes it could not keep
     report = SessionReport(recovered=recover_sessions(store), mode_policy_drives=mode(request.mode).policy_drives)
     held = refuse_unappendable(store, request)
     request = replace(request, video_codec=session_codec(request, held))

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from urllib.parse import quote
 
 from flywheel.errors import ConflictError, NotFoundError
 from flywheel.store.manifest import FileEntry
@@ -73,14 +75,40 @@ _VERSION_COLUMNS = "pk, name, seq, id, created, user, flywheel_version, message,
 BUSY_TIMEOUT_S = 120.0
 
 
+def read_only_store(root: Path) -> ConflictError:
+    return ConflictError(f"{root}: the store is read-only here (a read-only mount, or no write permission); it can "
+                         "be read, and written where it is writable, or give --store a writable one")
+
+
+def _read_only_connection(path: Path) -> sqlite3.Connection:
+    """A catalog this process cannot write. On a read-only filesystem nobody writes through this mount and
+    SQLite cannot make its WAL index there, so the file is read as immutable; elsewhere (no write permission)
+    SQLite reads it alongside the writers' WAL index."""
+    immutable = bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    uri = f"file:{quote(str(path))}?mode=ro{'&immutable=1' if immutable else ''}"
+    try:
+        connection = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
+    except sqlite3.OperationalError as error:
+        raise ConflictError(f"{path}: the store is read-only for this user and its catalog cannot be read ({error}); "
+                            "ask its owner for write access, or read it where it is writable") from None
+    return connection
+
+
 class Catalog:
     """One connection to the catalog; writes go through `transaction()`."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._db = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+    def __init__(self, path: Path, *, read_only: bool = False) -> None:
+        self.path, self.read_only = path, read_only
+        if read_only:
+            self._db = _read_only_connection(path)
+        else:
+            self._db = sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         self._db.row_factory = sqlite3.Row
         try:
+            if read_only:
+                self._ensure_schema_version()
+                return
             with self._full_disk_named("opening the catalog (SQLite needs room for its shared-memory file)",
                                        gc_can_run=False):  # gc too opens the catalog
                 self._db.execute("PRAGMA foreign_keys = ON")
@@ -110,7 +138,7 @@ class Catalog:
 
     def _ensure_schema_version(self) -> None:
         (found,) = self._db.execute("PRAGMA user_version").fetchone()
-        if found == 0:
+        if found == 0 and not self.read_only:
             self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         elif found != SCHEMA_VERSION:
             raise ConflictError(
@@ -123,6 +151,8 @@ class Catalog:
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
         """An immediate (write-locked) transaction: committed on success, rolled back on any error."""
+        if self.read_only:
+            raise read_only_store(self.path.parent.parent)
         with self._full_disk_named("writing the catalog"):
             self._db.execute("BEGIN IMMEDIATE")
             try:

@@ -73,11 +73,16 @@ class StoreLayout:
             folder.mkdir(parents=True, exist_ok=True)
         self.lock.touch(exist_ok=True)
 
+    def read_only(self) -> bool:
+        """An existing store this process cannot write to (a read-only mount, or no write permission)."""
+        return self.catalog.is_file() and not os.access(self.meta, os.W_OK)
+
 
 @contextmanager
 def store_lock(layout: StoreLayout, *, exclusive: bool, blocking: bool = True) -> Iterator[bool]:
     """Hold the store lock; yields False (holding nothing) when non-blocking and it is taken."""
-    fd = os.open(layout.lock, os.O_RDWR | os.O_CREAT, 0o644)
+    # a read-only store's lock is still shared with its writers elsewhere (flock needs no write access)
+    fd = os.open(layout.lock, os.O_RDONLY) if layout.read_only() else os.open(layout.lock, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         mode = fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH
         try:

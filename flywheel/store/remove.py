@@ -21,6 +21,7 @@ def remove_version(store: Store, reference: str, *, policies: PolicyRegistry | N
     """Remove one version that is neither tagged nor a parent of another version, nor (unless `force`) the
     training data of a policy in `policies` or a version an unfinished iterate turn there needs."""
     version = store.resolve(reference)
+    store.refuse_if_read_only()  # before what would be refused anyway, which --force could not then lift
     uses = _uses(policies, version) if policies is not None and not force else []
     if uses:
         more = f" (and {len(uses) - 1} more)" if len(uses) > 1 else ""
@@ -75,6 +76,7 @@ class GcReport:
 
 def collect_garbage(store: Store) -> GcReport:
     """Delete stored bodies that no catalogued version uses, and crashed writers' leftovers."""
+    store.refuse_if_read_only()
     with store_lock(store.layout, exclusive=True):
         recovered = recover(store)
         used = store.catalog.referenced_hashes()

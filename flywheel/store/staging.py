@@ -140,6 +140,7 @@ def staging(store: Store) -> Iterator[StagingArea]:
     Commit inside this block: recovery, which needs the lock exclusively, then never mistakes a
     version being committed for a crashed writer's leftover.
     """
+    store.refuse_if_read_only()
     recover_if_alone(store)
     with store_lock(store.layout, exclusive=False):
         area = StagingArea(layout=store.layout, path=store.layout.staging / uuid.uuid4().hex)

@@ -5,8 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flywheel.config import user_cache_dir
 from flywheel.errors import NotFoundError, UsageError
-from flywheel.store.catalog import Catalog
+from flywheel.store.catalog import Catalog, read_only_store
 from flywheel.store.layout import StoreLayout
 from flywheel.store.records import Version, VersionKey
 from flywheel.store.refs import Reference, looks_like_id_prefix, parse_reference, sequence_number
@@ -22,12 +23,28 @@ class Store:
 
     @classmethod
     def open(cls, root: Path, *, progress: bool = False) -> Store:
-        """Open the store at `root`, creating its folders and catalog on first use."""
+        """Open the store at `root`, creating its folders and catalog on first use; an existing store this
+        process cannot write to (a read-only mount) is opened for reading."""
         layout = StoreLayout(Path(root).resolve())
         if layout.root.exists() and not layout.root.is_dir():
             raise UsageError(f"{layout.root}: the dataset store path is a file, not a folder")
+        if layout.read_only():
+            return cls(layout=layout, catalog=Catalog(layout.catalog, read_only=True), progress=progress)
         layout.create()
         return cls(layout=layout, catalog=Catalog(layout.catalog), progress=progress)
+
+    @property
+    def read_only(self) -> bool:
+        return self.catalog.read_only
+
+    def refuse_if_read_only(self) -> None:
+        if self.read_only:
+            raise read_only_store(self.root)
+
+    @property
+    def cache(self) -> Path:
+        """Where derived data (decoded frames) is kept: in the store, or per user for a read-only store."""
+        return user_cache_dir() if self.read_only else self.layout.cache  # entries are keyed by content id
 
     def close(self) -> None:
         self.catalog.close()

@@ -195,7 +195,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
     train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
-                                   chunk=config.chunk_size, episodes=training, cache_root=store.layout.cache,
+                                   chunk=config.chunk_size, episodes=training, cache_root=store.cache,
                                    cache_id=version.id)
     if batch_size > len(train_set):  # drawn with replacement it repeats samples; at 100 000 the kernel killed it
         raise UsageError(f"--batch-size {batch_size}: more than the {len(train_set)} training samples of "

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from flywheel.config import CACHE_ENV
 from flywheel.rig import renderer_cache, world as world_module
 from flywheel.rig.cameras import CameraSetup
 from flywheel.rig.embodiment import XHAND
@@ -19,7 +20,7 @@ CONFIG = RigConfig(XHAND, cameras=CameraSetup(resolution=32, renderer="auto"))
 
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
-    monkeypatch.setenv(renderer_cache.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
     monkeypatch.setattr(world_module, "_CHOSEN", {})  # as in a fresh process
     # EGL's driver threads would stay in this test process, and later tests fork rig workers from it
     monkeypatch.setattr(world_module, "load_egl", lambda client: False)
