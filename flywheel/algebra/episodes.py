@@ -66,18 +66,23 @@ def _check_known(fields: Sequence[str], known: set[str], *, option: str) -> None
 
 
 def set_metadata(
-    store: Store, reference: str, *, episodes: Sequence[int], values: Mapping[str, Any], into: str | None = None,
-    message: str = "", user: str = "",
+    store: Store, reference: str, *, episodes: Sequence[int] = (), where: str | None = None,
+    values: Mapping[str, Any], into: str | None = None, message: str = "", user: str = "",
 ) -> CommitResult:
-    """A new version (of the same name unless `into`) whose listed episodes carry the new values.
+    """A new version (of the same name unless `into`) whose listed episodes, or those `where` keeps, carry the
+    new values.
 
     Only the metadata file changes; every other file is shared with the source version.
     """
     source = SourceVersion(store, store.resolve(reference))
     if into is not None:
         validate_name(into)
-    if not episodes:
-        raise UsageError("episodes set needs --episode N (repeatable)")
+    if bool(episodes) == (where is not None):
+        raise UsageError("episodes set needs --episode N (repeatable) or --where EXPR, not both")
+    if where is not None:
+        episodes = [record.index for _, record in matching([source], where)]
+        if not episodes:
+            raise UsageError(f"--where {where!r} matches no episode of {source.version.key}; nothing was created")
     if not values:
         raise UsageError("episodes set needs at least one key=value")
     missing = sorted(set(episodes) - set(source.records))
@@ -100,6 +105,7 @@ def set_metadata(
         return commit(
             store, area, into or source.version.name, summary=source.version.summary, episodes=records,
             lineage=Lineage(operation="episodes-set", message=message, user=user,
-                            params={"source": str(source.version.key), "episodes": sorted(episodes), "values": dict(values)}),
+                            params={"source": str(source.version.key), "episodes": sorted(episodes), "where": where,
+                                    "values": dict(values)}),
             parents=[source.version],
         )

@@ -133,6 +133,20 @@ def test_a_metadata_field_where_cannot_name_is_refused(algebra_store, key):
     assert len(algebra_store.catalog.versions("D_b")) == 1
 
 
+def test_metadata_is_set_on_the_episodes_an_expression_keeps(algebra_store):
+    set_metadata(algebra_store, "D_b", episodes=[0, 2], values={"operator": "bob"})
+    result = set_metadata(algebra_store, "D_b", where="operator == 'bob'", values={"reviewed": True})
+    assert [e.metadata.get("reviewed") for e in list_episodes(algebra_store, str(result.version.key))] == [True, None, True]
+    assert result.version.lineage.params["where"] == "operator == 'bob'"
+    assert result.version.lineage.params["episodes"] == [0, 2]
+    for wrong, message in ((dict(where="operator == 'carol'"), "matches no episode of D_b@v2; nothing was created"),
+                           (dict(where="true", episodes=[1]), "--episode N .* or --where EXPR, not both"),
+                           ({}, "--episode N .* or --where EXPR")):
+        with pytest.raises(UsageError, match=message):
+            set_metadata(algebra_store, "D_b@v2", values={"reviewed": False}, **wrong)
+    assert len(algebra_store.catalog.versions("D_b")) == 3
+
+
 def test_filter_drops_episodes_by_remuxing_video_pixel_identically(assert_stats, algebra_store):
     store = algebra_store
     set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "operator": "alice"})

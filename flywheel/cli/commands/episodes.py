@@ -39,10 +39,13 @@ def register(subparsers, common) -> None:
     show.add_argument("--frames", type=int, default=6, metavar="K", help="camera frames per camera in the SVG (default 6)")
     show.set_defaults(handler=run_show)
     edit = add_command(verbs, "set", help="new version with edited episode metadata (e.g. relabel success)",
-                       example="flywheel episodes set D_uni --episode 4 success=false reviewer=alice",
+                       example="flywheel episodes set D_uni --episode 4 --episode 9 success=false reviewer=alice\n"
+                               "  flywheel episodes set D_uni --where \"operator == 'bob'\" reviewed=true",
                        common=common, json_output=True)
     edit.add_argument("reference", metavar="REF")
-    edit.add_argument("--episode", type=int, action="append", required=True, metavar="N")
+    chosen = edit.add_mutually_exclusive_group(required=True)
+    chosen.add_argument("--episode", type=int, action="append", metavar="N", help="an episode to edit (repeatable)")
+    chosen.add_argument("--where", metavar="EXPR", help="edit every episode the expression keeps")
     edit.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
     edit.add_argument("--into", metavar="NAME", help="record under another name (default: the same dataset)")
     edit.add_argument("-m", "--message", default="")
@@ -164,8 +167,8 @@ def run_set(ctx: Context) -> int:
     from flywheel.episode_meta import parse_assignments
 
     values = dict(parse_assignments(ctx.args.assignments))
-    result = set_metadata(ctx.store, ctx.args.reference, episodes=ctx.args.episode, values=values, into=ctx.args.into,
-                          message=ctx.args.message, user=ctx.config.user)
+    result = set_metadata(ctx.store, ctx.args.reference, episodes=ctx.args.episode or (), where=ctx.args.where,
+                          values=values, into=ctx.args.into, message=ctx.args.message, user=ctx.config.user)
     version = result.version
     ctx.emit({**version_json(version, ctx.store.path(version)), "new_version": result.created},
              lambda: print(f"created {version.key} ({version.id[:SHORT_ID]}) with edited metadata"))
