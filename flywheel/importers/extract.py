@@ -61,18 +61,26 @@ def extractor(msgtype: str, source: Source, *,
     path = _field_path(source.field)
 
     def by_path(message: Any, where: Any) -> np.ndarray:
-        value = message
-        for part in path:
-            if isinstance(value, dict) and part in value:
-                value = value[part]
-            elif hasattr(value, part):
-                value = getattr(value, part)
-            else:
-                raise InvalidDatasetError(f"{where}: {msgtype} has no field {source.field!r} "
-                                          f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
-        return _numbers(value, where=where, field=source.field)
+        return _numbers_at(message, path, msgtype=msgtype, field=source.field, where=where)
 
     return by_path
+
+
+def _numbers_at(value: Any, path: tuple[str, ...], *, msgtype: str, field: str, where: Any) -> np.ndarray:
+    """The numbers at `path` in a message; through an array of messages (a hand's `fingers`), the rest of the
+    path is followed in each element and their numbers concatenated in order."""
+    for depth, part in enumerate(path):
+        if isinstance(value, (list, tuple)):
+            pieces = [_numbers_at(element, path[depth:], msgtype=msgtype, field=field, where=where) for element in value]
+            return np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.float32)
+        if isinstance(value, dict) and part in value:
+            value = value[part]
+        elif hasattr(value, part):
+            value = getattr(value, part)
+        else:
+            raise InvalidDatasetError(f"{where}: {msgtype} has no field {field!r} "
+                                      f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
+    return _numbers(value, where=where, field=field)
 
 
 @functools.lru_cache(maxsize=None)
@@ -97,6 +105,8 @@ def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:
         try:
             return np.asarray(value, dtype=np.float32).reshape(-1)
         except (TypeError, ValueError):
+            if isinstance(value, (list, tuple)) and value and all(_fields(v) for v in value):  # e.g. Vector3[]
+                return np.concatenate([_numbers(v, where=where, field=field) for v in value])
             raise InvalidDatasetError(f"{where} field {field!r}: holds non-numeric values") from None
     for layout in (("x", "y", "z", "w"), ("x", "y", "z")):
         if all(hasattr(value, axis) for axis in layout):

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
+from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
 from flywheel.importers.mcap_recover import Cut, CutMcapRecording, CutRecordingError, channel_decoder, starts_like_mcap
 
@@ -57,14 +58,17 @@ class RosbagsRecording:
 
     cut = None  # rosbags reads only whole bags (a cut one is refused, naming the reindex that restores it)
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, definitions: MessageDefinitions | None = None) -> None:
         from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.typesys import Stores
 
-        self.path = path
-        store = Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE
+        from flywheel.importers.message_definitions import typestore_with
+
+        self.path, self._given = path, bool(definitions)
+        # rosbags falls back to these types only for a bag that embeds no definitions (ROS 2 before Iron)
+        store = typestore_with(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE, definitions or {})
         try:
-            self._reader = AnyReader([path], default_typestore=get_typestore(store))
+            self._reader = AnyReader([path], default_typestore=store)
             self._reader.open()
         except Exception as error:  # noqa: BLE001 - every reader failure means the same to the user
             if path.suffix == ".bag" and "index" in str(error).lower():
@@ -91,6 +95,7 @@ class RosbagsRecording:
             raise _fail(self.path, error) from None
 
     def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
+        self._check_defined(self._connections(topics))
         try:
             for connection, timestamp, raw in self._reader.messages(connections=self._connections(topics)):
                 yield BagMessage(connection.topic, connection.msgtype, timestamp,
@@ -99,6 +104,17 @@ class RosbagsRecording:
             raise
         except Exception as error:  # noqa: BLE001
             raise _fail(self.path, error) from None
+
+
+    def _check_defined(self, connections) -> None:
+        known = self._reader.typestore.fielddefs
+        for connection in connections:
+            if connection.msgtype not in known:
+                given = " (not among the --msg definitions given)" if self._given else ""
+                raise InvalidDatasetError(
+                    f"{self.path}: topic {connection.topic}: message type {connection.msgtype} is not defined in the "
+                    f"recording (ROS 2 bags before Iron store no definitions) nor a standard type{given}; give its "
+                    "package's msg folder with --msg PATH")
 
 
 class McapRecording:
@@ -241,22 +257,24 @@ def _open_mcap(path: Path) -> Recording:
         return CutMcapRecording(path, mcap_decoder_factories())
 
 
-READERS: list[tuple[Callable[[Path], bool], Callable[[Path], Recording]]] = [
-    (lambda p: p.is_file() and p.suffix == ".bag", RosbagsRecording),
-    (lambda p: p.is_dir() and (p / "metadata.yaml").is_file(), RosbagsRecording),
-    (lambda p: p.is_file() and p.suffix == ".mcap", _open_mcap),
+# each reader is given the user's message definitions; MCAP files embed their schemas, so it needs none
+READERS: list[tuple[Callable[[Path], bool], Callable[[Path, MessageDefinitions | None], Recording]]] = [
+    (lambda p: p.is_file() and p.suffix == ".bag", lambda p, d: RosbagsRecording(p, definitions=d)),
+    (lambda p: p.is_dir() and (p / "metadata.yaml").is_file(), lambda p, d: RosbagsRecording(p, definitions=d)),
+    (lambda p: p.is_file() and p.suffix == ".mcap", lambda p, d: _open_mcap(p)),
 ]
 
 
-def open_recording(path: Path, *, recover: bool = False) -> Recording:
+def open_recording(path: Path, *, recover: bool = False, definitions: MessageDefinitions | None = None) -> Recording:
     """The reader for a `.bag` file, a ROS 2 bag folder or an `.mcap` file; with `recover`, an MCAP file cut
-    off before its summary is read up to the cut (the reader's `cut` says where), else refused."""
+    off before its summary is read up to the cut (the reader's `cut` says where), else refused. `definitions`
+    (from .msg files) are the types a bag that embeds none is decoded with, beside the standard ones."""
     path = Path(path)
     if not path.exists():
         raise InvalidDatasetError(f"{path}: no such file or folder")
     for accepts, factory in READERS:
         if accepts(path):
-            recording = factory(path)
+            recording = factory(path, definitions)
             if recording.cut is not None and not recover:
                 recording.close()
                 raise CutRecordingError(f"{path}: MCAP file {recording.cut.describe()}: the recorder stopped "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from concurrent.futures import ThreadPoolExecutor
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
 from flywheel.importers.extract import depth_image, extract, extractor, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.known import KnownRecordings, recording_hash, recording_size
 from flywheel.importers.mapping import ImportMapping
+from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.readers import Recording, expand_paths, open_recording
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
@@ -43,8 +44,11 @@ class Splitting:
 
 def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
-    skip_bad: bool = False, recover: bool = False, message: str = "", user: str = "",
+    skip_bad: bool = False, recover: bool = False, definitions: MessageDefinitions | None = None, message: str = "",
+    user: str = "",
 ) -> ImportReport:
+    """Import every recording `patterns` name into the next version of `into`; `definitions` (from .msg files)
+    decode the custom types of bags that embed none."""
     validate_name(into)
     if splitting.on_topic and splitting.gap_s is not None:
         raise UsageError("give --split-on or --split-gap, not both")
@@ -62,7 +66,8 @@ def import_recordings(
         writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
         try:
             _import_all(paths, writer, report, known, latest=latest, into=into, mapping=mapping,
-                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad, recover=recover)
+                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad,
+                        opening=lambda path: open_recording(path, recover=recover, definitions=definitions))
         finally:
             for pending in digests.values():
                 pending.cancel()  # an error stops the hashing of files not reached
@@ -76,7 +81,7 @@ def import_recordings(
         report.commit = _register(store, area, writer, latest, into=into, mapping=mapping, message=message, user=user,
                                   params={"files": report.imported, "skipped": len(report.skipped),
                                           "bad": [b[0] for b in report.bad], "recovered": dict(report.recovered),
-                                          "mapping": mapping.text})
+                                          "mapping": mapping.text, "message_definitions": dict(definitions or {})})
     return report
 
 
@@ -88,7 +93,7 @@ def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, mess
 
 def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: KnownRecordings, *, latest, into: str,
                 mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool,
-                recover: bool) -> None:
+                opening: Callable[[Path], Recording]) -> None:
     """Import each file in turn; bad ones raise (or are listed), ones imported before are skipped undecoded."""
     for path in paths:
         kept = len(writer.episodes)
@@ -99,7 +104,7 @@ def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: Known
                 report.skipped.append((str(path), f"already imported into {latest.key if latest else into} "
                                                   f"(from {earlier})"))
                 continue
-            cut = _import_file(path, mapping, mapping_hash, writer, splitting, recover=recover)
+            cut = _import_file(opening(path), mapping, mapping_hash, writer, splitting)
         except InvalidDatasetError as error:
             writer.discard()
             writer.drop_since(kept)
@@ -113,10 +118,11 @@ def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: Known
             report.recovered.append((str(path), cut.describe()))
 
 
-def _import_file(path: Path, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
-                 splitting: Splitting, *, recover: bool):
-    """Stream one recording into `writer`; returns where a cut MCAP file was cut (None for a whole one)."""
-    recording = open_recording(path, recover=recover)
+def _import_file(recording: Recording, mapping: ImportMapping, mapping_hash: str, writer: EpisodeWriter,
+                 splitting: Splitting):
+    """Stream one opened recording into `writer` (and close it); returns where a cut MCAP file was cut (None
+    for a whole one)."""
+    path = recording.path
     try:
         _check_topics(path, recording, mapping, splitting)
         before = len(writer.metadata)

@@ -401,3 +401,106 @@ def test_float_and_compressed_depth_become_numeric_features(store, tmp_path):
     expected = np.where(np.isfinite(metres), metres + 3, 0.0).astype(np.float32)
     np.testing.assert_array_equal(frame["observation.depth.float"].numpy(), expected)
     np.testing.assert_array_equal(frame["observation.depth.packed"].numpy(), millimetres.astype(np.float32))
+
+
+TACTILE_MSG = "std_msgs/Header header\nFinger[5] fingers\n"
+FINGER_MSG = "float32[3] force\n"
+
+
+def write_humble_bag(path):
+    """A ROS 2 Humble sqlite3 bag (metadata version 5, schema 3): no message definitions are stored, so its
+    custom tactile type is known only to whoever has the .msg files. rosbags writes versions 8 and 9 only,
+    so one is written and brought to Humble's layout (the tables and fields Humble does not have dropped)."""
+    import sqlite3
+
+    import yaml
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    ts.register({**get_types_from_msg(TACTILE_MSG, "hand_msgs/msg/Tactile"),
+                 **get_types_from_msg(FINGER_MSG, "hand_msgs/msg/Finger")})
+    Tactile, Finger = ts.types["hand_msgs/msg/Tactile"], ts.types["hand_msgs/msg/Finger"]
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    with Writer(path, version=9) as writer:
+        connection = writer.add_connection("/hand/tactile", "hand_msgs/msg/Tactile", typestore=ts)
+        for k in range(31):
+            t = 1_000_000_000 + k * 33_333_333
+            fingers = [Finger(force=np.array([k, finger, 1.0], dtype=np.float32)) for finger in range(5)]
+            message = Tactile(header=Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="hand"),
+                              fingers=fingers)
+            writer.write(connection, t, ts.serialize_cdr(message, "hand_msgs/msg/Tactile"))
+    (database,) = path.glob("*.db3")
+    with sqlite3.connect(database) as db:
+        db.execute("DROP TABLE message_definitions")
+        db.execute("DROP TABLE metadata")
+        db.execute("UPDATE schema SET schema_version = 3, ros_distro = 'humble'")
+        db.execute("ALTER TABLE topics DROP COLUMN type_description_hash")
+    metadata = yaml.safe_load((path / "metadata.yaml").read_text())
+    info = metadata["rosbag2_bagfile_information"]
+    info["version"] = 5
+    for key in ("custom_data", "ros_distro"):
+        info.pop(key, None)
+    for topic in info["topics_with_message_count"]:
+        topic["topic_metadata"].pop("type_description_hash", None)
+        topic["topic_metadata"]["offered_qos_profiles"] = ""
+    (path / "metadata.yaml").write_text(yaml.safe_dump(metadata))
+    return path
+
+
+def test_custom_types_of_a_bag_without_definitions_come_from_msg_files(store, tmp_path, cli, workspace):
+    from flywheel.importers.message_definitions import load_message_definitions
+
+    bag = write_humble_bag(tmp_path / "humble_run")
+    package = tmp_path / "src" / "hand_msgs" / "msg"
+    package.mkdir(parents=True)
+    (package / "Tactile.msg").write_text(TACTILE_MSG)
+    (package / "Finger.msg").write_text(FINGER_MSG)
+    mapping_file = tmp_path / "map.toml"
+    mapping_file.write_text('fps = 30\ntask = "t"\n[features."observation.tactile.force"]\n'
+                            'sources = [{ topic = "/hand/tactile", field = "fingers.force" }]\nshape = [5, 3]\n')
+    mapping = load_mapping(mapping_file)
+    with pytest.raises(InvalidDatasetError, match=r"topic /hand/tactile: message type hand_msgs/msg/Tactile is not "
+                                                  r"defined in the recording .* give its package's msg folder with --msg"):
+        import_recordings(store, [str(bag)], mapping, into="D_hand")  # it said "unreadable recording ('hand_msgs...')"
+    definitions = load_message_definitions([tmp_path / "src"])
+    assert sorted(definitions) == ["hand_msgs/msg/Finger", "hand_msgs/msg/Tactile"]
+    report = import_recordings(store, [str(bag)], mapping, into="D_hand", definitions=definitions)
+    version = report.commit.version
+    assert version.lineage.params["message_definitions"] == definitions  # what decoded it, kept with the version
+    from flywheel.tables import column_values, read_parquet
+
+    frames = read_parquet(store.path(version) / "data" / "chunk-000" / "file-000.parquet")
+    forces = column_values(frames["observation.tactile.force"])
+    assert forces.shape[1:] == (5, 3) and np.array_equal(forces[:, :, 1], np.tile(np.arange(5.0), (len(forces), 1)))
+    code, out, err = cli("import", str(bag), "--mapping", str(mapping_file), "--into", "D_cli",
+                         "--msg", str(package / "Tactile.msg"), "--msg", str(package / "Finger.msg"))
+    assert code == 0, err
+    for wrong, message in ((tmp_path / "map.toml", "is read from PKG/msg/NAME.msg"),
+                           (tmp_path / "nowhere", "no such file or folder"),
+                           (bag, "no .msg file in it")):
+        code, _, err = cli("import", str(bag), "--mapping", str(mapping_file), "--into", "D_x", "--msg", str(wrong))
+        assert code == 2 and message in err and err.count("\n") == 1, err
+
+
+def test_a_field_path_through_an_array_of_messages_takes_it_from_each_element():
+    from rosbags.typesys import Stores, get_typestore
+
+    from flywheel.importers.extract import extract
+    from flywheel.importers.mapping import Source
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Pose, Point, Quaternion = (ts.types[f"geometry_msgs/msg/{n}"] for n in ("Pose", "Point", "Quaternion"))
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    poses = [Pose(position=Point(x=i, y=10 + i, z=20 + i), orientation=Quaternion(x=0, y=0, z=0, w=1)) for i in range(3)]
+    message = ts.types["geometry_msgs/msg/PoseArray"](header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""),
+                                                      poses=poses)
+    where = "poses.bag: topic /objects"
+    got = extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses.position.x"), where=where)
+    assert got.tolist() == [0, 1, 2]
+    got = extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses.position"), where=where)
+    assert got.tolist() == [0, 10, 20, 1, 11, 21, 2, 12, 22]  # each Point as x, y, z, in the array's order
+    with pytest.raises(InvalidDatasetError, match="field 'poses': is .*Pose, not numbers"):  # position and orientation
+        extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses"), where=where)
+    with pytest.raises(InvalidDatasetError, match=r"has no field 'poses.pos' \(at 'pos'; it has orientation, position\)"):
+        extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses.pos"), where=where)

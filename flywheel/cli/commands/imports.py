@@ -32,6 +32,9 @@ def register(subparsers, common) -> None:
     imp.add_argument("--recover", action="store_true",
                      help="read MCAP files cut off before their summary (a killed recorder) up to the cut, as "
                           "`mcap recover` does, and list each with what was lost")
+    imp.add_argument("--msg", action="append", default=[], metavar="PATH",
+                     help="a package's msg folder (PKG/msg/NAME.msg), or .msg files: custom message types of ROS 2 "
+                          "bags that store no definitions (before Iron); repeatable")
     imp.add_argument("-m", "--message", default="")
     imp.add_argument("--example-mapping", action="store_true", help="print a commented example mapping and exit")
     imp.set_defaults(handler=run_import)
@@ -61,6 +64,7 @@ def run_info(ctx: Context) -> int:
 def run_import(ctx: Context) -> int:
     from flywheel.errors import UsageError
     from flywheel.importers.mapping import EXAMPLE, load_mapping
+    from flywheel.importers.message_definitions import load_message_definitions
     from flywheel.importers.run import Splitting, import_recordings
     from flywheel.samples import quiet_native_stderr
 
@@ -71,12 +75,13 @@ def run_import(ctx: Context) -> int:
     if not args.paths or not args.mapping or not args.into:
         raise UsageError("import needs PATH..., --mapping MAP.toml and --into NAME (see --example-mapping)")
     mapping = load_mapping(args.mapping, fps=args.fps, task=args.task)
+    definitions = load_message_definitions(args.msg)
     # the video encoder's banner goes straight to fd 2; errors still arrive as exceptions
     with nullcontext() if getattr(args, "debug", False) else quiet_native_stderr():
         report = import_recordings(ctx.store, args.paths, mapping, into=args.into,
                                    splitting=Splitting(on_topic=args.split_on, gap_s=args.split_gap),
-                                   skip_bad=args.skip_bad, recover=args.recover, message=args.message,
-                                   user=ctx.config.user)
+                                   skip_bad=args.skip_bad, recover=args.recover, definitions=definitions,
+                                   message=args.message, user=ctx.config.user)
     version = report.commit.version if report.commit else None
     data = {"version": version_json(version, ctx.store.path(version)) if version else None,
             "episodes": report.episodes, "imported": report.imported,

@@ -1,0 +1,67 @@
+"""Message definitions a recording does not carry: ROS 2 bags before Iron (Humble's sqlite3 bags) store none,
+so a custom type (a tactile sensor's message) is readable only from the `.msg` files the user gives."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from flywheel.errors import UsageError
+
+MessageDefinitions = Mapping[str, str]  # "pkg/msg/Name" -> the .msg text
+
+
+def load_message_definitions(paths: Sequence[Path]) -> dict[str, str]:
+    """The `.msg` files at `paths` (files, or folders searched for PKG/msg/NAME.msg), by type name."""
+    found: dict[str, str] = {}
+    for given in map(Path, paths):
+        if not given.exists():
+            raise UsageError(f"--msg {given}: no such file or folder")
+        files = [given] if given.is_file() else sorted(given.rglob("*.msg"))
+        if not files:
+            raise UsageError(f"--msg {given}: no .msg file in it; give a package folder (PKG/msg/NAME.msg) or the "
+                             "files themselves")
+        for file in files:
+            found[_type_name(file)] = _text(file)
+    _check_parsable(found)
+    return found
+
+
+def _type_name(file: Path) -> str:
+    if file.suffix != ".msg" or file.parent.name != "msg" or not file.parent.parent.name:
+        raise UsageError(f"--msg {file}: a message definition is read from PKG/msg/NAME.msg (its package's msg "
+                         "folder names its type)")
+    return f"{file.parent.parent.name}/msg/{file.stem}"
+
+
+def _text(file: Path) -> str:
+    try:
+        return file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise UsageError(f"--msg {file}: unreadable ({error})") from None
+
+
+def _check_parsable(definitions: Mapping[str, str]) -> None:
+    from rosbags.typesys import get_types_from_msg
+
+    for name, text in definitions.items():
+        try:
+            get_types_from_msg(text, name)
+        except Exception as error:  # noqa: BLE001 - rosbags' parser errors have no common base worth naming
+            raise UsageError(f"--msg: {name}: not a valid message definition ({str(error).splitlines()[0]})") from None
+
+
+def typestore_with(distro, definitions: MessageDefinitions):
+    """rosbags' typestore of `distro` with `definitions` registered; one that defines a type of the
+    distribution otherwise is refused."""
+    from rosbags.typesys import get_types_from_msg, get_typestore
+
+    store = get_typestore(distro)
+    types: dict = {}
+    for name, text in definitions.items():
+        types.update(get_types_from_msg(text, name))
+    try:
+        store.register(types)
+    except Exception as error:  # noqa: BLE001 - rosbags' TypesysError: a type already defined otherwise
+        raise UsageError(f"--msg: {str(error).splitlines()[0]}; leave out the .msg files of standard packages") from None
+    return store
