@@ -26,7 +26,7 @@ max_age = 0.1        # seconds; an older sample is not used, and a gap inside an
 stamp = "header"     # header (message header stamp) | log (recording time)
 
 [features."observation.images.wrist"]
-sources = [{ topic = "/wrist/image_raw/compressed" }]   # Image (rgb8, bgr8, mono8) or CompressedImage (jpeg, png)
+sources = [{ topic = "/wrist/image_raw/compressed" }]   # Image (rgb8, bgr8, mono8, yuv422, 16UC1 depth, ...) or CompressedImage (jpeg, png)
 resize = [128, 128]                                     # height, width
 
 [features."observation.tactile.force"]
