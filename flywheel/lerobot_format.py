@@ -193,8 +193,6 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests) -> None:
-    from lerobot.datasets.utils import get_parquet_num_frames
-
     expected: dict[str, int] = defaultdict(int)
     for episode in episodes:
         relative = info["data_path"].format(
@@ -205,14 +203,11 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
         path = paths.root / relative
         if not path.is_file():
             raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
-        try:
-            rows = get_parquet_num_frames(path)
-        except Exception as error:  # noqa: BLE001
-            raise InvalidDatasetError(f"{paths.show(relative)}: unreadable parquet ({paths.reason(error)})") from None
+        # the rows are counted from the table read anyway (LeRobot's get_parquet_num_frames would import torch)
+        rows = (_hash_data_rows(paths, relative, digests) if digests is not None
+                else len(_read_parquet(paths, relative, columns=["episode_index"], dense_rows=False)))
         if rows != frames:
             raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
-        if digests is not None:
-            _hash_data_rows(paths, relative, digests)
     data_dir = paths.root / info["data_path"].split("/", 1)[0]
     for path in sorted(data_dir.glob("**/*.parquet")):
         relative = path.relative_to(paths.root).as_posix()
@@ -221,8 +216,9 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
             raise InvalidDatasetError(f"{paths.show(relative)}: not referenced by any episode; remove it")
 
 
-def _hash_data_rows(paths: _Paths, relative: str, digests) -> None:
-    """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order."""
+def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
+    """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order;
+    returns how many rows the file holds."""
     frame = _read_parquet(paths, relative, dense_rows=False)  # `dense` below stacks each episode's cells at once
     columns = sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS)
     for episode_index, rows in frame.groupby("episode_index", sort=True):
@@ -232,6 +228,7 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> None:
         for column in columns:
             digest.update(column.encode())
             digest.update(dense(rows[column].to_numpy()).tobytes())
+    return len(frame)
 
 
 def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str, digests) -> None:

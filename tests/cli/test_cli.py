@@ -161,7 +161,7 @@ READ_ONLY = [["datasets", "list"], ["datasets", "show", "D_uni"], ["datasets", "
 READ_DATA = [["episodes", "show", "D_uni", "--episode", "0", "--svg", "episode.svg"]]  # parquet and video: no more
 
 
-def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source, flywheel_process):
+def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source, other_source, flywheel_process):
     assert flywheel_process("datasets", "add", "D_uni", str(sample_source), cwd=workspace).returncode == 0
     probe = (
         "import sys, runpy\n"
@@ -177,6 +177,12 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
     for args in READ_DATA:
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         assert "HEAVY=av,pandas\n" in done.stderr, (args, done.stderr)
+    # adding, checking, comparing and exporting read tables and videos, but need nothing of torch (6 s here)
+    for args in (["datasets", "add", "D_two", str(other_source)], ["datasets", "verify"], ["diff", "D_uni", "D_two"],
+                 ["datasets", "export", "D_uni", str(workspace / "out")]):
+        done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
+        heavy = done.stderr.rpartition("HEAVY=")[2].strip().split(",")
+        assert done.returncode == 0 and "torch" not in heavy and "lerobot" not in heavy, (args, done.stderr)
 
 
 def test_paths_that_cannot_be_written_are_named_in_one_line(cli, workspace, sample_source, tmp_path):
