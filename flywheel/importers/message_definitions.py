@@ -24,6 +24,10 @@ def load_message_definitions(paths: Sequence[Path]) -> dict[str, str]:
         for file in files:
             found[_type_name(file)] = _text(file)
     _check_parsable(found)
+    if found:  # refused here, before any recording is read, rather than at the first bag
+        from rosbags.typesys import Stores
+
+        typestore_with(Stores.ROS2_HUMBLE, found)
     return found
 
 
@@ -42,19 +46,20 @@ def _text(file: Path) -> str:
 
 
 def _check_parsable(definitions: Mapping[str, str]) -> None:
-    from rosbags.typesys import get_types_from_msg
+    from rosbags.typesys import TypesysError, get_types_from_msg
 
     for name, text in definitions.items():
         try:
             get_types_from_msg(text, name)
-        except Exception as error:  # noqa: BLE001 - rosbags' parser errors have no common base worth naming
+        except TypesysError as error:
             raise UsageError(f"--msg: {name}: not a valid message definition ({str(error).splitlines()[0]})") from None
 
 
 def typestore_with(distro, definitions: MessageDefinitions):
-    """rosbags' typestore of `distro` with `definitions` registered; one that defines a type of the
-    distribution otherwise is refused."""
-    from rosbags.typesys import get_types_from_msg, get_typestore
+    """rosbags' typestore of `distro` with `definitions` registered. One that defines a type of the
+    distribution otherwise, or uses a type neither defines, is refused (rosbags would fail on the first
+    message instead)."""
+    from rosbags.typesys import TypesysError, get_types_from_msg, get_typestore
 
     store = get_typestore(distro)
     types: dict = {}
@@ -62,6 +67,24 @@ def typestore_with(distro, definitions: MessageDefinitions):
         types.update(get_types_from_msg(text, name))
     try:
         store.register(types)
-    except Exception as error:  # noqa: BLE001 - rosbags' TypesysError: a type already defined otherwise
+    except TypesysError as error:  # a type already present with another definition
         raise UsageError(f"--msg: {str(error).splitlines()[0]}; leave out the .msg files of standard packages") from None
+    for name, (_, fields) in types.items():
+        for field, description in fields:
+            missing = [used for used in _used_types(description) if used not in store.fielddefs]
+            if missing:
+                raise UsageError(f"--msg: {name} field {field!r} is of type {missing[0]}, which no .msg file given "
+                                 "defines; give its package's msg folder too")
     return store
+
+
+def _used_types(description) -> list[str]:
+    """The message types a field's rosbags description refers to (through arrays and sequences)."""
+    from rosbags.interfaces import Nodetype
+
+    kind, detail = description
+    if kind == Nodetype.NAME:
+        return [detail]
+    if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+        return _used_types(detail[0])
+    return []

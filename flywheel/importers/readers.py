@@ -14,7 +14,7 @@ from types import SimpleNamespace
 from typing import Any, NamedTuple, Protocol
 
 from flywheel.errors import InvalidDatasetError
-from flywheel.importers.message_definitions import MessageDefinitions
+from flywheel.importers.message_definitions import MessageDefinitions, typestore_with
 from flywheel.importers.mcap_index import IndexedMcap, time_ordered_chunks
 from flywheel.importers.mcap_recover import Cut, CutMcapRecording, CutRecordingError, channel_decoder, starts_like_mcap
 
@@ -62,8 +62,6 @@ class RosbagsRecording:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores
 
-        from flywheel.importers.message_definitions import typestore_with
-
         self.path, self._given = path, bool(definitions)
         # rosbags falls back to these types only for a bag that embeds no definitions (ROS 2 before Iron)
         store = typestore_with(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE, definitions or {})
@@ -104,7 +102,6 @@ class RosbagsRecording:
             raise
         except Exception as error:  # noqa: BLE001
             raise _fail(self.path, error) from None
-
 
     def _check_defined(self, connections) -> None:
         known = self._reader.typestore.fielddefs

@@ -504,3 +504,20 @@ def test_a_field_path_through_an_array_of_messages_takes_it_from_each_element():
         extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses"), where=where)
     with pytest.raises(InvalidDatasetError, match=r"has no field 'poses.pos' \(at 'pos'; it has orientation, position\)"):
         extract(message, "geometry_msgs/msg/PoseArray", Source("/objects", "poses.pos"), where=where)
+
+
+@pytest.mark.parametrize("files, message", [
+    ({"hand_msgs/msg/Tactile.msg": "float32[ x\n"}, r"hand_msgs/msg/Tactile: not a valid message definition"),
+    ({"hand_msgs/msg/Tactile.msg": TACTILE_MSG}, r"hand_msgs/msg/Tactile field 'fingers' is of type "
+                                                 r"hand_msgs/msg/Finger, which no .msg file given defines"),
+    ({"std_msgs/msg/Header.msg": "float64 z\n"}, r"'std_msgs/msg/Header' is already present with different definition"),
+])
+def test_msg_files_that_cannot_decode_a_bag_are_refused_before_it_is_read(tmp_path, files, message):
+    from flywheel.errors import UsageError
+    from flywheel.importers.message_definitions import load_message_definitions
+
+    for relative, text in files.items():
+        (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / relative).write_text(text)
+    with pytest.raises(UsageError, match=message):
+        load_message_definitions([tmp_path])
