@@ -20,6 +20,7 @@ class TopicInfo:
     start_ns: int | None = None
     end_ns: int | None = None
     gaps: list[tuple[float, float]] = field(default_factory=list)  # (seconds, at seconds from start)
+    defined: bool = True  # whether its type can be decoded (see `TopicSummary.defined`)
 
     @property
     def duration(self) -> float:
@@ -33,7 +34,8 @@ class TopicInfo:
         return {"topic": self.topic, "type": self.msgtype, "count": self.count, "rate_hz": round(self.rate, 3),
                 "start": self.start_ns / 1e9 if self.start_ns is not None else None,
                 "end": self.end_ns / 1e9 if self.end_ns is not None else None, "duration": round(self.duration, 6),
-                "largest_gaps": [{"seconds": round(g, 6), "at": round(at, 6)} for g, at in self.gaps]}
+                "largest_gaps": [{"seconds": round(g, 6), "at": round(at, 6)} for g, at in self.gaps],
+                "defined": self.defined}
 
 
 @dataclass
@@ -65,7 +67,8 @@ def recording_info(path: Path) -> RecordingInfo:
     """Counts, rates, time span and largest gaps of every topic (one pass over message times)."""
     recording = open_recording(path, recover=True)  # a cut file: what is readable, and where it was cut
     try:
-        infos = {name: TopicInfo(name, summary.msgtype) for name, summary in sorted(recording.topics().items())}
+        infos = {name: TopicInfo(name, summary.msgtype, defined=summary.defined)
+                 for name, summary in sorted(recording.topics().items())}
         previous: dict[str, int] = {}
         gaps: dict[str, list[tuple[float, float]]] = {name: [] for name in infos}
         for topic, stamp in recording.times():

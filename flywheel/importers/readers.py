@@ -33,6 +33,7 @@ class TopicSummary:
     topic: str
     msgtype: str
     count: int
+    defined: bool = True  # False: the recording has no definition of its type, and it is no standard one
 
 
 class Recording(Protocol):
@@ -78,8 +79,9 @@ class RosbagsRecording:
         self._reader.close()
 
     def topics(self) -> dict[str, TopicSummary]:
+        known = self._reader.typestore.fielddefs
         return {c.topic: TopicSummary(c.topic, c.msgtype, sum(x.msgcount for x in self._reader.connections
-                                                              if x.topic == c.topic))
+                                                              if x.topic == c.topic), c.msgtype in known)
                 for c in self._reader.connections}
 
     def _connections(self, topics: Collection[str]):

@@ -463,6 +463,9 @@ def test_custom_types_of_a_bag_without_definitions_come_from_msg_files(store, tm
     with pytest.raises(InvalidDatasetError, match=r"topic /hand/tactile: message type hand_msgs/msg/Tactile is not "
                                                   r"defined in the recording .* give its package's msg folder with --msg"):
         import_recordings(store, [str(bag)], mapping, into="D_hand")  # it said "unreadable recording ('hand_msgs...')"
+    code, out, _ = cli("bag", "info", str(bag), "--json")  # says so before an import is tried
+    assert code == 0 and [t["defined"] for t in json.loads(out)[0]["topics"]] == [False]
+    assert "needs its package's msg folder (--msg PATH)" in cli("bag", "info", str(bag))[1]
     definitions = load_message_definitions([tmp_path / "src"])
     assert sorted(definitions) == ["hand_msgs/msg/Finger", "hand_msgs/msg/Tactile"]
     report = import_recordings(store, [str(bag)], mapping, into="D_hand", definitions=definitions)

@@ -56,6 +56,9 @@ def run_info(ctx: Context) -> int:
                      ", ".join(f"{g['seconds']:.3f}s@{g['at']:.2f}" for g in t["largest_gaps"]) or "-")
                     for t in info["topics"]]
             print(table(rows, ("TOPIC", "TYPE", "COUNT", "HZ", "LARGEST GAPS")))
+            for topic in (t for t in info["topics"] if not t["defined"]):
+                print(f"  {topic['type']} ({topic['topic']}) is not defined in the recording nor a standard type: "
+                      "`flywheel import` needs its package's msg folder (--msg PATH)")
 
     ctx.emit(infos, human)
     return 0
