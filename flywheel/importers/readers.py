@@ -293,6 +293,8 @@ def expand_paths(patterns: list[str]) -> list[Path]:
     found: list[Path] = []
     for pattern in patterns:
         matches = [Path(p) for p in sorted(glob.glob(pattern))] or [Path(pattern)]
+        if glob.has_magic(pattern) and not matches[0].exists():  # the shell passed it on unexpanded
+            raise InvalidDatasetError(f"{pattern}: matches no file or folder")
         for match in matches:
             if match.is_dir() and not (match / "metadata.yaml").is_file():
                 inner = sorted([*match.glob("*.bag"), *match.glob("*.mcap"),

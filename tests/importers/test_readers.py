@@ -28,3 +28,13 @@ def test_a_cut_ros1_bag_and_an_active_one_name_rosbag_reindex(tmp_path):
         open_recording(cut)
     with pytest.raises(InvalidDatasetError, match=r"run.bag.active: an unfinished ROS 1 bag .*rosbag reindex"):
         open_recording(active)  # was: "not a ROS 1 bag (.bag), ROS 2 bag folder ... or MCAP file"
+
+
+def test_a_glob_that_matches_nothing_says_so(tmp_path):
+    from flywheel.importers.readers import expand_paths
+    from flywheel.sample_recordings import write_mcap
+
+    write_mcap(tmp_path / "run_1.mcap")
+    assert expand_paths([str(tmp_path / "run_*.mcap")]) == [tmp_path / "run_1.mcap"]
+    with pytest.raises(InvalidDatasetError, match=r"run_\*.bag: matches no file or folder$"):
+        expand_paths([str(tmp_path / "run_*.bag")])  # it said "no such file or folder", as of a file named so
