@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from flywheel.algebra.compat import VIDEO_PROPERTIES
 from flywheel.algebra.source import SourceVersion
+from flywheel.store.records import Version
 from flywheel.store.store import Store
 
 COMPARED_STATS = ("mean", "std", "min", "max")
@@ -33,7 +34,7 @@ def diff_versions(store: Store, left_ref: str, right_ref: str) -> DiffReport:
     left, right = SourceVersion(store, store.resolve(left_ref)), SourceVersion(store, store.resolve(right_ref))
     report = DiffReport(str(left.version.key), str(right.version.key))
     _episodes(left, right, report)
-    report.schema = _schema(left, right)
+    report.schema = schema_changes(left, right)
     report.stats = _stats(left, right)
     return report
 
@@ -58,7 +59,23 @@ def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> 
             report.removed.append(index)
 
 
-def _schema(left: SourceVersion, right: SourceVersion) -> list[str]:
+class SchemaChange(NamedTuple):
+    previous: str  # the version of the same name before
+    changes: list[str]
+
+
+def changes_from_previous(store: Store, version: Version) -> SchemaChange | None:
+    """How `version`'s schema differs from the version of its name before it (None where it does not, or is
+    the first): a derived version written into an existing name with other features is likely a slip of --into."""
+    earlier = [v for v in store.catalog.versions(version.name) if v.seq < version.seq]
+    if not earlier:
+        return None
+    changes = schema_changes(SourceVersion(store, earlier[-1]), SourceVersion(store, version))
+    return SchemaChange(str(earlier[-1].key), changes) if changes else None
+
+
+def schema_changes(left: SourceVersion, right: SourceVersion) -> list[str]:
+    """Each difference in fps, features (dtype, shape) and video format from `left` to `right`."""
     changes = []
     if float(left.info["fps"]) != float(right.info["fps"]):
         changes.append(f"fps {left.info['fps']} -> {right.info['fps']}")

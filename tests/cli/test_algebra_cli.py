@@ -71,3 +71,17 @@ def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_s
         assert fragment in err and err.count("\n") == 1, (args, err)
     assert json.loads(cli("datasets", "list", "--json")[1])[0]["name"] == "D_a"
     assert "D_x" not in cli("datasets", "list")[1]
+
+
+def test_a_derived_version_with_another_schema_than_its_name_held_is_pointed_out(cli, workspace, sample_source,
+                                                                               image_sources):
+    assert cli("datasets", "add", "D_a", str(sample_source))[0] == 0
+    assert cli("datasets", "add", "D_img", str(image_sources[0]))[0] == 0  # its camera is stored as images
+    code, out, _ = cli("filter", "D_a", "--where", "true", "--into", "D_img")  # a slip of --into
+    assert code == 0 and out.splitlines()[1] == ("  note: its schema is not D_img@v1's: feature "
+                                                 "observation.images.wrist: image (32, 32, 3) -> video (32, 32, 3) "
+                                                 "(`flywheel diff D_img@v1 D_img@v2`)"), out
+    code, out, _ = cli("filter", "D_a", "--where", "length > 0", "--into", "D_b", "--json")
+    assert code == 0 and json.loads(out)["schema_changes"] == []  # a new name: nothing to compare with
+    code, out, _ = cli("trim", "D_img", "--episode", "0", "--frames", "1:5", "--into", "D_img", "--json")
+    assert code == 0 and json.loads(out)["schema_changes"] == []  # same schema as D_img@v2

@@ -74,13 +74,21 @@ def _message(parser) -> None:
 
 
 def _created(ctx: Context, result, extra: dict | None = None, note: str = "") -> None:
+    from flywheel.algebra.diff import changes_from_previous
+
     version = result.version
-    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created, **(extra or {})}
+    changed = changes_from_previous(ctx.store, version) if result.created else None
+    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created,
+            "schema_changes": changed.changes if changed else [], **(extra or {})}
     verb = "created" if result.created else "unchanged, identical to"
 
     def human() -> None:
         print(f"{verb} {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
               f"{version.summary.frames} frames, {human_bytes(version.bytes)}{note}")
+        if changed:  # a derived version written into a name that held other data: --into was likely a slip
+            more = f" and {len(changed.changes) - 1} more" if len(changed.changes) > 1 else ""
+            print(f"  note: its schema is not {changed.previous}'s: {changed.changes[0]}{more} (`flywheel diff "
+                  f"{changed.previous} {version.key}`)")
 
     ctx.emit(data, human)
 
