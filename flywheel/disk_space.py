@@ -26,11 +26,8 @@ def is_out_of_space(error: BaseException) -> bool:
     return any(os.strerror(number) in str(error) for number in NO_SPACE)
 
 
-def free_bytes(path: Path) -> int | None:
-    """Free bytes on the filesystem holding `path` (its nearest existing folder); None if that cannot be read."""
-    folder = Path(path)
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
+def free_bytes(folder: Path) -> int | None:
+    """Free bytes on the filesystem holding `folder`; None if that cannot be read."""
     try:
         return shutil.disk_usage(folder).free
     except OSError:

@@ -95,9 +95,10 @@ class RosbagsRecording:
             raise _fail(self.path, error) from None
 
     def messages(self, topics: Collection[str] = ()) -> Iterator[BagMessage]:
-        self._check_defined(self._connections(topics))
+        connections = self._connections(topics)
+        self._check_defined(connections)
         try:
-            for connection, timestamp, raw in self._reader.messages(connections=self._connections(topics)):
+            for connection, timestamp, raw in self._reader.messages(connections=connections):
                 yield BagMessage(connection.topic, connection.msgtype, timestamp,
                                  self._reader.deserialize(raw, connection.msgtype))
         except InvalidDatasetError:

@@ -130,7 +130,7 @@ class Catalog:
             yield
         except sqlite3.OperationalError as error:
             name = getattr(error, "sqlite_errorname", "")
-            free = free_bytes(self.path)
+            free = free_bytes(self.path.parent)  # the catalog file itself may be what could not be made
             if name == "SQLITE_FULL" or (name.startswith("SQLITE_IOERR") and free is not None
                                          and free < NEARLY_FULL_BYTES):
                 raise disk_full(self.path, doing=doing, gc_can_run=gc_can_run) from None

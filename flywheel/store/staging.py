@@ -195,11 +195,12 @@ def commit(
             if seq is not None and store.catalog.by_seq(name, seq) is not None:
                 raise ConflictError(f"{key} already exists in {store.root}; it was written while this one was being "
                                     "built")
-            if store.layout.version_path(key).exists():
+            target = store.layout.version_path(key)
+            if target.exists():
                 # left by a writer killed between rename and commit; uncatalogued, so nobody reads it
-                os.rename(store.layout.version_path(key), store.layout.trash / uuid.uuid4().hex)
-            os.rename(area.path, store.layout.version_path(key))
-            destination = store.layout.version_path(key)
+                os.rename(target, store.layout.trash / uuid.uuid4().hex)
+            os.rename(area.path, target)
+            destination = target
             crashpoint("after-rename")
             store.catalog.insert_version(
                 key, version_id=vid, summary=summary, lineage=stamped, entries=entries,
