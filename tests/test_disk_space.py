@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 
 import pytest
 
@@ -25,7 +26,7 @@ def test_a_catalog_that_cannot_grow_refuses_the_version_and_leaves_no_folder(sto
     (pages,) = db.execute("PRAGMA page_count").fetchone()
     db.execute(f"PRAGMA max_page_count = {pages}")  # no page more: SQLite answers SQLITE_FULL, as on a full disk
     long_message = "x" * (pages * 4096 * 2)  # more than every page of the catalog holds, so it must grow
-    with pytest.raises(DiskFullError, match=rf"^{store.catalog.path}: no space left on device while writing the "
+    with pytest.raises(DiskFullError, match=rf"^{re.escape(str(store.catalog.path))}: no space left on device while writing the "
                                             "catalog; free space on that disk and run the command again"):
         add_dataset(store, "D_b", other_source, message=long_message)
     assert not (store.root / "D_b" / "v1").exists()  # renamed into place, then back when the insert failed
@@ -44,7 +45,8 @@ def test_a_full_disk_while_adding_names_the_store_not_the_source(store, sample_s
         return real_ingest(self, source, relative, **options)
 
     monkeypatch.setattr(StagingArea, "ingest", ingest_until_full)
-    with pytest.raises(DiskFullError, match=rf"^{store.root}: no space left on device while adding {other_source}; "):
+    with pytest.raises(DiskFullError, match=rf"^{re.escape(str(store.root))}: no space left on device while adding "
+                                            rf"{re.escape(str(other_source))}; "):
         add_dataset(store, "D_b", other_source)  # it said the source file was unreadable (exit 5)
     _unchanged(store, ["D_a@v1"])
 
@@ -94,7 +96,7 @@ def test_an_export_onto_a_full_disk_names_its_destination_and_leaves_nothing_the
     monkeypatch.setattr(flywheel.store.export, "hash_stream", full)
     out = tmp_path / "elsewhere"
     out.mkdir()
-    with pytest.raises(DiskFullError, match=rf"^{out}: no space left on device while exporting D_a@v1; free space on "
+    with pytest.raises(DiskFullError, match=rf"^{re.escape(str(out))}: no space left on device while exporting D_a@v1; free space on "
                                             "that disk"):  # it named the store's disk (or gave a traceback)
         export_version(store, "D_a", out / "D_a")
     assert list(out.iterdir()) == []  # the partial copy is gone
