@@ -73,6 +73,13 @@ class StoreLayout:
             folder.mkdir(parents=True, exist_ok=True)
         self.lock.touch(exist_ok=True)
 
+    def cache_entries(self) -> list[tuple[str, Path]]:
+        """(version id, folder) of everything derived in `cache/` (each kind of data keeps one folder per id)."""
+        if not self.cache.is_dir():
+            return []
+        return [(entry.name, entry) for kind in sorted(self.cache.iterdir()) if kind.is_dir()
+                for entry in sorted(kind.iterdir()) if entry.is_dir()]
+
     def read_only(self) -> bool:
         """An existing store this process cannot write to (a read-only mount, or no write permission)."""
         return self.catalog.is_file() and not os.access(self.meta, os.W_OK)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_trained_on
-from flywheel.policies.registry import PolicyRegistry
+from flywheel.policies.registry import PolicyRegistry, folder_bytes
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
 from flywheel.store.recovery import recover
@@ -72,13 +72,21 @@ class GcReport:
     objects: int
     bytes: int
     leftovers: int
+    cache_entries: int = 0  # derived data (decoded frames) of versions no longer in the catalog
+    cache_bytes: int = 0
 
 
 def collect_garbage(store: Store) -> GcReport:
-    """Delete stored bodies that no catalogued version uses, and crashed writers' leftovers."""
+    """Delete stored bodies that no catalogued version uses, the cache entries of removed versions, and
+    crashed writers' leftovers."""
     store.refuse_if_read_only()
     with store_lock(store.layout, exclusive=True):
         recovered = recover(store)
+        catalogued = {version.id for version in store.catalog.versions()}
+        stale = [folder for version_id, folder in store.layout.cache_entries() if version_id not in catalogued]
+        cache_bytes = sum(folder_bytes(folder) for folder in stale)
+        for folder in stale:
+            shutil.rmtree(folder, ignore_errors=True)
         used = store.catalog.referenced_hashes()
         count = freed = 0
         for bucket in sorted(store.layout.objects.iterdir()):
@@ -93,4 +101,5 @@ def collect_garbage(store: Store) -> GcReport:
                 bucket.rmdir()
             except OSError:
                 pass
-    return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans))
+    return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans),
+                    cache_entries=len(stale), cache_bytes=cache_bytes)

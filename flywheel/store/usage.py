@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
+from flywheel.policies.registry import folder_bytes
 from flywheel.store.layout import store_lock
 from flywheel.store.records import VersionKey
 from flywheel.store.store import Store
@@ -28,6 +29,8 @@ class UsageReport:
     version_bytes: int  # every version's files counted in full
     stored_bytes: int  # the distinct bodies versions use, each once
     unused_bytes: int  # bodies no version uses any more (`flywheel datasets gc` frees them)
+    cache_bytes: int = 0  # derived data (decoded frames for training), all of it
+    stale_cache_bytes: int = 0  # of that, of versions no longer in the catalog (gc frees it too)
 
 
 def disk_usage(store: Store, name: str | None = None) -> UsageReport:
@@ -45,4 +48,8 @@ def disk_usage(store: Store, name: str | None = None) -> UsageReport:
             for body in bucket.iterdir():
                 if bucket.name + body.name not in sizes:
                     unused += body.stat().st_size
-    return UsageReport(rows, sum(v.bytes for v in every), sum(sizes.values()), unused)
+    catalogued = {v.id for v in every}
+    cached = [(version_id in catalogued, folder_bytes(folder)) for version_id, folder in store.layout.cache_entries()]
+    return UsageReport(rows, sum(v.bytes for v in every), sum(sizes.values()), unused,
+                       cache_bytes=sum(size for _, size in cached),
+                       stale_cache_bytes=sum(size for kept, size in cached if not kept))

@@ -28,3 +28,26 @@ def test_only_here_is_what_rm_then_gc_frees(algebra_store, cli):
     assert after.versions[0].unique_bytes > by_key["D_a@v1"].unique_bytes  # what it shared with D_ab is its own now
     code, out, _ = cli("--store", str(store.root), "datasets", "du", "D_b")
     assert code == 0 and out.splitlines()[1].startswith("D_b@v1") and "0 B unused" in out
+
+
+def test_gc_frees_the_frames_decoded_for_versions_no_longer_stored(algebra_store, cli):
+    from flywheel.algebra.source import SourceVersion
+    from flywheel.train.frames import cached_frames
+
+    store = algebra_store
+    for name in ("D_a", "D_b"):  # what training decodes once per version and keeps
+        version = store.resolve(name)
+        cached_frames(SourceVersion(store, version), "observation.images.wrist", size=16, cache_root=store.cache,
+                      cache_id=version.id)
+    (kept, _), (gone, gone_folder) = sorted(store.layout.cache_entries(), key=lambda e: e[0] != store.resolve("D_a").id)
+    gone_bytes = sum(p.stat().st_size for p in gone_folder.rglob("*") if p.is_file())
+    assert kept == store.resolve("D_a").id and gone == store.resolve("D_b").id and gone_bytes > 0
+    remove_version(store, "D_b")
+    usage = disk_usage(store)
+    assert usage.stale_cache_bytes == gone_bytes < usage.cache_bytes
+    code, out, _ = cli("--store", str(store.root), "datasets", "du")
+    assert code == 0 and "of them of removed versions (gc frees those)" in out
+    report = collect_garbage(store)  # the frames stayed behind every rm and gc before
+    assert (report.cache_entries, report.cache_bytes) == (1, gone_bytes) and not gone_folder.exists()
+    assert [version_id for version_id, _ in store.layout.cache_entries()] == [kept]
+    assert disk_usage(store).stale_cache_bytes == 0

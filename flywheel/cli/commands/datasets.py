@@ -242,8 +242,11 @@ def run_gc(ctx: Context) -> int:
     from flywheel.store.remove import collect_garbage
 
     report = collect_garbage(ctx.store)
-    ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers},
-             lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s); "
+    cache = (f"; {human_bytes(report.cache_bytes)} of cached frames of {report.cache_entries} removed version(s)"
+             if report.cache_entries else "")
+    ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers,
+              "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes},
+             lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
                            f"removed {report.leftovers} leftover(s)"))
     return 0
 
@@ -317,7 +320,8 @@ def run_du(ctx: Context) -> int:
     data = {"versions": [{"version": str(v.key), "bytes": v.bytes, "unique_bytes": v.unique_bytes, "tags": list(v.tags)}
                          for v in report.versions],
             "version_bytes": report.version_bytes, "stored_bytes": report.stored_bytes,
-            "unused_bytes": report.unused_bytes}
+            "unused_bytes": report.unused_bytes, "cache_bytes": report.cache_bytes,
+            "stale_cache_bytes": report.stale_cache_bytes}
 
     def human() -> None:
         rows = [(str(v.key), human_bytes(v.bytes), human_bytes(v.unique_bytes), ",".join(v.tags) or "-")
@@ -325,6 +329,9 @@ def run_du(ctx: Context) -> int:
         print(table(rows, ("VERSION", "SIZE", "ONLY HERE", "TAGS")))
         print(f"store: {human_bytes(report.version_bytes)} in versions, {human_bytes(report.stored_bytes)} stored "
               f"(each body once), {human_bytes(report.unused_bytes)} unused (`flywheel datasets gc` frees it)")
+        if report.cache_bytes:
+            print(f"cache: {human_bytes(report.cache_bytes)} of frames decoded for training, "
+                  f"{human_bytes(report.stale_cache_bytes)} of them of removed versions (gc frees those)")
 
     ctx.emit(data, human)
     return 0
