@@ -141,6 +141,26 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     assert code == 4 and "no policy named 'nope'" in err
 
 
+def test_an_interrupted_eval_says_what_ran_and_writes_no_report(trained, cli, workspace, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(trained[0]))
+    import flywheel.rig.evaluate as evaluation
+
+    real_trial, calls = evaluation._trial, []
+
+    def ctrl_c_in_the_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # what Ctrl-C raises in the middle of a trial
+        return real_trial(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "_trial", ctrl_c_in_the_second)
+    report = tmp_path / "eval.json"
+    code, _, err = cli("eval", "pi_uni", "--trials", "3", "--max-seconds", "0.5", "--renderer", "tiny",
+                       "--report", str(report))
+    assert code == 130 and not report.exists()
+    assert re.search(r"  stopped after 1 of 3 trials, 0 succeeded; no report was written\nflywheel: interrupted\n$", err), err
+
+
 def test_eval_refuses_a_report_it_could_not_write_before_any_trial(trained, cli, workspace, tmp_path, monkeypatch):
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(trained[0]))
     import flywheel.rig.evaluate as evaluation

@@ -48,14 +48,22 @@ def run_eval(ctx: Context) -> int:
                           device=args.device, **_settings(args),
                           policy_options=parse_assignments(args.options, reserved=(), example="sample_average=8"))
 
+    finished = []
+
     def progress(trial, stream) -> None:
+        finished.append(trial)
         if not ctx.json and not ctx.quiet:
             print(f"  trial {trial.trial:3d} seed {trial.seed} {'ok  ' if trial.success else 'FAIL'} "
                   f"{trial.object:24s} {trial.reason}", file=stream, flush=True)
 
-    # progress lines go to the real stderr, also while native output to it is silenced
-    with nullcontext(sys.stderr) if getattr(args, "debug", False) else quiet_native_stderr() as stream:
-        report = evaluate(request, on_trial=lambda trial: progress(trial, stream))
+    try:
+        # progress lines go to the real stderr, also while native output to it is silenced
+        with nullcontext(sys.stderr) if getattr(args, "debug", False) else quiet_native_stderr() as stream:
+            report = evaluate(request, on_trial=lambda trial: progress(trial, stream))
+    except KeyboardInterrupt:  # what ran is said; a report of part of the trials would mislead a CI gate
+        print(f"  stopped after {len(finished)} of {request.trials} trials, {sum(t.success for t in finished)} "
+              f"succeeded; {'no report was written' if report_path else 'nothing is kept'}", file=sys.stderr)
+        raise
     summary = report.summary()
     if report_path is not None:
         report.write(report_path)
