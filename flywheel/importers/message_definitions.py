@@ -23,7 +23,6 @@ def load_message_definitions(paths: Sequence[Path]) -> dict[str, str]:
                              "files themselves")
         for file in files:
             found[_type_name(file)] = _text(file)
-    _check_parsable(found)
     if found:  # refused here, before any recording is read, rather than at the first bag
         from rosbags.typesys import Stores
 
@@ -45,26 +44,19 @@ def _text(file: Path) -> str:
         raise UsageError(f"--msg {file}: unreadable ({error})") from None
 
 
-def _check_parsable(definitions: Mapping[str, str]) -> None:
-    from rosbags.typesys import TypesysError, get_types_from_msg
-
-    for name, text in definitions.items():
-        try:
-            get_types_from_msg(text, name)
-        except TypesysError as error:
-            raise UsageError(f"--msg: {name}: not a valid message definition ({str(error).splitlines()[0]})") from None
-
-
 def typestore_with(distro, definitions: MessageDefinitions):
-    """rosbags' typestore of `distro` with `definitions` registered. One that defines a type of the
-    distribution otherwise, or uses a type neither defines, is refused (rosbags would fail on the first
-    message instead)."""
+    """rosbags' typestore of `distro` with `definitions` registered. A definition that does not parse, one
+    that defines a type of the distribution otherwise, or one that uses a type neither defines is refused
+    (rosbags would fail on the first message instead)."""
     from rosbags.typesys import TypesysError, get_types_from_msg, get_typestore
 
     store = get_typestore(distro)
     types: dict = {}
     for name, text in definitions.items():
-        types.update(get_types_from_msg(text, name))
+        try:
+            types.update(get_types_from_msg(text, name))
+        except TypesysError as error:
+            raise UsageError(f"--msg: {name}: not a valid message definition ({str(error).splitlines()[0]})") from None
     try:
         store.register(types)
     except TypesysError as error:  # a type already present with another definition
