@@ -118,7 +118,7 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     from flywheel.rig.modes import mode
     from flywheel.rig.objects import load_object_set
     from flywheel.rig.policy_driver import load_driver
-    from flywheel.rig.scenes import SCENES, check_seed, make_scene
+    from flywheel.rig.scenes import SCENES, check_seed
 
     chosen = mode(request.mode)
     if chosen.floating_hand:
@@ -139,8 +139,7 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
         started = time.perf_counter()
         try:
             for trial in range(request.trials):
-                result = _trial(world, driver, request, chosen, make_scene(request.scene, objects, request.seed + trial),
-                                trial=trial)
+                result = _trial(world, driver, request, chosen, objects, trial=trial)
                 report.trials.append(result)
                 if on_trial is not None:
                     on_trial(result)
@@ -150,8 +149,11 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     return report
 
 
-def _trial(world, driver, request: EvalRequest, chosen, scene, *, trial: int) -> TrialResult:
+def _trial(world, driver, request: EvalRequest, chosen, objects, *, trial: int) -> TrialResult:
+    from flywheel.rig.scenes import make_scene
+
     seed = request.seed + trial
+    scene = make_scene(request.scene, objects, seed)
     begun = time.perf_counter()
     outcome = run_trial(world, driver, scene, script=chosen.script, max_seconds=request.max_seconds, seed=seed)
     target = scene.target
