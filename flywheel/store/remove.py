@@ -13,6 +13,7 @@ from flywheel.policies.registry import PolicyRegistry, folder_bytes
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
 from flywheel.store.recovery import recover
+from flywheel.store.relink import RelinkReport, relink_copies
 from flywheel.store.store import Store
 
 
@@ -74,11 +75,12 @@ class GcReport:
     leftovers: int
     cache_entries: int = 0  # derived data (decoded frames) of versions no longer in the catalog
     cache_bytes: int = 0
+    relinked: RelinkReport = RelinkReport()  # version files that were copies of their body, linked again
 
 
 def collect_garbage(store: Store) -> GcReport:
     """Delete stored bodies that no catalogued version uses, the cache entries of removed versions, and
-    crashed writers' leftovers."""
+    crashed writers' leftovers; link version files that became copies of their body (a copied store) again."""
     store.refuse_if_read_only()
     with store_lock(store.layout, exclusive=True):
         recovered = recover(store)
@@ -101,5 +103,6 @@ def collect_garbage(store: Store) -> GcReport:
                 bucket.rmdir()
             except OSError:
                 pass
+        relinked = relink_copies(store)
     return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans),
-                    cache_entries=len(stale), cache_bytes=cache_bytes)
+                    cache_entries=len(stale), cache_bytes=cache_bytes, relinked=relinked)

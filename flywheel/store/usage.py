@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from flywheel.policies.registry import folder_bytes
 from flywheel.store.layout import store_lock
 from flywheel.store.records import VersionKey
+from flywheel.store.relink import copied_bytes
 from flywheel.store.store import Store
 
 
@@ -31,6 +32,7 @@ class UsageReport:
     unused_bytes: int  # bodies no version uses any more (`flywheel datasets gc` frees them)
     cache_bytes: int = 0  # derived data (decoded frames for training), all of it
     stale_cache_bytes: int = 0  # of that, of versions no longer in the catalog (gc frees it too)
+    copied_bytes: int = 0  # version files that are copies of their body, not links to it (gc links them again)
 
 
 def disk_usage(store: Store, name: str | None = None) -> UsageReport:
@@ -43,7 +45,8 @@ def disk_usage(store: Store, name: str | None = None) -> UsageReport:
     rows = [VersionUsage(v.key, v.bytes, sum(size for sha256, size in bodies[v.key].items() if users[sha256] == 1),
                          v.tags) for v in shown]
     unused = 0
-    with store_lock(store.layout, exclusive=False):  # gc, which removes bodies, waits
+    with store_lock(store.layout, exclusive=False):  # gc, which removes and relinks bodies, waits
+        copies = copied_bytes(store)
         for bucket in store.layout.objects.iterdir() if store.layout.objects.exists() else ():
             for body in bucket.iterdir():
                 if bucket.name + body.name not in sizes:
@@ -52,4 +55,4 @@ def disk_usage(store: Store, name: str | None = None) -> UsageReport:
     cached = [(version_id in catalogued, folder_bytes(folder)) for version_id, folder in store.layout.cache_entries()]
     return UsageReport(rows, sum(v.bytes for v in every), sum(sizes.values()), unused,
                        cache_bytes=sum(size for _, size in cached),
-                       stale_cache_bytes=sum(size for kept, size in cached if not kept))
+                       stale_cache_bytes=sum(size for kept, size in cached if not kept), copied_bytes=copies)

@@ -244,11 +244,25 @@ def run_gc(ctx: Context) -> int:
     report = collect_garbage(ctx.store)
     cache = (f"; {human_bytes(report.cache_bytes)} of cached frames of {report.cache_entries} removed version(s)"
              if report.cache_entries else "")
+    relinked = report.relinked
     ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers,
-              "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes},
-             lambda: print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
-                           f"removed {report.leftovers} leftover(s)"))
+              "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes,
+              "relinked_files": relinked.files, "relinked_bytes": relinked.freed_bytes,
+              "changed_copies": [str(path) for path in relinked.changed]},
+             lambda: _print_gc(report, cache))
     return 0
+
+
+def _print_gc(report, cache: str) -> None:
+    print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
+          f"removed {report.leftovers} leftover(s)")
+    relinked = report.relinked
+    if relinked.files:
+        print(f"linked {relinked.files} version file(s) that were copies of their stored body again "
+              f"(the store was copied without its hard links), freeing {human_bytes(relinked.freed_bytes)}")
+    for path in relinked.changed:
+        print(f"left {path} as it is: its bytes are not the recorded content (`flywheel datasets verify` "
+              "lists what changed)")
 
 
 def run_recover(ctx: Context) -> int:
@@ -321,7 +335,7 @@ def run_du(ctx: Context) -> int:
                          for v in report.versions],
             "version_bytes": report.version_bytes, "stored_bytes": report.stored_bytes,
             "unused_bytes": report.unused_bytes, "cache_bytes": report.cache_bytes,
-            "stale_cache_bytes": report.stale_cache_bytes}
+            "stale_cache_bytes": report.stale_cache_bytes, "copied_bytes": report.copied_bytes}
 
     def human() -> None:
         rows = [(str(v.key), human_bytes(v.bytes), human_bytes(v.unique_bytes), ",".join(v.tags) or "-")
@@ -329,6 +343,10 @@ def run_du(ctx: Context) -> int:
         print(table(rows, ("VERSION", "SIZE", "ONLY HERE", "TAGS")))
         print(f"store: {human_bytes(report.version_bytes)} in versions, {human_bytes(report.stored_bytes)} stored "
               f"(each body once), {human_bytes(report.unused_bytes)} unused (`flywheel datasets gc` frees it)")
+        if report.copied_bytes:
+            print(f"copies: {human_bytes(report.copied_bytes)} more on disk, in version files that are copies of "
+                  "their stored body instead of links to it (the store was copied without its hard links: "
+                  "`flywheel datasets gc` links them again)")
         if report.cache_bytes:
             print(f"cache: {human_bytes(report.cache_bytes)} of frames decoded for training, "
                   f"{human_bytes(report.stale_cache_bytes)} of them of removed versions (gc frees those)")
