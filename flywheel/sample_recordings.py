@@ -35,12 +35,16 @@ def camera(t_ns: int) -> np.ndarray:
 
 
 def scene(*, compressed: bool = False, skip_arm_between: tuple[float, float] | None = None,
-          silence_between: tuple[float, float] | None = None) -> list[tuple[int, str, str, str]]:
+          silence_between: tuple[float, float] | None = None,
+          joint_topic: str | None = None) -> list[tuple[int, str, str, str]]:
+    """The events of the scene; `joint_topic` has the arm's and the hand's drivers both publish their
+    JointStates there (as two drivers publishing /joint_states do), instead of on a topic each."""
     events = []
+    arm_topic, hand_topic = (joint_topic, joint_topic) if joint_topic else ("/arm/joint_states", "/hand/joint_states")
     for t in range(START_NS, START_NS + DURATION_NS + 1, FAST_NS):
         if skip_arm_between is None or not (skip_arm_between[0] <= (t - START_NS) / 1e9 < skip_arm_between[1]):
-            events.append((t, "/arm/joint_states", "sensor_msgs/msg/JointState", "arm"))
-        events.append((t, "/hand/joint_states", "sensor_msgs/msg/JointState", "hand"))
+            events.append((t, arm_topic, "sensor_msgs/msg/JointState", "arm"))
+        events.append((t + (FAST_NS // 2 if joint_topic else 0), hand_topic, "sensor_msgs/msg/JointState", "hand"))
         events.append((t, "/hand/tactile", "std_msgs/msg/Float32MultiArray", "tactile"))
         events.append((t, "/wrist/wrench", "geometry_msgs/msg/WrenchStamped", "wrench"))
     kind = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"

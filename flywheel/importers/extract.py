@@ -120,17 +120,20 @@ class _JointReader:
     Without mapped names, the joints are those of the source's first message, in its order, learned once per
     import in `learned` (so every file's values line up with the feature's names); later messages are read
     by name, as drivers that merge joint states may change the order. Messages without names are positional.
+    With mapped names, a message holding none of them is another driver's on a shared topic (an arm's and a
+    hand's drivers both publishing /joint_states) and is not this source's sample: the reader returns None.
     """
 
-    __slots__ = ("source", "learned", "wanted", "names", "order")
+    __slots__ = ("source", "learned", "wanted", "names", "order", "others")
 
     def __init__(self, source: Source, learned: dict[Source, tuple[str, ...]] | None = None) -> None:
         self.source, self.learned = source, learned
         self.wanted = tuple(source.names) if source.names is not None else None
         self.names: list[str] | None = None
         self.order: np.ndarray | None = None
+        self.others: set[tuple[str, ...]] = set()  # name lists of other drivers' messages, skipped
 
-    def __call__(self, message: Any, where: Any) -> np.ndarray:
+    def __call__(self, message: Any, where: Any) -> np.ndarray | None:
         values = np.asarray(getattr(message, self.source.field), dtype=np.float32)
         names = message.name
         if self.wanted is None and self.learned is not None and len(names):
@@ -141,12 +144,24 @@ class _JointReader:
             raise InvalidDatasetError(f"{where}: JointState has {len(names)} names but {len(values)} "
                                       f"{self.source.field} values")
         if names != self.names:
+            if tuple(names) in self.others:
+                return None
             names = list(names)
             missing = [n for n in self.wanted if n not in names]
+            if missing and self.source.names is not None and len(missing) == len(self.wanted):
+                self.others.add(tuple(names))
+                return None
             if missing:
-                raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has {', '.join(names)})")
+                raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has "
+                                          f"{', '.join(names)}){self._hint(missing)}")
             self.names, self.order = names, np.array([names.index(n) for n in self.wanted])
         return values[self.order]
+
+    def _hint(self, missing: list[str]) -> str:
+        if self.source.names is None:
+            return (f"; {self.source.topic} carries messages with other joints (two drivers on one topic?): "
+                    "name each source's joints with names = [...] in the mapping")
+        return ""
 
 
 # how each sensor_msgs/Image encoding (REP 118 and OpenCV's names) is laid out: its channels, the order

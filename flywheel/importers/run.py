@@ -234,6 +234,8 @@ class _EpisodeState:
                 read = self._reader(slot, msgtype)
             spec = self.pairs[slot][0]
             value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
+            if value is None:  # another driver's joints on a shared topic: not this source's sample
+                continue
             stamp = header if header is not None and spec.stamp == "header" else log_ns
             for tick, values in self.aligner.push(self.tracks[slot], (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)

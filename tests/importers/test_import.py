@@ -236,3 +236,27 @@ def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordi
     monkeypatch.setattr("flywheel.importers.run.open_recording", never_opened)
     again = import_recordings(store, [str(edited), str(original)], mapping, into="D_real")
     assert again.commit is None and len(again.skipped) == 2
+
+
+def test_two_drivers_on_one_joint_states_topic_each_feed_their_named_joints(store, tmp_path, mapping_file, truth):
+    from flywheel.sample_recordings import write_mcap
+
+    bag = write_mcap(tmp_path / "shared.mcap", joint_topic="/joint_states")  # arm and hand messages interleaved
+    text = mapping_file().read_text().replace("/arm/joint_states", "/joint_states").replace("/hand/joint_states",
+                                                                                            "/joint_states")
+    import_recordings(store, [str(bag)], load_mapping(mapping_file(text=text)), into="D_shared")
+    dataset = load(store, "D_shared")
+    stamps = source_stamps(store, "D_shared")
+    for index in (0, 7, len(dataset) - 1):
+        state = dataset[index]["observation.state"].numpy()
+        arm_ns = int(stamps["observation.state#0@/joint_states"][index])
+        hand_ns = int(stamps["observation.state#1@/joint_states"][index])
+        assert arm_ns % 10_000_000 == 0 and hand_ns % 10_000_000 == 5_000_000  # each from its own driver's messages
+        np.testing.assert_array_equal(state[:6], truth.arm(arm_ns).astype(np.float32))
+        np.testing.assert_array_equal(state[6:], np.array([1.0, 2.0, 3.0], dtype=np.float32)
+                                      + np.float32((hand_ns - truth.start_ns) / 1e9))
+
+    unnamed = text.replace(', names = ["thumb", "index", "middle"]', "")
+    with pytest.raises(InvalidDatasetError, match=r"shared.mcap: topic /joint_states at 0.005 s: joint 'shoulder_pan' "
+                                                  r"not in the message .*name each source's joints with names = "):
+        import_recordings(store, [str(bag)], load_mapping(mapping_file(text=unnamed)), into="D_unnamed")
