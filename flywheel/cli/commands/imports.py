@@ -16,6 +16,15 @@ def register(subparsers, common) -> None:
                        example="flywheel bag info run_042.bag run_043/ --json", common=common, json_output=True)
     info.add_argument("paths", nargs="+", metavar="PATH")
     info.set_defaults(handler=run_info)
+    fields = add_command(verbs, "fields", help="what a mapping can name in each topic (field paths, joint names, "
+                                               "images), from its first messages, as mapping lines",
+                         example="flywheel bag fields run_042.mcap --topic /joint_states", common=common,
+                         json_output=True)
+    fields.add_argument("path", metavar="PATH", help="one recording: a .bag, a ROS 2 bag folder or an .mcap")
+    fields.add_argument("--topic", action="append", default=[], metavar="TOPIC", help="only this topic; repeatable")
+    fields.add_argument("--msg", action="append", default=[], metavar="PATH",
+                        help="custom message definitions, as for `flywheel import --msg`")
+    fields.set_defaults(handler=run_fields)
 
     imp = add_command(subparsers, "import", help="turn recordings into a dataset version (one file = one episode)",
                       example="flywheel import recordings/ --mapping ur3e_xhand.toml --into D_real --task 'pick up ...'",
@@ -62,6 +71,41 @@ def run_info(ctx: Context) -> int:
 
     ctx.emit(infos, human)
     return 0
+
+
+def run_fields(ctx: Context) -> int:
+    from flywheel.importers.fields import topic_fields
+    from flywheel.importers.message_definitions import load_message_definitions
+
+    found = topic_fields(ctx.args.path, ctx.args.topic, definitions=load_message_definitions(ctx.args.msg))
+    ctx.emit([topic.to_json() for topic in found], lambda: print("\n".join(_mapping_lines(found))))
+    return 0
+
+
+def _mapping_lines(found) -> list[str]:
+    """Each topic, then a mapping source line per thing it offers, with what the first message held there."""
+    lines = []
+    for topic in found:
+        publishers = f"  ({len(topic.joints)} joint lists: drivers sharing the topic)" if len(topic.joints) > 1 else ""
+        lines.append(f"{topic.topic}  {topic.msgtype}{publishers}")
+        where = f'topic = "{topic.topic}"'
+        if topic.image is not None:
+            lines.append(f"  {{ {where} }}  # image {topic.image}")
+        if topic.text:
+            lines.append(f'  {{ {where}, field = "data" }}  # text')
+        for joints in topic.joints:
+            names = ", ".join(f'"{name}"' for name in joints.names)
+            sizes = ", ".join(f"{f.path} {f.count}" for f in joints.fields)
+            lines.append(f'  {{ {where}, field = "position", names = [{names}] }}  # {sizes}')
+        for info in topic.fields:
+            shown = ", ".join(f"{value:g}" for value in info.first) + (", ..." if info.count > len(info.first) else "")
+            lines.append(f'  {{ {where}, field = "{info.path}" }}  # {info.count} value(s): {shown}')
+        if not topic.defined:
+            lines.append("  (its type is not defined in the recording nor a standard type: give its package's msg "
+                         "folder with --msg PATH)")
+        elif not (topic.image or topic.text or topic.joints or topic.fields):
+            lines.append("  (no message, or no numeric field)")
+    return lines
 
 
 def run_import(ctx: Context) -> int:
