@@ -61,17 +61,17 @@ def extractor(msgtype: str, source: Source, *,
     path = _field_path(source.field)
 
     def by_path(message: Any, where: Any) -> np.ndarray:
-        return _numbers_at(message, path, msgtype=msgtype, field=source.field, where=where)
+        return numbers_at(message, path, msgtype=msgtype, field=source.field, where=where)
 
     return by_path
 
 
-def _numbers_at(value: Any, path: tuple[str, ...], *, msgtype: str, field: str, where: Any) -> np.ndarray:
+def numbers_at(value: Any, path: tuple[str, ...], *, msgtype: str, field: str, where: Any) -> np.ndarray:
     """The numbers at `path` in a message; through an array of messages (a hand's `fingers`), the rest of the
     path is followed in each element and their numbers concatenated in order."""
     for depth, part in enumerate(path):
         if isinstance(value, (list, tuple)):
-            pieces = [_numbers_at(element, path[depth:], msgtype=msgtype, field=field, where=where) for element in value]
+            pieces = [numbers_at(element, path[depth:], msgtype=msgtype, field=field, where=where) for element in value]
             return np.concatenate(pieces) if pieces else np.zeros(0, dtype=np.float32)
         if isinstance(value, dict) and part in value:
             value = value[part]
@@ -79,7 +79,7 @@ def _numbers_at(value: Any, path: tuple[str, ...], *, msgtype: str, field: str, 
             value = getattr(value, part)
         else:
             raise InvalidDatasetError(f"{where}: {msgtype} has no field {field!r} "
-                                      f"(at {part!r}; it has {', '.join(_fields(value)) or 'no fields'})")
+                                      f"(at {part!r}; it has {', '.join(field_names(value)) or 'no fields'})")
     return _numbers(value, where=where, field=field)
 
 
@@ -88,7 +88,7 @@ def _field_path(field: str) -> tuple[str, ...]:
     return tuple(field.split("."))
 
 
-def _fields(value: Any) -> list[str]:
+def field_names(value: Any) -> list[str]:
     if isinstance(value, dict):
         return sorted(value)
     names = (getattr(value, "__dataclass_fields__", None) or getattr(value, "__slots__", None)
@@ -105,7 +105,7 @@ def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:
         try:
             return np.asarray(value, dtype=np.float32).reshape(-1)
         except (TypeError, ValueError):
-            if isinstance(value, (list, tuple)) and value and all(_fields(v) for v in value):  # e.g. Vector3[]
+            if isinstance(value, (list, tuple)) and value and all(field_names(v) for v in value):  # e.g. Vector3[]
                 return np.concatenate([_numbers(v, where=where, field=field) for v in value])
             raise InvalidDatasetError(f"{where} field {field!r}: holds non-numeric values") from None
     for layout in (("x", "y", "z", "w"), ("x", "y", "z")):

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.errors import InvalidDatasetError
-from flywheel.importers.extract import JOINT_FIELDS, _fields, _numbers_at, is_image_type, message_kind
+from flywheel.importers.extract import JOINT_FIELDS, field_names, is_image_type, message_kind, numbers_at
 from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.readers import open_recording
 
@@ -114,32 +114,32 @@ def _describe(info: TopicFields, message: Any, msgtype: str) -> None:
 def _numeric_paths(message: Any, value: Any, prefix: tuple[str, ...], *, msgtype: str) -> Iterator[FieldInfo]:
     """The outermost paths under `value` (a part of `message`) that read as numbers, in field order (an
     x/y/z vector whole); through an array of messages, as the importer reads them: from every element."""
-    for name in _field_names(value):
+    for name in _declared_fields(value):
         if not prefix and name in SKIPPED:
             continue
         path = (*prefix, name)
         dotted = ".".join(path)
         try:
-            numbers = _numbers_at(message, path, msgtype=msgtype, field=dotted, where="")
+            numbers = numbers_at(message, path, msgtype=msgtype, field=dotted, where="")
         except InvalidDatasetError:
             child = value[name] if isinstance(value, dict) else getattr(value, name)
             if isinstance(child, (list, tuple)):  # an array of messages: its elements' fields
                 child = child[0] if child else None
-            if child is not None and _field_names(child):
+            if child is not None and _declared_fields(child):
                 yield from _numeric_paths(message, child, path, msgtype=msgtype)
             continue
         if len(numbers):  # an empty array (a layout's `dim`) gives a mapping nothing
             yield _field(dotted, numbers)
 
 
-def _field_names(value: Any) -> list[str]:
+def _declared_fields(value: Any) -> list[str]:
     """A message's fields in declaration order (rosbags' dataclasses and mcap's decoded objects keep it)."""
     if isinstance(value, (str, bytes, int, float, bool, np.ndarray, list, tuple)):
         return []
     if isinstance(value, dict):
         return list(value)
     declared = getattr(value, "__dataclass_fields__", None) or getattr(value, "__slots__", None)
-    names = list(declared) if declared else list(getattr(value, "__dict__", {}) or _fields(value))
+    names = list(declared) if declared else list(getattr(value, "__dict__", {}) or field_names(value))
     return [name for name in names if not name.startswith("_")]
 
 
