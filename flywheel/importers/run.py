@@ -14,6 +14,7 @@ import numpy as np
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.algebra.append import WrittenPart, commit_episodes
 from flywheel.importers.align import Aligner, Track
+from flywheel.importers.clocks import HeaderClocks
 from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
 from flywheel.importers.extract import depth_image, extract, extractor, is_depth, is_image_type, resized, stamp_ns
 from flywheel.importers.known import KnownRecordings, recording_hash, recording_size
@@ -217,6 +218,7 @@ class _EpisodeState:
         self.layout = [(spec, [slot for slot, (other, _) in enumerate(tracks) if other.name == spec.name])
                        for spec in mapping.features]  # each feature's slots, in source order
         self.readers: dict[tuple[int, str], Any] = {}
+        self.clocks = HeaderClocks()  # per file: a driver's clock is the same in every episode of it
         self._reset()
 
     def _reset(self) -> None:
@@ -236,7 +238,9 @@ class _EpisodeState:
             value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
             if value is None:  # another driver's joints on a shared topic: not this source's sample
                 continue
-            stamp = header if header is not None and spec.stamp == "header" else log_ns
+            by_header = header is not None and spec.stamp == "header"
+            stamp = header if by_header else log_ns
+            self.clocks.observe(message.topic, spec.name, stamp=stamp, log_ns=log_ns, by_header=by_header)
             for tick, values in self.aligner.push(self.tracks[slot], (stamp - origin) / 1e9, value, stamp=stamp):
                 self._emit(tick, values)
 
@@ -257,7 +261,9 @@ class _EpisodeState:
         return read
 
     def _emit(self, tick: float, values: list) -> None:
-        self.first_tick = tick if self.first_tick is None else self.first_tick
+        if self.first_tick is None:  # every track has a sample now: their header clocks must agree
+            self.clocks.check(self.path)
+            self.first_tick = tick
         stamps = dict(zip(self.stamp_names, [stamp for _, used in values for stamp in used]))
         assembled = {}
         for spec, slots in self.layout:
@@ -281,6 +287,8 @@ class _EpisodeState:
     def close(self) -> None:
         for tick, values in self.aligner.finish():
             self._emit(tick, values)
+        if self.first_tick is None:  # no frame at all: stamps that disagree are the likeliest reason
+            self.clocks.check(self.path)
         if self.writer.end_episode({**self.metadata, "episode_in_file": self.number,
                                     "source_start_s": self.first_tick}):
             self.number += 1

@@ -260,3 +260,45 @@ def test_two_drivers_on_one_joint_states_topic_each_feed_their_named_joints(stor
     with pytest.raises(InvalidDatasetError, match=r"shared.mcap: topic /joint_states at 0.005 s: joint 'shoulder_pan' "
                                                   r"not in the message .*name each source's joints with names = "):
         import_recordings(store, [str(bag)], load_mapping(mapping_file(text=unnamed)), into="D_unnamed")
+
+
+def _with_header_stamps(monkeypatch, stamp_of):
+    """Have the sample writers stamp each header with `stamp_of(t, frame_id)` instead of its log time `t`."""
+    from flywheel import sample_recordings
+
+    monkeypatch.undo()  # each case stamps from the real writer, not from the previous case's
+    real = sample_recordings.header
+    monkeypatch.setattr(sample_recordings, "header", lambda ts, t, frame="base": real(ts, stamp_of(t, frame), frame))
+
+
+def test_header_clocks_that_disagree_are_named_with_the_topic_and_the_fix(store, tmp_path, mapping_file, monkeypatch):
+    from flywheel.sample_recordings import write_mcap
+
+    compressed = load_mapping(mapping_file("/wrist/image/compressed"))
+    day = 86_400 * 10**9
+    cases = [  # (header stamp of each message, the error)
+        (lambda t, frame: t + 3 * 10**9 if frame == "cam" else t,
+         r"topic /wrist/image/compressed: header stamps are \+3.000 s off those of the other topics .*a machine whose "
+         r'clock is not synchronised\?\): synchronise the clocks, or set stamp = "log" for feature observation.images.wrist'),
+        (lambda t, frame: t - 2 * 10**9 if frame == "cam" else 0,
+         r'topic /arm/joint_states: header stamps are 0 \(its driver does not fill them\): set stamp = "log" for '
+         r"feature observation.state"),
+        (lambda t, frame: t - day,  # played back a day later: the headers agree, the recorder's clock does not
+         r"the header stamps of /arm/joint_states, /hand/joint_states, /wrist/image/compressed, /wrist/wrench are "
+         r"-86400.000 s off the recording's times, by which topic /hand/tactile \(no header stamp used\) is aligned"),
+    ]
+    for number, (stamp_of, message) in enumerate(cases):
+        _with_header_stamps(monkeypatch, stamp_of)
+        bag = write_mcap(tmp_path / f"clock{number}.mcap", compressed=True)
+        with pytest.raises(InvalidDatasetError, match=message):
+            import_recordings(store, [str(bag)], compressed, into="D_clock")
+    assert store.catalog.versions() == []
+
+    # every topic stamped by the same (shifted) clock aligns as before: only disagreement is refused
+    _with_header_stamps(monkeypatch, lambda t, frame: t - day)
+    bag = write_mcap(tmp_path / "replayed.mcap", compressed=True)
+    text = mapping_file("/wrist/image/compressed").read_text().replace(
+        '[features."observation.tactile.force"]\nsources = [{ topic = "/hand/tactile", field = "data" }]\nshape = [5, 3]\n',
+        "")
+    replayed = import_recordings(store, [str(bag)], load_mapping(mapping_file(text=text)), into="D_replayed")
+    assert replayed.commit.version.summary.frames == 31
