@@ -111,14 +111,19 @@ def _write_rosbags(writer, ts, serialize, *, compressed: bool, **options) -> Non
         writer.write(connections[topic], t, serialize(_message(ts, kind, t, compressed), msgtype))
 
 
-def write_rosbag2(path: Path, *, storage: str = "sqlite3", compressed: bool = False, **options) -> Path:
-    """A ROS 2 bag folder (sqlite3 or mcap storage) written with rosbags."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def write_rosbag2(path: Path, *, storage: str = "sqlite3", compressed: bool = False, zstd: str | None = None,
+                  **options) -> Path:
+    """A ROS 2 bag folder (sqlite3 or mcap storage) written with rosbags; `zstd` "file" or "message" compresses
+    it as `ros2 bag record --compression-mode` does (a .db3.zstd file, or each message)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    writer = Writer(path, version=9, storage_plugin=plugin)
+    if zstd is not None:
+        writer.set_compression(CompressionMode[zstd.upper()], CompressionFormat.ZSTD)
+    with writer:
         _write_rosbags(writer, ts, ts.serialize_cdr, compressed=compressed, **options)
     return path
 

@@ -302,3 +302,16 @@ def test_header_clocks_that_disagree_are_named_with_the_topic_and_the_fix(store,
         "")
     replayed = import_recordings(store, [str(bag)], load_mapping(mapping_file(text=text)), into="D_replayed")
     assert replayed.commit.version.summary.frames == 31
+
+
+@pytest.mark.parametrize("zstd", ["file", "message"])
+def test_zstd_compressed_ros2_bags_import_as_plain_ones(zstd, store, tmp_path, mapping_file, truth):
+    from flywheel.sample_recordings import write_rosbag2
+
+    bag = write_rosbag2(tmp_path / f"compressed_{zstd}", zstd=zstd)  # `ros2 bag record --compression-mode FILE|MESSAGE`
+    assert any(p.suffix == ".zstd" for p in bag.iterdir()) == (zstd == "file")
+    assert {t.topic: t.count for t in recording_info(bag).topics}["/arm/joint_states"] == 101
+    import_recordings(store, [str(bag)], load_mapping(mapping_file()), into=f"D_{zstd}")
+    state = load(store, f"D_{zstd}")[7]["observation.state"].numpy()
+    held_ns = truth.start_ns + round(7 * 1e9 / 30) // 10_000_000 * 10_000_000
+    np.testing.assert_array_equal(state[:6], truth.arm(held_ns).astype(np.float32))
