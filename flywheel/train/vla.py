@@ -15,7 +15,7 @@ from flywheel.rig.features import OBJECT_POSE
 from flywheel.train import HAND_ONLY
 from flywheel.train.loop import run_steps
 from flywheel.train.chunks import load_chunk_samples
-from flywheel.train.data import split_episodes
+from flywheel.train.data import check_features, split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
     # the arm policies predict their chunk relative to the arm's and the hand's joints (flywheel.policies.relative),
@@ -176,6 +176,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
         raise UsageError("the LeRobot plugin lerobot_policy_flywheel is not installed; "
                          "pip install -e plugins/lerobot_policy_flywheel")
     seed, batch_size = settings.seed, settings.batch_size
+    check_features(version, ["observation.state", "action"])  # before any recipe option reads their names
     meta = LeRobotDatasetMetadata("flywheel/train", root=store.path(version))
     options = _recipe_options(name, meta.features, pretrained=settings.pretrained, tactile_encoder=tactile_encoder)
     config = _config(PreTrainedConfig.get_choice_class(policy_type), name, settings, options)

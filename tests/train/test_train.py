@@ -97,6 +97,25 @@ def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, samp
     assert [v.name for v in registry.versions()] == ["tactile"]  # only the encoder the hand-vla check needed
 
 
+def test_a_vla_recipe_names_the_feature_a_dataset_lacks(store, tmp_path):
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    # an imported recording without a commanded-joints topic: no 'action' (it said "'action' does not name
+    # each of its values")
+    names = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
+    dataset = LeRobotDataset.create(repo_id="test/noaction", fps=30, root=tmp_path / "noaction", use_videos=False,
+                                    features={"observation.state": {"dtype": "float32", "shape": (6,), "names": names}})
+    for _ in range(3):
+        dataset.add_frame({"observation.state": np.zeros(6, dtype=np.float32), "task": "reach"})
+    dataset.save_episode()
+    dataset.finalize()
+    add_dataset(store, "D_noaction", tmp_path / "noaction")
+    with pytest.raises(UsageError, match=r"^D_noaction@v1 has no feature 'action' \(it has .*observation.state"):
+        train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["D_noaction"], into="x",
+              settings=TrainSettings(steps=1))
+
+
 def test_train_and_policies_commands(cli, workspace, long_source):
     assert cli("datasets", "add", "D_lstm", str(long_source))[0] == 0
     code, out, _ = cli("train", "lstm", "--data", "D_lstm", "--into", "copilot", "--steps", "5", "--batch-size", "2",
