@@ -10,6 +10,7 @@ from flywheel.algebra.derive import derive_version, matching
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick
 from flywheel.errors import UsageError
+from flywheel.store.patterns import expand_patterns, is_pattern
 from flywheel.store.staging import CommitResult
 from flywheel.store.store import Store
 
@@ -30,8 +31,12 @@ def merge_versions(
     message: str = "",
     user: str = "",
 ) -> MergeResult:
+    """The union of `references` (names, versions, tags, or name patterns such as `D_day*`) into `into`."""
+    patterns = [reference for reference in references if is_pattern(reference)]
+    references = expand_patterns(store, references, leave_out=into)
     if len(references) < 2:
-        raise UsageError("merge needs at least two references, e.g. flywheel merge D_uni D_orient --into D_uni_orient")
+        raise UsageError("merge needs at least two references, e.g. flywheel merge D_uni D_orient --into D_uni_orient"
+                         f" (it got {', '.join(references) or 'none'})")
     sources = [SourceVersion(store, store.resolve(reference)) for reference in references]
     check_compatible(sources)
     seen: dict[str, tuple[str, int]] = {}
@@ -46,7 +51,7 @@ def merge_versions(
     if not picks:
         raise UsageError(f"--where {where!r} matches no episode of the inputs; nothing was created")
     params = {"sources": [str(s.version.key) for s in sources], "where": where, "keep_duplicates": keep_duplicates,
-              "skipped_duplicates": len(skipped)}
+              "skipped_duplicates": len(skipped), **({"patterns": patterns} if patterns else {})}
     # every input is a parent, also one whose episodes were all duplicates
     unique_parents = list({s.version.key: s.version for s in sources}.values())
     result = derive_version(store, into, picks, operation="merge", params=params, message=message, user=user,

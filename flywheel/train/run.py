@@ -14,6 +14,7 @@ import torch
 from flywheel import __version__
 from flywheel.errors import UsageError
 from flywheel.policies.registry import WEIGHTS, PolicyRegistry, PolicyVersion
+from flywheel.store.patterns import expand_patterns
 from flywheel.store.refs import validate_name
 from flywheel.store.store import Store
 from flywheel.train.data import Episodes, check_features, load_episodes, split_episodes
@@ -58,6 +59,7 @@ def train(store: Store, registry: PolicyRegistry, recipe_name: str, references: 
                          f"not {recipe_name!r}")
     if settings.device != "cpu" and not torch.cuda.is_available():
         raise UsageError(f"--device {settings.device}: no CUDA device here; use --device cpu")
+    references = expand_patterns(store, references, leave_out=f"{into}.data")
     if recipe is not None and len(references) > 1:  # before the union is recorded, which is then for nothing
         for reference in references:
             check_features(store.resolve(reference), recipe.features)

@@ -15,7 +15,8 @@ def register(subparsers, common) -> None:
 
     merge = command("merge", "union of versions into a new version (identical episodes kept once)",
                     "flywheel merge D_uni D_orient --into D_uni_orient --where 'success == true'", run_merge)
-    merge.add_argument("references", metavar="REF", nargs="+")
+    merge.add_argument("references", metavar="REF", nargs="+",
+                       help="versions to unite; a name pattern such as 'D_day*' (quoted) stands for every matching name")
     merge.add_argument("--into", required=True, metavar="NAME")
     merge.add_argument("--where", metavar="EXPR", help="keep only episodes for which EXPR holds")
     merge.add_argument("--keep-duplicates", action="store_true", help="keep episodes whose content is identical")

@@ -16,7 +16,9 @@ def register(subparsers, common) -> None:
     train.add_argument("recipe", metavar="RECIPE",
                        help="lstm, cae, uni, uni-ahfe, hand-vla; pi0-uni, pi0-uni-ahfe, pi0-hand (LeRobot's π0: "
                             "need lerobot[pi] and a GPU)")
-    train.add_argument("--data", nargs="+", required=True, metavar="REF", help="several are merged into one version")
+    train.add_argument("--data", nargs="+", required=True, metavar="REF",
+                       help="several are merged into one version; a name pattern such as 'D_day*' (quoted) stands "
+                            "for every matching name")
     train.add_argument("--into", required=True, metavar="POLICY_NAME")
     train.add_argument("--steps", type=int, default=200)
     train.add_argument("--batch-size", type=int, default=16)

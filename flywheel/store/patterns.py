@@ -1,0 +1,38 @@
+"""Name patterns in references: `D_day*` for every dataset whose name matches, as shells match files.
+
+A month of collection is thirty daily datasets; `flywheel merge 'D_day*' --into D_month` names them
+without a list to keep up to date. A pattern stands for each matching name's latest version, or, with a
+selector (`D_day*@reviewed`), for that selector of each; matches come in name order.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import glob
+from collections.abc import Sequence
+
+from flywheel.errors import UsageError
+from flywheel.store.store import Store
+
+
+def is_pattern(reference: str) -> bool:
+    return glob.has_magic(reference.partition("@")[0])
+
+
+def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str | None = None) -> list[str]:
+    """`references` with each name pattern replaced by the matching names (in name order), each reference once;
+    `leave_out` is a name a pattern never matches (the version being made, which a second run would find)."""
+    names = store.catalog.names()
+    expanded: list[str] = []
+    for reference in references:
+        if not is_pattern(reference):
+            expanded.append(reference)
+            continue
+        pattern, at, selector = reference.partition("@")
+        matched = [name for name in names if fnmatch.fnmatchcase(name, pattern) and name != leave_out]
+        if not matched:
+            besides = f" besides {leave_out}" if leave_out and fnmatch.fnmatchcase(leave_out, pattern) else ""
+            raise UsageError(f"{reference!r} matches no dataset name{besides}; the store has "
+                             f"{', '.join(names) or 'no datasets'}")
+        expanded.extend(f"{name}{at}{selector}" for name in matched)
+    return list(dict.fromkeys(expanded))
