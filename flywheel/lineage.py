@@ -34,14 +34,33 @@ class LineageNode:
     note: str = ""  # "shown above" for a node already expanded; why a linked node is missing
     links: list[LineageNode] = field(default_factory=list)
 
+    # A year of sessions appended to one name is a chain hundreds of versions deep: every walk below is a
+    # loop over an explicit stack, never a recursion (which Python stops at about a thousand frames).
+
     def to_json(self) -> dict[str, Any]:
-        return {"kind": self.kind, "ref": self.label, "id": self.id, "detail": self.detail, "note": self.note or None,
-                "links": [link.to_json() for link in self.links]}
+        """The tree as a flat list of nodes in drawing order (`nodes[0]` is this one), each naming its links by
+        position: nested objects a chain of hundreds of versions deep would exceed JSON readers' own depth
+        limits (Python's json stops at about a thousand levels)."""
+        order = list(self._preorder())
+        position = {id(node): index for index, node in enumerate(order)}
+        return {"nodes": [{"kind": node.kind, "ref": node.label, "id": node.id, "detail": node.detail,
+                           "note": node.note or None, "links": [position[id(link)] for link in node.links]}
+                          for node in order]}
 
     def lines(self) -> Iterator[str]:
-        """The tree as text, one node per line, drawn as `tree` draws folders."""
-        yield self._line()
-        yield from self._branches("")
+        """The tree as text, one node per line, drawn as `tree` draws folders, except that a node's only link
+        continues in its column, so that a long chain of versions stays a column rather than a staircase."""
+        stack = [(self, "", "")]  # (node, what precedes its label, the prefix of its links' lines)
+        while stack:
+            node, lead, prefix = stack.pop()
+            yield f"{lead}{node._line()}"
+            if len(node.links) == 1:
+                stack.append((node.links[0], prefix, prefix))
+                continue
+            for position in reversed(range(len(node.links))):
+                last = position == len(node.links) - 1
+                stack.append((node.links[position], prefix + ("└── " if last else "├── "),
+                              prefix + ("    " if last else "│   ")))
 
     def _line(self) -> str:
         kind = "policy " if self.kind == POLICY else ""
@@ -49,11 +68,15 @@ class LineageNode:
         note = f"  ({self.note})" if self.note else ""
         return f"{kind}{self.label}{ident}  {self.detail}{note}".rstrip()
 
-    def _branches(self, prefix: str) -> Iterator[str]:
-        for position, link in enumerate(self.links):
-            last = position == len(self.links) - 1
-            yield f"{prefix}{'└── ' if last else '├── '}{link._line()}"
-            yield from link._branches(prefix + ("    " if last else "│   "))
+    def _preorder(self) -> Iterator[LineageNode]:
+        stack = [self]
+        while stack:
+            node = stack.pop()
+            yield node
+            stack.extend(reversed(node.links))
+
+
+_Target = tuple[str, Any]  # (DATASET, Version) | (POLICY, PolicyVersion) | ("node", a LineageNode not expanded)
 
 
 @dataclass
@@ -70,37 +93,45 @@ class _Graph:
             self._policies = self.registry.versions()
         return self._policies
 
-    def dataset(self, version: Version) -> LineageNode:
-        node = LineageNode(DATASET, str(version.key), dataset_detail(version), id=version.id)
-        if self._seen(DATASET, str(version.key)):  # by place: a filter that keeps all has its source's id
-            node.note = "shown above"
-            return node
-        if self.descendants:
-            for child in self.store.catalog.children(version.key):
-                node.links.append(self.dataset(self.store.resolve(str(child))))
-            for policy in self.policies:
-                if any(_names(entry, version) for entry in policy.card.get("datasets", [])):
-                    node.links.append(self.policy(policy))
-        else:
-            for parent in version.parents:
-                node.links.append(self.dataset(self.store.resolve(str(parent.key))))
-            for label in policies_named(version):
-                node.links.append(self._policy_by_label(label))
-        return node
+    def tree(self, root: _Target) -> LineageNode:
+        """The tree from `root`, expanded depth first in link order (so "shown above" marks the later visit)."""
+        top = LineageNode("", "", "")
+        stack: list[tuple[LineageNode, _Target]] = [(top, root)]
+        while stack:
+            parent, (kind, item) = stack.pop()
+            node, targets = self._expand(kind, item)
+            parent.links.append(node)
+            stack.extend((node, target) for target in reversed(targets))
+        return top.links[0]
 
-    def policy(self, version: PolicyVersion) -> LineageNode:
-        node = LineageNode(POLICY, version.label, policy_detail(version))
-        if self._seen(POLICY, version.label):
-            node.note = "shown above"
-            return node
-        if self.descendants:
-            for dataset in self.store.catalog.versions():
-                if version.label in policies_named(dataset):
-                    node.links.append(self.dataset(dataset))
+    def _expand(self, kind: str, item: Any) -> tuple[LineageNode, list[_Target]]:
+        if kind == "node":
+            return item, []
+        if kind == DATASET:
+            node = LineageNode(DATASET, str(item.key), dataset_detail(item), id=item.id)
+            seen = self._seen(DATASET, str(item.key))  # by place: a filter that keeps all has its source's id
         else:
-            for entry in version.card.get("datasets", []):
-                node.links.append(self._dataset_by_entry(entry))
-        return node
+            node = LineageNode(POLICY, item.label, policy_detail(item))
+            seen = self._seen(POLICY, item.label)
+        if seen:
+            node.note = "shown above"
+            return node, []
+        return node, self._dataset_links(item) if kind == DATASET else self._policy_links(item)
+
+    def _dataset_links(self, version: Version) -> list[_Target]:
+        if self.descendants:
+            derived = [(DATASET, self.store.resolve(str(child))) for child in self.store.catalog.children(version.key)]
+            trained = [(POLICY, policy) for policy in self.policies
+                       if any(_names(entry, version) for entry in policy.card.get("datasets", []))]
+            return derived + trained
+        parents = [(DATASET, self.store.resolve(str(parent.key))) for parent in version.parents]
+        return parents + [self._policy_by_label(label) for label in policies_named(version)]
+
+    def _policy_links(self, version: PolicyVersion) -> list[_Target]:
+        if self.descendants:
+            return [(DATASET, dataset) for dataset in self.store.catalog.versions()
+                    if version.label in policies_named(dataset)]
+        return [self._dataset_by_entry(entry) for entry in version.card.get("datasets", [])]
 
     def _seen(self, kind: str, identity: str) -> bool:
         key = (kind, identity)
@@ -108,22 +139,21 @@ class _Graph:
         self.expanded.add(key)
         return seen
 
-    def _policy_by_label(self, label: str) -> LineageNode:
+    def _policy_by_label(self, label: str) -> _Target:
         if "@" not in label:  # recorded before copilots were pinned: the latest version may not be the one
-            return LineageNode(POLICY, label, "", note="version not recorded")
+            return "node", LineageNode(POLICY, label, "", note="version not recorded")
         try:
-            found = self.registry.resolve(label)
+            return POLICY, self.registry.resolve(label)
         except FlywheelError:  # removed, or trained in another workspace
-            return LineageNode(POLICY, label, "", note=f"not in {self.registry.root}")
-        return self.policy(found)
+            return "node", LineageNode(POLICY, label, "", note=f"not in {self.registry.root}")
 
-    def _dataset_by_entry(self, entry: dict[str, Any]) -> LineageNode:
+    def _dataset_by_entry(self, entry: dict[str, Any]) -> _Target:
         ref, version_id = str(entry.get("ref", "?")), entry.get("id")
         name = ref.split("@", 1)[0]
         found = self.store.catalog.by_id(name, version_id) if version_id else None
         if found is None:
-            return LineageNode(DATASET, ref, "", id=version_id, note=f"not in {self.store.root}")
-        return self.dataset(found)
+            return "node", LineageNode(DATASET, ref, "", id=version_id, note=f"not in {self.store.root}")
+        return DATASET, found
 
 
 def _names(entry: dict[str, Any], version: Version) -> bool:
@@ -178,4 +208,4 @@ def lineage(store: Store, registry: PolicyRegistry, reference: str, *, policy: b
             descendants: bool = False) -> LineageNode:
     """The tree from the dataset version `reference` names (a policy version when `policy`), up or down."""
     graph = _Graph(store, registry, descendants)
-    return graph.policy(registry.resolve(reference)) if policy else graph.dataset(store.resolve(reference))
+    return graph.tree((POLICY, registry.resolve(reference)) if policy else (DATASET, store.resolve(reference)))

@@ -40,8 +40,11 @@ def test_ancestors_cross_into_the_policies_that_collected_the_data(loop):
     assert _labels(corr.links[0]) == ["D_uni@v1"] and corr.links[0].links[0].note == "shown above"
     assert _labels(hand) == [lstm.label] and hand.links[0].links[0].note == "shown above"
     text = list(tree.lines())
-    assert text[0].startswith("D_next@v1  ") and f"│   └── policy {vla.label}  uni-ahfe, 4 steps" in text
-    assert json.loads(json.dumps(tree.to_json()))["links"][1]["links"][0]["ref"] == vla.label
+    assert text[0].startswith("D_next@v1  ") and f"├── D_corr@v1  {corr.id[:12]}  collect corrective · " in text[2]
+    assert text[3] == f"│   policy {vla.label}  uni-ahfe, 4 steps"  # D_corr's only link continues in its column
+    nodes = json.loads(json.dumps(tree.to_json()))["nodes"]
+    assert [nodes[i]["ref"] for i in nodes[0]["links"]] == ["D_uni@v1", "D_corr@v1", "D_hand@v1"]
+    assert nodes[nodes[nodes[0]["links"][1]]["links"][0]]["ref"] == vla.label
 
 
 def test_descendants_follow_training_and_collection(loop):
@@ -87,6 +90,25 @@ def test_lineage_commands(loop, cli, monkeypatch):
     code, out, _ = cli("--store", str(store.root), "datasets", "lineage", "D_next")
     assert code == 0 and out.splitlines()[0].startswith("D_next@v1") and f"policy {vla.label}" in out
     code, out, _ = cli("--store", str(store.root), "policies", "lineage", vla.label, "--down", "--json")
-    assert code == 0 and json.loads(out)["links"][0]["ref"] == "D_corr@v1"
+    nodes = json.loads(out)["nodes"]
+    assert code == 0 and nodes[nodes[0]["links"][0]]["ref"] == "D_corr@v1"
     code, _, err = cli("--store", str(store.root), "datasets", "lineage", "D_nope")
     assert code == 4 and "no dataset named 'D_nope'" in err
+
+
+def test_a_chain_of_hundreds_of_versions_is_drawn_as_a_column_and_read_back_as_json(store, sample_source, cli):
+    from flywheel.algebra.episodes import set_metadata
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_uni", sample_source)
+    for session in range(700):  # a year of sessions appended to one name (it hit Python's recursion limit)
+        set_metadata(store, "D_uni", episodes=[0], values={"session": session})
+    registry = PolicyRegistry(store.root.parent / "policies")
+    up = list(lineage(store, registry, "D_uni").lines())
+    assert len(up) == 701 and up[0].startswith("D_uni@v701  ") and up[-1].startswith("D_uni@v1  ")
+    assert all(line.startswith("D_uni@v") for line in up)  # no staircase of indentation
+    down = list(lineage(store, registry, "D_uni@v1", descendants=True).lines())
+    assert down[0].startswith("D_uni@v1  ") and down[-1].startswith("D_uni@v701  ")
+    code, out, _ = cli("--store", str(store.root), "datasets", "lineage", "D_uni", "--json")
+    nodes = json.loads(out)["nodes"]  # a nested form was too deep for json itself to read back
+    assert code == 0 and len(nodes) == 701 and nodes[0]["links"] == [1] and nodes[-1]["links"] == []
