@@ -7,6 +7,7 @@ pandas; LeRobot casts them to its features when it loads them.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -166,22 +167,31 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
     computed them over exactly these frames, the numeric features' global statistics.
     """
     import pandas as pd
-    from lerobot.datasets.utils import write_info, write_stats, write_tasks
 
     episodes["meta/episodes/chunk_index"] = 0
     episodes["meta/episodes/file_index"] = 0
     path = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_table(episodes[episode_column_order(episodes.columns)], path)
-    write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), root)
+    # LeRobot's write_tasks, write_stats and write_info do just this, but importing their module costs 4 s
+    # (torch, torchvision, HF datasets: see flywheel.lerobot_stats)
+    pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")).to_parquet(
+        root / "meta" / "tasks.parquet")
     global_stats = dict(numeric_stats) if numeric_stats is not None else {
         key: S.numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()}
     global_stats.update({key: S.pooled(stats) for key, stats in video_stats.items()})
-    write_stats(global_stats, root)
+    _write_json(S.to_jsonable(global_stats), root / "meta" / "stats.json")
     total_frames = int(np.asarray(episodes["length"]).sum())
     info.update({"fps": fps, "total_episodes": len(episodes), "total_frames": total_frames,
                  "total_tasks": len(tasks), "splits": {"train": f"0:{len(episodes)}"}})
-    write_info(info, root)
+    _write_json(info, root / "meta" / "info.json")
+
+
+def _write_json(data: dict[str, Any], path: Path) -> None:
+    """As LeRobot writes its metadata: four-space indents, non-ASCII kept as is (here always as UTF-8)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", encoding="utf-8") as stream:
+        json.dump(data, stream, indent=4, ensure_ascii=False)
 
 
 CAMERA_DTYPES = ("video", "image")  # a camera as video files, or as encoded images in the data files

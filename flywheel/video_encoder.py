@@ -109,9 +109,9 @@ class EncoderProcess:
     def request_close(self) -> PendingVideo:
         """Ask the encoder to finish the file and count the sampled frames, without waiting for it. The
         encoder stays busy (not idle) until the result is collected."""
-        from lerobot.datasets.compute_stats import sample_indices
+        from flywheel.lerobot_stats import compute_stats
 
-        self._sampled = np.asarray(sample_indices(self.sent) if self.sent else [], dtype=np.int64)
+        self._sampled = np.asarray(compute_stats().sample_indices(self.sent) if self.sent else [], dtype=np.int64)
         self._send(CLOSE, self._sampled.tobytes())
         return PendingVideo(self)
 

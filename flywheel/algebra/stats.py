@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from flywheel.lerobot_stats import compute_stats
 from flywheel.tables import dense
 
 SKIPPED_DTYPES = ("string", "video", "image")
@@ -32,8 +33,7 @@ def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
     statistics), except for a single frame, whose statistics keep the feature's shape: one such episode would
     then not combine with the others (its table cannot be written), so a single frame is reduced the same way.
     """
-    from lerobot.datasets.compute_stats import get_feature_stats
-
+    get_feature_stats = compute_stats().get_feature_stats
     array = np.asarray(array)
     with warnings.catch_warnings():  # numpy's histogram of a bool feature (next.done) warns on every episode
         warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
@@ -52,20 +52,16 @@ def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:
 
 def video_stats_from_counts(counts: np.ndarray) -> dict[str, np.ndarray]:
     """LeRobot's per-episode image statistics from each frame's value counts (N, C, 256)."""
-    from lerobot.datasets.compute_stats import sample_indices
-
-    sampled = sample_indices(len(counts))
+    sampled = compute_stats().sample_indices(len(counts))
     return sampled_video_stats(counts[sampled].sum(axis=0), frames=len(sampled))
 
 
 def image_stats_from_encoded(images: Sequence[bytes]) -> dict[str, np.ndarray]:
     """LeRobot's per-episode image statistics of an episode's encoded images (PNG or JPEG bytes, as an image
     feature's data column holds them): only the frames LeRobot samples are decoded."""
-    from lerobot.datasets.compute_stats import sample_indices
-
     from flywheel.frame_pixels import decode_image, value_counts
 
-    sampled = sample_indices(len(images))
+    sampled = compute_stats().sample_indices(len(images))
     counts = sum(value_counts(decode_image(images[index])) for index in sampled)
     return sampled_video_stats(counts, frames=len(sampled))
 
@@ -79,13 +75,11 @@ def sampled_video_stats(counts: np.ndarray, *, frames: int) -> dict[str, np.ndar
     in uint8, which wraps around and drives the variance negative (its std comes out 0 for ordinary
     images); the squares here are taken in float64, so std is the pixels' real standard deviation.
     """
-    from lerobot.datasets.compute_stats import RunningQuantileStats
-
     picked = counts.astype(np.float64)  # (C, 256)
     values = np.arange(256, dtype=np.float64)
     pixels = picked.sum(axis=1)
     occurring = [values[row > 0] for row in picked]
-    tracker = RunningQuantileStats()
+    tracker = compute_stats().RunningQuantileStats()
     tracker._count = int(pixels[0])
     tracker._mean = picked @ values / pixels
     tracker._mean_of_squares = picked @ values**2 / pixels
@@ -100,9 +94,7 @@ def sampled_video_stats(counts: np.ndarray, *, frames: int) -> dict[str, np.ndar
 
 
 def pooled(stats: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    from lerobot.datasets.compute_stats import aggregate_feature_stats
-
-    return aggregate_feature_stats([{k: dense(v) for k, v in s.items()} for s in stats])
+    return compute_stats().aggregate_feature_stats([{k: dense(v) for k, v in s.items()} for s in stats])
 
 
 def as_image_stats(stats: Mapping[str, Any]) -> dict[str, np.ndarray]:

@@ -168,7 +168,8 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
         "sys.argv = ['flywheel'] + sys.argv[1:]\n"
         "try:\n    runpy.run_module('flywheel', run_name='__main__')\n"
         "except SystemExit as e:\n    code = e.code\n"
-        "heavy = sorted(m for m in ('torch', 'lerobot', 'pandas', 'av', 'datasets') if m in sys.modules)\n"
+        "heavy = sorted(m for m in ('torch', 'lerobot', 'lerobot.datasets.utils', 'pandas', 'av', 'datasets') "
+        "if m in sys.modules)\n"
         "print('HEAVY=' + ','.join(heavy), file=sys.stderr)\n"
     )
     for args in READ_ONLY:
@@ -183,6 +184,16 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         heavy = done.stderr.rpartition("HEAVY=")[2].strip().split(",")
         assert done.returncode == 0 and "torch" not in heavy and "lerobot" not in heavy, (args, done.stderr)
+    # deriving versions uses LeRobot's statistics code, but not the 4 s of torch, torchvision and HF datasets its
+    # sibling module lerobot.datasets.utils imports (flywheel.lerobot_stats)
+    for args in (["merge", "D_uni", "D_two", "--into", "D_m"], ["filter", "D_m", "--where", "episode_index > 0",
+                                                              "--into", "D_f"],
+                 ["split", "D_m", "--into", "D_s1=0.5", "--into", "D_s2=0.5"],
+                 ["trim", "D_m", "--episode", "0", "--frames", "2:6", "--into", "D_t"],
+                 ["resample", "D_m", "--fps", "15", "--into", "D_r"]):
+        done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
+        heavy = done.stderr.rpartition("HEAVY=")[2].strip().split(",")
+        assert done.returncode == 0 and "torch" not in heavy and "lerobot.datasets.utils" not in heavy, (args, done.stderr)
 
 
 def test_paths_that_cannot_be_written_are_named_in_one_line(cli, workspace, sample_source, tmp_path):
