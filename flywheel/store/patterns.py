@@ -20,8 +20,9 @@ def is_pattern(reference: str) -> bool:
 
 
 def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str | None = None) -> list[str]:
-    """`references` with each name pattern replaced by the matching names (in name order), each reference once;
-    `leave_out` is a name a pattern never matches (the version being made, which a second run would find)."""
+    """`references` with each name pattern replaced by the matching names (in name order), less those already
+    given (a reference repeated by hand stays repeated); `leave_out` is a name a pattern never matches (the
+    version being made, which a second run would find)."""
     names = store.catalog.names()
     expanded: list[str] = []
     for reference in references:
@@ -34,5 +35,6 @@ def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str |
             besides = f" besides {leave_out}" if leave_out and fnmatch.fnmatchcase(leave_out, pattern) else ""
             raise UsageError(f"{reference!r} matches no dataset name{besides}; the store has "
                              f"{', '.join(names) or 'no datasets'}")
-        expanded.extend(f"{name}{at}{selector}" for name in matched)
-    return list(dict.fromkeys(expanded))
+        expanded.extend(reference for reference in (f"{name}{at}{selector}" for name in matched)
+                        if reference not in expanded)
+    return expanded

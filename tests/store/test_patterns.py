@@ -36,10 +36,11 @@ def test_a_prefix_pattern_is_every_name_with_that_prefix_in_order(names, prefix,
             expand_patterns(store, [f"{prefix}*{selector}"])
         return
     assert expand_patterns(store, [f"{prefix}*{selector}"]) == [f"{name}{selector}" for name in matching]
-    # plain references pass through, and a reference both named and matched comes once, where first given
+    # plain references pass through, also repeated; one both named and matched comes once, where first given
     first = matching[0]
     assert expand_patterns(store, [f"{first}{selector}", f"{prefix}*{selector}"]) == [
         f"{name}{selector}" for name in matching]
+    assert expand_patterns(store, [first, first]) == [first, first]
 
 
 def test_the_version_being_made_is_never_matched_and_a_miss_lists_the_names():
