@@ -269,6 +269,9 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
             for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
                 np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),
                                            per_episode[stat], rtol=1e-5, atol=1e-6)
+    if video_key not in dataset.meta.features:  # a version without that camera (select --drop)
+        assert video_key not in stored and not any(name.startswith(f"stats/{video_key}/") for name in rows[0])
+        return
     per_episode_video = [
         {s: np.asarray(rows[i][f"stats/{video_key}/{s}"], dtype=float).reshape(-1 if s == "count" else (-1, 1, 1))
          for s in ("mean", "std", "min", "max", "count")}

@@ -174,7 +174,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             for name, column in renumbered.items():
                 frame[name] = column
             _carry_source_stamps(area, source.root / source_stamps_path(source_relative), chosen, relative,
-                                 first_index=next_index)
+                                 first_index=next_index, features=info["features"])
             _flush_data(area, info, frame, relative)
         next_index += len(frame)
 
@@ -214,11 +214,13 @@ def _output_data_path(info, file_index: int) -> str:
 
 
 def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarray, data_relative: str, *,
-                         first_index: int) -> None:
-    """The original sample times of the chosen rows (imports have them), beside the output data file."""
+                         first_index: int, features) -> None:
+    """The original sample times of the chosen rows (imports have them), beside the output data file; the
+    columns of features the output keeps (`FEATURE#I@TOPIC`)."""
     if not stamps_file.exists():
         return
     table = read_parquet(stamps_file).iloc[chosen].reset_index(drop=True)
+    table = table[[c for c in table.columns if c == "index" or c.partition("#")[0] in features]]
     table["index"] = np.arange(first_index, first_index + len(table), dtype=np.int64)
     target = area.path / source_stamps_path(data_relative)
     target.parent.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ import torch
 from flywheel.algebra.filter import filter_version
 from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.resample import resample_version
+from flywheel.algebra.select import select_features
 from flywheel.algebra.split import Part, split_version
 from flywheel.algebra.trim import trim_version
 
@@ -54,6 +55,8 @@ def test_outputs_of_every_operation_train_with_act(algebra_store):
         split_version(store, "D_b", parts=[Part("D_s", 0.7)], seed=0)[0].version,
         trim_version(store, "D_b", cuts={0: (1, 7)}, into="D_t").version,
         resample_version(store, "D_a", fps=15, into="D_r").version,
+        select_features(store, "D_a", keep=["observation.state", "action", "observation.images.wrist"],
+                        into="D_sel").version,
     ]
     for version in outputs:
         train_act_steps(store.path(version))

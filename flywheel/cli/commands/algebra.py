@@ -29,6 +29,17 @@ def register(subparsers, common) -> None:
     filter_.add_argument("--into", required=True, metavar="NAME")
     _message(filter_)
 
+    select = command("select", "a version with only some of its features (every episode; kept videos shared)",
+                     "flywheel select D_uni --drop observation.images.left --into D_uni_two_cameras", run_select)
+    select.add_argument("reference", metavar="REF")
+    chosen = select.add_mutually_exclusive_group(required=True)
+    chosen.add_argument("--keep", action="append", default=[], metavar="FEATURE",
+                        help="keep this feature (repeatable); the others are dropped")
+    chosen.add_argument("--drop", action="append", default=[], metavar="FEATURE",
+                        help="drop this feature (repeatable); the others are kept")
+    select.add_argument("--into", required=True, metavar="NAME")
+    _message(select)
+
     split = command("split", "deterministic episode-level split into named parts",
                     "flywheel split D_uni --into D_train=0.8 --into D_val=0.2 --seed 0 --stratify object", run_split)
     split.add_argument("reference", metavar="REF")
@@ -115,6 +126,15 @@ def run_filter(ctx: Context) -> int:
     args = ctx.args
     _created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
                                  message=args.message, user=ctx.config.user))
+    return 0
+
+
+def run_select(ctx: Context) -> int:
+    from flywheel.algebra.select import select_features
+
+    args = ctx.args
+    _created(ctx, select_features(ctx.store, args.reference, keep=args.keep, drop=args.drop, into=args.into,
+                                  message=args.message, user=ctx.config.user))
     return 0
 
 

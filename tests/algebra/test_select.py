@@ -1,0 +1,96 @@
+"""`select`: a version with only some features; every episode, the kept frames and videos as they were."""
+
+import json
+
+import numpy as np
+import pytest
+
+from flywheel.algebra.merge import merge_versions
+from flywheel.algebra.select import select_features
+from flywheel.errors import UsageError
+from flywheel.store.verify import verify
+
+CAMERA = "observation.images.wrist"
+
+
+def _load(store, ref):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("test/select", root=store.path(store.resolve(ref)), video_backend="pyav")
+
+
+def test_dropping_the_camera_keeps_every_episode_and_the_numbers(algebra_store, assert_stats):
+    store = algebra_store
+    version = select_features(store, "D_a", drop=[CAMERA], into="D_a_blind").version
+    assert CAMERA not in version.summary.features and version.summary.episodes == 2
+    assert version.lineage.operation == "select" and version.lineage.params["drop"] == [CAMERA]
+    root = store.path(version)
+    assert not (root / "videos").exists()
+    source, blind = _load(store, "D_a"), _load(store, "D_a_blind")
+    assert len(blind) == len(source) and CAMERA not in blind[0]
+    for index in (0, len(source) - 1):
+        for key in ("observation.state", "action", "observation.tactile.force"):
+            np.testing.assert_array_equal(blind[index][key].numpy(), source[index][key].numpy())
+    assert_stats(store, "D_a_blind")
+    assert verify(store).ok
+    episodes = store.catalog.episodes(version.key)
+    assert [e.metadata for e in episodes] == [e.metadata for e in store.catalog.episodes(store.resolve("D_a").key)]
+    assert len({e.content_hash for e in episodes} | {e.content_hash for e in store.catalog.episodes(
+        store.resolve("D_a").key)}) == 4  # other content: hashed anew
+
+
+def test_keeping_features_shares_the_kept_video_and_makes_datasets_mergeable(algebra_store, assert_stats):
+    store = algebra_store
+    kept = select_features(store, "D_a", keep=["observation.state", "action", CAMERA], into="D_a_small").version
+    assert set(kept.summary.features) - {"timestamp", "frame_index", "episode_index", "index", "task_index"} == {
+        "observation.state", "action", CAMERA}
+    files = {e.path: e.sha256 for e in store.catalog.files(kept.key)}
+    source = {e.path: e.sha256 for e in store.catalog.files(store.resolve("D_a").key)}
+    videos = [path for path in files if path.startswith("videos/")]
+    assert videos and all(files[path] == source[path] for path in videos)  # linked, not re-encoded
+    assert_stats(store, "D_a_small")
+    stats = json.loads((store.path(kept) / "meta" / "stats.json").read_text())
+    assert "observation.effort" not in stats and "observation.state" in stats
+    from flywheel.errors import ConflictError
+
+    with pytest.raises(ConflictError, match="cannot combine D_b@v1 and D_a_small@v1: feature '.*' is missing from D_a_sm"):
+        merge_versions(store, ["D_b", "D_a_small"], into="D_mixed")
+    select_features(store, "D_b", keep=["observation.state", "action", CAMERA], into="D_b_small")
+    merged = merge_versions(store, ["D_a_small", "D_b_small"], into="D_small").commit.version
+    assert merged.summary.episodes == 5
+    assert_stats(store, "D_small")
+
+
+def test_bad_choices_are_refused_naming_the_feature(algebra_store, cli):
+    store = algebra_store
+    with pytest.raises(UsageError, match=r"^D_a@v1 has no feature 'observation.nope'; its features are observation"):
+        select_features(store, "D_a", drop=["observation.nope"], into="D_x")
+    with pytest.raises(UsageError, match=r"'episode_index' is one of LeRobot's positional columns"):
+        select_features(store, "D_a", keep=["episode_index"], into="D_x")
+    with pytest.raises(UsageError, match=r"not both"):
+        select_features(store, "D_a", keep=["action"], drop=[CAMERA], into="D_x")
+    every = [f for f in store.resolve("D_a").summary.features
+             if f not in ("timestamp", "frame_index", "episode_index", "index", "task_index")]
+    with pytest.raises(UsageError, match=r"leaves D_a@v1 with no feature; nothing was created"):
+        select_features(store, "D_a", drop=every, into="D_x")
+    assert "D_x" not in store.catalog.names()
+    code, out, err = cli("--store", str(store.root), "select", "D_a", "--drop", CAMERA, "--into", "D_cli")
+    assert code == 0 and out.startswith("created D_cli@v1"), err
+    code, _, err = cli("--store", str(store.root), "select", "D_a", "--drop", "nope", "--into", "D_cli2")
+    assert code == 2 and err.count("\n") == 1 and "'nope'" in err
+
+
+def test_an_imported_versions_source_stamps_keep_the_kept_features_columns(store, tmp_path):
+    from flywheel.importers.mapping import load_mapping
+    from flywheel.importers.run import import_recordings
+    from flywheel.sample_recordings import sample_mapping, write_mcap
+    from flywheel.tables import read_parquet
+
+    (tmp_path / "map.toml").write_text(sample_mapping())
+    import_recordings(store, [str(write_mcap(tmp_path / "scene.mcap"))], load_mapping(tmp_path / "map.toml"),
+                      into="D_real")
+    version = select_features(store, "D_real", keep=["observation.state"], into="D_state").version
+    stamps = read_parquet(store.path(version) / "meta" / "source_stamps" / "chunk-000" / "file-000.parquet")
+    assert list(stamps.columns) == ["index", "observation.state#0@/arm/joint_states",
+                                    "observation.state#1@/hand/joint_states"]
+    assert verify(store).ok
