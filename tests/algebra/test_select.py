@@ -94,3 +94,20 @@ def test_an_imported_versions_source_stamps_keep_the_kept_features_columns(store
     assert list(stamps.columns) == ["index", "observation.state#0@/arm/joint_states",
                                     "observation.state#1@/hand/joint_states"]
     assert verify(store).ok
+
+
+def test_cameras_stored_as_images_and_episodes_over_several_files(store, image_sources, multi_file_sources,
+                                                                    assert_stats):
+    from flywheel.store.add import add_dataset
+
+    add_dataset(store, "D_img", image_sources[0])
+    add_dataset(store, "D_big", multi_file_sources[0])
+    for name in ("D_img", "D_big"):
+        kept = select_features(store, name, drop=["observation.effort"], into=f"{name}_less").version
+        assert "observation.effort" not in kept.summary.features and CAMERA in kept.summary.features
+        assert kept.summary.episodes == store.resolve(name).summary.episodes
+        assert_stats(store, f"{name}_less")
+        source, less = _load(store, name), _load(store, f"{name}_less")
+        for index in (0, len(source) // 2, len(source) - 1):
+            np.testing.assert_array_equal(less[index][CAMERA].numpy(), source[index][CAMERA].numpy())
+    assert verify(store).ok
