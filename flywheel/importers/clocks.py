@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 from flywheel.errors import InvalidDatasetError
 
-MAX_SPREAD_NS = 1_000_000_000  # header-to-recording delays differ by milliseconds; a second apart is a clock
 
 
 @dataclass(frozen=True)
@@ -28,6 +27,7 @@ class _FirstStamp:
 class HeaderClocks:
     """Per topic, how far its first message's stamp (header, or log time) is from the recording's log time."""
 
+    tolerance_s: float = 1.0  # header-to-recording delays differ by milliseconds; a second apart is a clock
     first: dict[str, _FirstStamp] = field(default_factory=dict)
 
     def observe(self, topic: str, feature: str, *, stamp: int, log_ns: int, by_header: bool) -> None:
@@ -39,7 +39,7 @@ class HeaderClocks:
         """Raise when the topics' clocks disagree by more than delays could explain; called once every topic
         has a sample (before the first frame), and when no frame came at all."""
         offsets = sorted(first.offset for first in self.first.values())
-        if len(offsets) < 2 or offsets[-1] - offsets[0] <= MAX_SPREAD_NS:
+        if len(offsets) < 2 or offsets[-1] - offsets[0] <= self.tolerance_s * 1e9:
             return
         zero = next((topic for topic, first in self.first.items() if first.by_header and first.stamp == 0), None)
         if zero is not None:
@@ -60,7 +60,8 @@ class HeaderClocks:
         raise InvalidDatasetError(
             f"{path}: topic {odd}: header stamps are {apart:+.3f} s off those of {compared} (measured against "
             "the recording's times; a machine whose clock is not synchronised?): synchronise the clocks, or "
-            f"{_fix([self.first[odd].feature])}")
+            f"{_fix([self.first[odd].feature])} (or, for a driver that publishes its stamped messages that late, "
+            f"raise clock_tolerance above {self.tolerance_s:g} s)")
 
 
 def _fix(features: list[str]) -> str:

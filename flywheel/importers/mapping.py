@@ -15,6 +15,7 @@ EXAMPLE = '''\
 # Flywheel import mapping: topics and fields -> LeRobot features (see DESIGN.md section 3 for names).
 fps = 30                                    # the dataset's frame rate; messages are aligned onto this grid
 task = "pick up the object on the table and place it in the box"
+# clock_tolerance = 1.0                     # seconds the topics' header stamps may disagree by (vs recording time)
 
 [features."observation.state"]              # one feature may concatenate several sources, in order
 sources = [
@@ -62,6 +63,7 @@ class ImportMapping:
     task: str
     features: tuple[FeatureMapping, ...]
     text: str = field(default="", compare=False)
+    clock_tolerance: float = 1.0  # seconds the topics' header clocks may disagree by (see importers.clocks)
 
     @property
     def topics(self) -> set[str]:
@@ -88,15 +90,19 @@ def load_mapping(path: Path, *, fps: float | None = None, task: str | None = Non
     features = data.get("features")
     if not isinstance(features, dict) or not features:
         raise UsageError(f"{where}: no [features.\"NAME\"] tables; `flywheel import --example-mapping` shows the form")
-    unknown = sorted(set(data) - {"fps", "task", "features"})
+    unknown = sorted(set(data) - {"fps", "task", "features", "clock_tolerance"})
     if unknown:
-        raise UsageError(f"{where}: unknown key {unknown[0]!r}; known: fps, task, features")
+        raise UsageError(f"{where}: unknown key {unknown[0]!r}; known: fps, task, features, clock_tolerance")
+    tolerance = data.get("clock_tolerance", 1.0)
+    if not isinstance(tolerance, (int, float)) or isinstance(tolerance, bool) or not tolerance > 0:
+        raise UsageError(f"{where}: 'clock_tolerance' must be a positive number of seconds")
     parsed = tuple(_feature(where, name, spec) for name, spec in features.items())
     instruction = task if task is not None else data.get("task")
     if not isinstance(instruction, str) or not instruction.strip():
         raise UsageError(f"{where}: 'task' must be the instruction every imported frame carries, e.g. "
                          "task = \"pick up the cube\" (or pass --task)")
-    return ImportMapping(fps=float(rate), task=instruction, features=parsed, text=text)
+    return ImportMapping(fps=float(rate), task=instruction, features=parsed, text=text,
+                         clock_tolerance=float(tolerance))
 
 
 def _feature(where: str, name: str, spec: Any) -> FeatureMapping:

@@ -218,7 +218,7 @@ class _EpisodeState:
         self.layout = [(spec, [slot for slot, (other, _) in enumerate(tracks) if other.name == spec.name])
                        for spec in mapping.features]  # each feature's slots, in source order
         self.readers: dict[tuple[int, str], Any] = {}
-        self.clocks = HeaderClocks()  # per file: a driver's clock is the same in every episode of it
+        self.clocks = HeaderClocks(mapping.clock_tolerance)  # per file: a driver's clock is the same in every episode
         self._reset()
 
     def _reset(self) -> None:

@@ -294,6 +294,14 @@ def test_header_clocks_that_disagree_are_named_with_the_topic_and_the_fix(store,
             import_recordings(store, [str(bag)], compressed, into="D_clock")
     assert store.catalog.versions() == []
 
+    # the tolerance is the mapping's: a camera whose stamped frames arrive 0.3 s late passes the default 1 s
+    _with_header_stamps(monkeypatch, lambda t, frame: t - 3 * 10**8 if frame == "cam" else t)
+    late = write_mcap(tmp_path / "late.mcap", compressed=True)
+    strict = mapping_file(text="clock_tolerance = 0.2\n" + mapping_file("/wrist/image/compressed").read_text())
+    with pytest.raises(InvalidDatasetError, match=r"-0.300 s off .*raise clock_tolerance above 0.2 s"):
+        import_recordings(store, [str(late)], load_mapping(strict), into="D_clock")
+    assert import_recordings(store, [str(late)], compressed, into="D_late").commit is not None
+
     # every topic stamped by the same (shifted) clock aligns as before: only disagreement is refused
     _with_header_stamps(monkeypatch, lambda t, frame: t - day)
     bag = write_mcap(tmp_path / "replayed.mcap", compressed=True)
