@@ -195,6 +195,7 @@ def _write_json(data: dict[str, Any], path: Path) -> None:
 
 
 CAMERA_DTYPES = ("video", "image")  # a camera as video files, or as encoded images in the data files
+LEROBOT_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")  # in every dataset, LeRobot's own
 
 
 def video_features(info: dict[str, Any]) -> list[str]:

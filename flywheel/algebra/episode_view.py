@@ -16,13 +16,13 @@ import numpy as np
 
 from flywheel.algebra.compat import value_names
 from flywheel.algebra.source import SourceVersion
-from flywheel.dataset_files import CAMERA_DTYPES
+from flywheel.dataset_files import CAMERA_DTYPES, LEROBOT_COLUMNS
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.records import EpisodeRecord
 from flywheel.store.store import Store
 
 INTERVENTION = "intervention"
-BOOKKEEPING = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+BOOKKEEPING = LEROBOT_COLUMNS
 PLOTTED_VALUES_MAX = 64  # lines in one panel beyond which a plot says nothing
 
 

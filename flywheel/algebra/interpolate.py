@@ -19,6 +19,7 @@ import numpy as np
 from flywheel.algebra.append import commit_written
 from flywheel.algebra.decode import iter_frames
 from flywheel.algebra.source import SourceVersion
+from flywheel.dataset_files import LEROBOT_COLUMNS
 from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import UsageError
 from flywheel.progress import progress_bar
@@ -29,7 +30,7 @@ from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
 from flywheel.video_codecs import VIDEO_CODECS, video_codec
 
-POSITIONAL = ("timestamp", "frame_index", "episode_index", "index", "task_index")  # LeRobot writes these itself
+POSITIONAL = LEROBOT_COLUMNS  # LeRobot writes these itself
 
 
 @dataclass(frozen=True)

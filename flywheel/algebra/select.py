@@ -17,14 +17,11 @@ from typing import Any
 from flywheel.algebra.derive import derive_version
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick
+from flywheel.dataset_files import LEROBOT_COLUMNS
 from flywheel.errors import UsageError
 from flywheel.store.records import EpisodeRecord
 from flywheel.store.staging import CommitResult
 from flywheel.store.store import Store
-
-# LeRobot's own columns: every dataset has them, and its loader needs them
-POSITIONAL = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-
 
 @dataclass
 class ProjectedVersion(SourceVersion):
@@ -35,7 +32,7 @@ class ProjectedVersion(SourceVersion):
     @cached_property
     def info(self) -> dict[str, Any]:
         info = dict(super().info)
-        info["features"] = {key: f for key, f in info["features"].items() if key in self.kept or key in POSITIONAL}
+        info["features"] = {key: f for key, f in info["features"].items() if key in self.kept or key in LEROBOT_COLUMNS}
         return info
 
     @cached_property
@@ -66,10 +63,10 @@ def _chosen(features: list[str], *, keep: Sequence[str], drop: Sequence[str], la
     """The features the result keeps, in the source's order; refusals name the feature and what there is."""
     if bool(keep) == bool(drop):
         raise UsageError("select needs --keep FEATURE... or --drop FEATURE..., not both")
-    own = [key for key in features if key not in POSITIONAL]
+    own = [key for key in features if key not in LEROBOT_COLUMNS]
     for name in [*keep, *drop]:
-        if name in POSITIONAL:
-            raise UsageError(f"{name!r} is one of LeRobot's positional columns ({', '.join(POSITIONAL)}), which "
+        if name in LEROBOT_COLUMNS:
+            raise UsageError(f"{name!r} is one of LeRobot's positional columns ({', '.join(LEROBOT_COLUMNS)}), which "
                              "every dataset keeps; name the features to keep or drop among: " + ", ".join(own))
         if name not in own:
             raise UsageError(f"{label} has no feature {name!r}; its features are {', '.join(own)}")

@@ -153,11 +153,11 @@ class _JointReader:
                 return None
             if missing:
                 raise InvalidDatasetError(f"{where}: joint {missing[0]!r} not in the message (it has "
-                                          f"{', '.join(names)}){self._hint(missing)}")
+                                          f"{', '.join(names)}){self._hint()}")
             self.names, self.order = names, np.array([names.index(n) for n in self.wanted])
         return values[self.order]
 
-    def _hint(self, missing: list[str]) -> str:
+    def _hint(self) -> str:
         if self.source.names is None:
             return (f"; {self.source.topic} carries messages with other joints (two drivers on one topic?): "
                     "name each source's joints with names = [...] in the mapping")
