@@ -213,3 +213,51 @@ SUFFIX = {"ros1": ".bag", "ros2-sqlite3": "", "ros2-mcap": "", "mcap": ".mcap"}
 def sample_mapping(camera_topic: str = "/wrist/image") -> str:
     """The mapping that turns the sample scene into the data contract's features."""
     return SAMPLE_MAPPING.replace("TOPIC", camera_topic)
+
+
+COMPRESSED_VIDEO_MSG = ("builtin_interfaces/Time timestamp\nstring frame_id\nuint8[] data\nstring format\n"
+                        "================================================================================\n"
+                        "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n")
+
+
+def write_video_mcap(path: Path, *, skip_packets: int = 0, keyframe_every: int = 10, video_format: str = "h264",
+                     frames: int = 30) -> Path:
+    """An MCAP file whose camera is a foxglove_msgs/CompressedVideo stream (H.264 by libx264, zero latency,
+    a keyframe every `keyframe_every` frames; the first `skip_packets` packets left out, as a recording
+    started mid-stream) at 30 Hz, stamped in `timestamp` and logged 5 ms later, beside the arm's JointStates
+    at 60 Hz. The camera's frames are `camera(t)` of the scene."""
+    from fractions import Fraction
+
+    import av
+    from mcap_ros2.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    encoder = av.CodecContext.create("libx264" if video_format == "h264" else video_format, "w")
+    encoder.width, encoder.height, encoder.pix_fmt = 48, 32, "yuv420p"
+    encoder.time_base, encoder.framerate, encoder.gop_size = Fraction(1, 30), Fraction(30), keyframe_every
+    encoder.options = {"tune": "zerolatency", "preset": "ultrafast", "crf": "12"}
+    packets = []
+    for index in range(frames):
+        picture = av.VideoFrame.from_ndarray(camera(START_NS + index * CAMERA_NS), format="rgb24").reformat(format="yuv420p")
+        picture.pts = index
+        packets.extend(bytes(packet) for packet in encoder.encode(picture))
+    packets.extend(bytes(packet) for packet in encoder.encode(None))
+    text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        video = writer.register_msgdef("foxglove_msgs/msg/CompressedVideo", COMPRESSED_VIDEO_MSG)
+        joints = writer.register_msgdef("sensor_msgs/msg/JointState", text)
+        for step in range(frames * 2):
+            t = START_NS + step * CAMERA_NS // 2
+            stamp = {"sec": t // 1_000_000_000, "nanosec": t % 1_000_000_000}
+            writer.write_message("/arm/joint_states", joints, {"header": {"stamp": stamp, "frame_id": "base"},
+                                 "name": ARM, "position": arm_position(t).tolist(), "velocity": [], "effort": []},
+                                 log_time=t, publish_time=t)
+            index = step // 2
+            if step % 2 == 0 and index >= skip_packets:
+                t_cam = START_NS + index * CAMERA_NS
+                writer.write_message("/wrist/video", video, {
+                    "timestamp": {"sec": t_cam // 1_000_000_000, "nanosec": t_cam % 1_000_000_000}, "frame_id": "cam",
+                    "data": packets[index], "format": video_format}, log_time=t_cam + 5_000_000, publish_time=t_cam)
+        writer.finish()
+    return path

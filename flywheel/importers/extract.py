@@ -11,6 +11,7 @@ import numpy as np
 
 from flywheel.errors import InvalidDatasetError
 from flywheel.importers.mapping import Source
+from flywheel.importers.video_packets import VIDEO_PACKET_TYPES
 
 JOINT_FIELDS = ("position", "velocity", "effort")
 
@@ -22,13 +23,14 @@ def message_kind(msgtype: str) -> str:
 
 
 def is_image_type(msgtype: str) -> bool:
-    return message_kind(msgtype) in ("sensor_msgs/Image", "sensor_msgs/CompressedImage")
+    """A camera topic: frames as images, or as packets of a video stream (`importers.video_packets`)."""
+    return message_kind(msgtype) in ("sensor_msgs/Image", "sensor_msgs/CompressedImage", *VIDEO_PACKET_TYPES)
 
 
 def stamp_ns(message: Any) -> int | None:
-    """The header stamp in ns, when the message has one."""
+    """The header stamp in ns, when the message has one (Foxglove's schemas call it `timestamp`, unheaded)."""
     header = getattr(message, "header", None)
-    stamp = getattr(header, "stamp", None)
+    stamp = getattr(header, "stamp", None) if header is not None else getattr(message, "timestamp", None)
     if stamp is None:
         return None
     seconds = getattr(stamp, "sec", getattr(stamp, "secs", None))

@@ -16,11 +16,13 @@ from flywheel.algebra.append import WrittenPart, commit_episodes
 from flywheel.importers.align import Aligner, Track
 from flywheel.importers.clocks import HeaderClocks
 from flywheel.importers.episodes import MappedEpisodeWriter as EpisodeWriter
-from flywheel.importers.extract import depth_image, extract, extractor, is_depth, is_image_type, resized, stamp_ns
+from flywheel.importers.extract import (depth_image, extract, extractor, is_depth, is_image_type, message_kind, resized,
+                                       stamp_ns)
 from flywheel.importers.known import KnownRecordings, recording_hash, recording_size
 from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.readers import Recording, expand_paths, open_recording
+from flywheel.importers.video_packets import VIDEO_PACKET_TYPES, PacketDecoder
 from flywheel.store.records import Lineage
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
@@ -219,6 +221,7 @@ class _EpisodeState:
                        for spec in mapping.features]  # each feature's slots, in source order
         self.readers: dict[tuple[int, str], Any] = {}
         self.clocks = HeaderClocks(mapping.clock_tolerance)  # per file: a driver's clock is the same in every episode
+        self.video_decoders: dict[int, PacketDecoder] = {}  # per camera slot fed video packets: one stream per file
         self._reset()
 
     def _reset(self) -> None:
@@ -235,14 +238,20 @@ class _EpisodeState:
             if read is _UNSET:
                 read = self._reader(slot, msgtype)
             spec = self.pairs[slot][0]
-            value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
-            if value is None:  # another driver's joints on a shared topic: not this source's sample
-                continue
             by_header = header is not None and spec.stamp == "header"
             stamp = header if by_header else log_ns
-            self.clocks.observe(message.topic, spec.name, stamp=stamp, log_ns=log_ns, by_header=by_header)
-            for tick, values in self.aligner.push(self.tracks[slot], (stamp - origin) / 1e9, value, stamp=stamp):
-                self._emit(tick, values)
+            if message_kind(msgtype) in VIDEO_PACKET_TYPES:  # a frame comes out with its own packet's stamp
+                samples = [(at, resized(frame, spec.resize)) for at, frame in
+                           self.video_decoders.setdefault(slot, PacketDecoder()).feed(payload, stamp, where=where)]
+            else:
+                value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
+                # None: another driver's joints on a shared topic, not this source's sample
+                samples = [(stamp, value)] if value is not None else []
+            if samples:
+                self.clocks.observe(message.topic, spec.name, stamp=stamp, log_ns=log_ns, by_header=by_header)
+            for at, value in samples:
+                for tick, values in self.aligner.push(self.tracks[slot], (at - origin) / 1e9, value, stamp=at):
+                    self._emit(tick, values)
 
     def _image(self, slot: int, payload, msgtype: str, where):
         """An image message's value: RGB (resized as mapped), or a depth image kept exactly as numbers."""
@@ -287,7 +296,9 @@ class _EpisodeState:
     def close(self) -> None:
         for tick, values in self.aligner.finish():
             self._emit(tick, values)
-        if self.first_tick is None:  # no frame at all: stamps that disagree are the likeliest reason
+        if self.first_tick is None:  # no frame at all: a video stream without a keyframe, or clocks that disagree
+            for slot, decoder in self.video_decoders.items():
+                decoder.check_decoded(self.pairs[slot][1].topic, self.path)
             self.clocks.check(self.path)
         if self.writer.end_episode({**self.metadata, "episode_in_file": self.number,
                                     "source_start_s": self.first_tick}):

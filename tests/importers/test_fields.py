@@ -60,3 +60,10 @@ def test_a_topic_not_in_the_recording_is_named(tmp_path, cli, workspace):
         topic_fields(bag, ["/nope"])
     code, _, err = cli("bag", "fields", str(bag), "--topic", "/nope")
     assert code != 0 and err.count("\n") == 1 and "'/nope'" in err
+
+
+def test_a_compressed_video_topic_is_shown_as_a_camera(tmp_path):
+    from flywheel.sample_recordings import write_video_mcap
+
+    found = {t.topic: t for t in topic_fields(write_video_mcap(tmp_path / "video.mcap"))}
+    assert found["/wrist/video"].image == "compressed h264" and not found["/wrist/video"].fields

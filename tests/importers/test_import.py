@@ -323,3 +323,32 @@ def test_zstd_compressed_ros2_bags_import_as_plain_ones(zstd, store, tmp_path, m
     state = load(store, f"D_{zstd}")[7]["observation.state"].numpy()
     held_ns = truth.start_ns + round(7 * 1e9 / 30) // 10_000_000 * 10_000_000
     np.testing.assert_array_equal(state[:6], truth.arm(held_ns).astype(np.float32))
+
+
+VIDEO_MAPPING = ('fps = 30\ntask = "t"\n[features."observation.state"]\nsources = [{ topic = "/arm/joint_states", '
+                 'field = "position" }]\n[features."observation.images.wrist"]\nsources = [{ topic = "/wrist/video" }]\n')
+
+
+def test_a_compressed_video_camera_topic_decodes_each_frame_at_its_own_stamp(store, tmp_path, mapping_file, truth):
+    from flywheel.sample_recordings import write_video_mcap
+
+    mapping = load_mapping(mapping_file(text=VIDEO_MAPPING))
+    bag = write_video_mcap(tmp_path / "video.mcap")  # foxglove_msgs/CompressedVideo, H.264
+    version = import_recordings(store, [str(bag)], mapping, into="D_video").commit.version
+    dataset = load(store, "D_video")
+    assert version.summary.frames == len(dataset) == 30
+    stamps = source_stamps(store, "D_video")
+    for index in (0, 11, 29):
+        assert stamps["observation.images.wrist#0@/wrist/video"][index] == truth.start_ns + index * 33_333_333
+        image = (dataset[index]["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
+        assert np.abs(image - truth.camera(truth.start_ns + index * 33_333_333)).mean() < 8  # H.264, then AV1
+
+    # started mid-stream: the packets before the first keyframe (frame 10) are passed over
+    late = write_video_mcap(tmp_path / "late.mcap", skip_packets=3, keyframe_every=10)
+    version = import_recordings(store, [str(late)], mapping, into="D_late").commit.version
+    first = source_stamps(store, "D_late")["observation.images.wrist#0@/wrist/video"][0]
+    assert version.summary.frames == 20 and first == truth.start_ns + 10 * 33_333_333
+    never = write_video_mcap(tmp_path / "never.mcap", skip_packets=3, keyframe_every=250)
+    with pytest.raises(InvalidDatasetError, match=r"never.mcap: topic /wrist/video: none of its 27 h264 packets "
+                                                  r"decodes \(the recording holds no keyframe"):
+        import_recordings(store, [str(never)], mapping, into="D_never")
