@@ -220,12 +220,21 @@ COMPRESSED_VIDEO_MSG = ("builtin_interfaces/Time timestamp\nstring frame_id\nuin
                         "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n")
 
 
+FFMPEG_PACKET_MSG = ("std_msgs/Header header\nint32 width\nint32 height\nstring encoding\nuint64 pts\nuint8 flags\n"
+                     "bool is_bigendian\nuint8[] data\n"
+                     "================================================================================\n"
+                     "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+                     "================================================================================\n"
+                     "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n")
+
+
 def write_video_mcap(path: Path, *, skip_packets: int = 0, keyframe_every: int = 10, video_format: str = "h264",
-                     frames: int = 30) -> Path:
+                     frames: int = 30, ffmpeg_packets: bool = False) -> Path:
     """An MCAP file whose camera is a foxglove_msgs/CompressedVideo stream (H.264 by libx264, zero latency,
     a keyframe every `keyframe_every` frames; the first `skip_packets` packets left out, as a recording
     started mid-stream) at 30 Hz, stamped in `timestamp` and logged 5 ms later, beside the arm's JointStates
-    at 60 Hz. The camera's frames are `camera(t)` of the scene."""
+    at 60 Hz; with `ffmpeg_packets`, ffmpeg_image_transport's FFMPEGPacket messages (header-stamped, the
+    encoder named in `encoding`) instead. The camera's frames are `camera(t)` of the scene."""
     from fractions import Fraction
 
     import av
@@ -245,7 +254,8 @@ def write_video_mcap(path: Path, *, skip_packets: int = 0, keyframe_every: int =
     text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef("sensor_msgs/msg/JointState", ros_version=2)
     with open(path, "wb") as stream:
         writer = Writer(stream)
-        video = writer.register_msgdef("foxglove_msgs/msg/CompressedVideo", COMPRESSED_VIDEO_MSG)
+        video = (writer.register_msgdef("ffmpeg_image_transport_msgs/msg/FFMPEGPacket", FFMPEG_PACKET_MSG)
+                 if ffmpeg_packets else writer.register_msgdef("foxglove_msgs/msg/CompressedVideo", COMPRESSED_VIDEO_MSG))
         joints = writer.register_msgdef("sensor_msgs/msg/JointState", text)
         for step in range(frames * 2):
             t = START_NS + step * CAMERA_NS // 2
@@ -256,8 +266,11 @@ def write_video_mcap(path: Path, *, skip_packets: int = 0, keyframe_every: int =
             index = step // 2
             if step % 2 == 0 and index >= skip_packets:
                 t_cam = START_NS + index * CAMERA_NS
-                writer.write_message("/wrist/video", video, {
-                    "timestamp": {"sec": t_cam // 1_000_000_000, "nanosec": t_cam % 1_000_000_000}, "frame_id": "cam",
-                    "data": packets[index], "format": video_format}, log_time=t_cam + 5_000_000, publish_time=t_cam)
+                cam_stamp = {"sec": t_cam // 1_000_000_000, "nanosec": t_cam % 1_000_000_000}
+                body = ({"header": {"stamp": cam_stamp, "frame_id": "cam"}, "width": 48, "height": 32,
+                         "encoding": "libx264", "pts": index, "flags": 0, "is_bigendian": False,
+                         "data": packets[index]} if ffmpeg_packets else
+                        {"timestamp": cam_stamp, "frame_id": "cam", "data": packets[index], "format": video_format})
+                writer.write_message("/wrist/video", video, body, log_time=t_cam + 5_000_000, publish_time=t_cam)
         writer.finish()
     return path

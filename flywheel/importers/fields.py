@@ -19,6 +19,7 @@ from flywheel.errors import InvalidDatasetError
 from flywheel.importers.extract import JOINT_FIELDS, field_names, is_image_type, message_kind, numbers_at
 from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.readers import open_recording
+from flywheel.importers.video_packets import VIDEO_PACKET_TYPES, stream_format
 
 SHOWN_VALUES = 4  # of each field's values, the first few: enough to recognise a signal
 JOINT_MESSAGES = 50  # JointStates read per topic for their name lists (two drivers alternate within a few)
@@ -103,8 +104,11 @@ def _describe(info: TopicFields, message: Any, msgtype: str) -> None:
         if all(joints.names != names for joints in info.joints):
             info.joints.append(JointList(names, tuple(_field(name, getattr(message, name)) for name in JOINT_FIELDS)))
     elif is_image_type(msgtype):
-        info.image = (f"{message.height}x{message.width} {message.encoding}" if hasattr(message, "encoding")
-                      else f"compressed {message.format}")
+        if message_kind(msgtype) in VIDEO_PACKET_TYPES:
+            info.image = f"video stream {stream_format(message)}"
+        else:
+            info.image = (f"{message.height}x{message.width} {message.encoding}" if hasattr(message, "encoding")
+                          else f"compressed {message.format}")
     elif kind == "std_msgs/String":
         info.text = True
     else:

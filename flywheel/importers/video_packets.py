@@ -17,9 +17,20 @@ import numpy as np
 
 from flywheel.errors import InvalidDatasetError
 
-VIDEO_PACKET_TYPES = ("foxglove_msgs/CompressedVideo",)
+# Foxglove's CompressedVideo names its stream in `format` ("h264"); ffmpeg_image_transport's FFMPEGPacket
+# names the encoder that made it in `encoding` ("libx264", "h264_nvenc", "hevc_vaapi", ...)
+VIDEO_PACKET_TYPES = ("foxglove_msgs/CompressedVideo", "ffmpeg_image_transport_msgs/FFMPEGPacket")
 DECODERS = {"h264": "h264", "h265": "hevc", "hevc": "hevc", "vp9": "vp9", "av1": "av1"}  # format -> FFmpeg decoder
+_ENCODER_STREAMS = (("264", "h264"), ("265", "hevc"), ("hevc", "hevc"), ("vp9", "vp9"), ("av1", "av1"))
 _NANOSECONDS = Fraction(1, 1_000_000_000)
+
+
+def stream_format(message: Any) -> str:
+    """The stream a packet message carries, as a key of DECODERS (or what the message says, if none fits)."""
+    if hasattr(message, "format"):
+        return str(message.format).strip().lower()
+    encoder = str(getattr(message, "encoding", "")).strip().lower()
+    return next((stream for part, stream in _ENCODER_STREAMS if part in encoder), encoder)
 
 
 class PacketDecoder:
@@ -34,7 +45,7 @@ class PacketDecoder:
         """(stamp, RGB frame) of every frame this message's packet completes (none before the first keyframe)."""
         import av
 
-        self._open(str(getattr(message, "format", "")).strip().lower(), where=where)
+        self._open(stream_format(message), where=where)
         packet = av.Packet(bytes(message.data))
         packet.pts, packet.time_base = stamp_ns, _NANOSECONDS
         self.fed += 1

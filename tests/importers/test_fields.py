@@ -66,4 +66,6 @@ def test_a_compressed_video_topic_is_shown_as_a_camera(tmp_path):
     from flywheel.sample_recordings import write_video_mcap
 
     found = {t.topic: t for t in topic_fields(write_video_mcap(tmp_path / "video.mcap"))}
-    assert found["/wrist/video"].image == "compressed h264" and not found["/wrist/video"].fields
+    assert found["/wrist/video"].image == "video stream h264" and not found["/wrist/video"].fields
+    found = {t.topic: t for t in topic_fields(write_video_mcap(tmp_path / "ffmpeg.mcap", ffmpeg_packets=True))}
+    assert found["/wrist/video"].image == "video stream h264"

@@ -343,6 +343,12 @@ def test_a_compressed_video_camera_topic_decodes_each_frame_at_its_own_stamp(sto
         image = (dataset[index]["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
         assert np.abs(image - truth.camera(truth.start_ns + index * 33_333_333)).mean() < 8  # H.264, then AV1
 
+    # ffmpeg_image_transport's packets: the stream named by its encoder (libx264), stamped in the header
+    packets = write_video_mcap(tmp_path / "ffmpeg.mcap", ffmpeg_packets=True)
+    version = import_recordings(store, [str(packets)], mapping, into="D_ffmpeg").commit.version
+    assert version.summary.frames == 30
+    assert source_stamps(store, "D_ffmpeg")["observation.images.wrist#0@/wrist/video"][29] == truth.start_ns + 29 * 33_333_333
+
     # started mid-stream: the packets before the first keyframe (frame 10) are passed over
     late = write_video_mcap(tmp_path / "late.mcap", skip_packets=3, keyframe_every=10)
     version = import_recordings(store, [str(late)], mapping, into="D_late").commit.version
