@@ -240,9 +240,8 @@ class _EpisodeState:
             spec = self.pairs[slot][0]
             by_header = header is not None and spec.stamp == "header"
             stamp = header if by_header else log_ns
-            if message_kind(msgtype) in VIDEO_PACKET_TYPES:  # a frame comes out with its own packet's stamp
-                samples = [(at, resized(frame, spec.resize)) for at, frame in
-                           self.video_decoders.setdefault(slot, PacketDecoder()).feed(payload, stamp, where=where)]
+            if message_kind(msgtype) in VIDEO_PACKET_TYPES:
+                samples = self._video_frames(slot, payload, stamp, where)
             else:
                 value = read(payload, where) if read is not None else self._image(slot, payload, msgtype, where)
                 # None: another driver's joints on a shared topic, not this source's sample
@@ -252,6 +251,14 @@ class _EpisodeState:
             for at, value in samples:
                 for tick, values in self.aligner.push(self.tracks[slot], (at - origin) / 1e9, value, stamp=at):
                     self._emit(tick, values)
+
+    def _video_frames(self, slot: int, payload, stamp: int, where) -> list[tuple[int, Any]]:
+        """The frames a video packet completes, each at its own packet's stamp (resized as mapped)."""
+        decoder = self.video_decoders.get(slot)
+        if decoder is None:
+            decoder = self.video_decoders[slot] = PacketDecoder()
+        size = self.pairs[slot][0].resize
+        return [(at, resized(frame, size)) for at, frame in decoder.feed(payload, stamp, where=where)]
 
     def _image(self, slot: int, payload, msgtype: str, where):
         """An image message's value: RGB (resized as mapped), or a depth image kept exactly as numbers."""
