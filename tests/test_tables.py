@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -70,6 +70,8 @@ def test_n_d_cells_are_stored_exactly_as_their_nested_python_lists_would_be(cell
     from flywheel.dataset_files import write_table
     from flywheel.tables import read_parquet
 
+    # pandas turns a NaN inside Python lists into a null, which is no number at all: NaN cells have their own test
+    assume(not (cell.dtype.kind == "f" and np.isnan(cell).any()))
     cells = [cell + row if cell.dtype != np.bool_ else cell for row in range(rows)]
     with tempfile.TemporaryDirectory() as scratch:
         fast, plain = Path(scratch) / "fast.parquet", Path(scratch) / "plain.parquet"
@@ -144,3 +146,20 @@ def test_a_damaged_stored_video_is_named_where_it_is_decoded(algebra_store):
     with pytest.raises(InvalidDatasetError, match=rf"{algebra_store.path(version)}/videos/.*\.mp4: .*decode.*verify"):
         resample_version(algebra_store, "D_b", fps=15, into="D_r")
     assert algebra_store.catalog.latest("D_r") is None
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_n_d_cells_keep_nan_where_the_plain_lists_would_lose_it(tmp_path, dtype):
+    """A NaN in an n-d cell (a sensor's "no reading") is stored as NaN, not as a null (in float64, as every n-d
+    cell is: `dataset_files.nested_cell`)."""
+    import pandas as pd
+
+    from flywheel.dataset_files import write_table
+    from flywheel.tables import read_parquet
+
+    cells = [np.array([[np.nan, 1.0], [2.0, -np.inf]], dtype=dtype) + row for row in range(2)]
+    write_table(pd.DataFrame({"grid": pd.Series(cells, dtype=object)}), tmp_path / "nan.parquet")
+    got = dense(read_parquet(tmp_path / "nan.parquet", dense_rows=False)["grid"].to_numpy())
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, np.stack(cells).astype(np.float64))  # NaN where NaN was, every value kept
+
