@@ -81,7 +81,7 @@ def numbers_at(value: Any, path: tuple[str, ...], *, msgtype: str, field: str, w
             value = getattr(value, part)
         else:
             raise InvalidDatasetError(f"{where}: {msgtype} has no field {field!r} "
-                                      f"(at {part!r}; it has {', '.join(field_names(value)) or 'no fields'})")
+                                      f"(at {part!r}; it has {', '.join(sorted(field_names(value))) or 'no fields'})")
     return _numbers(value, where=where, field=field)
 
 
@@ -91,11 +91,13 @@ def _field_path(field: str) -> tuple[str, ...]:
 
 
 def field_names(value: Any) -> list[str]:
+    """A message's fields in declaration order (rosbags' dataclasses, mcap's decoded objects and JSON keep it);
+    none for numbers, text and arrays."""
     if isinstance(value, dict):
-        return sorted(value)
+        return list(value)
     names = (getattr(value, "__dataclass_fields__", None) or getattr(value, "__slots__", None)
              or getattr(value, "__dict__", None) or {})
-    return sorted(n for n in names if not n.startswith("_"))
+    return [n for n in names if not n.startswith("_")]
 
 
 def _numbers(value: Any, *, where: Any, field: str) -> np.ndarray:

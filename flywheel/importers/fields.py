@@ -118,7 +118,7 @@ def _describe(info: TopicFields, message: Any, msgtype: str) -> None:
 def _numeric_paths(message: Any, value: Any, prefix: tuple[str, ...], *, msgtype: str) -> Iterator[FieldInfo]:
     """The outermost paths under `value` (a part of `message`) that read as numbers, in field order (an
     x/y/z vector whole); through an array of messages, as the importer reads them: from every element."""
-    for name in _declared_fields(value):
+    for name in field_names(value):
         if not prefix and name in SKIPPED:
             continue
         path = (*prefix, name)
@@ -129,22 +129,11 @@ def _numeric_paths(message: Any, value: Any, prefix: tuple[str, ...], *, msgtype
             child = value[name] if isinstance(value, dict) else getattr(value, name)
             if isinstance(child, (list, tuple)):  # an array of messages: its elements' fields
                 child = child[0] if child else None
-            if child is not None and _declared_fields(child):
+            if child is not None and field_names(child):
                 yield from _numeric_paths(message, child, path, msgtype=msgtype)
             continue
         if len(numbers):  # an empty array (a layout's `dim`) gives a mapping nothing
             yield _field(dotted, numbers)
-
-
-def _declared_fields(value: Any) -> list[str]:
-    """A message's fields in declaration order (rosbags' dataclasses and mcap's decoded objects keep it)."""
-    if isinstance(value, (str, bytes, int, float, bool, np.ndarray, list, tuple)):
-        return []
-    if isinstance(value, dict):
-        return list(value)
-    declared = getattr(value, "__dataclass_fields__", None) or getattr(value, "__slots__", None)
-    names = list(declared) if declared else list(getattr(value, "__dict__", {}) or field_names(value))
-    return [name for name in names if not name.startswith("_")]
 
 
 def _field(path: str, values: Any) -> FieldInfo:
