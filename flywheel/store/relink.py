@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from flywheel.progress import progress_bar
-from flywheel.store.manifest import hash_file
+from flywheel.store.manifest import FileEntry, hash_file
+from flywheel.store.records import VersionKey
 from flywheel.store.store import Store
 
 
@@ -37,13 +38,16 @@ class RelinkReport:
     changed: tuple[Path, ...] = ()  # not the recorded content: left alone (`flywheel datasets verify` names them)
 
 
-def find_copies(store: Store) -> Iterator[Copies]:
-    """Each stored body whose versions' files are not all links to its object (stat calls only, no reading)."""
+def find_copies(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]] | None = None) -> Iterator[Copies]:
+    """Each stored body whose versions' files are not all links to its object (stat calls only, no reading);
+    `manifests`, every version's files, when the caller has read them from the catalog already."""
+    if manifests is None:
+        manifests = {version.key: store.catalog.files(version.key) for version in store.catalog.versions()}
     holders: dict[str, list[Path]] = {}
     sizes: dict[str, int] = {}
-    for version in store.catalog.versions():
-        folder = store.path(version)
-        for entry in store.catalog.files(version.key):
+    for key, entries in manifests.items():
+        folder = store.layout.version_path(key)
+        for entry in entries:
             holders.setdefault(entry.sha256, []).append(folder / entry.path)
             sizes[entry.sha256] = entry.size
     for sha256, paths in holders.items():
@@ -58,9 +62,10 @@ def find_copies(store: Store) -> Iterator[Copies]:
             yield Copies(sha256, sizes[sha256], (stored, *apart))
 
 
-def copied_bytes(store: Store) -> int:
+def copied_bytes(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]] | None = None) -> int:
     """Bytes on disk beyond one body per content: what `relink_copies` would free."""
-    return sum(copies.size * (len({_inode(path) for path in copies.paths}) - 1) for copies in find_copies(store))
+    return sum(copies.size * (len({_inode(path) for path in copies.paths}) - 1)
+               for copies in find_copies(store, manifests))
 
 
 def relink_copies(store: Store) -> RelinkReport:

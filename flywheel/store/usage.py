@@ -38,7 +38,8 @@ class UsageReport:
 def disk_usage(store: Store, name: str | None = None) -> UsageReport:
     """Usage of every version (of `name`, if given) and of the whole store."""
     every = store.catalog.versions()
-    bodies = {key: {entry.sha256: entry.size for entry in store.catalog.files(key)} for key in (v.key for v in every)}
+    manifests = {version.key: store.catalog.files(version.key) for version in every}
+    bodies = {key: {entry.sha256: entry.size for entry in entries} for key, entries in manifests.items()}
     users = Counter(sha256 for held in bodies.values() for sha256 in held)
     sizes = {sha256: size for held in bodies.values() for sha256, size in held.items()}
     shown = store.versions(name) if name is not None else every
@@ -46,7 +47,7 @@ def disk_usage(store: Store, name: str | None = None) -> UsageReport:
                          v.tags) for v in shown]
     unused = 0
     with store_lock(store.layout, exclusive=False):  # gc, which removes and relinks bodies, waits
-        copies = copied_bytes(store)
+        copies = copied_bytes(store, manifests)
         for bucket in store.layout.objects.iterdir() if store.layout.objects.exists() else ():
             for body in bucket.iterdir():
                 if bucket.name + body.name not in sizes:
