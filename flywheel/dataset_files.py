@@ -14,11 +14,13 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
+from flywheel.algebra.frame_stats import FrameValues
 from flywheel.errors import InvalidDatasetError
 from flywheel.tables import collector_paused, dense
 
 
 SOURCE_STAMPS = "meta/source_stamps"
+BATCH_BYTES = 16 * 2**20  # rows `write_columns` converts at once, counted as float64
 
 
 def source_stamps_path(data_path: str) -> str:
@@ -109,11 +111,16 @@ def write_columns(columns: dict[str, np.ndarray], path: Path, *, widen: bool = T
     """
     from datasets.arrow_writer import ParquetWriter
 
-    batch = {name: _widened(values) if widen and np.ndim(values) > 2 else np.asarray(values)
-             for name, values in columns.items()}
-    rows = len(next(iter(batch.values()))) if batch else 0
-    with collector_paused(), ParquetWriter(path=str(path), writer_batch_size=max(rows, 1)) as writer:
-        writer.write_batch(batch)
+    columns = {name: np.asarray(values) for name, values in columns.items()}
+    rows = len(next(iter(columns.values()))) if columns else 0
+    # Arrow's nested lists take several times the arrays' bytes while a batch is converted: a big table (an
+    # import's taxel grids) goes in row groups of about BATCH_BYTES, a small one in one group as before
+    row_bytes = sum(8 * int(np.prod(values.shape[1:], dtype=np.int64)) for values in columns.values())
+    step = max(1, min(rows, BATCH_BYTES // max(row_bytes, 1)))
+    with collector_paused(), ParquetWriter(path=str(path), writer_batch_size=step) as writer:
+        for start in range(0, max(rows, 1), step):
+            writer.write_batch({name: _widened(values[start:start + step]) if widen and values.ndim > 2
+                                else values[start:start + step] for name, values in columns.items()})
         writer.finalize()
 
 
@@ -138,7 +145,7 @@ def _down_to_rows(value: np.ndarray) -> list:
 
 
 def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows: list[dict[str, Any]],
-                     numeric: dict[str, list[np.ndarray]], fps: float) -> None:
+                     numeric: FrameValues, fps: float) -> None:
     """meta/ from the episodes' LeRobot columns (`rows`, statistics included) and each numeric feature's values.
 
     `numeric` holds each numeric feature's values, in frame order, for the global statistics.
@@ -150,14 +157,14 @@ def write_meta_files(root: Path, *, info: dict[str, Any], tasks: list[str], rows
     known = None
     if len(rows) == 1:  # one episode (a rig session writes each as a dataset): its statistics are the dataset's
         known = {key: {s.rpartition("/")[2]: v for s, v in rows[0].items() if s.startswith(f"stats/{key}/")}
-                 for key in numeric}
+                 for key in numeric.keys()}
         if not all(known.values()):
             known = None
     write_episode_files(root, info=info, tasks=tasks, episodes=pd.DataFrame(_episode_columns(rows)), numeric=numeric,
                         video_stats=video_stats, fps=fps, numeric_stats=known)
 
 
-def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], episodes, numeric: dict[str, list[np.ndarray]],
+def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], episodes, numeric: FrameValues,
                         video_stats: dict[str, list[dict[str, np.ndarray]]], fps: float,
                         numeric_stats: dict[str, dict[str, np.ndarray]] | None = None) -> None:
     """meta/episodes, tasks, stats (numeric from scratch, video pooled per episode) and info.
@@ -177,8 +184,7 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
     # (torch, torchvision, HF datasets: see flywheel.lerobot_stats)
     pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")).to_parquet(
         root / "meta" / "tasks.parquet")
-    global_stats = dict(numeric_stats) if numeric_stats is not None else {
-        key: S.numeric_stats(np.concatenate(parts)) for key, parts in numeric.items()}
+    global_stats = dict(numeric_stats) if numeric_stats is not None else numeric.statistics()
     global_stats.update({key: S.pooled(stats) for key, stats in video_stats.items()})
     _write_json(S.to_jsonable(global_stats), root / "meta" / "stats.json")
     total_frames = int(np.asarray(episodes["length"]).sum())

@@ -14,10 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
 from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
-from flywheel.tables import UnreadableTable, dense, read_arrow_backed, read_parquet
+from flywheel.tables import UnreadableTable, column_values, dense, read_arrow_backed, read_parquet
 
 SUPPORTED_CODEBASE_VERSIONS = ("v3.0",)
 INFO = "meta/info.json"
@@ -218,17 +220,43 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
 
 def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
     """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order;
-    returns how many rows the file holds."""
-    frame = _read_parquet(paths, relative, dense_rows=False)  # `dense` below stacks each episode's cells at once
-    columns = sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS)
-    for episode_index, rows in frame.groupby("episode_index", sort=True):
-        digest = digests.get(int(episode_index))
-        if digest is None:
-            continue
-        for column in columns:
+    returns how many rows the file holds.
+
+    A column at a time, from Arrow-backed columns: the file's nested cells (an import's taxel grids) as pandas
+    objects took ten times the file's size in memory. Each episode's digest gets the same bytes in the same
+    order as reading its rows cell by cell gave it, except for cells that are not numbers (`_object_cell_bytes`).
+    """
+    frame = _read_parquet(paths, relative, arrow_backed=True)
+    codes = column_values(frame["episode_index"])
+    order = np.argsort(codes, kind="stable")  # each episode's rows in file order, episodes ascending
+    episodes, starts = np.unique(codes[order], return_index=True)
+    bounds = list(zip(episodes.tolist(), starts.tolist(), [*starts[1:].tolist(), len(order)]))
+    for column in sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS):
+        values = column_values(frame[column])
+        cells = None
+        if values.dtype == object:  # strings, image structs: as pandas reads them
+            cells = _read_parquet(paths, relative, columns=[column], dense_rows=False)[column].to_numpy()
+        for episode, start, end in bounds:
+            digest = digests.get(int(episode))
+            if digest is None:
+                continue
+            rows = order[start:end]
             digest.update(column.encode())
-            digest.update(dense(rows[column].to_numpy()).tobytes())
+            digest.update(values[rows].tobytes() if cells is None else _object_cell_bytes(cells[rows]))
     return len(frame)
+
+
+def _object_cell_bytes(cells) -> bytes:
+    """Cells that are not numbers as bytes of their content: an image struct's encoded bytes and path, a
+    string's UTF-8, each length-prefixed (their object arrays' own bytes are memory addresses)."""
+    parts = []
+    for cell in cells:
+        fields = [cell.get("bytes"), cell.get("path")] if isinstance(cell, dict) else [cell]
+        for value in fields:
+            raw = (value.encode() if isinstance(value, str) else b"" if value is None
+                   else value if isinstance(value, bytes) else dense(np.asarray(value)).tobytes())
+            parts += [len(raw).to_bytes(8, "little"), raw]
+    return b"".join(parts)
 
 
 def _check_video_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], key: str, digests) -> None:

@@ -1,6 +1,7 @@
 """Writing frames as they arrive into a LeRobot v3.0 dataset (imports and rig sessions).
 
-Rows are buffered per episode (numbers are small); each camera is encoded in a process of its own
+Rows are buffered per episode and go to a data file once the held ones pass LeRobot's data file size
+(`write_held`: an import of a month of recordings holds about that much, not the month); each camera is encoded in a process of its own
 (`flywheel.video_encoder`; LeRobot's AV1 options unless the writer names another codec), fed through a
 pipe that blocks when full, so nothing is ever dropped (LeRobot's recording-time encoder drops frames when its queue is full, which suits a live
 robot, not an import or a simulation that can wait) and the recorder keeps its core. At the end the
@@ -17,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
-from flywheel.dataset_files import (source_stamps_path, stored_columns, write_columns, write_meta_files,
+from flywheel.algebra.frame_stats import FrameValues
+from flywheel.dataset_files import (SOURCE_STAMPS, source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
 from flywheel.video_codecs import video_codec
@@ -25,16 +27,18 @@ from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, i
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
+DATA_FILE_BYTES = 100 * 2**20  # LeRobot's default data file size (DEFAULT_DATA_FILE_SIZE_IN_MB), as held in memory
 
 
 @dataclass
 class _Episode:
-    values: dict[str, list]
+    values: dict[str, list]  # emptied once its rows are in a data file
     pending: dict[str, PendingVideo | EncodedVideo]
     metadata: dict[str, Any]
     length: int
     task: str
     stamps: dict[str, list[int]]
+    nbytes: int  # of its values while held
 
     def video(self, name: str) -> EncodedVideo:
         """Camera `name`'s finished video (waits for its encoder when it is still finishing)."""
@@ -56,6 +60,19 @@ class _Episode:
 
 
 @dataclass
+class _Written:
+    """What is in the data files so far: the episodes' rows (positions, statistics), tasks in order of first
+    appearance, and every numeric value for the global statistics."""
+
+    info: dict[str, Any]
+    numeric: FrameValues
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    tasks: list[str] = field(default_factory=list)
+    frames: int = 0
+    data_files: int = 0
+
+
+@dataclass
 class EpisodeWriter:
     """One dataset being written into `root`; `features` as LeRobot declares them (video for cameras)."""
 
@@ -66,7 +83,10 @@ class EpisodeWriter:
     robot_type: str | None = None
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
+    data_file_bytes: int | None = None  # held values past this go to a data file (`write_held`); None: DATA_FILE_BYTES
     _values: dict[str, list] = field(default_factory=dict)
+    _nbytes: int = 0
+    _written: _Written | None = None
     _stamps: dict[str, list[int]] = field(default_factory=dict)
     _cameras: dict[str, EncoderProcess] = field(default_factory=dict)
 
@@ -92,6 +112,7 @@ class EpisodeWriter:
                     raise InvalidDatasetError(f"{where}: feature {name} changed shape to {tuple(np.shape(value))} "
                                               f"from {self.features[name]['shape']}")
                 self._values.setdefault(name, []).append(value)
+                self._nbytes += getattr(value, "nbytes", 8)
         for column, stamp in (stamps or {}).items():
             self._stamps.setdefault(column, []).append(stamp)
         self.frames += 1
@@ -124,8 +145,8 @@ class EpisodeWriter:
             return False
         pending = {name: encoder.request_close() for name, encoder in self._cameras.items()}
         self._cameras = {}
-        episode = _Episode(self._values, pending, metadata, self.frames, task, self._stamps)
-        self._values, self._stamps, self.frames = {}, {}, 0
+        episode = _Episode(self._values, pending, metadata, self.frames, task, self._stamps, self._nbytes)
+        self._values, self._stamps, self.frames, self._nbytes = {}, {}, 0, 0
         if wait:
             try:
                 episode.settle()
@@ -144,10 +165,35 @@ class EpisodeWriter:
     def discard(self) -> None:
         for encoder in self._cameras.values():
             encoder.discard()
-        self._cameras, self._values, self._stamps, self.frames = {}, {}, {}, 0
+        self._cameras, self._values, self._stamps, self.frames, self._nbytes = {}, {}, {}, 0, 0
+
+    def written(self) -> _Written:
+        """What the data files hold so far (nothing before the first `write_held` or `finalize`)."""
+        if self._written is None:
+            self._written = _Written(info=_dataset_info(self), numeric=FrameValues(self.root / SCRATCH))
+        return self._written
+
+    def write_held(self) -> None:
+        """Write the kept episodes' rows to the next data file once their values pass `data_file_bytes`, so
+        that memory holds at most about that much however many episodes follow; episodes written cannot be
+        dropped."""
+        held = self.episodes[len(self._written.rows) if self._written else 0:]
+        limit = DATA_FILE_BYTES if self.data_file_bytes is None else self.data_file_bytes
+        if held and sum(episode.nbytes for episode in held) >= limit:
+            _write_tables(self, self.written())
+
+    def _forget_written(self) -> None:
+        self._written.numeric.close()
+        for folder in (self.root / "data", self.root / SOURCE_STAMPS):
+            shutil.rmtree(folder, ignore_errors=True)
+        self._written = None
 
     def drop_since(self, count: int) -> None:
         """Forget the episodes kept after the first `count` (a file that turned out bad or already imported)."""
+        if self._written is not None and count < len(self._written.rows):
+            if count:
+                raise ValueError(f"episodes from {count} on are in a data file already")
+            self._forget_written()  # everything goes (a dataset that failed to finish)
         for episode in self.episodes[count:]:
             try:
                 episode.settle()
@@ -158,9 +204,13 @@ class EpisodeWriter:
 
     def finalize(self) -> int:
         """Write the dataset's files; the number of episodes."""
-        if self.episodes:
-            _write_dataset(self)
-        shutil.rmtree(self.root / SCRATCH, ignore_errors=True)
+        try:
+            if self.episodes:
+                _write_dataset(self)
+        finally:
+            if self._written is not None:
+                self._written.numeric.close()
+            shutil.rmtree(self.root / SCRATCH, ignore_errors=True)
         return len(self.episodes)
 
 
@@ -174,46 +224,68 @@ def _column(feature: dict[str, Any], values: list) -> np.ndarray | list:
     return np.asarray(values)
 
 
-def _write_dataset(writer: EpisodeWriter) -> None:
-    """data/, videos/ and meta/ for the kept episodes."""
+def _dataset_info(writer: EpisodeWriter) -> dict[str, Any]:
     from lerobot.datasets.utils import DEFAULT_FEATURES, create_empty_dataset_info
-    from lerobot.datasets.video_utils import get_video_info
 
-    from flywheel.algebra.video import Span, remux_spans
     from flywheel.lerobot_format import SUPPORTED_CODEBASE_VERSIONS
 
-    root, fps = writer.root, writer.fps
-    info = create_empty_dataset_info(SUPPORTED_CODEBASE_VERSIONS[0], fps, {**writer.features, **DEFAULT_FEATURES},
-                                     use_videos=True, robot_type=writer.robot_type)
-    tasks = list(dict.fromkeys(episode.task for episode in writer.episodes))
-    rows, tables, numeric, start = [], [], {}, 0
-    for index, episode in enumerate(writer.episodes):
+    return create_empty_dataset_info(SUPPORTED_CODEBASE_VERSIONS[0], writer.fps,
+                                     {**writer.features, **DEFAULT_FEATURES}, use_videos=True,
+                                     robot_type=writer.robot_type)
+
+
+def _write_tables(writer: EpisodeWriter, done: _Written) -> None:
+    """The next data file: the rows of every episode not yet written, whose values are then let go."""
+    info, fps = done.info, writer.fps
+    held = writer.episodes[len(done.rows):]
+    file_index = done.data_files
+    chunk, number = divmod(file_index, info["chunks_size"])
+    tables = []
+    for index, episode in enumerate(held, start=len(done.rows)):
+        if episode.task not in done.tasks:
+            done.tasks.append(episode.task)
+        start = done.frames
         table = {name: _column(writer.features[name], values) for name, values in episode.values.items()}
         table["timestamp"] = (np.arange(episode.length) / fps).astype(np.float32)
         table["frame_index"] = np.arange(episode.length, dtype=np.int64)
         table["episode_index"] = np.full(episode.length, index, dtype=np.int64)
         table["index"] = np.arange(start, start + episode.length, dtype=np.int64)
-        table["task_index"] = np.full(episode.length, tasks.index(episode.task), dtype=np.int64)
+        table["task_index"] = np.full(episode.length, done.tasks.index(episode.task), dtype=np.int64)
         row = {"episode_index": index, "tasks": [episode.task], "length": episode.length,
-               "data/chunk_index": 0, "data/file_index": 0,
+               "data/chunk_index": chunk, "data/file_index": number,
                "dataset_from_index": start, "dataset_to_index": start + episode.length}
         for key in S.numeric_features(info["features"]):
-            numeric.setdefault(key, []).append(table[key])
+            done.numeric.add(key, table[key])
             row.update({f"stats/{key}/{stat}": value for stat, value in S.numeric_stats(table[key]).items()})
-        rows.append(row)
+        done.rows.append(row)
         tables.append(table)
-        start += episode.length
-    relative = info["data_path"].format(chunk_index=0, file_index=0)
-    _write_data(info, tables, root / relative)
-    if any(episode.stamps for episode in writer.episodes):
+        done.frames += episode.length
+    relative = info["data_path"].format(chunk_index=chunk, file_index=number)
+    _write_data(info, tables, writer.root / relative)
+    if any(episode.stamps for episode in held):
         import pandas as pd
 
         stamps = pd.concat([pd.DataFrame({name: np.asarray(v, dtype=np.int64) for name, v in e.stamps.items()})
-                            for e in writer.episodes], ignore_index=True)
-        stamps.insert(0, "index", np.arange(len(stamps), dtype=np.int64))
-        target = root / source_stamps_path(relative)
+                            for e in held], ignore_index=True)
+        stamps.insert(0, "index", np.arange(done.frames - len(stamps), done.frames, dtype=np.int64))
+        target = writer.root / source_stamps_path(relative)
         target.parent.mkdir(parents=True, exist_ok=True)
         write_table(stamps, target)
+    for episode in held:
+        episode.values, episode.stamps, episode.nbytes = {}, {}, 0
+    done.data_files += 1
+
+
+def _write_dataset(writer: EpisodeWriter) -> None:
+    """The data files of the episodes not yet written, videos/ and meta/."""
+    from lerobot.datasets.video_utils import get_video_info
+
+    from flywheel.algebra.video import Span, remux_spans
+
+    done, root, fps = writer.written(), writer.root, writer.fps
+    if len(done.rows) < len(writer.episodes):
+        _write_tables(writer, done)
+    info, rows = done.info, done.rows
     for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
         target = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
         spans = [Span(e.video(key).path, 0.0, e.length / fps) for e in writer.episodes]
@@ -224,7 +296,7 @@ def _write_dataset(writer: EpisodeWriter) -> None:
             stats = S.sampled_video_stats(video.sampled_counts, frames=video.sampled_frames)
             row.update({f"stats/{key}/{k}": v for k, v in stats.items()})
         info["features"][key]["info"] = get_video_info(target)
-    write_meta_files(root, info=info, tasks=tasks, rows=rows, numeric=numeric, fps=fps)
+    write_meta_files(root, info=info, tasks=done.tasks, rows=rows, numeric=done.numeric, fps=fps)
 
 
 def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], data: Path) -> None:

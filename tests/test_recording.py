@@ -59,3 +59,35 @@ def test_an_encoding_failure_not_waited_for_raises_when_the_dataset_is_written(t
         writer.finalize()  # asked again: the same error, not a wait for a reply that already came
     writer.drop_since(0)
     assert writer.episodes == []
+
+
+def test_held_episodes_go_to_data_files_as_they_pass_the_size_limit(tmp_path):
+    """What a long import does after each file: memory holds one data file's worth, the dataset is the same."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from flywheel.lerobot_format import inspect_dataset
+
+    roots = {"written": tmp_path / "written", "held": tmp_path / "held"}
+    writers = {"written": EpisodeWriter(roots["written"], 30, features=FEATURES, codec="h264", data_file_bytes=1),
+               "held": EpisodeWriter(roots["held"], 30, features=FEATURES, codec="h264")}
+    for frames in (5, 7, 4):
+        for writer in writers.values():
+            _record(writer, frames)
+            writer.write_held()
+    assert writers["written"].episodes[0].values == {}  # let go once written
+    assert writers["held"].episodes[0].values != {}
+    with pytest.raises(ValueError, match="in a data file already"):
+        writers["written"].drop_since(1)
+    assert [writer.finalize() for writer in writers.values()] == [3, 3]
+    data = sorted(p.name for p in (roots["written"] / "data" / "chunk-000").iterdir())
+    assert data == ["file-000.parquet", "file-001.parquet", "file-002.parquet"]
+    assert [p.name for p in (roots["held"] / "data" / "chunk-000").iterdir()] == ["file-000.parquet"]
+    scans = {name: inspect_dataset(root) for name, root in roots.items()}
+    assert [e.content_hash for e in scans["written"].episodes] == [e.content_hash for e in scans["held"].episodes]
+    dataset = LeRobotDataset("local/written", root=roots["written"], video_backend="pyav")
+    states = np.stack([dataset[i]["observation.state"].numpy() for i in range(len(dataset))])
+    expected = np.concatenate([np.stack([np.arange(n), -np.arange(n)], axis=1) for n in (5, 7, 4)])
+    np.testing.assert_array_equal(states, expected)
+    assert [int(dataset[i]["episode_index"]) for i in (0, 5, 12)] == [0, 1, 2]
+    np.testing.assert_allclose(dataset.meta.stats["observation.state"]["mean"], expected.mean(axis=0), rtol=1e-6)
+    assert not (roots["written"] / SCRATCH).exists()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +17,7 @@ import numpy as np
 
 from flywheel.algebra import stats as S
 from flywheel.algebra.compat import check_compatible
+from flywheel.algebra.frame_stats import FrameValues
 from flywheel.algebra.source import DatasetSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.episode_meta import remap_frame_ranges
@@ -69,7 +70,7 @@ class _Output:
 
     rows: list[dict[str, Any]]
     carried: list[bool]
-    numeric: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    numeric: FrameValues
 
 
 @dataclass(frozen=True)
@@ -90,11 +91,13 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
     info = copy.deepcopy(sources[0].info)
     out_fps = info["fps"] if fps is None else (int(fps) if float(fps).is_integer() else fps)
     tasks = _task_table(picks)
-    output = _Output(rows=[{} for _ in picks], carried=[False] * len(picks))
-    _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
-    for key in sources[0].video_keys:
-        _write_video(area, picks, info, key, output, frame_step=frame_step)
-    _write_meta(area, picks, info, tasks, output, out_fps=out_fps)
+    # values past the memory budget spill beside the staged version (recovery removes a crash's leftovers)
+    with FrameValues(area.layout.staging) as numeric:
+        output = _Output(rows=[{} for _ in picks], carried=[False] * len(picks), numeric=numeric)
+        _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
+        for key in sources[0].video_keys:
+            _write_video(area, picks, info, key, output, frame_step=frame_step)
+        _write_meta(area, picks, info, tasks, output, out_fps=out_fps)
     return WrittenDataset(
         metadata=[p.output_metadata(frame_step) for p in picks],
         content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
@@ -148,7 +151,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         values = {key: (renumbered[key] if key in renumbered else column_values(frame[key]))
                   .astype(info["features"][key]["dtype"], copy=False) for key in numeric}
         for key in numeric:
-            output.numeric.setdefault(key, []).append(values[key])
+            output.numeric.add(key, values[key])
         offsets = np.concatenate([[0], np.cumsum(lengths)])
         identity_tasks = bool(np.array_equal(task_of, np.arange(len(task_of))))
         for slot, i in enumerate(run):

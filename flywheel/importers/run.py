@@ -116,6 +116,7 @@ def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: Known
             report.bad.append((str(path), str(error)))
             continue
         known.add(path, size, digest, writer.episodes[kept:])
+        writer.write_held()  # a file's episodes are final now: memory holds at most a data file's worth
         report.imported.append(str(path))
         if cut is not None:
             report.recovered.append((str(path), cut.describe()))

@@ -66,3 +66,22 @@ def test_image_cameras_keep_their_pixels_and_statistics_through_every_operation(
                                       np.asarray(stored[f"stats/{IMAGE_KEY}/{stat}"][1]))
     with pytest.raises(UsageError, match=r"stored as images in the data files; --interpolate"):
         resample_version(store, "I_ab", fps=20, into="I_20", interpolate=True)
+
+
+def test_image_episodes_are_known_by_their_pixels_so_a_copy_merges_as_duplicates(store, image_sources, tmp_path):
+    """Content hashes of image cells come from their encoded bytes (they once hashed the cells' memory
+    addresses: no two reads agreed, so a merge never found an image episode twice)."""
+    import shutil
+
+    from flywheel.lerobot_format import inspect_dataset
+
+    copy = tmp_path / "copy"
+    shutil.copytree(image_sources[0], copy)
+    hashes = [e.content_hash for e in inspect_dataset(image_sources[0]).episodes]
+    assert [e.content_hash for e in inspect_dataset(copy).episodes] == hashes and len(set(hashes)) == 2
+    add_dataset(store, "I_a", image_sources[0])
+    add_dataset(store, "I_copy", copy)
+    merged = merge_versions(store, ["I_a", "I_copy"], into="I_twice")
+    assert [(episode, duplicate) for _, episode, duplicate in merged.skipped] == [
+        (0, f"{store.resolve('I_a').key} episode 0"), (1, f"{store.resolve('I_a').key} episode 1")]
+    assert merged.commit.version.summary.episodes == 2

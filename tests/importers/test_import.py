@@ -358,3 +358,32 @@ def test_a_compressed_video_camera_topic_decodes_each_frame_at_its_own_stamp(sto
     with pytest.raises(InvalidDatasetError, match=r"never.mcap: topic /wrist/video: none of its 27 h264 packets "
                                                   r"decodes \(the recording holds no keyframe"):
         import_recordings(store, [str(never)], mapping, into="D_never")
+
+
+def test_a_long_import_writes_data_files_as_it_goes(store, tmp_path, recordings, mapping_file, monkeypatch,
+                                                    assert_stats):
+    """Past LeRobot's data file size the finished files' rows go to disk (memory holds about one data file,
+    not the month); the dataset reads as one, stamps beside each data file, and a bad file after that is
+    still listed without a trace of it."""
+    from flywheel import recording
+
+    monkeypatch.setattr(recording, "DATA_FILE_BYTES", 1)  # every file's episodes make a data file
+    bags = [str(recordings["mcap"](tmp_path / f"take{i}.mcap", skip_arm_between=(0.3 * i, 0.3 * i + 0.02)))
+            for i in range(3)]
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(open(bags[0], "rb").read()[:-5000])
+    report = import_recordings(store, [bags[0], bags[1], str(broken), bags[2]], load_mapping(mapping_file()),
+                               into="D_long", skip_bad=True)
+    assert report.episodes == 3 and [bad for bad, _ in report.bad] == [str(broken)]
+    root = store.path(report.commit.version)
+    assert sorted(p.name for p in (root / "data" / "chunk-000").iterdir()) == [
+        "file-000.parquet", "file-001.parquet", "file-002.parquet"]
+    dataset = load(store, "D_long")
+    spans = [(int(e["dataset_from_index"]), int(e["dataset_to_index"])) for e in dataset.meta.episodes]
+    assert spans[0][0] == 0 and spans[1][0] == spans[0][1] and spans[2][1] == len(dataset) > 90
+    for number, (start, end) in enumerate(spans):
+        assert int(dataset[start]["episode_index"]) == int(dataset[end - 1]["episode_index"]) == number
+        stamps = source_stamps(store, "D_long", f"chunk-000/file-{number:03d}.parquet")
+        assert stamps["index"].tolist() == list(range(start, end))
+    assert verify(store).ok
+    assert_stats(store, "D_long")

@@ -1,0 +1,109 @@
+"""Global statistics in bounded memory: spilled and computed in two passes, they are one pass's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from flywheel.algebra.frame_stats import FrameValues
+from flywheel.algebra.stats import numeric_stats
+
+
+def assert_same_stats(found: dict, frames: np.ndarray) -> None:
+    """Min, max, count and the histogram quantiles as one pass gives them; mean and std those of the values
+    (one pass accumulates float32 data in float32, and agrees to about 1e-4)."""
+    expected = numeric_stats(frames)
+    assert found.keys() == expected.keys()
+    channels = frames.reshape(-1, frames.shape[-1] if frames.ndim > 1 else 1).astype(np.float64)
+    truth = {"mean": channels.mean(axis=0), "std": channels.std(axis=0)}
+    for stat, value in expected.items():
+        assert np.shape(found[stat]) == np.shape(value), stat
+        if stat in truth:
+            np.testing.assert_allclose(np.reshape(found[stat], -1), truth[stat], rtol=1e-9, atol=1e-12, err_msg=stat)
+            np.testing.assert_allclose(found[stat], value, rtol=1e-4, atol=1e-6, err_msg=stat)
+        else:
+            np.testing.assert_array_equal(found[stat], value, err_msg=stat)
+
+
+SHAPES = [(), (1,), (6,), (5, 3), (2, 4, 3)]
+
+
+@settings(max_examples=40, deadline=None)
+@given(shape=st.sampled_from(SHAPES), batches=st.lists(st.integers(1, 40), min_size=2, max_size=6),
+       dtype=st.sampled_from(["float32", "float64", "int64"]), seed=st.integers(0, 2**16))
+def test_spilled_statistics_are_one_pass_statistics(tmp_path_factory, shape, batches, dtype, seed):
+    rng = np.random.default_rng(seed)
+    parts = [(rng.normal(3.0, 2.0, (n, *shape)) * (100 if dtype == "int64" else 1)).astype(dtype) for n in batches]
+    scratch = tmp_path_factory.mktemp("scratch")
+    # tiny chunks: many steps per pass, and the two-pass path throughout
+    with FrameValues(scratch, budget_bytes=1, chunk_bytes=64) as values:
+        for part in parts:
+            values.add("x", part)
+        assert values.spilled
+        found = values.statistics()["x"]
+    assert_same_stats(found, np.concatenate(parts))
+    assert not list(scratch.iterdir())  # close removed the spill
+
+
+def test_values_under_the_budget_stay_in_memory_and_give_one_pass_statistics_exactly(tmp_path):
+    rng = np.random.default_rng(0)
+    parts = [rng.normal(size=(50, 4)).astype(np.float32) for _ in range(3)]
+    with FrameValues(tmp_path) as values:
+        for part in parts:
+            values.add("state", part)
+        assert not values.spilled
+        found = values.statistics()["state"]
+    expected = numeric_stats(np.concatenate(parts))
+    for stat in expected:
+        np.testing.assert_array_equal(found[stat], expected[stat])
+    assert not list(tmp_path.iterdir())
+
+
+def test_spilling_keeps_each_feature_apart_and_in_order(tmp_path):
+    rng = np.random.default_rng(1)
+    grid = [rng.uniform(0, 1.5, (30, 5, 10, 12, 3)).astype(np.float32) for _ in range(2)]
+    index = [np.arange(0, 30), np.arange(30, 60)]
+    with FrameValues(tmp_path, budget_bytes=grid[0].nbytes, chunk_bytes=256) as values:
+        for g, i in zip(grid, index):
+            values.add("grid", g)
+            values.add("index", i)
+        assert values.spilled
+        found = values.statistics()
+    assert_same_stats(found["grid"], np.concatenate(grid))
+    assert_same_stats(found["index"], np.concatenate(index))
+
+
+@pytest.mark.parametrize("frames", [1, 2])
+def test_one_or_two_spilled_frames_are_reduced_as_lerobot_reduces_them(tmp_path, frames):
+    values = np.arange(frames * 15, dtype=np.float32).reshape(frames, 5, 3)
+    with FrameValues(tmp_path, budget_bytes=0) as collected:
+        collected.add("force", values)
+        found = collected.statistics()["force"]
+    if frames == 1:  # a (3,) reduction, not the feature's shape (stats.numeric_stats)
+        expected = numeric_stats(values)
+        for stat in expected:
+            np.testing.assert_array_equal(found[stat], expected[stat])
+    else:
+        assert_same_stats(found, values)
+
+
+def test_a_merge_past_the_memory_budget_has_the_statistics_from_scratch_and_leaves_no_spill(
+        algebra_store, monkeypatch, assert_stats):
+    from flywheel.algebra import frame_stats
+    from flywheel.algebra.merge import merge_versions
+
+    spilled = []
+    original = FrameValues._spill_held
+
+    def spill(self):
+        spilled.append(True)
+        original(self)
+
+    monkeypatch.setattr(frame_stats, "MEMORY_BUDGET_BYTES", 1024)
+    monkeypatch.setattr(frame_stats, "CHUNK_BYTES", 512)
+    monkeypatch.setattr(FrameValues, "_spill_held", spill)
+    merge_versions(algebra_store, ["D_a", "D_b"], into="D_ab")
+    assert spilled
+    assert_stats(algebra_store, "D_ab")
+    assert not list(algebra_store.layout.staging.iterdir())
