@@ -28,6 +28,7 @@ EPISODES_DIR = "meta/episodes"
 REQUIRED_INFO_FIELDS = ("fps", "features", "total_episodes", "total_frames", "data_path")
 POSITIONAL_COLUMNS = {"index", "episode_index", "task_index"}
 _TIME_EPSILON = 1e-4
+HASH_READ_BYTES = 48 * 2**20  # of a data file read at once to hash its rows
 # a stream may end up to one frame short of the last timestamp it holds
 _DURATION_SLACK_FRAMES = 1.5
 
@@ -133,11 +134,11 @@ def inspect_dataset(
 
 
 def _read_parquet(paths: _Paths, relative: str, columns: list[str] | None = None, *, dense_rows: bool = True,
-                  arrow_backed: bool = False):
+                  arrow_backed: bool = False, filters: list[tuple] | None = None):
     try:
         if arrow_backed:
-            return read_arrow_backed(paths.root / relative, columns=columns)
-        return read_parquet(paths.root / relative, columns=columns, dense_rows=dense_rows)
+            return read_arrow_backed(paths.root / relative, columns=columns, filters=filters)
+        return read_parquet(paths.root / relative, columns=columns, dense_rows=dense_rows, filters=filters)
     except UnreadableTable as error:
         raise InvalidDatasetError(f"{paths.show(relative)}: " + ("missing" if error.missing else
                                   f"unreadable parquet ({paths.reason(error.reason)})")) from None
@@ -222,11 +223,22 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
     """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order;
     returns how many rows the file holds.
 
-    A column at a time, from Arrow-backed columns: the file's nested cells (an import's taxel grids) as pandas
-    objects took ten times the file's size in memory. Each episode's digest gets the same bytes in the same
-    order as reading its rows cell by cell gave it, except for cells that are not numbers (`_object_cell_bytes`).
+    From Arrow-backed columns, and a big file a range of episodes at a time (the row groups that hold them):
+    the file's nested cells (an import's taxel grids) as pandas objects took ten times the file's size in
+    memory. Each episode's digest gets the same bytes in the same order as reading its rows cell by cell gave
+    it, except for cells that are not numbers (`_object_cell_bytes`).
     """
-    frame = _read_parquet(paths, relative, arrow_backed=True)
+    codes = column_values(_read_parquet(paths, relative, columns=["episode_index"], arrow_backed=True)["episode_index"])
+    episodes = np.unique(codes)
+    parts = max(1, min(len(episodes), -(-(paths.root / relative).stat().st_size // HASH_READ_BYTES)))
+    for batch in np.array_split(episodes, parts):
+        filters = None if parts == 1 else [("episode_index", ">=", int(batch[0])), ("episode_index", "<=", int(batch[-1]))]
+        _hash_episode_rows(paths, relative, digests, filters)
+    return len(codes)
+
+
+def _hash_episode_rows(paths: _Paths, relative: str, digests, filters) -> None:
+    frame = _read_parquet(paths, relative, arrow_backed=True, filters=filters)
     codes = column_values(frame["episode_index"])
     order = np.argsort(codes, kind="stable")  # each episode's rows in file order, episodes ascending
     episodes, starts = np.unique(codes[order], return_index=True)
@@ -235,7 +247,8 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
         values = column_values(frame[column])
         cells = None
         if values.dtype == object:  # strings, image structs: as pandas reads them
-            cells = _read_parquet(paths, relative, columns=[column], dense_rows=False)[column].to_numpy()
+            cells = _read_parquet(paths, relative, columns=[column], dense_rows=False, filters=filters)[column]
+            cells = cells.to_numpy()
         for episode, start, end in bounds:
             digest = digests.get(int(episode))
             if digest is None:
@@ -243,7 +256,7 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
             rows = order[start:end]
             digest.update(column.encode())
             digest.update(values[rows].tobytes() if cells is None else _object_cell_bytes(cells[rows]))
-    return len(frame)
+        del values, cells
 
 
 def _object_cell_bytes(cells) -> bytes:

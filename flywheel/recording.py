@@ -27,7 +27,7 @@ from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, i
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
-DATA_FILE_BYTES = 100 * 2**20  # LeRobot's default data file size (DEFAULT_DATA_FILE_SIZE_IN_MB), as held in memory
+DATA_FILE_BYTES = 100 * 2**20  # LeRobot's default data file size (DEFAULT_DATA_FILE_SIZE_IN_MB), before compression
 
 
 @dataclass
@@ -38,7 +38,7 @@ class _Episode:
     length: int
     task: str
     stamps: dict[str, list[int]]
-    nbytes: int  # of its values while held
+    nbytes: int  # its values' size in a data file, while held
 
     def video(self, name: str) -> EncodedVideo:
         """Camera `name`'s finished video (waits for its encoder when it is still finishing)."""
@@ -112,7 +112,7 @@ class EpisodeWriter:
                     raise InvalidDatasetError(f"{where}: feature {name} changed shape to {tuple(np.shape(value))} "
                                               f"from {self.features[name]['shape']}")
                 self._values.setdefault(name, []).append(value)
-                self._nbytes += getattr(value, "nbytes", 8)
+                self._nbytes += _stored_bytes(value)
         for column, stamp in (stamps or {}).items():
             self._stamps.setdefault(column, []).append(stamp)
         self.frames += 1
@@ -212,6 +212,13 @@ class EpisodeWriter:
                 self._written.numeric.close()
             shutil.rmtree(self.root / SCRATCH, ignore_errors=True)
         return len(self.episodes)
+
+
+def _stored_bytes(value: Any) -> int:
+    """About what a frame's value takes in the data file: n-d cells are stored widened to 64 bits."""
+    if not isinstance(value, np.ndarray):
+        return 8
+    return value.size * 8 if value.ndim > 1 else value.nbytes
 
 
 def _column(feature: dict[str, Any], values: list) -> np.ndarray | list:

@@ -15,25 +15,27 @@ from pathlib import Path
 from flywheel.errors import IntegrityError
 
 
-def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bool = True):
+def read_parquet(path: Path, columns: list[str] | None = None, *, dense_rows: bool = True,
+                 filters: list[tuple] | None = None):
     """A parquet file as pandas; with `dense_rows`, nested object cells become dense arrays (costly per row)."""
     import pandas as pd
 
     with collector_paused(), _named_failures(path):  # nested list columns arrive as many small object arrays
-        return _densified(pd.read_parquet(path, columns=columns, use_threads=False), dense_rows)
+        return _densified(pd.read_parquet(path, columns=columns, use_threads=False, filters=filters), dense_rows)
 
 
-def read_arrow_backed(path: Path, columns: list[str] | None = None):
+def read_arrow_backed(path: Path, columns: list[str] | None = None, *, filters: list[tuple] | None = None):
     """A parquet file as pandas with Arrow-backed columns: list columns stay Arrow arrays, no Python object per cell.
 
     What operations that pass rows through use: taking rows costs no conversion, and `column_values` reads
     numbers out at Arrow speed. `dataset_files.write_table` writes such frames back as plain columns (list
-    types become variable-length lists, as they always were written).
+    types become variable-length lists, as they always were written). `filters` (pandas' row filters) read
+    only the row groups that can hold matching rows, and keep those rows in file order.
     """
     import pandas as pd
 
     with _named_failures(path):
-        return pd.read_parquet(path, columns=columns, dtype_backend="pyarrow")
+        return pd.read_parquet(path, columns=columns, dtype_backend="pyarrow", filters=filters)
 
 
 class UnreadableTable(IntegrityError):

@@ -78,3 +78,22 @@ def test_a_recording_given_as_a_dataset_points_to_import(store, tmp_path):
     with pytest.raises(InvalidDatasetError) as plain:
         add_dataset(store, "D_uni", tmp_path / "nowhere")
     assert "flywheel import" not in str(plain.value)
+
+
+@pytest.mark.parametrize("camera_dtype", ["video", "image"])
+def test_a_big_data_file_is_hashed_a_range_of_episodes_at_a_time_to_the_same_content_hashes(
+        tmp_path, monkeypatch, camera_dtype):
+    from flywheel import lerobot_format
+    from flywheel.lerobot_format import inspect_dataset
+    from flywheel.samples import SampleSpec, create_sample_dataset
+
+    root = create_sample_dataset(tmp_path / "d", SampleSpec(episodes=5, frames_per_episode=6, tactile_grid=True,
+                                                            camera_dtype=camera_dtype))
+    whole = [e.content_hash for e in inspect_dataset(root).episodes]
+    reads = []
+    original = lerobot_format._hash_episode_rows
+    monkeypatch.setattr(lerobot_format, "_hash_episode_rows", lambda *a: (reads.append(a[-1]), original(*a)))
+    monkeypatch.setattr(lerobot_format, "HASH_READ_BYTES", 1)  # an episode per read
+    assert [e.content_hash for e in inspect_dataset(root).episodes] == whole
+    assert reads == [[("episode_index", ">=", i), ("episode_index", "<=", i)] for i in range(5)]
+    assert len(set(whole)) == 5
