@@ -28,6 +28,7 @@ from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, i
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
 DATA_FILE_BYTES = 100 * 2**20  # LeRobot's default data file size (DEFAULT_DATA_FILE_SIZE_IN_MB), before compression
+VIDEO_FILE_BYTES = 200 * 2**20  # and video file size (DEFAULT_VIDEO_FILE_SIZE_IN_MB)
 
 
 @dataclass
@@ -285,25 +286,45 @@ def _write_tables(writer: EpisodeWriter, done: _Written) -> None:
 
 def _write_dataset(writer: EpisodeWriter) -> None:
     """The data files of the episodes not yet written, videos/ and meta/."""
+    done = writer.written()
+    if len(done.rows) < len(writer.episodes):
+        _write_tables(writer, done)
+    for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
+        _write_videos(writer, done, key)
+    write_meta_files(writer.root, info=done.info, tasks=done.tasks, rows=done.rows, numeric=done.numeric,
+                     fps=writer.fps)
+
+
+def _write_videos(writer: EpisodeWriter, done: _Written, key: str) -> None:
+    """Camera `key`'s episode videos joined by stream copy, a new file each time one passes LeRobot's video
+    file size (a long import would otherwise make one file of every hour it holds)."""
     from lerobot.datasets.video_utils import get_video_info
 
     from flywheel.algebra.video import Span, remux_spans
 
-    done, root, fps = writer.written(), writer.root, writer.fps
-    if len(done.rows) < len(writer.episodes):
-        _write_tables(writer, done)
-    info, rows = done.info, done.rows
-    for key in (k for k, f in writer.features.items() if f["dtype"] == "video"):
-        target = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
-        spans = [Span(e.video(key).path, 0.0, e.length / fps) for e in writer.episodes]
-        for row, episode, placed in zip(rows, writer.episodes, remux_spans(spans, target)):
-            row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
-                        f"videos/{key}/from_timestamp": placed.start, f"videos/{key}/to_timestamp": placed.end})
-            video = episode.video(key)
-            stats = S.sampled_video_stats(video.sampled_counts, frames=video.sampled_frames)
-            row.update({f"stats/{key}/{k}": v for k, v in stats.items()})
-        info["features"][key]["info"] = get_video_info(target)
-    write_meta_files(root, info=info, tasks=done.tasks, rows=rows, numeric=done.numeric, fps=fps)
+    info, fps = done.info, writer.fps
+    groups: list[list[int]] = []
+    size = 0
+    for index, episode in enumerate(writer.episodes):
+        bytes_ = episode.video(key).path.stat().st_size
+        if not groups or size + bytes_ > VIDEO_FILE_BYTES:
+            groups.append([])
+            size = 0
+        groups[-1].append(index)
+        size += bytes_
+    for file_index, members in enumerate(groups):
+        chunk, number = divmod(file_index, info["chunks_size"])
+        target = writer.root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=number)
+        spans = [Span(writer.episodes[i].video(key).path, 0.0, writer.episodes[i].length / fps) for i in members]
+        for index, placed in zip(members, remux_spans(spans, target)):
+            video = writer.episodes[index].video(key)
+            done.rows[index].update({
+                f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": number,
+                f"videos/{key}/from_timestamp": placed.start, f"videos/{key}/to_timestamp": placed.end,
+                **{f"stats/{key}/{k}": v
+                   for k, v in S.sampled_video_stats(video.sampled_counts, frames=video.sampled_frames).items()}})
+        if file_index == 0:
+            info["features"][key]["info"] = get_video_info(target)
 
 
 def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], data: Path) -> None:

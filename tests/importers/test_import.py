@@ -361,13 +361,14 @@ def test_a_compressed_video_camera_topic_decodes_each_frame_at_its_own_stamp(sto
 
 
 def test_a_long_import_writes_data_files_as_it_goes(store, tmp_path, recordings, mapping_file, monkeypatch,
-                                                    assert_stats):
+                                                    assert_stats, truth):
     """Past LeRobot's data file size the finished files' rows go to disk (memory holds about one data file,
-    not the month); the dataset reads as one, stamps beside each data file, and a bad file after that is
-    still listed without a trace of it."""
+    not the month), and past its video file size a camera's episodes go to the next video file; the dataset
+    reads as one, stamps beside each data file, and a bad file after that is still listed without a trace."""
     from flywheel import recording
 
     monkeypatch.setattr(recording, "DATA_FILE_BYTES", 1)  # every file's episodes make a data file
+    monkeypatch.setattr(recording, "VIDEO_FILE_BYTES", 1)  # and every episode a video file
     bags = [str(recordings["mcap"](tmp_path / f"take{i}.mcap", skip_arm_between=(0.3 * i, 0.3 * i + 0.02)))
             for i in range(3)]
     broken = tmp_path / "broken.mcap"
@@ -385,5 +386,11 @@ def test_a_long_import_writes_data_files_as_it_goes(store, tmp_path, recordings,
         assert int(dataset[start]["episode_index"]) == int(dataset[end - 1]["episode_index"]) == number
         stamps = source_stamps(store, "D_long", f"chunk-000/file-{number:03d}.parquet")
         assert stamps["index"].tolist() == list(range(start, end))
+        assert dataset.meta.episodes[number]["videos/observation.images.wrist/file_index"] == number
+        assert (root / f"videos/observation.images.wrist/chunk-000/file-{number:03d}.mp4").is_file()
+        for frame_index in (0, end - start - 1):
+            image = (dataset[start + frame_index]["observation.images.wrist"].numpy().transpose(1, 2, 0) * 255).round()
+            first_camera_ns = int(stamps["observation.images.wrist#0@/wrist/image"][frame_index])
+            assert np.abs(image - truth.camera(first_camera_ns).astype(float)).mean() < 6
     assert verify(store).ok
     assert_stats(store, "D_long")
