@@ -31,7 +31,8 @@ from flywheel.store.store import Store
 
 @dataclass
 class ImportReport:
-    commit: CommitResult | None = None
+    commit: CommitResult | None = None  # the last version registered
+    commits: list[CommitResult] = field(default_factory=list)  # every one (several with `commit_every`)
     episodes: int = 0
     imported: list[str] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)  # (file, why)
@@ -48,47 +49,66 @@ class Splitting:
 def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
     skip_bad: bool = False, recover: bool = False, definitions: MessageDefinitions | None = None, message: str = "",
-    user: str = "",
+    user: str = "", commit_every: int | None = None,
 ) -> ImportReport:
     """Import every recording `patterns` name into the next version of `into`; `definitions` (from .msg files)
-    decode the custom types of bags that embed none."""
+    decode the custom types of bags that embed none. With `commit_every`, a version is registered after each
+    that many files: an interrupted import keeps those, and the same import run again skips their files."""
     validate_name(into)
     if splitting.on_topic and splitting.gap_s is not None:
         raise UsageError("give --split-on or --split-gap, not both")
     if splitting.gap_s is not None and not splitting.gap_s > 0:
         raise UsageError(f"--split-gap {splitting.gap_s:g}: give the silence, in seconds (more than 0), that "
                          "starts a new episode")
+    if commit_every is not None and commit_every < 1:
+        raise UsageError(f"--commit-every {commit_every}: give how many files each version takes (at least 1)")
+    paths = expand_paths(list(patterns))
+    step = commit_every or max(len(paths), 1)
     report = ImportReport()
+    settings = dict(mapping=mapping, into=into, splitting=splitting, skip_bad=skip_bad, message=message, user=user,
+                    opening=lambda path: open_recording(path, recover=recover, definitions=definitions),
+                    params={"mapping": mapping.text, "message_definitions": dict(definitions or {}),
+                            **({"commit_every": commit_every} if commit_every else {})})
+    for start in range(0, len(paths), step):
+        _import_batch(store, paths[start:start + step], report, **settings)
+    if report.episodes == 0 and not (report.skipped and not report.bad):
+        raise UsageError("no episode could be imported; nothing was created"
+                         + (f" ({len(report.bad)} bad file(s))" if report.bad else ""))
+    return report
+
+
+def _import_batch(store: Store, paths: list[Path], report: ImportReport, *, mapping: ImportMapping, into: str,
+                  splitting: Splitting, skip_bad: bool, message: str, user: str, opening, params) -> None:
+    """Import `paths` into one new version of `into` (none when no episode came of them), adding to `report`."""
     latest = store.catalog.latest(into)
     mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
-    paths = expand_paths(list(patterns))
+    batch = ImportReport()
     # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
     with staging(store) as area, ThreadPoolExecutor(max_workers=1) as hasher:
         digests = {path: hasher.submit(recording_hash, path) for path in paths}
         known = KnownRecordings.of(store.catalog.episodes(latest.key) if latest else [], digests)
         writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
         try:
-            _import_all(paths, writer, report, known, latest=latest, into=into, mapping=mapping,
-                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad,
-                        opening=lambda path: open_recording(path, recover=recover, definitions=definitions))
+            _import_all(paths, writer, batch, known, latest=latest, into=into, mapping=mapping,
+                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad, opening=opening)
         finally:
             for pending in digests.values():
                 pending.cancel()  # an error stops the hashing of files not reached
-        report.episodes = writer.finalize()
-        if report.episodes == 0:
-            if report.skipped and not report.bad:
-                return report
-            raise UsageError("no episode could be imported; nothing was created"
-                             + (f" ({len(report.bad)} bad file(s))" if report.bad else ""))
-        known.hash_the_rest()
-        report.commit = _register(store, area, writer, latest, into=into, mapping=mapping, message=message, user=user,
-                                  params={"files": report.imported, "skipped": len(report.skipped),
-                                          "bad": [b[0] for b in report.bad], "recovered": dict(report.recovered),
-                                          "mapping": mapping.text, "message_definitions": dict(definitions or {})})
-    return report
+        batch.episodes = writer.finalize()
+        if batch.episodes:
+            known.hash_the_rest()
+            batch.commit = _register(store, area, writer, latest, into=into, message=message, user=user,
+                                     params={"files": batch.imported, "skipped": len(batch.skipped),
+                                             "bad": [b[0] for b in batch.bad], "recovered": dict(batch.recovered),
+                                             **params})
+    report.episodes += batch.episodes
+    report.commit = batch.commit or report.commit
+    report.commits += [batch.commit] if batch.commit else []
+    for name in ("imported", "skipped", "bad", "recovered"):
+        getattr(report, name).extend(getattr(batch, name))
 
 
-def _register(store, area, writer: EpisodeWriter, latest, *, into, mapping, message, user, params) -> CommitResult:
+def _register(store, area, writer: EpisodeWriter, latest, *, into, message, user, params) -> CommitResult:
     lineage = Lineage(operation="import", params=params, message=message, user=user)
     part = WrittenPart(root=area.path, metadata=writer.metadata, label="the imported recordings")
     return commit_episodes(store, area, [part], latest=latest, into=into, lineage=lineage)

@@ -394,3 +394,31 @@ def test_a_long_import_writes_data_files_as_it_goes(store, tmp_path, recordings,
             assert np.abs(image - truth.camera(first_camera_ns).astype(float)).mean() < 6
     assert verify(store).ok
     assert_stats(store, "D_long")
+
+
+def test_commit_every_keeps_the_versions_made_before_an_interruption_and_a_rerun_resumes(
+        store, tmp_path, recordings, mapping_file):
+    """`--commit-every N`: a version per N files; what failed (or was interrupted) later leaves them, and the
+    same import run again decodes only the files they do not hold."""
+    bags = [recordings["mcap"](tmp_path / f"take{i}.mcap", skip_arm_between=(0.3 * i, 0.3 * i + 0.02))
+            for i in range(3)]
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bags[0].read_bytes()[:-5000])
+    mapping = load_mapping(mapping_file())
+    with pytest.raises(InvalidDatasetError, match="broken.mcap"):
+        import_recordings(store, [str(bags[0]), str(bags[1]), str(broken), str(bags[2])], mapping, into="D_run",
+                          commit_every=2)
+    kept = store.resolve("D_run")
+    assert kept.seq == 1 and kept.summary.episodes == 2  # the first two files' version survived
+    again = import_recordings(store, [str(p) for p in bags], mapping, into="D_run", commit_every=2)
+    assert [path for path, _ in again.skipped] == [str(bags[0]), str(bags[1])]  # hashed, not decoded
+    assert again.imported == [str(bags[2])] and [c.version.seq for c in again.commits] == [2]
+    assert store.resolve("D_run").summary.episodes == 3
+    whole = import_recordings(store, [str(p) for p in bags], mapping, into="D_one_go").commit.version
+    final = store.resolve("D_run")
+    assert [e.content_hash for e in store.catalog.episodes(final.key)] == [
+        e.content_hash for e in store.catalog.episodes(whole.key)]
+    assert final.lineage.params["commit_every"] == 2
+    with pytest.raises(UsageError, match="--commit-every 0"):
+        import_recordings(store, [str(bags[0])], mapping, into="D_run", commit_every=0)
+    assert verify(store).ok

@@ -163,6 +163,15 @@ def test_cli_bag_info_import_and_errors(cli, workspace, tmp_path):
     assert code == 0 and data["episodes"] == 1 and data["version"]["version"] == "v1"
     code, out, _ = cli("import", str(bag), "--mapping", str(mapping), "--into", "D_real")
     assert code == 0 and "already imported" in out
+    more = [write_rosbag2(tmp_path / f"take_{i}", skip_arm_between=(0.2 * i, 0.2 * i + 0.02)) for i in (1, 2)]
+    code, out, _ = cli("import", str(bag), *map(str, more), "--mapping", str(mapping), "--into", "D_real",
+                       "--commit-every", "1")
+    assert code == 0 and "into D_real@v3" in out and "in 2 versions: D_real@v2, D_real@v3" in out, out
+    code, out, _ = cli("import", str(more[0]), "--mapping", str(mapping), "--into", "D_new", "--commit-every", "1",
+                       "--json")
+    assert code == 0 and json.loads(out)["versions"] == ["D_new@v1"]
+    code, _, err = cli("import", str(bag), "--mapping", str(mapping), "--into", "D_x", "--commit-every", "0")
+    assert code == 2 and "--commit-every 0" in err and err.count("\n") == 1
     assert "[features." in cli("import", "--example-mapping")[1]
     code, _, err = cli("import", str(tmp_path / "missing.mcap"), "--mapping", str(mapping), "--into", "D_x")
     assert code == 5 and "missing.mcap: no such file" in err and err.count("\n") == 1

@@ -44,6 +44,9 @@ def register(subparsers, common) -> None:
     imp.add_argument("--msg", action="append", default=[], metavar="PATH",
                      help="a package's msg folder (PKG/msg/NAME.msg), or .msg files: custom message types of ROS 2 "
                           "bags that store no definitions (before Iron); repeatable")
+    imp.add_argument("--commit-every", type=int, metavar="N",
+                     help="register a version after each N files: an interrupted import keeps them, and the same "
+                          "command run again skips their files")
     imp.add_argument("-m", "--message", default="")
     imp.add_argument("--example-mapping", action="store_true", help="print a commented example mapping and exit")
     imp.set_defaults(handler=run_import)
@@ -128,9 +131,10 @@ def run_import(ctx: Context) -> int:
         report = import_recordings(ctx.store, args.paths, mapping, into=args.into,
                                    splitting=Splitting(on_topic=args.split_on, gap_s=args.split_gap),
                                    skip_bad=args.skip_bad, recover=args.recover, definitions=definitions,
-                                   message=args.message, user=ctx.config.user)
+                                   message=args.message, user=ctx.config.user, commit_every=args.commit_every)
     version = report.commit.version if report.commit else None
     data = {"version": version_json(version, ctx.store.path(version)) if version else None,
+            "versions": [str(commit.version.key) for commit in report.commits],
             "episodes": report.episodes, "imported": report.imported,
             "skipped": [{"path": p, "reason": r} for p, r in report.skipped],
             "bad": [{"path": p, "error": e} for p, e in report.bad],
@@ -139,7 +143,9 @@ def run_import(ctx: Context) -> int:
     def human() -> None:
         if version:
             print(f"imported {report.episodes} episode(s) from {len(report.imported)} file(s) into {version.key} "
-                  f"({version.id[:SHORT_ID]})")
+                  f"({version.id[:SHORT_ID]})" + (f", in {len(report.commits)} versions: "
+                                                  + ", ".join(str(c.version.key) for c in report.commits)
+                                                  if len(report.commits) > 1 else ""))
         for path, reason in report.skipped:
             print(f"  skipped {path}: {reason}")
         for path, error in report.bad:
