@@ -116,6 +116,7 @@ def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into:
                               unit="frame") as advance:
                 for index in sorted(source.records):
                     _write_episode(writer, source, index, rows.of(index), fps=fps)
+                    writer.write_held()  # a long dataset re-timed in bounded memory
                     advance(source.records[index].length)
         except BaseException:
             writer.discard()

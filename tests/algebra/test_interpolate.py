@@ -42,8 +42,13 @@ def test_camera_frames_are_the_nearest_source_frames_in_order(algebra_store):
     assert len(got) == len(picks) and all(np.array_equal(g, decoded[i]) for g, i in zip(got, picks))
 
 
-@pytest.mark.parametrize("fps", [20, 45])
-def test_interpolated_versions_load_and_hold_the_retimed_episodes(assert_stats, algebra_store, fps):
+@pytest.mark.parametrize("fps, file_bytes", [(20, None), (45, None), (20, 1)])  # 1: a data file per episode
+def test_interpolated_versions_load_and_hold_the_retimed_episodes(assert_stats, algebra_store, fps, file_bytes,
+                                                                   monkeypatch):
+    from flywheel import recording
+
+    if file_bytes is not None:
+        monkeypatch.setattr(recording, "DATA_FILE_BYTES", file_bytes)
     store = algebra_store
     set_metadata(store, "D_a", episodes=[0], values={"recovery_frames": [3, 7]})
     result = resample_version(store, "D_a", fps=fps, into=f"D_{fps}", interpolate=True)
@@ -69,6 +74,8 @@ def test_interpolated_versions_load_and_hold_the_retimed_episodes(assert_stats, 
         nearest = np.stack([originals[i][VIDEO_KEY].numpy() for i in timeline.nearest])
         assert pixels.shape == nearest.shape and np.abs(pixels - nearest).mean() < 8 / 255
     assert_stats(store, f"D_{fps}")
+    files = len(list((store.path(version) / "data").rglob("*.parquet")))
+    assert files == (2 if file_bytes else 1)
     ranges = store.catalog.episodes(version.key)[0].metadata["recovery_frames"]
     assert list(range(*ranges)) == [j for j, p in enumerate(timeline.positions) if 3 <= p < 7]
 
