@@ -1,8 +1,9 @@
 """Writing frames as they arrive into a LeRobot v3.0 dataset (imports and rig sessions).
 
 Rows are buffered per episode and go to a data file once the held ones pass LeRobot's data file size
-(`write_held`: an import of a month of recordings holds about that much, not the month); each camera is encoded in a process of its own
-(`flywheel.video_encoder`; LeRobot's AV1 options unless the writer names another codec), fed through a
+(`write_held`: an import of a month of recordings holds about that much, not the month); each camera is
+encoded in a process of its own (`flywheel.video_encoder`; LeRobot's AV1 options unless the writer names
+another codec), fed through a
 pipe that blocks when full, so nothing is ever dropped (LeRobot's recording-time encoder drops frames when its queue is full, which suits a live
 robot, not an import or a simulation that can wait) and the recorder keeps its core. At the end the
 episode videos are joined by stream copy and the tables written as the dataset operations write them.
