@@ -95,8 +95,10 @@ class FrameValues:
         if spilled is None:
             spilled = self._spilled[key] = _Spilled(self._folder / f"{len(self._spilled):04d}.values", values.dtype,
                                                     values.shape[1:])
-        if values.dtype != spilled.dtype or values.shape[1:] != spilled.frame_shape:
-            values = np.asarray(values, dtype=spilled.dtype).reshape(-1, *spilled.frame_shape)
+        if values.shape[1:] != spilled.frame_shape or not np.can_cast(values.dtype, spilled.dtype, "same_kind"):
+            raise ValueError(f"{key}: frames of {values.dtype} {values.shape[1:]} after {spilled.dtype} "
+                             f"{spilled.frame_shape}")
+        values = values.astype(spilled.dtype, copy=False)
         with open(spilled.path, "ab") as stream:
             np.ascontiguousarray(values).tofile(stream)
 
