@@ -18,7 +18,7 @@ import numpy as np
 from flywheel.algebra import stats as S
 from flywheel.algebra.compat import check_compatible
 from flywheel.algebra.frame_stats import FrameValues
-from flywheel.algebra.source import DatasetSource
+from flywheel.algebra.source import DatasetSource, FolderSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import InvalidDatasetError, UsageError
@@ -128,58 +128,121 @@ def _runs(picks: Sequence[EpisodePick], locate) -> list[list[int]]:
 
 
 def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int) -> None:
-    """Rewrite the data rows, one output file per run of picks from one source file; columns stay Arrow arrays.
+    """Rewrite the data rows, one output file per run of picks from one source file (or per group of fresh
+    parts' runs, `_file_groups`); columns stay Arrow arrays.
 
     A file whose rows would come out exactly as stored (all kept, in order, nothing renumbered) is linked.
     """
+    next_index = 0
+    runs = _runs(picks, lambda p: p.source.data_path(p.episode))
+    groups = _file_groups(picks, runs, lambda p: p.source.data_path(p.episode),
+                          limit=info.get("data_files_size_in_mb", 100) * 2**20)
+    for file_index, group in enumerate(groups):
+        relative = _output_data_path(info, file_index)
+        taken = []
+        for run in group:
+            taken.append(_take_rows(picks, run, info, tasks, output, file_index=file_index, first_index=next_index,
+                                    out_fps=out_fps, frame_step=frame_step))
+            next_index += len(taken[-1].frame)
+        if len(taken) == 1 and _as_stored(taken[0].table, taken[0].chosen, taken[0].renumbered, info):
+            _link_data(area, taken[0].source, taken[0].source_relative, relative)
+            continue
+        frames = []
+        for part in taken:
+            for name, column in part.renumbered.items():
+                part.frame[name] = column
+            frames.append(part.frame)
+        _flush_data(area, info, frames[0] if len(frames) == 1 else _concat(frames), relative)
+        _carry_source_stamps(area, taken, relative, features=info["features"])
+
+
+@dataclass
+class _Taken:
+    """One run's rows as they go out: the chosen rows of its source file, and their renumbered columns."""
+
+    source: DatasetSource
+    source_relative: str
+    table: Any
+    chosen: np.ndarray
+    frame: Any
+    renumbered: dict[str, np.ndarray]
+    first_index: int
+
+
+def _take_rows(picks, run: list[int], info, tasks, output: _Output, *, file_index: int, first_index: int,
+               out_fps: float, frame_step: int) -> _Taken:
+    """Read one run's source file, pick and renumber its rows, and fill its episodes' rows and statistics."""
     numeric = S.numeric_features(info["features"])
     image_keys = image_features(info)
-    next_index = 0
-    for file_index, run in enumerate(_runs(picks, lambda p: p.source.data_path(p.episode))):
-        source = picks[run[0]].source
-        source_relative = source.data_path(picks[run[0]].episode)
-        table = read_arrow_backed(source.root / source_relative)
-        codes = column_values(table["episode_index"])
-        selections = [_positions(codes, picks[i], frame_step) for i in run]
-        lengths = np.array([len(s) for s in selections])
-        chosen = np.concatenate(selections)
-        frame = table.iloc[chosen].reset_index(drop=True)
-        task_of = np.array([tasks.index(t) for t in source.tasks], dtype=np.int64)
-        renumbered = _renumbered(frame, run, lengths, task_of, first_index=next_index, out_fps=out_fps)
-        # in the feature's own dtype, as LeRobot loads it: n-d cells are stored widened to float64 (see
-        # dataset_files.nested_cell), and LeRobot's quantiles come from histograms that bin float64 differently
-        values = {key: (renumbered[key] if key in renumbered else column_values(frame[key]))
-                  .astype(info["features"][key]["dtype"], copy=False) for key in numeric}
-        for key in numeric:
-            output.numeric.add(key, values[key])
-        offsets = np.concatenate([[0], np.cumsum(lengths)])
-        identity_tasks = bool(np.array_equal(task_of, np.arange(len(task_of))))
-        for slot, i in enumerate(run):
-            row = output.rows[i]
-            row.update({"data/chunk_index": file_index // info["chunks_size"],
-                        "data/file_index": file_index % info["chunks_size"],
-                        "dataset_from_index": next_index + int(offsets[slot]),
-                        "dataset_to_index": next_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
-            part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
-            stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
-            if not output.carried[i]:  # its frames changed: so did its tasks and its images' statistics
-                kept = renumbered["task_index"][offsets[slot]:offsets[slot + 1]].tolist()
-                row["tasks"] = [tasks[task] for task in dict.fromkeys(kept)]
-                for key in image_keys:
-                    stats[key] = S.image_stats_from_encoded(
-                        encoded_images(frame[key].iloc[offsets[slot]:offsets[slot + 1]], label=source.label, key=key))
-            for key, found in stats.items():
-                row.update({f"stats/{key}/{stat}": value for stat, value in found.items()})
-        relative = _output_data_path(info, file_index)
-        if _as_stored(table, chosen, renumbered, info):
-            _link_data(area, source, source_relative, relative)
+    source = picks[run[0]].source
+    source_relative = source.data_path(picks[run[0]].episode)
+    table = read_arrow_backed(source.root / source_relative)
+    codes = column_values(table["episode_index"])
+    selections = [_positions(codes, picks[i], frame_step) for i in run]
+    lengths = np.array([len(s) for s in selections])
+    chosen = np.concatenate(selections)
+    frame = table.iloc[chosen].reset_index(drop=True)
+    task_of = np.array([tasks.index(t) for t in source.tasks], dtype=np.int64)
+    renumbered = _renumbered(frame, run, lengths, task_of, first_index=first_index, out_fps=out_fps)
+    # in the feature's own dtype, as LeRobot loads it: n-d cells are stored widened to float64 (see
+    # dataset_files.nested_cell), and LeRobot's quantiles come from histograms that bin float64 differently
+    values = {key: (renumbered[key] if key in renumbered else column_values(frame[key]))
+              .astype(info["features"][key]["dtype"], copy=False) for key in numeric}
+    for key in numeric:
+        output.numeric.add(key, values[key])
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    identity_tasks = bool(np.array_equal(task_of, np.arange(len(task_of))))
+    for slot, i in enumerate(run):
+        row = output.rows[i]
+        row.update({"data/chunk_index": file_index // info["chunks_size"],
+                    "data/file_index": file_index % info["chunks_size"],
+                    "dataset_from_index": first_index + int(offsets[slot]),
+                    "dataset_to_index": first_index + int(offsets[slot + 1]), "length": int(lengths[slot])})
+        part = {key: values[key][offsets[slot]:offsets[slot + 1]] for key in numeric}
+        stats, output.carried[i] = _episode_stats(picks[i], i, row, part, frame_step, identity_tasks)
+        if not output.carried[i]:  # its frames changed: so did its tasks and its images' statistics
+            kept = renumbered["task_index"][offsets[slot]:offsets[slot + 1]].tolist()
+            row["tasks"] = [tasks[task] for task in dict.fromkeys(kept)]
+            for key in image_keys:
+                stats[key] = S.image_stats_from_encoded(
+                    encoded_images(frame[key].iloc[offsets[slot]:offsets[slot + 1]], label=source.label, key=key))
+        for key, found in stats.items():
+            row.update({f"stats/{key}/{stat}": value for stat, value in found.items()})
+    return _Taken(source, source_relative, table, chosen, frame, renumbered, first_index)
+
+
+def _file_groups(picks, runs: list[list[int]], locate, *, limit: int) -> list[list[list[int]]]:
+    """The output files, each a list of runs: a run of its own, except that consecutive runs of fresh parts
+    (a session's one-episode datasets, not yet stored) share a file until their source files pass `limit`
+    bytes, as LeRobot fills its files; a stored version's files stay one each (linked where kept whole)."""
+    groups: list[list[list[int]]] = []
+    size = 0
+    for run in runs:
+        pick = picks[run[0]]
+        bytes_ = (pick.source.root / locate(pick)).stat().st_size
+        fresh = isinstance(pick.source, FolderSource)
+        previous = picks[groups[-1][-1][0]] if groups else None
+        if (fresh and previous is not None and isinstance(previous.source, FolderSource)
+                and size + bytes_ <= limit and _same_layout(previous.source, pick.source)):
+            groups[-1].append(run)
+            size += bytes_
         else:
-            for name, column in renumbered.items():
-                frame[name] = column
-            _carry_source_stamps(area, source.root / source_stamps_path(source_relative), chosen, relative,
-                                 first_index=next_index, features=info["features"])
-            _flush_data(area, info, frame, relative)
-        next_index += len(frame)
+            groups.append([run])
+            size = bytes_
+    return groups
+
+
+def _same_layout(first: DatasetSource, second: DatasetSource) -> bool:
+    """Whether two sources' rows can share a file: the same columns beside the data (original stamps or none)."""
+    first_stamps = (first.root / source_stamps_path(first.info["data_path"].format(chunk_index=0, file_index=0)))
+    second_stamps = (second.root / source_stamps_path(second.info["data_path"].format(chunk_index=0, file_index=0)))
+    return first_stamps.exists() == second_stamps.exists()
+
+
+def _concat(frames):
+    import pandas as pd
+
+    return pd.concat(frames, ignore_index=True)
 
 
 def _renumbered(frame, run: list[int], lengths: np.ndarray, task_of: np.ndarray, *, first_index: int,
@@ -216,18 +279,23 @@ def _output_data_path(info, file_index: int) -> str:
     return info["data_path"].format(chunk_index=chunk, file_index=number)
 
 
-def _carry_source_stamps(area: StagingArea, stamps_file: Path, chosen: np.ndarray, data_relative: str, *,
-                         first_index: int, features) -> None:
+def _carry_source_stamps(area: StagingArea, taken: list[_Taken], data_relative: str, *, features) -> None:
     """The original sample times of the chosen rows (imports have them), beside the output data file; the
     columns of features the output keeps (`FEATURE#I@TOPIC`)."""
-    if not stamps_file.exists():
+    tables = []
+    for part in taken:
+        stamps_file = part.source.root / source_stamps_path(part.source_relative)
+        if not stamps_file.exists():
+            continue
+        table = read_parquet(stamps_file).iloc[part.chosen].reset_index(drop=True)
+        table = table[[c for c in table.columns if c == "index" or c.partition("#")[0] in features]]
+        table["index"] = np.arange(part.first_index, part.first_index + len(table), dtype=np.int64)
+        tables.append(table)
+    if not tables:
         return
-    table = read_parquet(stamps_file).iloc[chosen].reset_index(drop=True)
-    table = table[[c for c in table.columns if c == "index" or c.partition("#")[0] in features]]
-    table["index"] = np.arange(first_index, first_index + len(table), dtype=np.int64)
     target = area.path / source_stamps_path(data_relative)
     target.parent.mkdir(parents=True, exist_ok=True)
-    write_table(table, target)
+    write_table(tables[0] if len(tables) == 1 else _concat(tables), target)
 
 
 def _positions(codes: np.ndarray, pick: EpisodePick, frame_step: int) -> np.ndarray:
@@ -274,14 +342,18 @@ def _flush_data(area: StagingArea, info, frame, relative: str) -> None:
 
 def _write_video(area: StagingArea, picks, info, key: str, output: _Output, *, frame_step: int) -> None:
     fps = float(info["fps"])
-    for file_index, run in enumerate(_runs(picks, lambda p: p.source.video_path(key, p.episode))):
+    locate = lambda p: p.source.video_path(key, p.episode)  # noqa: E731
+    groups = _file_groups(picks, _runs(picks, locate), locate, limit=info.get("video_files_size_in_mb", 200) * 2**20)
+    for file_index, group in enumerate(groups):
         chunk, number = divmod(file_index, info["chunks_size"])
         relative = info["video_path"].format(video_key=key, chunk_index=chunk, file_index=number)
+        run = [i for part in group for i in part]
         first = picks[run[0]]
-        source_relative = first.source.video_path(key, first.episode)
+        source_relative = locate(first)
         in_file = {e for e in first.source.episodes if first.source.video_path(key, e) == source_relative}
-        whole = {picks[i].episode for i in run} == in_file and all(picks[i].unchanged for i in run)
-        if whole and len(run) == len(in_file):
+        whole = (len(group) == 1 and {picks[i].episode for i in run} == in_file
+                 and all(picks[i].unchanged for i in run) and len(run) == len(in_file))
+        if whole:
             # every episode kept: share the bytes (a stored version's file is a link to its object)
             area.link_file(first.source.root / source_relative, relative, first.source.files.get(source_relative))
             placed = [first.source.video_span(key, picks[i].episode) for i in run]
@@ -291,7 +363,7 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output, *, f
                 start, end = picks[i].source.video_span(key, picks[i].episode)
                 if picks[i].frames is not None:
                     start, end = start + picks[i].frames[0] / fps, start + picks[i].frames[1] / fps
-                spans.append(Span(picks[i].source.root / source_relative, start, end))
+                spans.append(Span(picks[i].source.root / locate(picks[i]), start, end))
             placed = [(p.start, p.end) for p in remux_spans(spans, area.path / relative)]
             area.hash_beside(relative)
         for i, (start, end) in zip(run, placed):
