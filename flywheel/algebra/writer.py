@@ -219,8 +219,9 @@ def _file_groups(picks, runs: list[list[int]], locate, *, limit: int) -> list[li
     size = 0
     for run in runs:
         pick = picks[run[0]]
-        bytes_ = (pick.source.root / locate(pick)).stat().st_size
         fresh = isinstance(pick.source, FolderSource)
+        path = pick.source.root / locate(pick)
+        bytes_ = path.stat().st_size if fresh and path.exists() else 0  # a missing file is named where it is read
         previous = picks[groups[-1][-1][0]] if groups else None
         if (fresh and previous is not None and isinstance(previous.source, FolderSource)
                 and size + bytes_ <= limit and _same_layout(previous.source, pick.source)):
