@@ -23,6 +23,20 @@ SOURCE_STAMPS = "meta/source_stamps"
 BATCH_BYTES = 16 * 2**20  # rows `write_columns` converts at once, counted as float64
 
 
+def fill_files(sizes: list[int], limit: float, *, joins: list[bool] | None = None) -> list[list[int]]:
+    """Consecutive items (by position) grouped into files as LeRobot fills them: the next item starts a new
+    file when it would take the file past `limit` bytes, or where `joins` says it may not share one."""
+    files: list[list[int]] = []
+    size = 0
+    for position, bytes_ in enumerate(sizes):
+        if not files or size + bytes_ > limit or (joins is not None and not joins[position]):
+            files.append([])
+            size = 0
+        files[-1].append(position)
+        size += bytes_
+    return files
+
+
 def source_stamps_path(data_path: str) -> str:
     """Where the original sample times of a data file's frames live (imports): outside `data/`, which LeRobot loads.
 

@@ -228,16 +228,19 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
     memory. Each episode's digest gets the same bytes in the same order as reading its rows cell by cell gave
     it, except for cells that are not numbers (`_object_cell_bytes`).
     """
+    reads = -(-(paths.root / relative).stat().st_size // HASH_READ_BYTES)
+    if reads <= 1:
+        return _hash_episode_rows(paths, relative, digests, None)
     codes = column_values(_read_parquet(paths, relative, columns=["episode_index"], arrow_backed=True)["episode_index"])
     episodes = np.unique(codes)
-    parts = max(1, min(len(episodes), -(-(paths.root / relative).stat().st_size // HASH_READ_BYTES)))
-    for batch in np.array_split(episodes, parts):
-        filters = None if parts == 1 else [("episode_index", ">=", int(batch[0])), ("episode_index", "<=", int(batch[-1]))]
-        _hash_episode_rows(paths, relative, digests, filters)
+    for batch in np.array_split(episodes, min(reads, len(episodes))):
+        _hash_episode_rows(paths, relative, digests,
+                           [("episode_index", ">=", int(batch[0])), ("episode_index", "<=", int(batch[-1]))])
     return len(codes)
 
 
-def _hash_episode_rows(paths: _Paths, relative: str, digests, filters) -> None:
+def _hash_episode_rows(paths: _Paths, relative: str, digests, filters) -> int:
+    """`_hash_data_rows` over the rows `filters` keep (all: None); how many rows they were."""
     frame = _read_parquet(paths, relative, arrow_backed=True, filters=filters)
     codes = column_values(frame["episode_index"])
     order = np.argsort(codes, kind="stable")  # each episode's rows in file order, episodes ascending
@@ -257,6 +260,7 @@ def _hash_episode_rows(paths: _Paths, relative: str, digests, filters) -> None:
             digest.update(column.encode())
             digest.update(values[rows].tobytes() if cells is None else _object_cell_bytes(cells[rows]))
         del values, cells
+    return len(frame)
 
 
 def _object_cell_bytes(cells) -> bytes:

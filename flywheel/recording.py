@@ -20,7 +20,7 @@ import numpy as np
 
 from flywheel.algebra import stats as S
 from flywheel.algebra.frame_stats import FrameValues
-from flywheel.dataset_files import (SOURCE_STAMPS, source_stamps_path, stored_columns, write_columns, write_meta_files,
+from flywheel.dataset_files import (SOURCE_STAMPS, fill_files, source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
 from flywheel.video_codecs import video_codec
@@ -304,15 +304,7 @@ def _write_videos(writer: EpisodeWriter, done: _Written, key: str) -> None:
     from flywheel.algebra.video import Span, remux_spans
 
     info, fps = done.info, writer.fps
-    groups: list[list[int]] = []
-    size = 0
-    for index, episode in enumerate(writer.episodes):
-        bytes_ = episode.video(key).path.stat().st_size
-        if not groups or size + bytes_ > VIDEO_FILE_BYTES:
-            groups.append([])
-            size = 0
-        groups[-1].append(index)
-        size += bytes_
+    groups = fill_files([episode.video(key).path.stat().st_size for episode in writer.episodes], VIDEO_FILE_BYTES)
     for file_index, members in enumerate(groups):
         chunk, number = divmod(file_index, info["chunks_size"])
         target = writer.root / info["video_path"].format(video_key=key, chunk_index=chunk, file_index=number)

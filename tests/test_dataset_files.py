@@ -75,3 +75,18 @@ def canonical_nan(values: np.ndarray) -> np.ndarray:
     if values.dtype.kind != "f":
         return values
     return np.where(np.isnan(values), np.array(np.nan, dtype=values.dtype), values)
+
+
+@settings(max_examples=200, deadline=None)
+@given(sizes=st.lists(st.integers(0, 50), max_size=30), limit=st.integers(1, 120), data=st.data())
+def test_files_are_filled_in_order_up_to_the_limit(sizes, limit, data):
+    from flywheel.dataset_files import fill_files
+
+    joins = data.draw(st.lists(st.booleans(), min_size=len(sizes), max_size=len(sizes)))
+    files = fill_files(sizes, limit, joins=joins)
+    assert [position for members in files for position in members] == list(range(len(sizes)))
+    for members in files:
+        assert len(members) == 1 or sum(sizes[p] for p in members) <= limit
+        assert all(joins[p] for p in members[1:])  # a position that may not join starts a file
+    for before, after in zip(files, files[1:]):  # a new file only where the next would not fit or may not join
+        assert not joins[after[0]] or sum(sizes[p] for p in before) + sizes[after[0]] > limit

@@ -23,8 +23,8 @@ from flywheel.algebra.video import Span, remux_spans
 from flywheel.episode_meta import remap_frame_ranges
 from flywheel.errors import InvalidDatasetError, UsageError
 from flywheel.store.staging import StagingArea
-from flywheel.dataset_files import (encoded_images, episode_cell, image_features, source_stamps_path, stored_columns,
-                                    video_features, write_episode_files, write_table)
+from flywheel.dataset_files import (encoded_images, episode_cell, fill_files, image_features, source_stamps_path,
+                                    stored_columns, video_features, write_episode_files, write_table)
 from flywheel.tables import column_values, dense, read_arrow_backed, read_parquet
 
 
@@ -136,7 +136,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
     next_index = 0
     runs = _runs(picks, lambda p: p.source.data_path(p.episode))
     groups = _file_groups(picks, runs, lambda p: p.source.data_path(p.episode),
-                          limit=info.get("data_files_size_in_mb", 100) * 2**20)
+                          limit=info.get("data_files_size_in_mb", 100) * 2**20, compatible=_same_stamps)
     for file_index, group in enumerate(groups):
         relative = _output_data_path(info, file_index)
         taken = []
@@ -211,33 +211,29 @@ def _take_rows(picks, run: list[int], info, tasks, output: _Output, *, file_inde
     return _Taken(source, source_relative, table, chosen, frame, renumbered, first_index)
 
 
-def _file_groups(picks, runs: list[list[int]], locate, *, limit: int) -> list[list[list[int]]]:
+def _file_groups(picks, runs: list[list[int]], locate, *, limit: float, compatible=None) -> list[list[list[int]]]:
     """The output files, each a list of runs: a run of its own, except that consecutive runs of fresh parts
     (a session's one-episode datasets, not yet stored) share a file until their source files pass `limit`
-    bytes, as LeRobot fills its files; a stored version's files stay one each (linked where kept whole)."""
-    groups: list[list[list[int]]] = []
-    size = 0
-    for run in runs:
-        pick = picks[run[0]]
-        fresh = isinstance(pick.source, FolderSource)
-        path = pick.source.root / locate(pick)
-        bytes_ = path.stat().st_size if fresh and path.exists() else 0  # a missing file is named where it is read
-        previous = picks[groups[-1][-1][0]] if groups else None
-        if (fresh and previous is not None and isinstance(previous.source, FolderSource)
-                and size + bytes_ <= limit and _same_layout(previous.source, pick.source)):
-            groups[-1].append(run)
-            size += bytes_
-        else:
-            groups.append([run])
-            size = bytes_
-    return groups
+    bytes, as LeRobot fills its files (and where `compatible` says two sources may); a stored version's
+    files stay one each (linked where kept whole)."""
+    sources = [picks[run[0]].source for run in runs]
+    fresh = [isinstance(source, FolderSource) for source in sources]
+    paths = [picks[run[0]].source.root / locate(picks[run[0]]) for run in runs]
+    sizes = [path.stat().st_size if is_fresh and path.exists() else 0  # a missing file is named where it is read
+             for path, is_fresh in zip(paths, fresh)]
+    joins = [position > 0 and fresh[position] and fresh[position - 1]
+             and (compatible is None or compatible(sources[position - 1], sources[position]))
+             for position in range(len(runs))]
+    return [[runs[position] for position in members] for members in fill_files(sizes, limit, joins=joins)]
 
 
-def _same_layout(first: DatasetSource, second: DatasetSource) -> bool:
-    """Whether two sources' rows can share a file: the same columns beside the data (original stamps or none)."""
-    first_stamps = (first.root / source_stamps_path(first.info["data_path"].format(chunk_index=0, file_index=0)))
-    second_stamps = (second.root / source_stamps_path(second.info["data_path"].format(chunk_index=0, file_index=0)))
-    return first_stamps.exists() == second_stamps.exists()
+def _same_stamps(first: DatasetSource, second: DatasetSource) -> bool:
+    """Whether two sources' rows can share a file: both with original stamps beside their data, or neither."""
+    def stamped(source: DatasetSource) -> bool:
+        data = source.info["data_path"].format(chunk_index=0, file_index=0)
+        return (source.root / source_stamps_path(data)).exists()
+
+    return stamped(first) == stamped(second)
 
 
 def _concat(frames):
