@@ -6,7 +6,10 @@ Writes `--files` MCAP recordings of `--seconds` each (arm JointStates at 100 Hz;
 grid and a 64 x 64 camera at 30 Hz: the grid is 216 kB a second, what fills memory), then imports the
 first quarter, the first half and all of them, each in a fresh `flywheel import` process, and prints wall
 time, peak resident memory and the data files written. Then it merges the full import with itself
-(`--keep-duplicates`) and prints the same. Recordings are cached in benchmarks/.cache/long_import.
+(`--keep-duplicates`) and prints the same. Last, a day's append: one more recording imported into the full
+import's store, against importing it alone into a fresh store, and against the same append with the
+version's statistics summaries deleted from the cache (what every append did before they existed: read
+the whole version for the global statistics). Recordings are cached in benchmarks/.cache/long_import.
 """
 
 from __future__ import annotations
@@ -89,7 +92,7 @@ def main() -> None:
     args = parser.parse_args()
     CACHE.mkdir(parents=True, exist_ok=True)
     recordings = []
-    for index in range(args.files):
+    for index in range(args.files + 1):  # the last one is the day's append
         path = CACHE / f"take_{index:03d}_{args.seconds:g}s.mcap"
         if not path.exists():
             print(f"  writing {path.name}", flush=True)
@@ -110,6 +113,26 @@ def main() -> None:
         seconds, peak = command(["--store", str(store), "merge", "D", "D", "--keep-duplicates", "--into", "M"])
         print(f"  merge of that import with itself ({2 * args.files * grid_mb:.0f} MB of grid): {seconds:6.1f} s, "
               f"peak {peak:6.0f} MB")
+        append_day(Path(scratch), store, recordings[-1], mapping, files=args.files)
+
+
+def append_day(scratch: Path, store: Path, recording: str, mapping: Path, *, files: int) -> None:
+    import shutil
+
+    importing = ["import", recording, "--mapping", str(mapping), "--into", "D"]
+    alone, alone_peak = command(["--store", str(scratch / "store_alone"), *importing])
+    # the same append twice, from the same version: first without its summaries (read in full), then with them
+    unsummarised = scratch / "store_unsummarised"
+    shutil.copytree(store, unsummarised, symlinks=True)
+    shutil.rmtree(unsummarised / ".flywheel" / "cache" / "stats")
+    without, without_peak = command(["--store", str(unsummarised), *importing])
+    with_summaries, with_peak = command(["--store", str(store), *importing])
+    print(f"\nappending one more recording to the {files}-recording version")
+    print(f"  imported alone into a fresh store:        {alone:6.1f} s, peak {alone_peak:6.0f} MB")
+    print(f"  appended, the version read in full:      {without:6.1f} s, peak {without_peak:6.0f} MB "
+          f"({without / alone:.2f}x of alone)")
+    print(f"  appended, the version's summaries used:  {with_summaries:6.1f} s, peak {with_peak:6.0f} MB "
+          f"({with_summaries / alone:.2f}x of alone; {without / with_summaries:.2f}x faster than read in full)")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
-from flywheel.algebra.frame_stats import FrameValues
+from flywheel.algebra.frame_stats import FeatureSummary, FrameValues
 from flywheel.dataset_files import (SOURCE_STAMPS, fill_files, source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
@@ -203,6 +203,11 @@ class EpisodeWriter:
                 pass  # dropped either way
             self._drop_videos(episode)
         del self.episodes[count:]
+
+    @property
+    def summaries(self) -> dict[str, FeatureSummary]:
+        """The numeric features' summaries left by the global statistics, once `finalize` wrote them."""
+        return dict(self._written.numeric.summaries) if self._written is not None else {}
 
     def finalize(self) -> int:
         """Write the dataset's files; the number of episodes."""

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from flywheel.algebra.frame_stats import FeatureSummary
+from flywheel.algebra.summary_cache import save_summaries
 from flywheel.lerobot_format import DatasetScan, inspect_dataset
 from flywheel.store.records import Lineage, Version
 from flywheel.store.staging import CommitResult, StagingArea, commit, rewrite_metadata, staging
@@ -21,6 +23,7 @@ class WrittenPart:
     metadata: list[dict[str, Any]]
     label: str
     scan: DatasetScan | None = None  # its inspection (content hashes included), where it was made as it arrived
+    summaries: Mapping[str, FeatureSummary] | None = None  # of its numeric values, where its writer computed them
 
 
 def inspected(part: WrittenPart) -> WrittenPart:
@@ -34,13 +37,18 @@ def inspected(part: WrittenPart) -> WrittenPart:
 
 
 def commit_written(store: Store, area: StagingArea, into: str, *, metadata: Sequence[dict[str, Any]], lineage: Lineage,
-                   parents: Sequence[Version] = (), content_hashes: dict[int, str] | None = None) -> CommitResult:
+                   parents: Sequence[Version] = (), content_hashes: dict[int, str] | None = None,
+                   summaries: Mapping[str, FeatureSummary] | None = None) -> CommitResult:
     """Register the complete dataset written at `area`'s root as the next version of `into`, episode i with
-    `metadata[i]`; `content_hashes` are those already known (by episode) and not recomputed."""
+    `metadata[i]`; `content_hashes` are those already known (by episode) and not recomputed; `summaries`, of
+    the numeric features' values as written, are kept for the next version that carries this one."""
     scan = inspect_dataset(area.path, content_hashes=content_hashes)
     episodes = [dataclasses.replace(e, metadata=metadata[i]) for i, e in enumerate(scan.episodes)]
     rewrite_metadata(area, episodes)
-    return commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage, parents=parents)
+    result = commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage, parents=parents)
+    if summaries:
+        save_summaries(store, result.version, summaries)
+    return result
 
 
 def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart], *, latest: Version | None,
@@ -52,7 +60,8 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
     nothing before it is committed as it is.
     """
     if latest is None and len(parts) == 1 and parts[0].root == area.path:
-        return commit_written(store, area, into, metadata=parts[0].metadata, lineage=lineage)
+        return commit_written(store, area, into, metadata=parts[0].metadata, lineage=lineage,
+                              summaries=parts[0].summaries)
     from flywheel.algebra.source import FolderSource, SourceVersion
     from flywheel.algebra.writer import EpisodePick, write_dataset
 
@@ -72,4 +81,4 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
         written = write_dataset(combined, picks)
         return commit_written(store, combined, into, metadata=written.metadata, lineage=lineage,
                               parents=[latest] if latest is not None else [],
-                              content_hashes=dict(enumerate(written.content_hashes)))
+                              content_hashes=dict(enumerate(written.content_hashes)), summaries=written.summaries)

@@ -53,4 +53,5 @@ def derive_version(
         carried = written.content_hashes
         known = dict(enumerate(carried)) if all(h is not None for h in carried) else None
         return commit_written(store, area, name, metadata=written.metadata, content_hashes=known, parents=parents,
-                              lineage=Lineage(operation=operation, params=params, message=message, user=user))
+                              lineage=Lineage(operation=operation, params=params, message=message, user=user),
+                              summaries=written.summaries)

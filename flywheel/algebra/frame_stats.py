@@ -6,12 +6,22 @@ not fit in memory, so past a budget the values go to a scratch file per feature,
 from two passes over it: the first finds each channel's min and max and float64 sums, the second fills the
 histograms over the very bins one pass would have used. Min, max, count and every histogram count are
 then one pass's exactly (quantiles with them); mean and std agree to float precision.
+
+Each feature's statistics also leave a `FeatureSummary`: where that pass ends (counts, float64 sums, min, max,
+histograms). An append keeps the version appended to as it is, so its summary (kept in the store's cache,
+`summary_cache`) stands for its frames: the new frames are binned into its histograms, and the version is
+not read again. That is exact while the new frames lie within its min and max, which are then the result's,
+and with them every histogram edge; otherwise the version's values of that feature are read after all.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import shutil
 import tempfile
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,11 +45,83 @@ class _Spilled:
         return values.reshape(-1, *self.frame_shape)
 
 
+@dataclass(frozen=True)
+class FeatureSummary:
+    """The state LeRobot's one pass (`RunningQuantileStats`) ends in over a feature's frames, per channel."""
+
+    frames: int
+    frame_shape: tuple[int, ...]
+    dtype: str
+    rows: int  # values per channel: frames times the cells of a frame
+    mean: np.ndarray  # float64
+    mean_of_squares: np.ndarray  # float64
+    low: np.ndarray  # in the values' dtype, as the histogram edges are computed from them
+    high: np.ndarray
+    histograms: np.ndarray  # (channels, bins)
+
+    def statistics(self) -> dict[str, np.ndarray]:
+        """LeRobot's statistics of the frames summarised."""
+        module = compute_stats()
+        tracker = module.RunningQuantileStats()
+        tracker._count = self.rows
+        tracker._mean, tracker._mean_of_squares = self.mean.copy(), self.mean_of_squares.copy()
+        tracker._min, tracker._max = self.low.copy(), self.high.copy()
+        tracker._bin_edges = _edges(self.low, self.high, len(self.histograms[0]))
+        tracker._histograms = [row.copy() for row in self.histograms]
+        stats = tracker.get_statistics()
+        stats["count"] = np.array([self.frames])
+        return module._reshape_stats_by_axis(stats, 0, not self.frame_shape, (self.frames, *self.frame_shape))
+
+    def extended(self, values: np.ndarray) -> FeatureSummary | None:
+        """The summary of these frames followed by `values`; None unless `values` lie within its min and max."""
+        values = np.asarray(values)
+        if values.shape[1:] != self.frame_shape or values.dtype != np.dtype(self.dtype):
+            return None
+        if not len(values):
+            return self
+        channels = values.reshape(-1, len(self.low))
+        low, high = channels.min(axis=0), channels.max(axis=0)
+        if not (np.all(low >= self.low) and np.all(high <= self.high)):  # NaN fails here too
+            return None
+        histograms = self.histograms.copy()
+        with _bool_histograms_quiet():
+            for i, edges in enumerate(_edges(self.low, self.high, histograms.shape[1])):
+                histograms[i] += np.histogram(channels[:, i], bins=edges)[0]
+        wide = channels.astype(np.float64)
+        rows = self.rows + len(channels)
+        return dataclasses.replace(
+            self, frames=self.frames + len(values), rows=rows, histograms=histograms,
+            mean=(self.mean * self.rows + wide.sum(axis=0)) / rows,
+            mean_of_squares=(self.mean_of_squares * self.rows + (wide * wide).sum(axis=0)) / rows)
+
+
+def _edges(low: np.ndarray, high: np.ndarray, bins: int) -> list[np.ndarray]:
+    """The histogram edges one pass computes from a channel's min and max, in their dtype."""
+    return [np.linspace(low[i] - 1e-10, high[i] + 1e-10, bins + 1) for i in range(len(low))]
+
+
+@contextlib.contextmanager
+def _bool_histograms_quiet() -> Iterator[None]:
+    """numpy's histogram of a bool feature (next.done) warns on every call."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
+        yield
+
+
+BaseValues = Callable[[str], Iterable[np.ndarray]]
+
+
 class FrameValues:
     """Each numeric feature's values, frame by frame in dataset order, for `statistics()`; `scratch` is the
-    folder under which values past the memory budget are spilled (removed by `close`)."""
+    folder under which values past the memory budget are spilled (removed by `close`).
 
-    def __init__(self, scratch: Path, *, budget_bytes: int | None = None, chunk_bytes: int | None = None) -> None:
+    With `base`, the values added follow frames summarised there (a version appended to, not read);
+    `base_values(key)` reads those frames' values of one feature, for a feature the summary cannot be
+    extended with. `statistics()` leaves each feature's summary in `summaries`.
+    """
+
+    def __init__(self, scratch: Path, *, budget_bytes: int | None = None, chunk_bytes: int | None = None,
+                 base: Mapping[str, FeatureSummary] | None = None, base_values: BaseValues | None = None) -> None:
         self._scratch_parent = scratch
         self._budget = MEMORY_BUDGET_BYTES if budget_bytes is None else budget_bytes
         self._chunk_bytes = CHUNK_BYTES if chunk_bytes is None else chunk_bytes
@@ -47,6 +129,9 @@ class FrameValues:
         self._held_bytes = 0
         self._spilled: dict[str, _Spilled] = {}
         self._folder: Path | None = None
+        self._base = dict(base or {})
+        self._base_values = base_values
+        self.summaries: dict[str, FeatureSummary] = {}
 
     def add(self, key: str, values: np.ndarray) -> None:
         """The next frames of feature `key` (frames first)."""
@@ -61,12 +146,52 @@ class FrameValues:
 
     def statistics(self) -> dict[str, dict[str, np.ndarray]]:
         """LeRobot's statistics of each feature over all its frames."""
-        found = {key: S.numeric_stats(np.concatenate(parts)) for key, parts in self._held.items()}
-        found.update({key: _two_pass_stats(spilled, self._chunk_bytes) for key, spilled in self._spilled.items()})
+        found = {}
+        for key in self.keys():
+            if key in self._base:
+                summary = self._extend_base(key)
+                if summary is None:
+                    found[key], summary = self._with_base_values(key)
+                else:
+                    found[key] = summary.statistics()
+            elif key in self._spilled:
+                found[key], summary = _two_pass_stats(self._spilled[key], self._chunk_bytes)
+            else:
+                found[key], summary = _one_pass_stats(np.concatenate(self._held[key]))
+            if summary is not None:
+                self.summaries[key] = summary
         return found
 
     def keys(self) -> list[str]:
-        return [*self._held, *(key for key in self._spilled if key not in self._held)]
+        keys = [*self._base, *self._held]
+        return list(dict.fromkeys([*keys, *self._spilled]))
+
+    def _added(self, key: str) -> Iterable[np.ndarray]:
+        """The values added of one feature, a part or a chunk at a time."""
+        if key in self._spilled:
+            frames = self._spilled[key].frames()
+            step = max(1, self._chunk_bytes // max(1, frames[0].nbytes)) if len(frames) else 1
+            return (np.asarray(frames[start:start + step]) for start in range(0, len(frames), step))
+        return iter(self._held.get(key, []))
+
+    def _extend_base(self, key: str) -> FeatureSummary | None:
+        summary = self._base[key]
+        for values in self._added(key):
+            summary = summary.extended(values)
+            if summary is None:
+                return None
+        return summary
+
+    def _with_base_values(self, key: str) -> tuple[dict[str, np.ndarray], FeatureSummary | None]:
+        if self._base_values is None:
+            raise ValueError(f"{key}: the frames summarised cannot be read again")
+        with FrameValues(self._scratch_parent, budget_bytes=self._budget, chunk_bytes=self._chunk_bytes) as again:
+            for values in self._base_values(key):
+                again.add(key, values)
+            for values in self._added(key):
+                again.add(key, values)
+            stats = again.statistics()[key]
+            return stats, again.summaries.get(key)
 
     @property
     def spilled(self) -> bool:
@@ -103,12 +228,46 @@ class FrameValues:
             np.ascontiguousarray(values).tofile(stream)
 
 
-def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> dict[str, np.ndarray]:
-    """`numeric_stats` of the whole file's frames, read a chunk at a time."""
+def _one_pass_stats(values: np.ndarray) -> tuple[dict[str, np.ndarray], FeatureSummary | None]:
+    """`numeric_stats` of the frames, as LeRobot's `get_feature_stats` computes them, and where its pass ended."""
+    if len(values) < 2:  # LeRobot reduces a single frame its own way
+        return S.numeric_stats(values), None
+    module = compute_stats()
+    tracker = module.RunningQuantileStats()
+    with _bool_histograms_quiet():
+        tracker.update(values.reshape(-1, 1) if values.ndim == 1 else values)
+    stats = tracker.get_statistics()
+    stats["count"] = np.array([len(values)])
+    return module._reshape_stats_by_axis(stats, 0, values.ndim == 1, values.shape), _summary(tracker, values)
+
+
+def _summary(tracker, values: np.ndarray, moments: tuple[np.ndarray, np.ndarray] | None = None) -> FeatureSummary:
+    """Where `tracker`'s pass over `values` ended; its sums in float64 (`moments`, or summed here), because
+    one pass accumulates float32 data in float32 and an append would carry that error on."""
+    mean, mean_of_squares = moments if moments is not None else _float64_moments(values, len(tracker._min))
+    return FeatureSummary(
+        frames=len(values), frame_shape=tuple(values.shape[1:]), dtype=values.dtype.str, rows=int(tracker._count),
+        mean=mean, mean_of_squares=mean_of_squares, low=np.asarray(tracker._min), high=np.asarray(tracker._max),
+        histograms=np.array(tracker._histograms, dtype=np.float64))
+
+
+def _float64_moments(values: np.ndarray, channels: int) -> tuple[np.ndarray, np.ndarray]:
+    rows = values.reshape(-1, channels)
+    total, squares = np.zeros(channels), np.zeros(channels)
+    step = max(1, CHUNK_BYTES // (8 * channels))
+    for start in range(0, len(rows), step):
+        wide = rows[start:start + step].astype(np.float64)
+        total += wide.sum(axis=0)
+        squares += (wide * wide).sum(axis=0)
+    return total / len(rows), squares / len(rows)
+
+
+def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> tuple[dict[str, np.ndarray], FeatureSummary | None]:
+    """`numeric_stats` of the whole file's frames, read a chunk at a time, and the summary."""
     frames = spilled.frames()
     rows_per_frame = int(np.prod(frames.shape[1:-1])) if frames.ndim > 2 else 1
     if len(frames) < 2:  # LeRobot reduces a single frame its own way
-        return S.numeric_stats(np.array(frames))
+        return S.numeric_stats(np.array(frames)), None
     channels = frames.shape[-1] if frames.ndim > 1 else 1
     step = max(1, chunk_bytes // max(1, frames[0].nbytes))
     chunks = [slice(start, start + step) for start in range(0, len(frames), step)]
@@ -129,13 +288,13 @@ def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> dict[str, np.ndarray
     module = compute_stats()
     tracker = module.RunningQuantileStats()
     bins = tracker._num_quantile_bins
-    # the edges one pass computes from the same min and max, in the same dtype
-    edges = [np.linspace(low[i] - 1e-10, high[i] + 1e-10, bins + 1) for i in range(channels)]
+    edges = _edges(low, high, bins)
     histograms = [np.zeros(bins) for _ in range(channels)]
     for chunk in chunks:
         part = rows(chunk)
-        for i in range(channels):
-            histograms[i] += np.histogram(part[:, i], bins=edges[i])[0]
+        with _bool_histograms_quiet():
+            for i in range(channels):
+                histograms[i] += np.histogram(part[:, i], bins=edges[i])[0]
     count = len(frames) * rows_per_frame
     tracker._count = count
     tracker._mean = total / count
@@ -144,4 +303,5 @@ def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> dict[str, np.ndarray
     tracker._bin_edges, tracker._histograms = edges, histograms
     stats = tracker.get_statistics()
     stats["count"] = np.array([len(frames)])
-    return module._reshape_stats_by_axis(stats, 0, frames.ndim == 1, frames.shape)
+    summary = _summary(tracker, frames, moments=(tracker._mean, tracker._mean_of_squares))
+    return module._reshape_stats_by_axis(stats, 0, frames.ndim == 1, frames.shape), summary

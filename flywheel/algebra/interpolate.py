@@ -124,7 +124,8 @@ def interpolated_version(store: Store, source: SourceVersion, *, fps: int, into:
         writer.finalize()
         params = {"source": str(source.version.key), "fps": fps, "interpolate": True}
         lineage = Lineage(operation="resample", params=params, message=message, user=user)
-        return commit_written(store, area, into, metadata=writer.metadata, lineage=lineage, parents=[source.version])
+        return commit_written(store, area, into, metadata=writer.metadata, lineage=lineage, parents=[source.version],
+                              summaries=writer.summaries)
 
 
 def recorded_features(source: SourceVersion) -> dict[str, dict[str, Any]]:

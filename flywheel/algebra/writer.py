@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from flywheel.algebra import stats as S
+from flywheel.algebra.carried import CarriedVersion, carried_version, carry_rows
 from flywheel.algebra.compat import check_compatible
-from flywheel.algebra.frame_stats import FrameValues
+from flywheel.algebra.frame_stats import FeatureSummary, FrameValues
 from flywheel.algebra.source import DatasetSource, FolderSource
 from flywheel.algebra.video import Span, remux_spans
 from flywheel.episode_meta import remap_frame_ranges
@@ -75,10 +76,12 @@ class _Output:
 
 @dataclass(frozen=True)
 class WrittenDataset:
-    """The new episodes' metadata and content hashes (None where the content changed)."""
+    """The new episodes' metadata and content hashes (None where the content changed), and the summaries of
+    the numeric features' values (for `summary_cache`)."""
 
     metadata: list[dict[str, Any]]
     content_hashes: list[str | None]
+    summaries: dict[str, FeatureSummary]
 
 
 def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float | None = None,
@@ -91,10 +94,13 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
     info = copy.deepcopy(sources[0].info)
     out_fps = info["fps"] if fps is None else (int(fps) if float(fps).is_integer() else fps)
     tasks = _task_table(picks)
+    carried = carried_version(picks, info, out_fps=out_fps, frame_step=frame_step,
+                              output_path=lambda index: _output_data_path(info, index))
     # values past the memory budget spill beside the staged version (recovery removes a crash's leftovers)
-    with FrameValues(area.layout.staging) as numeric:
+    with FrameValues(area.layout.staging, base=carried.summaries if carried else None,
+                     base_values=carried.values if carried else None) as numeric:
         output = _Output(rows=[{} for _ in picks], carried=[False] * len(picks), numeric=numeric)
-        _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step)
+        _write_data(area, picks, info, tasks, output, out_fps=out_fps, frame_step=frame_step, carried=carried)
         for key in sources[0].video_keys:
             _write_video(area, picks, info, key, output, frame_step=frame_step)
         _write_meta(area, picks, info, tasks, output, out_fps=out_fps)
@@ -102,6 +108,7 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
         metadata=[p.output_metadata(frame_step) for p in picks],
         content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
                         for p in picks],
+        summaries=dict(numeric.summaries),
     )
 
 
@@ -127,17 +134,24 @@ def _runs(picks: Sequence[EpisodePick], locate) -> list[list[int]]:
     return runs
 
 
-def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int) -> None:
+def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, frame_step: int,
+                carried: CarriedVersion | None) -> None:
     """Rewrite the data rows, one output file per run of picks from one source file (or per group of fresh
     parts' runs, `_file_groups`); columns stay Arrow arrays.
 
-    A file whose rows would come out exactly as stored (all kept, in order, nothing renumbered) is linked.
+    A file whose rows would come out exactly as stored (all kept, in order, nothing renumbered) is linked;
+    a `carried` version's files are linked without being read.
     """
-    next_index = 0
-    runs = _runs(picks, lambda p: p.source.data_path(p.episode))
+    next_index = first_file = first_pick = 0
+    if carried is not None:
+        for relative in carried.files:
+            _link_data(area, carried.source, relative, relative)
+        carry_rows(carried, output.rows, output.carried)
+        next_index, first_file, first_pick = carried.frames, len(carried.files), carried.episodes
+    runs = [[first_pick + i for i in run] for run in _runs(picks[first_pick:], lambda p: p.source.data_path(p.episode))]
     groups = _file_groups(picks, runs, lambda p: p.source.data_path(p.episode),
                           limit=info.get("data_files_size_in_mb", 100) * 2**20, compatible=_same_stamps)
-    for file_index, group in enumerate(groups):
+    for file_index, group in enumerate(groups, start=first_file):
         relative = _output_data_path(info, file_index)
         taken = []
         for run in group:

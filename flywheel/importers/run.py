@@ -110,7 +110,8 @@ def _import_batch(store: Store, paths: list[Path], report: ImportReport, *, mapp
 
 def _register(store, area, writer: EpisodeWriter, latest, *, into, message, user, params) -> CommitResult:
     lineage = Lineage(operation="import", params=params, message=message, user=user)
-    part = WrittenPart(root=area.path, metadata=writer.metadata, label="the imported recordings")
+    part = WrittenPart(root=area.path, metadata=writer.metadata, label="the imported recordings",
+                       summaries=writer.summaries)
     return commit_episodes(store, area, [part], latest=latest, into=into, lineage=lineage)
 
 

@@ -5,7 +5,8 @@
     <root>/.flywheel/objects/ab/cdef…   content-addressed file bodies, one per distinct sha256
     <root>/.flywheel/staging/<uuid>/    versions being built; invisible until renamed into place
     <root>/.flywheel/trash/             folders on their way out
-    <root>/.flywheel/cache/             derived data keyed by version id (decoded frames); safe to delete
+    <root>/.flywheel/cache/             derived data keyed by version id (decoded frames, statistics
+                                        summaries); safe to delete
     <root>/.flywheel/sessions/<uuid>/   collection sessions in progress: their finished episodes, until registered
     <root>/.flywheel/lock               shared by writers, exclusive for recovery and garbage collection
 """

@@ -107,3 +107,68 @@ def test_a_merge_past_the_memory_budget_has_the_statistics_from_scratch_and_leav
     assert spilled
     assert_stats(algebra_store, "D_ab")
     assert not list(algebra_store.layout.staging.iterdir())
+
+
+def _summary_of(tmp_path, frames: np.ndarray, *, budget_bytes: int | None = None):
+    with FrameValues(tmp_path, budget_bytes=budget_bytes, chunk_bytes=64) as values:
+        values.add("x", frames)
+        values.statistics()
+        return values.summaries.get("x")
+
+
+@settings(max_examples=40, deadline=None)
+@given(shape=st.sampled_from(SHAPES), first=st.integers(2, 40), later=st.lists(st.integers(0, 30), min_size=1, max_size=4),
+       dtype=st.sampled_from(["float32", "float64", "int64", "bool"]), spilled=st.booleans(), seed=st.integers(0, 2**16))
+def test_a_summary_extended_by_frames_within_its_range_is_one_pass_over_all_of_them(
+        tmp_path_factory, shape, first, later, dtype, spilled, seed):
+    rng = np.random.default_rng(seed)
+
+    def frames(n):
+        values = rng.normal(3.0, 2.0, (n, *shape)) * (100 if dtype == "int64" else 1)
+        return (values > 3.0) if dtype == "bool" else values.astype(dtype)
+
+    base = frames(first)
+    summary = _summary_of(tmp_path_factory.mktemp("base"), base, budget_bytes=0 if spilled else None)
+    channels = base.reshape(-1, shape[-1] if shape else 1)
+    low, high = channels.min(axis=0), channels.max(axis=0)
+    parts = [np.clip(frames(n), low, high).astype(base.dtype) for n in later]  # within the summary's range
+    for part in parts:
+        summary = summary.extended(part)
+    assert_same_stats(summary.statistics(), np.concatenate([base, *parts]))
+
+
+def test_a_summary_refuses_frames_outside_its_range_and_of_another_kind(tmp_path):
+    base = np.array([[0.0, 1.0], [2.0, 3.0]], dtype=np.float32)
+    summary = _summary_of(tmp_path, base)
+    assert summary.extended(np.array([[2.5, 1.0]], dtype=np.float32)) is None  # above one channel's max
+    assert summary.extended(np.array([[1.0, 0.5]], dtype=np.float32)) is None  # below the other's min
+    assert summary.extended(np.array([[np.nan, 2.0]], dtype=np.float32)) is None
+    assert summary.extended(np.array([[1.0, 2.0]], dtype=np.float64)) is None
+    assert summary.extended(np.array([1.0, 2.0], dtype=np.float32)) is None
+    assert summary.extended(np.array([[1.0, 2.0]], dtype=np.float32)).frames == 3
+
+
+@pytest.mark.parametrize("within", [True, False])
+def test_values_after_a_base_summary_read_the_base_again_only_when_outside_its_range(tmp_path, within):
+    rng = np.random.default_rng(2)
+    base = rng.uniform(0, 1, (40, 5, 3)).astype(np.float32)
+    added = rng.uniform(0.2, 0.8 if within else 1.5, (25, 5, 3)).astype(np.float32)
+    read = []
+
+    def base_values(key):
+        read.append(key)
+        yield base[:15]
+        yield base[15:]
+
+    with FrameValues(tmp_path, base={"force": _summary_of(tmp_path, base)}, base_values=base_values) as values:
+        values.add("force", added)
+        found = values.statistics()["force"]
+        extended = values.summaries["force"]
+    assert read == ([] if within else ["force"])
+    if within:
+        assert_same_stats(found, np.concatenate([base, added]))
+    else:  # one pass over the base's values read again and the added ones
+        expected = numeric_stats(np.concatenate([base, added]))
+        for stat in expected:
+            np.testing.assert_array_equal(found[stat], expected[stat])
+    assert_same_stats(extended.statistics(), np.concatenate([base, added]))

@@ -242,8 +242,8 @@ def run_gc(ctx: Context) -> int:
     from flywheel.store.remove import collect_garbage
 
     report = collect_garbage(ctx.store)
-    cache = (f"; {human_bytes(report.cache_bytes)} of cached frames of {report.cache_entries} removed version(s)"
-             if report.cache_entries else "")
+    cache = (f"; {human_bytes(report.cache_bytes)} of cached frames and statistics of {report.cache_entries} "
+             "removed version(s)" if report.cache_entries else "")
     relinked = report.relinked
     ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers,
               "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes,

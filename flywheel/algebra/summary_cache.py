@@ -1,0 +1,93 @@
+"""Each version's numeric feature summaries (`frame_stats.FeatureSummary`), kept beside the store.
+
+An append writes the version appended to again as links, and its global statistics from scratch would read
+all of it: a month of daily appends would read the month every day. The summaries its own writing left let
+the next append read only what it adds. They are derived data, keyed by version id under
+`<store cache>/stats/<version id>/`, written atomically, and checked against the version's `stats.json`
+before use: a missing, unreadable or disagreeing file only means the version is read as before.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from flywheel.algebra.frame_stats import FeatureSummary
+from flywheel.store.records import Version
+from flywheel.store.store import Store
+
+FILE_NAME = "numeric.npz"
+FORMAT = 1
+_ARRAYS = ("mean", "mean_of_squares", "low", "high", "histograms")
+
+
+def summary_path(store: Store, version: Version) -> Path:
+    return store.cache / "stats" / version.id / FILE_NAME
+
+
+def save_summaries(store: Store, version: Version, summaries: Mapping[str, FeatureSummary]) -> None:
+    """Keep `summaries` for `version`; a cache that cannot be written is left out (it only saves reading)."""
+    if not summaries:
+        return
+    arrays: dict[str, np.ndarray] = {"format": np.array(FORMAT), "names": np.array(list(summaries))}
+    for position, summary in enumerate(summaries.values()):
+        arrays[f"{position}.counts"] = np.array([summary.frames, summary.rows], dtype=np.int64)
+        arrays[f"{position}.frame_shape"] = np.array(summary.frame_shape, dtype=np.int64)
+        arrays[f"{position}.dtype"] = np.array(summary.dtype)
+        arrays.update({f"{position}.{name}": getattr(summary, name) for name in _ARRAYS})
+    path = summary_path(store, version)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+        with open(partial, "wb") as handle:
+            np.savez(handle, **arrays)
+        os.replace(partial, path)  # a reader sees a whole file or none
+    except OSError:
+        return
+
+
+def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str, FeatureSummary] | None:
+    """The summaries of `keys` kept for `version`, if every one is there and agrees with its stats.json."""
+    path = summary_path(store, version)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as arrays:
+            if int(arrays["format"]) != FORMAT:
+                return None
+            names = [str(name) for name in arrays["names"]]
+            summaries = {name: _summary(arrays, position) for position, name in enumerate(names)}
+        stored = json.loads((store.path(version) / "meta" / "stats.json").read_text(encoding="utf-8"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+    if not set(keys) <= set(summaries):
+        return None
+    chosen = {key: summaries[key] for key in keys}
+    return chosen if all(_agrees(summary, stored.get(key)) for key, summary in chosen.items()) else None
+
+
+def _summary(arrays, position: int) -> FeatureSummary:
+    frames, rows = (int(n) for n in arrays[f"{position}.counts"])
+    return FeatureSummary(frames=frames, rows=rows, frame_shape=tuple(int(n) for n in arrays[f"{position}.frame_shape"]),
+                          dtype=str(arrays[f"{position}.dtype"]),
+                          **{name: arrays[f"{position}.{name}"] for name in _ARRAYS})
+
+
+def _agrees(summary: FeatureSummary, stored: dict | None) -> bool:
+    """Whether the summary gives the statistics the version stores (min, max, count and quantiles exactly:
+    they come from the same histograms)."""
+    if not stored:
+        return False
+    found = summary.statistics()
+    try:
+        return all(np.array_equal(np.asarray(found[stat], dtype=np.float64).reshape(-1),
+                                  np.asarray(stored[stat], dtype=np.float64).reshape(-1))
+                   for stat in ("min", "max", "count", "q01", "q50", "q99"))
+    except (KeyError, ValueError):
+        return False

@@ -1,0 +1,140 @@
+"""An append (or a merge, or a metadata edit) carries the version it starts with unread: its data files are
+linked and its frames enter the global statistics through the summaries its writing left in the cache."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from flywheel import tables
+from flywheel.algebra import writer
+from flywheel.algebra.append import WrittenPart, commit_episodes
+from flywheel.algebra.summary_cache import load_summaries, save_summaries, summary_path
+from flywheel.lerobot_format import inspect_dataset
+from flywheel.store.records import Lineage
+from flywheel.store.staging import staging
+
+NUMERIC = ["observation.state", "observation.effort", "observation.tactile.force", "action", "intervention",
+           "timestamp", "frame_index", "episode_index", "index", "task_index"]
+POSITIONAL = ["timestamp", "frame_index", "episode_index", "index", "task_index"]
+
+
+@pytest.fixture
+def data_reads(monkeypatch):
+    """The files read through `read_arrow_backed`: (path, the columns read, None for all)."""
+    read = []
+    original = tables.read_arrow_backed
+
+    def spy(path, columns=None, **kwargs):
+        read.append((str(path), columns))
+        return original(path, columns, **kwargs)
+
+    monkeypatch.setattr(tables, "read_arrow_backed", spy)
+    monkeypatch.setattr(writer, "read_arrow_backed", spy)
+    return read
+
+
+def _append(store, source, tmp_path, name: str):
+    root = shutil.copytree(source, tmp_path / name)
+    part = WrittenPart(root, [{"operator": name} for _ in inspect_dataset(root).episodes], name)
+    with staging(store) as area:
+        return commit_episodes(store, area, [part], latest=store.catalog.latest("D"), into="D",
+                               lineage=Lineage(operation="collect")).version
+
+
+def _stored_data_reads(store, version, reads) -> list[tuple[str, list[str] | None]]:
+    return [(path, columns) for path, columns in reads if path.startswith(str(store.path(version) / "data"))]
+
+
+def test_an_append_within_the_version_s_range_reads_none_of_its_data(store, sample_source, other_source, tmp_path,
+                                                                     data_reads, assert_stats):
+    first = _append(store, sample_source, tmp_path, "a")
+    second = _append(store, other_source, tmp_path, "b")  # other values: the features out of range are read
+    assert summary_path(store, first).is_file() and summary_path(store, second).is_file()
+    data_reads.clear()
+    third = _append(store, sample_source, tmp_path, "a2")  # a's frames again: within a ∪ b's range
+    assert _stored_data_reads(store, second, data_reads) == []
+    assert third.summary.episodes == 7
+    assert_stats(store, "D@v2")
+    assert_stats(store, "D@v3")
+    # linked as stored, so its frames are the version's (and LeRobot loads the whole)
+    assert (store.path(third) / "data/chunk-000/file-000.parquet").samefile(store.path(second) / "data/chunk-000/file-000.parquet")
+    assert load_summaries(store, third, NUMERIC) is not None
+
+
+def test_an_append_outside_the_range_reads_the_version_s_values_of_those_features_only(
+        store, sample_source, other_source, tmp_path, data_reads, assert_stats):
+    first = _append(store, sample_source, tmp_path, "a")
+    data_reads.clear()
+    _append(store, other_source, tmp_path, "b")
+    read = [columns for _, columns in _stored_data_reads(store, first, data_reads)]
+    # one column at a time, each once, and never the positions: the episode table gives them
+    assert read and all(columns is not None and len(columns) == 1 for columns in read)
+    read = [columns[0] for columns in read]
+    assert len(set(read)) == len(read) and not set(read) & set(POSITIONAL)
+    assert_stats(store, "D@v2")
+
+
+def test_a_summary_that_disagrees_with_stats_json_is_not_used(store, sample_source, tmp_path, data_reads, assert_stats):
+    first = _append(store, sample_source, tmp_path, "a")
+    summaries = load_summaries(store, first, NUMERIC)
+    state = summaries["observation.state"]
+    summaries["observation.state"] = type(state)(**{**state.__dict__, "low": state.low - 1})
+    save_summaries(store, first, summaries)
+    assert load_summaries(store, first, NUMERIC) is None
+    summary_path(store, first).write_bytes(b"not an npz")
+    assert load_summaries(store, first, NUMERIC) is None
+    data_reads.clear()
+    _append(store, sample_source, tmp_path, "a2")
+    assert _stored_data_reads(store, first, data_reads)  # read as before
+    assert_stats(store, "D@v2")
+
+
+def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, data_reads, assert_stats):
+    from flywheel.algebra.filter import filter_version
+    from flywheel.algebra.merge import merge_versions
+
+    store = algebra_store
+    merged = merge_versions(store, ["D_a", "D_b"], into="D_ab").commit.version  # D_a was added as is: no summary
+    data_reads.clear()
+    kept = filter_version(store, "D_ab", where="true", into="D_kept").version
+    assert _stored_data_reads(store, merged, data_reads) == []
+    assert_stats(store, str(kept.key))
+    again = merge_versions(store, ["D_kept", "D_a"], into="D_again", keep_duplicates=True).commit.version
+    assert _stored_data_reads(store, kept, data_reads) == []  # D_a's frames lie within D_ab's
+    assert_stats(store, str(again.key))
+    assert again.summary.episodes == 7
+
+
+def test_an_import_leaves_summaries_and_the_next_import_reads_none_of_the_version(store, tmp_path, data_reads,
+                                                                                  assert_stats):
+    from flywheel import sample_recordings
+    from flywheel.importers.mapping import load_mapping
+    from flywheel.importers.run import import_recordings
+
+    # the same scene stored in three orders: three files (three hashes), the same values
+    recordings = [str(sample_recordings.write_mcap(tmp_path / f"{order}.mcap", stored_order=order))
+                  for order in ("time", "reversed", "reversed-chunks")]
+    mapping_path = tmp_path / "mapping.toml"
+    mapping_path.write_text(sample_recordings.sample_mapping())
+    mapping = load_mapping(mapping_path)
+    first = import_recordings(store, recordings[:2], mapping, into="D_imp").commit.version
+    numeric = [key for key, f in first.summary.features.items() if f.dtype not in ("video", "image", "string")]
+    assert load_summaries(store, first, numeric) is not None
+    data_reads.clear()
+    appended = import_recordings(store, recordings[2:], mapping, into="D_imp").commit.version
+    assert appended.summary.episodes == 3
+    assert _stored_data_reads(store, first, data_reads) == []
+    assert_stats(store, "D_imp")
+
+
+def test_gc_removes_the_summaries_of_a_removed_version(store, sample_source, other_source, tmp_path):
+    from flywheel.store.remove import collect_garbage, remove_version
+
+    first = _append(store, sample_source, tmp_path, "a")
+    second = _append(store, other_source, tmp_path, "b")
+    remove_version(store, "D@v2")
+    assert collect_garbage(store).cache_entries == 1
+    assert not summary_path(store, second).parent.exists() and summary_path(store, first).is_file()
