@@ -93,12 +93,15 @@ class DatasetScan:
 
 
 def inspect_dataset(
-    root: Path, *, shown_as: Path | None = None, content_hashes: Mapping[int, str] | None = None
+    root: Path, *, shown_as: Path | None = None, content_hashes: Mapping[int, str] | None = None,
+    linked_rows: Mapping[str, int] | None = None,
 ) -> DatasetScan:
     """Validate every file a LeRobot loader will read; summarise the dataset and its episodes.
 
     Content hashes (over each episode's data rows and video packets) are computed unless the caller
     already knows them, as dataset operations do for episodes whose bytes they carried over unchanged.
+    `linked_rows` gives the rows of data files linked from a stored version, counted when it was
+    registered: such a file is not read again when the episodes expect just that many.
     """
     info = read_info(root, shown_as=shown_as)
     paths = _Paths(root, shown_as)
@@ -106,7 +109,7 @@ def inspect_dataset(
     episodes = _read_episodes(paths, info)
     digests = {int(e["episode_index"]): hashlib.sha256() for e in episodes}
     hashing = content_hashes is None
-    _check_data_files(paths, info, episodes, digests if hashing else None)
+    _check_data_files(paths, info, episodes, digests if hashing else None, linked_rows=linked_rows or {})
     for key, feature in info["features"].items():
         if feature.get("dtype") == "video":
             _check_video_files(paths, info, episodes, key, digests if hashing else None)
@@ -195,7 +198,8 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
     return episodes
 
 
-def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests) -> None:
+def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests, *,
+                      linked_rows: Mapping[str, int]) -> None:
     expected: dict[str, int] = defaultdict(int)
     for episode in episodes:
         relative = info["data_path"].format(
@@ -206,6 +210,8 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
         path = paths.root / relative
         if not path.is_file():
             raise InvalidDatasetError(f"{paths.show(relative)}: missing (episodes refer to it)")
+        if digests is None and linked_rows.get(relative) == frames:
+            continue
         # the rows are counted from the table read anyway (LeRobot's get_parquet_num_frames would import torch)
         rows = (_hash_data_rows(paths, relative, digests) if digests is not None
                 else len(_read_parquet(paths, relative, columns=["episode_index"], dense_rows=False)))

@@ -38,11 +38,13 @@ def inspected(part: WrittenPart) -> WrittenPart:
 
 def commit_written(store: Store, area: StagingArea, into: str, *, metadata: Sequence[dict[str, Any]], lineage: Lineage,
                    parents: Sequence[Version] = (), content_hashes: dict[int, str] | None = None,
-                   summaries: Mapping[str, FeatureSummary] | None = None) -> CommitResult:
+                   summaries: Mapping[str, FeatureSummary] | None = None,
+                   linked_rows: Mapping[str, int] | None = None) -> CommitResult:
     """Register the complete dataset written at `area`'s root as the next version of `into`, episode i with
     `metadata[i]`; `content_hashes` are those already known (by episode) and not recomputed; `summaries`, of
-    the numeric features' values as written, are kept for the next version that carries this one."""
-    scan = inspect_dataset(area.path, content_hashes=content_hashes)
+    the numeric features' values as written, are kept for the next version that carries this one;
+    `linked_rows` as for `inspect_dataset`."""
+    scan = inspect_dataset(area.path, content_hashes=content_hashes, linked_rows=linked_rows)
     episodes = [dataclasses.replace(e, metadata=metadata[i]) for i, e in enumerate(scan.episodes)]
     rewrite_metadata(area, episodes)
     result = commit(store, area, into, summary=scan.summary, episodes=episodes, lineage=lineage, parents=parents)
@@ -81,4 +83,5 @@ def commit_episodes(store: Store, area: StagingArea, parts: Sequence[WrittenPart
         written = write_dataset(combined, picks)
         return commit_written(store, combined, into, metadata=written.metadata, lineage=lineage,
                               parents=[latest] if latest is not None else [],
-                              content_hashes=dict(enumerate(written.content_hashes)), summaries=written.summaries)
+                              content_hashes=dict(enumerate(written.content_hashes)), summaries=written.summaries,
+                              linked_rows=written.linked_rows)

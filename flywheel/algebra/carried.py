@@ -24,6 +24,7 @@ class CarriedVersion:
     files: list[str]
     frames: int
     summaries: dict[str, FeatureSummary]
+    file_rows: dict[str, int]  # the rows each of its data files holds, as its registration counted them
 
     def values(self, key: str) -> Iterator[np.ndarray]:
         """The version's values of one numeric feature, in the feature's dtype: positions from its episode table
@@ -78,10 +79,16 @@ def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: floa
     files = _data_files(source, count)
     if files is None or any(relative != output_path(i) for i, relative in enumerate(files)):
         return None
+    if not all((source.root / relative).is_file() for relative in files):  # read, and named, as before
+        return None
     summaries = load_summaries(source.store, source.version, numeric)
     if summaries is None:
         return None
-    return CarriedVersion(source=source, episodes=count, files=files,
+    file_rows: dict[str, int] = {}
+    for episode in range(count):
+        relative = source.data_path(episode)
+        file_rows[relative] = file_rows.get(relative, 0) + int(source.episodes[episode]["length"])
+    return CarriedVersion(source=source, episodes=count, files=files, file_rows=file_rows,
                           frames=int(source.episodes[count - 1]["dataset_to_index"]), summaries=summaries)
 
 

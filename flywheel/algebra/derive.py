@@ -54,4 +54,4 @@ def derive_version(
         known = dict(enumerate(carried)) if all(h is not None for h in carried) else None
         return commit_written(store, area, name, metadata=written.metadata, content_hashes=known, parents=parents,
                               lineage=Lineage(operation=operation, params=params, message=message, user=user),
-                              summaries=written.summaries)
+                              summaries=written.summaries, linked_rows=written.linked_rows)

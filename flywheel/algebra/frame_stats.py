@@ -172,7 +172,8 @@ class FrameValues:
             frames = self._spilled[key].frames()
             step = max(1, self._chunk_bytes // max(1, frames[0].nbytes)) if len(frames) else 1
             return (np.asarray(frames[start:start + step]) for start in range(0, len(frames), step))
-        return iter(self._held.get(key, []))
+        parts = self._held.get(key, [])
+        return iter([np.concatenate(parts)] if len(parts) > 1 else parts)  # one histogram pass, not one per part
 
     def _extend_base(self, key: str) -> FeatureSummary | None:
         summary = self._base[key]

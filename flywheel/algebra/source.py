@@ -80,6 +80,16 @@ class DatasetSource:
             video_key=key, chunk_index=int(row[f"videos/{key}/chunk_index"]), file_index=int(row[f"videos/{key}/file_index"])
         )
 
+    def video_file_episodes(self, key: str) -> dict[str, set[int]]:
+        """Each video file of camera `key` and the episodes it holds (found once: a month of sessions holds
+        thousands of episodes in hundreds of files)."""
+        if key not in self._video_files:
+            found: dict[str, set[int]] = {}
+            for episode in self.episodes:
+                found.setdefault(self.video_path(key, episode), set()).add(episode)
+            self._video_files[key] = found
+        return self._video_files[key]
+
     def video_span(self, key: str, episode: int) -> tuple[float, float]:
         row = self.episodes[episode]
         return float(row[f"videos/{key}/from_timestamp"]), float(row[f"videos/{key}/to_timestamp"])
@@ -105,6 +115,10 @@ class DatasetSource:
 
     @cached_property
     def _column_cache(self) -> dict[str, Any]:
+        return {}
+
+    @cached_property
+    def _video_files(self) -> dict[str, dict[str, set[int]]]:
         return {}
 
 

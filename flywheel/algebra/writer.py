@@ -82,6 +82,7 @@ class WrittenDataset:
     metadata: list[dict[str, Any]]
     content_hashes: list[str | None]
     summaries: dict[str, FeatureSummary]
+    linked_rows: dict[str, int]  # data files linked from a stored version unread, and the rows each holds
 
 
 def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float | None = None,
@@ -109,6 +110,7 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
         content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
                         for p in picks],
         summaries=dict(numeric.summaries),
+        linked_rows=dict(carried.file_rows) if carried else {},
     )
 
 
@@ -361,7 +363,7 @@ def _write_video(area: StagingArea, picks, info, key: str, output: _Output, *, f
         run = [i for part in group for i in part]
         first = picks[run[0]]
         source_relative = locate(first)
-        in_file = {e for e in first.source.episodes if first.source.video_path(key, e) == source_relative}
+        in_file = first.source.video_file_episodes(key)[source_relative]
         whole = (len(group) == 1 and {picks[i].episode for i in run} == in_file
                  and all(picks[i].unchanged for i in run) and len(run) == len(in_file))
         if whole:

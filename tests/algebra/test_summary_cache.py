@@ -1,9 +1,10 @@
-"""An append (or a merge, or a metadata edit) carries the version it starts with unread: its data files are
+"""An append (or a merge, or an identity filter) carries the version it starts with unread: its data files are
 linked and its frames enter the global statistics through the summaries its writing left in the cache."""
 
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -22,16 +23,23 @@ POSITIONAL = ["timestamp", "frame_index", "episode_index", "index", "task_index"
 
 @pytest.fixture
 def data_reads(monkeypatch):
-    """The files read through `read_arrow_backed`: (path, the columns read, None for all)."""
+    """The parquet files read, by operations and by the validation at registration: (inode, the columns
+    read, None for all)."""
+    from flywheel import lerobot_format
+
     read = []
-    original = tables.read_arrow_backed
 
-    def spy(path, columns=None, **kwargs):
-        read.append((str(path), columns))
-        return original(path, columns, **kwargs)
+    def spying(original):
+        def spy(path, columns=None, **kwargs):
+            inode = Path(path).stat().st_ino if Path(path).exists() else None  # staged links share the store's
+            read.append((inode, columns))
+            return original(path, columns, **kwargs)
+        return spy
 
-    monkeypatch.setattr(tables, "read_arrow_backed", spy)
-    monkeypatch.setattr(writer, "read_arrow_backed", spy)
+    for name in ("read_arrow_backed", "read_parquet"):
+        spy = spying(getattr(tables, name))
+        for module in (tables, writer, lerobot_format):
+            monkeypatch.setattr(module, name, spy)
     return read
 
 
@@ -43,8 +51,10 @@ def _append(store, source, tmp_path, name: str):
                                lineage=Lineage(operation="collect")).version
 
 
-def _stored_data_reads(store, version, reads) -> list[tuple[str, list[str] | None]]:
-    return [(path, columns) for path, columns in reads if path.startswith(str(store.path(version) / "data"))]
+def _stored_data_reads(store, version, reads) -> list[tuple[int, list[str] | None]]:
+    """The reads of the version's data files, through its folder or through links staged from it."""
+    stored = {path.stat().st_ino for path in (store.path(version) / "data").rglob("*.parquet")}
+    return [(inode, columns) for inode, columns in reads if inode in stored]
 
 
 def test_an_append_within_the_version_s_range_reads_none_of_its_data(store, sample_source, other_source, tmp_path,
@@ -63,11 +73,14 @@ def test_an_append_within_the_version_s_range_reads_none_of_its_data(store, samp
     assert load_summaries(store, third, NUMERIC) is not None
 
 
+@pytest.mark.parametrize("longer_later", [False, True])
 def test_an_append_outside_the_range_reads_the_version_s_values_of_those_features_only(
-        store, sample_source, other_source, tmp_path, data_reads, assert_stats):
-    first = _append(store, sample_source, tmp_path, "a")
+        store, sample_source, other_source, tmp_path, data_reads, assert_stats, longer_later):
+    # a: 2 episodes of 10 frames, b: 3 of 8; appended after b, a's frame indices and times leave b's range
+    earlier, later = (other_source, sample_source) if longer_later else (sample_source, other_source)
+    first = _append(store, earlier, tmp_path, "first")
     data_reads.clear()
-    _append(store, other_source, tmp_path, "b")
+    _append(store, later, tmp_path, "later")
     read = [columns for _, columns in _stored_data_reads(store, first, data_reads)]
     # one column at a time, each once, and never the positions: the episode table gives them
     assert read and all(columns is not None and len(columns) == 1 for columns in read)
@@ -101,10 +114,12 @@ def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, d
     kept = filter_version(store, "D_ab", where="true", into="D_kept").version
     assert _stored_data_reads(store, merged, data_reads) == []
     assert_stats(store, str(kept.key))
-    again = merge_versions(store, ["D_kept", "D_a"], into="D_again", keep_duplicates=True).commit.version
-    assert _stored_data_reads(store, kept, data_reads) == []  # D_a's frames lie within D_ab's
+    data_reads.clear()
+    # D_b's frames lie within D_ab's (D_kept links D_a's file, which a merge with D_a would read as D_a's)
+    again = merge_versions(store, ["D_kept", "D_b"], into="D_again", keep_duplicates=True).commit.version
+    assert _stored_data_reads(store, kept, data_reads) == []
     assert_stats(store, str(again.key))
-    assert again.summary.episodes == 7
+    assert again.summary.episodes == 8
 
 
 def test_an_import_leaves_summaries_and_the_next_import_reads_none_of_the_version(store, tmp_path, data_reads,
@@ -137,3 +152,15 @@ def test_gc_removes_the_summaries_of_a_removed_version(store, sample_source, oth
     remove_version(store, "D@v2")
     assert collect_garbage(store).cache_entries == 1
     assert not summary_path(store, second).parent.exists() and summary_path(store, first).is_file()
+
+
+def test_a_missing_data_file_of_the_version_is_named_as_before(store, sample_source, tmp_path):
+    from flywheel.errors import FlywheelError
+
+    version = _append(store, sample_source, tmp_path, "a")
+    data = store.path(version) / "data" / "chunk-000" / "file-000.parquet"
+    data.parent.chmod(0o755)
+    data.unlink()
+    with pytest.raises(FlywheelError, match="file-000.parquet: missing; .*flywheel datasets verify"):
+        _append(store, sample_source, tmp_path, "a2")
+    assert store.catalog.latest("D").key == version.key
