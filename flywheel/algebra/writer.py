@@ -152,7 +152,8 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         next_index, first_file, first_pick = carried.frames, len(carried.files), carried.episodes
     runs = [[first_pick + i for i in run] for run in _runs(picks[first_pick:], lambda p: p.source.data_path(p.episode))]
     groups = _file_groups(picks, runs, lambda p: p.source.data_path(p.episode),
-                          limit=info.get("data_files_size_in_mb", 100) * 2**20, compatible=_same_stamps)
+                          limit=info.get("data_files_size_in_mb", 100) * 2**20, compatible=_same_stamps,
+                          rewritten=lambda run: _renumbered_run(picks, run, frame_step))
     for file_index, group in enumerate(groups, start=first_file):
         relative = _output_data_path(info, file_index)
         taken = []
@@ -227,13 +228,16 @@ def _take_rows(picks, run: list[int], info, tasks, output: _Output, *, file_inde
     return _Taken(source, source_relative, table, chosen, frame, renumbered, first_index)
 
 
-def _file_groups(picks, runs: list[list[int]], locate, *, limit: float, compatible=None) -> list[list[list[int]]]:
+def _file_groups(picks, runs: list[list[int]], locate, *, limit: float, compatible=None,
+                 rewritten=None) -> list[list[list[int]]]:
     """The output files, each a list of runs: a run of its own, except that consecutive runs of fresh parts
-    (a session's one-episode datasets, not yet stored) share a file until their source files pass `limit`
-    bytes, as LeRobot fills its files (and where `compatible` says two sources may); a stored version's
-    files stay one each (linked where kept whole)."""
+    (a session's one-episode datasets, not yet stored), or of stored files that are rewritten anyway
+    (`rewritten(run)`), share a file until their source files pass `limit` bytes, as LeRobot fills its
+    files (and where `compatible` says two sources may); a stored version's other files stay one each
+    (linked where kept whole)."""
     sources = [picks[run[0]].source for run in runs]
-    fresh = [isinstance(source, FolderSource) for source in sources]
+    fresh = [isinstance(source, FolderSource) or (rewritten is not None and rewritten(run))
+             for source, run in zip(sources, runs)]
     paths = [picks[run[0]].source.root / locate(picks[run[0]]) for run in runs]
     sizes = [path.stat().st_size if is_fresh and path.exists() else 0  # a missing file is named where it is read
              for path, is_fresh in zip(paths, fresh)]
@@ -241,6 +245,12 @@ def _file_groups(picks, runs: list[list[int]], locate, *, limit: float, compatib
              and (compatible is None or compatible(sources[position - 1], sources[position]))
              for position in range(len(runs))]
     return [[runs[position] for position in members] for members in fill_files(sizes, limit, joins=joins)]
+
+
+def _renumbered_run(picks, run: list[int], frame_step: int) -> bool:
+    """Whether a run's rows certainly come out rewritten: cut, or renumbered (its episodes move), so never
+    linked; a merge of many small versions then writes their rows into shared files, not one file each."""
+    return frame_step != 1 or picks[run[0]].episode != run[0] or not all(picks[i].unchanged for i in run)
 
 
 def _same_stamps(first: DatasetSource, second: DatasetSource) -> bool:

@@ -102,6 +102,29 @@ def test_merge_links_the_data_file_that_comes_out_as_stored(algebra_store):
     assert verify(store).ok
 
 
+def test_merge_writes_the_renumbered_inputs_rows_into_shared_files(assert_stats, algebra_store):
+    """Rows that are rewritten anyway fill files as LeRobot fills them (a merge of a month of small versions
+    was one data file per input); the first input's file is still linked."""
+    import pandas as pd
+
+    store = algebra_store
+    merged = merge_versions(store, ["D_a", "D_b", "D_a"], into="M_three", keep_duplicates=True)
+    root = store.path(merged.commit.version)
+    files = sorted((root / "data").rglob("*.parquet"))
+    assert [f.name for f in files] == ["file-000.parquet", "file-001.parquet"]
+    first = store.path(store.resolve("D_a")) / "data/chunk-000/file-000.parquet"
+    assert os.stat(files[0]).st_ino == os.stat(first).st_ino
+    joined = pd.read_parquet(files[1])
+    assert joined["episode_index"].tolist() == [2] * 8 + [3] * 8 + [4] * 8 + [5] * 10 + [6] * 10
+    assert joined["index"].tolist() == list(range(20, 20 + 44))
+    episodes = store.catalog.episodes(merged.commit.version.key)
+    sources = [*store.catalog.episodes(store.resolve("D_a").key), *store.catalog.episodes(store.resolve("D_b").key)]
+    order = [0, 1, 2, 3, 4, 0, 1]
+    assert [e.content_hash for e in episodes] == [sources[i].content_hash for i in order]
+    assert verify(store, ["M_three"]).ok
+    assert_stats(store, "M_three")
+
+
 def test_merge_keeps_identical_episodes_once_unless_asked(algebra_store):
     merged = merge_versions(algebra_store, ["D_a", "D_b", "D_a"], into="D_dup")
     assert merged.commit.version.summary.episodes == 5
