@@ -101,7 +101,8 @@ def inspect_dataset(
     Content hashes (over each episode's data rows and video packets) are computed unless the caller
     already knows them, as dataset operations do for episodes whose bytes they carried over unchanged.
     `linked_rows` gives the rows of data files linked from a stored version, counted when it was
-    registered: such a file is not read again when the episodes expect just that many.
+    registered or as the operation read it: such a file is not read again when the episodes expect just
+    that many.
     """
     info = read_info(root, shown_as=shown_as)
     paths = _Paths(root, shown_as)

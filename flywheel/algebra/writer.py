@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +72,7 @@ class _Output:
     rows: list[dict[str, Any]]
     carried: list[bool]
     numeric: FrameValues
+    linked_rows: dict[str, int] = field(default_factory=dict)  # output data files linked as stored: their rows
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ class WrittenDataset:
     metadata: list[dict[str, Any]]
     content_hashes: list[str | None]
     summaries: dict[str, FeatureSummary]
-    linked_rows: dict[str, int]  # data files linked from a stored version unread, and the rows each holds
+    linked_rows: dict[str, int]  # data files linked as stored (unread, or read and found so), and their rows
 
 
 def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float | None = None,
@@ -110,7 +111,7 @@ def write_dataset(area: StagingArea, picks: Sequence[EpisodePick], *, fps: float
         content_hashes=[p.source.records[p.episode].content_hash if p.unchanged and frame_step == 1 else None
                         for p in picks],
         summaries=dict(numeric.summaries),
-        linked_rows=dict(carried.file_rows) if carried else {},
+        linked_rows=dict(output.linked_rows),
     )
 
 
@@ -149,6 +150,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
         for relative in carried.files:
             _link_data(area, carried.source, relative, relative)
         carry_rows(carried, output.rows, output.carried)
+        output.linked_rows.update(carried.file_rows)
         next_index, first_file, first_pick = carried.frames, len(carried.files), carried.episodes
     runs = [[first_pick + i for i in run] for run in _runs(picks[first_pick:], lambda p: p.source.data_path(p.episode))]
     groups = _file_groups(picks, runs, lambda p: p.source.data_path(p.episode),
@@ -163,6 +165,7 @@ def _write_data(area, picks, info, tasks, output: _Output, *, out_fps: float, fr
             next_index += len(taken[-1].frame)
         if len(taken) == 1 and _as_stored(taken[0].table, taken[0].chosen, taken[0].renumbered, info):
             _link_data(area, taken[0].source, taken[0].source_relative, relative)
+            output.linked_rows[relative] = len(taken[0].table)
             continue
         frames = []
         for part in taken:

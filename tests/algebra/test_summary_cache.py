@@ -164,3 +164,16 @@ def test_a_missing_data_file_of_the_version_is_named_as_before(store, sample_sou
     with pytest.raises(FlywheelError, match="file-000.parquet: missing; .*flywheel datasets verify"):
         _append(store, sample_source, tmp_path, "a2")
     assert store.catalog.latest("D").key == version.key
+
+
+def test_a_data_file_linked_as_the_operation_read_it_is_not_read_again_at_registration(algebra_store, data_reads):
+    """D_a was added (LeRobot's statistics, no summary), so the merge reads its file, finds its rows as stored
+    and links it; registration trusts that count rather than reading the file a second time."""
+    from flywheel.algebra.merge import merge_versions
+
+    store = algebra_store
+    first = store.resolve("D_a")
+    data_reads.clear()
+    merged = merge_versions(store, ["D_a", "D_b"], into="M").commit.version
+    assert len(_stored_data_reads(store, first, data_reads)) == 1
+    assert merged.summary.episodes == 5
