@@ -30,36 +30,47 @@ def folder_mb(path: Path) -> float:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) / 2**20
 
 
+def new_dataset(root: Path, *, image_size: int = IMAGE_SIZE, **create_options):
+    """An empty LeRobot dataset of the benchmarks' features at `root` (anything there is replaced)."""
+    shutil.rmtree(root, ignore_errors=True)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from flywheel.samples import contract_features
+
+    features = contract_features(image_size=image_size, cameras=("wrist",))
+    # LeRobot 0.4.4's aggregate_datasets fails on 2-D features such as the (5, 3) tactile resultant
+    # (ArrowTypeError in append_or_create_parquet_file), so the shared inputs leave it out
+    features.pop("observation.tactile.force")
+    return LeRobotDataset.create(repo_id=f"bench/{root.name}", fps=30, root=root, use_videos=True, features=features,
+                                 **create_options)
+
+
+def random_frame(rng: np.random.Generator, image: np.ndarray) -> dict:
+    return {
+        "observation.state": rng.normal(size=18).astype(np.float32),
+        "observation.effort": rng.normal(size=12).astype(np.float32),
+        "action": rng.normal(size=18).astype(np.float32),
+        "intervention": np.array([0], dtype=np.int64),
+        "task": "pick up the object on the table and place it in the box",
+        "observation.images.wrist": image,
+    }
+
+
 def generate(root: Path, *, video_mb: float, seed: int) -> Path:
     """A real LeRobot v3.0 dataset whose (AV1, noisy 256x256) video adds up to about `video_mb`."""
     if (root / "meta" / "info.json").exists():
         return root
-    shutil.rmtree(root, ignore_errors=True)
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from flywheel.samples import contract_features, quiet_native_stderr
+    from flywheel.samples import quiet_native_stderr
 
     rng = np.random.default_rng(seed)
     print(f"  generating {root.name} (~{video_mb:g} MB of video)...", flush=True)
     with quiet_native_stderr():
-        features = contract_features(image_size=IMAGE_SIZE, cameras=("wrist",))
-        # LeRobot 0.4.4's aggregate_datasets fails on 2-D features such as the (5, 3) tactile resultant
-        # (ArrowTypeError in append_or_create_parquet_file), so the shared inputs leave it out
-        features.pop("observation.tactile.force")
-        dataset = LeRobotDataset.create(repo_id=f"bench/{root.name}", fps=30, root=root, use_videos=True,
-                                        features=features, streaming_encoding=True)
+        dataset = new_dataset(root, streaming_encoding=True)
         while not (root / "videos").exists() or folder_mb(root / "videos") < video_mb:
             base = rng.integers(0, 256, (IMAGE_SIZE, IMAGE_SIZE, 3), dtype=np.uint8)
             for _ in range(FRAMES_PER_EPISODE):
                 noise = rng.integers(0, 64, (IMAGE_SIZE, IMAGE_SIZE, 3), dtype=np.uint8)
-                dataset.add_frame({
-                    "observation.state": rng.normal(size=18).astype(np.float32),
-                    "observation.effort": rng.normal(size=12).astype(np.float32),
-                    "action": rng.normal(size=18).astype(np.float32),
-                    "intervention": np.array([0], dtype=np.int64),
-                    "task": "pick up the object on the table and place it in the box",
-                    "observation.images.wrist": base + noise,
-                })
+                dataset.add_frame(random_frame(rng, base + noise))
             dataset.save_episode()
         dataset.finalize()
     return root

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_algebra import CACHE, timed
+from bench_algebra import CACHE, new_dataset, random_frame, timed
 
 IMAGE_SIZE = 32
 LEROBOT_DEFAULT_SIZES = {"data_files_size_in_mb": 100, "video_files_size_in_mb": 200}
@@ -33,30 +33,17 @@ def generate(root: Path, *, episodes: int, frames: int, seed: int, one_file_each
     """A real LeRobot v3.0 dataset of `episodes` episodes; with `one_file_each`, each in files of its own."""
     if (root / "meta" / "info.json").exists():
         return root
-    shutil.rmtree(root, ignore_errors=True)
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from flywheel.samples import contract_features, quiet_native_stderr
+    from flywheel.samples import quiet_native_stderr
 
     rng = np.random.default_rng(seed)
     print(f"  generating {root.name} ({episodes} episodes)...", flush=True)
     with quiet_native_stderr():
-        features = contract_features(image_size=IMAGE_SIZE, cameras=("wrist",))
-        features.pop("observation.tactile.force")  # LeRobot 0.4.4's aggregate_datasets fails on 2-D features
-        dataset = LeRobotDataset.create(repo_id=f"bench/{root.name}", fps=30, root=root, use_videos=True,
-                                        features=features, vcodec="h264")
+        dataset = new_dataset(root, image_size=IMAGE_SIZE, vcodec="h264")
         if one_file_each:
             dataset.meta.update_chunk_settings(data_files_size_in_mb=1e-9, video_files_size_in_mb=1e-9)
         for _ in range(episodes):
             for _ in range(frames):
-                dataset.add_frame({
-                    "observation.state": rng.normal(size=18).astype(np.float32),
-                    "observation.effort": rng.normal(size=12).astype(np.float32),
-                    "action": rng.normal(size=18).astype(np.float32),
-                    "intervention": np.array([0], dtype=np.int64),
-                    "task": "pick up the object on the table and place it in the box",
-                    "observation.images.wrist": rng.integers(0, 256, (IMAGE_SIZE, IMAGE_SIZE, 3), dtype=np.uint8),
-                })
+                dataset.add_frame(random_frame(rng, rng.integers(0, 256, (IMAGE_SIZE, IMAGE_SIZE, 3), dtype=np.uint8)))
             dataset.save_episode()
         dataset.finalize()
     info_path = root / "meta" / "info.json"
