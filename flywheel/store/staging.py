@@ -15,6 +15,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from functools import cached_property
 from pathlib import Path
 
 from flywheel import __version__
@@ -103,10 +104,15 @@ class StagingArea:
 
     def _target(self, relative: str) -> Path:
         target = (self.path / relative).resolve()
-        if not target.is_relative_to(self.path.resolve()):
+        if not target.is_relative_to(self._resolved_path):
             raise ValueError(f"{relative!r} points outside the version folder")
         target.parent.mkdir(parents=True, exist_ok=True)
         return target
+
+    @cached_property
+    def _resolved_path(self) -> Path:
+        """The folder, resolved once (an append links thousands of files into it)."""
+        return self.path.resolve()
 
     def _remember(self, relative: str, sha256: str, size: int) -> FileEntry:
         entry = FileEntry(relative, sha256, size)
