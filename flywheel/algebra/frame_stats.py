@@ -87,12 +87,12 @@ class FeatureSummary:
         with _bool_histograms_quiet():
             for i, edges in enumerate(_edges(self.low, self.high, histograms.shape[1])):
                 histograms[i] += np.histogram(channels[:, i], bins=edges)[0]
-        wide = channels.astype(np.float64)
-        rows = self.rows + len(channels)
+        mean, mean_of_squares = _float64_moments(channels, len(self.low))
+        added, rows = len(channels), self.rows + len(channels)
         return dataclasses.replace(
             self, frames=self.frames + len(values), rows=rows, histograms=histograms,
-            mean=(self.mean * self.rows + wide.sum(axis=0)) / rows,
-            mean_of_squares=(self.mean_of_squares * self.rows + (wide * wide).sum(axis=0)) / rows)
+            mean=(self.mean * self.rows + mean * added) / rows,
+            mean_of_squares=(self.mean_of_squares * self.rows + mean_of_squares * added) / rows)
 
 
 def _edges(low: np.ndarray, high: np.ndarray, bins: int) -> list[np.ndarray]:
