@@ -69,6 +69,8 @@ def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: floa
     source = picks[0].source if picks else None
     if not isinstance(source, SourceVersion) or frame_step != 1 or float(out_fps) != float(source.info["fps"]):
         return None
+    if set(source.info["features"]) != set(source.version.summary.features):  # seen with fewer (a select)
+        return None
     count = len(source.records)
     if len(picks) < count or any(p.source is not source or p.episode != k or not p.unchanged
                                  for k, p in enumerate(picks[:count])):

@@ -111,3 +111,19 @@ def test_cameras_stored_as_images_and_episodes_over_several_files(store, image_s
         for index in (0, len(source) // 2, len(source) - 1):
             np.testing.assert_array_equal(less[index][CAMERA].numpy(), source[index][CAMERA].numpy())
     assert verify(store).ok
+
+
+def test_selecting_from_a_version_our_writing_summarised_rewrites_its_data_files(algebra_store, assert_stats):
+    """A version carried whole links its data files unread; one seen with fewer features is not carried."""
+    from flywheel.algebra.filter import filter_version
+    from flywheel.algebra.summary_cache import load_summaries, summary_path
+
+    store = algebra_store
+    filtered = filter_version(store, "D_b", where="true", into="D_b_all").version
+    assert summary_path(store, filtered).is_file()
+    kept = select_features(store, "D_b_all", keep=["observation.state", CAMERA], into="D_b_state").version
+    blind = _load(store, "D_b_state")
+    assert set(blind[0]) >= {"observation.state", CAMERA} and "action" not in blind[0]
+    assert len(blind) == filtered.summary.frames
+    assert_stats(store, "D_b_state")
+    assert load_summaries(store, kept, ["observation.state", "index"]) is not None
