@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,7 +94,7 @@ class DatasetScan:
 
 def inspect_dataset(
     root: Path, *, shown_as: Path | None = None, content_hashes: Mapping[int, str] | None = None,
-    linked_rows: Mapping[str, int] | None = None,
+    linked_rows: Mapping[str, int] | None = None, rows_read: Callable[[Any], None] | None = None,
 ) -> DatasetScan:
     """Validate every file a LeRobot loader will read; summarise the dataset and its episodes.
 
@@ -102,7 +102,7 @@ def inspect_dataset(
     already knows them, as dataset operations do for episodes whose bytes they carried over unchanged.
     `linked_rows` gives the rows of data files linked from a stored version, counted when it was
     registered or as the operation read it: such a file is not read again when the episodes expect just
-    that many.
+    that many. `rows_read` is given each Arrow-backed batch of data rows (every column) read for the hashes.
     """
     info = read_info(root, shown_as=shown_as)
     paths = _Paths(root, shown_as)
@@ -110,7 +110,8 @@ def inspect_dataset(
     episodes = _read_episodes(paths, info)
     digests = {int(e["episode_index"]): hashlib.sha256() for e in episodes}
     hashing = content_hashes is None
-    _check_data_files(paths, info, episodes, digests if hashing else None, linked_rows=linked_rows or {})
+    _check_data_files(paths, info, episodes, digests if hashing else None, linked_rows=linked_rows or {},
+                      rows_read=rows_read)
     for key, feature in info["features"].items():
         if feature.get("dtype") == "video":
             _check_video_files(paths, info, episodes, key, digests if hashing else None)
@@ -200,7 +201,7 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests, *,
-                      linked_rows: Mapping[str, int]) -> None:
+                      linked_rows: Mapping[str, int], rows_read: Callable[[Any], None] | None) -> None:
     expected: dict[str, int] = defaultdict(int)
     for episode in episodes:
         relative = info["data_path"].format(
@@ -214,7 +215,7 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
         if digests is None and linked_rows.get(relative) == frames:
             continue
         # the rows are counted from the table read anyway (LeRobot's get_parquet_num_frames would import torch)
-        rows = (_hash_data_rows(paths, relative, digests) if digests is not None
+        rows = (_hash_data_rows(paths, relative, digests, rows_read) if digests is not None
                 else len(_read_parquet(paths, relative, columns=["episode_index"], dense_rows=False)))
         if rows != frames:
             raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
@@ -226,7 +227,7 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
             raise InvalidDatasetError(f"{paths.show(relative)}: not referenced by any episode; remove it")
 
 
-def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
+def _hash_data_rows(paths: _Paths, relative: str, digests, rows_read: Callable[[Any], None] | None = None) -> int:
     """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order;
     returns how many rows the file holds.
 
@@ -237,18 +238,20 @@ def _hash_data_rows(paths: _Paths, relative: str, digests) -> int:
     """
     reads = -(-(paths.root / relative).stat().st_size // HASH_READ_BYTES)
     if reads <= 1:
-        return _hash_episode_rows(paths, relative, digests, None)
+        return _hash_episode_rows(paths, relative, digests, None, rows_read)
     codes = column_values(_read_parquet(paths, relative, columns=["episode_index"], arrow_backed=True)["episode_index"])
     episodes = np.unique(codes)
     for batch in np.array_split(episodes, min(reads, len(episodes))):
         _hash_episode_rows(paths, relative, digests,
-                           [("episode_index", ">=", int(batch[0])), ("episode_index", "<=", int(batch[-1]))])
+                           [("episode_index", ">=", int(batch[0])), ("episode_index", "<=", int(batch[-1]))], rows_read)
     return len(codes)
 
 
-def _hash_episode_rows(paths: _Paths, relative: str, digests, filters) -> int:
+def _hash_episode_rows(paths: _Paths, relative: str, digests, filters, rows_read=None) -> int:
     """`_hash_data_rows` over the rows `filters` keep (all: None); how many rows they were."""
     frame = _read_parquet(paths, relative, arrow_backed=True, filters=filters)
+    if rows_read is not None:
+        rows_read(frame)
     codes = column_values(frame["episode_index"])
     order = np.argsort(codes, kind="stable")  # each episode's rows in file order, episodes ascending
     episodes, starts = np.unique(codes[order], return_index=True)

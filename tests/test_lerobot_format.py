@@ -92,7 +92,7 @@ def test_a_big_data_file_is_hashed_a_range_of_episodes_at_a_time_to_the_same_con
     whole = [e.content_hash for e in inspect_dataset(root).episodes]
     reads = []
     original = lerobot_format._hash_episode_rows
-    monkeypatch.setattr(lerobot_format, "_hash_episode_rows", lambda *a: (reads.append(a[-1]), original(*a)))
+    monkeypatch.setattr(lerobot_format, "_hash_episode_rows", lambda *a: (reads.append(a[3]), original(*a)))
     monkeypatch.setattr(lerobot_format, "HASH_READ_BYTES", 1)  # an episode per read
     assert [e.content_hash for e in inspect_dataset(root).episodes] == whole
     assert reads == [[("episode_index", ">=", i), ("episode_index", "<=", i)] for i in range(5)]

@@ -5,6 +5,11 @@ all of it: a month of daily appends would read the month every day. The summarie
 the next append read only what it adds. They are derived data, keyed by version id under
 `<store cache>/stats/<version id>/`, written atomically, and checked against the version's `stats.json`
 before use: a missing, unreadable or disagreeing file only means the version is read as before.
+
+A version our operations wrote has a `stats.json` made from the same histograms, so every statistic is
+checked; an added LeRobot folder's `stats.json` averages its episodes' quantiles (LeRobot's aggregation), so
+its summaries, computed from its frames when it is added (`FolderSummaries`), are checked on min, max and
+count, which that aggregation gives exactly.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flywheel.algebra.frame_stats import FeatureSummary
+from flywheel.algebra import stats as S
+from flywheel.algebra.frame_stats import FeatureSummary, FrameValues
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 
@@ -69,7 +75,44 @@ def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str,
     if not set(keys) <= set(summaries):
         return None
     chosen = {key: summaries[key] for key in keys}
-    return chosen if all(_agrees(summary, stored.get(key)) for key, summary in chosen.items()) else None
+    checked = EXACT_STATS if version.lineage.operation != "add" else ADDED_STATS
+    return chosen if all(_agrees(summary, stored.get(key), checked) for key, summary in chosen.items()) else None
+
+
+class FolderSummaries:
+    """The summaries of a folder's numeric features, built from the data rows its inspection reads
+    (`inspect_dataset(rows_read=...)`), so that an added folder is not read again for them; a batch that
+    cannot be summarised leaves none (derived data: the version is then read in full, as before)."""
+
+    def __init__(self, features: Mapping[str, Mapping], scratch: Path) -> None:
+        self._dtypes = {key: features[key]["dtype"] for key in S.numeric_features(features)}
+        self._values = FrameValues(scratch)  # spilled past its budget, as an operation's are
+        self._failed = False
+
+    def __call__(self, frame) -> None:
+        from flywheel.tables import column_values
+
+        if self._failed:
+            return
+        try:
+            for key, dtype in self._dtypes.items():
+                self._values.add(key, column_values(frame[key]).astype(dtype, copy=False))
+        except (KeyError, TypeError, ValueError, OSError):
+            self._failed = True
+
+    def save(self, store: Store, version: Version) -> None:
+        if not self._failed:
+            try:
+                self._values.statistics()
+            except (ValueError, OSError):
+                return
+            save_summaries(store, version, self._values.summaries)
+
+    def __enter__(self) -> FolderSummaries:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._values.close()
 
 
 def _summary(arrays, position: int) -> FeatureSummary:
@@ -79,15 +122,24 @@ def _summary(arrays, position: int) -> FeatureSummary:
                           **{name: arrays[f"{position}.{name}"] for name in _ARRAYS})
 
 
-def _agrees(summary: FeatureSummary, stored: dict | None) -> bool:
-    """Whether the summary gives the statistics the version stores (min, max, count and quantiles exactly:
-    they come from the same histograms)."""
+EXACT_STATS = ("min", "max", "count", "q01", "q50", "q99")  # from the same histograms as the summary's
+ADDED_STATS = ("min", "max", "count")
+
+
+def _agrees(summary: FeatureSummary, stored: dict | None, checked: tuple[str, ...]) -> bool:
+    """Whether the summary gives the `checked` statistics the version stores, exactly; min and max in the
+    feature's dtype (LeRobot's recorder keeps a float32 feature's timestamps in float64 for its statistics)."""
     if not stored:
         return False
     found = summary.statistics()
+
+    def stored_values(stat: str) -> np.ndarray:
+        values = np.asarray(stored[stat])
+        return values.astype(summary.dtype) if stat in ("min", "max") else values
+
     try:
         return all(np.array_equal(np.asarray(found[stat], dtype=np.float64).reshape(-1),
-                                  np.asarray(stored[stat], dtype=np.float64).reshape(-1))
-                   for stat in ("min", "max", "count", "q01", "q50", "q99"))
+                                  stored_values(stat).astype(np.float64).reshape(-1))
+                   for stat in checked)
     except (KeyError, ValueError):
         return False

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from flywheel.algebra.summary_cache import FolderSummaries
 from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import InvalidDatasetError
 from flywheel.lerobot_format import inspect_dataset, read_info
@@ -53,16 +54,19 @@ def add_dataset(
                         raise disk_full(store.root, doing=f"adding {source}") from None
                     raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
         # validate the bytes we keep, not the source, which may change under us
-        scan = inspect_dataset(area.path, shown_as=source)
-        rewrite_metadata(area, scan.episodes)
-        result = commit(
-            store,
-            area,
-            name,
-            summary=scan.summary,
-            episodes=scan.episodes,
-            lineage=Lineage(operation="add", params={"source": str(source)}, message=message, user=user),
-        )
+        with FolderSummaries(read_info(area.path, shown_as=source)["features"], store.layout.staging) as summaries:
+            scan = inspect_dataset(area.path, shown_as=source, rows_read=summaries)
+            rewrite_metadata(area, scan.episodes)
+            result = commit(
+                store,
+                area,
+                name,
+                summary=scan.summary,
+                episodes=scan.episodes,
+                lineage=Lineage(operation="add", params={"source": str(source)}, message=message, user=user),
+            )
+            if result.created:
+                summaries.save(store, result.version)
     for tag in tags:
         tag_version(store, str(result.version.key), tag)
     if tags:

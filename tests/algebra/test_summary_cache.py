@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flywheel import tables
@@ -109,7 +110,7 @@ def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, d
     from flywheel.algebra.merge import merge_versions
 
     store = algebra_store
-    merged = merge_versions(store, ["D_a", "D_b"], into="D_ab").commit.version  # D_a was added as is: no summary
+    merged = merge_versions(store, ["D_a", "D_b"], into="D_ab").commit.version
     data_reads.clear()
     kept = filter_version(store, "D_ab", where="true", into="D_kept").version
     assert _stored_data_reads(store, merged, data_reads) == []
@@ -167,13 +168,43 @@ def test_a_missing_data_file_of_the_version_is_named_as_before(store, sample_sou
 
 
 def test_a_data_file_linked_as_the_operation_read_it_is_not_read_again_at_registration(algebra_store, data_reads):
-    """D_a was added (LeRobot's statistics, no summary), so the merge reads its file, finds its rows as stored
-    and links it; registration trusts that count rather than reading the file a second time."""
+    """Without D_a's summary the merge reads its file, finds its rows as stored and links it; registration
+    trusts that count rather than reading the file a second time."""
     from flywheel.algebra.merge import merge_versions
 
     store = algebra_store
     first = store.resolve("D_a")
+    summary_path(store, first).unlink()
     data_reads.clear()
     merged = merge_versions(store, ["D_a", "D_b"], into="M").commit.version
     assert len(_stored_data_reads(store, first, data_reads)) == 1
     assert merged.summary.episodes == 5
+
+
+def test_an_added_folder_is_summarised_and_the_first_append_reads_none_of_it(store, sample_source, tmp_path,
+                                                                             data_reads, assert_stats):
+    import json
+
+    from flywheel.store.add import add_dataset
+
+    added = add_dataset(store, "D", sample_source).version
+    stored = json.loads((store.path(added) / "meta" / "stats.json").read_text())
+    summaries = load_summaries(store, added, NUMERIC)
+    found = summaries["observation.state"].statistics()
+    # LeRobot's stats.json averages its episodes' quantiles, so only min, max and count are checked
+    assert not all(np.allclose(found[q], stored["observation.state"][q]) for q in ("q01", "q50", "q99"))
+    data_reads.clear()
+    _append(store, sample_source, tmp_path, "again")
+    assert _stored_data_reads(store, added, data_reads) == []
+    assert_stats(store, "D@v2")
+
+
+def test_an_added_folder_s_summary_that_disagrees_on_min_max_or_count_is_not_used(store, sample_source):
+    from flywheel.store.add import add_dataset
+
+    added = add_dataset(store, "D", sample_source).version
+    summaries = load_summaries(store, added, NUMERIC)
+    state = summaries["observation.state"]
+    for change in ({"high": state.high + 1e-3}, {"frames": state.frames + 1, "rows": state.rows + 1}):
+        save_summaries(store, added, {**summaries, "observation.state": type(state)(**{**state.__dict__, **change})})
+        assert load_summaries(store, added, NUMERIC) is None

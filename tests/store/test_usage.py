@@ -35,12 +35,16 @@ def test_gc_frees_the_frames_decoded_for_versions_no_longer_stored(algebra_store
     from flywheel.train.frames import cached_frames
 
     store = algebra_store
+    summaries = dict(store.layout.cache_entries())  # each added version's statistics summary
+    assert set(summaries) == {store.resolve("D_a").id, store.resolve("D_b").id}
     for name in ("D_a", "D_b"):  # what training decodes once per version and keeps
         version = store.resolve(name)
         cached_frames(SourceVersion(store, version), "observation.images.wrist", size=16, cache_root=store.cache,
                       cache_id=version.id)
-    (kept, _), (gone, gone_folder) = sorted(store.layout.cache_entries(), key=lambda e: e[0] != store.resolve("D_a").id)
-    gone_bytes = sum(p.stat().st_size for p in gone_folder.rglob("*") if p.is_file())
+    frames = [entry for entry in store.layout.cache_entries() if entry[1] not in summaries.values()]
+    (kept, _), (gone, gone_folder) = sorted(frames, key=lambda e: e[0] != store.resolve("D_a").id)
+    gone_bytes = sum(p.stat().st_size for folder in (gone_folder, summaries[gone])
+                     for p in folder.rglob("*") if p.is_file())
     assert kept == store.resolve("D_a").id and gone == store.resolve("D_b").id and gone_bytes > 0
     remove_version(store, "D_b")
     usage = disk_usage(store)
@@ -48,6 +52,6 @@ def test_gc_frees_the_frames_decoded_for_versions_no_longer_stored(algebra_store
     code, out, _ = cli("--store", str(store.root), "datasets", "du")
     assert code == 0 and "of them of removed versions (gc frees those)" in out
     report = collect_garbage(store)  # the frames stayed behind every rm and gc before
-    assert (report.cache_entries, report.cache_bytes) == (1, gone_bytes) and not gone_folder.exists()
-    assert [version_id for version_id, _ in store.layout.cache_entries()] == [kept]
+    assert (report.cache_entries, report.cache_bytes) == (2, gone_bytes) and not gone_folder.exists()
+    assert [version_id for version_id, _ in store.layout.cache_entries()] == [kept, kept]
     assert disk_usage(store).stale_cache_bytes == 0
