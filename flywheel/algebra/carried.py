@@ -81,7 +81,7 @@ def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: floa
     files = _data_files(source, count)
     if files is None or any(relative != output_path(i) for i, relative in enumerate(files)):
         return None
-    if not all((source.root / relative).is_file() for relative in files):  # read, and named, as before
+    if not all(_as_registered(source, relative) for relative in files):  # read, and named, as before
         return None
     summaries = load_summaries(source.store, source.version, numeric)
     if summaries is None:
@@ -92,6 +92,16 @@ def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: floa
         file_rows[relative] = file_rows.get(relative, 0) + int(source.episodes[episode]["length"])
     return CarriedVersion(source=source, episodes=count, files=files, file_rows=file_rows,
                           frames=int(source.episodes[count - 1]["dataset_to_index"]), summaries=summaries)
+
+
+def _as_registered(source: SourceVersion, relative: str) -> bool:
+    """Whether the file is there at the size its registration recorded: a missing, truncated or replaced file
+    is not linked into another version unread."""
+    entry = source.files.get(relative)
+    try:
+        return entry is not None and (source.root / relative).stat().st_size == entry.size
+    except OSError:
+        return False
 
 
 def _data_files(source: SourceVersion, count: int) -> list[str] | None:

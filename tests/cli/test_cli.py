@@ -178,16 +178,16 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
     for args in READ_DATA:
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         assert "HEAVY=av,pandas\n" in done.stderr, (args, done.stderr)
-    # adding, checking, comparing and exporting read tables and videos, but need nothing of torch (6 s here)
-    for args in (["datasets", "add", "D_two", str(other_source)], ["datasets", "verify"], ["diff", "D_uni", "D_two"],
-                 ["datasets", "export", "D_uni", str(workspace / "out")]):
+    # checking, comparing and exporting read tables and videos, but need nothing of torch (6 s here)
+    assert flywheel_process("datasets", "add", "D_two", str(other_source), cwd=workspace).returncode == 0
+    for args in (["datasets", "verify"], ["diff", "D_uni", "D_two"], ["datasets", "export", "D_uni", str(workspace / "out")]):
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         heavy = done.stderr.rpartition("HEAVY=")[2].strip().split(",")
         assert done.returncode == 0 and "torch" not in heavy and "lerobot" not in heavy, (args, done.stderr)
-    # deriving versions uses LeRobot's statistics code, but not the 4 s of torch, torchvision and HF datasets its
-    # sibling module lerobot.datasets.utils imports (flywheel.lerobot_stats)
-    for args in (["merge", "D_uni", "D_two", "--into", "D_m"], ["filter", "D_m", "--where", "episode_index > 0",
-                                                              "--into", "D_f"],
+    # adding (its statistics summary) and deriving versions use LeRobot's statistics code, but not the 4 s of
+    # torch, torchvision and HF datasets its sibling module lerobot.datasets.utils imports (flywheel.lerobot_stats)
+    for args in (["datasets", "add", "D_three", str(other_source)], ["merge", "D_uni", "D_two", "--into", "D_m"],
+                 ["filter", "D_m", "--where", "episode_index > 0", "--into", "D_f"],
                  ["split", "D_m", "--into", "D_s1=0.5", "--into", "D_s2=0.5"],
                  ["trim", "D_m", "--episode", "0", "--frames", "2:6", "--into", "D_t"],
                  ["resample", "D_m", "--fps", "15", "--into", "D_r"],
