@@ -102,7 +102,7 @@ def inspect_dataset(
     already knows them, as dataset operations do for episodes whose bytes they carried over unchanged.
     `linked_rows` gives the rows of data files linked from a stored version, counted when it was
     registered or as the operation read it: such a file is not read again when the episodes expect just
-    that many. `rows_read` is given each Arrow-backed batch of data rows (every column) read for the hashes.
+    that many. `rows_read` is given each batch of data rows read for the hashes (a `RowBatch`: every column).
     """
     info = read_info(root, shown_as=shown_as)
     paths = _Paths(root, shown_as)
@@ -247,17 +247,47 @@ def _hash_data_rows(paths: _Paths, relative: str, digests, rows_read: Callable[[
     return len(codes)
 
 
+class RowBatch(Mapping):
+    """A batch of a data file's rows (Arrow-backed), each numeric column converted to one dense array once, when
+    first asked for, and kept until `take`n."""
+
+    def __init__(self, frame) -> None:
+        self._frame = frame
+        self._converted: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        values = self._converted.get(column)
+        if values is None:
+            values = column_values(self._frame[column])
+            if values.dtype != object:
+                self._converted[column] = values
+        return values
+
+    def take(self, column: str) -> np.ndarray:
+        """The column's values, forgotten here (the hashing goes a column at a time to bound memory)."""
+        values = self[column]
+        self._converted.pop(column, None)
+        return values
+
+    def __iter__(self):
+        return iter(self._frame.columns)
+
+    def __len__(self) -> int:
+        return len(self._frame.columns)
+
+
 def _hash_episode_rows(paths: _Paths, relative: str, digests, filters, rows_read=None) -> int:
     """`_hash_data_rows` over the rows `filters` keep (all: None); how many rows they were."""
     frame = _read_parquet(paths, relative, arrow_backed=True, filters=filters)
+    batch = RowBatch(frame)
     if rows_read is not None:
-        rows_read(frame)
-    codes = column_values(frame["episode_index"])
+        rows_read(batch)
+    codes = batch.take("episode_index")
     order = np.argsort(codes, kind="stable")  # each episode's rows in file order, episodes ascending
     episodes, starts = np.unique(codes[order], return_index=True)
     bounds = list(zip(episodes.tolist(), starts.tolist(), [*starts[1:].tolist(), len(order)]))
     for column in sorted(c for c in frame.columns if c not in POSITIONAL_COLUMNS):
-        values = column_values(frame[column])
+        values = batch.take(column)
         cells = None
         if values.dtype == object:  # strings, image structs: as pandas reads them
             cells = _read_parquet(paths, relative, columns=[column], dense_rows=False, filters=filters)[column]

@@ -89,14 +89,12 @@ class FolderSummaries:
         self._values = FrameValues(scratch)  # spilled past its budget, as an operation's are
         self._failed = False
 
-    def __call__(self, frame) -> None:
-        from flywheel.tables import column_values
-
+    def __call__(self, rows: Mapping[str, np.ndarray]) -> None:
         if self._failed:
             return
         try:
             for key, dtype in self._dtypes.items():
-                self._values.add(key, column_values(frame[key]).astype(dtype, copy=False))
+                self._values.add(key, rows[key].astype(dtype, copy=False))
         except (KeyError, TypeError, ValueError, OSError):
             self._failed = True
 

@@ -208,3 +208,15 @@ def test_an_added_folder_s_summary_that_disagrees_on_min_max_or_count_is_not_use
     for change in ({"high": state.high + 1e-3}, {"frames": state.frames + 1, "rows": state.rows + 1}):
         save_summaries(store, added, {**summaries, "observation.state": type(state)(**{**state.__dict__, **change})})
         assert load_summaries(store, added, NUMERIC) is None
+
+
+def test_a_folder_whose_rows_cannot_be_summarised_is_added_without_a_summary(store, sample_source, monkeypatch):
+    from flywheel.algebra import summary_cache
+    from flywheel.store.add import add_dataset
+
+    def ragged(self, key, values):
+        raise ValueError(f"{key}: ragged cells")
+
+    monkeypatch.setattr(summary_cache.FrameValues, "add", ragged)
+    added = add_dataset(store, "D", sample_source).version
+    assert added.summary.episodes == 2 and not summary_path(store, added).exists()
