@@ -94,7 +94,7 @@ class DatasetScan:
 
 def inspect_dataset(
     root: Path, *, shown_as: Path | None = None, content_hashes: Mapping[int, str] | None = None,
-    linked_rows: Mapping[str, int] | None = None, rows_read: Callable[[Any], None] | None = None,
+    linked_rows: Mapping[str, int] | None = None, rows_read: Callable[[RowBatch], None] | None = None,
 ) -> DatasetScan:
     """Validate every file a LeRobot loader will read; summarise the dataset and its episodes.
 
@@ -201,7 +201,7 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests, *,
-                      linked_rows: Mapping[str, int], rows_read: Callable[[Any], None] | None) -> None:
+                      linked_rows: Mapping[str, int], rows_read: Callable[[RowBatch], None] | None) -> None:
     expected: dict[str, int] = defaultdict(int)
     for episode in episodes:
         relative = info["data_path"].format(
@@ -227,7 +227,7 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
             raise InvalidDatasetError(f"{paths.show(relative)}: not referenced by any episode; remove it")
 
 
-def _hash_data_rows(paths: _Paths, relative: str, digests, rows_read: Callable[[Any], None] | None = None) -> int:
+def _hash_data_rows(paths: _Paths, relative: str, digests, rows_read: Callable[[RowBatch], None] | None = None) -> int:
     """Feed each episode's rows into its digest: every column but the positional indices, in a fixed order;
     returns how many rows the file holds.
 

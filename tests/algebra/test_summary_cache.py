@@ -110,7 +110,11 @@ def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, d
     from flywheel.algebra.merge import merge_versions
 
     store = algebra_store
+    data_reads.clear()
     merged = merge_versions(store, ["D_a", "D_b"], into="D_ab").commit.version
+    # D_a is carried through its add's summary: only the columns D_b's values take out of its range are read
+    assert all(columns is not None for _, columns in _stored_data_reads(store, store.resolve("D_a"), data_reads))
+    assert_stats(store, "D_ab")
     data_reads.clear()
     kept = filter_version(store, "D_ab", where="true", into="D_kept").version
     assert _stored_data_reads(store, merged, data_reads) == []
