@@ -15,8 +15,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from functools import cached_property
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from flywheel import __version__
 from flywheel.errors import ConflictError, IntegrityError
@@ -45,6 +44,7 @@ class StagingArea:
     known: dict[str, FileEntry] = field(default_factory=dict)
     hashing: dict[str, Future] = field(default_factory=dict)
     _hasher: ThreadPoolExecutor | None = None
+    _folders_made: set[Path] = field(default_factory=set)
 
     def ingest(self, source: Path, relative: str, *, advance: Advance | None = None,
                expected: str | None = None) -> FileEntry:
@@ -103,16 +103,16 @@ class StagingArea:
         self.hashing.clear()
 
     def _target(self, relative: str) -> Path:
-        target = (self.path / relative).resolve()
-        if not target.is_relative_to(self._resolved_path):
+        """Where `relative` goes, its folder made. Checked by its parts, not resolved: the area is private and
+        holds no links to folders (copies and hard links only), and an append links thousands of files."""
+        parts = PurePosixPath(relative).parts
+        if not parts or parts[0] == "/" or ".." in parts:
             raise ValueError(f"{relative!r} points outside the version folder")
-        target.parent.mkdir(parents=True, exist_ok=True)
+        target = self.path.joinpath(*parts)
+        if target.parent not in self._folders_made:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            self._folders_made.add(target.parent)
         return target
-
-    @cached_property
-    def _resolved_path(self) -> Path:
-        """The folder, resolved once (an append links thousands of files into it)."""
-        return self.path.resolve()
 
     def _remember(self, relative: str, sha256: str, size: int) -> FileEntry:
         entry = FileEntry(relative, sha256, size)

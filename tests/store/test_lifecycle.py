@@ -158,3 +158,15 @@ def test_an_exported_version_re_added_keeps_its_episode_metadata(store, sample_s
     again = add_dataset(store, "D_elsewhere", exported).version
     assert again.id == edited.id
     assert store.catalog.episodes(again.key)[1].metadata == {"source": "external", "success": True, "operator": "ana"}
+
+
+@pytest.mark.parametrize("relative", ["../outside.parquet", "data/../../outside.parquet", "/tmp/outside.parquet", ""])
+def test_a_staged_file_cannot_be_placed_outside_the_version_folder(store, sample_source, relative):
+    source = sample_source / "meta" / "info.json"
+    with staging(store) as area:
+        with pytest.raises(ValueError, match="points outside the version folder"):
+            area.ingest(source, relative)
+        area.ingest(source, "meta/info.json")
+        area.link_file(area.path / "meta" / "info.json", "meta/deeper/again.json")
+        assert (area.path / "meta" / "deeper" / "again.json").samefile(area.path / "meta" / "info.json")
+    assert not (store.root.parent / "outside.parquet").exists()
