@@ -11,17 +11,26 @@ from flywheel.algebra.stats import numeric_stats
 
 
 def assert_same_stats(found: dict, frames: np.ndarray) -> None:
-    """Min, max, count and the histogram quantiles as one pass gives them; mean and std those of the values
-    (one pass accumulates float32 data in float32, and agrees to about 1e-4)."""
+    """Min, max, count and the histogram quantiles as one pass gives them; mean and std those of the values.
+
+    One pass accumulates float32 data in float32 and takes the variance as E[x²] - E[x]², so it agrees on
+    the mean to about 1e-4 and on the variance to float32's precision of E[x²] (a channel whose spread is
+    small beside its mean loses most of its std's digits there)."""
     expected = numeric_stats(frames)
     assert found.keys() == expected.keys()
     channels = frames.reshape(-1, frames.shape[-1] if frames.ndim > 1 else 1).astype(np.float64)
     truth = {"mean": channels.mean(axis=0), "std": channels.std(axis=0)}
+    second_moment = np.reshape((channels * channels).mean(axis=0), np.shape(expected["std"]))
     for stat, value in expected.items():
         assert np.shape(found[stat]) == np.shape(value), stat
         if stat in truth:
             np.testing.assert_allclose(np.reshape(found[stat], -1), truth[stat], rtol=1e-9, atol=1e-12, err_msg=stat)
+        if stat == "mean":
             np.testing.assert_allclose(found[stat], value, rtol=1e-4, atol=1e-6, err_msg=stat)
+        elif stat == "std":
+            variance, one_pass = (np.square(np.asarray(v, dtype=np.float64)) for v in (found[stat], value))
+            rounding = 64 * np.finfo(np.float32).eps * second_moment if frames.dtype == np.float32 else 1e-12
+            assert np.all(np.abs(variance - one_pass) <= 1e-4 * variance + rounding), (stat, variance, one_pass)
         else:
             np.testing.assert_array_equal(found[stat], value, err_msg=stat)
 
@@ -155,16 +164,16 @@ def test_values_after_a_base_summary_read_the_base_again_only_when_outside_its_r
     added = rng.uniform(0.2, 0.8 if within else 1.5, (25, 5, 3)).astype(np.float32)
     read = []
 
-    def base_values(key):
-        read.append(key)
-        yield base[:15]
-        yield base[15:]
+    def base_values(keys):
+        read.append(keys)
+        yield {"force": base[:15]}
+        yield {"force": base[15:]}
 
     with FrameValues(tmp_path, base={"force": _summary_of(tmp_path, base)}, base_values=base_values) as values:
         values.add("force", added)
         found = values.statistics()["force"]
         extended = values.summaries["force"]
-    assert read == ([] if within else ["force"])
+    assert read == ([] if within else [["force"]])
     if within:
         assert_same_stats(found, np.concatenate([base, added]))
     else:  # one pass over the base's values read again and the added ones
