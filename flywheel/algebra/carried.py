@@ -26,19 +26,25 @@ class CarriedVersion:
     summaries: dict[str, FeatureSummary]
     file_rows: dict[str, int]  # the rows each of its data files holds, as its registration counted them
 
-    def values(self, key: str) -> Iterator[np.ndarray]:
-        """The version's values of one numeric feature, in the feature's dtype: positions from its episode table
-        (they grow with every append, so they are what most often needs them), the rest a data file at a time."""
+    def values(self, keys: list[str]) -> Iterator[dict[str, np.ndarray]]:
+        """The version's values of some numeric features, each in its dtype: positions from its episode table
+        (they grow with every append, so they are what most often needs them), the rest read together, a data
+        file at a time."""
         from flywheel.tables import column_values, read_arrow_backed
 
-        dtype = self.source.info["features"][key]["dtype"]
-        positional = self._positional(key)
-        if positional is not None:
-            yield positional.astype(dtype, copy=False)
+        features = self.source.info["features"]
+        stored = []
+        for key in keys:
+            positional = self._positional(key)
+            if positional is None:
+                stored.append(key)
+            else:
+                yield {key: positional.astype(features[key]["dtype"], copy=False)}
+        if not stored:
             return
         for relative in self.files:
-            table = read_arrow_backed(self.source.root / relative, columns=[key])
-            yield column_values(table[key]).astype(dtype, copy=False)
+            table = read_arrow_backed(self.source.root / relative, columns=stored)
+            yield {key: column_values(table[key]).astype(features[key]["dtype"], copy=False) for key in stored}
 
     def _positional(self, key: str) -> np.ndarray | None:
         """A positional column as the version's episodes determine it; None for any other (or a task_index

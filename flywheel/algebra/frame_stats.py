@@ -108,7 +108,7 @@ def _bool_histograms_quiet() -> Iterator[None]:
         yield
 
 
-BaseValues = Callable[[str], Iterable[np.ndarray]]
+BaseValues = Callable[[list[str]], Iterable[Mapping[str, np.ndarray]]]
 
 
 class FrameValues:
@@ -116,8 +116,8 @@ class FrameValues:
     folder under which values past the memory budget are spilled (removed by `close`).
 
     With `base`, the values added follow frames summarised there (a version appended to, not read);
-    `base_values(key)` reads those frames' values of one feature, for a feature the summary cannot be
-    extended with. `statistics()` leaves each feature's summary in `summaries`.
+    `base_values(keys)` reads those frames' values of the features the summaries cannot be extended with,
+    all in one pass (a part at a time: each part maps some of the keys to their next values). `statistics()` leaves each feature's summary in `summaries`.
     """
 
     def __init__(self, scratch: Path, *, budget_bytes: int | None = None, chunk_bytes: int | None = None,
@@ -146,21 +146,23 @@ class FrameValues:
 
     def statistics(self) -> dict[str, dict[str, np.ndarray]]:
         """LeRobot's statistics of each feature over all its frames."""
-        found = {}
+        found: dict[str, tuple[dict[str, np.ndarray], FeatureSummary | None]] = {}
+        read_again = []
         for key in self.keys():
             if key in self._base:
                 summary = self._extend_base(key)
                 if summary is None:
-                    found[key], summary = self._with_base_values(key)
-                else:
-                    found[key] = summary.statistics()
+                    read_again.append(key)
+                    continue
+                found[key] = summary.statistics(), summary
             elif key in self._spilled:
-                found[key], summary = _two_pass_stats(self._spilled[key], self._chunk_bytes)
+                found[key] = _two_pass_stats(self._spilled[key], self._chunk_bytes)
             else:
-                found[key], summary = _one_pass_stats(np.concatenate(self._held[key]))
-            if summary is not None:
-                self.summaries[key] = summary
-        return found
+                found[key] = _one_pass_stats(np.concatenate(self._held[key]))
+        if read_again:
+            found.update(self._with_base_values(read_again))
+        self.summaries.update({key: summary for key, (_, summary) in found.items() if summary is not None})
+        return {key: found[key][0] for key in self.keys()}
 
     def keys(self) -> list[str]:
         keys = [*self._base, *self._held]
@@ -183,16 +185,19 @@ class FrameValues:
                 return None
         return summary
 
-    def _with_base_values(self, key: str) -> tuple[dict[str, np.ndarray], FeatureSummary | None]:
+    def _with_base_values(self, keys: list[str]) -> dict[str, tuple[dict[str, np.ndarray], FeatureSummary | None]]:
+        """The statistics of `keys` over the base's values, read again in one pass, and the values added."""
         if self._base_values is None:
-            raise ValueError(f"{key}: the frames summarised cannot be read again")
+            raise ValueError(f"{', '.join(keys)}: the frames summarised cannot be read again")
         with FrameValues(self._scratch_parent, budget_bytes=self._budget, chunk_bytes=self._chunk_bytes) as again:
-            for values in self._base_values(key):
-                again.add(key, values)
-            for values in self._added(key):
-                again.add(key, values)
-            stats = again.statistics()[key]
-            return stats, again.summaries.get(key)
+            for part in self._base_values(keys):
+                for key, values in part.items():
+                    again.add(key, values)
+            for key in keys:
+                for values in self._added(key):
+                    again.add(key, values)
+            stats = again.statistics()
+            return {key: (stats[key], again.summaries.get(key)) for key in keys}
 
     @property
     def spilled(self) -> bool:

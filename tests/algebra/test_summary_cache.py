@@ -83,10 +83,8 @@ def test_an_append_outside_the_range_reads_the_version_s_values_of_those_feature
     data_reads.clear()
     _append(store, later, tmp_path, "later")
     read = [columns for _, columns in _stored_data_reads(store, first, data_reads)]
-    # one column at a time, each once, and never the positions: the episode table gives them
-    assert read and all(columns is not None and len(columns) == 1 for columns in read)
-    read = [columns[0] for columns in read]
-    assert len(set(read)) == len(read) and not set(read) & set(POSITIONAL)
+    # the features out of range read together, once, and never the positions: the episode table gives them
+    assert len(read) == 1 and read[0] and not set(read[0]) & set(POSITIONAL)
     assert_stats(store, "D@v2")
 
 
