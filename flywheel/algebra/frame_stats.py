@@ -117,7 +117,8 @@ class FrameValues:
 
     With `base`, the values added follow frames summarised there (a version appended to, not read);
     `base_values(keys)` reads those frames' values of the features the summaries cannot be extended with,
-    all in one pass (a part at a time: each part maps some of the keys to their next values). `statistics()` leaves each feature's summary in `summaries`.
+    all in one pass (a part at a time: each part maps some of the keys to their next values).
+    `statistics()` leaves each feature's summary in `summaries`.
     """
 
     def __init__(self, scratch: Path, *, budget_bytes: int | None = None, chunk_bytes: int | None = None,
