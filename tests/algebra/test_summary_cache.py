@@ -222,3 +222,20 @@ def test_a_folder_whose_rows_cannot_be_summarised_is_added_without_a_summary(sto
     monkeypatch.setattr(summary_cache.FrameValues, "add", ragged)
     added = add_dataset(store, "D", sample_source).version
     assert added.summary.episodes == 2 and not summary_path(store, added).exists()
+
+
+def test_an_added_file_hashed_a_range_of_episodes_at_a_time_gives_the_same_summary(store, sample_source, tmp_path,
+                                                                                   monkeypatch):
+    from flywheel import lerobot_format
+    from flywheel.store.add import add_dataset
+    from flywheel.store.store import Store
+
+    whole = load_summaries(store, add_dataset(store, "D", sample_source).version, NUMERIC)
+    monkeypatch.setattr(lerobot_format, "HASH_READ_BYTES", 1)  # an episode per read
+    with Store.open(tmp_path / "other") as other:
+        other.progress = False
+        ranged = load_summaries(other, add_dataset(other, "D", sample_source).version, NUMERIC)
+    assert ranged is not None and ranged.keys() == whole.keys()
+    for key, summary in whole.items():
+        for stat, value in summary.statistics().items():
+            np.testing.assert_array_equal(ranged[key].statistics()[stat], value, err_msg=f"{key} {stat}")
