@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -49,21 +50,32 @@ class CarriedVersion:
     def _positional(self, key: str) -> np.ndarray | None:
         """A positional column as the version's episodes determine it; None for any other (or a task_index
         that episodes with several tasks leave to the rows)."""
-        rows = [self.source.episodes[episode] for episode in range(self.episodes)]
-        lengths = np.array([int(row["length"]) for row in rows], dtype=np.int64)
-        frame_index = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
         if key == "index":
             return np.arange(self.frames, dtype=np.int64)
         if key == "episode_index":
-            return np.repeat(np.arange(self.episodes, dtype=np.int64), lengths)
+            return np.repeat(np.arange(self.episodes, dtype=np.int64), self._lengths)
         if key == "frame_index":
-            return frame_index
+            return self._frame_index
         if key == "timestamp":  # as the writer renumbers them; a linked file's were checked equal to these
-            return (frame_index / float(self.source.info["fps"])).astype(np.float32)
-        if key == "task_index" and all(len(row["tasks"]) == 1 for row in rows):
+            return (self._frame_index / float(self.source.info["fps"])).astype(np.float32)
+        if key == "task_index" and all(len(row["tasks"]) == 1 for row in self._rows):
             tasks = self.source.tasks
-            return np.repeat(np.array([tasks.index(str(row["tasks"][0])) for row in rows], dtype=np.int64), lengths)
+            return np.repeat(np.array([tasks.index(str(row["tasks"][0])) for row in self._rows], dtype=np.int64),
+                             self._lengths)
         return None
+
+    @cached_property
+    def _rows(self) -> list[Any]:
+        return [self.source.episodes[episode] for episode in range(self.episodes)]
+
+    @cached_property
+    def _lengths(self) -> np.ndarray:
+        return np.array([int(row["length"]) for row in self._rows], dtype=np.int64)
+
+    @cached_property
+    def _frame_index(self) -> np.ndarray:
+        starts = np.cumsum(self._lengths) - self._lengths
+        return np.arange(int(self._lengths.sum()), dtype=np.int64) - np.repeat(starts, self._lengths)
 
 
 def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: float, frame_step: int,
