@@ -200,14 +200,14 @@ def write_episode_files(root: Path, *, info: dict[str, Any], tasks: list[str], e
         root / "meta" / "tasks.parquet")
     global_stats = dict(numeric_stats) if numeric_stats is not None else numeric.statistics()
     global_stats.update({key: S.pooled(stats) for key, stats in video_stats.items()})
-    _write_json(S.to_jsonable(global_stats), root / "meta" / "stats.json")
+    write_json(S.to_jsonable(global_stats), root / "meta" / "stats.json")
     total_frames = int(np.asarray(episodes["length"]).sum())
     info.update({"fps": fps, "total_episodes": len(episodes), "total_frames": total_frames,
                  "total_tasks": len(tasks), "splits": {"train": f"0:{len(episodes)}"}})
-    _write_json(info, root / "meta" / "info.json")
+    write_json(info, root / "meta" / "info.json")
 
 
-def _write_json(data: dict[str, Any], path: Path) -> None:
+def write_json(data: dict[str, Any], path: Path) -> None:
     """As LeRobot writes its metadata: four-space indents, non-ASCII kept as is (here always as UTF-8)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", encoding="utf-8") as stream:

@@ -8,8 +8,11 @@ from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 from flywheel.algebra.derive import known_fields, matching
+from flywheel.algebra.edit_stats import EDIT_OPERATION, STATS_FILE, kept_statistics
 from flywheel.algebra.expr import FIELD_NAME_RULE, is_field_name
 from flywheel.algebra.source import SourceVersion
+from flywheel.algebra.summary_cache import save_summaries
+from flywheel.dataset_files import write_json
 from flywheel.episode_meta import METADATA_FILE, checked_value
 from flywheel.errors import UsageError
 from flywheel.store.records import BUILTIN_EPISODE_FIELDS, EpisodeRecord, Lineage
@@ -72,7 +75,8 @@ def set_metadata(
     """A new version (of the same name unless `into`) whose listed episodes, or those `where` keeps, carry the
     new values.
 
-    Only the metadata file changes; every other file is shared with the source version.
+    Only the metadata file changes, and the statistics where the source's are LeRobot's averaged ones (an
+    added folder's: see `edit_stats`); every other file is shared with the source version.
     """
     source = SourceVersion(store, store.resolve(reference))
     if into is not None:
@@ -97,15 +101,20 @@ def set_metadata(
         return dataclasses.replace(record, metadata={**record.metadata, **checked})
 
     records = [edited(r) if r.index in episodes else r for r in sorted(source.records.values(), key=lambda r: r.index)]
+    kept = kept_statistics(store, source)
     with staging(store) as area:
         for entry in source.files.values():
-            if entry.path != METADATA_FILE:
+            if entry.path != METADATA_FILE and not (entry.path == STATS_FILE and kept.stats_json is not None):
                 area.link(entry)
+        if kept.stats_json is not None:
+            write_json(kept.stats_json, area.path / STATS_FILE)
         rewrite_metadata(area, records)
-        return commit(
+        result = commit(
             store, area, into or source.version.name, summary=source.version.summary, episodes=records,
-            lineage=Lineage(operation="episodes-set", message=message, user=user,
+            lineage=Lineage(operation=EDIT_OPERATION, message=message, user=user,
                             params={"source": str(source.version.key), "episodes": sorted(episodes), "where": where,
                                     "values": dict(values)}),
             parents=[source.version],
         )
+    save_summaries(store, result.version, kept.summaries)
+    return result

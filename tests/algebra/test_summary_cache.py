@@ -4,13 +4,10 @@ linked and its frames enter the global statistics through the summaries its writ
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from flywheel import tables
-from flywheel.algebra import writer
 from flywheel.algebra.append import WrittenPart, commit_episodes
 from flywheel.algebra.summary_cache import load_summaries, save_summaries, summary_path
 from flywheel.lerobot_format import inspect_dataset
@@ -22,28 +19,6 @@ NUMERIC = ["observation.state", "observation.effort", "observation.tactile.force
 POSITIONAL = ["timestamp", "frame_index", "episode_index", "index", "task_index"]
 
 
-@pytest.fixture
-def data_reads(monkeypatch):
-    """The parquet files read, by operations and by the validation at registration: (inode, the columns
-    read, None for all)."""
-    from flywheel import lerobot_format
-
-    read = []
-
-    def spying(original):
-        def spy(path, columns=None, **kwargs):
-            inode = Path(path).stat().st_ino if Path(path).exists() else None  # staged links share the store's
-            read.append((inode, columns))
-            return original(path, columns, **kwargs)
-        return spy
-
-    for name in ("read_arrow_backed", "read_parquet"):
-        spy = spying(getattr(tables, name))
-        for module in (tables, writer, lerobot_format):
-            monkeypatch.setattr(module, name, spy)
-    return read
-
-
 def _append(store, source, tmp_path, name: str):
     root = shutil.copytree(source, tmp_path / name)
     part = WrittenPart(root, [{"operator": name} for _ in inspect_dataset(root).episodes], name)
@@ -52,20 +27,14 @@ def _append(store, source, tmp_path, name: str):
                                lineage=Lineage(operation="collect")).version
 
 
-def _stored_data_reads(store, version, reads) -> list[tuple[int, list[str] | None]]:
-    """The reads of the version's data files, through its folder or through links staged from it."""
-    stored = {path.stat().st_ino for path in (store.path(version) / "data").rglob("*.parquet")}
-    return [(inode, columns) for inode, columns in reads if inode in stored]
-
-
 def test_an_append_within_the_version_s_range_reads_none_of_its_data(store, sample_source, other_source, tmp_path,
-                                                                     data_reads, assert_stats):
+                                                                     data_reads, stored_data_reads, assert_stats):
     first = _append(store, sample_source, tmp_path, "a")
     second = _append(store, other_source, tmp_path, "b")  # other values: the features out of range are read
     assert summary_path(store, first).is_file() and summary_path(store, second).is_file()
     data_reads.clear()
     third = _append(store, sample_source, tmp_path, "a2")  # a's frames again: within a ∪ b's range
-    assert _stored_data_reads(store, second, data_reads) == []
+    assert stored_data_reads(store, second, data_reads) == []
     assert third.summary.episodes == 7
     assert_stats(store, "D@v2")
     assert_stats(store, "D@v3")
@@ -76,19 +45,20 @@ def test_an_append_within_the_version_s_range_reads_none_of_its_data(store, samp
 
 @pytest.mark.parametrize("longer_later", [False, True])
 def test_an_append_outside_the_range_reads_the_version_s_values_of_those_features_only(
-        store, sample_source, other_source, tmp_path, data_reads, assert_stats, longer_later):
+        store, sample_source, other_source, tmp_path, data_reads, stored_data_reads, assert_stats, longer_later):
     # a: 2 episodes of 10 frames, b: 3 of 8; appended after b, a's frame indices and times leave b's range
     earlier, later = (other_source, sample_source) if longer_later else (sample_source, other_source)
     first = _append(store, earlier, tmp_path, "first")
     data_reads.clear()
     _append(store, later, tmp_path, "later")
-    read = [columns for _, columns in _stored_data_reads(store, first, data_reads)]
+    read = [columns for _, columns in stored_data_reads(store, first, data_reads)]
     # the features out of range read together, once, and never the positions: the episode table gives them
     assert len(read) == 1 and read[0] and not set(read[0]) & set(POSITIONAL)
     assert_stats(store, "D@v2")
 
 
-def test_a_summary_that_disagrees_with_stats_json_is_not_used(store, sample_source, tmp_path, data_reads, assert_stats):
+def test_a_summary_that_disagrees_with_stats_json_is_not_used(store, sample_source, tmp_path, data_reads,
+                                                              stored_data_reads, assert_stats):
     first = _append(store, sample_source, tmp_path, "a")
     summaries = load_summaries(store, first, NUMERIC)
     state = summaries["observation.state"]
@@ -99,11 +69,12 @@ def test_a_summary_that_disagrees_with_stats_json_is_not_used(store, sample_sour
     assert load_summaries(store, first, NUMERIC) is None
     data_reads.clear()
     _append(store, sample_source, tmp_path, "a2")
-    assert _stored_data_reads(store, first, data_reads)  # read as before
+    assert stored_data_reads(store, first, data_reads)  # read as before
     assert_stats(store, "D@v2")
 
 
-def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, data_reads, assert_stats):
+def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, data_reads, stored_data_reads,
+                                                                assert_stats):
     from flywheel.algebra.filter import filter_version
     from flywheel.algebra.merge import merge_versions
 
@@ -111,21 +82,22 @@ def test_a_merge_and_an_identity_filter_carry_their_first_input(algebra_store, d
     data_reads.clear()
     merged = merge_versions(store, ["D_a", "D_b"], into="D_ab").commit.version
     # D_a is carried through its add's summary: only the columns D_b's values take out of its range are read
-    assert all(columns is not None for _, columns in _stored_data_reads(store, store.resolve("D_a"), data_reads))
+    assert all(columns is not None for _, columns in stored_data_reads(store, store.resolve("D_a"), data_reads))
     assert_stats(store, "D_ab")
     data_reads.clear()
     kept = filter_version(store, "D_ab", where="true", into="D_kept").version
-    assert _stored_data_reads(store, merged, data_reads) == []
+    assert stored_data_reads(store, merged, data_reads) == []
     assert_stats(store, str(kept.key))
     data_reads.clear()
     # D_b's frames lie within D_ab's (D_kept links D_a's file, which a merge with D_a would read as D_a's)
     again = merge_versions(store, ["D_kept", "D_b"], into="D_again", keep_duplicates=True).commit.version
-    assert _stored_data_reads(store, kept, data_reads) == []
+    assert stored_data_reads(store, kept, data_reads) == []
     assert_stats(store, str(again.key))
     assert again.summary.episodes == 8
 
 
 def test_an_import_leaves_summaries_and_the_next_import_reads_none_of_the_version(store, tmp_path, data_reads,
+                                                                                  stored_data_reads,
                                                                                   assert_stats):
     from flywheel import sample_recordings
     from flywheel.importers.mapping import load_mapping
@@ -143,7 +115,7 @@ def test_an_import_leaves_summaries_and_the_next_import_reads_none_of_the_versio
     data_reads.clear()
     appended = import_recordings(store, recordings[2:], mapping, into="D_imp").commit.version
     assert appended.summary.episodes == 3
-    assert _stored_data_reads(store, first, data_reads) == []
+    assert stored_data_reads(store, first, data_reads) == []
     assert_stats(store, "D_imp")
 
 
@@ -169,7 +141,8 @@ def test_a_missing_data_file_of_the_version_is_named_as_before(store, sample_sou
     assert store.catalog.latest("D").key == version.key
 
 
-def test_a_data_file_linked_as_the_operation_read_it_is_not_read_again_at_registration(algebra_store, data_reads):
+def test_a_data_file_linked_as_the_operation_read_it_is_not_read_again_at_registration(algebra_store, data_reads,
+                                                                                       stored_data_reads):
     """Without D_a's summary the merge reads its file, finds its rows as stored and links it; registration
     trusts that count rather than reading the file a second time."""
     from flywheel.algebra.merge import merge_versions
@@ -179,12 +152,13 @@ def test_a_data_file_linked_as_the_operation_read_it_is_not_read_again_at_regist
     summary_path(store, first).unlink()
     data_reads.clear()
     merged = merge_versions(store, ["D_a", "D_b"], into="M").commit.version
-    assert len(_stored_data_reads(store, first, data_reads)) == 1
+    assert len(stored_data_reads(store, first, data_reads)) == 1
     assert merged.summary.episodes == 5
 
 
 def test_an_added_folder_is_summarised_and_the_first_append_reads_none_of_it(store, sample_source, tmp_path,
-                                                                             data_reads, assert_stats):
+                                                                             data_reads, stored_data_reads,
+                                                                             assert_stats):
     import json
 
     from flywheel.store.add import add_dataset
@@ -197,7 +171,7 @@ def test_an_added_folder_is_summarised_and_the_first_append_reads_none_of_it(sto
     assert not all(np.allclose(found[q], stored["observation.state"][q]) for q in ("q01", "q50", "q99"))
     data_reads.clear()
     _append(store, sample_source, tmp_path, "again")
-    assert _stored_data_reads(store, added, data_reads) == []
+    assert stored_data_reads(store, added, data_reads) == []
     assert_stats(store, "D@v2")
 
 
