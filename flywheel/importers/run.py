@@ -91,9 +91,10 @@ def _import_batch(store: Store, paths: list[Path], report: ImportReport, *, mapp
         try:
             _import_all(paths, writer, batch, known, latest=latest, into=into, mapping=mapping,
                         mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad, opening=opening)
-        finally:
+        except BaseException:
             for pending in digests.values():
                 pending.cancel()  # an error stops the hashing of files not reached
+            raise
         batch.episodes = writer.finalize()
         if batch.episodes:
             known.hash_the_rest()

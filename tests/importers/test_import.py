@@ -238,6 +238,37 @@ def test_a_copy_is_skipped_and_a_same_sized_edit_is_not(store, tmp_path, recordi
     assert again.commit is None and len(again.skipped) == 2
 
 
+def test_files_still_being_hashed_when_decoding_ends_are_waited_for(store, tmp_path, recordings, mapping_file, truth,
+                                                                    monkeypatch):
+    """Hashing runs behind decoding on a loaded machine; the import waits for it (it used to cancel the hashes not
+    yet started when decoding ended, and failed with CancelledError)."""
+    import hashlib
+    import threading
+
+    from flywheel.importers import run
+
+    decoded = threading.Event()
+    hash_file, import_all = run.recording_hash, run._import_all
+
+    def late_hash(path):
+        decoded.wait(timeout=30)
+        return hash_file(path)
+
+    def decoding(*args, **kwargs):
+        try:
+            return import_all(*args, **kwargs)
+        finally:
+            decoded.set()
+
+    monkeypatch.setattr(run, "recording_hash", late_hash)
+    monkeypatch.setattr(run, "_import_all", decoding)
+    files = [recordings[kind](tmp_path / f"scene{truth.suffix[kind]}") for kind in ("ros1", "mcap")]  # two sizes
+    report = import_recordings(store, [str(f) for f in files], load_mapping(mapping_file()), into="D_real")
+    assert report.imported == [str(f) for f in files]
+    assert [e.metadata["source_hash"] for e in store.catalog.episodes(report.commit.version.key)] == [
+        hashlib.sha256(f.read_bytes()).hexdigest() for f in files]
+
+
 def test_two_drivers_on_one_joint_states_topic_each_feed_their_named_joints(store, tmp_path, mapping_file, truth):
     from flywheel.sample_recordings import write_mcap
 
