@@ -72,7 +72,7 @@ def test_an_edit_of_a_version_our_writing_made_links_its_statistics_and_keeps_it
     merged = merge_versions(store, ["D_a", "D_b"], into="M").commit.version
     data_reads.clear()
     edited = set_metadata(store, "M", episodes=[2], values={"success": True}).version
-    assert data_reads == [] or stored_data_reads(store, merged, data_reads) == []
+    assert stored_data_reads(store, merged, data_reads) == []
     assert _stats_inode(store, edited) == _stats_inode(store, merged)
     assert stats_origin(store, edited) == merged
     assert load_summaries(store, edited, NUMERIC) is not None
