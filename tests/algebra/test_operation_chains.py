@@ -387,8 +387,15 @@ SOURCE_PAIRS = {
     "several files": lambda request: request.getfixturevalue("multi_file_sources"),
     # the camera as images in the data files (use_videos=False)
     "images": lambda request: request.getfixturevalue("image_sources"),
+    # the rig's own recording (three H.264 cameras, taxel grids), as a session leaves it, twice
+    "rig session": lambda request: (_rig_folder(request),) * 2,
 }
-EXAMPLES = {"one file each": 6, "several files": 2, "images": 2}
+EXAMPLES = {"one file each": 6, "several files": 2, "images": 2, "rig session": 1}
+
+
+def _rig_folder(request) -> Path:
+    store, report = request.getfixturevalue("rig_session")
+    return store.path(report.commit.version)
 
 
 @pytest.mark.parametrize("layout", list(SOURCE_PAIRS))
