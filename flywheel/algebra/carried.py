@@ -31,8 +31,6 @@ class CarriedVersion:
         """The version's values of some numeric features, each in its dtype: positions from its episode table
         (they grow with every append, so they are what most often needs them), the rest read together, a data
         file at a time."""
-        from flywheel.tables import column_values, read_arrow_backed
-
         features = self.source.info["features"]
         stored = []
         for key in keys:
@@ -41,11 +39,8 @@ class CarriedVersion:
                 stored.append(key)
             else:
                 yield {key: positional.astype(features[key]["dtype"], copy=False)}
-        if not stored:
-            return
-        for relative in self.files:
-            table = read_arrow_backed(self.source.root / relative, columns=stored)
-            yield {key: column_values(table[key]).astype(features[key]["dtype"], copy=False) for key in stored}
+        if stored:
+            yield from self.source.file_values(self.files, stored)
 
     def _positional(self, key: str) -> np.ndarray | None:
         """A positional column as the version's episodes determine it; None for any other (or a task_index

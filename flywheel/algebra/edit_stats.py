@@ -41,7 +41,8 @@ def kept_statistics(store: Store, source: SourceVersion) -> KeptStatistics:
         return KeptStatistics(None, summaries or {})
     with FrameValues(store.layout.staging, base=summaries) as values:
         if summaries is None:
-            for part in _stored_values(source, numeric):
+            data_files = dict.fromkeys(source.data_path(episode) for episode in sorted(source.records))
+            for part in source.file_values(data_files, numeric):
                 for key, array in part.items():
                     values.add(key, array)
         numeric_stats = values.statistics()
@@ -65,15 +66,5 @@ def stats_origin(store: Store, version: Version) -> Version | None:
 
 
 def _stats_digest(store: Store, version: Version) -> str | None:
-    return next((entry.sha256 for entry in store.catalog.files(version.key) if entry.path == STATS_FILE), None)
-
-
-def _stored_values(source: SourceVersion, keys: list[str]):
-    """The version's values of `keys`, a data file at a time, each in its feature's dtype."""
-    from flywheel.tables import column_values, read_arrow_backed
-
-    features = source.info["features"]
-    files = dict.fromkeys(source.data_path(episode) for episode in sorted(source.records))
-    for relative in files:
-        table = read_arrow_backed(source.root / relative, columns=keys)
-        yield {key: column_values(table[key]).astype(features[key]["dtype"], copy=False) for key in keys}
+    entry = store.catalog.file(version.key, STATS_FILE)
+    return None if entry is None else entry.sha256

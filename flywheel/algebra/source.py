@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from flywheel.store.manifest import FileEntry
 from flywheel.store.records import EpisodeRecord, Version
@@ -102,6 +105,15 @@ class DatasetSource:
             table = self.episode_table
             self._column_cache[column] = column_values(table[column]) if column in table.columns else None
         return self._column_cache[column]
+
+    def file_values(self, relatives: Iterable[str], keys: list[str]) -> Iterator[dict[str, np.ndarray]]:
+        """The values of numeric features `keys` in these data files, a file at a time, each in its dtype."""
+        from flywheel.tables import column_values, read_arrow_backed
+
+        features = self.info["features"]
+        for relative in relatives:
+            table = read_arrow_backed(self.root / relative, columns=keys)
+            yield {key: column_values(table[key]).astype(features[key]["dtype"], copy=False) for key in keys}
 
     @cached_property
     def stats_columns(self) -> dict[str, dict[str, str]]:

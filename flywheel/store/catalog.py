@@ -221,6 +221,15 @@ class Catalog:
         )
         return [FileEntry(*row) for row in rows]
 
+    def file(self, key: VersionKey, path: str) -> FileEntry | None:
+        """One file of a version's manifest; None if the version holds no such file."""
+        row = self._db.execute(
+            "SELECT f.path, f.sha256, f.size FROM files f JOIN versions v ON v.pk = f.version "
+            "WHERE v.name = ? AND v.seq = ? AND f.path = ?",
+            (key.name, key.seq, path),
+        ).fetchone()
+        return None if row is None else FileEntry(*row)
+
     def episodes(self, key: VersionKey) -> list[EpisodeRecord]:
         rows = self._db.execute(
             "SELECT e.episode_index, e.length, e.tasks, e.content_hash, e.metadata FROM episodes e "

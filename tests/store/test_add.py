@@ -46,6 +46,9 @@ def test_catalog_summary_describes_the_dataset(store, sample_source):
     metadata_file = store.path(version) / METADATA_FILE
     assert version.bytes == metadata_file.stat().st_size + sum(
         (sample_source / p).stat().st_size for p in walk_files(sample_source))
+    manifest = {entry.path: entry for entry in store.catalog.files(version.key)}
+    assert store.catalog.file(version.key, "meta/stats.json") == manifest["meta/stats.json"]
+    assert store.catalog.file(version.key, "meta/no-such.json") is None
 
 
 def test_episodes_are_indexed_with_content_hashes_and_default_metadata(store, sample_source, other_source):
