@@ -195,7 +195,9 @@ def _training_version(store: Store, references: Sequence[str], *, into: str, use
         return store.resolve(references[0])
     from flywheel.algebra.merge import merge_versions
 
-    union = merge_versions(store, references, into=f"{into}.data", user=user,
+    # a recipe reads only some features: inputs that differ in others (one without the tactile grid) are
+    # unioned on those they share, and the union's lineage names what was left out of which
+    union = merge_versions(store, references, into=f"{into}.data", user=user, shared_features=True,
                            message=f"training data of policy {into}")
     return union.commit.version
 

@@ -127,3 +127,65 @@ def test_selecting_from_a_version_our_writing_summarised_rewrites_its_data_files
     assert len(blind) == filtered.summary.frames
     assert_stats(store, "D_b_state")
     assert load_summaries(store, kept, ["observation.state", "index"]) is not None
+
+
+def test_merging_on_shared_features_is_selecting_them_then_merging(algebra_store, assert_stats):
+    """`merge --shared-features` leaves out what some inputs lack, as `select` then `merge` would: same bytes."""
+    from flywheel.errors import ConflictError
+
+    store = algebra_store
+    small = ["observation.state", "action", CAMERA]
+    select_features(store, "D_a", keep=small, into="D_a_small")
+    with pytest.raises(ConflictError, match=r"is missing from D_a_small@v1 \(--shared-features merges only the "
+                                            r"features every input has\)$"):
+        merge_versions(store, ["D_b", "D_a_small"], into="D_mixed")
+    merged = merge_versions(store, ["D_b", "D_a_small"], into="D_mixed", shared_features=True)
+    version = merged.commit.version
+    left_out = sorted(set(store.resolve("D_b").summary.features) - set(version.summary.features))
+    assert left_out and CAMERA not in left_out and "observation.effort" in left_out
+    assert merged.dropped == {"D_b@v1": [f for f in store.resolve("D_b").summary.features if f in left_out]}
+    assert version.lineage.params["dropped_features"] == merged.dropped and version.summary.episodes == 5
+    assert [p.key for p in version.parents] == [store.resolve("D_b").key, store.resolve("D_a_small").key]
+    assert_stats(store, "D_mixed")
+    # the same dataset, byte for byte, as the two steps it stands for
+    select_features(store, "D_b", keep=small, into="D_b_small")
+    by_hand = merge_versions(store, ["D_b_small", "D_a_small"], into="D_by_hand").commit.version
+    assert by_hand.id == version.id
+    mixed, source = _load(store, "D_mixed"), _load(store, "D_b")
+    for index in (0, len(source) - 1):
+        for key in small:
+            np.testing.assert_array_equal(mixed[index][key].numpy(), source[index][key].numpy())
+    assert verify(store).ok
+
+
+def test_shared_feature_merges_drop_duplicates_by_the_inputs_own_content(algebra_store):
+    store = algebra_store
+    select_features(store, "D_a", drop=[CAMERA], into="D_a_blind")
+    again = merge_versions(store, ["D_a", "D_a_blind", "D_a"], into="D_again", shared_features=True)
+    # D_a twice: identical episodes kept once; D_a_blind's equal D_a's only without the camera: both kept
+    assert again.commit.version.summary.episodes == 4 and len(again.skipped) == 2
+    assert again.dropped == {"D_a@v1": [CAMERA]}
+    same = merge_versions(store, ["D_a", "D_b"], into="D_same", shared_features=True)
+    assert same.dropped == {} and "dropped_features" in same.commit.version.lineage.params
+    assert same.commit.version.summary.features == store.resolve("D_a").summary.features
+
+
+def test_shared_features_do_not_hide_other_differences(algebra_store, cli):
+    from flywheel.errors import ConflictError
+
+    store = algebra_store
+    from flywheel.algebra.resample import resample_version
+
+    resample_version(store, "D_b", fps=15, into="D_b_15")
+    select_features(store, "D_b_15", drop=[CAMERA], into="D_b_15_blind")
+    with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):  # no hint: leaving features out would not help
+        merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x")
+    with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):
+        merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x", shared_features=True)
+    assert "D_x" not in store.catalog.names()
+    select_features(store, "D_b", drop=[CAMERA], into="D_b_blind")
+    code, out, err = cli("--store", str(store.root), "merge", "D_a", "D_b_blind", "--into", "D_cli")
+    assert code != 0 and err.count("\n") == 1 and "--shared-features" in err
+    code, out, err = cli("--store", str(store.root), "merge", "D_a", "D_b_blind", "--into", "D_cli",
+                         "--shared-features")
+    assert code == 0 and out.startswith("created D_cli@v1") and f"left out of D_a@v1: {CAMERA}" in out, err

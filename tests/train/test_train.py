@@ -75,6 +75,26 @@ def test_several_data_references_are_merged_into_a_recorded_version(store, tmp_p
     assert [p.key for p in union.parents] == [store.resolve("D_a").key, store.resolve("D_b").key]
 
 
+def test_data_references_that_differ_in_other_features_are_unioned_on_those_they_share(cli, workspace, long_source,
+                                                                                        tmp_path, variant):
+    """An lstm reads no camera: a version without one trains beside one with it (the union leaves it out)."""
+    assert cli("datasets", "add", "D_a", str(long_source))[0] == 0
+    assert cli("datasets", "add", "D_b", str(variant(long_source, tmp_path / "b", "other")))[0] == 0
+    assert cli("select", "D_b", "--drop", "observation.images.wrist", "--into", "D_b_blind")[0] == 0
+    code, out, err = cli("train", "lstm", "--data", "D_a", "D_b_blind", "--into", "copilot", "--steps", "3",
+                         "--batch-size", "2")
+    assert code == 0 and "the training union left out of D_a@v1: observation.images.wrist" in out, err
+    code, out, _ = cli("policies", "show", "copilot", "--json")
+    union = json.loads(out)["datasets"][0]["ref"]
+    assert union == "copilot.data@v1"
+    shown = json.loads(cli("datasets", "show", union, "--json")[1])
+    assert "observation.images.wrist" not in shown["features"] and shown["episodes"] == 2 * json.loads(
+        cli("datasets", "show", "D_a", "--json")[1])["episodes"]
+    code, out, _ = cli("train", "lstm", "--data", "D_a", "D_b", "--into", "copilot", "--steps", "3",
+                       "--batch-size", "2", "--json")  # the same features: nothing left out
+    assert code == 0 and json.loads(out)["left_out_features"] == {}
+
+
 def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, sample_source):
     add_dataset(store, "D_short", sample_source)
     registry = PolicyRegistry(tmp_path / "p")

@@ -20,6 +20,9 @@ def register(subparsers, common) -> None:
     merge.add_argument("--into", required=True, metavar="NAME")
     merge.add_argument("--where", metavar="EXPR", help="keep only episodes for which EXPR holds")
     merge.add_argument("--keep-duplicates", action="store_true", help="keep episodes whose content is identical")
+    merge.add_argument("--shared-features", action="store_true",
+                       help="merge only the features every input has (those some inputs lack are left out, "
+                            "as `flywheel select --drop` would)")
     _message(merge)
 
     filter_ = command("filter", "the episodes of a version for which an expression holds",
@@ -110,11 +113,14 @@ def run_merge(ctx: Context) -> int:
 
     args = ctx.args
     merged = merge_versions(ctx.store, args.references, into=args.into, where=args.where,
-                            keep_duplicates=args.keep_duplicates, message=args.message, user=ctx.config.user)
+                            keep_duplicates=args.keep_duplicates, shared_features=args.shared_features,
+                            message=args.message, user=ctx.config.user)
     skipped = [{"version": v, "episode": e, "duplicate_of": d} for v, e, d in merged.skipped]
     note = f"; skipped {len(skipped)} duplicate episode(s)" if skipped else ""
-    _created(ctx, merged.commit, {"skipped_duplicates": skipped}, note)
-    if skipped and not ctx.json and not ctx.quiet:
+    _created(ctx, merged.commit, {"skipped_duplicates": skipped, "dropped_features": merged.dropped}, note)
+    if not ctx.json and not ctx.quiet:
+        for version, features in merged.dropped.items():
+            print(f"  left out of {version}: {', '.join(features)} (not in every input)")
         for item in skipped:
             print(f"  skipped {item['version']} episode {item['episode']}: same content as {item['duplicate_of']}")
     return 0

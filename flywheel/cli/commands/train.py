@@ -100,10 +100,25 @@ def run_train(ctx: Context) -> int:
                     progress=ctx.config.progress)
     losses = version.card["losses"]
     validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
-    ctx.emit({**version.card, "path": str(version.path)},
-             lambda: print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
-                           f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation {validation}"))
+    left_out = _left_out_of_union(ctx, version.card)
+
+    def human() -> None:
+        print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
+              f"{losses['train_first']:.4g} -> {losses['train_last']:.4g}, validation {validation}")
+        for source, features in left_out.items():
+            print(f"  the training union left out of {source}: {', '.join(features)} (not in every --data version)")
+
+    ctx.emit({**version.card, "path": str(version.path), "left_out_features": left_out}, human)
     return 0
+
+
+def _left_out_of_union(ctx: Context, card: dict) -> dict[str, list[str]]:
+    """The features the union of several --data versions left out of each (those not in all of them)."""
+    (data,) = card["datasets"]
+    version = ctx.store.resolve(data["ref"])
+    if version.lineage.operation != "merge":
+        return {}
+    return dict(version.lineage.params.get("dropped_features") or {})
 
 
 def run_list(ctx: Context) -> int:
