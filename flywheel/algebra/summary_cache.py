@@ -29,8 +29,9 @@ from flywheel.store.records import Version
 from flywheel.store.store import Store
 
 FILE_NAME = "numeric.npz"
-FORMAT = 1
-_ARRAYS = ("mean", "mean_of_squares", "low", "high", "histograms")
+FORMAT = 2  # 2: histograms kept as their non-empty bins (1, read too: whole)
+_READ_FORMATS = (1, 2)
+_ARRAYS = ("mean", "mean_of_squares", "low", "high")
 
 
 def summary_path(store: Store, version: Version) -> Path:
@@ -47,6 +48,7 @@ def save_summaries(store: Store, version: Version, summaries: Mapping[str, Featu
         arrays[f"{position}.frame_shape"] = np.array(summary.frame_shape, dtype=np.int64)
         arrays[f"{position}.dtype"] = np.array(summary.dtype)
         arrays.update({f"{position}.{name}": getattr(summary, name) for name in _ARRAYS})
+        arrays.update(_sparse(summary.histograms, prefix=f"{position}.histograms"))
     path = summary_path(store, version)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -65,7 +67,7 @@ def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str,
         return None
     try:
         with np.load(path, allow_pickle=False) as arrays:
-            if int(arrays["format"]) != FORMAT:
+            if int(arrays["format"]) not in _READ_FORMATS:
                 return None
             names = [str(name) for name in arrays["names"]]
             summaries = {name: _summary(arrays, position) for position, name in enumerate(names)}
@@ -116,8 +118,27 @@ class FolderSummaries:
 def _summary(arrays, position: int) -> FeatureSummary:
     frames, rows = (int(n) for n in arrays[f"{position}.counts"])
     return FeatureSummary(frames=frames, rows=rows, frame_shape=tuple(int(n) for n in arrays[f"{position}.frame_shape"]),
-                          dtype=str(arrays[f"{position}.dtype"]),
+                          dtype=str(arrays[f"{position}.dtype"]), histograms=_dense(arrays, f"{position}.histograms"),
                           **{name: arrays[f"{position}.{name}"] for name in _ARRAYS})
+
+
+def _sparse(histograms: np.ndarray, *, prefix: str) -> dict[str, np.ndarray]:
+    """A histogram table as its non-empty bins where that is smaller: LeRobot's 5 000 bins per channel are
+    mostly empty until a feature has many frames (a rig session's summaries, 2.7 MB whole, take 0.43 MB so)."""
+    flat = histograms.reshape(-1)
+    at = np.flatnonzero(flat)
+    if at.size * (at.itemsize + flat.itemsize) >= flat.nbytes:  # filled (many frames): whole is smaller
+        return {prefix: histograms}
+    return {f"{prefix}.shape": np.array(histograms.shape, dtype=np.int64), f"{prefix}.at": at, f"{prefix}.counts": flat[at]}
+
+
+def _dense(arrays, prefix: str) -> np.ndarray:
+    if prefix in arrays:  # whole (format 1, or filled bins)
+        return arrays[prefix]
+    counts = arrays[f"{prefix}.counts"]
+    histograms = np.zeros(int(np.prod(arrays[f"{prefix}.shape"])), dtype=counts.dtype)
+    histograms[arrays[f"{prefix}.at"]] = counts
+    return histograms.reshape(tuple(int(n) for n in arrays[f"{prefix}.shape"]))
 
 
 EXACT_STATS = ("min", "max", "count", "q01", "q50", "q99")  # from the same histograms as the summary's

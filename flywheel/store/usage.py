@@ -30,7 +30,7 @@ class UsageReport:
     version_bytes: int  # every version's files counted in full
     stored_bytes: int  # the distinct bodies versions use, each once
     unused_bytes: int  # bodies no version uses any more (`flywheel datasets gc` frees them)
-    cache_bytes: int = 0  # derived data (decoded frames for training), all of it
+    cache_bytes: int = 0  # derived data (decoded frames for training, statistics summaries), all of it
     stale_cache_bytes: int = 0  # of that, of versions no longer in the catalog (gc frees it too)
     copied_bytes: int = 0  # version files that are copies of their body, not links to it (gc links them again)
 

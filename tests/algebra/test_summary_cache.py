@@ -213,3 +213,43 @@ def test_an_added_file_hashed_a_range_of_episodes_at_a_time_gives_the_same_summa
     for key, summary in whole.items():
         for stat, value in summary.statistics().items():
             np.testing.assert_array_equal(ranged[key].statistics()[stat], value, err_msg=f"{key} {stat}")
+
+
+def test_summaries_keep_their_histograms_as_the_non_empty_bins_and_read_the_whole_form_too(store, sample_source):
+    from flywheel.store.add import add_dataset
+
+    added = add_dataset(store, "D", sample_source).version
+    summaries = load_summaries(store, added, NUMERIC)
+    path = summary_path(store, added)
+    with np.load(path) as arrays:
+        stored = dict(arrays)
+    assert int(stored["format"]) == 2 and not any(key.endswith(".histograms") for key in stored)
+    dense_bytes = sum(summary.histograms.nbytes for summary in summaries.values())
+    assert path.stat().st_size < dense_bytes / 4  # 20 frames fill few of 5 000 bins a channel
+    # a format-1 file (histograms whole), as stores written before 2026-12-24 hold
+    names = list(stored["names"])
+    whole = {key: value for key, value in stored.items() if ".histograms." not in key}
+    whole.update({f"{position}.histograms": summaries[name].histograms for position, name in enumerate(names)})
+    whole["format"] = np.array(1)
+    with open(path, "wb") as handle:
+        np.savez(handle, **whole)
+    again = load_summaries(store, added, NUMERIC)
+    assert again is not None
+    for name, summary in summaries.items():
+        np.testing.assert_array_equal(again[name].histograms, summary.histograms)
+        assert again[name].histograms.dtype == summary.histograms.dtype
+
+
+def test_a_histogram_table_with_most_bins_filled_is_kept_whole():
+    from flywheel.algebra.summary_cache import _dense, _sparse
+
+    rng = np.random.default_rng(0)
+    filled = rng.integers(1, 9, size=(3, 5000)).astype(np.float64)
+    filled[0, :100] = 0
+    assert list(_sparse(filled, prefix="0.histograms")) == ["0.histograms"]
+    sparse = np.zeros((3, 5000))
+    sparse[1, [4, 4000]] = (2.0, 7.0)
+    kept = _sparse(sparse, prefix="0.histograms")
+    assert sorted(kept) == ["0.histograms.at", "0.histograms.counts", "0.histograms.shape"]
+    for table, stored in ((filled, _sparse(filled, prefix="0.histograms")), (sparse, kept)):
+        np.testing.assert_array_equal(_dense(stored, "0.histograms"), table)

@@ -348,7 +348,8 @@ def run_du(ctx: Context) -> int:
                   "their stored body instead of links to it (the store was copied without its hard links: "
                   "`flywheel datasets gc` links them again)")
         if report.cache_bytes:
-            print(f"cache: {human_bytes(report.cache_bytes)} of frames decoded for training, "
+            print(f"cache: {human_bytes(report.cache_bytes)} derived (frames decoded for training, summaries for "
+                  "statistics), "
                   f"{human_bytes(report.stale_cache_bytes)} of them of removed versions (gc frees those)")
 
     ctx.emit(data, human)
