@@ -72,10 +72,18 @@ def _shortened(text: str) -> str:
     return text if len(text) <= MAX_CELL else text[: MAX_CELL - 3] + "..."
 
 
+def _param_text(value: object) -> str:
+    """A lineage parameter on the operation's line: a text of several lines (an import's mapping) by its size,
+    anything longer than a cell shortened (`datasets show --json` has them whole)."""
+    if isinstance(value, str) and "\n" in value.strip():
+        return f"<{len(value.strip().splitlines())} lines>"
+    return _shortened(one_line(value))
+
+
 def describe_version(version: Version, path: Path) -> str:
     """Multi-line human description used by `datasets show`."""
     summary = version.summary
-    params = " ".join(f"{k}={v}" for k, v in sorted(version.lineage.params.items()))
+    params = " ".join(f"{k}={_param_text(v)}" for k, v in sorted(version.lineage.params.items()))
     parents = ", ".join(f"{p.key} ({p.id[:SHORT_ID]})" for p in version.parents) or "-"
     lines = [
         f"{version.key}  id {version.id[:SHORT_ID]}",

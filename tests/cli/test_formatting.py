@@ -29,3 +29,20 @@ def test_a_long_cell_is_cut_short_and_a_hash_is_not():
 def test_control_characters_are_escaped_as_python_writes_them():
     assert one_line('say "hi"\nnow\t\x1b') == 'say "hi"\\nnow\\t\\x1b'
     assert one_line("pick «rouge» cube 日本語") == "pick «rouge» cube 日本語"
+
+
+def test_datasets_show_keeps_the_operation_on_one_line(algebra_store, version_like, cli):
+    """An import's mapping (a TOML text) and a long list of files stay out of the human description."""
+    import json
+
+    store = algebra_store
+    mapping = "fps = 30\n[features.\"observation.state\"]\nsources = []\n"
+    files = [f"bags/run_{i:04d}.mcap" for i in range(500)]
+    version_like(store, "D_imp", like=store.resolve("D_a"), operation="import",
+                 params={"mapping": mapping, "files": files, "skipped": 0})
+    code, out, _ = cli("--store", str(store.root), "datasets", "show", "D_imp")
+    line = next(line for line in out.splitlines() if line.startswith("  operation"))
+    assert code == 0 and "mapping=<3 lines>" in line and "skipped=0" in line
+    assert len(line) < 3 * MAX_CELL and "run_0499" not in out and "sources = []" not in out
+    shown = json.loads(cli("--store", str(store.root), "datasets", "show", "D_imp", "--json")[1])
+    assert shown["operation"]["params"]["mapping"] == mapping and shown["operation"]["params"]["files"] == files
