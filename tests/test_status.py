@@ -26,7 +26,7 @@ def test_an_interrupted_training_run_is_listed_with_the_command_that_resumes_it(
                                                                                flywheel_process):
     assert flywheel_process("datasets", "add", "D", str(long_source), cwd=workspace).returncode == 0
     quiet = flywheel_process("status", cwd=workspace)
-    assert quiet.returncode == 0 and "datasets  1 (1 versions" in quiet.stdout
+    assert quiet.returncode == 0 and "datasets  1 (1 version, " in quiet.stdout
     assert "nothing running or interrupted" in quiet.stdout
     train = ["train", "lstm", "--data", "D", "--into", "hand", "--steps", "6", "--batch-size", "2", "--seed", "3",
              "--checkpoint-every", "2"]

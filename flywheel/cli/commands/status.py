@@ -20,8 +20,8 @@ def run_status(ctx: Context) -> int:
     status = workspace_status(ctx.store, ctx.config.policies_root)
 
     def human() -> None:
-        print(f"datasets  {status.datasets} ({status.versions} versions, {human_bytes(status.bytes)})  {ctx.store.root}")
-        print(f"policies  {status.policies} ({status.policy_versions} versions, {human_bytes(status.policy_bytes)})  "
+        print(f"datasets  {status.datasets} ({_versions(status.versions)}, {human_bytes(status.bytes)})  {ctx.store.root}")
+        print(f"policies  {status.policies} ({_versions(status.policy_versions)}, {human_bytes(status.policy_bytes)})  "
               f"{ctx.config.policies_root}")
         if not status.unfinished:
             print("nothing running or interrupted")
@@ -31,3 +31,7 @@ def run_status(ctx: Context) -> int:
 
     ctx.emit(status.to_json(), human)
     return 0
+
+
+def _versions(count: int) -> str:
+    return f"{count} version{'' if count == 1 else 's'}"
