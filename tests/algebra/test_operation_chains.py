@@ -203,32 +203,62 @@ class OperationChains(RuleBasedStateMachine):
         return multiple(*refs)
 
     @rule(target=versions, first=versions, second=versions, keep_duplicates=st.booleans(),
-          shortest=st.none() | st.integers(0, 12))
-    def merge(self, first, second, keep_duplicates, shortest):
+          shortest=st.none() | st.integers(0, 12), shared=st.booleans())
+    def merge(self, first, second, keep_duplicates, shortest, shared):
+        """A union; with `shared` (--shared-features), of the features both have, the others left out."""
         a, b = self.expected[first], self.expected[second]
         into = self._name()
         where = None if shortest is None else f"length >= {shortest}"
 
         def run():
-            return merge_versions(self.store, [first, second], into=into, keep_duplicates=keep_duplicates, where=where)
+            return merge_versions(self.store, [first, second], into=into, keep_duplicates=keep_duplicates, where=where,
+                                  shared_features=shared)
 
-        if a.fps != b.fps or a.features != b.features:
+        if a.fps != b.fps or (a.features != b.features and not shared):
             self._refused(run, into=into)
             return first
         if len(a.episodes) + len(b.episodes) > MOST_EPISODES:
             return first
-        matching = [e for e in a.episodes + b.episodes if shortest is None or e.length >= shortest]
+        features = a.features & b.features
+        candidates = [(side, e) for side in (a, b) for e in side.episodes if shortest is None or e.length >= shortest]
         kept, seen = [], set()
-        for episode in matching:
+        for side, episode in candidates:  # duplicates by the inputs' own content
             if keep_duplicates or episode.content_hash not in seen:
-                kept.append(episode)
+                # an input seen with fewer features has its episodes rewritten: new content hashes
+                kept.append(episode if side.features == features else Episode(
+                    {k: v for k, v in episode.frames.items() if k in features}, episode.tasks, episode.metadata, None))
             seen.add(episode.content_hash)
         if not kept:
             self._refused(run, into=into)
             return first
         result = run()
-        assert len(result.skipped) == len(matching) - len(kept)
+        assert len(result.skipped) == len(candidates) - len(kept)
+        if shared:
+            assert {ref: set(left_out) for ref, left_out in result.dropped.items()} == {
+                ref: side.features - features for ref, side in ((first, a), (second, b)) if side.features != features}
         return self._made(f"{into}@v1", Expected(a.fps, kept))
+
+    @rule(left=versions, right=versions)
+    def diff(self, left, right):
+        """`flywheel diff`: episodes in common, added and removed by content; schema; frames counted."""
+        from collections import Counter
+
+        from flywheel.algebra.diff import diff_versions
+
+        a, b = self.expected[left], self.expected[right]
+        report = diff_versions(self.store, left, right)
+        common = Counter(e.content_hash for e in a.episodes) & Counter(e.content_hash for e in b.episodes)
+        assert report.common == sum(common.values())
+        assert len(report.added) == len(b.episodes) - report.common
+        assert len(report.removed) == len(a.episodes) - report.common
+        removed = {f"feature {name} removed" for name in a.features - b.features}
+        added = {change for change in report.schema if change.startswith("feature ") and " added " in change}
+        assert {c for c in report.schema if c.endswith(" removed")} == removed
+        assert {c.split()[1] for c in added} == set(b.features - a.features)
+        assert any(c.startswith("fps ") for c in report.schema) == (a.fps != b.fps)
+        frames = (sum(e.length for e in a.episodes), sum(e.length for e in b.episodes))
+        for feature in ("observation.state", "action", "index"):
+            assert report.stats[feature]["count"] == list(frames), f"{left} -> {right} {feature}"
 
     @rule(target=versions, source=versions, shortest=st.integers(0, 12))
     def filter(self, source, shortest):

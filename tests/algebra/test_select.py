@@ -182,6 +182,10 @@ def test_shared_features_do_not_hide_other_differences(algebra_store, cli):
         merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x")
     with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):
         merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x", shared_features=True)
+    select_features(store, "D_a", keep=["observation.state"], into="D_a_state")
+    select_features(store, "D_b", keep=["action"], into="D_b_action")
+    with pytest.raises(UsageError, match=r"^D_a_state@v1, D_b_action@v1 share no feature beyond LeRobot's positional"):
+        merge_versions(store, ["D_a_state", "D_b_action"], into="D_x", shared_features=True)
     assert "D_x" not in store.catalog.names()
     select_features(store, "D_b", drop=[CAMERA], into="D_b_blind")
     code, out, err = cli("--store", str(store.root), "merge", "D_a", "D_b_blind", "--into", "D_cli")
