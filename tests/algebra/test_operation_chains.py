@@ -315,6 +315,22 @@ class OperationChains(RuleBasedStateMachine):
                     for e in model.episodes]
         return self._made(f"{into}@v1", replace(model, episodes=episodes))
 
+    @rule(target=versions, source=versions, data=st.data())
+    def select_keep(self, source, data):
+        """`select --keep`: only the features named (one not there is refused)."""
+        model = self.expected[source]
+        keep = data.draw(st.lists(st.sampled_from(sorted(model.features | {"observation.nope"})), min_size=1,
+                                  max_size=3, unique=True), label="keep")
+        into = self._name()
+        run = lambda: select_features(self.store, source, keep=keep, into=into)  # noqa: E731
+        if not set(keep) <= model.features:
+            self._refused(run, into=into)
+            return source
+        run()
+        episodes = [Episode({k: v for k, v in e.frames.items() if k in keep}, e.tasks, e.metadata, None)
+                    for e in model.episodes]
+        return self._made(f"{into}@v1", replace(model, episodes=episodes))
+
     @rule(target=versions, source=versions, data=st.data(), value=st.sampled_from(["ok", "slipped", "dropped"]))
     def relabel(self, source, data, value):
         model = self.expected[source]
