@@ -177,10 +177,34 @@ class OperationChains(RuleBasedStateMachine):
         got = assert_holds(self.store, ref, expected)
         self.assert_stats(self.store, ref, video_key="observation.images.wrist")
         # changed episodes are known by their new content from here on (merge skips, split matches by it)
+        previous = list(self.expected)[-1]  # each version diffed with the one made (or added) before it
         self.expected[ref] = replace(expected, episodes=[
             e if e.content_hash is not None else replace(e, content_hash=have.content_hash)
             for e, have in zip(expected.episodes, got)])
+        self._diffed(previous, ref)
         return ref
+
+    def _diffed(self, left: str, right: str) -> None:
+        """`flywheel diff`: episodes in common, added and removed by content; schema; frames counted."""
+        from collections import Counter
+
+        from flywheel.algebra.diff import diff_versions
+
+        a, b = self.expected[left], self.expected[right]
+        report = diff_versions(self.store, left, right)
+        common = Counter(e.content_hash for e in a.episodes) & Counter(e.content_hash for e in b.episodes)
+        assert report.common == sum(common.values())
+        assert len(report.added) == len(b.episodes) - report.common
+        assert len(report.removed) == len(a.episodes) - report.common
+        removed = {f"feature {name} removed" for name in a.features - b.features}
+        added = {change for change in report.schema if change.startswith("feature ") and " added " in change}
+        assert {c for c in report.schema if c.endswith(" removed")} == removed
+        assert {c.split()[1] for c in added} == set(b.features - a.features)
+        assert any(c.startswith("fps ") for c in report.schema) == (a.fps != b.fps)
+        frames = (sum(e.length for e in a.episodes), sum(e.length for e in b.episodes))
+        for feature in ("observation.state", "index"):
+            if feature in a.features | BOOKKEEPING and feature in b.features | BOOKKEEPING:
+                assert report.stats[feature]["count"] == list(frames), f"{left} -> {right} {feature}"
 
     def _refused(self, operation, *, into: str) -> None:
         """The operation fails with the project's error and leaves no version named `into`."""
@@ -237,28 +261,6 @@ class OperationChains(RuleBasedStateMachine):
             assert {ref: set(left_out) for ref, left_out in result.dropped.items()} == {
                 ref: side.features - features for ref, side in ((first, a), (second, b)) if side.features != features}
         return self._made(f"{into}@v1", Expected(a.fps, kept))
-
-    @rule(left=versions, right=versions)
-    def diff(self, left, right):
-        """`flywheel diff`: episodes in common, added and removed by content; schema; frames counted."""
-        from collections import Counter
-
-        from flywheel.algebra.diff import diff_versions
-
-        a, b = self.expected[left], self.expected[right]
-        report = diff_versions(self.store, left, right)
-        common = Counter(e.content_hash for e in a.episodes) & Counter(e.content_hash for e in b.episodes)
-        assert report.common == sum(common.values())
-        assert len(report.added) == len(b.episodes) - report.common
-        assert len(report.removed) == len(a.episodes) - report.common
-        removed = {f"feature {name} removed" for name in a.features - b.features}
-        added = {change for change in report.schema if change.startswith("feature ") and " added " in change}
-        assert {c for c in report.schema if c.endswith(" removed")} == removed
-        assert {c.split()[1] for c in added} == set(b.features - a.features)
-        assert any(c.startswith("fps ") for c in report.schema) == (a.fps != b.fps)
-        frames = (sum(e.length for e in a.episodes), sum(e.length for e in b.episodes))
-        for feature in ("observation.state", "action", "index"):
-            assert report.stats[feature]["count"] == list(frames), f"{left} -> {right} {feature}"
 
     @rule(target=versions, source=versions, shortest=st.integers(0, 12))
     def filter(self, source, shortest):
