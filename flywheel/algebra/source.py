@@ -141,8 +141,8 @@ class SourceVersion(DatasetSource):
     store: Store
     version: Version
 
-    @property
-    def root(self) -> Path:
+    @cached_property
+    def root(self) -> Path:  # asked for every file an operation links (thousands in a long-grown version)
         return self.store.path(self.version)
 
     @property
