@@ -260,7 +260,11 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
         if feature["dtype"] in ("video", "image", "string"):
             continue
         values = np.asarray(table[key])
-        expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
+        if values.ndim > 2 and len(values) == 1:  # a one-frame dataset: reduced like several (stats.numeric_stats)
+            expected = {**get_feature_stats(values.reshape(-1, values.shape[-1]), axis=0, keepdims=False),
+                        "count": np.array([1])}
+        else:
+            expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
         for stat, value in expected.items():
             found = np.asarray(stored[key][stat]).reshape(np.shape(value))
             if stat in ("mean", "std") and not np.allclose(found, value, rtol=1e-5, atol=1e-6):

@@ -70,3 +70,24 @@ def test_a_bool_feature_is_counted_without_numpys_warning(recwarn):
     done = np.array([[False], [False], [True]])
     assert numeric_stats(done)["mean"].tolist() == [1 / 3]
     assert not [w for w in recwarn if "bool" in str(w.message)]
+
+
+def test_a_version_of_a_single_frame_keeps_the_statistics_shape_of_any_other(algebra_store, assert_stats):
+    """One frame of an n-d feature in all the version (LeRobot would keep the frame's shape there too)."""
+    import json
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from flywheel.algebra.filter import filter_version
+    from flywheel.algebra.trim import trim_version
+
+    store = algebra_store
+    filter_version(store, "D_a", where="episode_index == 0", into="D_one")
+    version = trim_version(store, "D_one", cuts={0: (7, 8)}, into="D_frame").version
+    assert version.summary.frames == 1
+    stats = json.loads((store.path(version) / "meta" / "stats.json").read_text())
+    assert np.shape(stats["observation.tactile.force"]["mean"]) == (3,)  # as in D_a's own stats.json
+    assert np.shape(stats["observation.tactile.force"]["mean"]) == np.shape(json.loads(
+        (store.path(store.resolve("D_a")) / "meta" / "stats.json").read_text())["observation.tactile.force"]["mean"])
+    assert_stats(store, "D_frame")
+    assert len(LeRobotDataset("test/frame", root=store.path(version), video_backend="pyav")) == 1
