@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import uuid
 import zipfile
 from collections.abc import Mapping
@@ -56,6 +57,22 @@ def save_summaries(store: Store, version: Version, summaries: Mapping[str, Featu
         with open(partial, "wb") as handle:
             np.savez(handle, **arrays)
         os.replace(partial, path)  # a reader sees a whole file or none
+    except OSError:
+        return
+
+
+def copy_summaries(source: Store, target: Store, version: Version) -> None:
+    """Give `target` the summaries `source` keeps for `version` (a transfer), so that the next append there
+    reads none of it either; where there are none, or the copy fails, it is read there as before."""
+    found = summary_path(source, version)
+    if not found.is_file():
+        return
+    path = summary_path(target, version)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+        shutil.copyfile(found, partial)
+        os.replace(partial, path)
     except OSError:
         return
 

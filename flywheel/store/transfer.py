@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
+from flywheel.algebra.summary_cache import copy_summaries
 from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
 from flywheel.progress import progress_bar
@@ -248,4 +249,5 @@ def _copy(source: Store, target: Store, version: Version, *, seq: int | None, pa
                         seq=seq)
     if result.version.id != version.id:  # the same bodies under the same paths: the manifest hashes alike
         raise IntegrityError(f"{version.key} arrived in {target.root} as {result.version.id[:12]}, not {version.id[:12]}")
+    copy_summaries(source, target, version)  # derived, checked there against the version's stats.json before use
     return result.version

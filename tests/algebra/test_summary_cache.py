@@ -253,3 +253,21 @@ def test_a_histogram_table_with_most_bins_filled_is_kept_whole():
     assert sorted(kept) == ["0.histograms.at", "0.histograms.counts", "0.histograms.shape"]
     for table, stored in ((filled, _sparse(filled, prefix="0.histograms")), (sparse, kept)):
         np.testing.assert_array_equal(_dense(stored, "0.histograms"), table)
+
+
+def test_a_pushed_version_takes_an_append_there_without_being_read(store, sample_source, tmp_path, data_reads,
+                                                                   stored_data_reads, assert_stats):
+    """A transfer carries the summaries: the rig machine that pulled a month of data appends to it unread."""
+    from flywheel.store.add import add_dataset
+    from flywheel.store.transfer import open_remote, transfer
+
+    added = add_dataset(store, "D", sample_source).version
+    with open_remote(tmp_path / "remote", create=True) as remote:
+        transfer(store, remote, ["D"])
+        there = remote.resolve("D")
+        assert summary_path(remote, there).read_bytes() == summary_path(store, added).read_bytes()
+        assert load_summaries(remote, there, NUMERIC) is not None
+        data_reads.clear()
+        _append(remote, sample_source, tmp_path, "at the rig")
+        assert stored_data_reads(remote, there, data_reads) == []
+        assert_stats(remote, "D@v2")
