@@ -59,11 +59,12 @@ def merge_stage(store: Store, registry: PolicyRegistry, state: IterationState, r
 
     plan = state.plan
     session = state.done["collect"]["version"]
+    # on the features both hold, as `flywheel train` unions its --data (a session may record more, or less)
     result = merge_versions(store, [plan.training_data, session], into=plan.union, user=request.user,
-                            message=f"flywheel iterate: the training data after {plan.policy}")
+                            shared_features=True, message=f"flywheel iterate: the training data after {plan.policy}")
     version = result.commit.version
     return {"version": str(version.key), "id": version.id, "episodes": version.summary.episodes,
-            "duplicates_skipped": len(result.skipped)}
+            "duplicates_skipped": len(result.skipped), "dropped_features": result.dropped}
 
 
 def train_stage(store: Store, registry: PolicyRegistry, state: IterationState, request: IterationRequest,

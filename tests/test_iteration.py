@@ -174,3 +174,24 @@ def test_a_turn_trains_with_the_set_values_of_its_policy_also_from_older_cards(t
         assert plan_iteration(store, registry, request).options == (("chunk_size", 32), ("image_size", 64))
         given = IterationRequest(policy="pi_uni", options=(("image_size", 32),))
         assert plan_iteration(store, registry, given).options == (("image_size", 32),)
+
+
+def test_a_turn_unions_the_session_with_its_training_data_on_the_features_both_hold(turn_workspace):
+    """A policy trained on data without a feature the rig records: the union leaves it out of the session."""
+    from flywheel.algebra.select import select_features
+    from flywheel.train.run import TrainSettings, train
+
+    ws = turn_workspace
+    registry = PolicyRegistry(ws / "policies")
+    with Store.open(ws / "datasets") as store:
+        data = registry.resolve("pi_uni@v1").card["datasets"][0]["ref"]
+        select_features(store, data, drop=["control.hand"], into="D_less")
+        train(store, registry, "uni-ahfe", ["D_less"], into="pi_less", settings=TrainSettings(steps=2, batch_size=4))
+    result = turn(ws, "pi_less", union="D_less_next")
+    merged = result.done["merge"]
+    (session_version,) = [result.done["collect"]["version"]]
+    assert merged["dropped_features"] == {session_version: ["control.hand"]}
+    with Store.open(ws / "datasets") as store:
+        union = store.resolve(merged["version"])
+        assert "control.hand" not in union.summary.features and union.summary.episodes == 2 + 1
+    assert registry.resolve(result.done["train"]["policy"]).card["datasets"][0]["id"] == union.id
