@@ -14,13 +14,15 @@ count, which that aggregation gives exactly.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import uuid
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -50,31 +52,33 @@ def save_summaries(store: Store, version: Version, summaries: Mapping[str, Featu
         arrays[f"{position}.dtype"] = np.array(summary.dtype)
         arrays.update({f"{position}.{name}": getattr(summary, name) for name in _ARRAYS})
         arrays.update(_sparse(summary.histograms, prefix=f"{position}.histograms"))
-    path = summary_path(store, version)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
-        with open(partial, "wb") as handle:
-            np.savez(handle, **arrays)
-        os.replace(partial, path)  # a reader sees a whole file or none
-    except OSError:
-        return
+    _replace(summary_path(store, version), lambda handle: np.savez(handle, **arrays))
 
 
 def copy_summaries(source: Store, target: Store, version: Version) -> None:
     """Give `target` the summaries `source` keeps for `version` (a transfer), so that the next append there
     reads none of it either; where there are none, or the copy fails, it is read there as before."""
     found = summary_path(source, version)
-    if not found.is_file():
-        return
-    path = summary_path(target, version)
+    if found.is_file():
+        def copy(handle: BinaryIO) -> None:
+            with open(found, "rb") as kept:
+                shutil.copyfileobj(kept, handle)
+
+        _replace(summary_path(target, version), copy)
+
+
+def _replace(path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """Write `path` whole or not at all (a reader sees a whole file or none); a cache that cannot be written
+    is left out, it only saves reading."""
+    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
-        shutil.copyfile(found, partial)
+        with open(partial, "wb") as handle:
+            write(handle)
         os.replace(partial, path)
     except OSError:
-        return
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
 
 
 def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str, FeatureSummary] | None:

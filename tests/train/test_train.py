@@ -93,6 +93,8 @@ def test_data_references_that_differ_in_other_features_are_unioned_on_those_they
     code, out, _ = cli("train", "lstm", "--data", "D_a", "D_b", "--into", "copilot", "--steps", "3",
                        "--batch-size", "2", "--json")  # the same features: nothing left out
     assert code == 0 and json.loads(out)["left_out_features"] == {}
+    code, out, _ = cli("train", "lstm", "--data", union, "--into", "again", "--steps", "3", "--batch-size", "2")
+    assert code == 0 and "left out" not in out  # one --data, a merge of its own: no union made here
 
 
 def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, sample_source):

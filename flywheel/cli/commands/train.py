@@ -100,7 +100,7 @@ def run_train(ctx: Context) -> int:
                     progress=ctx.config.progress)
     losses = version.card["losses"]
     validation = "none held out" if losses["validation"] is None else f"{losses['validation']:.4g}"
-    left_out = _left_out_of_union(ctx, version.card)
+    left_out = _left_out_of_union(ctx, version.card, into=args.into)
 
     def human() -> None:
         print(f"trained {version.label} ({args.recipe}, {args.steps} steps): loss "
@@ -112,11 +112,11 @@ def run_train(ctx: Context) -> int:
     return 0
 
 
-def _left_out_of_union(ctx: Context, card: dict) -> dict[str, list[str]]:
+def _left_out_of_union(ctx: Context, card: dict, *, into: str) -> dict[str, list[str]]:
     """The features the union of several --data versions left out of each (those not in all of them)."""
     (data,) = card["datasets"]
     version = ctx.store.resolve(data["ref"])
-    if version.lineage.operation != "merge":
+    if version.name != f"{into}.data" or version.lineage.operation != "merge":  # one --data: the user's own
         return {}
     return dict(version.lineage.params.get("dropped_features") or {})
 
