@@ -7,7 +7,7 @@ import pytest
 
 from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.select import select_features
-from flywheel.errors import UsageError
+from flywheel.errors import ConflictError, UsageError
 from flywheel.store.verify import verify
 
 CAMERA = "observation.images.wrist"
@@ -51,8 +51,6 @@ def test_keeping_features_shares_the_kept_video_and_makes_datasets_mergeable(alg
     assert_stats(store, "D_a_small")
     stats = json.loads((store.path(kept) / "meta" / "stats.json").read_text())
     assert "observation.effort" not in stats and "observation.state" in stats
-    from flywheel.errors import ConflictError
-
     with pytest.raises(ConflictError, match="cannot combine D_b@v1 and D_a_small@v1: feature '.*' is missing from D_a_sm"):
         merge_versions(store, ["D_b", "D_a_small"], into="D_mixed")
     select_features(store, "D_b", keep=["observation.state", "action", CAMERA], into="D_b_small")
@@ -131,8 +129,6 @@ def test_selecting_from_a_version_our_writing_summarised_rewrites_its_data_files
 
 def test_merging_on_shared_features_is_selecting_them_then_merging(algebra_store, assert_stats):
     """`merge --shared-features` leaves out what some inputs lack, as `select` then `merge` would: same bytes."""
-    from flywheel.errors import ConflictError
-
     store = algebra_store
     small = ["observation.state", "action", CAMERA]
     select_features(store, "D_a", keep=small, into="D_a_small")
@@ -171,11 +167,9 @@ def test_shared_feature_merges_drop_duplicates_by_the_inputs_own_content(algebra
 
 
 def test_shared_features_do_not_hide_other_differences(algebra_store, cli):
-    from flywheel.errors import ConflictError
-
-    store = algebra_store
     from flywheel.algebra.resample import resample_version
 
+    store = algebra_store
     resample_version(store, "D_b", fps=15, into="D_b_15")
     select_features(store, "D_b_15", drop=[CAMERA], into="D_b_15_blind")
     with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):  # no hint: leaving features out would not help
