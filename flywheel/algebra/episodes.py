@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 
 from flywheel.algebra.derive import known_fields, matching
 from flywheel.algebra.edit_stats import EDIT_OPERATION, STATS_FILE, kept_statistics
-from flywheel.algebra.expr import FIELD_NAME_RULE, is_field_name
+from flywheel.algebra.expr import FIELD_NAME_RULE, is_field_name, unknown_field
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.summary_cache import save_summaries
 from flywheel.dataset_files import write_json
@@ -64,8 +64,8 @@ def group_episodes(store: Store, reference: str, *, by: str, where: str | None =
 def _check_known(fields: Sequence[str], known: set[str], *, option: str) -> None:
     unknown = [field for field in fields if field not in known]
     if not fields or unknown:
-        what = f"unknown field {unknown[0]!r}" if unknown else "no field given"
-        raise UsageError(f"{option} {','.join(fields)!r}: {what}; known fields: {', '.join(sorted(known))}")
+        what = unknown_field(unknown[0], known) if unknown else f"no field given; known fields: {', '.join(sorted(known))}"
+        raise UsageError(f"{option} {','.join(fields)!r}: {what}")
 
 
 def set_metadata(

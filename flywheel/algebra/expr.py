@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import difflib
 import operator
 import re
 from collections.abc import Callable, Collection, Mapping
@@ -247,11 +248,26 @@ def fields(node: Node) -> set[str]:
     return set()
 
 
+def unknown_field(name: str, known: Collection[str], *, quotable: bool = False) -> str:
+    """'unknown field ...', the nearest known field (or constant) where one is near, and the known fields.
+
+    `quotable`: the name stood where a value may stand, so a word meant as text gets the hint to quote it.
+    """
+    hint = ""
+    if near := difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.75):
+        hint = f" (did you mean {near[0]!r}?)"
+    elif quotable and (near := difflib.get_close_matches(name.lower(), sorted(_CONSTANTS), n=1, cutoff=0.75)):
+        hint = f" (did you mean {near[0]}?)"
+    elif quotable:
+        hint = f" (text is quoted: '{name}')"
+    return f"unknown field {name!r}{hint}; known fields: {', '.join(sorted(known))}"
+
+
 def check_fields(node: Node, known: Collection[str], *, text: str) -> None:
-    """Refuse unknown fields, listing the known ones."""
+    """Refuse unknown fields, naming the nearest known one and listing them all."""
     unknown = sorted(fields(node) - set(known))
     if unknown:
-        raise UsageError(f"--where {text!r}: unknown field {unknown[0]!r}; known fields: {', '.join(sorted(known))}")
+        raise UsageError(f"--where {text!r}: {unknown_field(unknown[0], known, quotable=True)}")
 
 
 def evaluate(node: Node, row: Mapping[str, Any]) -> Any:

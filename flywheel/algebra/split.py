@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from flywheel.algebra.derive import derive_version, known_fields
+from flywheel.algebra.expr import unknown_field
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.writer import EpisodePick
 from flywheel.errors import UsageError
@@ -82,7 +83,7 @@ def split_version(
     if stratify:
         known = known_fields([source])
         if stratify not in known:
-            raise UsageError(f"--stratify {stratify!r}: unknown field; known fields: {', '.join(sorted(known))}")
+            raise UsageError(f"--stratify: {unknown_field(stratify, known)}")
         strata = {r.index: r.fields().get(stratify) for r in records}
     chosen = assign([r.index for r in records], parts, seed=seed, strata=strata)
     for part, members in zip(parts, chosen):

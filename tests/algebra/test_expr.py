@@ -100,8 +100,21 @@ def test_deep_nesting_is_refused_in_one_line_and_a_hundred_levels_parse(depth, w
 
 
 def test_unknown_fields_list_the_known_ones():
-    with pytest.raises(UsageError, match="unknown field 'sucess'; known fields: length, mode, object, seed, success"):
+    with pytest.raises(UsageError, match="unknown field 'sucess' \\(did you mean 'success'\\?\\); known fields: "
+                                         "length, mode, object, seed, success"):
         compile_where("sucess == true", FIELDS)
+
+
+@pytest.mark.parametrize("text, hint", [
+    ("mode == teleop", "(text is quoted: 'teleop')"),  # a value written without quotes reads as a field
+    ("success == tru", "(did you mean true?)"),
+    ("success == False", "(did you mean false?)"),
+    ("lenght > 3", "(did you mean 'length'?)"),
+])
+def test_an_unknown_name_gets_the_hint_it_most_likely_needs(text, hint):
+    with pytest.raises(UsageError) as refused:
+        compile_where(text, FIELDS)
+    assert hint in str(refused.value) and str(refused.value).endswith("known fields: length, mode, object, seed, success")
 
 
 @pytest.mark.parametrize("text, message", [

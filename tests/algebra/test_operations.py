@@ -222,8 +222,10 @@ def test_split_stratifies_and_refuses_bad_fractions(algebra_store):
     assert all("mug" in found and "duck" in found for found in objects)
     with pytest.raises(UsageError, match="more than 1"):
         split_version(store, "D_all", parts=[Part("D_x", 0.7), Part("D_y", 0.7)])
-    with pytest.raises(UsageError, match="unknown field"):
+    with pytest.raises(UsageError, match="--stratify: unknown field 'colour'; known fields: .*object"):
         split_version(store, "D_all", parts=[Part("D_x", 0.5)], stratify="colour")
+    with pytest.raises(UsageError, match=r"unknown field 'objects' \(did you mean 'object'\?\)"):
+        split_version(store, "D_all", parts=[Part("D_x", 0.5)], stratify="objects")
 
 
 def test_trim_cuts_frames_pixel_identically_and_recomputes_stats(assert_stats, algebra_store):
