@@ -259,7 +259,7 @@ def unknown_field(name: str, known: Collection[str], *, quotable: bool = False) 
     elif quotable and (near := difflib.get_close_matches(name.lower(), sorted(_CONSTANTS), n=1, cutoff=0.75)):
         hint = f" (did you mean {near[0]}?)"
     elif quotable:
-        hint = f" (text is quoted: '{name}')"
+        hint = f" (text needs quotes: '{name}')"
     return f"unknown field {name!r}{hint}; known fields: {', '.join(sorted(known))}"
 
 

@@ -106,7 +106,7 @@ def test_unknown_fields_list_the_known_ones():
 
 
 @pytest.mark.parametrize("text, hint", [
-    ("mode == teleop", "(text is quoted: 'teleop')"),  # a value written without quotes reads as a field
+    ("mode == teleop", "(text needs quotes: 'teleop')"),  # a value written without quotes reads as a field
     ("success == tru", "(did you mean true?)"),
     ("success == False", "(did you mean false?)"),
     ("lenght > 3", "(did you mean 'length'?)"),
