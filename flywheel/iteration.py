@@ -23,7 +23,7 @@ from typing import Any, Callable
 from flywheel.errors import ConflictError, NotFoundError, UsageError
 from flywheel.locks import held_exclusively
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
-from flywheel.text_files import replace_text
+from flywheel.atomic_files import replace_text
 from flywheel.store.staging import crashpoint
 from flywheel.store.store import Store
 

@@ -18,7 +18,7 @@ from flywheel.iteration import IterationPlan, IterationRequest, IterationState
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.records import Version
 from flywheel.store.store import Store
-from flywheel.text_files import replace_text
+from flywheel.atomic_files import replace_text
 
 GRID = "observation.tactile.grid"
 

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
-import uuid
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -28,6 +26,7 @@ import numpy as np
 
 from flywheel.algebra import stats as S
 from flywheel.algebra.frame_stats import FeatureSummary, FrameValues
+from flywheel.atomic_files import replaced
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 
@@ -68,17 +67,10 @@ def copy_summaries(source: Store, target: Store, version: Version) -> None:
 
 
 def _replace(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Write `path` whole or not at all (a reader sees a whole file or none); a cache that cannot be written
-    is left out, it only saves reading."""
-    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(partial, "wb") as handle:
+    """Write `path` whole or not at all; a cache that cannot be written is left out, it only saves reading."""
+    with contextlib.suppress(OSError):
+        with replaced(path, "wb") as handle:
             write(handle)
-        os.replace(partial, path)
-    except OSError:
-        with contextlib.suppress(OSError):
-            partial.unlink(missing_ok=True)
 
 
 def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str, FeatureSummary] | None:

@@ -107,7 +107,7 @@ class EvalReport:
 
     def write(self, path: Path) -> None:
         """The summary as the JSON file `flywheel eval --report` writes and `flywheel report` reads."""
-        from flywheel.text_files import replace_text
+        from flywheel.atomic_files import replace_text
 
         replace_text(path, json.dumps(self.summary(), indent=2) + "\n")  # whole or not at all: CI reads it
 

@@ -17,12 +17,12 @@ import fcntl
 import json
 import os
 import shutil
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from flywheel.algebra.append import WrittenPart
+from flywheel.atomic_files import replaced
 from flywheel.store.records import Lineage
 from flywheel.store.staging import CommitResult
 from flywheel.store.store import Store
@@ -170,9 +170,5 @@ def _plain(value: Any) -> Any:
 
 
 def _write_atomically(path: Path, record: dict[str, Any]) -> None:
-    spare = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
-    with open(spare, "w") as out:
+    with replaced(path, "w", durable=True) as out:
         json.dump(record, out, default=_plain)
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(spare, path)

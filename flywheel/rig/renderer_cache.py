@@ -9,12 +9,14 @@ default ~/.cache/flywheel) to time them again by hand.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 from functools import lru_cache
 from pathlib import Path
 
+from flywheel.atomic_files import replace_text
 from flywheel.config import user_cache_dir
 
 FILE_NAME = "renderers.json"
@@ -64,10 +66,5 @@ def remember(key: str, name: str | None) -> None:
         entries.pop(key, None)
     else:
         entries[key] = name
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        scratch = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        scratch.write_text(json.dumps(entries, indent=1, sort_keys=True))
-        os.replace(scratch, path)  # two workers writing at once: one complete file wins
-    except OSError:
-        pass
+    with contextlib.suppress(OSError):  # two workers writing at once: one complete file wins
+        replace_text(path, json.dumps(entries, indent=1, sort_keys=True))

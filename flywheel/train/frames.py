@@ -8,14 +8,13 @@ at full resolution for every batch. A version is immutable, so its frames can be
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from flywheel.algebra.source import DatasetSource
+from flywheel.atomic_files import replaced
 from flywheel.errors import FlywheelError
 
 RESIZE_BATCH = 256  # frames resized together: one interpolate call per batch, not per frame
@@ -38,12 +37,8 @@ def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Pat
         return np.load(path, mmap_mode="r")
     frames = decode_feature(source, key, size=size)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
-    with open(partial, "wb") as handle:
+    with replaced(path, "wb", durable=True) as handle:  # a concurrent or interrupted run never sees half an array
         np.save(handle, frames)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(partial, path)  # a concurrent or interrupted run never sees half an array
     return np.load(path, mmap_mode="r")
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, table, version_json
 from flywheel.cli.parsing import add_command, add_group, checked_output
-from flywheel.text_files import replace_text
+from flywheel.atomic_files import replace_text
 from flywheel.errors import UsageError
 
 VERBS = ("list", "show", "set")

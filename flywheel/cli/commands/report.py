@@ -6,7 +6,7 @@ from pathlib import Path
 
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import add_command, checked_output
-from flywheel.text_files import replace_text
+from flywheel.atomic_files import replace_text
 
 
 def register(subparsers, common) -> None:
