@@ -241,7 +241,8 @@ def _float64_moment(values, stat: str):
 
 
 def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist"):
-    """stats.json and every episode's stats equal LeRobot's own computation over the output's frames."""
+    """stats.json and every episode's stats equal LeRobot's own computation over the output's frames, with the
+    mean and std of stats.json the values' own (float64)."""
     from lerobot.datasets.compute_stats import aggregate_feature_stats, get_feature_stats
 
     import json
@@ -267,9 +268,7 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
             expected = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
         for stat, value in expected.items():
             found = np.asarray(stored[key][stat]).reshape(np.shape(value))
-            if stat in ("mean", "std") and not np.allclose(found, value, rtol=1e-5, atol=1e-6):
-                # an append sums the version it carries in float64 (frame_stats.FeatureSummary), where
-                # LeRobot's pass sums float32 values in float32: then they are the values' own, closely
+            if stat in ("mean", "std"):  # the values' own (stats.mean_and_std), not LeRobot's float32 sums'
                 value = _float64_moment(values, stat).reshape(np.shape(value))
                 np.testing.assert_allclose(found, value, rtol=1e-7, atol=1e-9, err_msg=f"{ref} {key} {stat}")
                 continue
@@ -284,8 +283,14 @@ def _assert_stats_from_scratch(store, ref, video_key="observation.images.wrist")
             assert np.shape(per_episode["mean"]) == np.shape(expected["mean"]), f"{ref} {key} episode {index}"
             row = rows[index]
             for stat in ("mean", "std", "min", "max", "count", "q01", "q50", "q99"):
-                np.testing.assert_allclose(np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat])),
-                                           per_episode[stat], rtol=1e-5, atol=1e-6)
+                stored_stat = np.asarray(row[f"stats/{key}/{stat}"]).reshape(np.shape(per_episode[stat]))
+                if stat in ("mean", "std") and not np.allclose(stored_stat, per_episode[stat], rtol=1e-5, atol=1e-6):
+                    # an episode carried unchanged keeps the statistics its source had (LeRobot's, where
+                    # LeRobot wrote it); those Flywheel computes are the values' own (stats.mean_and_std)
+                    np.testing.assert_allclose(stored_stat, _float64_moment(part, stat).reshape(np.shape(per_episode[stat])),
+                                               rtol=1e-7, atol=1e-9, err_msg=f"{ref} {key} episode {index} {stat}")
+                else:
+                    np.testing.assert_allclose(stored_stat, per_episode[stat], rtol=1e-5, atol=1e-6)
     if video_key not in dataset.meta.features:  # a version without that camera (select --drop)
         assert video_key not in stored and not any(name.startswith(f"stats/{video_key}/") for name in rows[0])
         return

@@ -5,7 +5,8 @@ and quantiles read from 5000-bin histograms between the frames' min and max. A m
 not fit in memory, so past a budget the values go to a scratch file per feature, and the statistics come
 from two passes over it: the first finds each channel's min and max and float64 sums, the second fills the
 histograms over the very bins one pass would have used. Min, max, count and every histogram count are
-then one pass's exactly (quantiles with them); mean and std agree to float precision.
+then one pass's exactly (quantiles with them). Mean and std come from float64 sums on every path
+(`stats.mean_and_std`), not from one pass's float32 ones, which lose a near-constant channel's std.
 
 Each feature's statistics also leave a `FeatureSummary`: where that pass ends (counts, float64 sums, min, max,
 histograms). An append keeps the version appended to as it is, so its summary (kept in the store's cache,
@@ -69,6 +70,7 @@ class FeatureSummary:
         tracker._bin_edges = _edges(self.low, self.high, len(self.histograms[0]))
         tracker._histograms = [row.copy() for row in self.histograms]
         stats = tracker.get_statistics()
+        stats["mean"], stats["std"] = S.mean_and_std(self.mean, self.mean_of_squares, low=self.low, high=self.high)
         stats["count"] = np.array([self.frames])
         return module._reshape_stats_by_axis(stats, 0, not self.frame_shape, (self.frames, *self.frame_shape))
 
@@ -87,7 +89,7 @@ class FeatureSummary:
         with _bool_histograms_quiet():
             for i, edges in enumerate(_edges(self.low, self.high, histograms.shape[1])):
                 histograms[i] += np.histogram(channels[:, i], bins=edges)[0]
-        mean, mean_of_squares = _float64_moments(channels, len(self.low))
+        mean, mean_of_squares = S.channel_moments(channels, step=_rows_per_chunk(channels.shape[1]))
         added, rows = len(channels), self.rows + len(channels)
         return dataclasses.replace(
             self, frames=self.frames + len(values), rows=rows, histograms=histograms,
@@ -243,30 +245,28 @@ def _one_pass_stats(values: np.ndarray) -> tuple[dict[str, np.ndarray], FeatureS
     tracker = module.RunningQuantileStats()
     with _bool_histograms_quiet():
         tracker.update(values.reshape(-1, 1) if values.ndim == 1 else values)
+    summary = _summary(tracker, values)
     stats = tracker.get_statistics()
+    stats["mean"], stats["std"] = S.mean_and_std(summary.mean, summary.mean_of_squares, low=summary.low, high=summary.high)
     stats["count"] = np.array([len(values)])
-    return module._reshape_stats_by_axis(stats, 0, values.ndim == 1, values.shape), _summary(tracker, values)
+    return module._reshape_stats_by_axis(stats, 0, values.ndim == 1, values.shape), summary
 
 
 def _summary(tracker, values: np.ndarray, moments: tuple[np.ndarray, np.ndarray] | None = None) -> FeatureSummary:
     """Where `tracker`'s pass over `values` ended; its sums in float64 (`moments`, or summed here), because
     one pass accumulates float32 data in float32 and an append would carry that error on."""
-    mean, mean_of_squares = moments if moments is not None else _float64_moments(values, len(tracker._min))
+    channels = len(tracker._min)
+    mean, mean_of_squares = moments if moments is not None else S.channel_moments(
+        values.reshape(-1, channels), step=_rows_per_chunk(channels))
     return FeatureSummary(
         frames=len(values), frame_shape=tuple(values.shape[1:]), dtype=values.dtype.str, rows=int(tracker._count),
         mean=mean, mean_of_squares=mean_of_squares, low=np.asarray(tracker._min), high=np.asarray(tracker._max),
         histograms=np.array(tracker._histograms, dtype=np.float64))
 
 
-def _float64_moments(values: np.ndarray, channels: int) -> tuple[np.ndarray, np.ndarray]:
-    rows = values.reshape(-1, channels)
-    total, squares = np.zeros(channels), np.zeros(channels)
-    step = max(1, CHUNK_BYTES // (8 * channels))
-    for start in range(0, len(rows), step):
-        wide = rows[start:start + step].astype(np.float64)
-        total += wide.sum(axis=0)
-        squares += (wide * wide).sum(axis=0)
-    return total / len(rows), squares / len(rows)
+def _rows_per_chunk(channels: int) -> int:
+    """Rows widened to float64 at a time: a chunk's worth, not a second copy of the whole feature."""
+    return max(1, CHUNK_BYTES // (8 * channels))
 
 
 def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> tuple[dict[str, np.ndarray], FeatureSummary | None]:
@@ -309,6 +309,7 @@ def _two_pass_stats(spilled: _Spilled, chunk_bytes: int) -> tuple[dict[str, np.n
     tracker._min, tracker._max = low, high
     tracker._bin_edges, tracker._histograms = edges, histograms
     stats = tracker.get_statistics()
+    stats["mean"], stats["std"] = S.mean_and_std(tracker._mean, tracker._mean_of_squares, low=low, high=high)
     stats["count"] = np.array([len(frames)])
     summary = _summary(tracker, frames, moments=(tracker._mean, tracker._mean_of_squares))
     return module._reshape_stats_by_axis(stats, 0, frames.ndim == 1, frames.shape), summary

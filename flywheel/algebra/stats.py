@@ -1,7 +1,8 @@
 """Statistics of derived datasets, computed from the output's own frames the way LeRobot defines them.
 
 Numeric features: per-episode and global statistics are recomputed from scratch with LeRobot's
-`get_feature_stats` (same axes, same histogram quantiles), never averaged from parts. Camera features,
+`get_feature_stats` (same axes, same histogram quantiles), never averaged from parts; their mean and std
+are the values' own, from float64 sums (`mean_and_std`: LeRobot's float32 sums lose them). Camera features,
 stored as video or as images in the data files: LeRobot's per-episode statistics come from sampled
 frames; an episode whose frames are unchanged keeps them, a trimmed or resampled one is decoded and
 sampled again, and the global figures are pooled with LeRobot's `aggregate_feature_stats` (exact for
@@ -27,7 +28,8 @@ def numeric_features(features: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
-    """LeRobot's statistics of one numeric feature over frames (axis 0), as compute_episode_stats does.
+    """LeRobot's statistics of one numeric feature over frames (axis 0), as compute_episode_stats does, with
+    the mean and std of the values themselves (`mean_and_std`).
 
     LeRobot reduces an n-d feature's frames over every axis but the last (a (5, 3) feature has (3,)
     statistics), except for a single frame, whose statistics keep the feature's shape: one such episode would
@@ -38,9 +40,39 @@ def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
     with warnings.catch_warnings():  # numpy's histogram of a bool feature (next.done) warns on every episode
         warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
         if array.ndim > 2 and len(array) == 1:
-            stats = get_feature_stats(array.reshape(-1, array.shape[-1]), axis=0, keepdims=False)
-            return {**stats, "count": np.array([1])}
-        return get_feature_stats(array, axis=0, keepdims=array.ndim == 1)
+            stats = {**get_feature_stats(array.reshape(-1, array.shape[-1]), axis=0, keepdims=False),
+                     "count": np.array([1])}
+        else:
+            stats = get_feature_stats(array, axis=0, keepdims=array.ndim == 1)
+    channels = array.reshape(-1, array.shape[-1] if array.ndim > 1 else 1)
+    mean, mean_of_squares = channel_moments(channels)
+    mean, std = mean_and_std(mean, mean_of_squares, low=channels.min(axis=0), high=channels.max(axis=0))
+    return {**stats, "mean": mean.reshape(np.shape(stats["mean"])), "std": std.reshape(np.shape(stats["std"]))}
+
+
+def channel_moments(channels: np.ndarray, *, step: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Each channel's (column's) mean and mean of squares, summed in float64 (`step` rows at a time)."""
+    count, width = channels.shape
+    total, squares = np.zeros(width), np.zeros(width)
+    step = step or max(1, count)
+    for start in range(0, count, step):
+        wide = channels[start:start + step].astype(np.float64)
+        total += wide.sum(axis=0)
+        squares += (wide * wide).sum(axis=0)
+    return total / max(1, count), squares / max(1, count)
+
+
+def mean_and_std(mean: np.ndarray, mean_of_squares: np.ndarray, *, low: np.ndarray,
+                 high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each channel's mean and std from float64 moments; a constant channel's exactly (its value, 0).
+
+    LeRobot takes E[x²] - E[x]² from sums in the data's dtype: for float32 joint angles near ±π/2 that
+    move by a milliradian that difference is rounding, and its std comes out 0 (or several times too
+    large), which normalisation then divides by. In float64 it keeps about nine digits there.
+    """
+    constant = np.asarray(low) == np.asarray(high)
+    std = np.sqrt(np.maximum(0.0, mean_of_squares - mean * mean))
+    return np.where(constant, np.asarray(low, dtype=np.float64), mean), np.where(constant, 0.0, std)
 
 
 def video_stats_from_frames(frames: np.ndarray) -> dict[str, np.ndarray]:

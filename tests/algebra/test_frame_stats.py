@@ -11,26 +11,17 @@ from flywheel.algebra.stats import numeric_stats
 
 
 def assert_same_stats(found: dict, frames: np.ndarray) -> None:
-    """Min, max, count and the histogram quantiles as one pass gives them; mean and std those of the values.
-
-    One pass accumulates float32 data in float32 and takes the variance as E[x²] - E[x]², so it agrees on
-    the mean to about 1e-4 and on the variance to float32's precision of E[x²] (a channel whose spread is
-    small beside its mean loses most of its std's digits there)."""
+    """Min, max, count and the histogram quantiles as one pass gives them; mean and std those of the values
+    (float64: one pass sums float32 data in float32 and loses a near-constant channel's std)."""
     expected = numeric_stats(frames)
     assert found.keys() == expected.keys()
     channels = frames.reshape(-1, frames.shape[-1] if frames.ndim > 1 else 1).astype(np.float64)
     truth = {"mean": channels.mean(axis=0), "std": channels.std(axis=0)}
-    second_moment = np.reshape((channels * channels).mean(axis=0), np.shape(expected["std"]))
     for stat, value in expected.items():
         assert np.shape(found[stat]) == np.shape(value), stat
         if stat in truth:
             np.testing.assert_allclose(np.reshape(found[stat], -1), truth[stat], rtol=1e-9, atol=1e-12, err_msg=stat)
-        if stat == "mean":
-            np.testing.assert_allclose(found[stat], value, rtol=1e-4, atol=1e-6, err_msg=stat)
-        elif stat == "std":
-            variance, one_pass = (np.square(np.asarray(v, dtype=np.float64)) for v in (found[stat], value))
-            rounding = 64 * np.finfo(np.float32).eps * second_moment if frames.dtype == np.float32 else 1e-12
-            assert np.all(np.abs(variance - one_pass) <= 1e-4 * variance + rounding), (stat, variance, one_pass)
+            np.testing.assert_allclose(found[stat], value, rtol=1e-9, atol=1e-12, err_msg=stat)
         else:
             np.testing.assert_array_equal(found[stat], value, err_msg=stat)
 
@@ -55,7 +46,7 @@ def test_spilled_statistics_are_one_pass_statistics(tmp_path_factory, shape, bat
     assert not list(scratch.iterdir())  # close removed the spill
 
 
-def test_values_under_the_budget_stay_in_memory_and_give_one_pass_statistics_exactly(tmp_path):
+def test_values_under_the_budget_stay_in_memory_and_give_numeric_stats_exactly(tmp_path):
     rng = np.random.default_rng(0)
     parts = [rng.normal(size=(50, 4)).astype(np.float32) for _ in range(3)]
     with FrameValues(tmp_path) as values:
@@ -67,6 +58,28 @@ def test_values_under_the_budget_stay_in_memory_and_give_one_pass_statistics_exa
     for stat in expected:
         np.testing.assert_array_equal(found[stat], expected[stat])
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("budget_bytes", [None, 0], ids=["in memory", "spilled"])
+def test_a_near_constant_float32_channel_keeps_its_std_on_every_path(tmp_path, budget_bytes):
+    """A wrist joint held near -pi/2, moving by about a milliradian: LeRobot's float32 sums give it a std of
+    0 or several times too large (normalisation divides by it); every path here gives the values' own."""
+    from flywheel.lerobot_stats import compute_stats
+
+    rng = np.random.default_rng(3)
+    joints = np.stack([-np.pi / 2 + rng.normal(0, 6e-4, 600), rng.normal(0, 1, 600),
+                       np.full(600, 0.1)], axis=1).astype(np.float32)  # the last one constant
+    truth = joints.astype(np.float64).std(axis=0)
+    lerobot = compute_stats().get_feature_stats(joints, axis=0, keepdims=False)["std"]
+    assert abs(lerobot[0] - truth[0]) > 0.1 * truth[0]  # what this guards against
+    with FrameValues(tmp_path, budget_bytes=budget_bytes, chunk_bytes=256) as values:
+        values.add("state", joints[:250])
+        values.add("state", joints[250:])
+        found = values.statistics()["state"]
+        summary = values.summaries["state"]
+    for stats in (found, numeric_stats(joints), summary.statistics()):
+        np.testing.assert_allclose(stats["std"][:2], truth[:2], rtol=1e-6)
+        assert stats["std"][2] == 0.0 and stats["mean"][2] == np.float32(0.1)  # constant: exactly
 
 
 def test_spilling_keeps_each_feature_apart_and_in_order(tmp_path):

@@ -63,7 +63,10 @@ def test_numeric_statistics_have_one_shape_whatever_the_number_of_frames(frames,
     assert all(np.shape(ours[key]) == np.shape(reference[key]) for key in ("mean", "std", "min", "max", "q50"))
     if frames > 1 or values.ndim <= 2:  # as LeRobot computes them, which keeps a single n-d frame's shape
         theirs = get_feature_stats(values, axis=0, keepdims=values.ndim == 1)
-        assert all(np.array_equal(ours[key], theirs[key]) for key in theirs)
+        assert all(np.array_equal(ours[key], theirs[key]) for key in theirs if key not in ("mean", "std"))
+        for key in ("mean", "std"):  # the values' own, in float64 (stats.mean_and_std)
+            assert np.shape(ours[key]) == np.shape(theirs[key])
+            np.testing.assert_allclose(ours[key], theirs[key], rtol=1e-5, atol=1e-6)
 
 
 def test_a_bool_feature_is_counted_without_numpys_warning(recwarn):

@@ -32,11 +32,12 @@ def _episode_columns(store, version, episode: int) -> dict[str, np.ndarray]:
             ("observation.state", "action", "observation.tactile.force", "observation.effort", "intervention")}
 
 
-def test_session_yields_a_dataset_lerobot_loads(rig_session):
+def test_session_yields_a_dataset_lerobot_loads(rig_session, assert_stats):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     store, report = rig_session
     version = report.commit.version
+    assert_stats(store, str(version.key))  # wrist 2 hardly moves: float32 sums would lose its std
     assert len(report.episodes) == 2 and version.summary.episodes == 2
     dataset = LeRobotDataset(repo_id="local/D_uni", root=store.path(version), video_backend="pyav")
     assert dataset.meta.fps == 30 and dataset.num_episodes == 2
@@ -84,7 +85,7 @@ def test_same_seed_same_episode_in_fresh_processes(tmp_path, flywheel_process):
     _assert_same_frames(columns[0], columns[1])
 
 
-def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store):
+def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store, assert_stats):
     reference_store, reference = rig_session
     request = CollectRequest(**{**rig_request, "episodes": 1, "seed": 1, "into": "D_x"})
     with quiet_native_stderr():
@@ -94,6 +95,7 @@ def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store
     assert appended.key.seq == 2 and appended.summary.episodes == 2
     assert [p.key for p in appended.parents] == [first.commit.version.key]
     assert [r.metadata["seed"] for r in store.catalog.episodes(appended.key)] == [1, 7]
+    assert_stats(store, str(appended.key))
     # the same seed records the same episode, whatever ran before it in this process
     _assert_same_frames(_episode_columns(store, first.commit.version, 0),
                         _episode_columns(reference_store, reference.commit.version, 1))
