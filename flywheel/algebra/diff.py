@@ -7,6 +7,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from flywheel.algebra.compat import VIDEO_PROPERTIES
 from flywheel.algebra.source import SourceVersion
 from flywheel.store.records import Version
@@ -95,16 +97,49 @@ def schema_changes(left: SourceVersion, right: SourceVersion) -> list[str]:
 
 
 def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any]]:
-    import numpy as np
-
+    """Per feature in both: frame counts, and for each compared statistic the largest change, the element it
+    is in (by the feature's names where it has them) and its values; a mean's change also in the left std."""
     sl, sr = (json.loads((s.root / "meta" / "stats.json").read_text()) for s in (left, right))
     deltas: dict[str, dict[str, Any]] = {}
     for feature in sorted(set(sl) & set(sr)):
         entry: dict[str, Any] = {"count": [int(np.sum(sl[feature]["count"])), int(np.sum(sr[feature]["count"]))]}
         for stat in COMPARED_STATS:
             a, b = np.asarray(sl[feature].get(stat), dtype=float), np.asarray(sr[feature].get(stat), dtype=float)
-            if a.shape == b.shape:
-                delta = b - a
-                entry[stat] = {"max_abs_delta": float(np.max(np.abs(delta))) if delta.size else 0.0}
+            if a.shape != b.shape:
+                continue
+            if not a.size:
+                entry[stat] = {"max_abs_delta": 0.0}
+                continue
+            at = int(np.argmax(np.abs(b - a)))
+            change = {"max_abs_delta": float(abs(b.flat[at] - a.flat[at])), "element": _element(left, feature, at, a.shape),
+                      "left": float(a.flat[at]), "right": float(b.flat[at])}
+            spread = np.asarray(sl[feature].get("std"), dtype=float)
+            if stat == "mean" and spread.shape == a.shape and spread.flat[at] > 0:
+                change["in_left_std"] = float((b.flat[at] - a.flat[at]) / spread.flat[at])
+            entry[stat] = change
         deltas[feature] = entry
     return deltas
+
+
+def _element(version: SourceVersion, feature: str, flat: int, shape: tuple[int, ...]) -> str:
+    """The name of element `flat` of `feature`'s statistics (info.json's names where they number as many),
+    else its index ('' for a scalar feature); image statistics are per channel."""
+    info = version.info["features"].get(feature, {})
+    if info.get("dtype") in ("video", "image"):  # names there are the frame's axes; statistics are per channel
+        return f"channel {flat}"
+    names = info.get("names")
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    size = int(np.prod(shape)) if shape else 1
+    if size == 1 and not (isinstance(names, list) and len(names) == 1):
+        return ""  # a scalar feature: nothing to name
+    if isinstance(names, list) and len(names) == size and all(isinstance(n, str) for n in names):
+        return names[flat]
+    return str(list(map(int, np.unravel_index(flat, shape)))) if len(shape) > 1 else f"[{flat}]"
+
+
+def describe_change(stat: str, change: dict[str, Any]) -> str:
+    """One statistic's largest change, for people: 'mean of hand_1 0.12 -> 0.53 (+0.8 std)'."""
+    where = f" of {change['element']}" if change["element"] else ""
+    line = f"{stat}{where} {change['left']:.4g} -> {change['right']:.4g}"
+    return line + (f" ({change['in_left_std']:+.2g} std)" if "in_left_std" in change else "")

@@ -1,5 +1,6 @@
 """Every dataset operation: content, lineage, statistics from scratch, pixel-identical video, errors."""
 
+import json
 import os
 
 import numpy as np
@@ -381,8 +382,18 @@ def test_diff_reports_episodes_schema_and_stats(algebra_store):
     assert (report.common, report.added, report.removed) == (2, [2, 3, 4], [])
     assert report.schema == []
     assert report.stats["observation.state"]["count"] == [20, 44]
+    left, right = (json.loads((store.path(store.resolve(r)) / "meta" / "stats.json").read_text())["observation.state"]
+                   for r in ("D_a", "D_ab"))
+    moved = report.stats["observation.state"]["mean"]  # the element that moved most, named as info.json names it
+    names = json.loads((store.path(store.resolve("D_a")) / "meta" / "info.json").read_text())[
+        "features"]["observation.state"]["names"]
+    at = int(np.argmax(np.abs(np.subtract(right["mean"], left["mean"]))))
+    assert (moved["element"], moved["left"], moved["right"]) == (names[at], left["mean"][at], right["mean"][at])
+    assert moved["in_left_std"] == pytest.approx((right["mean"][at] - left["mean"][at]) / left["std"][at])
     back = diff_versions(store, "D_ab", "D_b")
     assert back.removed == [0, 1] and back.added == []
+    same = diff_versions(store, "D_a", "D_a").stats["observation.state"]
+    assert all(same[stat]["max_abs_delta"] == 0.0 for stat in ("mean", "std", "min", "max"))
 
 
 def test_episodes_are_listed_with_chosen_fields_and_counted_by_a_field(algebra_store):

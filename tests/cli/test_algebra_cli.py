@@ -42,6 +42,8 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     code, out, _ = cli("diff", "D_a", "D_ab", "--json")
     assert json.loads(out)["added"] == [2, 3, 4]
     assert "3 added" in cli("diff", "D_a", "D_ab")[1]
+    shown = cli("diff", "D_a", "D_a")[1]  # nothing moved: one line names the unchanged features
+    assert "stats unchanged: " in shown and "observation.state" in shown and "stats observation.state" not in shown
 
 
 def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_source, tmp_path):

@@ -195,7 +195,7 @@ def run_resample(ctx: Context) -> int:
 
 
 def run_diff(ctx: Context) -> int:
-    from flywheel.algebra.diff import diff_versions
+    from flywheel.algebra.diff import COMPARED_STATS, describe_change, diff_versions
 
     report = diff_versions(ctx.store, ctx.args.left, ctx.args.right)
 
@@ -208,9 +208,17 @@ def run_diff(ctx: Context) -> int:
             print(f"  removed (episodes of {report.left}): {', '.join(map(str, report.removed))}")
         for change in report.schema:
             print(f"  schema: {change}")
+        unchanged = []
         for feature, entry in report.stats.items():
-            worst = max((v["max_abs_delta"] for k, v in entry.items() if k != "count"), default=0.0)
-            print(f"  stats {feature}: frames {entry['count'][0]} -> {entry['count'][1]}, largest change {worst:.4g}")
+            moved = [describe_change(stat, entry[stat]) for stat in COMPARED_STATS
+                     if entry.get(stat, {}).get("max_abs_delta")]
+            before, after = entry["count"]
+            if not moved and before == after:
+                unchanged.append(feature)
+                continue
+            print(f"  stats {feature}: frames {before} -> {after}" + "".join(f"; {m}" for m in moved))
+        if unchanged:
+            print(f"  stats unchanged: {', '.join(unchanged)}")
 
     ctx.emit(report.to_json(), human)
     return 0
