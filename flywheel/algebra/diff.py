@@ -111,7 +111,7 @@ def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any
                 entry[stat] = {"max_abs_delta": 0.0}
                 continue
             at = int(np.argmax(np.abs(b - a)))
-            change = {"max_abs_delta": float(abs(b.flat[at] - a.flat[at])), "element": _element(left, feature, at, a.shape),
+            change = {"max_abs_delta": float(abs(b.flat[at] - a.flat[at])), "element": element_name(left, feature, at, a.shape),
                       "left": float(a.flat[at]), "right": float(b.flat[at])}
             spread = np.asarray(sl[feature].get("std"), dtype=float)
             if stat == "mean" and spread.shape == a.shape and spread.flat[at] > 0:
@@ -121,7 +121,7 @@ def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any
     return deltas
 
 
-def _element(version: SourceVersion, feature: str, flat: int, shape: tuple[int, ...]) -> str:
+def element_name(version: SourceVersion, feature: str, flat: int, shape: tuple[int, ...]) -> str:
     """The name of element `flat` of `feature`'s statistics (info.json's names where they number as many),
     else its index ('' for a scalar feature); image statistics are per channel."""
     info = version.info["features"].get(feature, {})

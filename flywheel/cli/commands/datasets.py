@@ -103,17 +103,25 @@ def _add_transfer_verbs(verb) -> None:
 
 
 def run_add(ctx: Context) -> int:
+    from flywheel.algebra.stats_check import std_mismatches
     from flywheel.store.add import add_dataset
 
     result = add_dataset(ctx.store, ctx.args.name, ctx.args.path, message=ctx.args.message,
                          tags=ctx.args.tag, user=ctx.config.user)
     version = result.version
-    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created}
+    mismatches = std_mismatches(ctx.store, version) if result.created else []
+    data = {**version_json(version, ctx.store.path(version)), "new_version": result.created,
+            "std_mismatches": [m._asdict() for m in mismatches]}
 
     def human() -> None:
         if result.created:
             print(f"added {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
                   f"{version.summary.frames} frames, {human_bytes(version.bytes)}")
+            if mismatches:  # the folder is kept as it is; a derived version writes the frames' own
+                more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
+                print(f"  note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} "
+                      f"(LeRobot's float32 sums; normalisation divides by it): `flywheel filter {version.key} "
+                      f"--where true --into {version.name}` writes a version with the frames' own")
         else:
             print(f"unchanged: {ctx.args.path} is identical to {version.key} ({version.id[:SHORT_ID]}); nothing added")
 
