@@ -118,10 +118,7 @@ def run_add(ctx: Context) -> int:
             print(f"added {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
                   f"{version.summary.frames} frames, {human_bytes(version.bytes)}")
             if mismatches:  # the folder is kept as it is; a derived version writes the frames' own
-                more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
-                print(f"  note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} "
-                      f"(LeRobot's float32 sums; normalisation divides by it): `flywheel filter {version.key} "
-                      f"--where true --into {version.name}` writes a version with the frames' own")
+                print(f"  {std_note(version, mismatches)}")
         else:
             print(f"unchanged: {ctx.args.path} is identical to {version.key} ({version.id[:SHORT_ID]}); nothing added")
 
@@ -148,6 +145,14 @@ def run_list(ctx: Context) -> int:
 
     ctx.emit(data, human)
     return 0
+
+
+def std_note(version, mismatches) -> str:
+    """The note on a version whose stats.json std is not its frames' (`stats_check`), and the way out."""
+    more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
+    return (f"note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} (summed in "
+            f"float32, as LeRobot does; normalisation divides by it): `flywheel filter {version.key} --where true "
+            f"--into {version.name}` writes a version with the frames' own")
 
 
 def run_show(ctx: Context) -> int:
