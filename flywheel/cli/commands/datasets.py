@@ -126,6 +126,14 @@ def run_add(ctx: Context) -> int:
     return 0
 
 
+def std_note(version, mismatches) -> str:
+    """The note on a version whose stats.json std is not its frames' (`stats_check`), and the way out."""
+    more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
+    return (f"note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} (summed in "
+            f"float32, as LeRobot does; normalisation divides by it): `flywheel filter {version.key} --where true "
+            f"--into {version.name}` writes a version with the frames' own")
+
+
 def run_list(ctx: Context) -> int:
     store = ctx.store
     latest = {}
@@ -145,14 +153,6 @@ def run_list(ctx: Context) -> int:
 
     ctx.emit(data, human)
     return 0
-
-
-def std_note(version, mismatches) -> str:
-    """The note on a version whose stats.json std is not its frames' (`stats_check`), and the way out."""
-    more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
-    return (f"note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} (summed in "
-            f"float32, as LeRobot does; normalisation divides by it): `flywheel filter {version.key} --where true "
-            f"--into {version.name}` writes a version with the frames' own")
 
 
 def run_show(ctx: Context) -> int:
