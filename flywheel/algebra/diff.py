@@ -103,6 +103,8 @@ def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any
     deltas: dict[str, dict[str, Any]] = {}
     for feature in sorted(set(sl) & set(sr)):
         entry: dict[str, Any] = {"count": [int(np.sum(sl[feature]["count"])), int(np.sum(sr[feature]["count"]))]}
+        if left.info["features"].get(feature, {}).get("dtype") in ("video", "image"):
+            entry["sampled"] = True  # LeRobot's camera statistics count the frames it samples of each episode
         for stat in COMPARED_STATS:
             a, b = np.asarray(sl[feature].get(stat), dtype=float), np.asarray(sr[feature].get(stat), dtype=float)
             if a.shape != b.shape:

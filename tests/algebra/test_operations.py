@@ -382,6 +382,7 @@ def test_diff_reports_episodes_schema_and_stats(algebra_store):
     assert (report.common, report.added, report.removed) == (2, [2, 3, 4], [])
     assert report.schema == []
     assert report.stats["observation.state"]["count"] == [20, 44]
+    assert report.stats["observation.images.wrist"]["sampled"] and "sampled" not in report.stats["observation.state"]
     left, right = (json.loads((store.path(store.resolve(r)) / "meta" / "stats.json").read_text())["observation.state"]
                    for r in ("D_a", "D_ab"))
     moved = report.stats["observation.state"]["mean"]  # the element that moved most, named as info.json names it

@@ -216,7 +216,8 @@ def run_diff(ctx: Context) -> int:
             if not moved and before == after:
                 unchanged.append(feature)
                 continue
-            print(f"  stats {feature}: frames {before} -> {after}" + "".join(f"; {m}" for m in moved))
+            counted = "frames sampled" if entry.get("sampled") else "frames"
+            print(f"  stats {feature}: {counted} {before} -> {after}" + "".join(f"; {m}" for m in moved))
         if unchanged:
             print(f"  stats unchanged: {', '.join(unchanged)}")
 
