@@ -1,10 +1,10 @@
 """Whether a version's stored std is its frames': LeRobot's own writing sums float32 values in float32, which
 loses the std of a channel that hardly moves beside its value (a wrist held near -pi/2), and LeRobot's
-normalisation divides by it. Checked where a folder LeRobot wrote enters the store (`datasets add`)."""
+normalisation divides by it (and Flywheel's own writing did so before 2026-12-24). Said by `datasets add` and
+`datasets show`."""
 
 from __future__ import annotations
 
-import json
 from typing import NamedTuple
 
 import numpy as np
@@ -12,7 +12,7 @@ import numpy as np
 from flywheel.algebra import stats as S
 from flywheel.algebra.diff import element_name
 from flywheel.algebra.source import SourceVersion
-from flywheel.algebra.summary_cache import load_summaries
+from flywheel.algebra.summary_cache import describes, read_summaries
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 
@@ -31,18 +31,21 @@ class StdMismatch(NamedTuple):
 
 
 def std_mismatches(store: Store, version: Version) -> list[StdMismatch]:
-    """Each numeric channel whose stats.json std is off its frames' by more than RELATIVE_TOLERANCE, worst first;
-    empty where the version keeps no summaries to compare with (nothing is read for this)."""
-    source = SourceVersion(store, version)
-    keys = S.numeric_features(source.info["features"])
-    summaries = load_summaries(store, version, keys) if keys else None
-    if not summaries:
+    """Each numeric channel whose stats.json std is off its frames' by more than RELATIVE_TOLERANCE, worst first,
+    from the version's summaries (numpy only: nothing else is read, and neither LeRobot nor torch imported);
+    empty where it keeps none to compare with."""
+    read = read_summaries(store, version)
+    if read is None:
         return []
-    stored = json.loads((source.root / "meta" / "stats.json").read_text(encoding="utf-8"))
+    summaries, stored = read
+    source = SourceVersion(store, version)
     found = []
-    for key, summary in summaries.items():
-        truth = np.asarray(summary.statistics()["std"], dtype=np.float64).reshape(-1)
-        kept = np.asarray(stored.get(key, {}).get("std", []), dtype=np.float64).reshape(-1)
+    for key in S.numeric_features(source.info["features"]):
+        summary = summaries.get(key)
+        if summary is None or not describes(summary, stored.get(key)):
+            continue
+        _, truth = S.mean_and_std(summary.mean, summary.mean_of_squares, low=summary.low, high=summary.high)
+        kept = np.asarray(stored[key].get("std", []), dtype=np.float64).reshape(-1)
         if kept.shape != truth.shape:
             continue
         for at in np.flatnonzero(np.abs(kept - truth) > RELATIVE_TOLERANCE * truth):

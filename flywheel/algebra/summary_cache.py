@@ -73,8 +73,9 @@ def _replace(path: Path, write: Callable[[BinaryIO], None]) -> None:
             write(handle)
 
 
-def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str, FeatureSummary] | None:
-    """The summaries of `keys` kept for `version`, if every one is there and agrees with its stats.json."""
+def read_summaries(store: Store, version: Version) -> tuple[dict[str, FeatureSummary], dict] | None:
+    """The summaries kept for `version` and its stats.json, as they are (`load_summaries` checks that they
+    agree); None where there are none or they cannot be read."""
     path = summary_path(store, version)
     if not path.is_file():
         return None
@@ -87,11 +88,34 @@ def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str,
         stored = json.loads((store.path(version) / "meta" / "stats.json").read_text(encoding="utf-8"))
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return None
+    return summaries, stored
+
+
+def load_summaries(store: Store, version: Version, keys: list[str]) -> dict[str, FeatureSummary] | None:
+    """The summaries of `keys` kept for `version`, if every one is there and agrees with its stats.json."""
+    read = read_summaries(store, version)
+    if read is None:
+        return None
+    summaries, stored = read
     if not set(keys) <= set(summaries):
         return None
     chosen = {key: summaries[key] for key in keys}
     checked = EXACT_STATS if version.lineage.operation != "add" else ADDED_STATS
     return chosen if all(_agrees(summary, stored.get(key), checked) for key, summary in chosen.items()) else None
+
+
+def describes(summary: FeatureSummary, stored: dict | None) -> bool:
+    """Whether the summary has the min, max and count of `stored` (a stats.json entry): `_agrees` on
+    ADDED_STATS without LeRobot's statistics code, for commands that only read."""
+    if not stored:
+        return False
+    try:
+        return (int(np.sum(stored["count"])) == summary.frames and all(
+            np.array_equal(np.asarray(stored[stat]).astype(summary.dtype).astype(np.float64).reshape(-1),
+                           np.asarray(kept, dtype=np.float64).reshape(-1))
+            for stat, kept in (("min", summary.low), ("max", summary.high))))
+    except (KeyError, ValueError, TypeError):
+        return False
 
 
 class FolderSummaries:

@@ -57,9 +57,28 @@ def test_the_add_command_says_which_std_and_how_to_get_the_frames_own(cli, works
     assert code == 0
     assert "note: its stats.json std is not its frames' for observation.state wrist_2 " in out
     assert "`flywheel filter D_held@v1 --where true --into D_held`" in out
+    code, out, _ = cli("datasets", "show", "D_held")  # said wherever the version is shown
+    assert code == 0 and out.rstrip().splitlines()[-1].startswith("note: its stats.json std is not its frames'")
+    assert cli("filter", "D_held", "--where", "true", "--into", "D_held")[0] == 0
+    code, out, _ = cli("datasets", "show", "D_held", "--json")
+    assert code == 0 and json.loads(out)["std_mismatches"] == []
 
 
 def _state_column(store, version):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset("test/held", root=store.path(version)).hf_dataset.with_format("numpy")["observation.state"]
+
+
+def test_a_summary_that_does_not_describe_the_version_is_not_compared(store, tmp_path):
+    import dataclasses
+
+    from flywheel.algebra.summary_cache import read_summaries, save_summaries
+
+    with quiet_native_stderr():
+        added = add_dataset(store, "D_held", _lerobot_folder(tmp_path / "held", spread=6e-4)).version
+    assert std_mismatches(store, added)
+    summaries, _ = read_summaries(store, added)
+    state = summaries["observation.state"]
+    save_summaries(store, added, {**summaries, "observation.state": dataclasses.replace(state, low=state.low - 1)})
+    assert std_mismatches(store, added) == []  # its min is not the version's: some other frames'

@@ -156,9 +156,18 @@ def run_list(ctx: Context) -> int:
 
 
 def run_show(ctx: Context) -> int:
+    from flywheel.algebra.stats_check import std_mismatches
+
     version = ctx.store.resolve(ctx.args.reference)
     path = ctx.store.path(version)
-    ctx.emit(version_json(version, path), lambda: print(describe_version(version, path)))
+    mismatches = std_mismatches(ctx.store, version)
+
+    def human() -> None:
+        print(describe_version(version, path))
+        if mismatches:  # folders LeRobot wrote, and versions Flywheel wrote before 2026-12-24
+            print(std_note(version, mismatches))
+
+    ctx.emit({**version_json(version, path), "std_mismatches": [m._asdict() for m in mismatches]}, human)
     return 0
 
 
