@@ -44,9 +44,8 @@ def numeric_stats(array: np.ndarray) -> dict[str, np.ndarray]:
                      "count": np.array([1])}
         else:
             stats = get_feature_stats(array, axis=0, keepdims=array.ndim == 1)
-    channels = array.reshape(-1, array.shape[-1] if array.ndim > 1 else 1)
-    mean, mean_of_squares = channel_moments(channels)
-    mean, std = mean_and_std(mean, mean_of_squares, low=channels.min(axis=0), high=channels.max(axis=0))
+    mean, mean_of_squares = channel_moments(array.reshape(-1, array.shape[-1] if array.ndim > 1 else 1))
+    mean, std = mean_and_std(mean, mean_of_squares, low=np.reshape(stats["min"], -1), high=np.reshape(stats["max"], -1))
     return {**stats, "mean": mean.reshape(np.shape(stats["mean"])), "std": std.reshape(np.shape(stats["std"]))}
 
 
