@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import torch
 
+from flywheel.atomic_files import replace_text
 from flywheel.errors import UsageError
 from flywheel.locks import held_exclusively
 from flywheel.progress import progress_bar
@@ -64,9 +64,7 @@ class RunCheckpoints:
         (target / "logs.json").write_text(json.dumps({"step": step, "logs": logs}), encoding="utf-8")
         if self.identity is not None:  # what `flywheel status` says the interrupted run was
             (target / RUN_FILE).write_text(json.dumps(self.identity, default=str), encoding="utf-8")
-        pointer = self.folder / f".{LATEST}.tmp"
-        pointer.write_text(name, encoding="utf-8")
-        os.replace(pointer, self.folder / LATEST)  # the switch to the new checkpoint is atomic
+        replace_text(self.folder / LATEST, name)  # the switch to the new checkpoint is atomic
         for old in self.folder.glob("step-*"):
             if old.name != name:
                 shutil.rmtree(old, ignore_errors=True)
