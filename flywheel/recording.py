@@ -239,13 +239,11 @@ def _column(feature: dict[str, Any], values: list) -> np.ndarray | list:
 
 
 def _dataset_info(writer: EpisodeWriter) -> dict[str, Any]:
-    from lerobot.datasets.utils import DEFAULT_FEATURES, create_empty_dataset_info
-
     from flywheel.lerobot_format import SUPPORTED_CODEBASE_VERSIONS
+    from flywheel.lerobot_info import DEFAULT_FEATURES, empty_dataset_info
 
-    return create_empty_dataset_info(SUPPORTED_CODEBASE_VERSIONS[0], writer.fps,
-                                     {**writer.features, **DEFAULT_FEATURES}, use_videos=True,
-                                     robot_type=writer.robot_type)
+    return empty_dataset_info(SUPPORTED_CODEBASE_VERSIONS[0], writer.fps, {**writer.features, **DEFAULT_FEATURES},
+                              use_videos=True, robot_type=writer.robot_type)
 
 
 def _write_tables(writer: EpisodeWriter, done: _Written) -> None:
@@ -304,9 +302,8 @@ def _write_dataset(writer: EpisodeWriter) -> None:
 def _write_videos(writer: EpisodeWriter, done: _Written, key: str) -> None:
     """Camera `key`'s episode videos joined by stream copy, a new file each time one passes LeRobot's video
     file size (a long import would otherwise make one file of every hour it holds)."""
-    from lerobot.datasets.video_utils import get_video_info
-
     from flywheel.algebra.video import Span, remux_spans
+    from flywheel.lerobot_info import video_info
 
     info, fps = done.info, writer.fps
     groups = fill_files([episode.video(key).path.stat().st_size for episode in writer.episodes], VIDEO_FILE_BYTES)
@@ -322,7 +319,7 @@ def _write_videos(writer: EpisodeWriter, done: _Written, key: str) -> None:
                 **{f"stats/{key}/{k}": v
                    for k, v in S.sampled_video_stats(video.sampled_counts, frames=video.sampled_frames).items()}})
         if file_index == 0:
-            info["features"][key]["info"] = get_video_info(target)
+            info["features"][key]["info"] = video_info(target)
 
 
 def _write_data(info: dict[str, Any], tables: list[dict[str, np.ndarray | list]], data: Path) -> None:

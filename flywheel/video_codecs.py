@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from flywheel.errors import UsageError
+from flywheel.lerobot_info import AV1_OPTIONS
 
 
 @dataclass(frozen=True)
@@ -22,12 +23,6 @@ class VideoCodec:
                              "fps); choose a lower rate")
 
 
-def _lerobot_av1() -> dict[str, str]:
-    from lerobot.datasets.video_utils import _get_codec_options
-
-    return _get_codec_options("libsvtav1", 2, 30)
-
-
 # av1: LeRobot's own recording settings. h264: x264's fastest preset, a keyframe every 2 frames as LeRobot
 # uses for random access; on the rig's 128 px frames it took 0.45 ms per frame against SVT-AV1's 1.6 ms, at
 # 39.4 dB PSNR against 38.5 and 1.3x the bytes (README, Performance), so a rig worker's encoders stay small.
@@ -35,7 +30,7 @@ def _lerobot_av1() -> dict[str, str]:
 # 0.43 ms per frame), and with two workers that CPU is the other worker's core.
 SVT_AV1_MAX_FPS = 240  # measured: this PyAV's libsvtav1 opens at 240 fps and refuses 241 ("Invalid argument")
 _CODECS = {
-    "av1": lambda: VideoCodec("libsvtav1", _lerobot_av1(), max_fps=SVT_AV1_MAX_FPS),
+    "av1": lambda: VideoCodec("libsvtav1", dict(AV1_OPTIONS), max_fps=SVT_AV1_MAX_FPS),
     "h264": lambda: VideoCodec("libx264", {"g": "2", "crf": "26", "preset": "ultrafast", "threads": "1"}),
 }
 VIDEO_CODECS = tuple(_CODECS)

@@ -215,9 +215,8 @@ def refuse_unappendable(store: Store, request: CollectRequest) -> set[str]:
     """Before any episode runs: refuse a session into an existing NAME whose latest version has other features
     (another resolution, camera set, hand, mode or Flywheel version) or another video codec, which could not be
     appended at the end. Returns that version's video codecs (none for a new NAME)."""
-    from lerobot.datasets.utils import DEFAULT_FEATURES
-
     from flywheel.algebra.compat import feature_difference
+    from flywheel.lerobot_info import DEFAULT_FEATURES
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.features import session_features
