@@ -305,7 +305,8 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
         raise UsageError("this process has drawn with the EGL renderer, and rig workers forked from it can hang "
                          "(EGL's driver threads do not survive a fork); collect from a fresh process")
 
-    preload_worker_modules()
+    preload_worker_modules(learned=bool(request.policy) or
+                           (request.copilot or "").partition(":")[0] in LEARNED_COPILOTS)
     context = multiprocessing.get_context("fork")
     stop, results = context.Event(), context.Queue()
     processes = {}

@@ -9,10 +9,11 @@ from typing import Any, Callable
 from flywheel.disk_space import disk_full, is_out_of_space
 
 
-def preload_worker_modules() -> None:
+def preload_worker_modules(*, learned: bool) -> None:
     """Import what a worker needs, so that workers forked afterwards share it instead of each importing it
     (building the rig took 0.96 s of a worker's start without, 0.08 s with: placo and Pinocchio, pybullet,
-    PyAV, LeRobot's dataset utilities, pandas' parquet engine)."""
+    PyAV, pandas' parquet engine). `learned`: a learned copilot or policy runs in each worker, so torch and
+    LeRobot's dataset utilities too (the recording itself needs neither: `flywheel.lerobot_info`)."""
     import av  # noqa: F401 - also what the video encoders forked from a worker run on
     import pandas as pd
     import placo  # noqa: F401
@@ -22,9 +23,10 @@ def preload_worker_modules() -> None:
     import flywheel.algebra.video  # noqa: F401
     import flywheel.recording  # noqa: F401
     import flywheel.rig.episode  # noqa: F401
-    import lerobot.datasets.utils  # noqa: F401
-    import lerobot.datasets.video_utils  # noqa: F401
 
+    if learned:
+        import lerobot.datasets.utils  # noqa: F401 - torch, torchvision, HF datasets
+        import lerobot.datasets.video_utils  # noqa: F401
     pd.io.parquet.get_engine("auto")  # imports the parquet engine pandas writes with
 
 

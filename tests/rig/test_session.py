@@ -6,6 +6,8 @@ import dataclasses
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -279,3 +281,15 @@ def test_a_session_killed_after_registering_is_not_registered_twice(tmp_path, fl
     with Store.open(root) as opened:
         assert [v.key.seq for v in opened.catalog.versions("D_k")] == [1]
     assert not list((root / ".flywheel" / "sessions").iterdir())
+
+
+def test_a_scripted_session_imports_no_torch(workspace):
+    """Only a learned copilot or policy needs torch; the recording writes LeRobot's format without it."""
+    probe = ("import sys, runpy\nsys.argv = ['flywheel', 'collect', *sys.argv[1:]]\n"
+             "try:\n    runpy.run_module('flywheel', run_name='__main__')\nexcept SystemExit as e:\n    code = e.code\n"
+             "print('HEAVY=' + ','.join(m for m in ('torch', 'lerobot.datasets.utils') if m in sys.modules), "
+             "file=sys.stderr)\n")
+    done = subprocess.run([sys.executable, "-c", probe, "--mode", "force-control", "--episodes", "1", "--resolution",
+                           "32", "--renderer", "tiny", "--into", "D_light"], cwd=workspace, capture_output=True, text=True)
+    assert "collected 1 episode(s)" in done.stdout, done.stderr
+    assert done.stderr.rstrip().endswith("HEAVY="), done.stderr
