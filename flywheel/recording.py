@@ -23,13 +23,14 @@ from flywheel.algebra.frame_stats import FeatureSummary, FrameValues
 from flywheel.dataset_files import (SOURCE_STAMPS, fill_files, source_stamps_path, stored_columns, write_columns, write_meta_files,
                                     write_table)
 from flywheel.errors import InvalidDatasetError
+from flywheel.lerobot_info import DATA_FILES_SIZE_IN_MB, VIDEO_FILES_SIZE_IN_MB
 from flywheel.video_codecs import video_codec
 from flywheel.video_encoder import EncodedVideo, EncoderProcess, PendingVideo, idle_encoder
 
 MIN_VIDEO_SIDE = 32
 SCRATCH = ".episode-videos"
-DATA_FILE_BYTES = 100 * 2**20  # LeRobot's default data file size (DEFAULT_DATA_FILE_SIZE_IN_MB), before compression
-VIDEO_FILE_BYTES = 200 * 2**20  # and video file size (DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+DATA_FILE_BYTES = DATA_FILES_SIZE_IN_MB * 2**20  # LeRobot's default data file size, before compression
+VIDEO_FILE_BYTES = VIDEO_FILES_SIZE_IN_MB * 2**20  # and video file size
 
 
 @dataclass

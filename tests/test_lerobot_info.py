@@ -12,11 +12,14 @@ from flywheel import lerobot_info
 from flywheel.lerobot_format import SUPPORTED_CODEBASE_VERSIONS
 
 
-def test_the_positional_features_and_the_av1_settings_are_lerobots():
-    from lerobot.datasets.utils import DEFAULT_FEATURES
+def test_the_positional_features_file_sizes_and_av1_settings_are_lerobots():
+    from lerobot.datasets import utils
     from lerobot.datasets.video_utils import _get_codec_options
 
-    assert list(lerobot_info.DEFAULT_FEATURES.items()) == list(DEFAULT_FEATURES.items())
+    assert list(lerobot_info.DEFAULT_FEATURES.items()) == list(utils.DEFAULT_FEATURES.items())
+    assert (lerobot_info.CHUNKS_SIZE, lerobot_info.DATA_FILES_SIZE_IN_MB, lerobot_info.VIDEO_FILES_SIZE_IN_MB) == (
+        utils.DEFAULT_CHUNK_SIZE, utils.DEFAULT_DATA_FILE_SIZE_IN_MB, utils.DEFAULT_VIDEO_FILE_SIZE_IN_MB)
+    assert (lerobot_info.DATA_PATH, lerobot_info.VIDEO_PATH) == (utils.DEFAULT_DATA_PATH, utils.DEFAULT_VIDEO_PATH)
     assert lerobot_info.AV1_OPTIONS == _get_codec_options("libsvtav1", 2, 30)
 
 
