@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from flywheel.algebra.compat import VIDEO_PROPERTIES
+from flywheel.algebra.compat import VIDEO_PROPERTIES, value_names
 from flywheel.algebra.source import SourceVersion
 from flywheel.store.records import Version
 from flywheel.store.store import Store
@@ -124,19 +124,17 @@ def _stats(left: SourceVersion, right: SourceVersion) -> dict[str, dict[str, Any
 
 
 def element_name(version: SourceVersion, feature: str, flat: int, shape: tuple[int, ...]) -> str:
-    """The name of element `flat` of `feature`'s statistics (info.json's names where they number as many),
+    """The name of element `flat` of `feature`'s statistics (`compat.value_names`, where they number as many),
     else its index ('' for a scalar feature); image statistics are per channel."""
     info = version.info["features"].get(feature, {})
     if info.get("dtype") in ("video", "image"):  # names there are the frame's axes; statistics are per channel
         return f"channel {flat}"
-    names = info.get("names")
-    if isinstance(names, dict) and len(names) == 1:
-        names = next(iter(names.values()))
+    names = value_names(info) if "shape" in info else None
     size = int(np.prod(shape)) if shape else 1
-    if size == 1 and not (isinstance(names, list) and len(names) == 1):
-        return ""  # a scalar feature: nothing to name
-    if isinstance(names, list) and len(names) == size and all(isinstance(n, str) for n in names):
+    if names is not None and len(names) == size:
         return names[flat]
+    if size == 1:
+        return ""  # a scalar feature: nothing to name
     return str(list(map(int, np.unravel_index(flat, shape)))) if len(shape) > 1 else f"[{flat}]"
 
 
