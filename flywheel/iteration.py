@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from flywheel.atomic_files import replace_text
 from flywheel.errors import ConflictError, NotFoundError, UsageError
 from flywheel.locks import held_exclusively
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
-from flywheel.atomic_files import replace_text
 from flywheel.store.staging import crashpoint
 from flywheel.store.store import Store
 

@@ -13,12 +13,12 @@ import json
 from pathlib import Path
 from typing import Any
 
+from flywheel.atomic_files import replace_text
 from flywheel.errors import ConflictError
 from flywheel.iteration import IterationPlan, IterationRequest, IterationState
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.records import Version
 from flywheel.store.store import Store
-from flywheel.atomic_files import replace_text
 
 GRID = "observation.tactile.grid"
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from flywheel.atomic_files import replace_text
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, table, version_json
 from flywheel.cli.parsing import add_command, add_group, checked_output
-from flywheel.atomic_files import replace_text
 from flywheel.errors import UsageError
 
 VERBS = ("list", "show", "set")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from flywheel.atomic_files import replace_text
 from flywheel.cli.context import Context
 from flywheel.cli.parsing import add_command, checked_output
-from flywheel.atomic_files import replace_text
 
 
 def register(subparsers, common) -> None:
