@@ -150,6 +150,30 @@ def image_sources(tmp_path_factory) -> tuple[Path, Path]:
 
 
 @pytest.fixture
+def held_wrist_folder():
+    """Writes, with LeRobot's own recorder, two 300-frame episodes of a wrist held at -pi/2 that moves by `spread`
+    and a joint that moves: LeRobot's float32 sums lose the wrist's std when `spread` is small."""
+    def write(root: Path, *, spread: float) -> Path:
+        import numpy as np
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": ["wrist_2", "elbow"]}}
+        with quiet_native_stderr():
+            dataset = LeRobotDataset.create(repo_id="test/held", fps=30, root=root, features=features,
+                                            use_videos=False)
+            rng = np.random.default_rng(0)
+            for _ in range(2):
+                for _ in range(300):
+                    state = np.array([-np.pi / 2 + rng.normal(0, spread), rng.normal(0, 1)], dtype=np.float32)
+                    dataset.add_frame({"observation.state": state, "task": "hold"})
+                dataset.save_episode()
+            dataset.finalize()
+        return root
+
+    return write
+
+
+@pytest.fixture
 def source_copy(sample_source, tmp_path) -> Path:
     """A private, writable copy of `sample_source` that a test may damage."""
     destination = tmp_path / "source_copy"

@@ -85,7 +85,7 @@ def carried_version(picks: Sequence[Any], info: dict[str, Any], *, out_fps: floa
     if set(source.info["features"]) != set(source.version.summary.features):  # seen with fewer (a select)
         return None
     count = len(source.records)
-    if len(picks) < count or any(p.source is not source or p.episode != k or not p.unchanged
+    if len(picks) < count or any(p.source is not source or p.episode != k or not p.unchanged or p.restat
                                  for k, p in enumerate(picks[:count])):
         return None
     numeric = S.numeric_features(info["features"])

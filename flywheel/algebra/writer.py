@@ -32,12 +32,14 @@ from flywheel.tables import column_values, dense, read_arrow_backed, read_parque
 
 @dataclass(frozen=True)
 class EpisodePick:
-    """One output episode: a source episode, optionally cut to frames [start, end), with its metadata."""
+    """One output episode: a source episode, optionally cut to frames [start, end), with its metadata; with
+    `restat`, its numeric statistics are computed from its frames even where it is unchanged (`restat`)."""
 
     source: DatasetSource
     episode: int
     frames: tuple[int, int] | None = None
     metadata: dict[str, Any] | None = None
+    restat: bool = False
 
     @property
     def length(self) -> int:
@@ -340,6 +342,8 @@ def _episode_stats(pick: EpisodePick, new_index: int, row, part, frame_step: int
     """
     if not (pick.unchanged and frame_step == 1):
         return {key: S.numeric_stats(values) for key, values in part.items()}, False
+    if pick.restat:  # its frames as they are: its images' statistics are carried
+        return {key: S.numeric_stats(values) for key, values in part.items()}, True
     source = pick.source
     position = source.episode_positions[pick.episode]
     source_row = source.episodes[pick.episode]

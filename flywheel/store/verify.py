@@ -1,4 +1,5 @@
-"""`datasets verify`: re-hash stored versions and list every changed, missing or extra file."""
+"""`datasets verify`: re-hash stored versions and list every changed, missing or extra file; with `stats`, also
+every stored statistic that is not its frames' (`algebra.stats_audit`)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ class Problem:
     """One discrepancy between a version's folder and its manifest."""
 
     version: str  # NAME@vN
-    kind: str  # changed | missing | extra | unreadable
+    kind: str  # changed | missing | extra | unreadable | stats
     path: str
     detail: str = ""
 
@@ -30,14 +31,16 @@ class VerifyReport:
     files: int = 0
     bytes: int = 0
     problems: list[Problem] = field(default_factory=list)
+    audits: list = field(default_factory=list)  # StatsAudit per version whose statistics were checked
 
     @property
     def ok(self) -> bool:
         return not self.problems
 
 
-def verify(store: Store, references: Sequence[str] = ()) -> VerifyReport:
-    """Check the named versions (every version when none is named) against the catalog."""
+def verify(store: Store, references: Sequence[str] = (), *, stats: bool = False) -> VerifyReport:
+    """Check the named versions (every version when none is named) against the catalog; with `stats`, the
+    statistics of each version whose files are intact against its frames."""
     versions = [store.resolve(ref) for ref in references] if references else store.catalog.versions()
     report = VerifyReport()
     total = sum(version.bytes for version in versions)
@@ -45,7 +48,21 @@ def verify(store: Store, references: Sequence[str] = ()) -> VerifyReport:
     with progress_bar(total=total, description="verifying", enabled=store.progress) as advance:
         for version in versions:
             _verify_version(store, version, report, digests, advance)
+    if stats:
+        damaged = {problem.version for problem in report.problems}
+        _audit_statistics(store, [v for v in versions if str(v.key) not in damaged], report)
     return report
+
+
+def _audit_statistics(store: Store, versions: list[Version], report: VerifyReport) -> None:
+    from flywheel.algebra.stats_audit import audit_stats
+
+    total = sum(version.summary.episodes for version in versions)
+    with progress_bar(total=total, description="statistics", enabled=store.progress, unit="episode") as advance:
+        for version in versions:
+            audit = audit_stats(store, version, advance=advance)
+            report.audits.append(audit)
+            report.problems += [Problem(audit.version, "stats", group.where, group.describe()) for group in audit.groups()]
 
 
 def _verify_version(store: Store, version: Version, report: VerifyReport, digests, advance) -> None:

@@ -21,6 +21,7 @@ from flywheel.algebra.filter import filter_version
 from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.resample import resample_version
 from flywheel.algebra.select import select_features
+from flywheel.algebra.stats_audit import audit_stats
 from flywheel.algebra.split import Part, split_version
 from flywheel.algebra.trim import range_cuts, trim_version
 from flywheel.errors import FlywheelError
@@ -176,6 +177,9 @@ class OperationChains(RuleBasedStateMachine):
     def _made(self, ref: str, expected: Expected) -> str:
         got = assert_holds(self.store, ref, expected)
         self.assert_stats(self.store, ref, video_key="observation.images.wrist")
+        # `datasets verify --stats` agrees: stats.json is the frames' (episodes carried from the sources keep
+        # the per-episode statistics LeRobot wrote)
+        assert audit_stats(self.store, self.store.resolve(ref)).deviations == []
         # changed episodes are known by their new content from here on (merge skips, split matches by it)
         previous = list(self.expected)[-1]  # each version diffed with the one made (or added) before it
         self.expected[ref] = replace(expected, episodes=[

@@ -13,25 +13,10 @@ from flywheel.samples import quiet_native_stderr
 from flywheel.store.add import add_dataset
 
 
-def _lerobot_folder(root, *, spread: float):
-    """Two episodes written by LeRobot: a wrist held at -pi/2 that moves by `spread`, and a joint that moves."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": ["wrist_2", "elbow"]}}
-    dataset = LeRobotDataset.create(repo_id="test/held", fps=30, root=root, features=features, use_videos=False)
-    rng = np.random.default_rng(0)
-    for _ in range(2):
-        for _ in range(300):
-            state = np.array([-np.pi / 2 + rng.normal(0, spread), rng.normal(0, 1)], dtype=np.float32)
-            dataset.add_frame({"observation.state": state, "task": "hold"})
-        dataset.save_episode()
-    dataset.finalize()
-    return root
-
-
-def test_an_added_folder_whose_std_lerobot_lost_is_named_and_a_derived_version_has_the_frames_own(store, tmp_path):
+def test_an_added_folder_whose_std_lerobot_lost_is_named_and_a_derived_version_has_the_frames_own(store, tmp_path,
+                                                                                                 held_wrist_folder):
     with quiet_native_stderr():
-        folder = _lerobot_folder(tmp_path / "held", spread=6e-4)
+        folder = held_wrist_folder(tmp_path / "held", spread=6e-4)
         added = add_dataset(store, "D_held", folder).version
     frames = np.concatenate([np.asarray(v) for v in _state_column(store, added)]).reshape(-1, 2).astype(np.float64)
     (mismatch,) = std_mismatches(store, added)  # the elbow's std survives float32 sums
@@ -43,23 +28,23 @@ def test_an_added_folder_whose_std_lerobot_lost_is_named_and_a_derived_version_h
     assert std_mismatches(store, derived) == []
 
 
-def test_a_folder_whose_std_is_right_gets_no_note(cli, workspace, tmp_path):
+def test_a_folder_whose_std_is_right_gets_no_note(cli, workspace, tmp_path, held_wrist_folder):
     with quiet_native_stderr():
-        folder = _lerobot_folder(tmp_path / "moving", spread=0.3)
+        folder = held_wrist_folder(tmp_path / "moving", spread=0.3)
     code, out, _ = cli("datasets", "add", "D_moving", str(folder), "--json")
     assert code == 0 and json.loads(out)["std_mismatches"] == []
 
 
-def test_the_add_command_says_which_std_and_how_to_get_the_frames_own(cli, workspace, tmp_path):
+def test_the_add_command_says_which_std_and_how_to_get_the_frames_own(cli, workspace, tmp_path, held_wrist_folder):
     with quiet_native_stderr():
-        folder = _lerobot_folder(tmp_path / "held", spread=6e-4)
+        folder = held_wrist_folder(tmp_path / "held", spread=6e-4)
     code, out, _ = cli("datasets", "add", "D_held", str(folder))
     assert code == 0
     assert "note: its stats.json std is not its frames' for observation.state wrist_2 " in out
-    assert "`flywheel filter D_held@v1 --where true --into D_held`" in out
+    assert "`flywheel restat D_held@v1 --into D_held`" in out
     code, out, _ = cli("datasets", "show", "D_held")  # said wherever the version is shown
     assert code == 0 and out.rstrip().splitlines()[-1].startswith("note: its stats.json std is not its frames'")
-    assert cli("filter", "D_held", "--where", "true", "--into", "D_held")[0] == 0
+    assert cli("restat", "D_held", "--into", "D_held")[0] == 0
     code, out, _ = cli("datasets", "show", "D_held", "--json")
     assert code == 0 and json.loads(out)["std_mismatches"] == []
 
@@ -70,13 +55,13 @@ def _state_column(store, version):
     return LeRobotDataset("test/held", root=store.path(version)).hf_dataset.with_format("numpy")["observation.state"]
 
 
-def test_a_summary_that_does_not_describe_the_version_is_not_compared(store, tmp_path):
+def test_a_summary_that_does_not_describe_the_version_is_not_compared(store, tmp_path, held_wrist_folder):
     import dataclasses
 
     from flywheel.algebra.summary_cache import read_summaries, save_summaries
 
     with quiet_native_stderr():
-        added = add_dataset(store, "D_held", _lerobot_folder(tmp_path / "held", spread=6e-4)).version
+        added = add_dataset(store, "D_held", held_wrist_folder(tmp_path / "held", spread=6e-4)).version
     assert std_mismatches(store, added)
     summaries, _ = read_summaries(store, added)
     state = summaries["observation.state"]

@@ -191,7 +191,8 @@ def test_reading_commands_never_import_torch_or_lerobot(workspace, sample_source
                  ["split", "D_m", "--into", "D_s1=0.5", "--into", "D_s2=0.5"],
                  ["trim", "D_m", "--episode", "0", "--frames", "2:6", "--into", "D_t"],
                  ["resample", "D_m", "--fps", "15", "--into", "D_r"],
-                 ["select", "D_m", "--drop", "observation.effort", "--into", "D_sel"]):
+                 ["select", "D_m", "--drop", "observation.effort", "--into", "D_sel"],
+                 ["restat", "D_m", "--into", "D_re"], ["datasets", "verify", "--stats", "D_re"]):
         done = subprocess.run([sys.executable, "-c", probe, *args], cwd=workspace, capture_output=True, text=True)
         heavy = done.stderr.rpartition("HEAVY=")[2].strip().split(",")
         assert done.returncode == 0 and "torch" not in heavy and "lerobot.datasets.utils" not in heavy, (args, done.stderr)

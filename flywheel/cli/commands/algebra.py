@@ -1,4 +1,5 @@
-"""`flywheel merge | filter | split | trim | resample | diff`: dataset algebra, each creating new versions."""
+"""`flywheel merge | filter | select | split | trim | resample | restat | diff`: dataset algebra, each creating new
+versions (diff compares two)."""
 
 from __future__ import annotations
 
@@ -78,6 +79,13 @@ def register(subparsers, common) -> None:
                                "features linearly, take the nearest camera frames, re-encode the videos")
     _message(resample)
 
+    restat = command("restat", "the same frames, every numeric statistic (stats.json and per episode) computed "
+                     "from them: for what `datasets verify --stats` finds", "flywheel restat D_added --into D_added",
+                     run_restat)
+    restat.add_argument("reference", metavar="REF")
+    restat.add_argument("--into", required=True, metavar="NAME")
+    _message(restat)
+
     diff = command("diff", "episodes added and removed (by content), schema changes, statistics deltas",
                    "flywheel diff D_uni@v1 D_uni@v2 --json", run_diff)
     diff.add_argument("left", metavar="REF")
@@ -132,6 +140,15 @@ def run_filter(ctx: Context) -> int:
     args = ctx.args
     _created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
                                  message=args.message, user=ctx.config.user))
+    return 0
+
+
+def run_restat(ctx: Context) -> int:
+    from flywheel.algebra.restat import restat_version
+
+    args = ctx.args
+    _created(ctx, restat_version(ctx.store, args.reference, into=args.into, message=args.message,
+                                 user=ctx.config.user))
     return 0
 
 

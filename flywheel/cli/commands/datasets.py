@@ -62,8 +62,10 @@ def _add_version_verbs(verb) -> None:
 
 def _add_maintenance_verbs(verb) -> None:
     verify = verb("verify", "re-hash versions; list changed, missing or extra files (non-zero exit on any)",
-                  "flywheel datasets verify D_uni", run_verify, True)
+                  "flywheel datasets verify D_uni --stats", run_verify, True)
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
+    verify.add_argument("--stats", action="store_true", help="also recompute each version's statistics from its "
+                        "frames and list every stored one (stats.json, per episode) that differs")
 
     rm = verb("rm", "remove a version that is untagged, no other version's parent, no policy's training data and "
               "not needed by an unfinished iterate turn (its number is never reused)",
@@ -130,8 +132,8 @@ def std_note(version, mismatches) -> str:
     """The note on a version whose stats.json std is not its frames' (`stats_check`), and the way out."""
     more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
     return (f"note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} (summed in "
-            f"float32, as LeRobot does; normalisation divides by it): `flywheel filter {version.key} --where true "
-            f"--into {version.name}` writes a version with the frames' own")
+            f"float32, as LeRobot does; normalisation divides by it): `flywheel restat {version.key} --into "
+            f"{version.name}` writes a version with the frames' own")
 
 
 def run_list(ctx: Context) -> int:
@@ -227,26 +229,45 @@ def run_export(ctx: Context) -> int:
 def run_verify(ctx: Context) -> int:
     from flywheel.store.verify import verify
 
-    report = verify(ctx.store, ctx.args.references)
+    report = verify(ctx.store, ctx.args.references, stats=ctx.args.stats)
     data = {
         "ok": report.ok,
         "versions": report.versions,
         "files": report.files,
         "bytes": report.bytes,
         "problems": [{"version": p.version, "kind": p.kind, "path": p.path, "detail": p.detail} for p in report.problems],
+        **({"stats": [_audit_json(audit) for audit in report.audits]} if ctx.args.stats else {}),
     }
 
     def human() -> None:
         for p in report.problems:
             detail = f": {p.detail}" if p.detail else ""
             print(f"{p.kind:10s} {p.version}  {p.path}{detail}")
+        checked = f"; statistics of {len(report.audits)} against their frames" if ctx.args.stats else ""
         state = "ok" if report.ok else f"{len(report.problems)} problem(s)"
-        print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}: {state}")
+        print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}"
+              f"{checked}: {state}")
+        for audit in (audit for audit in report.audits if not audit.ok):
+            name = audit.version.partition("@")[0]
+            print(f"`flywheel restat {audit.version} --into {name}` writes a version whose statistics are its "
+                  "frames'")
 
     ctx.emit(data, human)
     if not report.ok:
         raise IntegrityError(f"verify found {len(report.problems)} problem(s) in {ctx.store.root}", ) from None
     return 0
+
+
+def _audit_json(audit) -> dict:
+    def deviation(d) -> dict:
+        return {"feature": d.feature, "stat": d.stat, "element": d.element, "stored": d.stored, "frames": d.frames,
+                **({"episode": d.episode} if d.episode is not None else {})}
+
+    return {"version": audit.version, "ok": audit.ok, "numeric": audit.numeric, "cameras": audit.cameras,
+            "episodes": audit.episodes, "frames": audit.frames,
+            "deviations": [deviation(d) for d in audit.deviations],
+            "episode_deviations": [{"feature": g.feature, "stat": g.stat, "episodes": g.episodes,
+                                    "worst": deviation(g.worst)} for g in audit.episode_deviations]}
 
 
 def run_rm(ctx: Context) -> int:
