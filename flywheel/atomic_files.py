@@ -5,10 +5,17 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
+
+
+PARTIAL_SUFFIX = ".partial"
+# a partial file nobody has written to for this long was left by a writer that died (SIGKILL, power loss):
+# writers write theirs continuously and replace or remove it within the write
+ABANDONED_AFTER_S = 3600.0
 
 
 @contextlib.contextmanager
@@ -20,7 +27,7 @@ def replaced(path: Path, mode: str = "wb", *, durable: bool = False) -> Iterator
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}.partial")
+    partial = path.with_name(f".{path.name}.{uuid.uuid4().hex}{PARTIAL_SUFFIX}")
     try:
         with open(partial, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as handle:
             yield handle
@@ -37,3 +44,15 @@ def replace_text(path: Path, text: str) -> None:
     """`text` into `path`, whole or not at all."""
     with replaced(path, "w") as handle:
         handle.write(text)
+
+
+def abandoned_partials(folder: Path, *, now: float | None = None) -> list[tuple[Path, int]]:
+    """(path, size) of each partial file under `folder` untouched for `ABANDONED_AFTER_S`: a killed writer's."""
+    now = time.time() if now is None else now
+    found = []
+    for path in Path(folder).rglob(f".*{PARTIAL_SUFFIX}") if Path(folder).is_dir() else ():
+        with contextlib.suppress(OSError):  # a live writer may replace it meanwhile
+            stat = path.stat()
+            if path.is_file() and now - stat.st_mtime > ABANDONED_AFTER_S:
+                found.append((path, stat.st_size))
+    return found

@@ -7,6 +7,7 @@ import shutil
 import uuid
 from dataclasses import dataclass
 
+from flywheel.atomic_files import abandoned_partials
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_trained_on
 from flywheel.policies.registry import PolicyRegistry, folder_bytes
@@ -75,6 +76,8 @@ class GcReport:
     leftovers: int
     cache_entries: int = 0  # derived data (decoded frames) of versions no longer in the catalog
     cache_bytes: int = 0
+    partial_files: int = 0  # half-written cache files of writers that were killed (`atomic_files`)
+    partial_bytes: int = 0
     relinked: RelinkReport = RelinkReport()  # version files that were copies of their body, linked again
 
 
@@ -89,6 +92,9 @@ def collect_garbage(store: Store) -> GcReport:
         cache_bytes = sum(folder_bytes(folder) for folder in stale)
         for folder in stale:
             shutil.rmtree(folder, ignore_errors=True)
+        partials = abandoned_partials(store.layout.cache)
+        for path, _ in partials:
+            path.unlink(missing_ok=True)
         used = store.catalog.referenced_hashes()
         count = freed = 0
         for bucket in sorted(store.layout.objects.iterdir()):
@@ -105,4 +111,5 @@ def collect_garbage(store: Store) -> GcReport:
                 pass
         relinked = relink_copies(store)
     return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans),
-                    cache_entries=len(stale), cache_bytes=cache_bytes, relinked=relinked)
+                    cache_entries=len(stale), cache_bytes=cache_bytes, relinked=relinked,
+                    partial_files=len(partials), partial_bytes=sum(size for _, size in partials))

@@ -170,3 +170,23 @@ def test_a_staged_file_cannot_be_placed_outside_the_version_folder(store, sample
         area.link_file(area.path / "meta" / "info.json", "meta/deeper/again.json")
         assert (area.path / "meta" / "deeper" / "again.json").samefile(area.path / "meta" / "info.json")
     assert not (store.root.parent / "outside.parquet").exists()
+
+
+def test_gc_removes_the_partial_files_of_writers_killed_long_ago_and_leaves_recent_ones(store, sample_source):
+    import subprocess
+    import sys
+
+    version = add_dataset(store, "D_uni", sample_source).version
+    folder = store.layout.cache / "summaries" / version.id  # a version's cache entry, kept by gc
+    killed = ("import os, signal, sys\nfrom flywheel.atomic_files import replaced\n"
+              "with replaced(__import__('pathlib').Path(sys.argv[1]), 'wb') as out:\n"
+              "    out.write(b'x' * 1000); out.flush(); os.kill(os.getpid(), signal.SIGKILL)\n")
+    for name in ("old.npz", "recent.npz"):
+        done = subprocess.run([sys.executable, "-c", killed, str(folder / name)], capture_output=True)
+        assert done.returncode == -9
+    old, recent = (next(folder.glob(f".{name}.*.partial")) for name in ("old.npz", "recent.npz"))
+    os.utime(old, (old.stat().st_atime - 7200, old.stat().st_mtime - 7200))  # two hours since it was written
+    report = collect_garbage(store)
+    assert (report.partial_files, report.partial_bytes) == (1, 1000)
+    assert not old.exists() and recent.exists()  # a writer may still be at work on a recent one
+    assert collect_garbage(store).partial_files == 0

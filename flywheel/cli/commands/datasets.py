@@ -290,6 +290,7 @@ def run_gc(ctx: Context) -> int:
     relinked = report.relinked
     ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers,
               "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes,
+              "partial_files": report.partial_files, "partial_bytes": report.partial_bytes,
               "relinked_files": relinked.files, "relinked_bytes": relinked.freed_bytes,
               "changed_copies": [str(path) for path in relinked.changed]},
              lambda: _print_gc(report, cache))
@@ -299,6 +300,9 @@ def run_gc(ctx: Context) -> int:
 def _print_gc(report, cache: str) -> None:
     print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
           f"removed {report.leftovers} leftover(s)")
+    if report.partial_files:
+        print(f"removed {report.partial_files} half-written cache file(s) of killed writers, "
+              f"{human_bytes(report.partial_bytes)}")
     relinked = report.relinked
     if relinked.files:
         print(f"linked {relinked.files} version file(s) that were copies of their stored body again "
