@@ -87,6 +87,9 @@ class EpisodeWriter:
     frames: int = 0
     episodes: list[_Episode] = field(default_factory=list)
     data_file_bytes: int | None = None  # held values past this go to a data file (`write_held`); None: DATA_FILE_BYTES
+    # False for a part whose rows are written again with others' (an import's workers): its stats.json then
+    # holds only the cameras', and no summaries are left
+    global_statistics: bool = True
     _values: dict[str, list] = field(default_factory=dict)
     _nbytes: int = 0
     _written: _Written | None = None
@@ -268,7 +271,8 @@ def _write_tables(writer: EpisodeWriter, done: _Written) -> None:
                "data/chunk_index": chunk, "data/file_index": number,
                "dataset_from_index": start, "dataset_to_index": start + episode.length}
         for key in S.numeric_features(info["features"]):
-            done.numeric.add(key, table[key])
+            if writer.global_statistics:
+                done.numeric.add(key, table[key])
             row.update({f"stats/{key}/{stat}": value for stat, value in S.numeric_stats(table[key]).items()})
         done.rows.append(row)
         tables.append(table)

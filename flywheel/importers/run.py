@@ -23,7 +23,7 @@ from flywheel.importers.mapping import ImportMapping
 from flywheel.importers.message_definitions import MessageDefinitions
 from flywheel.importers.readers import Recording, expand_paths, open_recording
 from flywheel.importers.video_packets import VIDEO_PACKET_TYPES, PacketDecoder
-from flywheel.store.records import Lineage
+from flywheel.store.records import Lineage, Version
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, staging
 from flywheel.store.store import Store
@@ -49,23 +49,27 @@ class Splitting:
 def import_recordings(
     store: Store, patterns: Sequence[str], mapping: ImportMapping, *, into: str, splitting: Splitting = Splitting(),
     skip_bad: bool = False, recover: bool = False, definitions: MessageDefinitions | None = None, message: str = "",
-    user: str = "", commit_every: int | None = None,
+    user: str = "", commit_every: int | None = None, workers: int = 1,
 ) -> ImportReport:
     """Import every recording `patterns` name into the next version of `into`; `definitions` (from .msg files)
     decode the custom types of bags that embed none. With `commit_every`, a version is registered after each
-    that many files: an interrupted import keeps those, and the same import run again skips their files."""
+    that many files: an interrupted import keeps those, and the same import run again skips their files.
+    With `workers`, that many processes import files at once; episodes keep the files' order."""
     validate_name(into)
     if splitting.on_topic and splitting.gap_s is not None:
         raise UsageError("give --split-on or --split-gap, not both")
     if splitting.gap_s is not None and not splitting.gap_s > 0:
         raise UsageError(f"--split-gap {splitting.gap_s:g}: give the silence, in seconds (more than 0), that "
                          "starts a new episode")
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: give how many processes import at once (at least 1)")
     if commit_every is not None and commit_every < 1:
         raise UsageError(f"--commit-every {commit_every}: give how many files each version takes (at least 1)")
     paths = expand_paths(list(patterns))
     step = commit_every or max(len(paths), 1)
     report = ImportReport()
     settings = dict(mapping=mapping, into=into, splitting=splitting, skip_bad=skip_bad, message=message, user=user,
+                    workers=workers,
                     opening=lambda path: open_recording(path, recover=recover, definitions=definitions),
                     params={"mapping": mapping.text, "message_definitions": dict(definitions or {}),
                             **({"commit_every": commit_every} if commit_every else {})})
@@ -78,27 +82,24 @@ def import_recordings(
 
 
 def _import_batch(store: Store, paths: list[Path], report: ImportReport, *, mapping: ImportMapping, into: str,
-                  splitting: Splitting, skip_bad: bool, message: str, user: str, opening, params) -> None:
-    """Import `paths` into one new version of `into` (none when no episode came of them), adding to `report`."""
+                  splitting: Splitting, skip_bad: bool, message: str, user: str, opening, params,
+                  workers: int = 1) -> None:
+    """Import `paths` into one new version of `into` (none when no episode came of them), adding to `report`;
+    with `workers`, several processes import their share of the files at once (`importers.parallel`)."""
     latest = store.catalog.latest(into)
-    mapping_hash = hashlib.sha256(mapping.text.encode()).hexdigest()
-    batch = ImportReport()
-    # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
-    with staging(store) as area, ThreadPoolExecutor(max_workers=1) as hasher:
-        digests = {path: hasher.submit(recording_hash, path) for path in paths}
-        known = KnownRecordings.of(store.catalog.episodes(latest.key) if latest else [], digests)
-        writer = EpisodeWriter(area.path, mapping.fps, mapping=mapping)
-        try:
-            _import_all(paths, writer, batch, known, latest=latest, into=into, mapping=mapping,
-                        mapping_hash=mapping_hash, splitting=splitting, skip_bad=skip_bad, opening=opening)
-        except BaseException:
-            for pending in digests.values():
-                pending.cancel()  # an error stops the hashing of files not reached
-            raise
-        batch.episodes = writer.finalize()
-        if batch.episodes:
-            known.hash_the_rest()
-            batch.commit = _register(store, area, writer, latest, into=into, message=message, user=user,
+    known_records = store.catalog.episodes(latest.key) if latest else []
+    job = ImportJob(mapping=mapping, into=into, latest=latest, known_records=known_records, splitting=splitting,
+                    skip_bad=skip_bad, opening=opening)
+    with staging(store) as area:
+        if workers > 1 and len(paths) > 1:
+            from flywheel.importers.parallel import import_in_parallel
+
+            parts, batch = import_in_parallel(job, paths, area.path, workers=workers)
+        else:
+            written, batch = import_files(job, paths, area.path)
+            parts = [written] if written is not None else []
+        if parts:
+            batch.commit = _register(store, area, parts, latest, into=into, message=message, user=user,
                                      params={"files": batch.imported, "skipped": len(batch.skipped),
                                              "bad": [b[0] for b in batch.bad], "recovered": dict(batch.recovered),
                                              **params})
@@ -109,18 +110,66 @@ def _import_batch(store: Store, paths: list[Path], report: ImportReport, *, mapp
         getattr(report, name).extend(getattr(batch, name))
 
 
-def _register(store, area, writer: EpisodeWriter, latest, *, into, message, user, params) -> CommitResult:
+@dataclass(frozen=True)
+class ImportJob:
+    """What every file of one import is read with, and what it is checked against (the version it adds to)."""
+
+    mapping: ImportMapping
+    into: str
+    latest: Version | None
+    known_records: list  # the latest version's episode records: the recordings it holds
+    splitting: Splitting
+    skip_bad: bool
+    opening: Callable[[Path], Recording]
+
+
+def import_files(job: ImportJob, paths: list[Path], root: Path, *, should_stop: Callable[[], bool] = lambda: False,
+                 one_of_several: bool = False) -> tuple[WrittenPart | None, ImportReport]:
+    """Import `paths` in order into one dataset folder at `root`: the part written (None without an episode) and
+    what became of each file. Raises on a bad file unless `job.skip_bad`. A part `one_of_several` gets no
+    global numeric statistics: the version made of the parts computes its own from their rows."""
+    mapping = job.mapping
+    batch = ImportReport()
+    # hashing runs ahead in a thread (hashlib releases the GIL), overlapping the decoding
+    with ThreadPoolExecutor(max_workers=1) as hasher:
+        digests = {path: hasher.submit(recording_hash, path) for path in paths}
+        known = KnownRecordings.of(job.known_records, digests)
+        writer = EpisodeWriter(root, mapping.fps, mapping=mapping, global_statistics=not one_of_several)
+        try:
+            _import_all(paths, writer, batch, known, latest=job.latest, into=job.into, mapping=mapping,
+                        mapping_hash=hashlib.sha256(mapping.text.encode()).hexdigest(), splitting=job.splitting,
+                        skip_bad=job.skip_bad, opening=job.opening, should_stop=should_stop)
+        except BaseException:
+            for pending in digests.values():
+                pending.cancel()  # an error stops the hashing of files not reached
+            raise
+        batch.episodes = writer.finalize()
+        if not batch.episodes:
+            return None, batch
+        known.hash_the_rest()
+    return WrittenPart(root=root, metadata=writer.metadata, label="the imported recordings",
+                       summaries=writer.summaries or None), batch
+
+
+def _register(store, area, parts: list[WrittenPart], latest, *, into, message, user, params) -> CommitResult:
+    """One version of `into` from the parts, their episodes in the order of the files they came from."""
     lineage = Lineage(operation="import", params=params, message=message, user=user)
-    part = WrittenPart(root=area.path, metadata=writer.metadata, label="the imported recordings",
-                       summaries=writer.summaries)
-    return commit_episodes(store, area, [part], latest=latest, into=into, lineage=lineage)
+    if len(parts) == 1:
+        return commit_episodes(store, area, parts, latest=latest, into=into, lineage=lineage)
+    files = {path: position for position, path in enumerate(params["files"])}  # a repeat imported twice is not
+    picked = [(p, i) for p, part in enumerate(parts) for i, meta in enumerate(part.metadata) if meta["source_file"] in files]
+    order = sorted(picked, key=lambda pair: (files[parts[pair[0]].metadata[pair[1]]["source_file"]],
+                                            parts[pair[0]].metadata[pair[1]]["episode_in_file"]))
+    return commit_episodes(store, area, parts, latest=latest, into=into, lineage=lineage, order=order)
 
 
 def _import_all(paths, writer: EpisodeWriter, report: ImportReport, known: KnownRecordings, *, latest, into: str,
                 mapping: ImportMapping, mapping_hash: str, splitting: Splitting, skip_bad: bool,
-                opening: Callable[[Path], Recording]) -> None:
+                opening: Callable[[Path], Recording], should_stop: Callable[[], bool]) -> None:
     """Import each file in turn; bad ones raise (or are listed), ones imported before are skipped undecoded."""
     for path in paths:
+        if should_stop():
+            break
         kept = len(writer.episodes)
         try:
             size = recording_size(path)

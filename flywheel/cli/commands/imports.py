@@ -47,6 +47,8 @@ def register(subparsers, common) -> None:
     imp.add_argument("--commit-every", type=int, metavar="N",
                      help="register a version after each N files: an interrupted import keeps them, and the same "
                           "command run again skips their files")
+    imp.add_argument("--workers", type=int, default=1, metavar="N",
+                     help="import N files at once, in as many processes (the episodes keep the files' order)")
     imp.add_argument("-m", "--message", default="")
     imp.add_argument("--example-mapping", action="store_true", help="print a commented example mapping and exit")
     imp.set_defaults(handler=run_import)
@@ -131,7 +133,8 @@ def run_import(ctx: Context) -> int:
         report = import_recordings(ctx.store, args.paths, mapping, into=args.into,
                                    splitting=Splitting(on_topic=args.split_on, gap_s=args.split_gap),
                                    skip_bad=args.skip_bad, recover=args.recover, definitions=definitions,
-                                   message=args.message, user=ctx.config.user, commit_every=args.commit_every)
+                                   message=args.message, user=ctx.config.user, commit_every=args.commit_every,
+                                   workers=args.workers)
     version = report.commit.version if report.commit else None
     data = {"version": version_json(version, ctx.store.path(version)) if version else None,
             "versions": [str(commit.version.key) for commit in report.commits],
