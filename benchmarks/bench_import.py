@@ -5,7 +5,8 @@
 Writes (once, cached in benchmarks/.cache) an MCAP file of about --mb megabytes with three 320x240 RGB
 cameras at 30 Hz, arm and hand JointStates at 100 Hz and a tactile array at 200 Hz, then prints:
 - non-video part: `flywheel import` of the numeric topics vs iterating and decoding the same messages
-  with the mcap reader, best of five runs each (ratio, lower is better; the target is at most 1.5);
+  with the mcap reader and mcap_ros2's decoder, best of five runs each (ratio, lower is better; the target
+  is at most 1.5), and the same reader with rosbags' CDR deserialiser, which Flywheel decodes ROS 2 with;
   and, to show where the margin comes from, Flywheel's own reading of those messages (through the
   file's message indexes, which skips the camera bytes) without the rest of the import;
 - video part: the import's extra time for the three cameras vs PyAV encoding the same frames alone
@@ -104,6 +105,20 @@ def read_all(path: Path, topics: list[str] | None) -> int:
     return count
 
 
+def read_all_with_rosbags(path: Path, topics: list[str] | None) -> int:
+    """The mcap reader, each message decoded by rosbags' CDR deserialiser (what Flywheel decodes ROS 2 with)."""
+    from mcap.reader import make_reader
+
+    from flywheel.importers.readers import RosbagsDecoderFactory
+
+    count = 0
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[RosbagsDecoderFactory("cdr")])
+        for _ in reader.iter_decoded_messages(topics=topics):
+            count += 1
+    return count
+
+
 def read_with_flywheel(path: Path, topics: list[str]) -> int:
     from flywheel.importers.readers import McapRecording
 
@@ -184,9 +199,10 @@ def main() -> None:
         read_all(recording, numeric_topics)  # warm the page cache for both sides
         # best of REPEATS for both sides, alternating: this machine's timings wander by 20 % from run to run;
         # each import into a store of its own, so none finds the others' files already stored
-        reads, imports, own_reads = [], [], []
+        reads, imports, own_reads, rosbags_reads = [], [], [], []
         for attempt in range(REPEATS):
             reads.append(timed(read_all, recording, numeric_topics))
+            rosbags_reads.append(timed(read_all_with_rosbags, recording, numeric_topics))
             own_reads.append(timed(read_with_flywheel, recording, numeric_topics))
             assert own_reads[-1][1] == reads[-1][1], "both read the same messages"
             with Store.open(scratch / f"numeric-{attempt}") as store, quiet_native_stderr():
@@ -200,7 +216,8 @@ def main() -> None:
             pyav, frames = timed(encode_with_pyav, recording, scratch)
         print(f"\nMCAP file of {size:.0f} MB ({count} numeric messages, {frames} camera frames, "
               f"{report.commit.version.summary.frames} dataset frames)")
-        print(f"  mcap reader, decode numeric topics   {read_numeric:8.2f} s")
+        print(f"  mcap reader, decode numeric topics   {read_numeric:8.2f} s   (mcap_ros2's decoder)")
+        print(f"  the same, rosbags' CDR deserialiser  {min(rosbags_reads)[0]:8.2f} s   (what flywheel decodes with)")
         print(f"  flywheel's reader alone (indexed)    {min(own_reads)[0]:8.2f} s")
         print(f"  flywheel import, numeric features    {import_numeric:8.2f} s   ratio {import_numeric / read_numeric:5.2f}")
         video = import_all - import_numeric

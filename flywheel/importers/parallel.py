@@ -70,11 +70,12 @@ def import_in_parallel(job, paths: list[Path], root: Path, *, workers: int):
                 process.terminate()
     parts = [done[w][0] for w in sorted(done) if done[w][0] is not None]
     report = ImportReport()
+    for name in ("imported", "skipped", "bad", "recovered"):
+        getattr(report, name).extend(item for w in sorted(done) for item in getattr(done[w][1], name))
+    _skip_repeats_across_shares(parts, report, added_to=str(job.latest.key) if job.latest else job.into)
     position = {str(path): i for i, path in enumerate(paths)}
     for name in ("imported", "skipped", "bad", "recovered"):
-        found = [item for w in sorted(done) for item in getattr(done[w][1], name)]
-        getattr(report, name).extend(sorted(found, key=lambda item: position[item if isinstance(item, str) else item[0]]))
-    _skip_repeats_across_shares(parts, report, added_to=str(job.latest.key) if job.latest else job.into)
+        getattr(report, name).sort(key=lambda item: position[item if isinstance(item, str) else item[0]])
     return parts, report
 
 

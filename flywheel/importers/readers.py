@@ -205,7 +205,10 @@ def _cut(path: Path) -> CutRecordingError:
 
 
 def mcap_decoder_factories() -> list:
-    return [_ros2_factory(), JsonDecoderFactory(), Ros1DecoderFactory()]
+    """rosbags' CDR deserialiser first (it reads primitive arrays as numpy arrays, where mcap_ros2 unpacks them
+    number by number: a 1 800-float taxel message took 0.33 ms against 6 us), mcap_ros2 for what rosbags does not
+    parse (IDL schemas), then JSON and ROS 1."""
+    return [RosbagsDecoderFactory("cdr"), _ros2_factory(), JsonDecoderFactory(), RosbagsDecoderFactory("ros1")]
 
 
 def _ros2_factory():
@@ -223,25 +226,56 @@ class JsonDecoderFactory:
         return lambda data: json.loads(data, object_hook=lambda d: SimpleNamespace(**d))
 
 
-class Ros1DecoderFactory:
-    """Decodes ROS 1-encoded MCAP channels with rosbags, from the message definition the file embeds."""
+class RosbagsDecoderFactory:
+    """Decodes ROS 2 (CDR) or ROS 1 MCAP channels with rosbags, from the message definitions the file embeds
+    (the channel's type first, then each type it uses, as `ros2msg` and `ros1msg` schemas hold them): the
+    same decoder, and so the same message objects, as bags read through rosbags get."""
 
     SEPARATOR = "=" * 80 + "\n"
+    SCHEMA_ENCODINGS = {"cdr": "ros2msg", "ros1": "ros1msg"}
+
+    def __init__(self, message_encoding: str) -> None:
+        self.message_encoding = message_encoding
 
     def decoder_for(self, message_encoding: str, schema) -> Callable[[bytes], Any] | None:
-        if message_encoding != "ros1" or schema is None or schema.encoding != "ros1msg":
+        if (message_encoding != self.message_encoding or schema is None
+                or schema.encoding != self.SCHEMA_ENCODINGS[message_encoding]):
             return None
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-        store = get_typestore(Stores.EMPTY)
+        store = get_typestore(Stores.EMPTY)  # one per channel: two files may define a type differently
         name = _ros2_name(schema.name)
         text = schema.data.decode()
-        types = dict(get_types_from_msg(text.split(self.SEPARATOR)[0], name))
-        for part in text.split(self.SEPARATOR)[1:]:
-            header, _, body = part.partition("\n")
-            types.update(get_types_from_msg(body, _ros2_name(header.removeprefix("MSG: ").strip())))
-        store.register(types)
-        return lambda data: store.deserialize_ros1(data, name)
+        try:
+            types = dict(get_types_from_msg(text.split(self.SEPARATOR)[0], name))
+            for part in text.split(self.SEPARATOR)[1:]:
+                header, _, body = part.partition("\n")
+                types.update(get_types_from_msg(body, _ros2_name(header.removeprefix("MSG: ").strip())))
+            store.register(types)
+        except Exception:  # noqa: BLE001 - a definition rosbags does not parse: the next factory's turn
+            if message_encoding == "cdr":
+                return None
+            raise
+        if message_encoding == "ros1":
+            return lambda data: store.deserialize_ros1(data, name)
+        return _falling_back(lambda data: store.deserialize_cdr(data, name), schema)
+
+
+def _falling_back(decode: Callable[[bytes], Any], schema) -> Callable[[bytes], Any]:
+    """`decode`, until a message it cannot read: from then on mcap_ros2's decoder for the channel (rosbags parses
+    definitions leniently, so what it got wrong shows only when a message is read); mcap_ros2's error, if it
+    fails too, is the one raised."""
+    fallback: list[Callable[[bytes], Any]] = []
+
+    def read(data: bytes) -> Any:
+        if not fallback:
+            try:
+                return decode(data)
+            except Exception:  # noqa: BLE001 - whatever rosbags raised, mcap_ros2 gets its turn
+                fallback.append(_ros2_factory().decoder_for("cdr", schema))
+        return fallback[0](data)
+
+    return read
 
 
 def _ros2_name(name: str) -> str:

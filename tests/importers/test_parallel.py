@@ -57,7 +57,7 @@ def test_a_copy_in_another_share_of_the_files_is_still_skipped_and_an_append_ski
     assert report.imported == [str(first), str(second)]
     assert [path for path, _ in report.skipped] == [str(copy)] and str(first) in report.skipped[0][1]
     appended = import_recordings(store, [str(p) for p in (first, third, second)], mapping, into="D_real", workers=2)
-    assert appended.imported == [str(third)] and len(appended.skipped) == 2
+    assert appended.imported == [str(third)] and [path for path, _ in appended.skipped] == [str(first), str(second)]
     version = appended.commit.version
     assert version.seq == 2 and [e.metadata["source_file"] for e in store.catalog.episodes(version.key)] == [
         str(first), str(second), str(third)]
