@@ -11,6 +11,7 @@ channel's std, its aggregation averages quantiles) and for versions written befo
 from __future__ import annotations
 
 import json
+import re
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -99,20 +100,31 @@ class StatsAudit:
         return not self.deviations and not self.episode_deviations
 
     def groups(self) -> list[StatGroup]:
-        """The deviations by file and statistic, stats.json first, each file's worst first."""
+        """The deviations by file and statistic (the quantiles together), stats.json first, each file's worst
+        first."""
         found = []
         by_stat: dict[str, list[StatDeviation]] = {}
         for deviation in self.deviations:
-            by_stat.setdefault(deviation.stat, []).append(deviation)
+            by_stat.setdefault(_group_name(deviation.stat), []).append(deviation)
         for stat, deviations in by_stat.items():
-            found.append(StatGroup(GLOBAL_FILE, stat, len({d.feature for d in deviations}), 0, deviations[0]))
+            found.append(StatGroup(GLOBAL_FILE, _named(stat, deviations), len({d.feature for d in deviations}), 0,
+                                   deviations[0]))
         by_stat_episodes: dict[str, list[EpisodeDeviations]] = {}
         for group in self.episode_deviations:
-            by_stat_episodes.setdefault(group.stat, []).append(group)
+            by_stat_episodes.setdefault(_group_name(group.stat), []).append(group)
         for stat, groups in by_stat_episodes.items():
-            found.append(StatGroup(EPISODES_FOLDER, stat, len(groups), max(g.episodes for g in groups),
-                                   groups[0].worst))
+            found.append(StatGroup(EPISODES_FOLDER, _named(stat, groups), len({g.feature for g in groups}),
+                                   max(g.episodes for g in groups), groups[0].worst))
         return found
+
+
+def _group_name(stat: str) -> str:
+    """LeRobot's quantiles (q01 ... q99) are said together: its aggregation averages them all alike."""
+    return "quantiles" if re.fullmatch(r"q\d\d", stat) else stat
+
+
+def _named(group: str, members) -> str:
+    return f"{', '.join(sorted({m.stat for m in members}))}" if group == "quantiles" else group
 
 
 def audit_stats(store: Store, version: Version, *, advance: Advance | None = None) -> StatsAudit:

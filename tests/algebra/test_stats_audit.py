@@ -56,6 +56,9 @@ def test_lerobots_lost_std_is_found_in_stats_json_and_in_each_episode(store, tmp
     (episodes,) = [g for g in audit.episode_deviations if g.stat == "std"]
     assert (episodes.feature, episodes.episodes, episodes.worst.element) == ("observation.state", 2, "wrist_2")
     groups = {(g.where, g.stat): g for g in audit.groups()}
+    (quantiles,) = [g for g in audit.groups() if g.stat.startswith("q")]  # LeRobot averaged them: said once
+    assert quantiles.where == "meta/stats.json" and quantiles.stat == ", ".join(
+        sorted({d.stat for d in audit.deviations if d.stat.startswith("q")}))
     assert groups["meta/episodes", "std"].describe().startswith("std off its frames' for 1 feature(s) in 2 episode(s);")
     assert groups["meta/stats.json", "std"].describe().startswith("std off its frames' for 1 feature(s); worst std "
                                                                    "of observation.state wrist_2 ")
