@@ -18,6 +18,7 @@ import numpy as np
 
 from flywheel.episode_meta import default_metadata, read_metadata
 from flywheel.errors import InvalidDatasetError
+from flywheel.row_checks import EpisodeRows
 from flywheel.store.records import DatasetSummary, EpisodeRecord, FeatureInfo
 from flywheel.tables import UnreadableTable, column_values, dense, read_arrow_backed, read_parquet
 
@@ -111,7 +112,7 @@ def inspect_dataset(
     digests = {int(e["episode_index"]): hashlib.sha256() for e in episodes}
     hashing = content_hashes is None
     _check_data_files(paths, info, episodes, digests if hashing else None, linked_rows=linked_rows or {},
-                      rows_read=rows_read)
+                      rows_read=rows_read, tasks=tasks)
     for key, feature in info["features"].items():
         if feature.get("dtype") == "video":
             _check_video_files(paths, info, episodes, key, digests if hashing else None)
@@ -201,13 +202,16 @@ def _read_episodes(paths: _Paths, info: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[str, Any]], digests, *,
-                      linked_rows: Mapping[str, int], rows_read: Callable[[RowBatch], None] | None) -> None:
+                      linked_rows: Mapping[str, int], rows_read: Callable[[RowBatch], None] | None,
+                      tasks: list[str]) -> None:
+    def data_file(episode) -> str:
+        return info["data_path"].format(chunk_index=int(episode["data/chunk_index"]),
+                                        file_index=int(episode["data/file_index"]))
+
     expected: dict[str, int] = defaultdict(int)
     for episode in episodes:
-        relative = info["data_path"].format(
-            chunk_index=int(episode["data/chunk_index"]), file_index=int(episode["data/file_index"])
-        )
-        expected[relative] += int(episode["length"])
+        expected[data_file(episode)] += int(episode["length"])
+    rows = EpisodeRows(episodes, tasks, data_file=data_file, show=paths.show)
     for relative, frames in sorted(expected.items()):
         path = paths.root / relative
         if not path.is_file():
@@ -215,10 +219,17 @@ def _check_data_files(paths: _Paths, info: dict[str, Any], episodes: list[dict[s
         if digests is None and linked_rows.get(relative) == frames:
             continue
         # the rows are counted from the table read anyway (LeRobot's get_parquet_num_frames would import torch)
-        rows = (_hash_data_rows(paths, relative, digests, rows_read) if digests is not None
-                else len(_read_parquet(paths, relative, columns=["episode_index"], dense_rows=False)))
-        if rows != frames:
-            raise InvalidDatasetError(f"{paths.show(relative)}: holds {rows} frames but its episodes add up to {frames}")
+        if digests is not None:  # every row is read for the hashes: each is held to the episode table too
+            def read(batch: RowBatch, relative=relative) -> None:
+                rows.check(relative, batch)
+                if rows_read is not None:
+                    rows_read(batch)
+
+            count = _hash_data_rows(paths, relative, digests, read)
+        else:
+            count = len(_read_parquet(paths, relative, columns=["episode_index"], dense_rows=False))
+        if count != frames:
+            raise InvalidDatasetError(f"{paths.show(relative)}: holds {count} frames but its episodes add up to {frames}")
     data_dir = paths.root / info["data_path"].split("/", 1)[0]
     for path in sorted(data_dir.glob("**/*.parquet")):
         relative = path.relative_to(paths.root).as_posix()

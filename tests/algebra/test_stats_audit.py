@@ -137,12 +137,12 @@ def test_a_nan_or_a_statistic_of_another_size_is_off():
 
 def test_episodes_without_a_features_statistics_are_counted(store, sample_source, tmp_path):
     from flywheel.dataset_files import write_table
-    from flywheel.tables import read_parquet
+    from flywheel.tables import read_arrow_backed
 
     folder = tmp_path / "bare"
     shutil.copytree(sample_source, folder)
     (table_path,) = (folder / "meta" / "episodes").rglob("*.parquet")
-    table = read_parquet(table_path)
+    table = read_arrow_backed(table_path)  # cells as stored (a plain read nests the tasks' lists)
     write_table(table[[c for c in table.columns if not c.startswith("stats/observation.effort/")]], table_path)
     audit = audit_stats(store, add_dataset(store, "D_bare", folder).version)
     (missing,) = [g for g in audit.groups() if g.where == "meta/episodes" and g.stat == "missing"]
