@@ -61,7 +61,8 @@ def _add_version_verbs(verb) -> None:
 
 
 def _add_maintenance_verbs(verb) -> None:
-    verify = verb("verify", "re-hash versions; list changed, missing or extra files (non-zero exit on any)",
+    verify = verb("verify", "re-hash versions; list changed, missing or extra files, and with --stats every "
+                  "statistic that is not the frames' (non-zero exit on any)",
                   "flywheel datasets verify D_uni --stats", run_verify, True)
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
     verify.add_argument("--stats", action="store_true", help="also recompute each version's statistics from its "
