@@ -74,3 +74,19 @@ def test_any_positional_cell_changed_is_refused(sample_source, column, row, shif
             with pytest.raises(InvalidDatasetError, match=r"file-000.parquet: (episode \d+|holds)"):
                 add_dataset(store, "D_changed", folder)
             assert store.catalog.versions() == []
+
+
+def test_verify_stats_finds_a_stored_version_whose_rows_disagree(store, sample_source, tmp_path, monkeypatch, cli):
+    """Versions added before rows were checked (here: added with the check switched off) are found by
+    `datasets verify --stats`, which reads every row."""
+    from flywheel.row_checks import EpisodeRows
+    from flywheel.store.verify import verify
+
+    folder = _with_column(sample_source, tmp_path / "stale", "index", lambda index: index % 10)
+    with monkeypatch.context() as patched:
+        patched.setattr(EpisodeRows, "check", lambda self, relative, rows: None)
+        add_dataset(store, "D_old", folder)
+    assert verify(store).ok  # its bytes are as registered
+    (problem,) = verify(store, stats=True).problems
+    assert (problem.version, problem.kind, problem.path) == ("D_old@v1", "rows", "data/chunk-000/file-000.parquet")
+    assert problem.detail.startswith("episode 1: column index is 0 at its frame 0, not 10")

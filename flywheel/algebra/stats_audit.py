@@ -1,4 +1,5 @@
-"""`datasets verify --stats`: a version's stored statistics against the statistics of its own frames.
+"""`datasets verify --stats`: a version's stored statistics against the statistics of its own frames (and, on
+the way, its rows against its episode table and tasks: `row_checks`).
 
 Numeric features are recomputed from the data files as `stats.numeric_stats` defines them (LeRobot's
 `get_feature_stats`, with the values' own float64 mean and std), globally and per episode. Camera features
@@ -26,6 +27,7 @@ from flywheel.algebra.frame_stats import FrameValues
 from flywheel.algebra.source import SourceVersion
 from flywheel.dataset_files import LEROBOT_COLUMNS
 from flywheel.progress import Advance
+from flywheel.row_checks import EpisodeRows
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 
@@ -137,7 +139,9 @@ def audit_stats(store: Store, version: Version, *, advance: Advance | None = Non
                        episodes=len(source.episodes))
     by_episode: dict[tuple[str, str], list[StatDeviation]] = {}
     with FrameValues(Path(tempfile.gettempdir())) as values:
-        for episode, part in _episode_values(source, audit.numeric, advance):
+        checks = EpisodeRows(list(source.episodes.values()), source.tasks,
+                             data_file=lambda row: source.data_path(int(row["episode_index"])), show=str)
+        for episode, part in _episode_values(source, audit.numeric, advance, checks):
             audit.frames += len(next(iter(part.values()))) if part else 0
             for key, frames in part.items():
                 values.add(key, frames)
@@ -163,13 +167,15 @@ def _worst_first(deviation: StatDeviation) -> tuple[bool, float]:
     return deviation.feature in LEROBOT_COLUMNS, -deviation.severity
 
 
-def _episode_values(source: SourceVersion, keys: list[str], advance: Advance | None):
-    """(episode index, {feature: its frames}) for every episode, a data file at a time."""
+def _episode_values(source: SourceVersion, keys: list[str], advance: Advance | None, checks: EpisodeRows):
+    """(episode index, {feature: its frames}) for every episode, a data file at a time; each file's rows are held
+    to the episode table and the tasks on the way (`row_checks`)."""
     by_file: dict[str, list[int]] = {}
     for episode in source.episodes:
         by_file.setdefault(source.data_path(episode), []).append(episode)
     columns = list(dict.fromkeys([*keys, "episode_index"]))
     for relative, table in zip(by_file, source.file_values(by_file, columns)):
+        checks.check(relative, table)
         owner = table["episode_index"]
         for episode in by_file[relative]:
             rows = owner == episode

@@ -7,6 +7,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from flywheel.errors import InvalidDatasetError
 from flywheel.progress import progress_bar
 from flywheel.store.manifest import hash_file, walk_files
 from flywheel.store.records import Version
@@ -18,7 +19,7 @@ class Problem:
     """One discrepancy between a version's folder and its manifest."""
 
     version: str  # NAME@vN
-    kind: str  # changed | missing | extra | unreadable | stats
+    kind: str  # changed | missing | extra | unreadable | stats | rows
     path: str
     detail: str = ""
 
@@ -60,7 +61,12 @@ def _audit_statistics(store: Store, versions: list[Version], report: VerifyRepor
     total = sum(version.summary.episodes for version in versions)
     with progress_bar(total=total, description="statistics", enabled=store.progress, unit="episode") as advance:
         for version in versions:
-            audit = audit_stats(store, version, advance=advance)
+            try:
+                audit = audit_stats(store, version, advance=advance)
+            except InvalidDatasetError as error:  # its rows disagree with its episode table: nothing to compare
+                path, _, detail = str(error).partition(": ")
+                report.problems.append(Problem(str(version.key), "rows", path, detail))
+                continue
             report.audits.append(audit)
             report.problems += [Problem(audit.version, "stats", group.where, group.describe()) for group in audit.groups()]
 
