@@ -78,6 +78,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         exported = export_version(store, "D_uni@latest-good", workspace / ".demo-export")
         frames = _load_with_lerobot(store.path(uni2), exported)
         log(f"== LeRobotDataset loads {uni2.key} from the store and its export: {frames} frames each, identical")
+        restated = _statistics_tour(store, uni1, log=log)
         algebra = _algebra_tour(store, folders["D_orient"], log=log)
         imported = _import_tour(store, sources, log=log)
         collected = _rig_tour(store, log=log)
@@ -95,6 +96,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     return {
         "workspace": str(workspace),
         "versions": [str(v.key) for v in (lstm, uni1, uni2)],
+        "restated": restated,
         "derived": algebra,
         "imported": imported,
         "collected": collected,
@@ -106,6 +108,22 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "verify_ok": report.ok and shared["verify_ok"],
         "result": "ok" if report.ok and shared["verify_ok"] else "verify failed",
     }
+
+
+def _statistics_tour(store: Store, added: Version, *, log: Log) -> dict[str, Any]:
+    """`datasets verify --stats` on a folder LeRobot wrote, and `restat` writing its frames' own statistics."""
+    from flywheel.algebra.restat import restat_version
+    from flywheel.algebra.stats_audit import audit_stats
+
+    found = audit_stats(store, added).groups()
+    restated = restat_version(store, str(added.key), into="D_uni_restat", user="demo").version
+    ok = audit_stats(store, restated).ok
+    said = "; ".join(f"{g.where}: {g.stat} off its frames' for {g.features} feature(s)" for g in found) or "ok"
+    why = " (LeRobot averages its episodes' quantiles)" if any(g.stat.startswith("q") for g in found) else ""
+    outcome = "every statistic its frames'" if ok else "statistics still off"
+    log(f"== flywheel datasets verify --stats {added.key}: {said}{why}\n"
+        f"== flywheel restat {added.key} --into D_uni_restat: {restated.key}, {outcome}")
+    return {"found": [f"{g.where}: {g.describe()}" for g in found], "restated": str(restated.key), "ok": ok}
 
 
 def _algebra_tour(store: Store, orient_source: Path, *, log: Log) -> list[str]:

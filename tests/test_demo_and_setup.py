@@ -14,6 +14,9 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     assert summary["verify_ok"] is True
     assert summary["versions"] == ["D_lstm@v1", "D_uni@v1", "D_uni@v2"]
     assert summary["derived"] == ["D_uni_orient@v1", "D_uni_orient_ok@v1"]
+    restated = summary["restated"]  # verify --stats finds LeRobot's averaged quantiles; restat writes the frames'
+    assert restated["found"] and restated["found"][0].startswith("meta/stats.json: q01, ")
+    assert (restated["restated"], restated["ok"]) == ("D_uni_restat@v1", True)
     assert summary["imported"] == "D_real@v1"
     assert summary["policy"] == "lstm_copilot@v1"
     assert (tmp_path / "demo-ws" / "policies" / "lstm_copilot" / "v1" / "model.safetensors").is_file()
