@@ -1,10 +1,12 @@
 """Whether a version's stored std is its frames': LeRobot's own writing sums float32 values in float32, which
 loses the std of a channel that hardly moves beside its value (a wrist held near -pi/2), and LeRobot's
 normalisation divides by it (and Flywheel's own writing did so before 2026-12-24). Said by `datasets add` and
-`datasets show`."""
+`datasets show`. And, said by `add`, whether its quantiles are its frames' (LeRobot's aggregation averages
+its episodes')."""
 
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 import numpy as np
@@ -13,6 +15,7 @@ from flywheel.algebra import stats as S
 from flywheel.algebra.diff import element_name
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.summary_cache import describes, read_summaries
+from flywheel.dataset_files import LEROBOT_COLUMNS
 from flywheel.store.records import Version
 from flywheel.store.store import Store
 
@@ -52,3 +55,24 @@ def std_mismatches(store: Store, version: Version) -> list[StdMismatch]:
             found.append(StdMismatch(key, element_name(source, key, int(at), truth.shape), float(kept[at]),
                                      float(truth[at])))
     return sorted(found, key=lambda m: -abs(m.stored - m.frames) / max(m.frames, np.finfo(np.float64).tiny))
+
+
+def quantiles_off(store: Store, version: Version) -> list[str]:
+    """The numeric features whose stats.json quantiles are not their frames' (`stats_audit`'s tolerance), from the
+    version's summaries; empty where it keeps none. Reads LeRobot's quantiles from the summaries' histograms
+    (`lerobot.datasets.compute_stats`, without torch), so `add` says it and `show` does not."""
+    from flywheel.algebra.stats_audit import deviating_elements
+
+    read = read_summaries(store, version)
+    if read is None:
+        return []
+    summaries, stored = read
+    found = []
+    for key in S.numeric_features(SourceVersion(store, version).info["features"]):
+        summary = summaries.get(key)
+        if key in LEROBOT_COLUMNS or summary is None or not describes(summary, stored.get(key)):
+            continue  # nothing normalises with LeRobot's positional columns
+        kept = {stat: value for stat, value in stored[key].items() if re.fullmatch(r"q\d\d", stat)}
+        if deviating_elements(kept, summary.statistics()):
+            found.append(key)
+    return found

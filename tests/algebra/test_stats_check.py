@@ -67,3 +67,31 @@ def test_a_summary_that_does_not_describe_the_version_is_not_compared(store, tmp
     state = summaries["observation.state"]
     save_summaries(store, added, {**summaries, "observation.state": dataclasses.replace(state, low=state.low - 1)})
     assert std_mismatches(store, added) == []  # its min is not the version's: some other frames'
+
+
+def test_add_names_the_features_whose_quantiles_lerobot_averaged_as_verify_stats_does(store, tmp_path,
+                                                                                      held_wrist_folder):
+    from flywheel.algebra.restat import restat_version
+    from flywheel.algebra.stats_audit import audit_stats
+    from flywheel.algebra.stats_check import quantiles_off
+    from flywheel.dataset_files import LEROBOT_COLUMNS
+
+    added = add_dataset(store, "D_held", held_wrist_folder(tmp_path / "held", spread=0.3)).version
+    from_summaries = quantiles_off(store, added)
+    from_frames = {d.feature for d in audit_stats(store, added).deviations
+                   if d.stat.startswith("q") and d.feature not in LEROBOT_COLUMNS}
+    assert from_summaries == ["observation.state"] and set(from_summaries) == from_frames
+    assert quantiles_off(store, restat_version(store, "D_held", into="D_held").version) == []
+
+
+def test_one_episode_keeps_its_own_quantiles_so_add_says_nothing(cli, workspace, tmp_path):
+    from flywheel.samples import SampleSpec, create_sample_dataset
+
+    with quiet_native_stderr():
+        folder = create_sample_dataset(tmp_path / "one", SampleSpec(episodes=1, frames_per_episode=30))
+    code, out, _ = cli("datasets", "add", "D_one", str(folder), "--json")
+    assert code == 0 and json.loads(out)["quantiles_off"] == []
+    with quiet_native_stderr():
+        two = create_sample_dataset(tmp_path / "two", SampleSpec(episodes=2, frames_per_episode=30))
+    code, out, _ = cli("datasets", "add", "D_two", str(two))
+    assert code == 0 and "note: its stats.json quantiles are not its frames' for observation.state, " in out

@@ -106,22 +106,25 @@ def _add_transfer_verbs(verb) -> None:
 
 
 def run_add(ctx: Context) -> int:
-    from flywheel.algebra.stats_check import std_mismatches
+    from flywheel.algebra.stats_check import quantiles_off, std_mismatches
     from flywheel.store.add import add_dataset
 
     result = add_dataset(ctx.store, ctx.args.name, ctx.args.path, message=ctx.args.message,
                          tags=ctx.args.tag, user=ctx.config.user)
     version = result.version
     mismatches = std_mismatches(ctx.store, version) if result.created else []
+    averaged = quantiles_off(ctx.store, version) if result.created else []
     data = {**version_json(version, ctx.store.path(version)), "new_version": result.created,
-            "std_mismatches": [m._asdict() for m in mismatches]}
+            "std_mismatches": [m._asdict() for m in mismatches], "quantiles_off": averaged}
 
     def human() -> None:
         if result.created:
             print(f"added {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
                   f"{version.summary.frames} frames, {human_bytes(version.bytes)}")
             if mismatches:  # the folder is kept as it is; a derived version writes the frames' own
-                print(f"  {std_note(version, mismatches)}")
+                print(f"  {std_note(version, mismatches, way_out=not averaged)}")
+            if averaged:
+                print(f"  {quantiles_note(version, averaged)}")
         else:
             print(f"unchanged: {ctx.args.path} is identical to {version.key} ({version.id[:SHORT_ID]}); nothing added")
 
@@ -129,12 +132,22 @@ def run_add(ctx: Context) -> int:
     return 0
 
 
-def std_note(version, mismatches) -> str:
+def std_note(version, mismatches, *, way_out: bool = True) -> str:
     """The note on a version whose stats.json std is not its frames' (`stats_check`), and the way out."""
     more = f" and {len(mismatches) - 1} more" if len(mismatches) > 1 else ""
     return (f"note: its stats.json std is not its frames' for {mismatches[0].describe()}{more} (summed in "
-            f"float32, as LeRobot does; normalisation divides by it): `flywheel restat {version.key} --into "
-            f"{version.name}` writes a version with the frames' own")
+            f"float32, as LeRobot does; normalisation divides by it)" + (f": {restat_hint(version)}" if way_out else ""))
+
+
+def quantiles_note(version, features: list[str]) -> str:
+    """The note on a version whose stats.json quantiles are not its frames' (`stats_check.quantiles_off`)."""
+    named = ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
+    return (f"note: its stats.json quantiles are not its frames' for {named} (LeRobot's aggregation averages its "
+            f"episodes'; normalising by quantiles reads them): {restat_hint(version)}")
+
+
+def restat_hint(version) -> str:
+    return f"`flywheel restat {version.key} --into {version.name}` writes a version with the frames' own"
 
 
 def run_list(ctx: Context) -> int:
