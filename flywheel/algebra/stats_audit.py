@@ -126,7 +126,7 @@ def _group_name(stat: str) -> str:
 
 
 def _named(group: str, members) -> str:
-    return f"{', '.join(sorted({m.stat for m in members}))}" if group == "quantiles" else group
+    return ", ".join(sorted({m.stat for m in members})) if group == "quantiles" else group
 
 
 def audit_stats(store: Store, version: Version, *, advance: Advance | None = None) -> StatsAudit:
