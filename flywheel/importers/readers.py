@@ -238,9 +238,9 @@ class RosbagsDecoderFactory:
         self.message_encoding = message_encoding
 
     def decoder_for(self, message_encoding: str, schema) -> Callable[[bytes], Any] | None:
-        if (message_encoding != self.message_encoding or schema is None
+        if (message_encoding != self.message_encoding or schema is None or not schema.data.strip()
                 or schema.encoding != self.SCHEMA_ENCODINGS[message_encoding]):
-            return None
+            return None  # an empty definition would read every message as one without fields
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
         store = get_typestore(Stores.EMPTY)  # one per channel: two files may define a type differently

@@ -156,3 +156,14 @@ def test_a_channel_rosbags_cannot_read_is_read_by_mcap_ros2_from_then_on(tmp_pat
     first, second = read(message.data), read(message.data)
     expected = readers._ros2_factory().decoder_for("cdr", schema)(message.data)
     assert len(calls) == 1 and list(first.position) == list(second.position) == list(expected.position)
+
+
+def test_an_empty_definition_is_left_to_mcap_ros2_rather_than_read_as_a_message_without_fields():
+    from types import SimpleNamespace
+
+    from flywheel.importers.readers import RosbagsDecoderFactory
+
+    empty = SimpleNamespace(name="my_pkg/msg/Grip", encoding="ros2msg", data=b"\n")
+    assert RosbagsDecoderFactory("cdr").decoder_for("cdr", empty) is None
+    defined = SimpleNamespace(name="my_pkg/msg/Grip", encoding="ros2msg", data=b"float32 force\n")
+    assert RosbagsDecoderFactory("cdr").decoder_for("cdr", defined) is not None
