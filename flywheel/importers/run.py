@@ -157,7 +157,8 @@ def _register(store, area, parts: list[WrittenPart], latest, *, into, message, u
     if len(parts) == 1:
         return commit_episodes(store, area, parts, latest=latest, into=into, lineage=lineage)
     files = {path: position for position, path in enumerate(params["files"])}  # a repeat imported twice is not
-    picked = [(p, i) for p, part in enumerate(parts) for i, meta in enumerate(part.metadata) if meta["source_file"] in files]
+    picked = [(p, i) for p, part in enumerate(parts) for i, meta in enumerate(part.metadata)
+              if meta["source_file"] in files]
     order = sorted(picked, key=lambda pair: (files[parts[pair[0]].metadata[pair[1]]["source_file"]],
                                             parts[pair[0]].metadata[pair[1]]["episode_in_file"]))
     return commit_episodes(store, area, parts, latest=latest, into=into, lineage=lineage, order=order)

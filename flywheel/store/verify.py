@@ -68,7 +68,8 @@ def _audit_statistics(store: Store, versions: list[Version], report: VerifyRepor
                 report.problems.append(Problem(str(version.key), "rows", path, detail))
                 continue
             report.audits.append(audit)
-            report.problems += [Problem(audit.version, "stats", group.where, group.describe()) for group in audit.groups()]
+            report.problems += [Problem(audit.version, "stats", group.where, group.describe())
+                                for group in audit.groups()]
 
 
 def _verify_version(store: Store, version: Version, report: VerifyReport, digests, advance) -> None:
