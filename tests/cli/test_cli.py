@@ -157,7 +157,8 @@ def test_init_refuses_an_existing_workspace(cli, tmp_path):
 READ_ONLY = [["datasets", "list"], ["datasets", "show", "D_uni"], ["datasets", "log", "D_uni"],
              ["datasets", "path", "D_uni"], ["--version"], ["datasets", "--help"], ["config"],
              ["episodes", "D_uni", "--where", "length > 3"], ["episodes", "D_uni", "--by", "source"],
-             ["datasets", "du"], ["datasets", "lineage", "D_uni"], ["benchmarks"], ["status"]]
+             ["datasets", "du"], ["datasets", "lineage", "D_uni"], ["benchmarks"], ["status"],
+             ["datasets", "stats", "D_uni"]]
 READ_DATA = [["episodes", "show", "D_uni", "--episode", "0", "--svg", "episode.svg"]]  # parquet and video: no more
 
 

@@ -50,6 +50,14 @@ def _add_version_verbs(verb) -> None:
     untag.add_argument("name", metavar="NAME")
     untag.add_argument("tag", metavar="TAG")
 
+    stats = verb("stats", "a version's stored statistics (what normalisation reads), element by element, by "
+                 "joint name", "flywheel datasets stats D_uni --feature observation.state", run_stats, True)
+    stats.add_argument("reference", metavar="REF")
+    stats.add_argument("--feature", action="append", default=[], metavar="FEATURE",
+                       help="only this feature (repeatable; default: all but LeRobot's positional columns)")
+    stats.add_argument("--positional", action="store_true",
+                       help="also LeRobot's positional columns (index, episode_index, task_index, ...)")
+
     path = verb("path", "print the folder of a version, to hand to LeRobot",
                 "lerobot-train --dataset.root=$(flywheel datasets path D_uni) --dataset.repo_id=local/D_uni ...", run_path)
     path.add_argument("reference", metavar="REF")
@@ -148,6 +156,31 @@ def quantiles_note(version, features: list[str]) -> str:
 
 def restat_hint(version) -> str:
     return f"`flywheel restat {version.key} --into {version.name}` writes a version with the frames' own"
+
+
+def run_stats(ctx: Context) -> int:
+    from flywheel.algebra.stats_view import SHOWN, stored_stats
+
+    version = ctx.store.resolve(ctx.args.reference)
+    rows = stored_stats(ctx.store, version, features=ctx.args.feature, positional=ctx.args.positional)
+    data = {"version": str(version.key), "elements": [
+        {"feature": r.feature, "element": r.element, "count": r.count, **r.values} for r in rows]}
+
+    def human() -> None:
+        by_feature: dict[str, list] = {}
+        for row in rows:
+            by_feature.setdefault(row.feature, []).append(row)
+        for feature, elements in by_feature.items():
+            frames = f", {elements[0].count} frames" if elements[0].count is not None else ""
+            print(f"{feature} ({len(elements)} value(s){frames})")
+            cells = [[r.element or "-", *("-" if r.values[s] is None else f"{r.values[s]:.4g}" for s in SHOWN)]
+                     for r in elements]
+            print("  " + table(cells, ("ELEMENT", *(s.upper() for s in SHOWN))).replace("\n", "\n  "))
+        print(f"meta/stats.json of {version.key} (`flywheel datasets verify --stats {version.key}` checks it "
+              "against the frames)")
+
+    ctx.emit(data, human)
+    return 0
 
 
 def run_list(ctx: Context) -> int:
