@@ -1,10 +1,14 @@
 """A small, safe expression language over episode fields (`--where`), parsed here and never eval()'d.
 
     expr  := term ('or' term)*          term := factor ('and' factor)*
-    factor:= 'not' factor | compare     compare := operand [(== | != | < | <= | > | >=) operand
-                                                         | ['not'] 'in' '[' literal, ... ']']
-    operand := literal | FIELD | '(' expr ')'
+    factor:= 'not' factor | compare     compare := sum [(== | != | < | <= | > | >=) sum
+                                                     | ['not'] 'in' '[' literal, ... ']']
+    sum := product (('+' | '-') product)*          product := unary (('*' | '/') unary)*
+    unary := '-' unary | operand        operand := literal | FIELD | '(' expr ')'
     literal := number | 'string' | "string" | true | false | null | unknown
+
+Arithmetic is over numbers only: with null, text or a boolean, or dividing by zero, it is null (and a
+comparison with null is false), as a missing field is.
 """
 
 from __future__ import annotations
@@ -20,9 +24,9 @@ from flywheel.errors import UsageError
 
 _TOKEN = re.compile(
     r"""\s*(?:
-        (?P<number>-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)
+        (?P<number>\d+(?:\.\d*)?(?:[eE][-+]?\d+)?)
       | (?P<string>'(?:[^'\\]|\\.)*'|"(?:[^"\\]|\\.)*")
-      | (?P<op>==|!=|<=|>=|<|>|=|\(|\)|\[|\]|,)
+      | (?P<op>==|!=|<=|>=|<|>|=|\(|\)|\[|\]|,|\+|-|\*|/)
       | (?P<word>[A-Za-z_][A-Za-z0-9_.]*)
     )""",
     re.VERBOSE,
@@ -72,6 +76,13 @@ class Compare:
 
 
 @dataclass(frozen=True)
+class Arith:
+    op: str  # + - * /
+    left: Node
+    right: Node
+
+
+@dataclass(frozen=True)
 class Member:
     item: Node
     options: tuple[Any, ...]
@@ -89,7 +100,7 @@ class Bool:
     operands: tuple[Node, ...]
 
 
-Node = Union[Literal, Field, Compare, Member, Not, Bool]
+Node = Union[Literal, Field, Arith, Compare, Member, Not, Bool]
 
 
 def _tokens(text: str) -> list[tuple[str, Any, int]]:
@@ -186,10 +197,10 @@ class _Parser:
         return self.comparison()
 
     def comparison(self) -> Node:
-        left = self.operand()
+        left = self.sum()
         if self.at < len(self.tokens) and self.tokens[self.at][0] == "op" and self.tokens[self.at][1] in COMPARISONS:
             op = self.take("op")
-            return Compare(op, left, self.operand())
+            return Compare(op, left, self.sum())
         negated = False
         if self.peek("keyword", "not") and self.at + 1 < len(self.tokens) and self.tokens[self.at + 1][1] == "in":
             self.at += 1
@@ -201,6 +212,29 @@ class _Parser:
             raise self.fail("'in'")
         return left
 
+    def sum(self) -> Node:
+        node = self.product()
+        while self.peek("op", "+") or self.peek("op", "-"):
+            op = self.take("op")
+            node = Arith(op, node, self.product())
+        return node
+
+    def product(self) -> Node:
+        node = self.unary()
+        while self.peek("op", "*") or self.peek("op", "/"):
+            op = self.take("op")
+            node = Arith(op, node, self.unary())
+        return node
+
+    def unary(self) -> Node:
+        if not self.peek("op", "-"):
+            return self.operand()
+        self.at += 1
+        inner = self.nested(self.unary)
+        if isinstance(inner, Literal) and _is_number(inner.value):
+            return Literal(-inner.value)  # a negative number is a literal, as it is written
+        return Arith("-", Literal(0), inner)
+
     def options(self) -> tuple[Any, ...]:
         closing = {"[": "]", "(": ")"}
         if not (self.peek("op", "[") or self.peek("op", "(")):
@@ -208,7 +242,13 @@ class _Parser:
         close = closing[self.take("op")]
         values = []
         while True:
-            values.append(self.take("literal", expected="a literal in the list"))
+            negative = self.peek("op", "-")
+            self.at += negative
+            value = self.take("literal", expected="a literal in the list")
+            if negative and not _is_number(value):
+                raise UsageError(f"--where {self.text!r}: expected a number after '-' at "
+                                 f"{self.tokens[self.at - 1][2]}, found {value!r}")
+            values.append(-value if negative else value)
             if self.peek("op", ","):
                 self.at += 1
                 continue
@@ -237,7 +277,7 @@ def fields(node: Node) -> set[str]:
     """Every field name the expression reads."""
     if isinstance(node, Field):
         return {node.name}
-    if isinstance(node, Compare):
+    if isinstance(node, (Compare, Arith)):
         return fields(node.left) | fields(node.right)
     if isinstance(node, Member):
         return fields(node.item)
@@ -285,6 +325,8 @@ def evaluate(node: Node, row: Mapping[str, Any]) -> Any:
         value = evaluate(node.item, row)
         return any(_equal(value, option) for option in node.options) != node.negated
     left, right = evaluate(node.left, row), evaluate(node.right, row)
+    if isinstance(node, Arith):
+        return _arithmetic(node.op, left, right)
     if node.op in ("==", "!="):
         return _equal(left, right) == (node.op == "==")
     if isinstance(left, bool) or isinstance(right, bool):  # true and false have no order
@@ -293,6 +335,19 @@ def evaluate(node: Node, row: Mapping[str, Any]) -> Any:
         return bool(COMPARISONS[node.op](left, right))
     except TypeError:  # null or mixed types do not order: the comparison is simply false
         return False
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _arithmetic(op: str, left: Any, right: Any) -> Any:
+    """Numbers only; anything else, or a division by zero, is null."""
+    if not (_is_number(left) and _is_number(right)):
+        return None
+    if op == "/":
+        return left / right if right != 0 else None
+    return left + right if op == "+" else left - right if op == "-" else left * right
 
 
 def _equal(left: Any, right: Any) -> bool:
@@ -329,9 +384,27 @@ def _compared(node: Node) -> list[tuple[str, Any]]:
     return []
 
 
+def _computed(node: Node) -> set[str]:
+    """Every field the expression computes with (`+ - * /`)."""
+    if isinstance(node, Arith):
+        return fields(node)
+    if isinstance(node, Compare):
+        return _computed(node.left) | _computed(node.right)
+    if isinstance(node, Member):
+        return _computed(node.item)
+    if isinstance(node, Not):
+        return _computed(node.operand)
+    if isinstance(node, Bool):
+        return set().union(*(_computed(o) for o in node.operands))
+    return set()
+
+
 def check_kinds(node: Node, kinds: Mapping[str, str], *, text: str) -> None:
     """Refuse a literal that a field of known kind (`KIND_WORDS`) never holds: `success == "yes"` matches no
-    episode, which is a typo, not a query."""
+    episode, which is a typo, not a query; and arithmetic on a field that is never a number."""
+    for name in sorted(_computed(node)):
+        if kinds.get(name, "number") != "number":
+            raise UsageError(f"--where {text!r}: {name} is {KIND_WORDS[kinds[name]]}, not a number to compute with")
     for name, value in _compared(node):
         kind = kinds.get(name)
         if kind is not None and value is not None and _kind_of(value) != kind:

@@ -2,7 +2,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flywheel.algebra.expr import Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate, is_field_name, parse
+from flywheel.algebra.expr import (Arith, Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate,
+                                   is_field_name, parse)
 from flywheel.errors import UsageError
 
 FIELDS = ["success", "length", "object", "mode", "seed"]
@@ -164,3 +165,61 @@ def test_a_task_written_as_the_listing_shows_it_is_matched(task):
 
     written = one_line(task.replace("\\", "\\\\").replace('"', '\\"'))  # the listing's escapes, quotes escaped
     assert evaluate(parse(f'task == "{written}"'), {"task": task})
+
+
+def arithmetic():
+    """(text, tree) of arithmetic over `length`, `seed` and small numbers, every operation parenthesised."""
+    leaf = st.one_of(
+        st.builds(lambda f: (f, Field(f)), st.sampled_from(["length", "seed", "object"])),
+        st.builds(lambda n: (str(n) if n >= 0 else f"({n})", Literal(n)), st.integers(-20, 20)),
+    )
+
+    def extend(children):
+        return st.builds(lambda a, b, op: (f"({a[0]} {op} {b[0]})", Arith(op, a[1], b[1])), children, children,
+                         st.sampled_from(["+", "-", "*", "/"]))
+
+    return st.recursive(leaf, extend, max_leaves=6)
+
+
+def computed(node, row):
+    """An independent evaluator of arithmetic: numbers only, else (and on division by zero) None."""
+    if isinstance(node, Literal):
+        return node.value
+    if isinstance(node, Field):
+        return row.get(node.name)
+    left, right = computed(node.left, row), computed(node.right, row)
+    if any(v is None or isinstance(v, (bool, str)) for v in (left, right)) or (node.op == "/" and right == 0):
+        return None
+    return {"+": left + right, "-": left - right, "*": left * right, "/": left / right if right else None}[node.op]
+
+
+@given(pair=arithmetic(), bound=st.integers(-50, 50), row=rows)
+def test_arithmetic_parses_back_and_compares_as_an_independent_evaluator_computes(pair, bound, row):
+    text, tree = pair
+    assert parse(f"{text} > {bound}") == Compare(">", tree, Literal(bound))
+    value = computed(tree, row)
+    expected = isinstance(value, (int, float)) and not isinstance(value, bool) and value > bound  # text: no order
+    assert compile_where(f"{text} > {bound}", FIELDS)(row) is expected
+
+
+@pytest.mark.parametrize("text, row, expected", [
+    ("length - 3 * 2 > 3", {"length": 10}, True),  # * before -: 10 - 6 = 4
+    ("length - 3 - 2 == 5", {"length": 10}, True),  # left to right: (10 - 3) - 2
+    ("length / 30 >= 2", {"length": 60}, True),
+    ("-length < -5", {"length": 10}, True),
+    ("length / seed > 0", {"length": 10, "seed": 0}, False),  # a division by zero is null
+    ("seed in [-1, 2]", {"seed": -1}, True),
+])
+def test_arithmetic_follows_the_usual_precedence_and_null_rules(text, row, expected):
+    assert compile_where(text, FIELDS)(row) is expected
+
+
+def test_arithmetic_on_a_field_that_is_never_a_number_is_refused():
+    from flywheel.episode_meta import FIELD_KINDS
+
+    with pytest.raises(UsageError, match=r"--where 'success \+ 1 > 0': success is true, false or unknown, not a "
+                                         r"number to compute with"):
+        compile_where("success + 1 > 0", FIELDS, FIELD_KINDS)
+    with pytest.raises(UsageError, match=r"expected a number after '-' at 12, found 'mug'"):
+        compile_where("object in [-'mug']", FIELDS)
+    assert compile_where("length * 2 > 10", FIELDS, FIELD_KINDS)({"length": 6})
