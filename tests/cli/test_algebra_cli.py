@@ -20,6 +20,10 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     assert "OPERATOR" in cli("episodes", "D_ab")[1]
     code, out, _ = cli("episodes", "D_ab", "--fields", "operator,length")
     assert code == 0 and out.splitlines()[0].split() == ["EPISODE", "OPERATOR", "LENGTH"]
+    code, out, _ = cli("episodes", "D_ab", "--where", "length / 2 > 100", "--fields", "length")
+    assert code == 0 and out == "no episode of D_ab@v2 matches --where 'length / 2 > 100'\n"
+    code, out, _ = cli("episodes", "D_ab", "--where", "length - 2 * 4 == 2", "--json")  # D_a's two, 10 frames each
+    assert [e["episode_index"] for e in json.loads(out)] == [0, 1]
     code, out, _ = cli("episodes", "D_ab", "--by", "operator")
     assert code == 0 and [line.split() for line in out.splitlines()[1:3]] == [["-", "3", "26", "0", "0", "3"],
                                                                              ["ana", "2", "18", "2", "0", "0"]]

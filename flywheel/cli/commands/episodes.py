@@ -75,6 +75,9 @@ def run_list(ctx: Context) -> int:
     records = list_episodes(ctx.store, ctx.args.reference, where=ctx.args.where, fields=fields)
 
     def human() -> None:
+        if not records:  # a header over nothing reads like a failure to list
+            print(f"no episode of {ctx.store.resolve(ctx.args.reference).key} matches --where {ctx.args.where!r}")
+            return
         if fields is not None:
             rows = [(str(r.index), *(_cell(r.fields().get(k)) for k in fields)) for r in records]
             print(table(rows, ("EPISODE", *(k.upper() for k in fields))))
