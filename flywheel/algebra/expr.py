@@ -4,7 +4,7 @@
     factor:= 'not' factor | compare     compare := sum [(== | != | < | <= | > | >=) sum
                                                      | ['not'] 'in' '[' literal, ... ']']
     sum := product (('+' | '-') product)*          product := unary (('*' | '/') unary)*
-    unary := '-' unary | operand        operand := literal | FIELD | '(' expr ')'
+    unary := '-'* operand               operand := literal | FIELD | '(' expr ')'
     literal := number | 'string' | "string" | true | false | null | unknown
 
 Arithmetic is over numbers only: with null, text or a boolean, or dividing by zero, it is null (and a
@@ -39,6 +39,7 @@ _CONSTANTS = {"true": True, "false": False, "null": None, "unknown": None}
 COMPARISONS: dict[str, Callable[[Any, Any], bool]] = {
     "==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
 }
+PRECEDENCE = {"+": 1, "-": 1, "*": 2, "/": 2}
 
 
 _ESCAPE = re.compile(r"\\(x[0-9a-fA-F]{2}|.)", re.DOTALL)
@@ -139,6 +140,7 @@ class _Parser:
         self.tokens = _tokens(text)
         self.at = 0
         self.depth = 0  # open parentheses and `not`s: the parser recurses once for each
+        self.operations = 0  # + - * / so far
 
     def nested(self, parse: Callable[[], Node]) -> Node:
         if self.depth >= MAX_NESTING:
@@ -197,10 +199,10 @@ class _Parser:
         return self.comparison()
 
     def comparison(self) -> Node:
-        left = self.sum()
+        left = self.arithmetic()
         if self.at < len(self.tokens) and self.tokens[self.at][0] == "op" and self.tokens[self.at][1] in COMPARISONS:
             op = self.take("op")
-            return Compare(op, left, self.sum())
+            return Compare(op, left, self.arithmetic())
         negated = False
         if self.peek("keyword", "not") and self.at + 1 < len(self.tokens) and self.tokens[self.at + 1][1] == "in":
             self.at += 1
@@ -212,28 +214,39 @@ class _Parser:
             raise self.fail("'in'")
         return left
 
-    def sum(self) -> Node:
-        node = self.product()
-        while self.peek("op", "+") or self.peek("op", "-"):
+    def arithmetic(self) -> Node:
+        """Operands (each with its unary minus signs) joined by + - * /, the usual precedence, left to right.
+        Built with two stacks in one method rather than a method per precedence level: each method is a Python
+        frame for every parenthesis, and a hundred parentheses (MAX_NESTING) must stay inside the recursion
+        limit."""
+        operands: list[Node] = []
+        operators: list[str] = []
+        while True:
+            negations = 0
+            while self.peek("op", "-"):
+                self.at += 1
+                negations += 1
+            node = self.operand()
+            for _ in range(negations):  # a negative number is a literal, as it is written
+                node = (Literal(-node.value) if isinstance(node, Literal) and _is_number(node.value)
+                        else Arith("-", Literal(0), node))
+            operands.append(node)
+            if not (self.at < len(self.tokens) and self.tokens[self.at][0] == "op"
+                    and self.tokens[self.at][1] in PRECEDENCE):
+                break
             op = self.take("op")
-            node = Arith(op, node, self.product())
-        return node
-
-    def product(self) -> Node:
-        node = self.unary()
-        while self.peek("op", "*") or self.peek("op", "/"):
-            op = self.take("op")
-            node = Arith(op, node, self.unary())
-        return node
-
-    def unary(self) -> Node:
-        if not self.peek("op", "-"):
-            return self.operand()
-        self.at += 1
-        inner = self.nested(self.unary)
-        if isinstance(inner, Literal) and _is_number(inner.value):
-            return Literal(-inner.value)  # a negative number is a literal, as it is written
-        return Arith("-", Literal(0), inner)
+            while operators and PRECEDENCE[operators[-1]] >= PRECEDENCE[op]:
+                right = operands.pop()
+                operands.append(Arith(operators.pop(), operands.pop(), right))
+            operators.append(op)
+            self.operations += 1
+            if self.operations > MAX_NESTING:  # evaluating a chain recurses once per operation
+                raise UsageError(f"--where: the expression computes more than {MAX_NESTING} operations; "
+                                 "write it shorter")
+        while operators:
+            right = operands.pop()
+            operands.append(Arith(operators.pop(), operands.pop(), right))
+        return operands[0]
 
     def options(self) -> tuple[Any, ...]:
         closing = {"[": "]", "(": ")"}

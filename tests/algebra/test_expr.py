@@ -223,3 +223,12 @@ def test_arithmetic_on_a_field_that_is_never_a_number_is_refused():
     with pytest.raises(UsageError, match=r"expected a number after '-' at 12, found 'mug'"):
         compile_where("object in [-'mug']", FIELDS)
     assert compile_where("length * 2 > 10", FIELDS, FIELD_KINDS)({"length": 6})
+
+
+def test_a_chain_of_more_than_a_hundred_operations_is_refused_in_one_line():
+    """Evaluating a chain recurses once per operation (and a hundred parentheses around arithmetic still parse
+    inside the recursion limit, `test_deep_nesting...`)."""
+    with pytest.raises(UsageError, match=r"^--where: the expression computes more than 100 operations"):
+        compile_where(" + ".join(["length"] * 102) + " > 3", FIELDS)
+    assert compile_where(" + ".join(["length"] * 101) + " > 100", FIELDS)({"length": 1}) is True
+    assert compile_where("(" * 100 + "- - length * 2" + ")" * 100 + " == 4", FIELDS)({"length": 2}) is True
