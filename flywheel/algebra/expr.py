@@ -290,15 +290,17 @@ def fields(node: Node) -> set[str]:
     """Every field name the expression reads."""
     if isinstance(node, Field):
         return {node.name}
+    return set().union(*(fields(child) for child in _children(node)))
+
+
+def _children(node: Node) -> tuple[Node, ...]:
     if isinstance(node, (Compare, Arith)):
-        return fields(node.left) | fields(node.right)
+        return node.left, node.right
     if isinstance(node, Member):
-        return fields(node.item)
+        return (node.item,)
     if isinstance(node, Not):
-        return fields(node.operand)
-    if isinstance(node, Bool):
-        return set().union(*(fields(o) for o in node.operands))
-    return set()
+        return (node.operand,)
+    return node.operands if isinstance(node, Bool) else ()
 
 
 def unknown_field(name: str, known: Collection[str], *, quotable: bool = False) -> str:
@@ -401,15 +403,7 @@ def _computed(node: Node) -> set[str]:
     """Every field the expression computes with (`+ - * /`)."""
     if isinstance(node, Arith):
         return fields(node)
-    if isinstance(node, Compare):
-        return _computed(node.left) | _computed(node.right)
-    if isinstance(node, Member):
-        return _computed(node.item)
-    if isinstance(node, Not):
-        return _computed(node.operand)
-    if isinstance(node, Bool):
-        return set().union(*(_computed(o) for o in node.operands))
-    return set()
+    return set().union(*(_computed(child) for child in _children(node)))
 
 
 def check_kinds(node: Node, kinds: Mapping[str, str], *, text: str) -> None:
