@@ -46,9 +46,9 @@ def replace_text(path: Path, text: str) -> None:
         handle.write(text)
 
 
-def abandoned_partials(folder: Path, *, now: float | None = None) -> list[tuple[Path, int]]:
+def abandoned_partials(folder: Path) -> list[tuple[Path, int]]:
     """(path, size) of each partial file under `folder` untouched for `ABANDONED_AFTER_S`: a killed writer's."""
-    now = time.time() if now is None else now
+    now = time.time()
     found = []
     for path in Path(folder).rglob(f".*{PARTIAL_SUFFIX}") if Path(folder).is_dir() else ():
         with contextlib.suppress(OSError):  # a live writer may replace it meanwhile

@@ -120,9 +120,14 @@ class StatsAudit:
         return found
 
 
+def is_quantile(stat: str) -> bool:
+    """One of LeRobot's quantiles (q01 ... q99)."""
+    return re.fullmatch(r"q\d\d", stat) is not None
+
+
 def _group_name(stat: str) -> str:
-    """LeRobot's quantiles (q01 ... q99) are said together: its aggregation averages them all alike."""
-    return "quantiles" if re.fullmatch(r"q\d\d", stat) else stat
+    """LeRobot's quantiles are said together: its aggregation averages them all alike."""
+    return "quantiles" if is_quantile(stat) else stat
 
 
 def _named(group: str, members) -> str:

@@ -6,7 +6,6 @@ its episodes')."""
 
 from __future__ import annotations
 
-import re
 from typing import NamedTuple
 
 import numpy as np
@@ -61,7 +60,7 @@ def quantiles_off(store: Store, version: Version) -> list[str]:
     """The numeric features whose stats.json quantiles are not their frames' (`stats_audit`'s tolerance), from the
     version's summaries; empty where it keeps none. Reads LeRobot's quantiles from the summaries' histograms
     (`lerobot.datasets.compute_stats`, without torch), so `add` says it and `show` does not."""
-    from flywheel.algebra.stats_audit import deviating_elements
+    from flywheel.algebra.stats_audit import deviating_elements, is_quantile
 
     read = read_summaries(store, version)
     if read is None:
@@ -72,7 +71,7 @@ def quantiles_off(store: Store, version: Version) -> list[str]:
         summary = summaries.get(key)
         if key in LEROBOT_COLUMNS or summary is None or not describes(summary, stored.get(key)):
             continue  # nothing normalises with LeRobot's positional columns
-        kept = {stat: value for stat, value in stored[key].items() if re.fullmatch(r"q\d\d", stat)}
+        kept = {stat: value for stat, value in stored[key].items() if is_quantile(stat)}
         if deviating_elements(kept, summary.statistics()):
             found.append(key)
     return found
