@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -431,3 +432,14 @@ def write_report():
         return path
 
     return write
+
+
+@pytest.fixture
+def private_temp(tmp_path, monkeypatch):
+    """The temp folder every tempfile call uses during the test, empty at its start (torch may put a cache
+    folder of its own there on import); also for tests that call LeRobot's own config loading on purpose,
+    which leaves a file there per call."""
+    folder = tmp_path / "temp"
+    folder.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(folder))
+    return folder

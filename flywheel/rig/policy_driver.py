@@ -36,15 +36,15 @@ class LeRobotPolicyDriver:
     def __init__(self, path: Path, *, label: str, instruction: str, options: dict[str, Any] | None = None,
                  device: str = "cpu") -> None:
         import torch
-        from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
         from lerobot.utils.import_utils import register_third_party_plugins
 
+        from flywheel.policies.config_file import CONFIG, read_policy_config
         from flywheel.policies.registry import loading
 
         register_third_party_plugins()
         torch.set_num_threads(1)  # beside the simulation: more threads only contend (and spin) for the cores
-        config = with_inference_settings(PreTrainedConfig.from_pretrained(path), options or {}, label=label)
+        config = with_inference_settings(read_policy_config(Path(path) / CONFIG), options or {}, label=label)
         if device != "cpu" and not torch.cuda.is_available():
             raise UsageError(f"--device {device}: no CUDA device here; use --device cpu")
         config.device = device
@@ -82,11 +82,12 @@ class LeRobotPolicyDriver:
 
 def check_inference_settings(version, options: dict[str, Any], *, flag: str = "--set") -> None:
     """Refuse `options` for a registered policy version as loading it to act would (config only, no weights)."""
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.utils.import_utils import register_third_party_plugins
 
+    from flywheel.policies.config_file import CONFIG, read_policy_config
+
     register_third_party_plugins()
-    with_inference_settings(PreTrainedConfig.from_pretrained(version.path), options, label=version.label, flag=flag)
+    with_inference_settings(read_policy_config(version.path / CONFIG), options, label=version.label, flag=flag)
 
 
 def with_inference_settings(config, options: dict[str, Any], *, label: str, flag: str = "--set"):
@@ -169,10 +170,10 @@ def drivable(policies_root: Path, reference: str) -> tuple[Any, str]:
 
 def driver_spec(policies_root: Path, reference: str) -> DriverSpec:
     """The cameras and image size a drivable policy reads, from its LeRobot config.json."""
-    import json
+    from flywheel.policies.config_file import CONFIG, read_config_fields
 
     version, _ = drivable(policies_root, reference)
-    features = json.loads((version.path / "config.json").read_text(encoding="utf-8")).get("input_features", {})
+    features = read_config_fields(version.path / CONFIG).get("input_features", {})
     images = sorted(key for key in features if key.startswith("observation.images."))
     return DriverSpec(version.label, tuple(key.rsplit(".", 1)[-1] for key in images),
                       int(features[images[0]]["shape"][-1]) if images else 64)

@@ -59,7 +59,7 @@ def test_lerobot_finds_the_pi0_plugin_by_name():
     assert callable(processors.make_flywheel_pi0_pre_post_processors)
 
 
-def test_the_config_keeps_the_chosen_cameras_and_checks_the_limbs(two_camera_meta, tmp_path):
+def test_the_config_keeps_the_chosen_cameras_and_checks_the_limbs(two_camera_meta, tmp_path, private_temp):
     config = _config(two_camera_meta, cameras=["wrist"])
     config.validate_features()
     assert list(config.image_features) == ["observation.images.wrist"]  # what π0's image preprocessing reads
@@ -163,11 +163,11 @@ def test_a_tied_tensor_stored_once_loads_both_of_its_keys():
 
 
 def test_a_missing_base_checkpoint_is_one_line(tmp_path):
-    from lerobot_policy_flywheel.modeling_flywheel_pi0 import _weights_file
+    from lerobot_policy_flywheel.modeling_flywheel_pi0 import WEIGHTS, _checkpoint_file
 
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match=r"empty: no model.safetensors in that folder, and the Hub could not give one"):
-        _weights_file(tmp_path / "empty", local_files_only=True)
+        _checkpoint_file(tmp_path / "empty", WEIGHTS, local_files_only=True)
 
 
 @needs_pi0

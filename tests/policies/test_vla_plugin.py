@@ -36,7 +36,7 @@ def _policy_and_data(root, **overrides):
 
 
 @pytest.mark.parametrize("ahfe", [False, True])
-def test_vla_trains_through_lerobot_and_round_trips(store, tmp_path, vla_source, ahfe):
+def test_vla_trains_through_lerobot_and_round_trips(store, tmp_path, vla_source, ahfe, private_temp):
     version = add_dataset(store, "D_uni", vla_source).version
     policy, preprocess, postprocess, dataset = _policy_and_data(store.path(version), ahfe=ahfe)
     assert type(policy).__name__ == "FlywheelVLAPolicy"

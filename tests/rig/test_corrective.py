@@ -292,7 +292,10 @@ def test_a_corrective_session_records_both_parts_and_pins_the_policy(store, rig_
     assert json.loads(json.dumps(report.summary()))["version"] == "D_corr@v1"  # plain JSON, as the CLI prints it
 
 
-def test_corrective_requests_are_checked_before_anything_runs(store, rig_request, trained):
+def test_corrective_requests_are_checked_before_anything_runs(store, rig_request, trained, tmp_path):
+    import shutil
+
+    from flywheel.errors import IntegrityError
     from flywheel.rig.session import CollectRequest, collect
 
     root, _, _ = trained
@@ -310,6 +313,11 @@ def test_corrective_requests_are_checked_before_anything_runs(store, rig_request
     for change, message in cases:
         with pytest.raises(Exception, match=message):
             collect(store, CollectRequest(**{**base, **change}))
+    damaged = tmp_path / "damaged"
+    shutil.copytree(root, damaged)
+    (damaged / "pi_uni" / "v1" / "config.json").write_text("[]")  # was a traceback
+    with pytest.raises(IntegrityError, match=r"v1/config.json: not a readable policy config \(an array, not a JSON object"):
+        collect(store, CollectRequest(**{**base, "policy": "pi_uni", "policies": str(damaged)}))
     assert store.catalog.latest("D_corr") is None
 
 

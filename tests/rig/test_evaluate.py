@@ -122,6 +122,18 @@ def test_inference_settings_change_how_the_policy_acts(trained):
     assert report.trials[0].frames == 30
 
 
+def test_loading_a_policy_to_act_leaves_no_file_in_the_temp_folder(trained, private_temp):
+    from flywheel.policies.registry import PolicyRegistry
+    from flywheel.rig.policy_driver import check_inference_settings, load_driver
+
+    root, _, _ = trained  # LeRobot's own config loading left one JSON file there per load
+    check_inference_settings(PolicyRegistry(root).resolve("pi_uni"), {"n_action_steps": 2})
+    load_driver(root, "pi_uni", instruction="pick")
+    with quiet_native_stderr():
+        evaluate(_request(root, trials=1))
+    assert [path for path in private_temp.iterdir() if path.is_file()] == []
+
+
 def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeypatch):
     root, _, _ = trained
     monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(root))
@@ -139,6 +151,19 @@ def test_eval_command_writes_a_report(trained, cli, workspace, tmp_path, monkeyp
     assert code == 0 and "/1 trials succeeded" in out and "touched the object in 0, lifted it in 0, median closest" in out
     code, _, err = cli("eval", "nope", "--trials", "1")
     assert code == 4 and "no policy named 'nope'" in err
+
+
+def test_eval_of_a_policy_with_a_damaged_config_is_one_line(trained, cli, workspace, tmp_path, monkeypatch):
+    import shutil
+
+    root = tmp_path / "policies"
+    shutil.copytree(trained[0], root)
+    config = root / "pi_uni" / "v1" / "config.json"
+    config.write_text(config.read_text()[:-40])  # cut short, as an interrupted copy leaves it
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(root))
+    code, _, err = cli("eval", "pi_uni", "--trials", "1", "--max-seconds", "0.5", "--renderer", "tiny")
+    assert code == 7 and f"{config}: not a readable policy config (" in err and "policies pull" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_an_interrupted_eval_says_what_ran_and_writes_no_report(trained, cli, workspace, tmp_path, monkeypatch):

@@ -151,7 +151,8 @@ def test_train_and_policies_commands(cli, workspace, long_source):
 
 
 @pytest.mark.parametrize("recipe", ["uni", "uni-ahfe"])
-def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_path, long_source, recipe):
+def test_vla_recipes_train_through_the_plugin_and_report_each_loss(store, tmp_path, long_source, recipe,
+                                                                    private_temp):
     add_dataset(store, "D_uni", long_source)
     version = train(store, PolicyRegistry(tmp_path / "p"), recipe, ["D_uni"], into=f"pi_{recipe}",
                     settings=TrainSettings(steps=3, batch_size=4, seed=1))
@@ -255,7 +256,8 @@ def _cae(store, registry, source=None) -> str:
     return train(store, registry, "cae", ["D_grid"], into="tactile", settings=TrainSettings(steps=1, batch_size=2)).label
 
 
-def test_hand_vla_reads_the_wrist_and_tactile_latents_and_learns_only_the_hand(store, tmp_path, long_source):
+def test_hand_vla_reads_the_wrist_and_tactile_latents_and_learns_only_the_hand(store, tmp_path, long_source,
+                                                                              private_temp):
     from lerobot_policy_flywheel.modeling_flywheel_vla import FlywheelVLAPolicy
 
     registry = PolicyRegistry(tmp_path / "p")

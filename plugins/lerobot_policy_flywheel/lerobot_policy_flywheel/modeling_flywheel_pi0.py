@@ -224,16 +224,17 @@ class FlywheelPI0Policy(PI0Policy):
                         local_files_only: bool = False, revision: str | None = None, **kwargs) -> FlywheelPI0Policy:
         """π0's own weights (e.g. lerobot/pi0_base; Flywheel's parts start fresh, H_main from π0's head) or a
         saved flywheel_pi0 policy; safetensors only, nothing unpickled."""
-        from lerobot.configs.policies import PreTrainedConfig
         from safetensors.torch import load_file
+
+        from flywheel.policies.config_file import CONFIG, read_policy_config
 
         hub = {"force_download": force_download, "token": token, "cache_dir": cache_dir,
                "local_files_only": local_files_only, "revision": revision}
         if config is None:
-            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **hub)
+            config = read_policy_config(_checkpoint_file(pretrained_name_or_path, CONFIG, **hub))
         policy = cls(config, **kwargs)
-        state = policy._fix_pytorch_state_dict_keys(load_file(str(_weights_file(pretrained_name_or_path, **hub))),
-                                                    policy.config)
+        weights = load_file(str(_checkpoint_file(pretrained_name_or_path, WEIGHTS, **hub)))
+        state = policy._fix_pytorch_state_dict_keys(weights, policy.config)
         state = {key if key.startswith("model.") else f"model.{key}": value for key, value in state.items()}
         pretrained_head = {key: state.pop(key) for key in (f"{HEAD}weight", f"{HEAD}bias")
                            if config.ahfe and key in state}
@@ -254,14 +255,14 @@ def _tied_keys(state: Mapping[str, torch.Tensor]) -> list[list[str]]:
     return [keys for keys in by_storage.values() if len(keys) > 1]
 
 
-def _weights_file(name_or_path: str | Path, **hub) -> Path:
-    local = Path(name_or_path) / WEIGHTS
+def _checkpoint_file(name_or_path: str | Path, filename: str, **hub) -> Path:
+    local = Path(name_or_path) / filename
     if local.is_file():
         return local
     from huggingface_hub import hf_hub_download
 
     try:
-        return Path(hf_hub_download(str(name_or_path), WEIGHTS, **{k: v for k, v in hub.items() if v is not None}))
-    except Exception as failed:  # noqa: BLE001 - the Hub's errors are many; each means "no weights from there"
-        raise ValueError(f"{name_or_path}: no {WEIGHTS} in that folder, and the Hub could not give one "
+        return Path(hf_hub_download(str(name_or_path), filename, **{k: v for k, v in hub.items() if v is not None}))
+    except Exception as failed:  # noqa: BLE001 - the Hub's errors are many; each means "no file from there"
+        raise ValueError(f"{name_or_path}: no {filename} in that folder, and the Hub could not give one "
                          f"({type(failed).__name__}); give a local π0 checkpoint folder") from None
