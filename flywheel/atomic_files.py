@@ -35,9 +35,37 @@ def replaced(path: Path, mode: str = "wb", *, durable: bool = False) -> Iterator
                 handle.flush()
                 os.fsync(handle.fileno())
         os.replace(partial, path)
+        if durable:
+            sync_folder(path.parent)  # the new name, too, survives a power loss
     finally:
         with contextlib.suppress(OSError):
             partial.unlink(missing_ok=True)
+
+
+def sync_file(path: Path) -> None:
+    """Put `path`'s bytes on disk (what a power loss or an OS crash would otherwise lose of recent writes)."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def sync_folder(path: Path) -> None:
+    """Put the entries of folder `path` on disk: names created, linked or renamed into it."""
+    descriptor = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def sync_tree(folder: Path) -> None:
+    """`sync_file` for every file under `folder`, then `sync_folder` for it and every folder in it."""
+    for parent, folders, files in os.walk(folder):
+        for name in files:
+            sync_file(Path(parent, name))
+        sync_folder(Path(parent))
 
 
 def replace_text(path: Path, text: str) -> None:

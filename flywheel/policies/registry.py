@@ -1,7 +1,9 @@
 """Trained policies, versioned like datasets: `policies/NAME/v<seq>/` with safetensors weights and a card.
 
 A version appears complete or not at all: it is written in `policies/.staging/` and renamed into place
-under an exclusive lock, which also orders the sequence numbers of concurrent trainings.
+under an exclusive lock, which also orders the sequence numbers of concurrent trainings. Its files are
+synced to disk before the rename and the rename after it, so a power loss does not leave a listed version
+with empty weights.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flywheel.atomic_files import sync_folder, sync_tree
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError
 from flywheel.store.manifest import FileEntry, hash_file, walk_files
 from flywheel.store.refs import parse_reference, sequence_number
@@ -139,7 +142,10 @@ class PolicyRegistry:
             target.parent.mkdir(parents=True, exist_ok=True)
             card = {**card, "name": name, "version": f"v{seq}"}
             (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
+            sync_tree(staged)  # weights and card on disk before the version's name is
             os.rename(staged, target)
+            sync_folder(target.parent)
+            sync_folder(self.root)
         return PolicyVersion(name, seq, target, card)
 
     def retired(self, name: str) -> dict[int, str]:

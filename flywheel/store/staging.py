@@ -2,7 +2,9 @@
 
 A version becomes visible in one step: its staged folder is renamed into place and its catalog row
 inserted inside a single write transaction. A crash before the commit leaves only a staged folder or
-an uncatalogued version folder, which recovery removes; readers never see either.
+an uncatalogued version folder, which recovery removes; readers never see either. The bytes a version
+brings and the names of its files are on disk before its catalog row is (the catalog commits with
+SQLite's `synchronous = FULL`), so a power loss or an OS crash after a commit loses nothing it lists.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 
 from flywheel import __version__
+from flywheel.atomic_files import sync_file, sync_folder
 from flywheel.errors import ConflictError, IntegrityError
 from flywheel.progress import Advance, progress_bar
 from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
@@ -45,6 +48,7 @@ class StagingArea:
     hashing: dict[str, Future] = field(default_factory=dict)
     _hasher: ThreadPoolExecutor | None = None
     _folders_made: set[Path] = field(default_factory=set)
+    _bodies: list[Path] = field(default_factory=list)  # the objects of files staged here, not linked in
 
     def ingest(self, source: Path, relative: str, *, advance: Advance | None = None,
                expected: str | None = None) -> FileEntry:
@@ -95,6 +99,19 @@ class StagingArea:
             entries.append(entry)
         return entries
 
+    def make_durable(self) -> None:
+        """Sync to disk the bodies of the files staged here and every folder entry made, before the catalog
+        may list the version. Bodies linked in are a committed version's, synced when it was committed; one
+        found stored already by a staged file's hash may be an abandoned staging's, so it is synced again."""
+        for body in self._bodies:
+            sync_file(body)
+        for folder in sorted({body.parent for body in self._bodies}):
+            sync_folder(folder)
+        if self._bodies:
+            sync_folder(self.layout.objects)  # a new fan-out folder's own name
+        for parent, _, _ in os.walk(self.path):
+            sync_folder(Path(parent))
+
     def close(self) -> None:
         """Stop the hashing thread (a file it still hashes is not needed any more)."""
         if self._hasher is not None:
@@ -124,6 +141,7 @@ class StagingArea:
         os.chmod(staged, READ_ONLY_FILE)
         stored = self.layout.object_path(sha256)
         stored.parent.mkdir(parents=True, exist_ok=True)
+        self._bodies.append(stored)
         try:
             os.link(staged, stored)
             return
@@ -185,6 +203,7 @@ def commit(
     existing = store.catalog.by_id(name, vid)
     if existing is not None:
         return CommitResult(existing, created=False)
+    area.make_durable()
     stamped = Lineage(
         operation=lineage.operation,
         params=lineage.params,
@@ -207,6 +226,8 @@ def commit(
                 os.rename(target, store.layout.trash / uuid.uuid4().hex)
             os.rename(area.path, target)
             destination = target
+            sync_folder(target.parent)
+            sync_folder(store.root)  # the name's folder may be new
             crashpoint("after-rename")
             store.catalog.insert_version(
                 key, version_id=vid, summary=summary, lineage=stamped, entries=entries,
