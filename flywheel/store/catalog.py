@@ -246,6 +246,15 @@ class Catalog:
         )
         return [VersionKey(*row) for row in rows]
 
+    def holders(self, sha256: str) -> list[tuple[VersionKey, str]]:
+        """Every (version, path) whose manifest lists the body `sha256`."""
+        rows = self._db.execute(
+            "SELECT v.name, v.seq, f.path FROM files f JOIN versions v ON v.pk = f.version WHERE f.sha256 = ? "
+            "ORDER BY v.name, v.seq, f.path",
+            (sha256,),
+        )
+        return [(VersionKey(row[0], row[1]), row[2]) for row in rows]
+
     def referenced_hashes(self) -> set[str]:
         return {row[0] for row in self._db.execute("SELECT DISTINCT sha256 FROM files")}
 

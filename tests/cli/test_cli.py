@@ -92,6 +92,10 @@ def test_verify_exit_code_reports_damage(cli, workspace, sample_source):
     assert code == EXIT_CODES[IntegrityError]
     assert json.loads(out)["problems"][0] == {"version": "D_uni@v1", "kind": "changed", "path": "meta/stats.json",
                                              "detail": json.loads(out)["problems"][0]["detail"]}
+    code, out, _ = cli("datasets", "verify", "D_uni")
+    assert code == EXIT_CODES[IntegrityError] and "`flywheel datasets repair` restores damaged" in out
+    code, out, _ = cli("datasets", "repair")  # written through its only link: no intact copy here
+    assert code == EXIT_CODES[IntegrityError] and "cannot restore D_uni@v1/meta/stats.json" in out
 
 
 def test_rm_gc_export_tag_untag(cli, workspace, sample_source, tmp_path):

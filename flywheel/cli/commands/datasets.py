@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from flywheel.cli.commands.repair import add_repair_verb
 from flywheel.cli.context import Context
 from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
 from flywheel.errors import IntegrityError
@@ -75,6 +76,7 @@ def _add_maintenance_verbs(verb) -> None:
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
     verify.add_argument("--stats", action="store_true", help="also recompute each version's statistics from its "
                         "frames and list every stored one (stats.json, per episode) that differs")
+    add_repair_verb(verb)
 
     rm = verb("rm", "remove a version that is untagged, no other version's parent, no policy's training data and "
               "not needed by an unfinished iterate turn (its number is never reused)",
@@ -294,6 +296,9 @@ def run_verify(ctx: Context) -> int:
         state = "ok" if report.ok else f"{len(report.problems)} problem(s)"
         print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}"
               f"{checked}: {state}")
+        if any(p.kind in ("changed", "missing", "unreadable") for p in report.problems):
+            print("`flywheel datasets repair` restores damaged and missing files from an intact copy (this store's, "
+                  "or another store's with --from)")
         for audit in (audit for audit in report.audits if not audit.ok):
             name = audit.version.partition("@")[0]
             print(f"`flywheel restat {audit.version} --into {name}` writes a version whose statistics are its "
