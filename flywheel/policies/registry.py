@@ -28,6 +28,7 @@ from flywheel.store.refs import parse_reference, sequence_number
 
 CARD = "card.json"
 WEIGHTS = "model.safetensors"
+FILES = "files"  # in a card: [path, sha256, size] of every other file of the version, as registered
 RETIRED = ".retired"  # per policy name: "<seq> <fingerprint>" per removed version; the number is its own for good
 _VERSION = re.compile(r"v([0-9]+)")
 
@@ -74,6 +75,20 @@ def loading(path: Path):
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise IntegrityError(f"{path}: policy files missing or damaged ({reason}); bring the version back with "
                              "`flywheel policies pull`, or retrain it") from None
+
+
+def file_problems(files: Sequence[FileEntry], card: dict[str, Any]) -> list[tuple[str, str]] | None:
+    """(kind, path) of each of a version's `files` (its manifest) that is not as `card` records it, and of
+    each recorded file missing; None when the card records no files (registered before cards did)."""
+    recorded = card.get(FILES)
+    if not isinstance(recorded, list):
+        return None
+    expected = {path: (sha256, size) for path, sha256, size in recorded}
+    present = {entry.path: (entry.sha256, entry.size) for entry in files if entry.path != CARD}
+    found = [("missing", path) for path in expected if path not in present]
+    found += [("changed", path) for path in expected if path in present and present[path] != expected[path]]
+    found += [("extra", path) for path in present if path not in expected]
+    return sorted(found, key=lambda problem: problem[1])
 
 
 def _read_card(path: Path) -> dict[str, Any]:
@@ -127,26 +142,38 @@ class PolicyRegistry:
             fcntl.flock(lock, fcntl.LOCK_EX)
             yield
 
-    def register(self, name: str, staged: Path, card: dict[str, Any], *, seq: int | None = None) -> PolicyVersion:
+    def register(self, name: str, staged: Path, card: dict[str, Any], *, seq: int | None = None,
+                 replace: bool = False) -> PolicyVersion:
         """Move a staged folder (weights written) into place as the next version of `name` (or as
-        `name@v<seq>`, which must be free), with its card."""
+        `name@v<seq>`, which must be free unless `replace`: a damaged copy of the same version), with its card
+        recording every file's sha256 and size."""
         parse_reference(name, what="policy name")
-        (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
+        files = [list(entry) for entry in manifest(staged) if entry.path != CARD]
         with self.locked():
-            existing = self.versions(name)
             if seq is None:
-                seq = max([0, *(v.seq for v in existing), *self.retired(name)]) + 1
-            elif (self.root / name / f"v{seq}").exists():
+                seq = max([0, *(v.seq for v in self.versions(name)), *self.retired(name)]) + 1
+            elif (self.root / name / f"v{seq}").exists() and not replace:
                 raise ConflictError(f"{name}@v{seq} already exists in {self.root}")
             target = self.root / name / f"v{seq}"
             target.parent.mkdir(parents=True, exist_ok=True)
-            card = {**card, "name": name, "version": f"v{seq}"}
+            card = {**card, "name": name, "version": f"v{seq}", FILES: files}
             (staged / CARD).write_text(json.dumps(card, indent=2, sort_keys=True), encoding="utf-8")
             sync_tree(staged)  # weights and card on disk before the version's name is
+            damaged = None
+            if target.exists():  # `replace`: the damaged folder steps aside, then goes
+                damaged = staged.with_name(f"{staged.name}-replaced")
+                os.rename(target, damaged)
             os.rename(staged, target)
             sync_folder(target.parent)
             sync_folder(self.root)
+            if damaged is not None:
+                self.discard(damaged)
         return PolicyVersion(name, seq, target, card)
+
+    def problems(self, version: PolicyVersion) -> list[tuple[str, str]] | None:
+        """(kind, path) of each file of `version` that is not as its card records (changed, missing, extra);
+        None when the card records no files (registered before cards did)."""
+        return file_problems(manifest(version.path), version.card)
 
     def retired(self, name: str) -> dict[int, str]:
         """The numbers of `name`'s removed versions, each with the fingerprint of the files it held ("" where

@@ -3,20 +3,23 @@
 A policy keeps its name and version number, so `pi_uni@v2` and its card (recipe, steps, the dataset
 version ids it was trained on) mean the same weights on the training machine and at the rig. A version
 the other folder already holds with the same files is skipped; one whose number there holds other
-files (or held them before it was removed) is refused unless `renumber`. Files are hashed before and
+files (or held them before it was removed) is refused unless `renumber`, except a damaged copy of the same
+version (the same card, or an unreadable card and the files it records), which is restored. A version whose
+files are no longer those its card records is not copied. Files are hashed before and
 while they are copied, and a version appears there complete or not at all (staged, then renamed into
 place under the folder's lock).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
-from flywheel.policies.registry import CARD, PolicyRegistry, PolicyVersion, fingerprint, manifest
+from flywheel.policies.registry import CARD, FILES, PolicyRegistry, PolicyVersion, file_problems, fingerprint, manifest
 from flywheel.store.manifest import FileEntry, hash_stream
 
 
@@ -26,6 +29,7 @@ class PolicyTransferReport:
 
     copied: list[str] = field(default_factory=list)
     present: list[str] = field(default_factory=list)
+    restored: list[str] = field(default_factory=list)  # held there with files damaged or lost: copied over them
     renumbered: dict[str, str] = field(default_factory=dict)  # here -> there, under `renumber`
     bytes_copied: int = 0
 
@@ -43,7 +47,7 @@ def open_policies(root: Path, *, create: bool, dry_run: bool = False) -> PolicyR
             return PolicyRegistry(root)
         root.mkdir(parents=True)
     registry = PolicyRegistry(root)
-    if any(root.iterdir()) and not registry.versions() and not (root / ".lock").exists():
+    if any(root.iterdir()) and not (root / ".lock").exists() and not registry.versions():
         raise UsageError(f"{root}: a folder that holds no policies and is not empty; give a policies folder")
     return registry
 
@@ -61,18 +65,26 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
     plan: list[tuple[PolicyVersion, list[FileEntry], int | None]] = []
     for version in asked:
         files = manifest(version.path)
+        if (damage := file_problems(files, version.card)):
+            kind, path = damage[0]
+            raise IntegrityError(f"{version.path / path}: {kind} since {version.label} was registered; copy it "
+                                 "from a folder that holds it intact")
         there = Path(target.root) / version.name / f"v{version.seq}"
-        occupied, removed = (there / CARD).is_file(), target.retired(version.name).get(version.seq)
-        if not occupied and removed in (None, fingerprint(files)):
+        held = manifest(there) if there.is_dir() else None
+        removed = target.retired(version.name).get(version.seq)
+        if held is None and removed in (None, fingerprint(files)):
             plan.append((version, files, version.seq))  # a free number, or the removed version coming back
-        elif occupied and manifest(there) == files:
+        elif held == files:
             report.present.append(version.label)
+        elif held is not None and _damaged_copy(there, held, version):
+            plan.append((version, files, version.seq))  # the same version, damaged there: restored
+            report.restored.append(version.label)
         elif renumber:
             plan.append((version, files, None))
         else:
-            held = ("holds other files" if occupied else "was removed there and held other files" if removed
-                    else "was removed there (its files were not recorded)")
-            raise ConflictError(f"{version.label} in {target.root} {held}: the two folders' histories of "
+            state = ("holds other files" if held is not None else "was removed there and held other files" if removed
+                     else "was removed there (its files were not recorded)")
+            raise ConflictError(f"{version.label} in {target.root} {state}: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
     taken = {version.name: max([0, *(v.seq for v in target.versions(version.name)), *target.retired(version.name)])
              for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers
@@ -83,7 +95,7 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
             label = f"{version.name}@v{number}"
         else:
             with writing_into(Path(target.root), doing=f"copying {version.label} into it"):
-                label = _copy(version, files, target, seq=seq).label
+                label = _copy(version, files, target, seq=seq, replace=version.label in report.restored).label
         report.copied.append(version.label)
         report.bytes_copied += sum(entry.size for entry in files)
         if label != version.label:
@@ -91,7 +103,24 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
     return report
 
 
-def _copy(version: PolicyVersion, files: Sequence[FileEntry], target: PolicyRegistry, *, seq: int | None) -> PolicyVersion:
+def _damaged_copy(there: Path, held: Sequence[FileEntry], version: PolicyVersion) -> bool:
+    """Whether the folder `there`, holding `held`, is `version` with files damaged or lost: its card is
+    `version`'s (which records the files), or (its card unreadable or gone) its other files are those
+    `version`'s card records."""
+    recorded = version.card.get(FILES)
+    if not isinstance(recorded, list):
+        return False  # registered before cards recorded files: there is no telling damage from divergence
+    try:
+        card = json.loads((there / CARD).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        card = None
+    if isinstance(card, dict):
+        return card == version.card
+    return file_problems(held, version.card) == []
+
+
+def _copy(version: PolicyVersion, files: Sequence[FileEntry], target: PolicyRegistry, *, seq: int | None,
+          replace: bool = False) -> PolicyVersion:
     staged = target.staging()
     try:
         for entry in files:
@@ -101,6 +130,6 @@ def _copy(version: PolicyVersion, files: Sequence[FileEntry], target: PolicyRegi
                 sha256, _ = hash_stream(reader, sink=writer)
             if sha256 != entry.sha256:
                 raise IntegrityError(f"{version.path / entry.path}: changed while it was copied; copy it again")
-        return target.register(version.name, staged, version.card, seq=seq)
+        return target.register(version.name, staged, version.card, seq=seq, replace=replace)
     finally:
         target.discard(staged)  # gone once registered (renamed away); what is left of a failed copy

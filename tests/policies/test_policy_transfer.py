@@ -88,3 +88,66 @@ def test_policy_push_and_pull_commands(cli, workspace, here, tmp_path, monkeypat
     assert code == 4 and err.count("\n") == 1 and "no policies folder there" in err
     code, _, err = cli("policies", "push", "pi_uni", "--to", str(tmp_path / "rig-policies" / "copy"))
     assert code != 0 and "lies inside" in err and not (tmp_path / "rig-policies" / "copy").exists()
+
+
+def _damage(path):
+    path.write_bytes(path.read_bytes()[:-7])
+
+
+def test_the_card_records_each_file_and_a_change_is_named(here):
+    version = here.resolve("pi_uni")
+    recorded = {path for path, _, _ in version.card["files"]}
+    assert "model.safetensors" in recorded and "config.json" in recorded and "card.json" not in recorded
+    assert here.problems(version) == []
+    _damage(version.path / "model.safetensors")
+    (version.path / "config.json").unlink()
+    (version.path / "notes.txt").write_text("mine")
+    assert here.problems(version) == [("missing", "config.json"), ("changed", "model.safetensors"),
+                                      ("extra", "notes.txt")]
+    legacy = {key: value for key, value in version.card.items() if key != "files"}
+    (version.path / "card.json").write_text(json.dumps(legacy))
+    assert here.problems(here.resolve("pi_uni")) is None  # registered before cards recorded files
+
+
+@pytest.mark.parametrize("damage", ["weights", "card", "lost weights"])
+def test_pull_restores_a_damaged_copy_of_the_same_version(here, tmp_path, damage):
+    from flywheel.rig.policy_driver import load_driver
+
+    there = open_policies(tmp_path / "there", create=True)
+    transfer_policies(here, there, ["pi_uni"])
+    version = here.resolve("pi_uni@v1")
+    intact = manifest(version.path)
+    target = {"weights": "model.safetensors", "card": "card.json", "lost weights": "model.safetensors"}[damage]
+    if damage == "lost weights":
+        (version.path / target).unlink()
+    else:
+        _damage(version.path / target)
+    if damage == "weights":  # what the damage looks like to whoever loads it, and the way out it names
+        with pytest.raises(IntegrityError, match="policy files missing or damaged .*`flywheel policies pull`"):
+            load_driver(here.root, "pi_uni", instruction="pick")
+    report = transfer_policies(there, here, ["pi_uni@v1"])
+    assert report.restored == ["pi_uni@v1"] and report.copied == ["pi_uni@v1"]
+    assert manifest(here.resolve("pi_uni@v1").path) == intact and here.problems(here.resolve("pi_uni@v1")) == []
+    assert [v.label for v in here.versions("pi_uni")] == ["pi_uni@v1"]
+    assert not any((here.root / ".staging").iterdir())
+    load_driver(here.root, "pi_uni", instruction="pick")
+
+
+def test_a_damaged_version_is_not_pushed(here, tmp_path):
+    _damage(here.resolve("hand").path / "model.safetensors")
+    with pytest.raises(IntegrityError, match=r"hand/v1/model.safetensors: changed since hand@v1 was registered"):
+        transfer_policies(here, open_policies(tmp_path / "there", create=True), ["hand"])
+
+
+def test_policies_verify_and_a_restoring_pull_on_the_command_line(cli, workspace, here, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYWHEEL_POLICIES_PATH", str(here.root))
+    code, out, _ = cli("policies", "verify", "--json")
+    assert code == 0 and json.loads(out)["ok"] and json.loads(out)["versions"] == ["hand@v1", "pi_uni@v1"]
+    assert cli("policies", "push", "hand", "--to", str(tmp_path / "there"))[0] == 0
+    _damage(here.resolve("hand").path / "model.safetensors")
+    code, out, err = cli("policies", "verify")
+    assert code == 7 and "changed    hand@v1  model.safetensors" in out and "policies pull REF --from DIR" in out
+    assert "policies verify found 1 problem(s)" in err
+    code, out, _ = cli("policies", "pull", "hand@v1", "--from", str(tmp_path / "there"))
+    assert code == 0 and "restored hand@v1 over its damaged or incomplete copy" in out
+    assert cli("policies", "verify", "hand")[0] == 0

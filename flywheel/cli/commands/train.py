@@ -63,6 +63,11 @@ def register(subparsers, common) -> None:
     remove.add_argument("reference", metavar="REF")
     remove.add_argument("--force", action="store_true", help="remove it even though lineage, a session or a turn names it")
     remove.set_defaults(handler=run_remove)
+    verify = add_command(verbs, "verify", help="re-hash policy versions against the files their cards record "
+                         "(non-zero exit on any change)", example="flywheel policies verify pi_uni",
+                         common=common, json_output=True)
+    verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
+    verify.set_defaults(handler=run_verify)
     for direction, preposition in PREPOSITIONS.items():
         move = add_command(verbs, direction, help=f"copy policy versions {preposition} another policies folder, unchanged",
                            example=f"flywheel policies {direction} pi_uni@v2 --{preposition} /mnt/team/policies",
@@ -155,6 +160,33 @@ def run_remove(ctx: Context) -> int:
     return 0
 
 
+def run_verify(ctx: Context) -> int:
+    from flywheel.errors import IntegrityError
+
+    registry = _registry(ctx)
+    versions = [registry.resolve(r) for r in ctx.args.references] if ctx.args.references else registry.versions()
+    checked = [(version, registry.problems(version)) for version in versions]
+    problems = [{"version": v.label, "kind": kind, "path": path} for v, found in checked for kind, path in found or ()]
+    unrecorded = [v.label for v, found in checked if found is None]
+
+    def human() -> None:
+        for problem in problems:
+            print(f"{problem['kind']:10s} {problem['version']}  {problem['path']}")
+        for label in unrecorded:
+            print(f"{label}: its card records no files (registered before cards did); nothing to check it against")
+        print(f"verified {len(checked) - len(unrecorded)} policy version(s): "
+              + ("ok" if not problems else f"{len(problems)} problem(s)"))
+        if problems:
+            print("`flywheel policies pull REF --from DIR` restores a damaged version from a folder that holds it "
+                  "intact (`policies push` filled)")
+
+    ctx.emit({"ok": not problems, "versions": [v.label for v in versions], "problems": problems,
+              "unrecorded": unrecorded}, human)
+    if problems:
+        raise IntegrityError(f"policies verify found {len(problems)} problem(s) in {registry.root}")
+    return 0
+
+
 def run_lineage(ctx: Context) -> int:
     from flywheel.cli.commands.datasets import run_lineage as show_lineage
 
@@ -173,10 +205,14 @@ def run_transfer(ctx: Context) -> int:
     source, target = (here, there) if pushing else (there, here)
     report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=dry)
     data = {"direction": ctx.args.direction, "dry_run": dry, "folder": str(there.root), "copied": report.copied,
-            "present": report.present, "renumbered": report.renumbered, "bytes_copied": report.bytes_copied}
+            "present": report.present, "renumbered": report.renumbered, "restored": report.restored,
+            "bytes_copied": report.bytes_copied}
 
     def human() -> None:
         print_copied(report.copied, report.renumbered, dry_run=dry)
+        for label in report.restored:
+            print(f"{'would restore' if dry else 'restored'} {label} over its damaged or incomplete copy in "
+                  f"{target.root}")
         verb = summary_verb(ctx.args.direction, dry_run=dry)
         done = "to copy" if dry else "copied"
         print(f"{verb} {there.root}: {len(report.copied)} version(s) {done} ({human_bytes(report.bytes_copied)}), "
