@@ -52,10 +52,10 @@ def find_copies(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]
             sizes[entry.sha256] = entry.size
     for sha256, paths in holders.items():
         stored = store.layout.object_path(sha256)
-        inode = _inode(stored)
-        apart = [path for path in paths if _inode(path) not in (None, inode)]
+        inode = inode_of(stored)
+        apart = [path for path in paths if inode_of(path) not in (None, inode)]
         if inode is None:
-            present = [path for path in paths if _inode(path) is not None]
+            present = [path for path in paths if inode_of(path) is not None]
             if present:  # the body lost from objects/: its versions' files are what is left of it
                 yield Copies(sha256, sizes[sha256], tuple(present))
         elif apart:
@@ -64,7 +64,7 @@ def find_copies(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]
 
 def copied_bytes(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]] | None = None) -> int:
     """Bytes on disk beyond one body per content: what `relink_copies` would free."""
-    return sum(copies.size * (len({_inode(path) for path in copies.paths}) - 1)
+    return sum(copies.size * (len({inode_of(path) for path in copies.paths}) - 1)
                for copies in find_copies(store, manifests))
 
 
@@ -79,7 +79,7 @@ def relink_copies(store: Store) -> RelinkReport:
         store.layout.staging.mkdir(parents=True, exist_ok=True)
     linked = freed = 0
     changed: list[Path] = []
-    total = sum(copies.size * len({_inode(path) for path in copies.paths}) for copies in found)
+    total = sum(copies.size * len({inode_of(path) for path in copies.paths}) for copies in found)
     with progress_bar(total=total, description="checking copies", enabled=store.progress) as advance:
         for copies in found:
             good, bad = _check(copies, advance)
@@ -90,12 +90,12 @@ def relink_copies(store: Store) -> RelinkReport:
             keeper, *others = good
             if keeper != stored:
                 stored.parent.mkdir(parents=True, exist_ok=True)
-                _replace_with_link(stored, keeper, store.layout.staging)
+                replace_with_link(stored, keeper, store.layout.staging)
             for path in others:
-                if _inode(path) == _inode(stored):
+                if inode_of(path) == inode_of(stored):
                     continue
                 alone = os.stat(path).st_nlink == 1
-                _replace_with_link(path, stored, store.layout.staging)
+                replace_with_link(path, stored, store.layout.staging)
                 linked += 1
                 freed += copies.size if alone else 0
     return RelinkReport(files=linked, freed_bytes=freed, changed=tuple(changed))
@@ -106,14 +106,14 @@ def _check(copies: Copies, advance) -> tuple[list[Path], list[Path]]:
     good, bad = [], []
     digests: dict[tuple[int, int] | None, tuple[str, int]] = {}
     for path in copies.paths:
-        inode = _inode(path)
+        inode = inode_of(path)
         if inode not in digests:
             digests[inode] = hash_file(path, progress=advance)
         (good if digests[inode] == (copies.sha256, copies.size) else bad).append(path)
     return good, bad
 
 
-def _replace_with_link(path: Path, body: Path, staging: Path) -> None:
+def replace_with_link(path: Path, body: Path, staging: Path) -> None:
     """Swap `path` for a hard link to `body` in one rename, so a crash leaves one or the other, never neither
     (the link is made in `staging`, whose leftovers recovery removes, not beside `path`)."""
     spare = staging / f"relink-{uuid.uuid4().hex}"
@@ -121,7 +121,7 @@ def _replace_with_link(path: Path, body: Path, staging: Path) -> None:
     os.replace(spare, path)
 
 
-def _inode(path: Path) -> tuple[int, int] | None:
+def inode_of(path: Path) -> tuple[int, int] | None:
     try:
         stat = os.stat(path)
     except FileNotFoundError:

@@ -23,6 +23,7 @@ from flywheel.progress import progress_bar
 from flywheel.store.layout import READ_ONLY_FILE, store_lock
 from flywheel.store.manifest import hash_file, hash_stream
 from flywheel.store.records import VersionKey
+from flywheel.store.relink import inode_of, replace_with_link
 from flywheel.store.store import Store
 from flywheel.store.verify import Problem, verify
 
@@ -104,12 +105,9 @@ def _candidates(store: Store, sha256: str) -> list[Path]:
     paths = [store.layout.object_path(sha256)]
     paths += [store.layout.version_path(key) / path for key, path in store.catalog.holders(sha256)]
     for path in paths:
-        try:
-            stat = os.stat(path)
-        except OSError:
-            continue
-        if (stat.st_dev, stat.st_ino) not in seen:
-            seen.add((stat.st_dev, stat.st_ino))
+        inode = inode_of(path)
+        if inode is not None and inode not in seen:
+            seen.add(inode)
             found.append(path)
     return found
 
@@ -132,30 +130,27 @@ def _restore(store: Store, restoration: Restoration) -> None:
     layout.staging.mkdir(parents=True, exist_ok=True)
     if source != stored:
         stored.parent.mkdir(parents=True, exist_ok=True)
-        spare = layout.staging / f"repair-{uuid.uuid4().hex}"
-        try:
-            if source.is_relative_to(store.root):
-                os.link(source, spare)
-            else:
-                _copy_checked(source, spare, restoration)
-            os.replace(spare, stored)
-        finally:
-            spare.unlink(missing_ok=True)
+        if source.is_relative_to(store.root):
+            replace_with_link(stored, source, layout.staging)
+        else:
+            fresh = layout.staging / f"repair-{uuid.uuid4().hex}"
+            try:
+                _copy_checked(source, fresh, restoration)
+                os.replace(fresh, stored)
+            finally:
+                fresh.unlink(missing_ok=True)
         os.chmod(stored, READ_ONLY_FILE)
         sync_folder(stored.parent)
-    body = os.stat(stored)
+    body = inode_of(stored)
     folders = set()
     for key, path in restoration.holders:
         target = layout.version_path(key) / path
-        try:
-            if os.stat(target).st_ino == body.st_ino:
-                continue
-        except FileNotFoundError:  # its folders, too, may be gone: each made one needs its name synced
-            target.parent.mkdir(parents=True, exist_ok=True)
+        if inode_of(target) == body:
+            continue
+        if not target.parent.is_dir():  # its folders, too, may be gone: each made one needs its name synced
+            target.parent.mkdir(parents=True)
             folders.update(folder for folder in target.parents if folder.is_relative_to(store.root))
-        spare = layout.staging / f"relink-{uuid.uuid4().hex}"
-        os.link(stored, spare)
-        os.replace(spare, target)
+        replace_with_link(target, stored, layout.staging)
         folders.add(target.parent)
     for folder in sorted(folders):
         sync_folder(folder)
