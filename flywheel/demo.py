@@ -88,6 +88,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         corrected = turned["corrected"]
         _lineage_tour(store, config.policies_root, corrected[-1], log=log)
         shared = _share_tour(store, workspace / "team-store", corrected[-1], log=log)
+        repaired = _repair_tour(store, workspace / "team-store", corrected[-1], log=log)
         logical = sum(v.bytes for v in store.versions())
         physical = sum(p.stat().st_size for p in store.layout.objects.rglob("*") if p.is_file())
         log(f"== store holds {human_bytes(logical)} of versions in {human_bytes(physical)} of distinct files")
@@ -105,8 +106,9 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "corrected": corrected,
         "iterated": turned,
         "shared": shared,
-        "verify_ok": report.ok and shared["verify_ok"],
-        "result": "ok" if report.ok and shared["verify_ok"] else "verify failed",
+        "repaired": repaired,
+        "verify_ok": report.ok and shared["verify_ok"] and repaired["verify_ok"],
+        "result": "ok" if report.ok and shared["verify_ok"] and repaired["verify_ok"] else "verify failed",
     }
 
 
@@ -290,6 +292,32 @@ def _share_tour(store: Store, team: Path, reference: str, *, log: Log) -> dict[s
         f"ancestors), {human_bytes(report.bytes_copied)} copied, {human_bytes(report.bytes_linked)} shared; "
         f"verify there: {'ok' if checked.ok else checked.problems}")
     return {"store": str(team), "copied": [str(key) for key in report.copied], "verify_ok": checked.ok}
+
+
+def _repair_tour(store: Store, team: Path, reference: str, *, log: Log) -> dict[str, Any]:
+    """A video of `reference` damaged through its hard link (as a root process can), found by verify in every
+    version sharing it, and restored from the team store."""
+    import os
+
+    from flywheel.store.repair import repair
+    from flywheel.store.transfer import open_remote
+
+    version = store.resolve(reference)
+    entry = next(e for e in store.catalog.files(version.key) if e.path.startswith("videos/"))
+    damaged = store.path(version) / entry.path
+    os.chmod(damaged, 0o644)
+    with open(damaged, "r+b") as stream:
+        stream.seek(entry.size // 2)
+        stream.write(b"\0" * 16)
+    found = verify(store).problems
+    with open_remote(team, create=False) as remote:
+        report = repair(store, donor=remote)
+    restored = sum(len(r.files) for r in report.restored)
+    after = verify(store)
+    log(f"\n== a video of {reference} overwritten through its link: verify finds {len(found)} damaged version "
+        f"file(s); flywheel datasets repair --from {team.name}: {restored} restored; verify: "
+        f"{'ok' if after.ok else after.problems}")
+    return {"damaged": len(found), "restored": restored, "verify_ok": after.ok}
 
 
 def _report_tour(report: "EvalReport", folder: Path, *, log: Log) -> str:

@@ -29,6 +29,8 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     assert json.loads(Path(turn["record"]).read_text())["done"]["merge"]["version"] == "D_uni_1@v1"
     assert Path(turn["episode_svg"]).read_text().count("<image ") == 6 * 3  # the session's episode, for review
     assert summary["shared"]["copied"][-1] == "D_uni_1@v1" and summary["shared"]["verify_ok"]  # pushed, with history
+    repaired = summary["repaired"]  # a video written over through its link, then restored from the pushed copy
+    assert repaired["damaged"] >= 2 and repaired["restored"] == repaired["damaged"] and repaired["verify_ok"]
 
 
 def test_ci_runs_the_readme_test_command_verbatim():
