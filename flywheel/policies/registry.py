@@ -77,6 +77,22 @@ def loading(path: Path):
                              "`flywheel policies pull`, or retrain it") from None
 
 
+def registered_files(version: PolicyVersion) -> list[FileEntry]:
+    """What `version` held when it was registered, in `manifest` order: its card's record and the card itself
+    (its files as they are now where the card records none)."""
+    recorded = version.card.get(FILES)
+    if not isinstance(recorded, list):
+        return manifest(version.path)
+    entries = [FileEntry(*item) for item in recorded] + [FileEntry(CARD, *hash_file(version.path / CARD))]
+    return sorted(entries, key=_walk_order)
+
+
+def _walk_order(entry: FileEntry) -> list[tuple[int, str]]:
+    """`walk_files`' order: a folder's files by name, then its folders by name, each in turn."""
+    *folders, name = entry.path.split("/")
+    return [(1, folder) for folder in folders] + [(0, name)]
+
+
 def file_problems(files: Sequence[FileEntry], card: dict[str, Any]) -> list[tuple[str, str]] | None:
     """(kind, path) of each of a version's `files` (its manifest) that is not as `card` records it, and of
     each recorded file missing; None when the card records no files (registered before cards did)."""

@@ -14,7 +14,7 @@ import uuid
 
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_in, policies_named
-from flywheel.policies.registry import PolicyRegistry, PolicyVersion, fingerprint, manifest
+from flywheel.policies.registry import PolicyRegistry, PolicyVersion, fingerprint, registered_files
 from flywheel.store.store import Store
 
 TRASH = ".trash"
@@ -53,7 +53,8 @@ def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, for
         more = f" (and {len(uses) - 1} more)" if len(uses) > 1 else ""
         raise ConflictError(f"{version.label} is still named: {uses[0]}{more}; --force removes it all the same "
                             "(lineage then shows it as missing)")
-    files = fingerprint(manifest(version.path))  # so the same weights, and only they, may come back to it
+    # so the same weights, and only they, may come back to it: those registered, even where these are damaged
+    files = fingerprint(registered_files(version))
     doomed = registry.root / TRASH / uuid.uuid4().hex
     with registry.locked():
         if not version.path.is_dir():

@@ -218,3 +218,24 @@ def test_an_evaluation_from_a_read_only_policies_folder_runs_unmarked(tmp_path, 
     with running_evaluation(tmp_path / "shared", "pi_uni@v1"):  # the evaluation goes on, unmarked
         ran.append(running_evaluations(tmp_path / "shared", "pi_uni@v1"))
     assert ran == [0]
+
+
+def test_a_damaged_version_removed_can_take_back_its_intact_files(tmp_path):
+    from flywheel.policies.registry import manifest, registered_files
+
+    here, team = PolicyRegistry(tmp_path / "here"), PolicyRegistry(tmp_path / "team")
+    staged = here.staging()
+    (staged / "model.safetensors").write_bytes(b"ours")
+    (staged / "z.json").write_text("{}")
+    (staged / "a").mkdir()
+    (staged / "a" / "b.json").write_text("{}")  # walk order: a folder's files, then its folders
+    version = here.register("p", staged, {"recipe": "lstm"})
+    assert registered_files(version) == manifest(version.path)
+    transfer_policies(here, team, ["p@v1"])
+    os.chmod(weights := version.path / "model.safetensors", 0o644)
+    weights.write_bytes(b"damaged")
+    assert registered_files(version) != manifest(version.path)
+    with Store.open(tmp_path / "datasets") as store:
+        remove_policy(store, here, "p@v1")
+    assert transfer_policies(team, here, ["p@v1"]).copied == ["p@v1"]  # what was registered, not the damage
+    assert (here.resolve("p@v1").path / "model.safetensors").read_bytes() == b"ours"
