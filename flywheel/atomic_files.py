@@ -4,6 +4,7 @@ of one, and a write that fails leaves the previous file and no partial one."""
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import time
 import uuid
@@ -42,20 +43,28 @@ def replaced(path: Path, mode: str = "wb", *, durable: bool = False) -> Iterator
             partial.unlink(missing_ok=True)
 
 
+# what a filesystem that cannot sync (some network and FUSE mounts, mostly for folders) answers: the sync is
+# skipped there, as SQLite skips it; an I/O error is never among them, and it is raised
+_CANNOT_SYNC = {errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF}
+
+
 def sync_file(path: Path) -> None:
     """Put `path`'s bytes on disk (what a power loss or an OS crash would otherwise lose of recent writes)."""
-    descriptor = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(descriptor)
-    finally:
-        os.close(descriptor)
+    _sync(path, os.O_RDONLY)
 
 
 def sync_folder(path: Path) -> None:
     """Put the entries of folder `path` on disk: names created, linked or renamed into it."""
-    descriptor = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    _sync(path, os.O_RDONLY | os.O_DIRECTORY)
+
+
+def _sync(path: Path, flags: int) -> None:
+    descriptor = os.open(path, flags)
     try:
         os.fsync(descriptor)
+    except OSError as error:
+        if error.errno not in _CANNOT_SYNC:
+            raise
     finally:
         os.close(descriptor)
 

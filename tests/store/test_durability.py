@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 
 import pytest
@@ -93,3 +94,18 @@ def test_a_durable_replace_syncs_the_file_then_its_new_name(tmp_path, synced):
     with replaced(tmp_path / "cache.bin") as handle:  # a cache file: rebuilt if lost, never synced
         handle.write(b"x")
     assert synced == []
+
+
+@pytest.mark.parametrize("code, commits", [(errno.EINVAL, True), (errno.EIO, False)])
+def test_a_filesystem_that_cannot_sync_still_commits_and_an_io_error_does_not(store, sample_source, monkeypatch,
+                                                                            code, commits):
+    def fsync(descriptor):
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    if commits:
+        assert add_dataset(store, "D_uni", sample_source).created
+    else:
+        with pytest.raises(OSError, match="Input/output error"):
+            add_dataset(store, "D_uni", sample_source)
+        assert store.catalog.versions() == [] and list(store.layout.staging.iterdir()) == []
