@@ -23,6 +23,7 @@ from flywheel import __version__
 from flywheel.atomic_files import sync_file, sync_folder
 from flywheel.errors import ConflictError, IntegrityError
 from flywheel.progress import Advance, progress_bar
+from flywheel.store.hash_state import HashState
 from flywheel.store.layout import READ_ONLY_FILE, StoreLayout, store_lock
 from flywheel.store.manifest import FileEntry, hash_file, hash_file_beside, hash_stream, version_id, walk_files
 from flywheel.store.records import DatasetSummary, EpisodeRecord, Lineage, Version, VersionKey
@@ -49,6 +50,11 @@ class StagingArea:
     _hasher: ThreadPoolExecutor | None = None
     _folders_made: set[Path] = field(default_factory=set)
     _bodies: list[Path] = field(default_factory=list)  # the objects of files staged here, not linked in
+    _fresh: list[Path] = field(default_factory=list)  # of those, the ones this area's own bytes became
+    hash_state: HashState = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.hash_state = HashState.at(self.layout, writable=True)
 
     def ingest(self, source: Path, relative: str, *, advance: Advance | None = None,
                expected: str | None = None) -> FileEntry:
@@ -112,6 +118,13 @@ class StagingArea:
         for parent, _, _ in os.walk(self.path):
             sync_folder(Path(parent))
 
+    def remember_intact(self) -> None:
+        """Record the bodies this area's bytes became as intact (they were hashed as they were written), so
+        the next `verify --quick` need not read them."""
+        for body in self._fresh:
+            self.hash_state.remember(os.stat(body), body.parent.name + body.name)
+        self.hash_state.save()
+
     def close(self) -> None:
         """Stop the hashing thread (a file it still hashes is not needed any more)."""
         if self._hasher is not None:
@@ -144,17 +157,33 @@ class StagingArea:
         self._bodies.append(stored)
         try:
             os.link(staged, stored)
+            self._fresh.append(stored)
             return
         except FileExistsError:
             pass
         spare = staged.with_name(f".{staged.name}.{uuid.uuid4().hex}")
-        if stored.stat().st_size != size:
+        if not self._intact(stored, sha256, size):
             # a damaged object (written to through a version): the fresh, verified copy replaces it
             os.link(staged, spare)
             os.replace(spare, stored)
+            self._fresh.append(stored)
             return
         os.link(stored, spare)
         os.replace(spare, staged)
+
+    def _intact(self, stored: Path, sha256: str, size: int) -> bool:
+        """Whether a stored body still holds its content: by the hash state where it is unchanged since last
+        found intact, else by reading it (a same-size write through a version was once shared unseen)."""
+        stat = os.stat(stored)
+        if stat.st_size != size:
+            return False
+        if self.hash_state.intact(stat) == sha256:
+            return True
+        if hash_file(stored) != (sha256, size):
+            self.hash_state.forget(stat)
+            return False
+        self.hash_state.remember(stat, sha256)
+        return True
 
 
 @contextmanager
@@ -238,6 +267,7 @@ def commit(
             os.rename(destination, area.path)
         raise
     crashpoint("after-commit")
+    area.remember_intact()
     version = store.catalog.by_seq(name, key.seq)
     assert version is not None
     return CommitResult(version, created=True)

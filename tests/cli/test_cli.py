@@ -1,6 +1,7 @@
 """The `flywheel` command line: conventions, output shapes, errors and exit codes."""
 
 import json
+import re
 import subprocess
 import os
 import sys
@@ -85,6 +86,9 @@ def test_verify_exit_code_reports_damage(cli, workspace, sample_source):
     cli("datasets", "add", "D_uni", str(sample_source))
     code, out, _ = cli("datasets", "verify", "--json")
     assert code == 0 and json.loads(out)["ok"] is True
+    code, out, _ = cli("datasets", "verify", "--quick")
+    files = int(re.search(r"(\d+) files", out).group(1))
+    assert code == 0 and f"({files} unchanged since last found intact, not read)" in out and out.endswith(": ok\n")
     stats = workspace / "datasets" / "D_uni" / "v1" / "meta" / "stats.json"
     os.chmod(stats, 0o644)
     stats.write_text("{}")

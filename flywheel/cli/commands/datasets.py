@@ -76,6 +76,8 @@ def _add_maintenance_verbs(verb) -> None:
     verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
     verify.add_argument("--stats", action="store_true", help="also recompute each version's statistics from its "
                         "frames and list every stored one (stats.json, per episode) that differs")
+    verify.add_argument("--quick", action="store_true", help="read only files changed (inode, size, modification "
+                        "time) since they were last found intact; a change that keeps all three is missed")
     add_repair_verb(verb)
 
     rm = verb("rm", "remove a version that is untagged, no other version's parent, no policy's training data and "
@@ -278,12 +280,13 @@ def run_export(ctx: Context) -> int:
 def run_verify(ctx: Context) -> int:
     from flywheel.store.verify import verify
 
-    report = verify(ctx.store, ctx.args.references, stats=ctx.args.stats)
+    report = verify(ctx.store, ctx.args.references, stats=ctx.args.stats, quick=ctx.args.quick)
     data = {
         "ok": report.ok,
         "versions": report.versions,
         "files": report.files,
         "bytes": report.bytes,
+        "unchanged": report.unchanged,
         "problems": [{"version": p.version, "kind": p.kind, "path": p.path, "detail": p.detail} for p in report.problems],
         **({"stats": [_audit_json(audit) for audit in report.audits]} if ctx.args.stats else {}),
     }
@@ -294,8 +297,9 @@ def run_verify(ctx: Context) -> int:
             print(f"{p.kind:10s} {p.version}  {p.path}{detail}")
         checked = f"; statistics of {len(report.audits)} against their frames" if ctx.args.stats else ""
         state = "ok" if report.ok else f"{len(report.problems)} problem(s)"
+        unread = f" ({report.unchanged} unchanged since last found intact, not read)" if ctx.args.quick else ""
         print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}"
-              f"{checked}: {state}")
+              f"{unread}{checked}: {state}")
         if any(p.kind in ("changed", "missing", "unreadable") for p in report.problems):
             print("`flywheel datasets repair` restores damaged and missing files from an intact copy (this store's, "
                   "or another store's with --from)")
