@@ -231,6 +231,7 @@ def commit(
     vid = version_id(entries)
     existing = store.catalog.by_id(name, vid)
     if existing is not None:
+        area.hash_state.save()  # the stored bodies it checked
         return CommitResult(existing, created=False)
     area.make_durable()
     stamped = Lineage(
