@@ -20,6 +20,7 @@ from pathlib import Path
 from flywheel.atomic_files import sync_folder
 from flywheel.errors import IntegrityError
 from flywheel.progress import progress_bar
+from flywheel.store.hash_state import HashState
 from flywheel.store.layout import READ_ONLY_FILE, store_lock
 from flywheel.store.manifest import hash_file, hash_stream
 from flywheel.store.records import VersionKey
@@ -67,6 +68,7 @@ def repair(store: Store, references: Sequence[str] = (), *, donor: Store | None 
         report = RepairReport(versions=checked.versions, dry_run=dry_run,
                               extra=[p for p in checked.problems if p.kind == "extra"])
         bodies = _damaged_bodies(store, checked.problems)
+        state = HashState.of(store)
         with progress_bar(total=sum(bodies.values()), description="restoring", enabled=store.progress) as advance:
             for sha256, size in bodies.items():
                 holders = tuple(store.catalog.holders(sha256))
@@ -76,7 +78,9 @@ def repair(store: Store, references: Sequence[str] = (), *, donor: Store | None 
                     continue
                 if not dry_run:
                     _restore(store, restoration)
+                    state.remember(os.stat(store.layout.object_path(sha256)), sha256)  # hashed as it was placed
                 report.restored.append(restoration)
+        state.save()
     return report
 
 

@@ -52,6 +52,7 @@ def test_a_body_damaged_through_a_link_is_restored_from_another_store(shared, tm
     (restored,) = report.restored
     assert restored.sha256 == entry.sha256 and restored.source.is_relative_to(tmp_path / "remote")
     assert sorted(restored.files) == sorted(f"{ref}/{entry.path}" for ref in ("D_a@v1", "D_all@v1"))
+    assert verify(shared, quick=True).unchanged == verify(shared).files  # the restored body is known intact
     assert verify(shared).ok and {str(v.key): v.id for v in shared.catalog.versions()} == ids
     stored = shared.layout.object_path(entry.sha256)
     for ref in ("D_a", "D_all"):  # links to the restored body again, read-only
