@@ -196,6 +196,25 @@ def variant():
     return _variant
 
 
+def _write_through(path: Path, *, at: int = 10, keep_time: bool = False) -> None:
+    """Flip one byte of a stored file in place, as a root process can (read-only bits do not stop it): every
+    version sharing the body by hard link changes; with `keep_time`, its modification time is put back."""
+    before = os.stat(path)
+    os.chmod(path, 0o644)
+    with open(path, "r+b") as stream:
+        stream.seek(at)
+        byte = stream.read(1)
+        stream.seek(at)
+        stream.write(bytes([byte[0] ^ 0xFF]))
+    if keep_time:
+        os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))
+
+
+@pytest.fixture
+def write_through():
+    return _write_through
+
+
 @pytest.fixture
 def store(tmp_path) -> Store:
     with Store.open(tmp_path / "datasets") as opened:

@@ -27,19 +27,7 @@ def reads(monkeypatch):
     return read
 
 
-def _write_through(path, *, keep_time=False):
-    before = os.stat(path)
-    os.chmod(path, 0o644)
-    with open(path, "r+b") as stream:
-        stream.seek(10)
-        byte = stream.read(1)
-        stream.seek(10)
-        stream.write(bytes([byte[0] ^ 0xFF]))
-    if keep_time:
-        os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))
-
-
-def test_what_a_commit_stored_is_not_read_again_until_it_changes(store, sample_source, reads):
+def test_what_a_commit_stored_is_not_read_again_until_it_changes(store, sample_source, reads, write_through):
     version = add_dataset(store, "D_uni", sample_source).version
     files = len(store.catalog.files(version.key))
     quick = verify(store, quick=True)
@@ -47,16 +35,17 @@ def test_what_a_commit_stored_is_not_read_again_until_it_changes(store, sample_s
     full = verify(store)
     assert full.ok and len(reads) == files and full.unchanged == 0  # a plain verify reads everything
     data = next(store.path(version) / e.path for e in store.catalog.files(version.key) if e.path.startswith("data/"))
-    _write_through(data)
+    write_through(data)
     reads.clear()
     quick = verify(store, quick=True)
     assert [p.kind for p in quick.problems] == ["changed"] and reads == [data] and quick.unchanged == files - 1
 
 
-def test_a_change_that_keeps_the_modification_time_is_missed_by_quick_and_found_by_verify(store, sample_source):
+def test_a_change_that_keeps_the_modification_time_is_missed_by_quick_and_found_by_verify(store, sample_source,
+                                                                                       write_through):
     version = add_dataset(store, "D_uni", sample_source).version
     entry = next(e for e in store.catalog.files(version.key) if e.path.startswith("videos/"))
-    _write_through(store.path(version) / entry.path, keep_time=True)
+    write_through(store.path(version) / entry.path, keep_time=True)
     assert verify(store, quick=True).ok  # the documented limit
     assert [p.path for p in verify(store).problems] == [entry.path]
     assert [p.path for p in verify(store, quick=True).problems] == [entry.path]  # the damage was not remembered
@@ -72,10 +61,11 @@ def test_a_version_file_swapped_for_another_file_is_read(store, sample_source, r
     assert verify(store, quick=True).ok and reads == [path]
 
 
-def test_adding_bytes_the_store_holds_damaged_at_the_same_size_stores_the_fresh_copy(store, sample_source):
+def test_adding_bytes_the_store_holds_damaged_at_the_same_size_stores_the_fresh_copy(store, sample_source,
+                                                                                    write_through):
     first = add_dataset(store, "D_uni", sample_source).version
     entry = next(e for e in store.catalog.files(first.key) if e.path.startswith("videos/"))
-    _write_through(store.path(first) / entry.path)  # the object, one inode with D_uni@v1's file
+    write_through(store.path(first) / entry.path)  # the object, one inode with D_uni@v1's file
     again = add_dataset(store, "D_again", sample_source).version
     assert verify(store, [str(again.key)]).ok  # it used to link the damaged body, unseen
     assert [p.path for p in verify(store, [str(first.key)]).problems] == [entry.path]

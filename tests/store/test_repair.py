@@ -20,16 +20,6 @@ def _video(store, ref):
     return store.path(version) / entry.path, entry
 
 
-def _damage(path):
-    """Write through the hard link, as a root process can: every version sharing the body changes."""
-    os.chmod(path, 0o644)
-    with open(path, "r+b") as stream:
-        stream.seek(100)
-        byte = stream.read(1)
-        stream.seek(100)
-        stream.write(bytes([byte[0] ^ 0xFF]))
-
-
 @pytest.fixture
 def shared(algebra_store):
     """D_a, and D_all derived from it (its videos shared by link), so one damaged body spoils both."""
@@ -39,12 +29,12 @@ def shared(algebra_store):
     return algebra_store
 
 
-def test_a_body_damaged_through_a_link_is_restored_from_another_store(shared, tmp_path):
+def test_a_body_damaged_through_a_link_is_restored_from_another_store(shared, tmp_path, write_through):
     with open_remote(tmp_path / "remote", create=True) as remote:
         transfer(shared, remote, ["D_all"])
     path, entry = _video(shared, "D_a")
     ids = {str(v.key): v.id for v in shared.catalog.versions()}
-    _damage(path)
+    write_through(path)
     assert {p.version for p in verify(shared).problems} == {"D_a@v1", "D_all@v1"}
     with Store.open(tmp_path / "remote") as donor:
         report = repair(shared, donor=donor)
@@ -75,14 +65,14 @@ def test_lost_version_files_come_back_from_their_stored_bodies_without_another_s
     assert sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()) == lost
 
 
-def test_a_version_file_that_is_an_intact_copy_becomes_the_body_again(shared):
+def test_a_version_file_that_is_an_intact_copy_becomes_the_body_again(shared, write_through):
     import shutil
 
     path, entry = _video(shared, "D_all")
     copy = path.with_name("copy")
     shutil.copyfile(path, copy)  # as a store copied without its hard links holds it
     os.replace(copy, path)
-    _damage(shared.layout.object_path(entry.sha256))  # and D_a's file with it, one inode
+    write_through(shared.layout.object_path(entry.sha256))  # and D_a's file with it, one inode
     report = repair(shared)
     assert report.ok and [r.source for r in report.restored] == [path]
     stored = shared.layout.object_path(entry.sha256)
@@ -90,12 +80,12 @@ def test_a_version_file_that_is_an_intact_copy_becomes_the_body_again(shared):
     assert verify(shared).ok
 
 
-def test_a_body_with_no_intact_copy_is_named_and_nothing_changes(shared, tmp_path):
+def test_a_body_with_no_intact_copy_is_named_and_nothing_changes(shared, tmp_path, write_through):
     with open_remote(tmp_path / "remote", create=True) as remote:
         transfer(shared, remote, ["D_a"])
-        _damage(_video(remote, "D_a")[0])  # the other store's copy is damaged too: not taken
+        write_through(_video(remote, "D_a")[0])  # the other store's copy is damaged too: not taken
     path, entry = _video(shared, "D_a")
-    _damage(path)
+    write_through(path)
     before = path.read_bytes()
     with Store.open(tmp_path / "remote") as donor:
         report = repair(shared, donor=donor)
@@ -116,12 +106,12 @@ def test_a_read_only_store_is_refused(shared, monkeypatch):
         repair(shared)
 
 
-def test_the_repair_command(shared, cli, workspace, tmp_path, monkeypatch):
+def test_the_repair_command(shared, cli, workspace, tmp_path, monkeypatch, write_through):
     monkeypatch.setenv("FLYWHEEL_STORE_PATH", str(shared.root))
     with open_remote(tmp_path / "remote", create=True) as remote:
         transfer(shared, remote, ["D_all"])
     path, _ = _video(shared, "D_a")
-    _damage(path)
+    write_through(path)
     code, out, err = cli("datasets", "repair", "--dry-run")
     assert code == 7 and "cannot restore D_a@v1/videos/" in out and "no intact copy in this store;" in out
     assert "repair left 1 problem(s)" in err and len(err.strip().splitlines()) == 1
