@@ -167,7 +167,7 @@ class PolicyRegistry:
         files = [list(entry) for entry in manifest(staged) if entry.path != CARD]
         with self.locked():
             if seq is None:
-                seq = max([0, *(v.seq for v in self.versions(name)), *self.retired(name)]) + 1
+                seq = max([0, *self.numbers(name), *self.retired(name)]) + 1
             elif (self.root / name / f"v{seq}").exists() and not replace:
                 raise ConflictError(f"{name}@v{seq} already exists in {self.root}")
             target = self.root / name / f"v{seq}"
@@ -185,6 +185,13 @@ class PolicyRegistry:
             if damaged is not None:
                 self.discard(damaged)
         return PolicyVersion(name, seq, target, card)
+
+    def numbers(self, name: str) -> list[int]:
+        """The numbers of `name`'s version folders, read from their names alone (a damaged card or a folder
+        that lost it still holds its number)."""
+        folder = self.root / name
+        found = [_VERSION.fullmatch(entry.name) for entry in folder.iterdir() if entry.is_dir()] if folder.is_dir() else []
+        return sorted(int(match.group(1)) for match in found if match)
 
     def problems(self, version: PolicyVersion) -> list[tuple[str, str]] | None:
         """(kind, path) of each file of `version` that is not as its card records (changed, missing, extra);

@@ -86,7 +86,7 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
                      else "was removed there (its files were not recorded)")
             raise ConflictError(f"{version.label} in {target.root} {state}: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
-    taken = {version.name: max([0, *(v.seq for v in target.versions(version.name)), *target.retired(version.name)])
+    taken = {version.name: max([0, *target.numbers(version.name), *target.retired(version.name)])
              for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers
     for version, files, seq in plan:
         if dry_run:  # the number the registry would give: its own, else one past the highest used there

@@ -125,6 +125,8 @@ def test_pull_restores_a_damaged_copy_of_the_same_version(here, tmp_path, damage
     if damage == "weights":  # what the damage looks like to whoever loads it, and the way out it names
         with pytest.raises(IntegrityError, match="policy files missing or damaged .*`flywheel policies pull`"):
             load_driver(here.root, "pi_uni", instruction="pick")
+    dry = transfer_policies(there, here, ["pi_uni@v1"], dry_run=True)  # a damaged card does not stop it
+    assert dry.restored == ["pi_uni@v1"] and dry.renumbered == {}
     report = transfer_policies(there, here, ["pi_uni@v1"])
     assert report.restored == ["pi_uni@v1"] and report.copied == ["pi_uni@v1"]
     assert manifest(here.resolve("pi_uni@v1").path) == intact and here.problems(here.resolve("pi_uni@v1")) == []
@@ -151,3 +153,15 @@ def test_policies_verify_and_a_restoring_pull_on_the_command_line(cli, workspace
     code, out, _ = cli("policies", "pull", "hand@v1", "--from", str(tmp_path / "there"))
     assert code == 0 and "restored hand@v1 over its damaged or incomplete copy" in out
     assert cli("policies", "verify", "hand")[0] == 0
+
+
+def test_a_version_folder_that_lost_its_card_keeps_its_number(tmp_path):
+    registry = PolicyRegistry(tmp_path / "policies")
+    for weights in (b"one", b"two"):
+        staged = registry.staging()
+        (staged / "model.safetensors").write_bytes(weights)
+        registry.register("p", staged, {"recipe": "lstm"})
+    (registry.root / "p" / "v2" / "card.json").unlink()
+    staged = registry.staging()
+    (staged / "model.safetensors").write_bytes(b"three")
+    assert registry.register("p", staged, {"recipe": "lstm"}).label == "p@v3"  # v2's folder is still there
