@@ -59,12 +59,13 @@ class RepairReport:
 
 
 def repair(store: Store, references: Sequence[str] = (), *, donor: Store | None = None,
-           dry_run: bool = False) -> RepairReport:
-    """Verify the named versions (all when none is named) and restore every damaged or missing file from an
-    intact copy in this store or in `donor`; with `dry_run`, only say what would be restored from where."""
+           dry_run: bool = False, quick: bool = False) -> RepairReport:
+    """Verify the named versions (all when none is named; `quick` as `verify --quick` does) and restore every
+    damaged or missing file from an intact copy in this store or in `donor`; with `dry_run`, only say what
+    would be restored from where."""
     store.refuse_if_read_only()
     with store_lock(store.layout, exclusive=True):
-        checked = verify(store, references)
+        checked = verify(store, references, quick=quick)
         report = RepairReport(versions=checked.versions, dry_run=dry_run,
                               extra=[p for p in checked.problems if p.kind == "extra"])
         bodies = _damaged_bodies(store, checked.problems)

@@ -6,6 +6,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from flywheel.policies.registry import folder_bytes
+from flywheel.store.hash_state import FILE_NAME as HASH_STATE
 from flywheel.store.layout import store_lock
 from flywheel.store.records import VersionKey
 from flywheel.store.relink import copied_bytes
@@ -54,6 +55,7 @@ def disk_usage(store: Store, name: str | None = None) -> UsageReport:
                     unused += body.stat().st_size
     catalogued = {v.id for v in every}
     cached = [(version_id in catalogued, folder_bytes(folder)) for version_id, folder in store.layout.cache_entries()]
+    state = store.layout.cache / HASH_STATE  # which bodies were last found intact: one row per body
     return UsageReport(rows, sum(v.bytes for v in every), sum(sizes.values()), unused,
-                       cache_bytes=sum(size for _, size in cached),
+                       cache_bytes=sum(size for _, size in cached) + (state.stat().st_size if state.is_file() else 0),
                        stale_cache_bytes=sum(size for kept, size in cached if not kept), copied_bytes=copies)

@@ -115,7 +115,7 @@ def test_the_repair_command(shared, cli, workspace, tmp_path, monkeypatch, write
     code, out, err = cli("datasets", "repair", "--dry-run")
     assert code == 7 and "cannot restore D_a@v1/videos/" in out and "no intact copy in this store;" in out
     assert "repair left 1 problem(s)" in err and len(err.strip().splitlines()) == 1
-    code, out, _ = cli("datasets", "repair", "D_a", "--from", str(tmp_path / "remote"), "--json")
+    code, out, _ = cli("datasets", "repair", "D_a", "--from", str(tmp_path / "remote"), "--json", "--quick")
     assert code == 0, out
     data = json.loads(out)
     assert data["ok"] and len(data["restored"]) == 1 and len(data["restored"][0]["files"]) == 2

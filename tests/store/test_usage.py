@@ -55,3 +55,7 @@ def test_gc_frees_the_frames_decoded_for_versions_no_longer_stored(algebra_store
     assert (report.cache_entries, report.cache_bytes) == (2, gone_bytes) and not gone_folder.exists()
     assert [version_id for version_id, _ in store.layout.cache_entries()] == [kept, kept]
     assert disk_usage(store).stale_cache_bytes == 0
+    state = store.layout.cache / "hashed.sqlite"  # what the commits found intact, counted with the cache
+    kept_bytes = sum(p.stat().st_size for _, folder in store.layout.cache_entries() for p in folder.rglob("*")
+                     if p.is_file())
+    assert state.is_file() and disk_usage(store).cache_bytes == kept_bytes + state.stat().st_size

@@ -17,6 +17,8 @@ def add_repair_verb(verb) -> None:
     repair.add_argument("--from", dest="remote", metavar="DIR", type=Path,
                         help="a store to take intact copies from (default: [remote] path in flywheel.toml, if set)")
     repair.add_argument("--dry-run", action="store_true", help="say what would be restored from where; write nothing")
+    repair.add_argument("--quick", action="store_true", help="look for damage as `verify --quick` does: only in files "
+                        "changed since they were last found intact")
     repair.set_defaults(direction="pull")
 
 
@@ -31,7 +33,7 @@ def run_repair(ctx: Context) -> int:
         root = other_end(ctx.args, configured, local=ctx.store.root, other="store", setting="remote.path")
     donor = open_remote(root, create=False, progress=ctx.config.progress) if root is not None else None
     try:
-        report = repair(ctx.store, ctx.args.references, donor=donor, dry_run=ctx.args.dry_run)
+        report = repair(ctx.store, ctx.args.references, donor=donor, dry_run=ctx.args.dry_run, quick=ctx.args.quick)
     finally:
         if donor is not None:
             donor.close()
