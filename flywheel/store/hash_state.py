@@ -72,6 +72,14 @@ class HashState:
         if self.writable:
             self._forgotten.add((stat.st_dev, stat.st_ino))
 
+    def keep_only(self, inodes: set[tuple[int, int]]) -> int:
+        """Drop what is remembered of every file but `inodes` (the bodies still stored); how many were dropped."""
+        gone = [key for key in self._read() if key not in inodes]
+        for key in gone:
+            del self._known[key]
+            self._forgotten.add(key)
+        return len(gone)
+
     def save(self) -> None:
         """Write what was remembered, in one transaction; a failure loses only that (files are hashed again)."""
         if not self._pending and not self._forgotten:

@@ -11,6 +11,7 @@ from flywheel.atomic_files import abandoned_partials
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_trained_on
 from flywheel.policies.registry import PolicyRegistry, folder_bytes
+from flywheel.store.hash_state import HashState
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
 from flywheel.store.recovery import recover
@@ -110,6 +111,19 @@ def collect_garbage(store: Store) -> GcReport:
             except OSError:
                 pass
         relinked = relink_copies(store)
+        _forget_removed_bodies(store)
     return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans),
                     cache_entries=len(stale), cache_bytes=cache_bytes, relinked=relinked,
                     partial_files=len(partials), partial_bytes=sum(size for _, size in partials))
+
+
+def _forget_removed_bodies(store: Store) -> None:
+    """Keep the hash state to the bodies still stored (after relinking, which may have swapped some)."""
+    kept = set()
+    for bucket in store.layout.objects.iterdir():
+        for stored in bucket.iterdir():
+            stat = stored.stat()
+            kept.add((stat.st_dev, stat.st_ino))
+    state = HashState.of(store)
+    if state.keep_only(kept):
+        state.save()

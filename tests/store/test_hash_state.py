@@ -79,3 +79,18 @@ def test_a_lost_or_unreadable_state_only_means_reading_everything(store, sample_
     (store.layout.cache / FILE_NAME).unlink()
     assert HashState.of(store).intact(os.stat(store.layout.catalog)) is None
     assert verify(store, quick=True).ok
+
+
+def test_gc_forgets_the_bodies_it_removes(store, sample_source, other_source):
+    import sqlite3
+
+    from flywheel.store.remove import collect_garbage, remove_version
+
+    add_dataset(store, "D_a", sample_source)
+    add_dataset(store, "D_b", other_source)
+    remove_version(store, "D_b")
+    collect_garbage(store)
+    stored = {(s.st_dev, s.st_ino) for s in (p.stat() for p in store.layout.objects.rglob("*") if p.is_file())}
+    with sqlite3.connect(store.layout.cache / FILE_NAME) as db:
+        remembered = {(dev, ino) for dev, ino in db.execute("SELECT dev, ino FROM intact")}
+    assert remembered == stored and verify(store, quick=True).unchanged == verify(store).files
