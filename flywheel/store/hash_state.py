@@ -84,18 +84,30 @@ class HashState:
         """Write what was remembered, in one transaction; a failure loses only that (files are hashed again)."""
         if not self._pending and not self._forgotten:
             return
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            with _connect(self.path, writable=True) as db:
-                db.executemany("DELETE FROM intact WHERE dev = ? AND ino = ?", sorted(self._forgotten))
-                db.executemany("INSERT OR REPLACE INTO intact VALUES (?, ?, ?, ?, ?)",
-                               [(*key, *value) for key, value in self._pending.items()])
-            if self._known is not None:
-                self._known.update(self._pending)
-            self._pending.clear()
-            self._forgotten.clear()
-        except (sqlite3.Error, OSError):
-            pass
+        for attempt in range(2):
+            try:
+                self._write()
+                return
+            except sqlite3.OperationalError:
+                return  # busy or out of room: another time
+            except sqlite3.DatabaseError:
+                if attempt == 0:  # not a database (damaged): derived data, so it starts again from what is known
+                    self.path.unlink(missing_ok=True)
+                    self._pending.update({key: value for key, value in (self._known or {}).items()
+                                          if key not in self._pending})
+            except OSError:
+                return
+
+    def _write(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with _connect(self.path, writable=True) as db:
+            db.executemany("DELETE FROM intact WHERE dev = ? AND ino = ?", sorted(self._forgotten))
+            db.executemany("INSERT OR REPLACE INTO intact VALUES (?, ?, ?, ?, ?)",
+                           [(*key, *value) for key, value in self._pending.items()])
+        if self._known is not None:
+            self._known.update(self._pending)
+        self._pending.clear()
+        self._forgotten.clear()
 
 
 class _connect:

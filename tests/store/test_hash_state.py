@@ -76,6 +76,7 @@ def test_a_lost_or_unreadable_state_only_means_reading_everything(store, sample_
     (store.layout.cache / FILE_NAME).write_bytes(b"not a database")
     report = verify(store, quick=True)
     assert report.ok and report.unchanged == 0 and len(reads) == report.files
+    assert verify(store, quick=True).unchanged == report.files  # the damaged state was written anew
     (store.layout.cache / FILE_NAME).unlink()
     assert HashState.of(store).intact(os.stat(store.layout.catalog)) is None
     assert verify(store, quick=True).ok
