@@ -278,6 +278,7 @@ def run_export(ctx: Context) -> int:
 
 
 def run_verify(ctx: Context) -> int:
+    from flywheel.store.repair import DAMAGE
     from flywheel.store.verify import verify
 
     report = verify(ctx.store, ctx.args.references, stats=ctx.args.stats, quick=ctx.args.quick)
@@ -300,7 +301,7 @@ def run_verify(ctx: Context) -> int:
         unread = f" ({report.unchanged} unchanged since last found intact, not read)" if ctx.args.quick else ""
         print(f"verified {len(report.versions)} version(s), {report.files} files, {human_bytes(report.bytes)}"
               f"{unread}{checked}: {state}")
-        if any(p.kind in ("changed", "missing", "unreadable") for p in report.problems):
+        if any(p.kind in DAMAGE for p in report.problems):
             print("`flywheel datasets repair` restores damaged and missing files from an intact copy (this store's, "
                   "or another store's with --from)")
         for audit in (audit for audit in report.audits if not audit.ok):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 from flywheel.cli.context import Context
@@ -31,12 +32,9 @@ def run_repair(ctx: Context) -> int:
     root = None
     if ctx.args.remote is not None or configured is not None:
         root = other_end(ctx.args, configured, local=ctx.store.root, other="store", setting="remote.path")
-    donor = open_remote(root, create=False, progress=ctx.config.progress) if root is not None else None
-    try:
+    opened = open_remote(root, create=False, progress=ctx.config.progress) if root is not None else nullcontext()
+    with opened as donor:
         report = repair(ctx.store, ctx.args.references, donor=donor, dry_run=ctx.args.dry_run, quick=ctx.args.quick)
-    finally:
-        if donor is not None:
-            donor.close()
     ctx.emit(_json(report), lambda: _print(report, root))
     if not report.ok:
         left = len(report.unrepaired) + len(report.extra)
