@@ -69,8 +69,8 @@ def read_info(root: Path, *, shown_as: Path | None = None) -> dict[str, Any]:
     version = info.get("codebase_version")
     if version not in SUPPORTED_CODEBASE_VERSIONS:
         raise InvalidDatasetError(
-            f"{paths.show(INFO)}: codebase_version {version!r} is not supported (need v3.0); convert older "
-            "datasets with `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30`"
+            f"{paths.show(INFO)}: codebase_version {version!r} is not supported: Flywheel reads v3.0 and converts "
+            "v2.1 as it adds it; bring older datasets to v2.1 with the LeRobot release that reads them"
         )
     for field in REQUIRED_INFO_FIELDS:
         if field not in info:

@@ -150,6 +150,21 @@ def image_sources(tmp_path_factory) -> tuple[Path, Path]:
                  for name, episodes, frames, seed in (("a", 2, 10, 0), ("b", 3, 8, 7)))
 
 
+@pytest.fixture(scope="session")
+def v21_source(tmp_path_factory) -> Path:
+    """Three 12-frame episodes with two cameras in LeRobot v2.1's layout (see `legacy_datasets`), beside a README;
+    never modify it (copy it)."""
+    from legacy_datasets import write_v21_dataset
+
+    folder = tmp_path_factory.mktemp("v21")
+    with quiet_native_stderr():
+        sample = create_sample_dataset(folder / "v3", SampleSpec(episodes=3, frames_per_episode=12, seed=11,
+                                                                 cameras=("wrist", "scene")), repo_id="test/v21")
+        legacy = write_v21_dataset(sample, folder / "v21")
+    (legacy / "README.md").write_text("recorded with LeRobot 0.3\n")
+    return legacy
+
+
 @pytest.fixture
 def held_wrist_folder():
     """Writes, with LeRobot's own recorder, two 300-frame episodes of a wrist held at -pi/2 that moves by `spread`

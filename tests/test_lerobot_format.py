@@ -27,7 +27,8 @@ def _truncate(path, keep=0.5):
 DAMAGE = {
     "no info.json": (lambda r: (r / "meta/info.json").unlink(), "meta/info.json: missing"),
     "info.json not JSON": (lambda r: (r / "meta/info.json").write_text("{oops"), "meta/info.json: unreadable JSON"),
-    "old codebase": (lambda r: _edit_info(r, codebase_version="v2.1"), "codebase_version 'v2.1' is not supported"),
+    "old codebase": (lambda r: _edit_info(r, codebase_version="v2.0"), "codebase_version 'v2.0' is not supported"),
+    "v2.1 in name only": (lambda r: _edit_info(r, codebase_version="v2.1"), "field 'total_chunks' is missing"),
     "no fps": (lambda r: _edit_info(r, fps=None) or _drop_info_field(r, "fps"), "field 'fps' is missing"),
     "not finalized": (lambda r: shutil.rmtree(r / "meta/episodes"), "not finalized"),
     "missing parquet": (lambda r: (r / DATA).unlink(), f"{DATA}: missing"),

@@ -75,3 +75,19 @@ def quantiles_off(store: Store, version: Version) -> list[str]:
         if deviating_elements(kept, summary.statistics()):
             found.append(key)
     return found
+
+
+def quantiles_missing(store: Store, version: Version) -> list[str]:
+    """The numeric features whose stats.json entry holds no quantiles at all (LeRobot v2.1 kept none, and its
+    conversion to v3.0 adds none), though LeRobot's quantile normalisation reads them."""
+    from flywheel.algebra.stats_audit import is_quantile
+
+    import json
+
+    source = SourceVersion(store, version)
+    try:
+        stored = json.loads((source.root / "meta" / "stats.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []  # `datasets verify` names an unreadable file
+    return [key for key in S.numeric_features(source.info["features"])
+            if key not in LEROBOT_COLUMNS and key in stored and not any(is_quantile(stat) for stat in stored[key])]

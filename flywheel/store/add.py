@@ -1,4 +1,4 @@
-"""`datasets add`: register an existing LeRobot v3.0 folder as the next version of a dataset."""
+"""`datasets add`: register an existing LeRobot v3.0 folder (or a v2.1 one, converted) as the next version of a dataset."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from flywheel.algebra.summary_cache import FolderSummaries
 from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import InvalidDatasetError
 from flywheel.lerobot_format import inspect_dataset, read_info
+from flywheel.lerobot_v21 import CONVERTED_FOLDERS, LEGACY_VERSION, check_legacy, codebase_version, convert_legacy
 from flywheel.progress import progress_bar
 from flywheel.store.manifest import walk_files
 from flywheel.store.records import Lineage
@@ -33,18 +34,27 @@ def add_dataset(
     user: str = "",
 ) -> CommitResult:
     """Copy `source` into the store (each distinct file body once), validate the copy, commit it. Files linked
-    to their bodies (the hub's cache) are copied from them; the tools' folders `TOOL_FOLDERS` are left out."""
+    to their bodies (the hub's cache) are copied from them; the tools' folders `TOOL_FOLDERS` are left out. A
+    LeRobot v2.1 folder is converted to v3.0 by LeRobot's converter on the way in (the folder is only read)."""
     validate_name(name)
     for tag in tags:
         validate_tag(tag)
     source = Path(source).absolute()
-    read_info(source)  # fail fast, before copying gigabytes of video
+    # fail fast, before copying gigabytes of video
+    legacy = check_legacy(source) if source.is_dir() and codebase_version(source) == LEGACY_VERSION else None
+    if legacy is None:
+        read_info(source)
+    skip = TOOL_FOLDERS + (CONVERTED_FOLDERS if legacy else ())
     try:
-        relatives = list(walk_files(source, follow_links=True, skip=TOOL_FOLDERS))
+        relatives = list(walk_files(source, follow_links=True, skip=skip))
         total = sum((source / r).stat().st_size for r in relatives)
     except OSError as error:
         raise InvalidDatasetError(f"{source}: {error}") from None
+    params = {"source": str(source)} | ({"converted_from": LEGACY_VERSION} if legacy else {})
     with staging(store) as area:
+        if legacy:
+            convert_legacy(legacy, area.path, scratch=area.path.with_name(area.path.name + ".convert"),
+                           store_root=store.root, progress=store.progress)
         with progress_bar(total=total, description=f"adding {name}", enabled=store.progress) as advance:
             for relative in relatives:
                 try:
@@ -55,7 +65,13 @@ def add_dataset(
                     raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
         # validate the bytes we keep, not the source, which may change under us
         with FolderSummaries(read_info(area.path, shown_as=source)["features"], store.layout.staging) as summaries:
-            scan = inspect_dataset(area.path, shown_as=source, rows_read=summaries)
+            try:
+                scan = inspect_dataset(area.path, shown_as=source, rows_read=summaries)
+            except InvalidDatasetError as error:
+                if legacy is None:
+                    raise
+                raise InvalidDatasetError(f"{error} (found in the v3.0 form LeRobot's converter made of this v2.1 "
+                                          "folder)") from None
             rewrite_metadata(area, scan.episodes)
             result = commit(
                 store,
@@ -63,7 +79,7 @@ def add_dataset(
                 name,
                 summary=scan.summary,
                 episodes=scan.episodes,
-                lineage=Lineage(operation="add", params={"source": str(source)}, message=message, user=user),
+                lineage=Lineage(operation="add", params=params, message=message, user=user),
             )
             if result.created:
                 summaries.save(store, result.version)

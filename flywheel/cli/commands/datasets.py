@@ -27,7 +27,8 @@ def register(subparsers, common) -> None:
 
 
 def _add_version_verbs(verb) -> None:
-    add = verb("add", "validate a LeRobot v3.0 dataset folder and register it as NAME's next version",
+    add = verb("add", "validate a LeRobot v3.0 dataset folder (a v2.1 one is converted by LeRobot's converter, "
+               "the folder left as it is) and register it as NAME's next version",
                "flywheel datasets add D_uni ./recordings/d_uni -m 'first 100 demos' --tag baseline", run_add, True)
     add.add_argument("name", metavar="NAME")
     add.add_argument("path", metavar="PATH", type=Path)
@@ -118,7 +119,7 @@ def _add_transfer_verbs(verb) -> None:
 
 
 def run_add(ctx: Context) -> int:
-    from flywheel.algebra.stats_check import quantiles_off, std_mismatches
+    from flywheel.algebra.stats_check import quantiles_missing, quantiles_off, std_mismatches
     from flywheel.store.add import add_dataset
 
     result = add_dataset(ctx.store, ctx.args.name, ctx.args.path, message=ctx.args.message,
@@ -126,17 +127,24 @@ def run_add(ctx: Context) -> int:
     version = result.version
     mismatches = std_mismatches(ctx.store, version) if result.created else []
     averaged = quantiles_off(ctx.store, version) if result.created else []
+    without = quantiles_missing(ctx.store, version) if result.created else []
+    converted = version.lineage.params.get("converted_from")
     data = {**version_json(version, ctx.store.path(version)), "new_version": result.created,
-            "std_mismatches": [m._asdict() for m in mismatches], "quantiles_off": averaged}
+            "std_mismatches": [m._asdict() for m in mismatches], "quantiles_off": averaged,
+            "quantiles_missing": without}
 
     def human() -> None:
         if result.created:
             print(f"added {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
-                  f"{version.summary.frames} frames, {human_bytes(version.bytes)}")
+                  f"{version.summary.frames} frames, {human_bytes(version.bytes)}"
+                  + (f", converted from LeRobot {converted} by LeRobot's converter ({ctx.args.path} is unchanged)"
+                     if converted else ""))
             if mismatches:  # the folder is kept as it is; a derived version writes the frames' own
-                print(f"  {std_note(version, mismatches, way_out=not averaged)}")
+                print(f"  {std_note(version, mismatches, way_out=not (averaged or without))}")
             if averaged:
                 print(f"  {quantiles_note(version, averaged)}")
+            if without:
+                print(f"  {missing_quantiles_note(version, without)}")
         else:
             print(f"unchanged: {ctx.args.path} is identical to {version.key} ({version.id[:SHORT_ID]}); nothing added")
 
@@ -156,6 +164,13 @@ def quantiles_note(version, features: list[str]) -> str:
     named = ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
     return (f"note: its stats.json quantiles are not its frames' for {named} (LeRobot's aggregation averages its "
             f"episodes'; normalising by quantiles reads them): {restat_hint(version)}")
+
+
+def missing_quantiles_note(version, features: list[str]) -> str:
+    """The note on a version whose stats.json keeps no quantiles (`stats_check.quantiles_missing`)."""
+    named = ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
+    return (f"note: its stats.json has no quantiles for {named} (LeRobot v2.1 kept none; normalising by quantiles, "
+            f"as π0.5 does, reads them): {restat_hint(version)}")
 
 
 def restat_hint(version) -> str:
