@@ -6,6 +6,7 @@ the catalog never pay for it.
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import json
 from collections import defaultdict
@@ -368,21 +369,43 @@ def _video_duration(paths: _Paths, relative: str, spans, digests) -> float:
                 raise InvalidDatasetError(f"{paths.show(relative)}: holds no video stream")
             stream = container.streams.video[0]
             end = 0.0
+            owner = _SpanOwner(spans)
             for packet in container.demux(stream):
                 if packet.pts is None or packet.size == 0:
                     continue
                 start = float(packet.pts * packet.time_base)
                 finish = (packet.pts + (packet.duration or 0)) * packet.time_base
                 end = max(end, float(finish))
-                for episode_index, first, last in spans:
-                    if first - _TIME_EPSILON <= start < last - _TIME_EPSILON:
-                        digests[episode_index].update(bytes(packet))
-                        break
+                episode_index = owner.at(start)
+                if episode_index is not None:
+                    digests[episode_index].update(bytes(packet))
             return end
     except InvalidDatasetError:
         raise
     except Exception as error:  # noqa: BLE001
         raise InvalidDatasetError(f"{paths.show(relative)}: unreadable video ({paths.reason(error)})") from None
+
+
+class _SpanOwner:
+    """Which episode's time span `[first, last)` of a video file holds a time: the first such span in episode
+    order. Spans that follow one another (every file LeRobot or Flywheel writes) are searched by bisection: a
+    linear search per packet made checking a file of many short episodes quadratic (600 episodes of 30
+    frames: 0.66 s of 0.8 s)."""
+
+    def __init__(self, spans: list[tuple[int, float, float]]) -> None:
+        self.spans = spans
+        self.ordered = all(earlier[2] <= later[1] for earlier, later in zip(spans, spans[1:]))
+        self.firsts = [first - _TIME_EPSILON for _, first, _ in spans]
+
+    def at(self, time: float) -> int | None:
+        if not self.ordered:  # overlapping or out of order: the first span in episode order that holds it
+            return next((index for index, first, last in self.spans
+                         if first - _TIME_EPSILON <= time < last - _TIME_EPSILON), None)
+        position = bisect.bisect_right(self.firsts, time) - 1
+        # every earlier span ends before this one starts, so none of them can hold the time instead
+        if position >= 0 and time < self.spans[position][2] - _TIME_EPSILON:
+            return self.spans[position][0]
+        return None
 
 
 def _first_line(error: BaseException | str) -> str:

@@ -4,6 +4,8 @@ import json
 import shutil
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from flywheel.errors import InvalidDatasetError
 from flywheel.store.add import add_dataset
@@ -98,3 +100,24 @@ def test_a_big_data_file_is_hashed_a_range_of_episodes_at_a_time_to_the_same_con
     assert [e.content_hash for e in inspect_dataset(root).episodes] == whole
     assert reads == [[("episode_index", ">=", i), ("episode_index", "<=", i)] for i in range(5)]
     assert len(set(whole)) == 5
+
+
+def _span_lists():
+    bounds = st.lists(st.integers(0, 40), min_size=0, max_size=12).map(sorted)
+    ordered = bounds.map(lambda cuts: [(i, a / 30, b / 30) for i, (a, b) in enumerate(zip(cuts, cuts[1:]))])
+    anything = st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)), max_size=8).map(
+        lambda pairs: [(i, min(a, b) / 30, max(a, b) / 30) for i, (a, b) in enumerate(pairs)])
+    return st.one_of(ordered, anything)
+
+
+@given(spans=_span_lists(), ticks=st.lists(st.integers(-2, 45), min_size=1, max_size=20))
+def test_the_episode_holding_a_packet_is_the_first_span_in_episode_order_that_holds_its_time(spans, ticks):
+    """Bisection over spans that follow one another finds what a search of every span finds."""
+    from flywheel.lerobot_format import _TIME_EPSILON, _SpanOwner
+
+    owner = _SpanOwner(spans)
+    for tick in ticks:
+        time = tick / 30
+        expected = next((index for index, first, last in spans
+                         if first - _TIME_EPSILON <= time < last - _TIME_EPSILON), None)
+        assert owner.at(time) == expected, (spans, time)
