@@ -5,7 +5,8 @@ LeRobot's converter (`lerobot.datasets.v30.convert_dataset_v21_to_v30`) replaces
 given and may reach for the hub; its parts read one folder and write another, which is how they are used
 here. They trust the layout: episodes are numbered by the sorted order of the files found and matched to the
 JSON lines by position, so a gap or a stray file would silently pair the wrong rows, videos and statistics.
-`check_legacy` therefore proves the layout first and names the first file that breaks it.
+`check_legacy` therefore proves the layout first and names the first file that breaks it. The rows the
+converter copies as they are meet v3.0's checks after it, and `explain_invalid` then names the v2.1 file.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ class LegacyDataset:
     """A v2.1 folder whose layout `check_legacy` proved."""
 
     root: Path
-    episodes: int
+    data_files: tuple[str, ...]  # episode by episode, relative to root
+    lengths: tuple[int, ...]
 
 
 def codebase_version(root: Path) -> str | None:
@@ -79,11 +81,10 @@ def check_legacy(root: Path) -> LegacyDataset:
                               if isinstance(feature, dict) and feature.get("dtype") == "video"))
     data_files = [_legacy_path(root, info, "data_path", episode) for episode in range(total)]
     _check_files(root, "data", "*/*.parquet", data_files)
-    _check_rows(root, data_files, [row["length"] for row in episodes])
     for key in video_keys:
         _check_files(root, "videos", f"*/{key}/*.mp4",
                      [_legacy_path(root, info, "video_path", episode, video_key=key) for episode in range(total)])
-    return LegacyDataset(root=root, episodes=total)
+    return LegacyDataset(root=root, data_files=tuple(data_files), lengths=tuple(row["length"] for row in episodes))
 
 
 def convert_legacy(dataset: LegacyDataset, target: Path, *, scratch: Path, store_root: Path,
@@ -109,6 +110,17 @@ def convert_legacy(dataset: LegacyDataset, target: Path, *, scratch: Path, store
             raise disk_full(store_root, doing=f"converting {root} from LeRobot v2.1") from None
         reason = re.sub(r"^\[Errno -?\d+\] ", "", str(error).splitlines()[0]) if str(error) else type(error).__name__
         raise InvalidDatasetError(f"{root}: LeRobot's v2.1 to v3.0 conversion failed: {reason}") from error
+
+
+def explain_invalid(dataset: LegacyDataset, error: InvalidDatasetError) -> InvalidDatasetError:
+    """The error to report when the v3.0 checks refuse the converted form of `dataset`: the v2.1 episode file
+    whose rows caused it where one did (the converter copies rows as they are), else `error` marked as found in
+    the conversion. Reading every episode's rows first would cost about a third of the conversion again."""
+    try:
+        _check_rows(dataset.root, dataset.data_files, dataset.lengths)
+    except InvalidDatasetError as culprit:
+        return culprit
+    return InvalidDatasetError(f"{error} (found in the v3.0 form LeRobot's converter made of this v2.1 folder)")
 
 
 def _read_info(root: Path) -> dict[str, Any]:
@@ -180,9 +192,8 @@ def _check_files(root: Path, folder: str, pattern: str, expected: list[str]) -> 
                                   f"({found[0]} ...), which LeRobot's converter relies on")
 
 
-def _check_rows(root: Path, data_files: list[str], lengths: list[int]) -> None:
-    """Each episode's file holds its `length` rows, of its own episode, numbered on from the episode before: the
-    converter copies the rows as they are, so what v3.0 checks later would name files the folder lacks."""
+def _check_rows(root: Path, data_files: tuple[str, ...], lengths: tuple[int, ...]) -> None:
+    """Each episode's file holds its `length` rows, of its own episode, numbered on from the episode before."""
     import numpy as np
 
     from flywheel.tables import UnreadableTable, read_parquet

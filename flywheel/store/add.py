@@ -9,7 +9,8 @@ from flywheel.algebra.summary_cache import FolderSummaries
 from flywheel.disk_space import disk_full, is_out_of_space
 from flywheel.errors import InvalidDatasetError
 from flywheel.lerobot_format import inspect_dataset, read_info
-from flywheel.lerobot_v21 import CONVERTED_FOLDERS, LEGACY_VERSION, check_legacy, codebase_version, convert_legacy
+from flywheel.lerobot_v21 import (CONVERTED_FOLDERS, LEGACY_VERSION, check_legacy, codebase_version, convert_legacy,
+                                  explain_invalid)
 from flywheel.progress import progress_bar
 from flywheel.store.manifest import walk_files
 from flywheel.store.records import Lineage
@@ -70,8 +71,7 @@ def add_dataset(
             except InvalidDatasetError as error:
                 if legacy is None:
                     raise
-                raise InvalidDatasetError(f"{error} (found in the v3.0 form LeRobot's converter made of this v2.1 "
-                                          "folder)") from None
+                raise explain_invalid(legacy, error) from None
             rewrite_metadata(area, scan.episodes)
             result = commit(
                 store,
