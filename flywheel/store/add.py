@@ -25,6 +25,21 @@ from flywheel.store.tag import tag_version
 TOOL_FOLDERS = (".git", ".cache")
 
 
+def dataset_folder(source: Path) -> Path:
+    """`source` made absolute; or, where there is no such folder and it reads as a LeRobot repo id (`owner/name`),
+    the folder LeRobot keeps that dataset in, `$HF_LEROBOT_HOME/owner/name` (where `lerobot-record` writes
+    and LeRobot's hub downloads land), if it exists there."""
+    if source.exists() or source.is_absolute() or len(source.parts) != 2 or str(source).startswith("."):
+        return source.absolute()
+    from lerobot.utils import constants
+
+    cached = Path(constants.HF_LEROBOT_HOME) / source
+    if not cached.is_dir():
+        raise InvalidDatasetError(f"{source.absolute()}: not a folder, and LeRobot's cache holds no dataset {source} "
+                                  f"({cached}); give the root folder of a LeRobot dataset")
+    return cached
+
+
 def add_dataset(
     store: Store,
     name: str,
@@ -40,7 +55,7 @@ def add_dataset(
     validate_name(name)
     for tag in tags:
         validate_tag(tag)
-    source = Path(source).absolute()
+    source = dataset_folder(Path(source))
     # fail fast, before copying gigabytes of video
     legacy = check_legacy(source) if source.is_dir() and codebase_version(source) == LEGACY_VERSION else None
     if legacy is None:

@@ -1,12 +1,14 @@
 import os
+import shutil
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from flywheel.episode_meta import METADATA_FILE
-from flywheel.errors import NotFoundError, UsageError
+from flywheel.errors import InvalidDatasetError, NotFoundError, UsageError
 from flywheel.store.add import add_dataset
 from flywheel.store.manifest import walk_files
 
@@ -140,3 +142,22 @@ def test_files_written_after_registration_do_not_reach_the_store(store, source_c
     from flywheel.store.verify import verify
 
     assert verify(store, [str(version.key)]).ok
+
+
+def test_a_lerobot_repo_id_names_the_dataset_in_lerobots_cache(store, sample_source, tmp_path, monkeypatch):
+    """`lerobot-record --dataset.repo_id=me/task` writes to $HF_LEROBOT_HOME/me/task; `add D me/task` finds it
+    there when no folder me/task is at hand, and a folder that is at hand comes first."""
+    from lerobot.utils import constants
+
+    home = tmp_path / "lerobot_home"
+    shutil.copytree(sample_source, home / "me" / "task")
+    monkeypatch.setattr(constants, "HF_LEROBOT_HOME", home)
+    monkeypatch.chdir(tmp_path)
+    version = add_dataset(store, "D_task", Path("me/task")).version
+    assert version.lineage.params["source"] == str(home / "me" / "task")
+    assert version.id == add_dataset(store, "D_copy", sample_source).version.id
+    with pytest.raises(InvalidDatasetError, match=r"not a folder, and LeRobot's cache holds no dataset me/other \("):
+        add_dataset(store, "D_other", Path("me/other"))
+    (tmp_path / "me" / "task").mkdir(parents=True)  # a folder here, though no dataset: it is what was meant
+    with pytest.raises(InvalidDatasetError, match=f"{tmp_path / 'me' / 'task'}/meta/info.json: missing"):
+        add_dataset(store, "D_here", Path("me/task"))

@@ -139,6 +139,8 @@ def run_add(ctx: Context) -> int:
                   f"{version.summary.frames} frames, {human_bytes(version.bytes)}"
                   + (f", converted from LeRobot {converted} by LeRobot's converter ({ctx.args.path} is unchanged)"
                      if converted else ""))
+            if version.lineage.params.get("source") != str(ctx.args.path.absolute()):
+                print(f"  from LeRobot's cache: {version.lineage.params['source']}")
             if mismatches:  # the folder is kept as it is; a derived version writes the frames' own
                 print(f"  {std_note(version, mismatches, way_out=not (averaged or without))}")
             if averaged:
