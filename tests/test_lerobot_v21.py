@@ -95,6 +95,17 @@ def test_add_says_it_converted_and_that_quantiles_are_missing(workspace, v21_sou
     assert code == 0 and json.loads(out)["new_version"] is False  # the same conversion is the same version
 
 
+def test_add_of_a_repo_id_says_it_took_the_folder_from_lerobots_cache(workspace, v21_source, cli, monkeypatch):
+    from lerobot.utils import constants
+
+    home = workspace.parent / "lerobot_home"
+    shutil.copytree(v21_source, home / "me" / "old")
+    monkeypatch.setattr(constants, "HF_LEROBOT_HOME", home)
+    code, out, err = cli("datasets", "add", "D_old", "me/old")
+    assert code == 0, err
+    assert "converted from LeRobot v2.1" in out and f"from LeRobot's cache: {home / 'me' / 'old'}" in out
+
+
 def _drop_line(root, relative, index):
     rows = _lines(root / relative)
     write_lines(root / relative, rows[:index] + rows[index + 1:])
