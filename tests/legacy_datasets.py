@@ -12,11 +12,11 @@ DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
 
 
-def write_v21_dataset(source: Path, target: Path) -> Path:
+def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000) -> Path:
     """`source` (a v3.0 sample whose episodes share one data file and one video per camera) as LeRobot v2.1 kept
     it: a parquet file and an mp4 per episode, the mp4 encoded by LeRobot's `encode_video_frames` from PNG
     frames as v2.1's recorder did; JSON-lines episodes, tasks and per-episode statistics without quantiles
-    (v2.1 had none)."""
+    (v2.1 had none). `chunks_size` episodes go in each chunk folder."""
     import pandas as pd
 
     from flywheel.dataset_files import write_table
@@ -31,12 +31,13 @@ def write_v21_dataset(source: Path, target: Path) -> Path:
     for episode in episodes.itertuples():
         index = int(episode.episode_index)
         chosen = rows[rows["episode_index"] == index].reset_index(drop=True)
-        path = target / DATA_PATH.format(episode_chunk=0, episode_index=index)
+        chunk = index // chunks_size
+        path = target / DATA_PATH.format(episode_chunk=chunk, episode_index=index)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_table(chosen, path)
         start, end = int(episode.dataset_from_index), int(episode.dataset_to_index)
         for key in video_keys:
-            _encode(frames[key][start:end], target / VIDEO_PATH.format(episode_chunk=0, video_key=key,
+            _encode(frames[key][start:end], target / VIDEO_PATH.format(episode_chunk=chunk, video_key=key,
                                                                       episode_index=index), fps=info["fps"])
     meta = target / "meta"
     write_lines(meta / "episodes.jsonl", ({"episode_index": int(e.episode_index), "tasks": list(e.tasks),
@@ -50,8 +51,8 @@ def write_v21_dataset(source: Path, target: Path) -> Path:
     for feature in info["features"].values():
         if feature["dtype"] != "video":
             feature.pop("fps", None)  # v3.0's converter adds it
-    info.update(codebase_version="v2.1", total_chunks=1, total_videos=len(episodes) * len(video_keys),
-                chunks_size=1000, data_path=DATA_PATH, video_path=VIDEO_PATH if video_keys else None)
+    info.update(codebase_version="v2.1", total_chunks=-(-len(episodes) // chunks_size),
+                total_videos=len(episodes) * len(video_keys), chunks_size=chunks_size, data_path=DATA_PATH, video_path=VIDEO_PATH if video_keys else None)
     (meta / "info.json").write_text(json.dumps(info, indent=4))
     return target
 
@@ -60,7 +61,8 @@ def legacy_frames(root: Path, video_key: str, episode: int) -> np.ndarray:
     """The decoded frames (N, H, W, 3) of one episode's video in a v2.1 folder."""
     import av
 
-    path = root / VIDEO_PATH.format(episode_chunk=0, video_key=video_key, episode_index=episode)
+    chunks_size = json.loads((root / "meta/info.json").read_text())["chunks_size"]
+    path = root / VIDEO_PATH.format(episode_chunk=episode // chunks_size, video_key=video_key, episode_index=episode)
     with av.open(str(path)) as container:
         return np.stack([frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)])
 

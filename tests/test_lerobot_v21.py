@@ -236,3 +236,23 @@ def test_a_v21_folder_keeping_its_camera_as_images_in_the_data_files_converts(st
     for index in range(len(original)):
         for key in ("observation.images.wrist", "observation.state", "episode_index", "index"):
             np.testing.assert_array_equal(converted[index][key].numpy(), original[index][key].numpy())
+
+
+def test_episodes_in_several_chunk_folders_keep_their_order(store, other_source, tmp_path):
+    """Two episodes per chunk folder: the converter's sorted file order must stay the episodes' order."""
+    from legacy_datasets import write_v21_dataset
+
+    legacy = write_v21_dataset(other_source, tmp_path / "v21", chunks_size=2)
+    assert sorted(p.parent.name for p in legacy.glob("data/*/*.parquet")) == ["chunk-000", "chunk-000", "chunk-001"]
+    version = add_dataset(store, "D_chunks", legacy).version
+    converted, original = _load(store.path(version)), _load(other_source)
+    assert len(converted) == len(original) == 24
+    for index in range(len(original)):
+        for key in ("observation.state", "action", "episode_index", "frame_index", "index"):
+            np.testing.assert_array_equal(converted[index][key].numpy(), original[index][key].numpy())
+    for episode in range(3):
+        start = converted.meta.episodes[episode]["dataset_from_index"]
+        frames = legacy_frames(legacy, "observation.images.wrist", episode)
+        got = np.stack([(converted[start + i]["observation.images.wrist"].permute(1, 2, 0).numpy() * 255).round()
+                        .astype(np.uint8) for i in range(len(frames))])
+        np.testing.assert_array_equal(got, frames)
