@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flywheel.atomic_files import sync_folder
-from flywheel.errors import IntegrityError
+from flywheel.errors import ConflictError, IntegrityError, UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.hash_state import HashState
 from flywheel.store.layout import READ_ONLY_FILE, store_lock
@@ -45,12 +45,22 @@ class Restoration:
         return [f"{key}/{path}" for key, path in self.holders]
 
 
+@dataclass(frozen=True)
+class MovedExtra:
+    """A file in a version folder that no manifest lists, moved out of it (`move_extra_to`)."""
+
+    version: str
+    path: str
+    to: Path
+
+
 @dataclass
 class RepairReport:
     versions: list[str] = field(default_factory=list)  # the versions checked
     restored: list[Restoration] = field(default_factory=list)
     unrepaired: list[Restoration] = field(default_factory=list)  # no intact copy anywhere
     extra: list[Problem] = field(default_factory=list)  # files in version folders that no manifest lists: left
+    moved: list[MovedExtra] = field(default_factory=list)  # such files moved out (would be, with dry_run)
     dry_run: bool = False
 
     @property
@@ -59,15 +69,19 @@ class RepairReport:
 
 
 def repair(store: Store, references: Sequence[str] = (), *, donor: Store | None = None,
-           dry_run: bool = False, quick: bool = False) -> RepairReport:
+           dry_run: bool = False, quick: bool = False, move_extra_to: Path | None = None) -> RepairReport:
     """Verify the named versions (all when none is named; `quick` as `verify --quick` does) and restore every
-    damaged or missing file from an intact copy in this store or in `donor`; with `dry_run`, only say what
-    would be restored from where."""
+    damaged or missing file from an intact copy in this store or in `donor`; with `move_extra_to`, move the
+    files no manifest lists out of the version folders, into `move_extra_to/NAME/v<seq>/...` (nothing is
+    deleted); with `dry_run`, only say what would be restored from where and moved where."""
     store.refuse_if_read_only()
     with store_lock(store.layout, exclusive=True):
         checked = verify(store, references, quick=quick)
         report = RepairReport(versions=checked.versions, dry_run=dry_run,
                               extra=[p for p in checked.problems if p.kind == "extra"])
+        if move_extra_to is not None:
+            report.moved = _move_extras(store, report.extra, move_extra_to, dry_run=dry_run)
+            report.extra = []
         bodies = _damaged_bodies(store, checked.problems)
         state = HashState.of(store)
         with progress_bar(total=sum(bodies.values()), description="restoring", enabled=store.progress) as advance:
@@ -83,6 +97,33 @@ def repair(store: Store, references: Sequence[str] = (), *, donor: Store | None 
                 report.restored.append(restoration)
         state.save()
     return report
+
+
+def _move_extras(store: Store, extras: Sequence[Problem], destination: Path, *, dry_run: bool) -> list[MovedExtra]:
+    """Move each extra file to `destination/NAME/v<seq>/PATH` (checked first for all: never over a file there),
+    and remove the folders it leaves empty that no file of the version needs."""
+    import shutil
+
+    destination = Path(destination).absolute()
+    if destination.is_relative_to(store.root):
+        raise UsageError(f"--move-extra {destination}: inside the store {store.root}; give a folder outside it")
+    moves = []
+    for problem in extras:
+        key = store.resolve(problem.version).key
+        target = destination / key.name / f"v{key.seq}" / problem.path
+        if target.exists() or target.is_symlink():
+            raise ConflictError(f"{target}: exists already; move it away or give --move-extra another folder")
+        moves.append((key, problem, target))
+    for key, problem, target in [] if dry_run else moves:
+        folder = store.layout.version_path(key)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(folder / problem.path, target)  # a rename where both are on one disk
+        needed = {parent for entry in store.catalog.files(key) for parent in Path(entry.path).parents}
+        for parent in Path(problem.path).parents:
+            if parent in needed or any((folder / parent).iterdir()):
+                break
+            (folder / parent).rmdir()
+    return [MovedExtra(problem.version, problem.path, target) for _, problem, target in moves]
 
 
 def _damaged_bodies(store: Store, problems: Sequence[Problem]) -> dict[str, int]:

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from flywheel.errors import ConflictError
+from flywheel.errors import ConflictError, UsageError
 from flywheel.store.repair import repair
 from flywheel.store.store import Store
 from flywheel.store.transfer import open_remote, transfer
@@ -123,4 +123,33 @@ def test_the_repair_command(shared, cli, workspace, tmp_path, monkeypatch, write
     assert code == 0 and "restored 0 version file(s)" in out and out.strip().endswith("ok")
     (shared.path(shared.resolve("D_a")) / "notes.txt").write_text("mine")
     code, out, _ = cli("datasets", "repair")
-    assert code == 7 and "left D_a@v1/notes.txt as it is" in out
+    assert code == 7 and "left D_a@v1/notes.txt as it is" in out and "`--move-extra DIR`" in out
+    code, out, _ = cli("datasets", "repair", "--move-extra", str(tmp_path / "lost"))
+    assert code == 0 and f"moved D_a@v1/notes.txt, which no manifest lists, to {tmp_path / 'lost/D_a/v1/notes.txt'}" in out
+
+
+def test_extra_files_are_moved_out_of_the_version_folders_only_when_asked(shared, tmp_path):
+    folder = shared.path(shared.resolve("D_a"))
+    (folder / "notes.txt").write_text("mine")
+    (folder / "images" / "cam").mkdir(parents=True)
+    (folder / "images" / "cam" / "frame-0.png").write_bytes(b"png")
+    (folder / "meta" / "stray.json").write_text("{}")
+    report = repair(shared, ["D_a"])
+    assert not report.ok and sorted(p.path for p in report.extra) == ["images/cam/frame-0.png", "meta/stray.json",
+                                                                      "notes.txt"]
+    assert (folder / "notes.txt").exists()
+    lost = tmp_path / "lost"
+    planned = repair(shared, ["D_a"], move_extra_to=lost, dry_run=True)
+    assert planned.ok and len(planned.moved) == 3 and not lost.exists() and (folder / "notes.txt").exists()
+    report = repair(shared, ["D_a"], move_extra_to=lost)
+    assert report.ok and {m.to for m in report.moved} == {lost / "D_a" / "v1" / p for p in
+                                                          ("notes.txt", "meta/stray.json", "images/cam/frame-0.png")}
+    assert (lost / "D_a/v1/notes.txt").read_text() == "mine" and (lost / "D_a/v1/meta/stray.json").read_text() == "{}"
+    assert not (folder / "images").exists() and (folder / "meta" / "info.json").exists()  # emptied folders go
+    assert verify(shared, ["D_a"]).ok
+    (folder / "notes.txt").write_text("again")
+    with pytest.raises(ConflictError, match="exists already"):
+        repair(shared, ["D_a"], move_extra_to=lost)  # never over a file moved before
+    assert (folder / "notes.txt").read_text() == "again" and (lost / "D_a/v1/notes.txt").read_text() == "mine"
+    with pytest.raises(UsageError, match="inside the store"):
+        repair(shared, ["D_a"], move_extra_to=shared.root / "lost")

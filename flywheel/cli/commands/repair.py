@@ -20,6 +20,8 @@ def add_repair_verb(verb) -> None:
     repair.add_argument("--dry-run", action="store_true", help="say what would be restored from where; write nothing")
     repair.add_argument("--quick", action="store_true", help="look for damage as `verify --quick` does: only in files "
                         "changed since they were last found intact")
+    repair.add_argument("--move-extra", metavar="DIR", type=Path, help="move the files no manifest lists out of the "
+                        "version folders, into DIR/NAME/v<seq>/... (nothing is deleted)")
     repair.set_defaults(direction="pull")
 
 
@@ -34,7 +36,8 @@ def run_repair(ctx: Context) -> int:
         root = other_end(ctx.args, configured, local=ctx.store.root, other="store", setting="remote.path")
     opened = open_remote(root, create=False, progress=ctx.config.progress) if root is not None else nullcontext()
     with opened as donor:
-        report = repair(ctx.store, ctx.args.references, donor=donor, dry_run=ctx.args.dry_run, quick=ctx.args.quick)
+        report = repair(ctx.store, ctx.args.references, donor=donor, dry_run=ctx.args.dry_run, quick=ctx.args.quick,
+                        move_extra_to=ctx.args.move_extra)
     ctx.emit(_json(report), lambda: _print(report, root))
     if not report.ok:
         left = len(report.unrepaired) + len(report.extra)
@@ -50,7 +53,8 @@ def _json(report) -> dict:
     return {"ok": report.ok, "dry_run": report.dry_run, "versions": report.versions,
             "restored": [restoration(r) for r in report.restored],
             "unrepaired": [restoration(r) for r in report.unrepaired],
-            "extra": [{"version": p.version, "path": p.path} for p in report.extra]}
+            "extra": [{"version": p.version, "path": p.path} for p in report.extra],
+            "moved": [{"version": m.version, "path": m.path, "to": str(m.to)} for m in report.moved]}
 
 
 def _print(report, donor_root: Path | None) -> None:
@@ -63,7 +67,9 @@ def _print(report, donor_root: Path | None) -> None:
         print(f"cannot restore {r.files[0]}: no intact copy in this store{elsewhere}; give --from a store that "
               "holds the version (one `flywheel datasets push` filled)")
     for p in report.extra:
-        print(f"left {p.version}/{p.path} as it is: no manifest lists it (move it out of the version folder)")
+        print(f"left {p.version}/{p.path} as it is: no manifest lists it (`--move-extra DIR` moves such files out)")
+    for m in report.moved:
+        print(f"{'would move' if report.dry_run else 'moved'} {m.version}/{m.path}, which no manifest lists, to {m.to}")
     files = sum(len(r.files) for r in report.restored)
     state = "ok" if report.ok else f"{len(report.unrepaired) + len(report.extra)} problem(s) left"
     print(f"checked {len(report.versions)} version(s): {verb} {files} version file(s) ({len(report.restored)} "
