@@ -183,6 +183,10 @@ def _check_files(root: Path, folder: str, pattern: str, expected: list[str]) -> 
     if missing:
         raise InvalidDatasetError(f"{root / missing[0]}: missing ({len(missing)} of the {len(expected)} episodes' "
                                   "files are); every episode needs its file")
+    unseen = [relative for relative in expected if relative not in set(found)]
+    if unseen:
+        raise InvalidDatasetError(f"{root / unseen[0]}: LeRobot's converter looks for {folder}/{pattern} and would "
+                                  "not see it; v2.1 keeps episode files one chunk folder deep")
     extra = sorted(set(found) - set(expected))
     if extra:
         raise InvalidDatasetError(f"{root / extra[0]}: a file no episode names; LeRobot's converter would take it "

@@ -135,6 +135,12 @@ def _set_length(root, episode, length):
     write_lines(root / "meta/episodes.jsonl", rows)
 
 
+def _flatten_data(root):
+    for path in sorted(root.glob("data/*/*.parquet")):
+        path.rename(root / "data" / path.name)
+    _edit_info(root, data_path="data/episode_{episode_index:06d}.parquet")
+
+
 DAMAGE = {
     "a length not the rows'": (lambda r: _set_length(r, 0, 13),
                                f"{EPISODE_FILE.format(0)}: 12 rows, but meta/episodes.jsonl gives episode 0 length 13"),
@@ -159,6 +165,7 @@ DAMAGE = {
     "a task not listed": (lambda r: (r / "meta/tasks.jsonl").write_text('{"task_index": 0, "task": "other"}\n'),
                           "which meta/tasks.jsonl does not list"),
     "an info field missing": (lambda r: _edit_info(r, total_videos=None), "field 'total_videos' is missing"),
+    "files the converter would not see": (lambda r: _flatten_data(r), "LeRobot's converter looks for data/*/*.parquet"),
     "a bad path template": (lambda r: _edit_info(r, data_path="data/{chunk}/{episode_index}.parquet"),
                             "data_path 'data/{chunk}/{episode_index}.parquet' is not a v2.1 path template"),
     "a cut-short video": (lambda r: (r / VIDEO_FILE.format(CAMERAS[0], 1)).write_bytes(b"\0" * 64),
