@@ -12,11 +12,13 @@ DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
 
 
-def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000) -> Path:
+def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000, vcodec: str = "libsvtav1",
+                      gop: int = 2) -> Path:
     """`source` (a v3.0 sample whose episodes share one data file and one video per camera) as LeRobot v2.1 kept
     it: a parquet file and an mp4 per episode, the mp4 encoded by LeRobot's `encode_video_frames` from PNG
     frames as v2.1's recorder did; JSON-lines episodes, tasks and per-episode statistics without quantiles
-    (v2.1 had none). `chunks_size` episodes go in each chunk folder."""
+    (v2.1 had none). `chunks_size` episodes go in each chunk folder; `vcodec` and `gop` as LeRobot's encoder
+    takes them (its defaults)."""
     import pandas as pd
 
     from flywheel.dataset_files import write_table
@@ -38,7 +40,8 @@ def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000) ->
         start, end = int(episode.dataset_from_index), int(episode.dataset_to_index)
         for key in video_keys:
             _encode(frames[key][start:end], target / VIDEO_PATH.format(episode_chunk=chunk, video_key=key,
-                                                                      episode_index=index), fps=info["fps"])
+                                                                      episode_index=index), fps=info["fps"],
+                    vcodec=vcodec, gop=gop)
     meta = target / "meta"
     write_lines(meta / "episodes.jsonl", ({"episode_index": int(e.episode_index), "tasks": list(e.tasks),
                                             "length": int(e.length)} for e in episodes.itertuples()))
@@ -76,14 +79,14 @@ def _decoded(root: Path, key: str) -> np.ndarray:
         return np.stack([frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)])
 
 
-def _encode(frames: np.ndarray, path: Path, *, fps: int) -> None:
+def _encode(frames: np.ndarray, path: Path, *, fps: int, vcodec: str, gop: int) -> None:
     from lerobot.datasets.video_utils import encode_video_frames
     from PIL import Image
 
     with tempfile.TemporaryDirectory() as images:
         for number, pixels in enumerate(frames):
             Image.fromarray(pixels).save(Path(images) / f"frame-{number:06d}.png")
-        encode_video_frames(images, path, fps)
+        encode_video_frames(images, path, fps, vcodec=vcodec, g=gop)
 
 
 def _legacy_stats(episodes):

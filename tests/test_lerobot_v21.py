@@ -263,3 +263,21 @@ def test_episodes_in_several_chunk_folders_keep_their_order(store, other_source,
         got = np.stack([(converted[start + i]["observation.images.wrist"].permute(1, 2, 0).numpy() * 255).round()
                         .astype(np.uint8) for i in range(len(frames))])
         np.testing.assert_array_equal(got, frames)
+
+
+def test_h264_episodes_with_b_frames_decode_to_their_own_frames_after_the_conversion(store, long_source, tmp_path):
+    """x264 reorders frames (B-frames, a keyframe every 12): concatenated episodes must still start on time."""
+    import av
+
+    from legacy_datasets import write_v21_dataset
+
+    legacy = write_v21_dataset(long_source, tmp_path / "v21", vcodec="h264", gop=12)
+    with av.open(str(next(legacy.glob("videos/*/*/*.mp4")))) as container:
+        assert container.streams.video[0].codec_context.has_b_frames
+    converted = _load(store.path(add_dataset(store, "D_h264", legacy).version))
+    for episode in range(10):
+        start = converted.meta.episodes[episode]["dataset_from_index"]
+        frames = legacy_frames(legacy, "observation.images.wrist", episode)
+        got = np.stack([(converted[start + i]["observation.images.wrist"].permute(1, 2, 0).numpy() * 255).round()
+                        .astype(np.uint8) for i in range(len(frames))])
+        np.testing.assert_array_equal(got, frames, err_msg=f"episode {episode}")
