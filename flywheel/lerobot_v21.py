@@ -103,6 +103,7 @@ def convert_legacy(dataset: LegacyDataset, target: Path, *, scratch: Path, store
             data = v30.convert_data(root, target, DEFAULT_DATA_FILE_SIZE_IN_MB)
             videos = v30.convert_videos(root, target, DEFAULT_VIDEO_FILE_SIZE_IN_MB)
             v30.convert_episodes_metadata(root, target, data, videos)
+        _order_stats(target)
     except InvalidDatasetError:
         raise
     except Exception as error:  # a third-party converter: whatever it raises, the user gets one line naming the folder
@@ -110,6 +111,20 @@ def convert_legacy(dataset: LegacyDataset, target: Path, *, scratch: Path, store
             raise disk_full(store_root, doing=f"converting {root} from LeRobot v2.1") from None
         reason = re.sub(r"^\[Errno -?\d+\] ", "", str(error).splitlines()[0]) if str(error) else type(error).__name__
         raise InvalidDatasetError(f"{root}: LeRobot's v2.1 to v3.0 conversion failed: {reason}") from error
+
+
+def _order_stats(root: Path) -> None:
+    """Write the converted stats.json with its features in info.json's order. LeRobot's `aggregate_stats` gathers
+    them in a set, whose order changes with each process's string hashing: the same folder converted twice
+    gave two different files, so two versions where one was expected."""
+    from lerobot.datasets.utils import write_json
+
+    path = root / "meta" / "stats.json"
+    stats = json.loads(path.read_text(encoding="utf-8"))
+    features = json.loads((root / INFO).read_text(encoding="utf-8"))["features"]
+    order = [key for key in features if key in stats] + sorted(set(stats) - set(features))
+    path.unlink()
+    write_json({key: stats[key] for key in order}, path)
 
 
 def explain_invalid(dataset: LegacyDataset, error: InvalidDatasetError) -> InvalidDatasetError:

@@ -281,3 +281,16 @@ def test_h264_episodes_with_b_frames_decode_to_their_own_frames_after_the_conver
         got = np.stack([(converted[start + i]["observation.images.wrist"].permute(1, 2, 0).numpy() * 255).round()
                         .astype(np.uint8) for i in range(len(frames))])
         np.testing.assert_array_equal(got, frames, err_msg=f"episode {episode}")
+
+
+def test_the_same_folder_converted_in_two_processes_is_one_version(tmp_path, v21_source, flywheel_process):
+    """LeRobot's aggregation orders stats.json by string hashing, which differs between processes."""
+    store = tmp_path / "store"
+    ids = []
+    for seed in ("1", "2"):
+        done = flywheel_process("--store", str(store), "datasets", "add", "D_old", str(v21_source), "--json",
+                                env={"PYTHONHASHSEED": seed})
+        assert done.returncode == 0, done.stderr
+        ids.append(json.loads(done.stdout)["id"])
+    assert ids[0] == ids[1]
+    assert json.loads(done.stdout)["new_version"] is False
