@@ -3,7 +3,7 @@
     python benchmarks/bench_convert.py [--episodes 200] [--frames 60] [--image-size 96]
 
 Generates a v2.1 folder as LeRobot 0.3 wrote one (a parquet file and an mp4 per episode, two cameras;
-`tests/legacy_datasets.py`), cached in benchmarks/.cache. Then, in this process after imports, alternating
+`flywheel/sample_legacy.py`), cached in benchmarks/.cache. Then, in this process after imports, alternating
 three times: Flywheel's `add_dataset` of it (checking the layout, LeRobot's conversion into the staging area,
 validation, hashing, registration) and LeRobot's `convert_dataset(..., push_to_hub=False)` on a copy (the
 conversion alone; the copy is made before the clock starts). Prints each and the ratio.
@@ -13,17 +13,14 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 from bench_algebra import CACHE, folder_mb, timed
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
 
 def generate(*, episodes: int, frames: int, image_size: int) -> Path:
-    from legacy_datasets import write_v21_dataset
+    from flywheel.sample_legacy import write_v21_dataset
 
     from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 

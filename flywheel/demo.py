@@ -81,6 +81,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         restated = _statistics_tour(store, uni1, log=log)
         algebra = _algebra_tour(store, folders["D_orient"], log=log)
         imported = _import_tour(store, sources, log=log)
+        converted = _legacy_tour(store, folders["D_lstm"], sources, log=log)
         collected = _rig_tour(store, log=log)
         policy = _train_tour(store, config.policies_root, log=log)
         evaluated = _closed_loop_tour(store, config.policies_root, workspace / "eval", log=log)
@@ -100,6 +101,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
         "restated": restated,
         "derived": algebra,
         "imported": imported,
+        "converted": converted,
         "collected": collected,
         "policy": policy,
         "evaluated": evaluated,
@@ -173,6 +175,27 @@ def _import_tour(store: Store, scratch: Path, *, log: Log) -> str:
         f"{version.summary.frames} frames at {version.summary.fps:g} fps, features "
         f"{', '.join(k for k in version.summary.features if k.startswith('observation'))}")
     return str(version.key)
+
+
+def _legacy_tour(store: Store, recorded: Path, scratch: Path, *, log: Log) -> dict[str, Any]:
+    """`datasets add` of a LeRobot v2.1 folder (what LeRobot before 0.4 recorded): LeRobot's converter turns it
+    into v3.0 on the way in; `restat` then writes the quantiles v2.1 never kept."""
+    from flywheel.algebra.restat import restat_version
+    from flywheel.algebra.stats_check import quantiles_missing
+    from flywheel.sample_legacy import write_v21_dataset
+
+    with quiet_native_stderr():
+        legacy = write_v21_dataset(recorded, scratch / "D_old-v21")
+    version = add_dataset(store, "D_old", legacy, message="recorded with LeRobot 0.3", user="demo").version
+    files = sum(1 for path in legacy.rglob("*") if path.is_file())
+    log(f"\n== flywheel datasets add D_old {legacy.name}: a LeRobot v2.1 folder ({files} files, one data and one "
+        f"video file per episode) converted by LeRobot's converter into {version.key}: {version.summary.episodes} "
+        f"episodes, {version.summary.frames} frames, v3.0")
+    missing = quantiles_missing(store, version)
+    restated = restat_version(store, str(version.key), into="D_old", message="quantiles", user="demo").version
+    log(f"   its stats.json has no quantiles for {len(missing)} features (v2.1 kept none); flywheel restat wrote "
+        f"{restated.key} with the frames' own ({len(quantiles_missing(store, restated))} left without)")
+    return {"version": str(version.key), "without_quantiles": missing, "restated": str(restated.key)}
 
 
 def _rig_tour(store: Store, *, log: Log) -> str:

@@ -152,9 +152,9 @@ def image_sources(tmp_path_factory) -> tuple[Path, Path]:
 
 @pytest.fixture(scope="session")
 def v21_source(tmp_path_factory) -> Path:
-    """Three 12-frame episodes with two cameras in LeRobot v2.1's layout (see `legacy_datasets`), beside a README;
-    never modify it (copy it)."""
-    from legacy_datasets import write_v21_dataset
+    """Three 12-frame episodes with two cameras in LeRobot v2.1's layout (`flywheel.sample_legacy`), beside a
+    README; never modify it (copy it)."""
+    from flywheel.sample_legacy import write_v21_dataset
 
     folder = tmp_path_factory.mktemp("v21")
     with quiet_native_stderr():

@@ -18,6 +18,9 @@ def test_demo_runs_end_to_end_in_a_named_workspace(tmp_path, flywheel_process):
     assert restated["found"] and restated["found"][0].startswith("meta/stats.json: q01, ")
     assert (restated["restated"], restated["ok"]) == ("D_uni_restat@v1", True)
     assert summary["imported"] == "D_real@v1"
+    converted = summary["converted"]  # a LeRobot v2.1 folder, through LeRobot's converter, then restat
+    assert (converted["version"], converted["restated"]) == ("D_old@v1", "D_old@v2")
+    assert "observation.state" in converted["without_quantiles"]
     assert summary["policy"] == "lstm_copilot@v1"
     assert (tmp_path / "demo-ws" / "policies" / "lstm_copilot" / "v1" / "model.safetensors").is_file()
     assert (tmp_path / "demo-ws" / "datasets" / "D_uni" / "v2" / "meta" / "info.json").is_file()

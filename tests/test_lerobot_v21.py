@@ -7,11 +7,11 @@ import shutil
 
 import numpy as np
 import pytest
-from legacy_datasets import legacy_frames, write_lines
 
 from flywheel.algebra.restat import restat_version
 from flywheel.algebra.stats_check import quantiles_missing
 from flywheel.errors import InvalidDatasetError
+from flywheel.sample_legacy import legacy_frames, write_lines, write_v21_dataset
 from flywheel.store.add import add_dataset
 from flywheel.store.manifest import walk_files
 from flywheel.tables import read_parquet
@@ -233,8 +233,6 @@ def test_a_full_disk_during_the_conversion_names_the_store_and_stores_nothing(st
 
 
 def test_a_v21_folder_keeping_its_camera_as_images_in_the_data_files_converts(store, image_sources, tmp_path):
-    from legacy_datasets import write_v21_dataset
-
     legacy = write_v21_dataset(image_sources[0], tmp_path / "v21")
     assert not (legacy / "videos").exists()
     version = add_dataset(store, "D_images", legacy).version
@@ -247,8 +245,6 @@ def test_a_v21_folder_keeping_its_camera_as_images_in_the_data_files_converts(st
 
 def test_episodes_in_several_chunk_folders_keep_their_order(store, other_source, tmp_path):
     """Two episodes per chunk folder: the converter's sorted file order must stay the episodes' order."""
-    from legacy_datasets import write_v21_dataset
-
     legacy = write_v21_dataset(other_source, tmp_path / "v21", chunks_size=2)
     assert sorted(p.parent.name for p in legacy.glob("data/*/*.parquet")) == ["chunk-000", "chunk-000", "chunk-001"]
     version = add_dataset(store, "D_chunks", legacy).version
@@ -268,8 +264,6 @@ def test_episodes_in_several_chunk_folders_keep_their_order(store, other_source,
 def test_h264_episodes_with_b_frames_decode_to_their_own_frames_after_the_conversion(store, long_source, tmp_path):
     """x264 reorders frames (B-frames, a keyframe every 12): concatenated episodes must still start on time."""
     import av
-
-    from legacy_datasets import write_v21_dataset
 
     legacy = write_v21_dataset(long_source, tmp_path / "v21", vcodec="h264", gop=12)
     with av.open(str(next(legacy.glob("videos/*/*/*.mp4")))) as container:

@@ -1,4 +1,4 @@
-"""LeRobot v2.1 datasets for the tests, laid out as LeRobot 0.3 wrote them (LeRobot 0.4.4 writes only v3.0)."""
+"""LeRobot v2.1 datasets laid out as LeRobot 0.3 wrote them (0.4.4 writes only v3.0), for the demo, tests and benchmarks."""
 
 from __future__ import annotations
 
