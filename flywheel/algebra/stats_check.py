@@ -6,6 +6,7 @@ its episodes')."""
 
 from __future__ import annotations
 
+import json
 from typing import NamedTuple
 
 import numpy as np
@@ -79,10 +80,8 @@ def quantiles_off(store: Store, version: Version) -> list[str]:
 
 def quantiles_missing(store: Store, version: Version) -> list[str]:
     """The numeric features whose stats.json entry holds no quantiles at all (LeRobot v2.1 kept none, and its
-    conversion to v3.0 adds none), though LeRobot's quantile normalisation reads them."""
+    conversion to v3.0 adds none), though LeRobot's quantile normalisation reads them; said by `add`."""
     from flywheel.algebra.stats_audit import is_quantile
-
-    import json
 
     source = SourceVersion(store, version)
     try:

@@ -163,16 +163,18 @@ def std_note(version, mismatches, *, way_out: bool = True) -> str:
 
 def quantiles_note(version, features: list[str]) -> str:
     """The note on a version whose stats.json quantiles are not its frames' (`stats_check.quantiles_off`)."""
-    named = ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
-    return (f"note: its stats.json quantiles are not its frames' for {named} (LeRobot's aggregation averages its "
-            f"episodes'; normalising by quantiles reads them): {restat_hint(version)}")
+    return (f"note: its stats.json quantiles are not its frames' for {_some(features)} (LeRobot's aggregation "
+            f"averages its episodes'; normalising by quantiles reads them): {restat_hint(version)}")
 
 
 def missing_quantiles_note(version, features: list[str]) -> str:
     """The note on a version whose stats.json keeps no quantiles (`stats_check.quantiles_missing`)."""
-    named = ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
-    return (f"note: its stats.json has no quantiles for {named} (LeRobot v2.1 kept none; normalising by quantiles, "
-            f"as π0.5 does, reads them): {restat_hint(version)}")
+    return (f"note: its stats.json has no quantiles for {_some(features)} (LeRobot v2.1 kept none, nor do its "
+            f"conversions; normalising by quantiles, as π0.5 does, reads them): {restat_hint(version)}")
+
+
+def _some(features: list[str]) -> str:
+    return ", ".join(features[:3]) + (f" and {len(features) - 3} more" if len(features) > 3 else "")
 
 
 def restat_hint(version) -> str:
