@@ -389,8 +389,8 @@ def _video_duration(paths: _Paths, relative: str, spans, digests) -> float:
 class _SpanOwner:
     """Which episode's time span `[first, last)` of a video file holds a time: the first such span in episode
     order. Spans that follow one another (every file LeRobot or Flywheel writes) are searched by bisection: a
-    linear search per packet made checking a file of many short episodes quadratic (600 episodes of 30
-    frames: 0.66 s of 0.8 s)."""
+    linear search per packet made checking a file of many short episodes quadratic (in a profile of one file of
+    600 episodes of 30 frames, 0.66 s of the check's 1.2 s)."""
 
     def __init__(self, spans: list[tuple[int, float, float]]) -> None:
         self.spans = spans
