@@ -15,6 +15,7 @@ import contextlib
 import io
 import json
 import re
+import sys
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -260,9 +261,11 @@ def _private_temporaries(scratch: Path) -> Iterator[None]:
 
 @contextlib.contextmanager
 def _quiet(progress: bool) -> Iterator[None]:
-    """Keep libav's and SVT's notes off the terminal; the converter's progress bars stay on it when `progress`."""
+    """Keep libav's and SVT's notes off the terminal; the converter's progress bars stay on it when `progress`
+    and it is one (as Flywheel's own bars do)."""
     from flywheel.samples import quiet_native_stderr
 
+    shown = progress and sys.stderr.isatty()
     with quiet_native_stderr() as terminal:
-        with contextlib.redirect_stderr(terminal if progress else io.StringIO()):
+        with contextlib.redirect_stderr(terminal if shown else io.StringIO()):
             yield

@@ -285,6 +285,7 @@ def test_the_same_folder_converted_in_two_processes_is_one_version(tmp_path, v21
         done = flywheel_process("--store", str(store), "datasets", "add", "D_old", str(v21_source), "--json",
                                 env={"PYTHONHASHSEED": seed})
         assert done.returncode == 0, done.stderr
+        assert done.stderr == ""  # no converter's progress bars, HF datasets' or libav's lines off a terminal
         ids.append(json.loads(done.stdout)["id"])
     assert ids[0] == ids[1]
     assert json.loads(done.stdout)["new_version"] is False
