@@ -80,6 +80,9 @@ def check_legacy(root: Path) -> LegacyDataset:
                                       f"which {TASKS} does not list")
     video_keys = tuple(sorted(key for key, feature in info["features"].items()
                               if isinstance(feature, dict) and feature.get("dtype") == "video"))
+    if video_keys and not isinstance(info["video_path"], str):
+        raise InvalidDatasetError(f"{root / INFO}: field 'video_path' is {info['video_path']!r}, but video features "
+                                  "need its path template")
     data_files = [_legacy_path(root, info, "data_path", episode) for episode in range(total)]
     _check_files(root, "data", "*/*.parquet", data_files)
     for key in video_keys:
@@ -152,10 +155,6 @@ def _read_info(root: Path) -> dict[str, Any]:
         value = info[field]
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InvalidDatasetError(f"{path}: field {field!r} is {value!r}; expected a positive whole number")
-    has_video = any(isinstance(feature, dict) and feature.get("dtype") == "video" for feature in info["features"].values())
-    if has_video and not isinstance(info["video_path"], str):
-        raise InvalidDatasetError(f"{path}: field 'video_path' is {info['video_path']!r}, but video features need "
-                                  "its path template")
     return info
 
 

@@ -1,4 +1,5 @@
-"""LeRobot v2.1 datasets laid out as LeRobot 0.3 wrote them (0.4.4 writes only v3.0), for the demo, tests and benchmarks."""
+"""LeRobot v2.1 datasets laid out as LeRobot 0.3 wrote them (0.4.4 writes only v3.0): for the demo, the tests
+and the benchmarks."""
 
 from __future__ import annotations
 
@@ -55,27 +56,30 @@ def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000, vc
         if feature["dtype"] != "video":
             feature.pop("fps", None)  # v3.0's converter adds it
     info.update(codebase_version="v2.1", total_chunks=-(-len(episodes) // chunks_size),
-                total_videos=len(episodes) * len(video_keys), chunks_size=chunks_size, data_path=DATA_PATH, video_path=VIDEO_PATH if video_keys else None)
+                total_videos=len(episodes) * len(video_keys), chunks_size=chunks_size, data_path=DATA_PATH,
+                video_path=VIDEO_PATH if video_keys else None)
     (meta / "info.json").write_text(json.dumps(info, indent=4))
     return target
 
 
 def legacy_frames(root: Path, video_key: str, episode: int) -> np.ndarray:
     """The decoded frames (N, H, W, 3) of one episode's video in a v2.1 folder."""
-    import av
-
     chunks_size = json.loads((root / "meta/info.json").read_text())["chunks_size"]
-    path = root / VIDEO_PATH.format(episode_chunk=episode // chunks_size, video_key=video_key, episode_index=episode)
-    with av.open(str(path)) as container:
-        return np.stack([frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)])
+    return _frames(root / VIDEO_PATH.format(episode_chunk=episode // chunks_size, video_key=video_key,
+                                            episode_index=episode))
 
 
 def _decoded(root: Path, key: str) -> np.ndarray:
     videos = sorted(root.glob(f"videos/{key}/*/*.mp4"))
-    assert len(videos) == 1, f"the sample keeps {key} in one file, not {len(videos)}"
+    if len(videos) != 1:
+        raise ValueError(f"{root}: the sample must keep {key} in one file, not {len(videos)}")
+    return _frames(videos[0])
+
+
+def _frames(path: Path) -> np.ndarray:
     import av
 
-    with av.open(str(videos[0])) as container:
+    with av.open(str(path)) as container:
         return np.stack([frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)])
 
 

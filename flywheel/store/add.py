@@ -1,4 +1,4 @@
-"""`datasets add`: register an existing LeRobot v3.0 folder (or a v2.1 one, converted) as the next version of a dataset."""
+"""`datasets add`: register an existing LeRobot v3.0 folder (or a v2.1 one, converted) as a dataset's next version."""
 
 from __future__ import annotations
 
