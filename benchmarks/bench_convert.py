@@ -20,24 +20,18 @@ from bench_algebra import CACHE, folder_mb, timed
 
 
 def generate(*, episodes: int, frames: int, image_size: int) -> Path:
-    from flywheel.sample_legacy import write_v21_dataset
-
-    from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+    from flywheel.sample_legacy import create_v21_sample
+    from flywheel.samples import SampleSpec
 
     root = CACHE / f"v21_{episodes}x{frames}_{image_size}"
     if (root / "meta" / "info.json").exists():
         return root
     print(f"  generating {root.name}...", flush=True)
-    scratch = Path(tempfile.mkdtemp(prefix="flywheel-bench-v3-"))
-    try:
-        with quiet_native_stderr():
-            sample = create_sample_dataset(scratch / "v3", SampleSpec(
-                episodes=episodes, frames_per_episode=frames, image_size=image_size, cameras=("wrist", "scene"),
-                seed=0), repo_id="bench/v21")
-            write_v21_dataset(sample, root.with_name(root.name + ".partial"))
-        root.with_name(root.name + ".partial").rename(root)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    partial = root.with_name(root.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    create_v21_sample(partial, SampleSpec(episodes=episodes, frames_per_episode=frames, image_size=image_size,
+                                          cameras=("wrist", "scene"), seed=0), repo_id="bench/v21")
+    partial.rename(root)
     return root
 
 
@@ -65,7 +59,6 @@ def main() -> None:
             copy = scratch / "lerobot" / "bench" / "v21"
             shutil.copytree(legacy, copy)
             with Store.open(scratch / "store") as store, quiet_native_stderr():
-                store.progress = False
                 fly, _ = timed(add_dataset, store, "D_old", legacy)
                 lerobot, _ = timed(convert_dataset, "bench/v21", root=scratch / "lerobot", push_to_hub=False)
         print(f"  round {round_number}: flywheel add {fly:7.2f} s   lerobot convert_dataset {lerobot:7.2f} s   "

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
+
 DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
 
@@ -60,6 +62,15 @@ def write_v21_dataset(source: Path, target: Path, *, chunks_size: int = 1000, vc
                 video_path=VIDEO_PATH if video_keys else None)
     (meta / "info.json").write_text(json.dumps(info, indent=4))
     return target
+
+
+def create_v21_sample(target: Path, spec: SampleSpec, *, repo_id: str) -> Path:
+    """A sample dataset of `spec` (`create_sample_dataset`) written in v2.1's layout at `target`, its v3.0 form
+    made in a temporary folder and removed."""
+    with tempfile.TemporaryDirectory(prefix="flywheel-v21-sample-") as scratch:
+        with quiet_native_stderr():
+            sample = create_sample_dataset(Path(scratch) / "v3", spec, repo_id=repo_id)
+            return write_v21_dataset(sample, target)
 
 
 def legacy_frames(root: Path, video_key: str, episode: int) -> np.ndarray:

@@ -154,13 +154,10 @@ def image_sources(tmp_path_factory) -> tuple[Path, Path]:
 def v21_source(tmp_path_factory) -> Path:
     """Three 12-frame episodes with two cameras in LeRobot v2.1's layout (`flywheel.sample_legacy`), beside a
     README; never modify it (copy it)."""
-    from flywheel.sample_legacy import write_v21_dataset
+    from flywheel.sample_legacy import create_v21_sample
 
-    folder = tmp_path_factory.mktemp("v21")
-    with quiet_native_stderr():
-        sample = create_sample_dataset(folder / "v3", SampleSpec(episodes=3, frames_per_episode=12, seed=11,
-                                                                 cameras=("wrist", "scene")), repo_id="test/v21")
-        legacy = write_v21_dataset(sample, folder / "v21")
+    legacy = create_v21_sample(tmp_path_factory.mktemp("v21") / "v21", SampleSpec(
+        episodes=3, frames_per_episode=12, seed=11, cameras=("wrist", "scene")), repo_id="test/v21")
     (legacy / "README.md").write_text("recorded with LeRobot 0.3\n")
     return legacy
 
