@@ -273,7 +273,7 @@ def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, fo
            write: bool = True) -> IterationState:
     """The turn to run: this policy's unfinished recorded one (finished first), else a new one from the request.
     Without `write`, what it would be: nothing dropped, nothing recorded."""
-    pinned = registry.resolve(request.policy).label if "@" in request.policy else None
+    pinned = registry.resolve(request.policy).label if any(mark in request.policy for mark in "@~") else None
     unfinished = [s for s in map(IterationState.read, sorted(folder.glob("from-v*.json"))) if not s.finished]
     for recorded in unfinished:
         if request.restart:

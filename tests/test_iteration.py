@@ -152,8 +152,9 @@ def test_an_unfinished_turn_is_finished_first_and_only_with_its_settings(turn_wo
         turn(ws, "pi_uni", episodes=2)
     result = turn(ws, "pi_uni", episodes=None, takeover_after=None)  # what is not given agrees with the record
     assert result.resumed == ("collect", "merge") and result.done["train"]["policy"] == "pi_uni@v2"
-    with pytest.raises(ConflictError, match="it is done; add --restart"):
-        turn(ws, "pi_uni@v1", episodes=2)
+    for done in ("pi_uni@v1", "pi_uni~1"):  # the turn trained pi_uni@v2, so pi_uni~1 is where it started
+        with pytest.raises(ConflictError, match="it is done; add --restart"):
+            turn(ws, done, episodes=2)
 
 
 def test_a_turn_trains_with_the_set_values_of_its_policy_also_from_older_cards(turn_workspace):

@@ -24,7 +24,7 @@ from typing import Any
 from flywheel.atomic_files import sync_folder, sync_tree
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError
 from flywheel.store.manifest import FileEntry, hash_file, walk_files
-from flywheel.store.refs import parse_reference, sequence_number
+from flywheel.store.refs import Reference, count_back, parse_reference, sequence_number
 
 CARD = "card.json"
 WEIGHTS = "model.safetensors"
@@ -142,8 +142,11 @@ class PolicyRegistry:
             if self.retired(ref.name):
                 raise NotFoundError(f"no version of {ref.name} is left in {self.root} (every one was removed)")
             raise NotFoundError(f"no policy named {ref.name!r} in {self.root}; `flywheel policies list` shows them")
-        if ref.selector is None:
-            return versions[-1]
+        selected = versions[-1] if ref.selector is None else self._by_selector(ref, versions)
+        seq = count_back(ref, selected.seq, [version.seq for version in versions], listing="flywheel policies list")
+        return next(version for version in versions if version.seq == seq)
+
+    def _by_selector(self, ref: Reference, versions: list[PolicyVersion]) -> PolicyVersion:
         seq = sequence_number(ref.selector)
         for version in versions:
             if version.seq == seq:

@@ -2,21 +2,28 @@
 
 A month of collection is thirty daily datasets; `flywheel merge 'D_day*' --into D_month` names them
 without a list to keep up to date. A pattern stands for each matching name's latest version, or, with a
-selector (`D_day*@reviewed`), for that selector of each; matches come in name order.
+selector (`D_day*@reviewed`, `D_day*~1`), for that selector of each; matches come in name order.
 """
 
 from __future__ import annotations
 
 import fnmatch
 import glob
+import re
 from collections.abc import Sequence
 
 from flywheel.errors import UsageError
 from flywheel.store.store import Store
 
 
+def _split_name(reference: str) -> tuple[str, str]:
+    """The name part of a reference and what follows it (`@SELECTOR`, `~N`)."""
+    name = re.match(r"[^@~]*", reference).group(0)
+    return name, reference[len(name):]
+
+
 def is_pattern(reference: str) -> bool:
-    return glob.has_magic(reference.partition("@")[0])
+    return glob.has_magic(_split_name(reference)[0])
 
 
 def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str | None = None) -> list[str]:
@@ -29,12 +36,12 @@ def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str |
         if not is_pattern(reference):
             expanded.append(reference)
             continue
-        pattern, at, selector = reference.partition("@")
+        pattern, selection = _split_name(reference)
         matched = [name for name in names if fnmatch.fnmatchcase(name, pattern) and name != leave_out]
         if not matched:
             besides = f" besides {leave_out}" if leave_out and fnmatch.fnmatchcase(leave_out, pattern) else ""
             raise UsageError(f"{reference!r} matches no dataset name{besides}; the store has "
                              f"{', '.join(names) or 'no datasets'}")
-        expanded.extend(reference for reference in (f"{name}{at}{selector}" for name in matched)
+        expanded.extend(reference for reference in (f"{name}{selection}" for name in matched)
                         if reference not in expanded)
     return expanded

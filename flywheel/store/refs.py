@@ -1,27 +1,36 @@
-"""Dataset names, tags and references (`NAME`, `NAME@v3`, `NAME@<id prefix>`, `NAME@<tag>`)."""
+"""Dataset names, tags and references (`NAME`, `NAME@v3`, `NAME@<id prefix>`, `NAME@<tag>`, each with an
+optional `~N`: N versions before it)."""
 
 from __future__ import annotations
 
 import re
 from typing import NamedTuple
 
-from flywheel.errors import UsageError
+from flywheel.errors import NotFoundError, UsageError
 
 MAX_NAME_LENGTH = 100
 MIN_ID_PREFIX = 4
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
 _SEQUENCE = re.compile(r"v([0-9]+)")
 _HEX = re.compile(r"[0-9a-f]+")
+_BACK = re.compile(r"~([0-9]*)")
 
 
 class Reference(NamedTuple):
-    """A parsed reference; `selector` is None for the latest version."""
+    """A parsed reference; `selector` is None for the latest version, `back` counts versions before it (`~N`)."""
 
     name: str
     selector: str | None
+    back: int = 0
 
     def __str__(self) -> str:
-        return self.name if self.selector is None else f"{self.name}@{self.selector}"
+        base = self.name if self.selector is None else f"{self.name}@{self.selector}"
+        return f"{base}~{self.back}" if self.back else base
+
+    @property
+    def base(self) -> Reference:
+        """The reference `~N` counts back from."""
+        return Reference(self.name, self.selector)
 
 
 def validate_name(name: str, *, what: str = "dataset name") -> str:
@@ -51,15 +60,29 @@ def validate_tag(tag: str) -> str:
 
 
 def parse_reference(text: str, *, what: str = "dataset name") -> Reference:
-    """Parse `NAME[@SELECTOR]`; the selector is checked for syntax only."""
-    name, sep, selector = text.partition("@")
+    """Parse `NAME[@SELECTOR][~N]` (`~` alone is `~1`, as in git); the selector is checked for syntax only."""
+    base, tilde, count = text.partition("~")
+    if tilde and not _BACK.fullmatch(tilde + count):
+        raise UsageError(f"invalid reference {text!r}: '~' is followed by a number of versions back, e.g. D_uni~1")
+    back = (int(count) if count else 1) if tilde else 0
+    name, sep, selector = base.partition("@")
     validate_name(name, what=what)
     if not sep:
-        return Reference(name, None)
+        return Reference(name, None, back)
     if not selector:
         raise UsageError(f"empty version in reference {text!r}: use NAME@v3, NAME@<id prefix> or NAME@<tag>")
     validate_name(selector, what="version selector")
-    return Reference(name, None if selector == LATEST else selector)
+    return Reference(name, None if selector == LATEST else selector, back)
+
+
+def count_back(ref: Reference, selected_seq: int, sequences: list[int], *, listing: str) -> int:
+    """The sequence number `ref.back` versions before `selected_seq` among those that exist (`sequences`);
+    `listing` is the command that lists them, for the error."""
+    earlier = sorted(seq for seq in sequences if seq < selected_seq)
+    if ref.back > len(earlier):
+        held = f"{len(earlier)} version{'' if len(earlier) == 1 else 's'}"
+        raise NotFoundError(f"{ref}: {ref.name} has {held} before v{selected_seq}; see `{listing}`")
+    return earlier[-ref.back] if ref.back else selected_seq
 
 
 def sequence_number(selector: str) -> int | None:

@@ -10,7 +10,7 @@ from flywheel.errors import NotFoundError, UsageError
 from flywheel.store.catalog import Catalog, read_only_store
 from flywheel.store.layout import StoreLayout
 from flywheel.store.records import Version, VersionKey
-from flywheel.store.refs import Reference, looks_like_id_prefix, parse_reference, sequence_number
+from flywheel.store.refs import Reference, count_back, looks_like_id_prefix, parse_reference, sequence_number
 
 
 @dataclass
@@ -65,8 +65,17 @@ class Store:
         return self.layout.version_path(key)
 
     def resolve(self, text: str | Reference) -> Version:
-        """The version a reference names: `NAME`, `NAME@v3`, `NAME@<tag>` or `NAME@<id prefix>`."""
+        """The version a reference names: `NAME`, `NAME@v3`, `NAME@<tag>` or `NAME@<id prefix>`, then `~N`
+        counts back through NAME's versions as `datasets log` lists them (removed ones are not counted)."""
         ref = parse_reference(text) if isinstance(text, str) else text
+        selected = self._resolve_selector(ref.base)
+        if not ref.back:
+            return selected
+        seq = count_back(ref, selected.seq, [version.seq for version in self.catalog.versions(ref.name)],
+                         listing=f"flywheel datasets log {ref.name}")
+        return self.catalog.by_seq(ref.name, seq)
+
+    def _resolve_selector(self, ref: Reference) -> Version:
         latest = self.catalog.latest(ref.name)
         if latest is None:
             raise NotFoundError(f"no dataset named {ref.name!r} in {self.root}; `flywheel datasets list` shows the names")

@@ -167,7 +167,12 @@ def test_numbers_only_grow_whatever_is_trained_and_removed(steps, tmp_path_facto
                 used.append(made.seq)
             elif step < len(present):
                 remove_policy(store, registry, present[step].label)
-            assert [v.seq for v in registry.versions("p")] == sorted(set(used) - set(registry.retired("p")))
+            left = [v.seq for v in registry.versions("p")]
+            assert left == sorted(set(used) - set(registry.retired("p")))
+            if left:  # `p~N` is the version N before the newest among those left, as `policies list` shows them
+                assert [registry.resolve(f"p~{back}").seq for back in range(len(left))] == left[::-1]
+                with pytest.raises(NotFoundError, match=rf"p~{len(left)}: p has {len(left) - 1} versions? before"):
+                    registry.resolve(f"p~{len(left)}")
 
 
 def _tiny_policy(registry: PolicyRegistry, name: str, weights: bytes) -> str:

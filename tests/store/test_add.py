@@ -119,6 +119,10 @@ def test_tags_on_add_and_every_reference_form(store, sample_source, other_source
     assert store.resolve("D_uni@baseline").key == v1.key
     assert store.resolve(f"D_uni@{v2.id[:8]}").key == v2.key
     assert store.resolve(f"D_uni@{v1.id}").key == v1.key
+    assert store.resolve("D_uni~1").key == store.resolve("D_uni@latest~").key == v1.key
+    assert store.resolve(f"D_uni@{v2.id[:8]}~1").key == store.resolve("D_uni@baseline~0").key == v1.key
+    with pytest.raises(NotFoundError, match=r"^D_uni@baseline~1: D_uni has 0 versions before v1; see `flywheel datasets log D_uni`$"):
+        store.resolve("D_uni@baseline~1")
     with pytest.raises(NotFoundError, match="no version v9"):
         store.resolve("D_uni@v9")
     with pytest.raises(NotFoundError, match="no dataset named"):

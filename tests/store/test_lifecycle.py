@@ -92,6 +92,7 @@ def test_a_removed_versions_number_is_never_given_again(store, sample_source, ot
         store.resolve("D_uni@v2")
     again = add_dataset(store, "D_uni", other_source).version  # reports and cards that said D_uni@v2 meant that
     assert str(again.key) == "D_uni@v3" and again.id == removed.id
+    assert str(store.resolve("D_uni~1").key) == "D_uni@v1"  # ~ counts the versions `datasets log` lists
     assert store.catalog.retired("D_uni") == {2: removed.id}
 
 

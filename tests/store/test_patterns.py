@@ -27,7 +27,7 @@ name_text = st.text(alphabet="abD_01", min_size=1, max_size=6).filter(lambda n: 
 
 
 @given(names=st.sets(name_text, min_size=1, max_size=12), prefix=st.text(alphabet="abD_01", max_size=3),
-       selector=st.sampled_from(["", "@v1", "@reviewed"]))
+       selector=st.sampled_from(["", "@v1", "@reviewed", "~1", "@reviewed~2"]))
 def test_a_prefix_pattern_is_every_name_with_that_prefix_in_order(names, prefix, selector):
     store = _Names(names)
     matching = [name for name in sorted(names) if name.startswith(prefix)]
