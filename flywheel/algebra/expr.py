@@ -2,11 +2,14 @@
 
     expr  := term ('or' term)*          term := factor ('and' factor)*
     factor:= 'not' factor | compare     compare := sum [(== | != | < | <= | > | >=) sum
-                                                     | ['not'] 'in' '[' literal, ... ']']
+                                                     | ['not'] 'in' '[' literal, ... ']'
+                                                     | ['not'] 'like' 'pattern']
     sum := product (('+' | '-') product)*          product := unary (('*' | '/') unary)*
     unary := '-'* operand               operand := literal | FIELD | '(' expr ')'
     literal := number | 'string' | "string" | true | false | null | unknown
 
+`like` matches text against a shell-style pattern (`*`, `?`, `[...]`, case-sensitive, the whole text:
+`source_file like '*/2026-12-1?/*'`); anything but text does not match it.
 Arithmetic is over numbers only: with null, text or a boolean, or dividing by zero, it is null (and a
 comparison with null is false), as a missing field is.
 """
@@ -14,6 +17,7 @@ comparison with null is false), as a missing field is.
 from __future__ import annotations
 
 import difflib
+import fnmatch
 import operator
 import re
 from collections.abc import Callable, Collection, Mapping
@@ -31,7 +35,7 @@ _TOKEN = re.compile(
     )""",
     re.VERBOSE,
 )
-_KEYWORDS = {"and", "or", "not", "in", "true", "false", "null", "unknown"}
+_KEYWORDS = {"and", "or", "not", "in", "like", "true", "false", "null", "unknown"}
 _FIELD_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*")
 FIELD_NAME_RULE = ("letters, digits, _ and . (not starting with a digit, and none of "
                    f"{', '.join(sorted(_KEYWORDS))})")
@@ -91,6 +95,13 @@ class Member:
 
 
 @dataclass(frozen=True)
+class Like:
+    item: Node
+    pattern: str
+    negated: bool = False
+
+
+@dataclass(frozen=True)
 class Not:
     operand: Node
 
@@ -101,7 +112,7 @@ class Bool:
     operands: tuple[Node, ...]
 
 
-Node = Union[Literal, Field, Arith, Compare, Member, Not, Bool]
+Node = Union[Literal, Field, Arith, Compare, Member, Like, Not, Bool]
 
 
 def _tokens(text: str) -> list[tuple[str, Any, int]]:
@@ -204,14 +215,19 @@ class _Parser:
             op = self.take("op")
             return Compare(op, left, self.arithmetic())
         negated = False
-        if self.peek("keyword", "not") and self.at + 1 < len(self.tokens) and self.tokens[self.at + 1][1] == "in":
+        if self.peek("keyword", "not") and self.at + 1 < len(self.tokens) and self.tokens[self.at + 1][1] in ("in", "like"):
             self.at += 1
             negated = True
         if self.peek("keyword", "in"):
             self.at += 1
             return Member(left, self.options(), negated)
+        if self.peek("keyword", "like"):
+            self.at += 1
+            if not (self.peek("literal") and isinstance(self.tokens[self.at][1], str)):
+                raise self.fail("a quoted pattern after 'like', e.g. 'blob*'")
+            return Like(left, self.take("literal"), negated)
         if negated:
-            raise self.fail("'in'")
+            raise self.fail("'in' or 'like'")
         return left
 
     def arithmetic(self) -> Node:
@@ -296,7 +312,7 @@ def fields(node: Node) -> set[str]:
 def _children(node: Node) -> tuple[Node, ...]:
     if isinstance(node, (Compare, Arith)):
         return node.left, node.right
-    if isinstance(node, Member):
+    if isinstance(node, (Member, Like)):
         return (node.item,)
     if isinstance(node, Not):
         return (node.operand,)
@@ -339,6 +355,9 @@ def evaluate(node: Node, row: Mapping[str, Any]) -> Any:
     if isinstance(node, Member):
         value = evaluate(node.item, row)
         return any(_equal(value, option) for option in node.options) != node.negated
+    if isinstance(node, Like):
+        value = evaluate(node.item, row)
+        return (isinstance(value, str) and fnmatch.fnmatchcase(value, node.pattern)) != node.negated
     left, right = evaluate(node.left, row), evaluate(node.right, row)
     if isinstance(node, Arith):
         return _arithmetic(node.op, left, right)
@@ -392,6 +411,8 @@ def _compared(node: Node) -> list[tuple[str, Any]]:
         return pairs + _compared(node.left) + _compared(node.right)
     if isinstance(node, Member):
         return [(node.item.name, option) for option in node.options] if isinstance(node.item, Field) else []
+    if isinstance(node, Like):
+        return [(node.item.name, node.pattern)] if isinstance(node.item, Field) else []
     if isinstance(node, Not):
         return _compared(node.operand)
     if isinstance(node, Bool):

@@ -1,8 +1,10 @@
+import re
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flywheel.algebra.expr import (Arith, Bool, Compare, Field, Literal, Member, Not, compile_where, evaluate,
+from flywheel.algebra.expr import (Arith, Bool, Compare, Field, Like, Literal, Member, Not, compile_where, evaluate,
                                    is_field_name, parse)
 from flywheel.errors import UsageError
 
@@ -11,7 +13,7 @@ literals = st.one_of(st.booleans(), st.none(), st.integers(-1000, 1000),
                      st.text(alphabet="abcxyz _-", max_size=6))
 rows = st.fixed_dictionaries({
     "success": st.one_of(st.booleans(), st.none()), "length": st.integers(0, 100),
-    "object": st.sampled_from(["mug", "duck", "box", None]), "mode": st.sampled_from(["teleop", "policy"]),
+    "object": st.sampled_from(["mug", "duck", "box", "blob260", "b?x", None]), "mode": st.sampled_from(["teleop", "policy"]),
     "seed": st.integers(0, 5),
 })
 
@@ -35,6 +37,9 @@ def exprs():
         st.builds(lambda f, vs, neg: (f"{f} {'not in' if neg else 'in'} [{', '.join(map(render, vs))}]",
                                       Member(Field(f), tuple(vs), neg)),
                   st.sampled_from(FIELDS), st.lists(literals, min_size=1, max_size=3), st.booleans()),
+        st.builds(lambda f, pattern, neg: (f"{f} {'not like' if neg else 'like'} {render(pattern)}",
+                                           Like(Field(f), pattern, neg)),
+                  st.sampled_from(FIELDS), st.text(alphabet="bmoxu*?[]!'\\", max_size=5), st.booleans()),
     )
 
     def extend(children):
@@ -65,10 +70,37 @@ def reference(node, row):
     if isinstance(node, Member):
         found = any(reference(Compare("==", node.item, Literal(option)), row) for option in node.options)
         return found != node.negated
+    if isinstance(node, Like):
+        value = row.get(node.item.name)
+        return (isinstance(value, str) and _shell_pattern(node.pattern).fullmatch(value) is not None) != node.negated
     if isinstance(node, Not):
         return not reference(node.operand, row)
     results = [reference(child, row) for child in node.operands]
     return all(results) if node.op == "and" else any(results)
+
+
+def _shell_pattern(pattern: str) -> re.Pattern:
+    """A shell pattern as a regular expression, written here apart from fnmatch: * any text, ? one character,
+    [...] a set ([!...] its complement; no ranges: the patterns drawn hold no '-'), a '[' that no ']' closes
+    stands for itself."""
+    parts, at = [], 0
+    while at < len(pattern):
+        char = pattern[at]
+        first = at + 1 + (pattern[at + 1:at + 2] == "!")  # a ']' first in the set is a member, not its end
+        close = pattern.find("]", first + (pattern[first:first + 1] == "]"))
+        if char == "*":
+            parts.append(".*")
+        elif char == "?":
+            parts.append(".")
+        elif char == "[" and close != -1:
+            inner = pattern[at + 1:close]
+            negate = inner.startswith("!")
+            parts.append("[" + ("^" if negate else "") + re.escape(inner[negate:]) + "]")
+            at = close
+        else:
+            parts.append(re.escape(char))
+        at += 1
+    return re.compile("".join(parts), re.DOTALL)
 
 
 @given(pair=exprs())
@@ -84,7 +116,8 @@ def test_evaluation_matches_an_independent_evaluator(pair, row):
 
 
 @pytest.mark.parametrize("text", ["", "success ==", "length > > 3", "(success", "object in mug", "foo(1)",
-                                  "length = = 2", "__import__('os')", "length > 3 extra", "a not 3"])
+                                  "length = = 2", "__import__('os')", "length > 3 extra", "a not 3",
+                                  "object like", "object like 3", "object like mug", "object not like", "like 'a'"])
 def test_malformed_expressions_are_refused_with_a_position(text):
     with pytest.raises(UsageError) as caught:
         compile_where(text, FIELDS + ["a", "foo"])
@@ -126,6 +159,7 @@ def test_an_unknown_name_gets_the_hint_it_most_likely_needs(text, hint):
     ("not (1.5 == mode)", "mode is text (quote it), never 1.5"),
     ("seed >= 2 and object == true", "object is text (quote it), never true"),
     ("length == false", "length is a number, never false"),
+    ("seed like '1*'", "seed is a number, never '1*'"),
 ])
 def test_a_literal_a_standard_field_never_holds_is_refused(text, message):
     kinds = {"success": "boolean", "length": "number", "seed": "number", "mode": "text", "object": "text"}
@@ -140,6 +174,16 @@ def test_literals_of_the_fields_kind_or_null_pass_the_kind_check():
                          kinds)
     assert keep({"success": None}) and keep({"length": 3, "mode": "teleop", "seed": 4})
     assert not keep({"success": True, "length": 3, "mode": "teleop", "seed": 2})
+
+
+def test_like_matches_the_whole_text_and_nothing_else():
+    matches = compile_where("object like 'blob*' and source_file not like '*/2026-12-1?/*'", FIELDS + ["source_file"])
+    assert matches({"object": "blob260", "source_file": "/data/2026-12-20/run.mcap"})
+    assert not matches({"object": "blob260", "source_file": "/data/2026-12-14/run.mcap"})
+    assert not matches({"object": "a_blob", "source_file": "x"})  # the whole text, not a part of it
+    assert not matches({"object": "Blob1", "source_file": "x"})  # case counts, as in the listing
+    assert not compile_where("seed like '1*'", FIELDS)({"seed": 12})  # a number is not text
+    assert compile_where("object not like '*'", FIELDS)({})  # a missing field matches no pattern
 
 
 def test_true_is_not_one_and_missing_fields_are_null():
