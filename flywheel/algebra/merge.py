@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from flywheel.algebra.compat import check_compatible
+from flywheel.algebra.compat import check_compatible, incompatibility
 from flywheel.algebra.derive import derive_version, matching
 from flywheel.algebra.select import ProjectedVersion
 from flywheel.algebra.source import SourceVersion
@@ -44,12 +44,10 @@ def merge_versions(
                          f" (it got {', '.join(references) or 'none'})")
     sources = [SourceVersion(store, store.resolve(reference)) for reference in references]
     views, dropped = _shared_views(sources) if shared_features else (sources, {})
-    try:
-        check_compatible(views)
-    except ConflictError as error:
-        if shared_features or not _combine_on_shared(sources):
-            raise
-        raise ConflictError(f"{error} (--shared-features merges only the features every input has)") from None
+    found = incompatibility(views)
+    if found and not shared_features and _combine_on_shared(sources):
+        raise ConflictError(f"{found[0]}; --shared-features merges only the features every input has")
+    check_compatible(views)
     view_of = {id(source): view for source, view in zip(sources, views)}
     seen: dict[str, tuple[str, int]] = {}
     picks, skipped = [], []

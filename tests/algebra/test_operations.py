@@ -145,7 +145,9 @@ def test_merge_refuses_incompatible_inputs_naming_the_difference(algebra_store, 
     add_dataset(algebra_store, "D_48", bigger)
     with pytest.raises(ConflictError, match="fps 30 vs 15"):
         merge_versions(algebra_store, ["D_a", "D_15"], into="D_bad")
-    with pytest.raises(ConflictError, match="shape"):
+    with pytest.raises(ConflictError, match=r"feature 'observation.images.wrist' has shape \(32, 32, 3\) vs \(48, 48, 3\); "
+                                            r"leave it out first \(`flywheel select D_48@v1 --drop "
+                                            r"observation.images.wrist --into NAME`\)$"):
         merge_versions(algebra_store, ["D_a", "D_48"], into="D_bad")
     assert "D_bad" not in algebra_store.catalog.names()
 

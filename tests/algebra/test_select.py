@@ -132,8 +132,8 @@ def test_merging_on_shared_features_is_selecting_them_then_merging(algebra_store
     store = algebra_store
     small = ["observation.state", "action", CAMERA]
     select_features(store, "D_a", keep=small, into="D_a_small")
-    with pytest.raises(ConflictError, match=r"is missing from D_a_small@v1 \(--shared-features merges only the "
-                                            r"features every input has\)$"):
+    with pytest.raises(ConflictError, match=r"is missing from D_a_small@v1; --shared-features merges only the "
+                                            r"features every input has$"):
         merge_versions(store, ["D_b", "D_a_small"], into="D_mixed")
     merged = merge_versions(store, ["D_b", "D_a_small"], into="D_mixed", shared_features=True)
     version = merged.commit.version
@@ -172,9 +172,10 @@ def test_shared_features_do_not_hide_other_differences(algebra_store, cli):
     store = algebra_store
     resample_version(store, "D_b", fps=15, into="D_b_15")
     select_features(store, "D_b_15", drop=[CAMERA], into="D_b_15_blind")
-    with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):  # no hint: leaving features out would not help
+    resampling = r"fps 30 vs 15; resample D_a@v1 to 15 fps first \(`flywheel resample D_a@v1 --fps 15 --into NAME`\)$"
+    with pytest.raises(ConflictError, match=resampling):  # not --shared-features: leaving features out would not help
         merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x")
-    with pytest.raises(ConflictError, match=r"fps 30 vs 15$"):
+    with pytest.raises(ConflictError, match=resampling):
         merge_versions(store, ["D_a", "D_b_15_blind"], into="D_x", shared_features=True)
     select_features(store, "D_a", keep=["observation.state"], into="D_a_state")
     select_features(store, "D_b", keep=["action"], into="D_b_action")
