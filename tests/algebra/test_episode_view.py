@@ -18,7 +18,6 @@ from flywheel.algebra.episode_view import (
     sampled_frame_indices,
     true_spans,
 )
-from flywheel.algebra.episodes import set_metadata
 from flywheel.algebra.merge import merge_versions
 from flywheel.errors import UsageError
 
