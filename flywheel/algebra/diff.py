@@ -1,9 +1,10 @@
-"""`flywheel diff`: what changed between two versions — episodes (by content hash), schema, statistics."""
+"""`flywheel diff`: what changed between two versions — episodes (by content hash), their metadata and tasks,
+schema, statistics."""
 
 from __future__ import annotations
 
 import json
-from collections import Counter
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -11,10 +12,22 @@ import numpy as np
 
 from flywheel.algebra.compat import VIDEO_PROPERTIES, value_names
 from flywheel.algebra.source import SourceVersion
-from flywheel.store.records import Version
+from flywheel.store.records import EpisodeRecord, Version
 from flywheel.store.store import Store
 
 COMPARED_STATS = ("mean", "std", "min", "max")
+
+
+@dataclass(frozen=True)
+class EpisodeChange:
+    """An episode both versions hold (the same frames) whose metadata or tasks differ."""
+
+    left: int  # its index in the left version
+    right: int  # and in the right one
+    fields: dict[str, list[Any]]  # field -> [left value, right value]; a field one side lacks is null there
+
+    def to_json(self) -> dict[str, Any]:
+        return {"left_episode": self.left, "right_episode": self.right, "fields": self.fields}
 
 
 @dataclass
@@ -24,12 +37,14 @@ class DiffReport:
     added: list[int] = field(default_factory=list)  # episode indices in `right`
     removed: list[int] = field(default_factory=list)  # episode indices in `left`
     common: int = 0
+    changed: list[EpisodeChange] = field(default_factory=list)  # common episodes with other metadata or tasks
     schema: list[str] = field(default_factory=list)
     stats: dict[str, dict[str, Any]] = field(default_factory=dict)  # feature -> stat -> right - left
 
     def to_json(self) -> dict[str, Any]:
         return {"left": self.left, "right": self.right, "added": self.added, "removed": self.removed,
-                "common": self.common, "schema": self.schema, "stats": self.stats}
+                "common": self.common, "changed": [change.to_json() for change in self.changed],
+                "schema": self.schema, "stats": self.stats}
 
 
 def diff_versions(store: Store, left_ref: str, right_ref: str) -> DiffReport:
@@ -42,23 +57,34 @@ def diff_versions(store: Store, left_ref: str, right_ref: str) -> DiffReport:
 
 
 def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> None:
-    left_counts = Counter(r.content_hash for r in left.records.values())
-    right_counts = Counter(r.content_hash for r in right.records.values())
-    budget = left_counts.copy()
-    for index in sorted(right.records):
-        digest = right.records[index].content_hash
-        if budget[digest] > 0:
-            budget[digest] -= 1
-            report.common += 1
-        else:
-            report.added.append(index)
-    budget = right_counts.copy()
+    """Pair episodes by content hash (the n-th copy on the left with the n-th on the right); the rest were
+    added or removed, and a pair whose metadata or tasks differ changed."""
+    unpaired: dict[str, deque[int]] = defaultdict(deque)
     for index in sorted(left.records):
-        digest = left.records[index].content_hash
-        if budget[digest] > 0:
-            budget[digest] -= 1
-        else:
-            report.removed.append(index)
+        unpaired[left.records[index].content_hash].append(index)
+    for index in sorted(right.records):
+        waiting = unpaired[right.records[index].content_hash]
+        if not waiting:
+            report.added.append(index)
+            continue
+        report.common += 1
+        fields = _changed_fields(left.records[waiting[0]], right.records[index])
+        if fields:
+            report.changed.append(EpisodeChange(waiting[0], index, fields))
+        waiting.popleft()
+    report.removed = sorted(index for waiting in unpaired.values() for index in waiting)
+
+
+def _changed_fields(before: EpisodeRecord, after: EpisodeRecord) -> dict[str, list[Any]]:
+    def spelled(value: Any) -> str:  # as stored: true is not 1, as in --where
+        return json.dumps(value, sort_keys=True)
+
+    fields = {key: [before.metadata.get(key), after.metadata.get(key)]
+              for key in sorted(set(before.metadata) | set(after.metadata))
+              if spelled(before.metadata.get(key)) != spelled(after.metadata.get(key))}
+    if before.tasks != after.tasks:
+        fields["tasks"] = [list(before.tasks), list(after.tasks)]
+    return fields
 
 
 class SchemaChange(NamedTuple):
@@ -143,3 +169,26 @@ def describe_change(stat: str, change: dict[str, Any]) -> str:
     where = f" of {change['element']}" if change["element"] else ""
     line = f"{stat}{where} {change['left']:.4g} -> {change['right']:.4g}"
     return line + (f" ({change['in_left_std']:+.2g} std)" if "in_left_std" in change else "")
+
+
+SHOWN_CHANGES = 10
+
+
+def describe_episode_changes(changes: list[EpisodeChange]) -> list[str]:
+    """For people: how many common episodes changed which fields, then the first few changes one per line."""
+    if not changes:
+        return []
+    counts: dict[str, int] = defaultdict(int)
+    for change in changes:
+        for name in change.fields:
+            counts[name] += 1
+    lines = [f"metadata changed in {len(changes)} episode{'s' if len(changes) != 1 else ''}: "
+             + ", ".join(f"{name} ({count})" for name, count in sorted(counts.items()))]
+    for change in changes[:SHOWN_CHANGES]:
+        moved = "" if change.left == change.right else f" (episode {change.left} before)"
+        edits = "; ".join(f"{name} {json.dumps(before)} -> {json.dumps(after)}"
+                          for name, (before, after) in change.fields.items())
+        lines.append(f"  episode {change.right}{moved}: {edits}")
+    if len(changes) > SHOWN_CHANGES:
+        lines.append(f"  ... and {len(changes) - SHOWN_CHANGES} more (`--json` lists every one)")
+    return lines

@@ -200,6 +200,20 @@ class OperationChains(RuleBasedStateMachine):
         assert report.common == sum(common.values())
         assert len(report.added) == len(b.episodes) - report.common
         assert len(report.removed) == len(a.episodes) - report.common
+        # the n-th copy of an episode on the left pairs with the n-th on the right; their metadata decides the rest
+        waiting = {}
+        for index, episode in enumerate(a.episodes):
+            waiting.setdefault(episode.content_hash, []).append(index)
+        changed = []
+        for index, episode in enumerate(b.episodes):
+            if waiting.get(episode.content_hash):
+                before, after = _comparable(a.episodes[waiting[episode.content_hash].pop(0)].metadata), \
+                    _comparable(episode.metadata)
+                names = sorted(k for k in set(before) | set(after) if before.get(k, None) != after.get(k, None)
+                               or type(before.get(k)) is not type(after.get(k)))
+                if names:
+                    changed.append((index, names))
+        assert [(change.right, sorted(change.fields)) for change in report.changed] == changed, f"{left} -> {right}"
         removed = {f"feature {name} removed" for name in a.features - b.features}
         added = {change for change in report.schema if change.startswith("feature ") and " added " in change}
         assert {c for c in report.schema if c.endswith(" removed")} == removed

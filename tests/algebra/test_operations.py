@@ -399,6 +399,27 @@ def test_diff_reports_episodes_schema_and_stats(algebra_store):
     assert all(same[stat]["max_abs_delta"] == 0.0 for stat in ("mean", "std", "min", "max"))
 
 
+def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli):
+    from flywheel.algebra.diff import EpisodeChange
+
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "reviewer": "ana"})
+    set_metadata(store, "D_b", episodes=[2], values={"success": False})
+    report = diff_versions(store, "D_b@v1", "D_b")
+    assert (report.common, report.added, report.removed) == (3, [], [])
+    assert report.changed == [EpisodeChange(0, 0, {"reviewer": [None, "ana"], "success": [None, True]}),
+                              EpisodeChange(2, 2, {"reviewer": [None, "ana"], "success": [None, False]})]
+    assert diff_versions(store, "D_b@v2", "D_b").changed == [EpisodeChange(2, 2, {"success": [True, False]})]
+    # a merge moves episodes and keeps their metadata: nothing changed, the pairs follow the content
+    merged = merge_versions(store, ["D_a", "D_b"], into="D_ab")
+    assert merged.commit.version.summary.episodes == 5 and diff_versions(store, "D_b", "D_ab").changed == []
+    assert diff_versions(store, "D_b@v1", "D_ab").changed[1] == EpisodeChange(
+        2, 4, {"reviewer": [None, "ana"], "success": [None, False]})
+    code, out, _ = cli("--store", str(store.root), "diff", "D_b@v1", "D_ab")
+    assert code == 0 and "metadata changed in 2 episodes: reviewer (2), success (2)" in out
+    assert '    episode 4 (episode 2 before): reviewer null -> "ana"; success null -> false' in out
+
+
 def test_episodes_are_listed_with_chosen_fields_and_counted_by_a_field(algebra_store):
     from flywheel.algebra.episodes import EpisodeGroup, group_episodes
 

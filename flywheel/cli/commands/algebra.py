@@ -86,7 +86,8 @@ def register(subparsers, common) -> None:
     restat.add_argument("--into", required=True, metavar="NAME")
     _message(restat)
 
-    diff = command("diff", "episodes added and removed (by content), schema changes, statistics deltas",
+    diff = command("diff", "episodes added and removed (by content), their metadata changes, schema changes, "
+                   "statistics deltas",
                    "flywheel diff D_uni@v1 D_uni@v2 --json", run_diff)
     diff.add_argument("left", metavar="REF")
     diff.add_argument("right", metavar="REF")
@@ -212,7 +213,7 @@ def run_resample(ctx: Context) -> int:
 
 
 def run_diff(ctx: Context) -> int:
-    from flywheel.algebra.diff import COMPARED_STATS, describe_change, diff_versions
+    from flywheel.algebra.diff import COMPARED_STATS, describe_change, describe_episode_changes, diff_versions
 
     report = diff_versions(ctx.store, ctx.args.left, ctx.args.right)
 
@@ -223,6 +224,8 @@ def run_diff(ctx: Context) -> int:
             print(f"  added (episodes of {report.right}): {', '.join(map(str, report.added))}")
         if report.removed:
             print(f"  removed (episodes of {report.left}): {', '.join(map(str, report.removed))}")
+        for line in describe_episode_changes(report.changed):
+            print(f"  {line}")
         for change in report.schema:
             print(f"  schema: {change}")
         unchanged = []
