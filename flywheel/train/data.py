@@ -34,12 +34,21 @@ class Episodes:
         return len(next(iter(self.features.values())))
 
 
+# where a feature a recipe needs comes from, for the datasets that lack it
+FEATURE_ORIGINS = {
+    "observation.tactile.grid": "the rig records it unless `collect --no-grid`; an import maps it from the sensor's topic",
+    "action": "the rig records it; an import maps it from the command topic, as `flywheel import --example-mapping` shows",
+}
+
+
 def check_features(version: Version, features: Sequence[str]) -> None:
     """That `version` holds every feature a recipe needs; the error names the first one missing."""
     missing = [f for f in features if f not in version.summary.features]
     if missing:
+        origin = f" ({FEATURE_ORIGINS[missing[0]]})" if missing[0] in FEATURE_ORIGINS else ""
         raise UsageError(f"{version.key} has no feature {missing[0]!r} (it has "
-                         f"{', '.join(sorted(version.summary.features))}); this recipe needs {', '.join(features)}")
+                         f"{', '.join(sorted(version.summary.features))}); this recipe needs {', '.join(features)}"
+                         f"{origin}")
 
 
 def load_episodes(store: Store, version: Version, features: Sequence[str]) -> Episodes:

@@ -100,7 +100,8 @@ def test_data_references_that_differ_in_other_features_are_unioned_on_those_they
 def test_recipes_refuse_missing_features_and_unknown_names(store, tmp_path, sample_source):
     add_dataset(store, "D_short", sample_source)
     registry = PolicyRegistry(tmp_path / "p")
-    with pytest.raises(UsageError, match="no feature 'observation.tactile.grid'"):
+    with pytest.raises(UsageError, match=r"no feature 'observation.tactile.grid'.*\(the rig records it unless "
+                                         r"`collect --no-grid`"):
         train(store, registry, "cae", ["D_short"], into="x")
     with pytest.raises(UsageError, match="no feature 'observation.tactile.grid'"):
         train(store, registry, "cae", ["D_short", "D_short"], into="x")
@@ -133,7 +134,8 @@ def test_a_vla_recipe_names_the_feature_a_dataset_lacks(store, tmp_path):
     dataset.save_episode()
     dataset.finalize()
     add_dataset(store, "D_noaction", tmp_path / "noaction")
-    with pytest.raises(UsageError, match=r"^D_noaction@v1 has no feature 'action' \(it has .*observation.state"):
+    with pytest.raises(UsageError, match=r"^D_noaction@v1 has no feature 'action' \(it has .*observation.state.*"
+                                         r"\(the rig records it; an import maps it from the command topic"):
         train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["D_noaction"], into="x",
               settings=TrainSettings(steps=1))
 
