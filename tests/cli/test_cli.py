@@ -64,7 +64,8 @@ def test_human_output_of_list_and_log(cli, workspace, sample_source):
     cli("datasets", "add", "D_hand", str(sample_source), "-m", "hello")
     code, out, _ = cli("datasets", "list")
     assert out.splitlines()[0].split()[:3] == ["NAME", "LATEST", "VERSIONS"] and "D_hand" in out
-    assert "hello" in cli("datasets", "log", "D_hand")[1]
+    logged = cli("datasets", "log", "D_hand")[1].splitlines()
+    assert logged[0].endswith("  add · 2 episodes, 20 frames") and logged[1] == "    hello"
 
 
 @pytest.mark.parametrize(

@@ -251,8 +251,10 @@ def run_log(ctx: Context) -> int:
         for v in versions:
             tags = f"  ({', '.join(v.tags)})" if v.tags else ""
             parents = ", ".join(str(p.key) for p in v.parents)
+            episodes = v.summary.episodes
             print(f"{v.key.label}  {v.id[:SHORT_ID]}  {v.lineage.created}  {v.lineage.user}  "
-                  f"{v.lineage.operation}{tags}")
+                  f"{v.lineage.operation} · {episodes} episode{'s' if episodes != 1 else ''}, "
+                  f"{v.summary.frames} frames{tags}")
             if parents:
                 print(f"    parents: {parents}")
             if v.lineage.message:
