@@ -1,4 +1,5 @@
-"""`flywheel episodes`: list a version's episodes, and derive a version with edited episode metadata."""
+"""`flywheel episodes`: list the episodes of versions (one, several, or every dataset a name pattern matches), and
+derive a version with edited episode metadata."""
 
 from __future__ import annotations
 
@@ -32,25 +33,52 @@ class EpisodeGroup(NamedTuple):
     unlabelled: int
 
 
-def list_episodes(store: Store, reference: str, *, where: str | None = None,
-                  fields: Sequence[str] | None = None) -> list[EpisodeRecord]:
-    """The episodes `where` keeps; with `fields`, their metadata cut to those fields (built-in ones stay)."""
-    source = SourceVersion(store, store.resolve(reference))
+class FoundEpisode(NamedTuple):
+    """An episode and the version holding it."""
+
+    version: str  # NAME@vN
+    record: EpisodeRecord
+
+
+def listed_sources(store: Store, references: Sequence[str]) -> list[SourceVersion]:
+    """The versions the references name, name patterns expanded (`D_day*`), each version once, in order."""
+    from flywheel.store.patterns import expand_patterns
+
+    if isinstance(references, str) or not references:
+        raise TypeError("references is a non-empty sequence of reference strings")
+    versions = {}
+    for reference in expand_patterns(store, references):
+        version = store.resolve(reference)
+        versions.setdefault(version.key, version)
+    return [SourceVersion(store, version) for version in versions.values()]
+
+
+def find_episodes(store: Store, references: Sequence[str], *, where: str | None = None,
+                  fields: Sequence[str] | None = None) -> list[FoundEpisode]:
+    """The episodes of these versions that `where` keeps (over the fields any of them has); with `fields`, their
+    metadata cut to those fields (built-in ones stay)."""
+    sources = listed_sources(store, references)
     if fields is not None:
-        _check_known(fields, known_fields([source]), option="--fields")
-    kept = [record for _, record in matching([source], where)]
+        _check_known(fields, known_fields(sources), option="--fields")
+    kept = [FoundEpisode(str(source.version.key), record) for source, record in matching(sources, where)]
     if fields is None:
         return kept
-    return [dataclasses.replace(record, metadata={key: record.metadata.get(key) for key in fields
-                                                  if key not in BUILTIN_EPISODE_FIELDS}) for record in kept]
+    return [found._replace(record=dataclasses.replace(found.record, metadata={
+        key: found.record.metadata.get(key) for key in fields if key not in BUILTIN_EPISODE_FIELDS})) for found in kept]
 
 
-def group_episodes(store: Store, reference: str, *, by: str, where: str | None = None) -> list[EpisodeGroup]:
-    """The episodes `where` keeps, counted by their value of `by`: the most frequent value first."""
-    source = SourceVersion(store, store.resolve(reference))
-    _check_known([by], known_fields([source]), option="--by")
+def list_episodes(store: Store, reference: str, *, where: str | None = None,
+                  fields: Sequence[str] | None = None) -> list[EpisodeRecord]:
+    """The episodes of one version that `where` keeps (`find_episodes` of that version alone)."""
+    return [found.record for found in find_episodes(store, [reference], where=where, fields=fields)]
+
+
+def group_episodes(store: Store, references: Sequence[str], *, by: str, where: str | None = None) -> list[EpisodeGroup]:
+    """The episodes of these versions that `where` keeps, counted by their value of `by`: the most frequent first."""
+    sources = listed_sources(store, references)
+    _check_known([by], known_fields(sources), option="--by")
     groups: dict[str, tuple[Any, list[EpisodeRecord]]] = {}
-    for _, record in matching([source], where):
+    for _, record in matching(sources, where):
         value = record.fields().get(by)
         groups.setdefault(json.dumps(value, sort_keys=True), (value, []))[1].append(record)
     counted = [EpisodeGroup(value, len(records), sum(r.length for r in records),

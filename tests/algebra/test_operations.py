@@ -2,6 +2,7 @@
 
 import json
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -420,23 +421,49 @@ def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli)
     assert '    episode 4 (episode 2 before): reviewer null -> "ana"; success null -> false' in out
 
 
+def test_episodes_of_several_versions_and_name_patterns_are_listed_together(algebra_store, cli):
+    from flywheel.algebra.episodes import EpisodeGroup, FoundEpisode, find_episodes, group_episodes
+
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[1], values={"object": "mug", "reviewer": "ana"})
+    found = find_episodes(store, ["D_*"], where="reviewer == 'ana' or episode_index == 0", fields=["reviewer"])
+    assert found == [FoundEpisode("D_a@v1", replace(list_episodes(store, "D_a")[0], metadata={"reviewer": None})),
+                     FoundEpisode("D_b@v2", replace(list_episodes(store, "D_b")[0], metadata={"reviewer": None})),
+                     FoundEpisode("D_b@v2", replace(list_episodes(store, "D_b")[1], metadata={"reviewer": "ana"}))]
+    # a version named twice is listed once; another version of the same name is another version
+    assert [(f.version, f.record.index) for f in find_episodes(store, ["D_b", "D_b@v2", "D_b~1"], where="object")] \
+        == [("D_b@v2", 1)]
+    assert [f.version for f in find_episodes(store, ["D_b", "D_b@v2", "D_b~1"])] == ["D_b@v2"] * 3 + ["D_b@v1"] * 3
+    assert group_episodes(store, ["D_*"], by="object") == [EpisodeGroup(None, 4, 36, 0, 0, 4),
+                                                          EpisodeGroup("mug", 1, 8, 0, 0, 1)]
+    with pytest.raises(UsageError, match=r"'E_\*' matches no dataset name; the store has D_a, D_b"):
+        find_episodes(store, ["E_*"])
+    code, out, _ = cli("--store", str(store.root), "episodes", "D_*", "--fields", "object")
+    assert code == 0 and out.splitlines()[0].split() == ["VERSION", "EPISODE", "OBJECT"]
+    assert out.splitlines()[4].split() == ["D_b@v2", "1", "mug"] and len(out.splitlines()) == 6
+    code, out, _ = cli("--store", str(store.root), "episodes", "D_a", "D_b", "--where", "object == 'cup'")
+    assert code == 0 and out.strip() == "no episode of D_a@v1, D_b@v2 matches --where \"object == 'cup'\""
+    code, out, _ = cli("--store", str(store.root), "episodes", "D_a", "--json")
+    assert [row["version"] for row in json.loads(out)] == ["D_a@v1", "D_a@v1"]
+
+
 def test_episodes_are_listed_with_chosen_fields_and_counted_by_a_field(algebra_store):
     from flywheel.algebra.episodes import EpisodeGroup, group_episodes
 
     store = algebra_store
     set_metadata(store, "D_b", episodes=[0, 1], values={"object": "mug", "success": True})
     set_metadata(store, "D_b", episodes=[2], values={"object": "cup", "success": False, "reviewer": "ana"})
-    assert group_episodes(store, "D_b", by="object") == [EpisodeGroup("mug", 2, 16, 2, 0, 0),
+    assert group_episodes(store, ["D_b"], by="object") == [EpisodeGroup("mug", 2, 16, 2, 0, 0),
                                                          EpisodeGroup("cup", 1, 8, 0, 1, 0)]
-    assert group_episodes(store, "D_b@v1", by="success") == [EpisodeGroup(None, 3, 24, 0, 0, 3)]
-    assert group_episodes(store, "D_b", by="reviewer", where="object == 'mug'") == [EpisodeGroup(None, 2, 16, 2, 0, 0)]
-    assert group_episodes(store, "D_b", by="length") == [EpisodeGroup(8, 3, 24, 2, 1, 0)]
+    assert group_episodes(store, ["D_b@v1"], by="success") == [EpisodeGroup(None, 3, 24, 0, 0, 3)]
+    assert group_episodes(store, ["D_b"], by="reviewer", where="object == 'mug'") == [EpisodeGroup(None, 2, 16, 2, 0, 0)]
+    assert group_episodes(store, ["D_b"], by="length") == [EpisodeGroup(8, 3, 24, 2, 1, 0)]
     chosen = list_episodes(store, "D_b", fields=["object", "length"], where="success")
     assert [(e.index, e.length, e.metadata) for e in chosen] == [(0, 8, {"object": "mug"}), (1, 8, {"object": "mug"})]
     with pytest.raises(UsageError, match=r"--fields 'object,weight': unknown field 'weight'; known fields: .*reviewer"):
         list_episodes(store, "D_b", fields=["object", "weight"])
     with pytest.raises(UsageError, match=r"--by 'weight': unknown field"):
-        group_episodes(store, "D_b", by="weight")
+        group_episodes(store, ["D_b"], by="weight")
 
 
 def test_episode_metadata_edits_make_a_new_version_sharing_every_other_file(algebra_store):

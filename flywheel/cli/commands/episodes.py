@@ -1,4 +1,4 @@
-"""`flywheel episodes [list] REF [--where EXPR] [--fields F,... | --by F]`, `flywheel episodes show REF --episode N
+"""`flywheel episodes [list] REF [REF ...] [--where EXPR] [--fields F,... | --by F]`, `flywheel episodes show REF --episode N
 [--svg FILE]` and `flywheel episodes set REF --episode N key=value ...`."""
 
 from __future__ import annotations
@@ -17,10 +17,12 @@ VERBS = ("list", "show", "set")
 def register(subparsers, common) -> None:
     _, verbs = add_group(subparsers, "episodes", help="list episodes with their metadata, or edit it into a new version",
                          example="flywheel episodes D_uni --where 'success == false' --json", common=common)
-    listing = add_command(verbs, "list", help="episodes of a version (`flywheel episodes REF` is short for this)",
-                          example="flywheel episodes list D_uni --where \"mode == 'teleop' and length > 30\"",
+    listing = add_command(verbs, "list", help="episodes of versions (`flywheel episodes REF` is short for this)",
+                          example="flywheel episodes list D_uni --where \"mode == 'teleop' and length > 30\"\n"
+                                  "  flywheel episodes 'D_*' --where \"object == 'mug'\" --by success   # the whole store",
                           common=common, json_output=True)
-    listing.add_argument("reference", metavar="REF")
+    listing.add_argument("references", nargs="+", metavar="REF",
+                         help="versions, or name patterns ('D_day*': the latest version of each matching name)")
     listing.add_argument("--where", metavar="EXPR")
     shape = listing.add_mutually_exclusive_group()
     shape.add_argument("--fields", metavar="FIELD,...", type=_field_list,
@@ -67,34 +69,38 @@ def _field_list(text: str) -> list[str]:
 
 
 def run_list(ctx: Context) -> int:
-    from flywheel.algebra.episodes import list_episodes
+    from flywheel.algebra.episodes import find_episodes, listed_sources
 
     if ctx.args.by is not None:
         return _run_groups(ctx)
     fields = ctx.args.fields
-    records = list_episodes(ctx.store, ctx.args.reference, where=ctx.args.where, fields=fields)
+    found = find_episodes(ctx.store, ctx.args.references, where=ctx.args.where, fields=fields)
+    several = len(listed_sources(ctx.store, ctx.args.references)) > 1
 
     def human() -> None:
-        if not records:  # a header over nothing reads like a failure to list
-            print(f"no episode of {ctx.store.resolve(ctx.args.reference).key} matches --where {ctx.args.where!r}")
+        if not found:  # a header over nothing reads like a failure to list
+            listed = ", ".join(str(source.version.key) for source in listed_sources(ctx.store, ctx.args.references))
+            print(f"no episode of {listed} matches --where {ctx.args.where!r}")
             return
+        version = (lambda f: (f.version,)) if several else (lambda f: ())
+        head = ("VERSION",) if several else ()
         if fields is not None:
-            rows = [(str(r.index), *(_cell(r.fields().get(k)) for k in fields)) for r in records]
-            print(table(rows, ("EPISODE", *(k.upper() for k in fields))))
+            rows = [(*version(f), str(f.record.index), *(_cell(f.record.fields().get(k)) for k in fields)) for f in found]
+            print(table(rows, (*head, "EPISODE", *(k.upper() for k in fields))))
             return
-        keys = sorted({k for r in records for k in r.metadata})
-        rows = [(str(r.index), str(r.length), r.content_hash[:SHORT_ID], *(_cell(r.metadata.get(k)) for k in keys),
-                 " | ".join(r.tasks)) for r in records]
-        print(table(rows, ("EPISODE", "LENGTH", "CONTENT", *(k.upper() for k in keys), "TASK")))
+        keys = sorted({k for f in found for k in f.record.metadata})
+        rows = [(*version(f), str(f.record.index), str(f.record.length), f.record.content_hash[:SHORT_ID],
+                 *(_cell(f.record.metadata.get(k)) for k in keys), " | ".join(f.record.tasks)) for f in found]
+        print(table(rows, (*head, "EPISODE", "LENGTH", "CONTENT", *(k.upper() for k in keys), "TASK")))
 
-    ctx.emit([r.to_json() for r in records], human)
+    ctx.emit([{"version": f.version, **f.record.to_json()} for f in found], human)
     return 0
 
 
 def _run_groups(ctx: Context) -> int:
     from flywheel.algebra.episodes import EpisodeGroup, group_episodes
 
-    groups = group_episodes(ctx.store, ctx.args.reference, by=ctx.args.by, where=ctx.args.where)
+    groups = group_episodes(ctx.store, ctx.args.references, by=ctx.args.by, where=ctx.args.where)
 
     def human() -> None:
         counts = EpisodeGroup._fields[1:]
