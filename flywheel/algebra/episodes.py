@@ -53,24 +53,32 @@ def listed_sources(store: Store, references: Sequence[str]) -> list[SourceVersio
     return [SourceVersion(store, version) for version in versions.values()]
 
 
+class EpisodeListing(NamedTuple):
+    """The versions searched (NAME@vN, in order) and the episodes found in them."""
+
+    versions: list[str]
+    episodes: list[FoundEpisode]
+
+
 def find_episodes(store: Store, references: Sequence[str], *, where: str | None = None,
-                  fields: Sequence[str] | None = None) -> list[FoundEpisode]:
+                  fields: Sequence[str] | None = None) -> EpisodeListing:
     """The episodes of these versions that `where` keeps (over the fields any of them has); with `fields`, their
     metadata cut to those fields (built-in ones stay)."""
     sources = listed_sources(store, references)
     if fields is not None:
         _check_known(fields, known_fields(sources), option="--fields")
     kept = [FoundEpisode(str(source.version.key), record) for source, record in matching(sources, where)]
-    if fields is None:
-        return kept
-    return [found._replace(record=dataclasses.replace(found.record, metadata={
-        key: found.record.metadata.get(key) for key in fields if key not in BUILTIN_EPISODE_FIELDS})) for found in kept]
+    if fields is not None:
+        kept = [found._replace(record=dataclasses.replace(found.record, metadata={
+            key: found.record.metadata.get(key) for key in fields if key not in BUILTIN_EPISODE_FIELDS}))
+            for found in kept]
+    return EpisodeListing([str(source.version.key) for source in sources], kept)
 
 
 def list_episodes(store: Store, reference: str, *, where: str | None = None,
                   fields: Sequence[str] | None = None) -> list[EpisodeRecord]:
     """The episodes of one version that `where` keeps (`find_episodes` of that version alone)."""
-    return [found.record for found in find_episodes(store, [reference], where=where, fields=fields)]
+    return [found.record for found in find_episodes(store, [reference], where=where, fields=fields).episodes]
 
 
 def group_episodes(store: Store, references: Sequence[str], *, by: str, where: str | None = None) -> list[EpisodeGroup]:

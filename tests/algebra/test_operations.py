@@ -426,14 +426,14 @@ def test_episodes_of_several_versions_and_name_patterns_are_listed_together(alge
 
     store = algebra_store
     set_metadata(store, "D_b", episodes=[1], values={"object": "mug", "reviewer": "ana"})
-    found = find_episodes(store, ["D_*"], where="reviewer == 'ana' or episode_index == 0", fields=["reviewer"])
-    assert found == [FoundEpisode("D_a@v1", replace(list_episodes(store, "D_a")[0], metadata={"reviewer": None})),
+    listing = find_episodes(store, ["D_*"], where="reviewer == 'ana' or episode_index == 0", fields=["reviewer"])
+    assert listing.versions == ["D_a@v1", "D_b@v2"] and listing.episodes == [FoundEpisode("D_a@v1", replace(list_episodes(store, "D_a")[0], metadata={"reviewer": None})),
                      FoundEpisode("D_b@v2", replace(list_episodes(store, "D_b")[0], metadata={"reviewer": None})),
                      FoundEpisode("D_b@v2", replace(list_episodes(store, "D_b")[1], metadata={"reviewer": "ana"}))]
     # a version named twice is listed once; another version of the same name is another version
-    assert [(f.version, f.record.index) for f in find_episodes(store, ["D_b", "D_b@v2", "D_b~1"], where="object")] \
-        == [("D_b@v2", 1)]
-    assert [f.version for f in find_episodes(store, ["D_b", "D_b@v2", "D_b~1"])] == ["D_b@v2"] * 3 + ["D_b@v1"] * 3
+    mugs = find_episodes(store, ["D_b", "D_b@v2", "D_b~1"], where="object")
+    assert mugs.versions == ["D_b@v2", "D_b@v1"] and [(f.version, f.record.index) for f in mugs.episodes] == [("D_b@v2", 1)]
+    assert [f.version for f in find_episodes(store, ["D_b", "D_b~1"]).episodes] == ["D_b@v2"] * 3 + ["D_b@v1"] * 3
     assert group_episodes(store, ["D_*"], by="object") == [EpisodeGroup(None, 4, 36, 0, 0, 4),
                                                           EpisodeGroup("mug", 1, 8, 0, 0, 1)]
     with pytest.raises(UsageError, match=r"'E_\*' matches no dataset name; the store has D_a, D_b"):

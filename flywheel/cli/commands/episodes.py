@@ -69,18 +69,17 @@ def _field_list(text: str) -> list[str]:
 
 
 def run_list(ctx: Context) -> int:
-    from flywheel.algebra.episodes import find_episodes, listed_sources
+    from flywheel.algebra.episodes import find_episodes
 
     if ctx.args.by is not None:
         return _run_groups(ctx)
     fields = ctx.args.fields
-    found = find_episodes(ctx.store, ctx.args.references, where=ctx.args.where, fields=fields)
-    several = len(listed_sources(ctx.store, ctx.args.references)) > 1
+    listing = find_episodes(ctx.store, ctx.args.references, where=ctx.args.where, fields=fields)
+    found, several = listing.episodes, len(listing.versions) > 1
 
     def human() -> None:
         if not found:  # a header over nothing reads like a failure to list
-            listed = ", ".join(str(source.version.key) for source in listed_sources(ctx.store, ctx.args.references))
-            print(f"no episode of {listed} matches --where {ctx.args.where!r}")
+            print(f"no episode of {', '.join(listing.versions)} matches --where {ctx.args.where!r}")
             return
         version = (lambda f: (f.version,)) if several else (lambda f: ())
         head = ("VERSION",) if several else ()
