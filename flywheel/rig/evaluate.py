@@ -132,7 +132,9 @@ def evaluate(request: EvalRequest, *, on_trial: Callable[[TrialResult], None] | 
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     driver = load_driver(Path(request.policies), request.policy, instruction=chosen.instruction,
                          options=dict(request.policy_options), device=request.device)
-    report = EvalReport(driver.label, {k: v for k, v in asdict(request).items() if k != "policies"},
+    # the request as it ran: the policy by its exact version, not `pi` or `pi~1`, which name another one later
+    report = EvalReport(driver.label, {**{k: v for k, v in asdict(request).items() if k != "policies"},
+                                       "policy": driver.label},
                         provenance=policy_provenance(Path(request.policies), driver.label))  # the exact version
     with running_evaluation(Path(request.policies), driver.label):  # `policies rm` refuses it meanwhile
         world = build_world(request, driver)

@@ -119,6 +119,7 @@ def test_inference_settings_change_how_the_policy_acts(trained):
     with quiet_native_stderr():
         report = evaluate(_request(root, trials=1, policy_options=(("sample_average", 3),)))
     assert report.summary()["request"]["policy_options"] == (("sample_average", 3),)
+    assert report.summary()["request"]["policy"] == report.policy == "pi_uni@v1"  # asked for as pi_uni
     assert report.trials[0].frames == 30
 
 
