@@ -22,6 +22,7 @@ from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
 from flywheel.progress import progress_bar
 from flywheel.store.layout import StoreLayout, store_lock
+from flywheel.store.patterns import expand_patterns
 from flywheel.store.records import Version, VersionKey
 from flywheel.store.staging import commit, staging
 from flywheel.store.store import Store
@@ -96,7 +97,8 @@ def remote_store(root: Path, *, create: bool, dry_run: bool = False, progress: b
 
 def transfer(source: Store, target: Store, references: Sequence[str], *, renumber: bool = False,
              dry_run: bool = False, tags: bool = False) -> TransferReport:
-    """Copy the versions `references` name in `source`, and their ancestors, into `target`.
+    """Copy the versions `references` name in `source` (name patterns matched against its names), and their
+    ancestors, into `target`.
 
     A sequence number that `target` already uses for other content is a divergence: refused, before anything
     is copied, unless `renumber`, which gives such versions the next free number there. With `tags` the
@@ -109,7 +111,8 @@ def transfer(source: Store, target: Store, references: Sequence[str], *, renumbe
         raise UsageError("name at least one version to transfer (NAME, NAME@v3, NAME@<tag>)")
     report = TransferReport()
     with store_lock(source.layout, exclusive=False):  # the source's gc waits until its bodies are read
-        known = {version.key: version for version in (source.resolve(reference) for reference in references)}
+        known = {version.key: version for version in (source.resolve(reference)
+                                                      for reference in expand_patterns(source, references))}
         parents: dict[VersionKey, list[Version]] = {}
 
         def parent_keys(key: VersionKey) -> list[VersionKey]:

@@ -46,7 +46,10 @@ def verify(store: Store, references: Sequence[str] = (), *, stats: bool = False,
     """Check the named versions (every version when none is named) against the catalog; with `stats`, the
     statistics of each version whose files are intact against its frames. With `quick`, a file unchanged
     (inode, size, modification time) since it was last found intact is not read again (`hash_state`)."""
-    versions = [store.resolve(ref) for ref in references] if references else store.catalog.versions()
+    from flywheel.store.patterns import expand_patterns
+
+    versions = ([store.resolve(ref) for ref in expand_patterns(store, references)] if references
+                else store.catalog.versions())
     report = VerifyReport()
     total = sum(version.bytes for version in versions)
     state = HashState.of(store)

@@ -50,6 +50,17 @@ def test_push_carries_the_version_and_its_history(merged_store, remote):
     assert there.num_episodes == here.summary.episodes and there.num_frames == here.summary.frames
 
 
+def test_name_patterns_are_matched_against_the_sending_stores_names(merged_store, remote, tmp_path):
+    report = transfer(merged_store, remote, ["D_a*"])  # D_a and D_ab; D_ab brings D_b, its parent
+    assert [str(key) for key in report.copied] == ["D_a@v1", "D_b@v1", "D_ab@v1"]
+    with Store.open(tmp_path / "back") as back:
+        pulled = transfer(remote, back, ["D_?"])
+        assert [str(key) for key in pulled.copied] == ["D_a@v1", "D_b@v1"]
+        with pytest.raises(UsageError, match=r"'E\*' matches no dataset name; the store has D_a, D_ab, D_b"):
+            transfer(remote, back, ["E*"])
+    assert verify(remote, ["D_a*"]).versions == ["D_a@v1", "D_ab@v1"]
+
+
 def test_a_dry_run_reports_what_the_transfer_then_does_and_writes_nothing(merged_store, remote):
     preview = transfer(merged_store, remote, ["D_ab"], dry_run=True)
     assert remote.catalog.versions() == [] and not any(remote.layout.objects.iterdir())
