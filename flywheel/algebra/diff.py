@@ -12,6 +12,7 @@ import numpy as np
 
 from flywheel.algebra.compat import VIDEO_PROPERTIES, value_names
 from flywheel.algebra.source import SourceVersion
+from flywheel.errors import NotFoundError
 from flywheel.store.records import EpisodeRecord, Version
 from flywheel.store.store import Store
 
@@ -47,13 +48,33 @@ class DiffReport:
                 "schema": self.schema, "stats": self.stats}
 
 
-def diff_versions(store: Store, left_ref: str, right_ref: str) -> DiffReport:
+def diff_versions(store: Store, left_ref: str, right_ref: str | None = None) -> DiffReport:
+    """What changed from `left_ref` to `right_ref`; with one reference, from the version before it (as `~1`
+    counts) to it, as `git show` shows a commit."""
+    if right_ref is None:
+        right_ref, left_ref = left_ref, str(version_before(store, left_ref).key)
     left, right = SourceVersion(store, store.resolve(left_ref)), SourceVersion(store, store.resolve(right_ref))
     report = DiffReport(str(left.version.key), str(right.version.key))
     _episodes(left, right, report)
     report.schema = schema_changes(left, right)
     report.stats = _stats(left, right)
     return report
+
+
+def _previous(store: Store, version: Version) -> Version | None:
+    """The version of the same name before `version`, if any."""
+    earlier = [v for v in store.catalog.versions(version.name) if v.seq < version.seq]
+    return earlier[-1] if earlier else None
+
+
+def version_before(store: Store, reference: str) -> Version:
+    """The version of the same name before the one `reference` names."""
+    version = store.resolve(reference)
+    previous = _previous(store, version)
+    if previous is None:
+        raise NotFoundError(f"{version.key} is the first version of {version.name}: nothing before it to compare "
+                            f"with; name two versions (`flywheel diff A B`)")
+    return previous
 
 
 def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> None:
@@ -95,11 +116,11 @@ class SchemaChange(NamedTuple):
 def changes_from_previous(store: Store, version: Version) -> SchemaChange | None:
     """How `version`'s schema differs from the version of its name before it (None where it does not, or is
     the first): a derived version written into an existing name with other features is likely a slip of --into."""
-    earlier = [v for v in store.catalog.versions(version.name) if v.seq < version.seq]
-    if not earlier:
+    previous = _previous(store, version)
+    if previous is None:
         return None
-    changes = schema_changes(SourceVersion(store, earlier[-1]), SourceVersion(store, version))
-    return SchemaChange(str(earlier[-1].key), changes) if changes else None
+    changes = schema_changes(SourceVersion(store, previous), SourceVersion(store, version))
+    return SchemaChange(str(previous.key), changes) if changes else None
 
 
 def schema_changes(left: SourceVersion, right: SourceVersion) -> list[str]:

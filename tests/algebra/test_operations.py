@@ -15,7 +15,7 @@ from flywheel.algebra.merge import merge_versions
 from flywheel.algebra.resample import resample_version
 from flywheel.algebra.split import Part, split_version
 from flywheel.algebra.trim import range_cuts, trim_version
-from flywheel.errors import ConflictError, InvalidDatasetError, UsageError
+from flywheel.errors import ConflictError, InvalidDatasetError, NotFoundError, UsageError
 from flywheel.store.verify import verify
 
 VIDEO_KEY = "observation.images.wrist"
@@ -411,6 +411,10 @@ def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli)
     assert report.changed == [EpisodeChange(0, 0, {"reviewer": [None, "ana"], "success": [None, True]}),
                               EpisodeChange(2, 2, {"reviewer": [None, "ana"], "success": [None, False]})]
     assert diff_versions(store, "D_b@v2", "D_b").changed == [EpisodeChange(2, 2, {"success": [True, False]})]
+    alone = diff_versions(store, "D_b")  # one reference: what that version changed from the one before it
+    assert (alone.left, alone.right, alone.changed) == ("D_b@v2", "D_b@v3", [EpisodeChange(2, 2, {"success": [True, False]})])
+    with pytest.raises(NotFoundError, match=r"^D_b@v1 is the first version of D_b: nothing before it to compare with"):
+        diff_versions(store, "D_b~2")
     # a merge moves episodes and keeps their metadata: nothing changed, the pairs follow the content
     merged = merge_versions(store, ["D_a", "D_b"], into="D_ab")
     assert merged.commit.version.summary.episodes == 5 and diff_versions(store, "D_b", "D_ab").changed == []
@@ -419,6 +423,8 @@ def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli)
     code, out, _ = cli("--store", str(store.root), "diff", "D_b@v1", "D_ab")
     assert code == 0 and "metadata changed in 2 episodes: reviewer (2), success (2)" in out
     assert '    episode 4 (episode 2 before): reviewer null -> "ana"; success null -> false' in out
+    code, out, _ = cli("--store", str(store.root), "diff", "D_b")
+    assert code == 0 and out.startswith("D_b@v2 -> D_b@v3: 3 episodes in common, 0 added, 0 removed\n")
 
 
 def test_episodes_of_several_versions_and_name_patterns_are_listed_together(algebra_store, cli):

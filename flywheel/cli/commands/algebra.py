@@ -88,9 +88,11 @@ def register(subparsers, common) -> None:
 
     diff = command("diff", "episodes added and removed (by content), their metadata changes, schema changes, "
                    "statistics deltas",
-                   "flywheel diff D_uni@v1 D_uni@v2 --json", run_diff)
+                   "flywheel diff D_uni@v1 D_uni@v2 --json\n  flywheel diff D_uni   # what its newest version changed",
+                   run_diff)
     diff.add_argument("left", metavar="REF")
-    diff.add_argument("right", metavar="REF")
+    diff.add_argument("right", metavar="REF", nargs="?",
+                      help="the version to compare with (default: compare the version before REF with REF)")
 
 
 def _message(parser) -> None:
