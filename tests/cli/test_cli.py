@@ -66,6 +66,10 @@ def test_human_output_of_list_and_log(cli, workspace, sample_source):
     assert out.splitlines()[0].split()[:3] == ["NAME", "LATEST", "VERSIONS"] and "D_hand" in out
     logged = cli("datasets", "log", "D_hand")[1].splitlines()
     assert logged[0].endswith("  add · 2 episodes, 20 frames") and logged[1] == "    hello"
+    assert cli("episodes", "set", "D_hand", "--episode", "1", "success=false", "--quiet")[0] == 0
+    assert cli("datasets", "show", "D_hand")[1].splitlines()[2] == "  success  0 true, 1 false, 1 unknown"
+    assert json.loads(cli("datasets", "show", "D_hand@v1", "--json")[1])["success"] == {"true": 0, "false": 0,
+                                                                                       "unknown": 2}
 
 
 @pytest.mark.parametrize(
