@@ -16,7 +16,7 @@ from flywheel.algebra.summary_cache import save_summaries
 from flywheel.dataset_files import write_json
 from flywheel.episode_meta import METADATA_FILE, checked_value
 from flywheel.errors import UsageError
-from flywheel.store.records import BUILTIN_EPISODE_FIELDS, EpisodeRecord, Lineage
+from flywheel.store.records import BUILTIN_EPISODE_FIELDS, EpisodeRecord, Lineage, success_counts
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
@@ -89,10 +89,7 @@ def group_episodes(store: Store, references: Sequence[str], *, by: str, where: s
     for _, record in matching(sources, where):
         value = record.fields().get(by)
         groups.setdefault(json.dumps(value, sort_keys=True), (value, []))[1].append(record)
-    counted = [EpisodeGroup(value, len(records), sum(r.length for r in records),
-                            sum(r.metadata.get("success") is True for r in records),
-                            sum(r.metadata.get("success") is False for r in records),
-                            sum(r.metadata.get("success") is None for r in records))
+    counted = [EpisodeGroup(value, len(records), sum(r.length for r in records), *success_counts(records))
                for value, records in groups.values()]
     return sorted(counted, key=lambda group: (-group.episodes, json.dumps(group.value, sort_keys=True)))
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from flywheel.store.records import EpisodeRecord, Version
+from flywheel.store.records import SuccessCounts, Version
 
 SHORT_ID = 12
 
@@ -80,15 +80,8 @@ def _param_text(value: object) -> str:
     return _shortened(one_line(value))
 
 
-def success_labels(episodes: Sequence[EpisodeRecord]) -> dict[str, int]:
-    """How many episodes are labelled successful, failed and not at all."""
-    labels = [record.metadata.get("success") for record in episodes]
-    return {"true": sum(label is True for label in labels), "false": sum(label is False for label in labels),
-            "unknown": sum(label is None for label in labels)}
-
-
-def describe_version(version: Version, path: Path, *, labels: Mapping[str, int] | None = None) -> str:
-    """Multi-line human description used by `datasets show`; `labels` as `success_labels` counts them."""
+def describe_version(version: Version, path: Path, *, labels: SuccessCounts | None = None) -> str:
+    """Multi-line human description used by `datasets show`, with the episodes' success labels where given."""
     summary = version.summary
     params = " ".join(f"{k}={_param_text(v)}" for k, v in sorted(version.lineage.params.items()))
     parents = ", ".join(f"{p.key} ({p.id[:SHORT_ID]})" for p in version.parents) or "-"
@@ -96,7 +89,7 @@ def describe_version(version: Version, path: Path, *, labels: Mapping[str, int] 
         f"{version.key}  id {version.id[:SHORT_ID]}",
         f"  episodes {summary.episodes}   frames {summary.frames}   fps {summary.fps:g}   "
         f"size {human_bytes(version.bytes)} in {version.files} files",
-        *([f"  success  {labels['true']} true, {labels['false']} false, {labels['unknown']} unknown"] if labels else []),
+        *([f"  success  {labels.succeeded} true, {labels.failed} false, {labels.unlabelled} unknown"] if labels else []),
         f"  created  {version.lineage.created} by {version.lineage.user} (flywheel {version.lineage.flywheel_version})",
         f"  operation {version.lineage.operation} {params}".rstrip(),
         f"  parents  {parents}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -138,3 +139,17 @@ class EpisodeRecord:
     def to_json(self) -> dict[str, Any]:
         return {"episode_index": self.index, "length": self.length, "tasks": list(self.tasks),
                 "content_hash": self.content_hash, "metadata": self.metadata}
+
+
+class SuccessCounts(NamedTuple):
+    """How many episodes are labelled successful, failed, and not at all."""
+
+    succeeded: int
+    failed: int
+    unlabelled: int
+
+
+def success_counts(records: Iterable[EpisodeRecord]) -> SuccessCounts:
+    labels = [record.metadata.get("success") for record in records]
+    return SuccessCounts(sum(label is True for label in labels), sum(label is False for label in labels),
+                         sum(label is None for label in labels))

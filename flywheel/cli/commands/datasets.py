@@ -6,10 +6,11 @@ from pathlib import Path
 
 from flywheel.cli.commands.repair import add_repair_verb
 from flywheel.cli.context import Context
-from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, success_labels, table, version_json
+from flywheel.cli.formatting import SHORT_ID, describe_version, human_bytes, table, version_json
 from flywheel.errors import IntegrityError
 from flywheel.cli.parsing import add_command, add_group
 from flywheel.cli.transfer import PREPOSITIONS, add_transfer_arguments, other_end, print_copied, summary_verb
+from flywheel.store.records import success_counts
 
 
 def register(subparsers, common) -> None:
@@ -233,14 +234,15 @@ def run_show(ctx: Context) -> int:
     version = ctx.store.resolve(ctx.args.reference)
     path = ctx.store.path(version)
     mismatches = std_mismatches(ctx.store, version)
-    labels = success_labels(ctx.store.catalog.episodes(version.key))
+    labels = success_counts(ctx.store.catalog.episodes(version.key))
 
     def human() -> None:
         print(describe_version(version, path, labels=labels))
         if mismatches:  # folders LeRobot wrote, and versions Flywheel wrote before 2026-12-24
             print(std_note(version, mismatches))
 
-    ctx.emit({**version_json(version, path), "success": labels, "std_mismatches": [m._asdict() for m in mismatches]},
+    success = {"true": labels.succeeded, "false": labels.failed, "unknown": labels.unlabelled}
+    ctx.emit({**version_json(version, path), "success": success, "std_mismatches": [m._asdict() for m in mismatches]},
              human)
     return 0
 
