@@ -20,8 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from flywheel.config import Config, load_config, locate_workspace
-from flywheel.errors import WorkspaceError
+from flywheel.config import Config, config_here
 
 if TYPE_CHECKING:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -35,14 +34,9 @@ Folder = str | os.PathLike
 
 def workspace_config(*, workspace: Folder | None = None, store: Folder | None = None) -> Config:
     """The settings the command would use here; with `store`, that store folder over the workspace's."""
-    try:
-        folder = locate_workspace(None if workspace is None else str(workspace), env=os.environ, cwd=Path.cwd())
-    except WorkspaceError:
-        if store is None:
-            raise
-        folder = Path.cwd()  # a store named directly needs no workspace: defaults apply to the rest
     overrides = {} if store is None else {"store.path": (str(Path(store).absolute()), "store=")}
-    return load_config(folder, env=os.environ, overrides=overrides)
+    return config_here(None if workspace is None else str(workspace), env=os.environ, cwd=Path.cwd(),
+                       overrides=overrides, store_given=store is not None)
 
 
 def open_store(*, workspace: Folder | None = None, store: Folder | None = None) -> Store:

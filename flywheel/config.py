@@ -122,6 +122,19 @@ def locate_workspace(explicit: str | None, *, env: Mapping[str, str], cwd: Path)
     return found
 
 
+def config_here(explicit: str | None, *, env: Mapping[str, str], cwd: Path, overrides: Mapping[str, Any],
+                store_given: bool) -> Config:
+    """The settings a command (or the Python API) run in `cwd` uses: the workspace `locate_workspace` finds, or,
+    where there is none and a store folder was named (`store_given`), the defaults with that store."""
+    try:
+        workspace = locate_workspace(explicit, env=env, cwd=cwd)
+    except WorkspaceError:
+        if not store_given:
+            raise
+        workspace = cwd
+    return load_config(workspace, env=env, overrides=overrides)
+
+
 def load_config(workspace: Path, *, env: Mapping[str, str], overrides: Mapping[str, Any] | None = None) -> Config:
     """Combine defaults, the workspace's flywheel.toml, the environment and command-line overrides."""
     settings = {key: Setting(key, value, "default") for key, value in DEFAULTS.items()}

@@ -12,8 +12,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from flywheel.config import Config, load_config, locate_workspace
-from flywheel.errors import WorkspaceError
+from flywheel.config import Config, config_here
 from flywheel.store.store import Store
 
 
@@ -35,13 +34,8 @@ class Context:
 
     @cached_property
     def config(self) -> Config:
-        try:
-            workspace = locate_workspace(getattr(self.args, "workspace", None), env=self.env, cwd=Path.cwd())
-        except WorkspaceError:
-            if not getattr(self.args, "store", None):
-                raise
-            workspace = Path.cwd()  # an explicit --store needs no workspace: defaults apply to the rest
-        return load_config(workspace, env=self.env, overrides=self.overrides())
+        return config_here(getattr(self.args, "workspace", None), env=self.env, cwd=Path.cwd(),
+                           overrides=self.overrides(), store_given=bool(getattr(self.args, "store", None)))
 
     def overrides(self) -> dict[str, tuple[Any, str]]:
         """Settings given as flags, with the flag that gave them."""
