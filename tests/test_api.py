@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -32,11 +33,15 @@ def test_versions_load_as_lerobot_datasets_from_the_workspace(workspace, sample_
                                   whole[3]["observation.images.wrist"].numpy())
 
 
-def test_the_default_video_backend_is_pyav_where_torchcodec_does_not_load(monkeypatch):
+def test_the_default_video_backend_is_torchcodec_only_where_it_loads(monkeypatch):
     usable_video_backend.cache_clear()
-    monkeypatch.setitem(sys.modules, "torchcodec.decoders", None)  # importing it raises ImportError
     try:
+        monkeypatch.setitem(sys.modules, "torchcodec.decoders", None)  # importing it raises ImportError
         assert usable_video_backend() == "pyav"
+        usable_video_backend.cache_clear()
+        for name in ("torchcodec", "torchcodec.decoders"):  # a torchcodec whose library loads
+            monkeypatch.setitem(sys.modules, name, types.ModuleType(name))
+        assert usable_video_backend() == "torchcodec"
     finally:
         usable_video_backend.cache_clear()
 
