@@ -61,18 +61,43 @@ class EpisodeListing(NamedTuple):
 
 
 def find_episodes(store: Store, references: Sequence[str], *, where: str | None = None,
-                  fields: Sequence[str] | None = None) -> EpisodeListing:
-    """The episodes of these versions that `where` keeps (over the fields any of them has); with `fields`, their
-    metadata cut to those fields (built-in ones stay)."""
+                  fields: Sequence[str] | None = None, sort: str | None = None, descending: bool = False,
+                  limit: int | None = None) -> EpisodeListing:
+    """The episodes of these versions that `where` keeps (over the fields any of them has), ordered by the field
+    `sort` (largest first if `descending`; episodes without it last, ties in listing order) and cut to the first
+    `limit`; with `fields`, their metadata cut to those fields (built-in ones stay)."""
     sources = listed_sources(store, references)
+    known = known_fields(sources)
     if fields is not None:
-        _check_known(fields, known_fields(sources), option="--fields")
+        _check_known(fields, known, option="--fields")
+    if limit is not None and limit < 1:
+        raise UsageError(f"--limit {limit}: give a count of 1 or more")
     kept = [FoundEpisode(str(source.version.key), record) for source, record in matching(sources, where)]
+    if sort is not None:
+        _check_known([sort], known, option="--sort")
+        kept = _sorted_by(kept, sort, descending=descending)
+    kept = kept[:limit]
     if fields is not None:
         kept = [found._replace(record=dataclasses.replace(found.record, metadata={
             key: found.record.metadata.get(key) for key in fields if key not in BUILTIN_EPISODE_FIELDS}))
             for found in kept]
     return EpisodeListing([str(source.version.key) for source in sources], kept)
+
+
+def _sorted_by(found: list[FoundEpisode], name: str, *, descending: bool) -> list[FoundEpisode]:
+    """`found` in the order of field `name`; values of different kinds (booleans, numbers, text) order by kind
+    first, and episodes without the field come last either way."""
+    def key(value: Any) -> tuple[int, Any]:
+        if isinstance(value, bool):
+            return 0, value
+        if isinstance(value, (int, float)):
+            return 1, value
+        return 2, value if isinstance(value, str) else json.dumps(value, sort_keys=True)  # lists: ranges, ...
+
+    values = [(item.record.fields().get(name), item) for item in found]
+    present = sorted(((key(value), item) for value, item in values if value is not None),
+                     key=lambda pair: pair[0], reverse=descending)  # stable: ties keep the listing's order
+    return [item for _, item in present] + [item for value, item in values if value is None]
 
 
 def list_episodes(store: Store, reference: str, *, where: str | None = None,

@@ -453,6 +453,36 @@ def test_episodes_of_several_versions_and_name_patterns_are_listed_together(alge
     assert [row["version"] for row in json.loads(out)] == ["D_a@v1", "D_a@v1"]
 
 
+def test_episodes_are_sorted_by_a_field_and_cut_to_a_count(algebra_store, cli):
+    from flywheel.algebra.episodes import find_episodes
+
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[0], values={"score": 0.5, "note": "b"})
+    set_metadata(store, "D_b", episodes=[1], values={"score": 2, "note": "a"})
+    set_metadata(store, "D_b", episodes=[2], values={"score": "n/a"})
+
+    def order(**options):
+        return [(f.version, f.record.index) for f in find_episodes(store, ["D_a", "D_b"], **options).episodes]
+
+    # lengths 10, 10 (D_a) and 8, 8, 8 (D_b): ties keep the listing's order, both ways
+    assert order(sort="length") == [("D_b@v4", 0), ("D_b@v4", 1), ("D_b@v4", 2), ("D_a@v1", 0), ("D_a@v1", 1)]
+    assert order(sort="length", descending=True, limit=3) == [("D_a@v1", 0), ("D_a@v1", 1), ("D_b@v4", 0)]
+    # numbers before text; episodes without the field last, also when descending
+    assert order(sort="score") == [("D_b@v4", 0), ("D_b@v4", 1), ("D_b@v4", 2), ("D_a@v1", 0), ("D_a@v1", 1)]
+    assert order(sort="score", descending=True) == [("D_b@v4", 2), ("D_b@v4", 1), ("D_b@v4", 0), ("D_a@v1", 0),
+                                                    ("D_a@v1", 1)]
+    assert order(sort="note", limit=1) == [("D_b@v4", 1)]
+    with pytest.raises(UsageError, match=r"--sort 'scor': unknown field 'scor' \(did you mean 'score'\?\)"):
+        order(sort="scor")
+    with pytest.raises(UsageError, match=r"--limit 0: give a count of 1 or more"):
+        order(limit=0)
+    code, out, _ = cli("--store", str(store.root), "episodes", "D_b", "--sort", "score", "--reverse", "--limit", "2",
+                       "--fields", "score")
+    assert code == 0 and [line.split() for line in out.splitlines()] == [["EPISODE", "SCORE"], ["2", "n/a"], ["1", "2"]]
+    code, _, err = cli("--store", str(store.root), "episodes", "D_b", "--by", "note", "--limit", "1")
+    assert code == 2 and "with --by the values come most frequent first" in err
+
+
 def test_episodes_are_listed_with_chosen_fields_and_counted_by_a_field(algebra_store):
     from flywheel.algebra.episodes import EpisodeGroup, group_episodes
 

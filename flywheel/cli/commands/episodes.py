@@ -29,6 +29,9 @@ def register(subparsers, common) -> None:
                        help="the columns to show, in order (metadata fields, length, task, content_hash)")
     shape.add_argument("--by", metavar="FIELD",
                        help="count the episodes by their value of FIELD instead: episodes, frames, success labels")
+    listing.add_argument("--sort", metavar="FIELD", help="order by FIELD, smallest first; episodes without it come last")
+    listing.add_argument("--reverse", action="store_true", help="with --sort: largest first")
+    listing.add_argument("--limit", type=int, metavar="N", help="only the first N episodes (after --sort)")
     listing.set_defaults(handler=run_list)
     show = add_command(verbs, "show", help="one episode: metadata, features, intervention spans (--svg: frames and plots)",
                        example="flywheel episodes show D_corr --episode 3 --svg ep3.svg", common=common, json_output=True)
@@ -71,10 +74,17 @@ def _field_list(text: str) -> list[str]:
 def run_list(ctx: Context) -> int:
     from flywheel.algebra.episodes import find_episodes
 
-    if ctx.args.by is not None:
+    args = ctx.args
+    if args.by is not None and (args.sort or args.reverse or args.limit is not None):
+        raise UsageError("--sort, --reverse and --limit order the listing; with --by the values come most frequent "
+                         "first")
+    if args.reverse and not args.sort:
+        raise UsageError("--reverse reverses --sort FIELD; name the field to order by")
+    if args.by is not None:
         return _run_groups(ctx)
-    fields = ctx.args.fields
-    listing = find_episodes(ctx.store, ctx.args.references, where=ctx.args.where, fields=fields)
+    fields = args.fields
+    listing = find_episodes(ctx.store, args.references, where=args.where, fields=fields, sort=args.sort,
+                            descending=args.reverse, limit=args.limit)
     found, several = listing.episodes, len(listing.versions) > 1
 
     def human() -> None:
