@@ -23,6 +23,7 @@ from typing import Any
 
 from flywheel.atomic_files import sync_folder, sync_tree
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError
+from flywheel.policies.tags import read_tags
 from flywheel.store.manifest import FileEntry, hash_file, walk_files
 from flywheel.store.refs import Reference, count_back, parse_reference, sequence_number
 
@@ -39,6 +40,7 @@ class PolicyVersion:
     seq: int
     path: Path
     card: dict[str, Any]
+    tags: tuple[str, ...] = ()  # movable names (`policies tag`), not part of the version
 
     @property
     def label(self) -> str:
@@ -129,11 +131,24 @@ class PolicyRegistry:
             if self.root.exists() else []
         for policy in names:
             folder = self.root / policy
+            tagged: dict[int, list[str]] = {}
+            for tag, seq in sorted(self._readable_tags(policy).items()) if folder.is_dir() else ():
+                tagged.setdefault(seq, []).append(tag)
             for version in sorted(folder.iterdir() if folder.is_dir() else [], key=lambda p: p.name):
                 match = _VERSION.fullmatch(version.name)
                 if match and (version / CARD).is_file():
-                    found.append(PolicyVersion(policy, int(match.group(1)), version, _read_card(version / CARD)))
+                    seq = int(match.group(1))
+                    found.append(PolicyVersion(policy, seq, version, _read_card(version / CARD),
+                                               tuple(tagged.get(seq, ()))))
         return sorted(found, key=lambda v: (v.name, v.seq))
+
+    def _readable_tags(self, name: str) -> dict[str, int]:
+        """`name`'s tags, or none where their file is damaged: versions are still listed and reached by number
+        (a tagged reference, `policies tag` and `untag` name the damage)."""
+        try:
+            return read_tags(self.root, name)
+        except IntegrityError:
+            return {}
 
     def resolve(self, text: str) -> PolicyVersion:
         ref = parse_reference(text, what="policy name")
@@ -148,9 +163,18 @@ class PolicyRegistry:
 
     def _by_selector(self, ref: Reference, versions: list[PolicyVersion]) -> PolicyVersion:
         seq = sequence_number(ref.selector)
+        tags = read_tags(self.root, ref.name) if seq is None else {}
+        if seq is None and ref.selector not in tags:
+            held = f"its tags: {', '.join(sorted(tags))}" if tags else "it has no tags"
+            raise NotFoundError(f"{ref.name} has no version or tag {ref.selector!r} ({held}; latest is "
+                                f"v{versions[-1].seq}); `flywheel policies list` shows them")
+        wanted = tags.get(ref.selector, seq)
         for version in versions:
-            if version.seq == seq:
+            if version.seq == wanted:
                 return version
+        if seq is None:  # a tag left naming a version that is not here (its folder removed by hand, say)
+            raise NotFoundError(f"{ref.name}@{ref.selector} names v{wanted}, which {self.root} does not hold; "
+                                f"point the tag elsewhere: flywheel policies tag {ref.name}@vN {ref.selector}")
         gone = " (it was removed)" if seq in self.retired(ref.name) else ""
         raise NotFoundError(f"{ref.name} has no version {ref.selector}{gone} (latest is v{versions[-1].seq})")
 

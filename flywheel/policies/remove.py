@@ -15,6 +15,7 @@ import uuid
 from flywheel.errors import ConflictError
 from flywheel.lineage import policies_in, policies_named
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion, fingerprint, registered_files
+from flywheel.policies.tags import read_tags
 from flywheel.store.store import Store
 
 TRASH = ".trash"
@@ -45,8 +46,8 @@ def policy_uses(store: Store, registry: PolicyRegistry, version: PolicyVersion) 
 
 
 def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, force: bool = False) -> PolicyVersion:
-    """Remove one policy version; refused while a dataset's lineage or an unfinished turn names it, unless
-    `force` (lineage then marks it as not in this workspace)."""
+    """Remove one policy version; refused while it is tagged, and while a dataset's lineage or an unfinished
+    turn names it unless `force` (lineage then marks it as not in this workspace)."""
     version = registry.resolve(reference)
     uses = policy_uses(store, registry, version)
     if uses and not force:
@@ -59,6 +60,11 @@ def remove_policy(store: Store, registry: PolicyRegistry, reference: str, *, for
     with registry.locked():
         if not version.path.is_dir():
             return version  # removed by another process while this one checked
+        # as for datasets, --force does not lift this: a tag is a name someone still reaches the version by
+        tags = sorted(tag for tag, seq in read_tags(registry.root, version.name).items() if seq == version.seq)
+        if tags:
+            raise ConflictError(f"{version.label} is tagged ({', '.join(tags)}); untag it first: "
+                                f"flywheel policies untag {version.name} {tags[0]}")
         for leftover in (registry.root / TRASH).glob("*"):  # of a removal cut short before it deleted them
             shutil.rmtree(leftover, ignore_errors=True)
         registry.retire(version.name, version.seq, files)

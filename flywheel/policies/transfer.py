@@ -20,6 +20,7 @@ from pathlib import Path
 from flywheel.disk_space import writing_into
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError, UsageError
 from flywheel.policies.registry import CARD, FILES, PolicyRegistry, PolicyVersion, file_problems, fingerprint, manifest
+from flywheel.policies.tags import read_tags, tag_policy
 from flywheel.store.manifest import FileEntry, hash_stream
 
 
@@ -32,6 +33,7 @@ class PolicyTransferReport:
     restored: list[str] = field(default_factory=list)  # held there with files damaged or lost: copied over them
     renumbered: dict[str, str] = field(default_factory=dict)  # here -> there, under `renumber`
     bytes_copied: int = 0
+    tagged: list[tuple[str, str]] = field(default_factory=list)  # (version there, tag) set there, under `tags`
 
 
 def open_policies(root: Path, *, create: bool, dry_run: bool = False) -> PolicyRegistry:
@@ -53,9 +55,11 @@ def open_policies(root: Path, *, create: bool, dry_run: bool = False) -> PolicyR
 
 
 def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references: Sequence[str], *,
-                      renumber: bool = False, dry_run: bool = False) -> PolicyTransferReport:
+                      renumber: bool = False, dry_run: bool = False, tags: bool = False) -> PolicyTransferReport:
     """Copy the policy versions `references` name in `source` into `target`; all are checked before any is
-    copied. With `dry_run` the report says what would be copied, and nothing is written."""
+    copied. With `tags` their tags are set there too; a tag there naming another version is refused before
+    anything is copied. With `dry_run` the report says what would be copied and tagged, and nothing is
+    written."""
     if Path(source.root).absolute() == Path(target.root).absolute():
         raise UsageError(f"{source.root} is both ends of the transfer; push to or pull from another policies folder")
     if not references:
@@ -86,6 +90,8 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
                      else "was removed there (its files were not recorded)")
             raise ConflictError(f"{version.label} in {target.root} {state}: the two folders' histories of "
                                 f"{version.name} diverge; pass --renumber to give it the next free number there")
+    wanted = _tags_to_set(target, asked, moved={version.label for version, _, seq in plan if seq is None}) \
+        if tags else []
     taken = {version.name: max([0, *target.numbers(version.name), *target.retired(version.name)])
              for version, _, _ in plan} if dry_run else {}  # only a dry run predicts numbers
     for version, files, seq in plan:
@@ -100,7 +106,30 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
         report.bytes_copied += sum(entry.size for entry in files)
         if label != version.label:
             report.renumbered[version.label] = label
+    for version, tag in wanted:
+        label = report.renumbered.get(version.label, version.label)
+        if not dry_run:
+            tag_policy(target, label, tag)
+        report.tagged.append((label, tag))
     return report
+
+
+def _tags_to_set(target: PolicyRegistry, versions: Sequence[PolicyVersion], *,
+                 moved: set[str]) -> list[tuple[PolicyVersion, str]]:
+    """The versions' tags that `target` lacks; a tag there on another version (or on the number a `moved`,
+    renumbered, version leaves to other weights) is a ConflictError."""
+    wanted = []
+    for version in versions:
+        held = read_tags(target.root, version.name) if version.tags else {}
+        for tag in version.tags:
+            there = held.get(tag)
+            if there is None:
+                wanted.append((version, tag))
+            elif there != version.seq or version.label in moved:
+                raise ConflictError(f"tag {version.name}@{tag} in {target.root} names {version.name}@v{there}, "
+                                    f"not the weights of {version.label} here; move it there first (`flywheel "
+                                    "policies tag`), or transfer without --tags")
+    return wanted
 
 
 def _damaged_copy(there: Path, held: Sequence[FileEntry], version: PolicyVersion) -> bool:

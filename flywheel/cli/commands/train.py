@@ -1,4 +1,4 @@
-"""`flywheel train RECIPE --data REF... --into NAME` and `flywheel policies list|show|path`."""
+"""`flywheel train RECIPE --data REF... --into NAME` and `flywheel policies list|show|path|tag|...`."""
 
 from __future__ import annotations
 
@@ -50,14 +50,25 @@ def register(subparsers, common) -> None:
         if name != "list":
             parser.add_argument("reference", metavar="REF")
         parser.set_defaults(handler=handler)
+    tag = add_command(verbs, "tag", help="point a tag at a policy version (`NAME@TAG` then names it; tags move, "
+                      "versions never change)", example="flywheel policies tag pi_uni@v3 deployed", common=common,
+                      json_output=True)
+    tag.add_argument("reference", metavar="REF")
+    tag.add_argument("tag", metavar="TAG")
+    tag.set_defaults(handler=run_tag)
+    untag = add_command(verbs, "untag", help="remove a policy's tag", example="flywheel policies untag pi_uni deployed",
+                        common=common, json_output=True)
+    untag.add_argument("name", metavar="NAME")
+    untag.add_argument("tag", metavar="TAG")
+    untag.set_defaults(handler=run_untag)
     lineage = add_command(verbs, "lineage", help="the datasets a policy was trained on and where they came from "
                           "(or, with --down, what it collected)", example="flywheel policies lineage pi_uni --down",
                           common=common, json_output=True)
     lineage.add_argument("reference", metavar="REF")
     lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
     lineage.set_defaults(handler=run_lineage)
-    remove = add_command(verbs, "rm", help="remove a policy version (its number is never reused); refused while a "
-                         "dataset was collected with it, a collection session acts with it or an unfinished iterate "
+    remove = add_command(verbs, "rm", help="remove a policy version (its number is never reused); refused while it is "
+                         "tagged, and while a dataset was collected with it, a collection session acts with it or an unfinished iterate "
                          "turn uses it, unless --force",
                          example="flywheel policies rm pi_uni@v1", common=common, json_output=True)
     remove.add_argument("reference", metavar="REF")
@@ -74,6 +85,8 @@ def register(subparsers, common) -> None:
                            common=common, json_output=True)
         add_transfer_arguments(move, direction, other="policies folder", setting="remote.policies",
                                refs_help="policy versions to copy")
+        move.add_argument("--tags", action="store_true",
+                          help="set the versions' tags there too (a tag there on another version is refused)")
         move.add_argument("--dry-run", action="store_true", help="say what would be copied; write nothing")
         move.set_defaults(handler=run_transfer)
 
@@ -131,9 +144,9 @@ def run_list(ctx: Context) -> int:
 
     versions = [(version, version.bytes) for version in _registry(ctx).versions()]
     rows = [(v.label, v.card["recipe"], str(v.card["steps"]), ", ".join(d["ref"] for d in v.card["datasets"]),
-             human_bytes(size), v.card["created"]) for v, size in versions]
-    ctx.emit([{**v.card, "path": str(v.path), "bytes": size} for v, size in versions],
-             lambda: print(table(rows, ("POLICY", "RECIPE", "STEPS", "DATA", "SIZE", "CREATED")) if rows
+             human_bytes(size), ",".join(v.tags) or "-", v.card["created"]) for v, size in versions]
+    ctx.emit([{**v.card, "path": str(v.path), "bytes": size, "tags": list(v.tags)} for v, size in versions],
+             lambda: print(table(rows, ("POLICY", "RECIPE", "STEPS", "DATA", "SIZE", "TAGS", "CREATED")) if rows
                            else "no policies yet"))
     return 0
 
@@ -142,7 +155,32 @@ def run_show(ctx: Context) -> int:
     import json
 
     version = _registry(ctx).resolve(ctx.args.reference)
-    ctx.emit({**version.card, "path": str(version.path)}, lambda: print(json.dumps(version.card, indent=2)))
+
+    def human() -> None:
+        if version.tags:
+            print(f"{version.label} tagged {', '.join(version.tags)}")
+        print(json.dumps(version.card, indent=2))
+
+    ctx.emit({**version.card, "path": str(version.path), "tags": list(version.tags)}, human)
+    return 0
+
+
+def run_tag(ctx: Context) -> int:
+    from flywheel.policies.tags import tag_policy
+
+    version, previous = tag_policy(_registry(ctx), ctx.args.reference, ctx.args.tag)
+    moved = f" (moved from {previous.label})" if previous else ""
+    ctx.emit({"tag": ctx.args.tag, "version": version.label, "moved_from": previous.label if previous else None},
+             lambda: print(f"tagged {version.label} as {ctx.args.tag}{moved}"))
+    return 0
+
+
+def run_untag(ctx: Context) -> int:
+    from flywheel.policies.tags import untag_policy
+
+    seq = untag_policy(_registry(ctx), ctx.args.name, ctx.args.tag)
+    label = f"{ctx.args.name}@v{seq}"
+    ctx.emit({"tag": ctx.args.tag, "version": label}, lambda: print(f"removed tag {ctx.args.tag} from {label}"))
     return 0
 
 
@@ -203,16 +241,20 @@ def run_transfer(ctx: Context) -> int:
     dry = ctx.args.dry_run
     here, there = _registry(ctx), open_policies(root, create=pushing, dry_run=dry)
     source, target = (here, there) if pushing else (there, here)
-    report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=dry)
+    report = transfer_policies(source, target, ctx.args.references, renumber=ctx.args.renumber, dry_run=dry,
+                               tags=ctx.args.tags)
     data = {"direction": ctx.args.direction, "dry_run": dry, "folder": str(there.root), "copied": report.copied,
             "present": report.present, "renumbered": report.renumbered, "restored": report.restored,
-            "bytes_copied": report.bytes_copied}
+            "bytes_copied": report.bytes_copied,
+            "tagged": [f"{label.partition('@')[0]}@{tag} -> {label}" for label, tag in report.tagged]}
 
     def human() -> None:
         print_copied(report.copied, report.renumbered, dry_run=dry)
         for label in report.restored:
             print(f"{'would restore' if dry else 'restored'} {label} over its damaged or incomplete copy in "
                   f"{target.root}")
+        for label, tag in report.tagged:
+            print(f"{'would tag' if dry else 'tagged'} {label} as {tag}")
         verb = summary_verb(ctx.args.direction, dry_run=dry)
         done = "to copy" if dry else "copied"
         print(f"{verb} {there.root}: {len(report.copied)} version(s) {done} ({human_bytes(report.bytes_copied)}), "
