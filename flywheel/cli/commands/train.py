@@ -68,8 +68,8 @@ def register(subparsers, common) -> None:
     lineage.add_argument("--down", action="store_true", help="descendants: the versions it collected, and on")
     lineage.set_defaults(handler=run_lineage)
     remove = add_command(verbs, "rm", help="remove a policy version (its number is never reused); refused while it is "
-                         "tagged, and while a dataset was collected with it, a collection session acts with it or an unfinished iterate "
-                         "turn uses it, unless --force",
+                         "tagged, and, unless --force, while a dataset was collected with it, a collection session "
+                         "acts with it or an unfinished iterate turn uses it",
                          example="flywheel policies rm pi_uni@v1", common=common, json_output=True)
     remove.add_argument("reference", metavar="REF")
     remove.add_argument("--force", action="store_true", help="remove it even though lineage, a session or a turn names it")
