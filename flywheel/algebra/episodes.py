@@ -14,9 +14,9 @@ from flywheel.algebra.expr import FIELD_NAME_RULE, is_field_name, unknown_field
 from flywheel.algebra.source import SourceVersion
 from flywheel.algebra.summary_cache import save_summaries
 from flywheel.dataset_files import write_json
-from flywheel.episode_meta import METADATA_FILE, checked_value
+from flywheel.episode_meta import METADATA_FILE, RESERVED, checked_value
 from flywheel.errors import UsageError
-from flywheel.store.records import BUILTIN_EPISODE_FIELDS, EpisodeRecord, Lineage, success_counts
+from flywheel.store.records import BUILTIN_EPISODE_FIELDS, STANDARD_EPISODE_FIELDS, EpisodeRecord, Lineage, success_counts
 from flywheel.store.refs import validate_name
 from flywheel.store.staging import CommitResult, commit, rewrite_metadata, staging
 from flywheel.store.store import Store
@@ -128,10 +128,11 @@ def _check_known(fields: Sequence[str], known: set[str], *, option: str) -> None
 
 def set_metadata(
     store: Store, reference: str, *, episodes: Sequence[int] = (), where: str | None = None,
-    values: Mapping[str, Any], into: str | None = None, message: str = "", user: str = "",
+    values: Mapping[str, Any], unset: Sequence[str] = (), into: str | None = None, message: str = "",
+    user: str = "",
 ) -> CommitResult:
     """A new version (of the same name unless `into`) whose listed episodes, or those `where` keeps, carry the
-    new values.
+    new values and no longer carry the free-form fields in `unset`.
 
     Only the metadata file changes, and the statistics where the source's are LeRobot's averaged ones (an
     added folder's: see `edit_stats`); every other file is shared with the source version.
@@ -145,18 +146,20 @@ def set_metadata(
         episodes = [record.index for _, record in matching([source], where)]
         if not episodes:
             raise UsageError(f"--where {where!r} matches no episode of {source.version.key}; nothing was created")
-    if not values:
-        raise UsageError("episodes set needs at least one key=value")
+    if not values and not unset:
+        raise UsageError("episodes set needs at least one key=value (episodes unset: at least one KEY)")
     missing = sorted(set(episodes) - set(source.records))
     if missing:
         raise UsageError(f"--episode {missing[0]}: {source.version.key} has episodes 0..{len(source.records) - 1}")
     unnamed = [key for key in values if not is_field_name(key)]
     if unnamed:
         raise UsageError(f"{unnamed[0]!r}: a metadata field is named with {FIELD_NAME_RULE}, so --where can name it")
+    _check_unset(unset, values, [source.records[index] for index in episodes])
 
     def edited(record: EpisodeRecord) -> EpisodeRecord:
         checked = {key: checked_value(key, value, length=record.length) for key, value in values.items()}
-        return dataclasses.replace(record, metadata={**record.metadata, **checked})
+        kept = {key: value for key, value in record.metadata.items() if key not in unset}
+        return dataclasses.replace(record, metadata={**kept, **checked})
 
     records = [edited(r) if r.index in episodes else r for r in sorted(source.records.values(), key=lambda r: r.index)]
     kept = kept_statistics(store, source)
@@ -171,8 +174,24 @@ def set_metadata(
             store, area, into or source.version.name, summary=source.version.summary, episodes=records,
             lineage=Lineage(operation=EDIT_OPERATION, message=message, user=user,
                             params={"source": str(source.version.key), "episodes": sorted(episodes), "where": where,
-                                    "values": dict(values)}),
+                                    "values": dict(values), **({"unset": sorted(unset)} if unset else {})}),
             parents=[source.version],
         )
     save_summaries(store, result.version, kept.summaries)
     return result
+
+
+def _check_unset(unset: Sequence[str], values: Mapping[str, Any], chosen: Sequence[EpisodeRecord]) -> None:
+    """Refuse removing what is not a free-form field the chosen episodes hold (a typo would remove nothing)."""
+    for key in unset:
+        if key in values:
+            raise UsageError(f"{key!r} is both set and unset; give it once")
+        if key in BUILTIN_EPISODE_FIELDS or key in RESERVED:
+            raise UsageError(f"{key}: {key} is computed from the data and cannot be removed")
+        if key in STANDARD_EPISODE_FIELDS:
+            hint = "success=unknown" if key == "success" else f"{key}=null"
+            raise UsageError(f"{key}: a standard field every episode has; `flywheel episodes set ... {hint}` clears it")
+        if not any(key in record.metadata for record in chosen):
+            held = sorted({field for record in chosen for field in record.metadata} - set(STANDARD_EPISODE_FIELDS))
+            raise UsageError(f"{key}: no chosen episode has it; their free-form fields: "
+                             f"{', '.join(held) or 'none'}")

@@ -174,6 +174,29 @@ def test_metadata_is_set_on_the_episodes_an_expression_keeps(algebra_store):
     assert len(algebra_store.catalog.versions("D_b")) == 3
 
 
+def test_unset_removes_a_free_form_field_and_refuses_what_it_cannot_remove(algebra_store):
+    before = {e.index: e.metadata for e in list_episodes(algebra_store, "D_b")}
+    set_metadata(algebra_store, "D_b", where="true", values={"reviwer": "alice", "note": "x"})
+    result = set_metadata(algebra_store, "D_b", episodes=[0, 1], values={}, unset=["reviwer"])
+    after = {e.index: e.metadata for e in list_episodes(algebra_store, str(result.version.key))}
+    assert after[0] == after[1] == {**before[0], "note": "x"} and after[2]["reviwer"] == "alice"
+    assert result.version.lineage.params["unset"] == ["reviwer"]
+    again = set_metadata(algebra_store, "D_b", episodes=[2], values={}, unset=["reviwer", "note"])
+    assert {e.index: e.metadata for e in list_episodes(algebra_store, str(again.version.key))}[2] == before[2]
+    assert "reviwer" not in {f for e in list_episodes(algebra_store, str(again.version.key)) for f in e.metadata}
+    versions = len(algebra_store.catalog.versions("D_b"))
+    for unset, values, message in ((["reviwer"], {}, r"^reviwer: no chosen episode has it; their free-form fields: "
+                                                     r"note$"),
+                                   (["success"], {}, r"success: a standard field .* success=unknown` clears it"),
+                                   (["operator"], {}, r"operator=null` clears it"),
+                                   (["length"], {}, "computed from the data"),
+                                   (["note"], {"note": "y"}, "'note' is both set and unset"),
+                                   ([], {}, "at least one key=value")):
+        with pytest.raises(UsageError, match=message):
+            set_metadata(algebra_store, "D_b@v3", episodes=[0], values=values, unset=unset)
+    assert len(algebra_store.catalog.versions("D_b")) == versions
+
+
 def test_filter_drops_episodes_by_remuxing_video_pixel_identically(assert_stats, algebra_store):
     store = algebra_store
     set_metadata(store, "D_b", episodes=[0, 2], values={"success": True, "operator": "alice"})

@@ -50,6 +50,26 @@ def test_algebra_commands_end_to_end(cli, workspace, sample_source, other_source
     assert "stats unchanged: " in shown and "observation.state" in shown and "stats observation.state" not in shown
 
 
+
+def test_episodes_unset_and_an_edit_that_changes_nothing(cli, workspace, other_source):
+    assert cli("datasets", "add", "D_b", str(other_source))[0] == 0
+    assert cli("episodes", "set", "D_b", "--episode", "1", "operator=ana")[0] == 0
+    code, out, _ = cli("episodes", "set", "D_b", "--episode", "0", "--episode", "2", "reviwer=bo", "note=x")
+    assert code == 0 and out.startswith("created D_b@v3 (")
+    code, out, _ = cli("episodes", "unset", "D_b", "--where", "reviwer == 'bo'", "reviwer", "--json")
+    assert code == 0 and json.loads(out)["new_version"] and json.loads(out)["version"] == "v4"
+    assert "REVIWER" not in cli("episodes", "D_b")[1] and "NOTE" in cli("episodes", "D_b")[1]
+    code, _, err = cli("episodes", "unset", "D_b", "--episode", "0", "reviwer")
+    assert code == EXIT_CODES[UsageError] and err.count("\n") == 1 and "no chosen episode has it" in err
+    code, out, _ = cli("episodes", "unset", "D_b", "--episode", "0", "--episode", "2", "note")  # back to v2's content
+    assert code == 0 and out.splitlines() == [
+        out.splitlines()[0], "  note: D_b still names D_b@v4, its latest; give D_b@v2 (or tag it) to use this content"]
+    assert out.startswith("unchanged, identical to D_b@v2 (")  # it said "created D_b@v2" when nothing was
+    code, out, _ = cli("episodes", "set", "D_b", "--episode", "0", "note=x", "--json")
+    assert (json.loads(out)["new_version"], json.loads(out)["version"], json.loads(out)["latest_of_name"]) == (
+        False, "v4", "D_b@v4")  # episode 0 already holds it: the latest itself
+
+
 def test_algebra_errors_are_one_line_and_create_nothing(cli, workspace, sample_source, tmp_path):
     from flywheel.samples import SampleSpec, create_sample_dataset, quiet_native_stderr
 

@@ -99,18 +99,23 @@ def _message(parser) -> None:
     parser.add_argument("-m", "--message", default="", help="why this version exists")
 
 
-def _created(ctx: Context, result, extra: dict | None = None, note: str = "") -> None:
+def report_created(ctx: Context, result, extra: dict | None = None, note: str = "") -> None:
+    """Print (or emit as JSON) the version an operation made, or the existing one whose content it equals."""
     from flywheel.algebra.diff import changes_from_previous
 
     version = result.version
     changed = changes_from_previous(ctx.store, version) if result.created else None
+    latest = ctx.store.resolve(version.name)
     data = {**version_json(version, ctx.store.path(version)), "new_version": result.created,
-            "schema_changes": changed.changes if changed else [], **(extra or {})}
+            "latest_of_name": str(latest.key), "schema_changes": changed.changes if changed else [], **(extra or {})}
     verb = "created" if result.created else "unchanged, identical to"
 
     def human() -> None:
         print(f"{verb} {version.key} ({version.id[:SHORT_ID]}): {version.summary.episodes} episodes, "
               f"{version.summary.frames} frames, {human_bytes(version.bytes)}{note}")
+        if latest.key != version.key:  # content an older version already holds: the name still means the latest
+            print(f"  note: {version.name} still names {latest.key}, its latest; give {version.key} (or tag it) "
+                  "to use this content")
         if changed:  # a derived version written into a name that held other data: --into was likely a slip
             more = f" and {len(changed.changes) - 1} more" if len(changed.changes) > 1 else ""
             print(f"  note: its schema is not {changed.previous}'s: {changed.changes[0]}{more} (`flywheel diff "
@@ -128,7 +133,7 @@ def run_merge(ctx: Context) -> int:
                             message=args.message, user=ctx.config.user)
     skipped = [{"version": v, "episode": e, "duplicate_of": d} for v, e, d in merged.skipped]
     note = f"; skipped {len(skipped)} duplicate episode(s)" if skipped else ""
-    _created(ctx, merged.commit, {"skipped_duplicates": skipped, "dropped_features": merged.dropped}, note)
+    report_created(ctx, merged.commit, {"skipped_duplicates": skipped, "dropped_features": merged.dropped}, note)
     if not ctx.json and not ctx.quiet:
         for version, features in merged.dropped.items():
             print(f"  left out of {version}: {', '.join(features)} (not in every input)")
@@ -141,7 +146,7 @@ def run_filter(ctx: Context) -> int:
     from flywheel.algebra.filter import filter_version
 
     args = ctx.args
-    _created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
+    report_created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
                                  message=args.message, user=ctx.config.user))
     return 0
 
@@ -150,7 +155,7 @@ def run_restat(ctx: Context) -> int:
     from flywheel.algebra.restat import restat_version
 
     args = ctx.args
-    _created(ctx, restat_version(ctx.store, args.reference, into=args.into, message=args.message,
+    report_created(ctx, restat_version(ctx.store, args.reference, into=args.into, message=args.message,
                                  user=ctx.config.user))
     return 0
 
@@ -159,7 +164,7 @@ def run_select(ctx: Context) -> int:
     from flywheel.algebra.select import select_features
 
     args = ctx.args
-    _created(ctx, select_features(ctx.store, args.reference, keep=args.keep, drop=args.drop, into=args.into,
+    report_created(ctx, select_features(ctx.store, args.reference, keep=args.keep, drop=args.drop, into=args.into,
                                   message=args.message, user=ctx.config.user))
     return 0
 
@@ -200,7 +205,7 @@ def run_trim(ctx: Context) -> int:
             raise UsageError(f"{len(args.episode)} --episode but {len(args.frames)} --frames; give one --frames or one "
                              "per --episode")
         cuts = dict(zip(args.episode, ranges))
-    _created(ctx, trim_version(ctx.store, args.reference, cuts=cuts, into=args.into, message=args.message,
+    report_created(ctx, trim_version(ctx.store, args.reference, cuts=cuts, into=args.into, message=args.message,
                                user=ctx.config.user))
     return 0
 
@@ -209,7 +214,7 @@ def run_resample(ctx: Context) -> int:
     from flywheel.algebra.resample import resample_version
 
     args = ctx.args
-    _created(ctx, resample_version(ctx.store, args.reference, fps=args.fps, into=args.into,
+    report_created(ctx, resample_version(ctx.store, args.reference, fps=args.fps, into=args.into,
                                    interpolate=args.interpolate, message=args.message, user=ctx.config.user))
     return 0
 

@@ -1,5 +1,5 @@
 """`flywheel episodes [list] REF [REF ...] [--where EXPR] [--fields F,... | --by F]`, `flywheel episodes show REF --episode N
-[--svg FILE]` and `flywheel episodes set REF --episode N key=value ...`."""
+[--svg FILE]`, `flywheel episodes set REF --episode N key=value ...` and `flywheel episodes unset REF --episode N KEY ...`."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from pathlib import Path
 
 from flywheel.atomic_files import replace_text
 from flywheel.cli.context import Context
-from flywheel.cli.formatting import SHORT_ID, table, version_json
+from flywheel.cli.formatting import SHORT_ID, table
 from flywheel.cli.parsing import add_command, add_group, checked_output
 from flywheel.errors import UsageError
 
-VERBS = ("list", "show", "set")
+VERBS = ("list", "show", "set", "unset")
 
 
 def register(subparsers, common) -> None:
@@ -47,14 +47,25 @@ def register(subparsers, common) -> None:
                        example="flywheel episodes set D_uni --episode 4 --episode 9 success=false reviewer=alice\n"
                                "  flywheel episodes set D_uni --where \"operator == 'bob'\" reviewed=true",
                        common=common, json_output=True)
-    edit.add_argument("reference", metavar="REF")
-    chosen = edit.add_mutually_exclusive_group(required=True)
+    _add_edit_arguments(edit)
+    edit.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    edit.set_defaults(handler=run_set)
+    remove = add_command(verbs, "unset", help="new version whose chosen episodes no longer carry these free-form "
+                         "metadata fields", example="flywheel episodes unset D_uni --where true reviwer",
+                         common=common, json_output=True)
+    _add_edit_arguments(remove)
+    remove.add_argument("keys", nargs="+", metavar="KEY")
+    remove.set_defaults(handler=run_set)
+
+
+def _add_edit_arguments(parser) -> None:
+    """What `episodes set` and `unset` share: the version, the episodes chosen, where the result goes."""
+    parser.add_argument("reference", metavar="REF")
+    chosen = parser.add_mutually_exclusive_group(required=True)
     chosen.add_argument("--episode", type=int, action="append", metavar="N", help="an episode to edit (repeatable)")
     chosen.add_argument("--where", metavar="EXPR", help="edit every episode the expression keeps")
-    edit.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
-    edit.add_argument("--into", metavar="NAME", help="record under another name (default: the same dataset)")
-    edit.add_argument("-m", "--message", default="")
-    edit.set_defaults(handler=run_set)
+    parser.add_argument("--into", metavar="NAME", help="record under another name (default: the same dataset)")
+    parser.add_argument("-m", "--message", default="")
 
 
 def normalise_argv(argv: list[str]) -> list[str]:
@@ -182,12 +193,13 @@ def _cell(value) -> str:
 
 def run_set(ctx: Context) -> int:
     from flywheel.algebra.episodes import set_metadata
+    from flywheel.cli.commands.algebra import report_created
     from flywheel.episode_meta import parse_assignments
 
-    values = dict(parse_assignments(ctx.args.assignments))
+    values = dict(parse_assignments(getattr(ctx.args, "assignments", ())))
+    unset = list(dict.fromkeys(getattr(ctx.args, "keys", ())))
     result = set_metadata(ctx.store, ctx.args.reference, episodes=ctx.args.episode or (), where=ctx.args.where,
-                          values=values, into=ctx.args.into, message=ctx.args.message, user=ctx.config.user)
-    version = result.version
-    ctx.emit({**version_json(version, ctx.store.path(version)), "new_version": result.created},
-             lambda: print(f"created {version.key} ({version.id[:SHORT_ID]}) with edited metadata"))
+                          values=values, unset=unset, into=ctx.args.into, message=ctx.args.message,
+                          user=ctx.config.user)
+    report_created(ctx, result)
     return 0
