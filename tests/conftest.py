@@ -401,6 +401,25 @@ def trained(rig_session, tmp_path_factory):
 
 
 @pytest.fixture
+def registered_policies():
+    """A factory: a policies folder at ROOT holding COUNT versions of NAME, each a small file of its own (`run`
+    tells two trainings' weights apart) registered as a training registers its weights; for what the registry
+    does with versions, not what the weights do."""
+    from flywheel.policies.registry import PolicyRegistry
+
+    def make(root: Path, count: int, name: str = "p", run: str = "here") -> PolicyRegistry:
+        registry = PolicyRegistry(root)
+        for number in range(count):
+            staged = registry.staging()
+            (staged / "model.safetensors").write_bytes(f"{run}: weights {number}".encode())
+            registry.register(name, staged, {"recipe": "lstm", "steps": number, "datasets": [],
+                                             "created": "2026-12-24T00:00:00+00:00"})
+        return registry
+
+    return make
+
+
+@pytest.fixture
 def turn_workspace(workspace, rig_session, trained):
     """A workspace holding `trained`'s policies (a private copy) and the version they were trained on, with a
     two-trial benchmark spec: what `flywheel iterate` turns."""

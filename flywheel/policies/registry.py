@@ -142,6 +142,18 @@ class PolicyRegistry:
                                                tuple(tagged.get(seq, ()))))
         return sorted(found, key=lambda v: (v.name, v.seq))
 
+    def names(self) -> list[str]:
+        """The names that hold at least one version, in name order."""
+        return sorted({version.name for version in self.versions()})
+
+    def expand(self, references: Sequence[str]) -> list[str]:
+        """`references` with name patterns (`pi_*`, `pi_*@deployed`) replaced by each matching name's."""
+        from flywheel.store.patterns import expand_among, is_pattern
+
+        if not any(is_pattern(reference) for reference in references):
+            return list(references)
+        return expand_among(self.names(), references, what="policy")
+
     def _readable_tags(self, name: str) -> dict[str, int]:
         """`name`'s tags, or none where their file is damaged: versions are still listed and reached by number
         (a tagged reference, `policies tag` and `untag` name the damage)."""

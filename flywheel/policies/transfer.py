@@ -65,7 +65,7 @@ def transfer_policies(source: PolicyRegistry, target: PolicyRegistry, references
     if not references:
         raise UsageError("name at least one policy version to transfer (NAME or NAME@v2)")
     report = PolicyTransferReport()
-    asked = list({version.label: version for version in (source.resolve(r) for r in references)}.values())
+    asked = list({version.label: version for version in map(source.resolve, source.expand(references))}.values())
     plan: list[tuple[PolicyVersion, list[FileEntry], int | None]] = []
     for version in asked:
         files = manifest(version.path)

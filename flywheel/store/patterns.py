@@ -30,7 +30,13 @@ def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str |
     """`references` with each name pattern replaced by the matching names (in name order), less those already
     given (a reference repeated by hand stays repeated); `leave_out` is a name a pattern never matches (the
     version being made, which a second run would find)."""
-    names = store.catalog.names()
+    return expand_among(store.catalog.names(), references, leave_out=leave_out)
+
+
+def expand_among(names: Sequence[str], references: Sequence[str], *, leave_out: str | None = None,
+                 what: str = "dataset") -> list[str]:
+    """`expand_patterns` over these `names` (datasets' or policies': `what` says which, for the error)."""
+    names = sorted(names)
     expanded: list[str] = []
     for reference in references:
         if not is_pattern(reference):
@@ -40,8 +46,9 @@ def expand_patterns(store: Store, references: Sequence[str], *, leave_out: str |
         matched = [name for name in names if fnmatch.fnmatchcase(name, pattern) and name != leave_out]
         if not matched:
             besides = f" besides {leave_out}" if leave_out and fnmatch.fnmatchcase(leave_out, pattern) else ""
-            raise UsageError(f"{reference!r} matches no dataset name{besides}; the store has "
-                             f"{', '.join(names) or 'no datasets'}")
+            held = "the store has" if what == "dataset" else "there are"
+            raise UsageError(f"{reference!r} matches no {what} name{besides}; {held} "
+                             f"{', '.join(names) or f'no {what}s'}")
         expanded.extend(reference for reference in (f"{name}{selection}" for name in matched)
                         if reference not in expanded)
     return expanded

@@ -15,20 +15,8 @@ from flywheel.policies.transfer import open_policies, transfer_policies
 from flywheel.store.store import Store
 
 
-def _registry_with(root, count, name="p", run="here"):
-    """A registry holding `count` versions of `name`, each a small file of its own (`run` tells two trainings'
-    weights apart)."""
-    registry = PolicyRegistry(root)
-    for number in range(count):
-        staged = registry.staging()
-        (staged / "model.safetensors").write_bytes(f"{run}: weights {number}".encode())
-        registry.register(name, staged, {"recipe": "lstm", "steps": number, "datasets": [],
-                                       "created": "2026-12-24T00:00:00+00:00"})
-    return registry
-
-
-def test_a_tag_names_a_version_and_moves(tmp_path):
-    registry = _registry_with(tmp_path / "policies", 3)
+def test_a_tag_names_a_version_and_moves(registered_policies, tmp_path):
+    registry = registered_policies(tmp_path / "policies", 3)
     first = tag_policy(registry, "p@v1", "deployed")
     assert (first.version.label, first.version.tags, first.previous) == ("p@v1", ("deployed",), None)
     assert registry.resolve("p@deployed").label == "p@v1"
@@ -48,15 +36,15 @@ def test_a_tag_names_a_version_and_moves(tmp_path):
 
 @pytest.mark.parametrize("tag, problem", [("v2", "reserved for version numbers"), ("latest", "always means the newest"),
                                           ("a b", "invalid tag"), ("", "empty tag")])
-def test_a_tag_that_could_not_be_told_from_a_version_is_refused(tmp_path, tag, problem):
-    registry = _registry_with(tmp_path / "policies", 2)
+def test_a_tag_that_could_not_be_told_from_a_version_is_refused(registered_policies, tmp_path, tag, problem):
+    registry = registered_policies(tmp_path / "policies", 2)
     with pytest.raises(UsageError, match=problem):
         tag_policy(registry, "p@v1", tag)
     assert not (registry.root / "p" / TAGS_FILE).exists()
 
 
-def test_a_damaged_tags_file_is_named_in_one_line(tmp_path):
-    registry = _registry_with(tmp_path / "policies", 1)
+def test_a_damaged_tags_file_is_named_in_one_line(registered_policies, tmp_path):
+    registry = registered_policies(tmp_path / "policies", 1)
     tag_policy(registry, "p", "deployed")
     for text in ("{bad", '{"deployed": "v1"}', '["deployed"]', '{"deployed": true}'):
         (registry.root / "p" / TAGS_FILE).write_text(text)
@@ -68,16 +56,16 @@ def test_a_damaged_tags_file_is_named_in_one_line(tmp_path):
     assert [v.tags for v in registry.versions()] == [()]
 
 
-def test_a_tag_left_on_a_missing_folder_says_so(tmp_path):
-    registry = _registry_with(tmp_path / "policies", 2)
+def test_a_tag_left_on_a_missing_folder_says_so(registered_policies, tmp_path):
+    registry = registered_policies(tmp_path / "policies", 2)
     tag_policy(registry, "p@v1", "deployed")
     shutil.rmtree(registry.root / "p" / "v1")  # by hand, not through `policies rm`
     with pytest.raises(NotFoundError, match=r"p@deployed names v1, which .* does not hold; point the tag elsewhere"):
         registry.resolve("p@deployed")
 
 
-def test_a_tagged_version_is_not_removed_even_with_force(tmp_path):
-    registry = _registry_with(tmp_path / "policies", 2)
+def test_a_tagged_version_is_not_removed_even_with_force(registered_policies, tmp_path):
+    registry = registered_policies(tmp_path / "policies", 2)
     tag_policy(registry, "p@v1", "deployed")
     with Store.open(tmp_path / "datasets") as store:
         with pytest.raises(ConflictError, match=r"p@v1 is tagged \(deployed\); untag it first: flywheel policies "
@@ -92,8 +80,8 @@ def test_a_tagged_version_is_not_removed_even_with_force(tmp_path):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(steps=st.lists(st.tuples(st.sampled_from(["tag", "untag"]), st.sampled_from(["a", "b", "c"]),
                                 st.integers(min_value=1, max_value=3)), max_size=12))
-def test_tags_agree_with_a_model_over_any_sequence_of_moves(tmp_path_factory, steps):
-    registry = _registry_with(tmp_path_factory.mktemp("policies"), 3)
+def test_tags_agree_with_a_model_over_any_sequence_of_moves(registered_policies, tmp_path_factory, steps):
+    registry = registered_policies(tmp_path_factory.mktemp("policies"), 3)
     model: dict[str, int] = {}
     for verb, tag, seq in steps:
         if verb == "tag":
@@ -112,8 +100,8 @@ def test_tags_agree_with_a_model_over_any_sequence_of_moves(tmp_path_factory, st
         seq: tuple(sorted(tag for tag, held in model.items() if held == seq)) for seq in (1, 2, 3)}
 
 
-def test_push_with_tags_sets_them_there_and_refuses_a_tag_on_other_weights(tmp_path):
-    here = _registry_with(tmp_path / "here", 2)
+def test_push_with_tags_sets_them_there_and_refuses_a_tag_on_other_weights(registered_policies, tmp_path):
+    here = registered_policies(tmp_path / "here", 2)
     tag_policy(here, "p@v1", "deployed")
     there = open_policies(tmp_path / "there", create=True)
     plain = transfer_policies(here, there, ["p@v2"])
@@ -129,9 +117,9 @@ def test_push_with_tags_sets_them_there_and_refuses_a_tag_on_other_weights(tmp_p
         transfer_policies(here, there, ["p@v1"], tags=True)
 
 
-def test_a_renumbered_version_does_not_take_the_tag_its_old_number_holds_there(tmp_path):
-    here = _registry_with(tmp_path / "here", 1)
-    there = _registry_with(tmp_path / "there", 1, run="there")  # p@v1 there holds other weights
+def test_a_renumbered_version_does_not_take_the_tag_its_old_number_holds_there(registered_policies, tmp_path):
+    here = registered_policies(tmp_path / "here", 1)
+    there = registered_policies(tmp_path / "there", 1, run="there")  # p@v1 there holds other weights
     tag_policy(here, "p", "deployed")
     tag_policy(there, "p", "deployed")
     with pytest.raises(ConflictError, match="names p@v1, not the weights of p@v1 here"):
@@ -143,8 +131,8 @@ def test_a_renumbered_version_does_not_take_the_tag_its_old_number_holds_there(t
     assert there.resolve("p@deployed").label == "p@v2"
 
 
-def test_policy_tag_commands(cli, workspace, tmp_path):
-    _registry_with(workspace / "policies", 2, name="pi")
+def test_policy_tag_commands(registered_policies, cli, workspace, tmp_path):
+    registered_policies(workspace / "policies", 2, name="pi")
     code, out, _ = cli("policies", "tag", "pi@v1", "deployed")
     assert code == 0 and out == "tagged pi@v1 as deployed\n"
     code, out, _ = cli("policies", "tag", "pi", "deployed", "--json")
@@ -167,8 +155,8 @@ def test_policy_tag_commands(cli, workspace, tmp_path):
     assert code == 4 and err.count("\n") == 1
 
 
-def test_policy_push_with_tags_on_the_command_line(cli, workspace, tmp_path):
-    _registry_with(workspace / "policies", 1, name="pi")
+def test_policy_push_with_tags_on_the_command_line(registered_policies, cli, workspace, tmp_path):
+    registered_policies(workspace / "policies", 1, name="pi")
     cli("policies", "tag", "pi", "deployed")
     code, out, _ = cli("policies", "push", "pi@deployed", "--to", str(tmp_path / "team"), "--tags", "--dry-run")
     assert code == 0 and "would tag pi@v1 as deployed" in out

@@ -49,6 +49,9 @@ def register(subparsers, common) -> None:
                              json_output=name != "path")
         if name != "list":
             parser.add_argument("reference", metavar="REF")
+        else:
+            parser.add_argument("names", nargs="*", metavar="NAME",
+                                help="only these policies; a pattern such as 'pi_*' (quoted) for every matching name")
         parser.set_defaults(handler=handler)
     tag = add_command(verbs, "tag", help="point a tag at a policy version (`NAME@TAG` then names it; tags move, "
                       "versions never change)", example="flywheel policies tag pi_uni@v3 deployed", common=common,
@@ -77,14 +80,15 @@ def register(subparsers, common) -> None:
     verify = add_command(verbs, "verify", help="re-hash policy versions against the files their cards record "
                          "(non-zero exit on any change)", example="flywheel policies verify pi_uni",
                          common=common, json_output=True)
-    verify.add_argument("references", metavar="REF", nargs="*", help="versions to check (default: all)")
+    verify.add_argument("references", metavar="REF", nargs="*",
+                        help="versions to check, or name patterns such as 'pi_*' (default: all)")
     verify.set_defaults(handler=run_verify)
     for direction, preposition in PREPOSITIONS.items():
         move = add_command(verbs, direction, help=f"copy policy versions {preposition} another policies folder, unchanged",
                            example=f"flywheel policies {direction} pi_uni@v2 --{preposition} /mnt/team/policies",
                            common=common, json_output=True)
         add_transfer_arguments(move, direction, other="policies folder", setting="remote.policies",
-                               refs_help="policy versions to copy")
+                               refs_help="policy versions to copy, or name patterns such as 'pi_*'")
         move.add_argument("--tags", action="store_true",
                           help="set the versions' tags there too (a tag there on another version is refused)")
         move.add_argument("--dry-run", action="store_true", help="say what would be copied; write nothing")
@@ -141,8 +145,15 @@ def _left_out_of_union(ctx: Context, card: dict, *, into: str) -> dict[str, list
 
 def run_list(ctx: Context) -> int:
     from flywheel.cli.formatting import human_bytes
+    from flywheel.errors import UsageError
 
-    versions = [(version, version.bytes) for version in _registry(ctx).versions()]
+    registry = _registry(ctx)
+    names = registry.expand(ctx.args.names)
+    for name in names:
+        if any(character in name for character in "@~"):
+            raise UsageError(f"{name!r}: policies list takes names; `flywheel policies show {name}` shows one version")
+        registry.resolve(name)  # an unknown name is an error, not an empty list
+    versions = [(version, version.bytes) for version in registry.versions() if not names or version.name in names]
     rows = [(v.label, v.card["recipe"], str(v.card["steps"]), ", ".join(d["ref"] for d in v.card["datasets"]),
              human_bytes(size), ",".join(v.tags) or "-", v.card["created"]) for v, size in versions]
     ctx.emit([{**v.card, "path": str(v.path), "bytes": size, "tags": list(v.tags)} for v, size in versions],
@@ -202,7 +213,8 @@ def run_verify(ctx: Context) -> int:
     from flywheel.errors import IntegrityError
 
     registry = _registry(ctx)
-    versions = [registry.resolve(r) for r in ctx.args.references] if ctx.args.references else registry.versions()
+    versions = [registry.resolve(r) for r in registry.expand(ctx.args.references)] if ctx.args.references \
+        else registry.versions()
     checked = [(version, registry.problems(version)) for version in versions]
     problems = [{"version": v.label, "kind": kind, "path": path} for v, found in checked for kind, path in found or ()]
     unrecorded = [v.label for v, found in checked if found is None]
