@@ -60,6 +60,8 @@ def tag_policy(registry: PolicyRegistry, reference: str, tag: str) -> TagMove:
     validate_tag(tag)
     version = registry.resolve(reference)
     with registry.locked():
+        if not version.path.is_dir():  # removed (`policies rm` holds the lock) since it was resolved
+            raise NotFoundError(f"{version.label} was removed while it was being tagged; see `flywheel policies list`")
         tags = read_tags(registry.root, version.name)
         before = tags.get(tag)
         tags[tag] = version.seq
