@@ -142,7 +142,7 @@ def test_policy_tag_commands(registered_policies, cli, workspace, tmp_path):
     code, out, _ = cli("policies", "list", "--json")
     assert [entry["tags"] for entry in json.loads(out)] == [[], ["deployed"]]
     code, out, _ = cli("policies", "show", "pi@deployed")
-    assert code == 0 and out.startswith("pi@v2 tagged deployed\n")
+    assert code == 0 and out.splitlines()[:2] == ["pi@v2  lstm, 1 step (from a fresh start)", "  tags       deployed"]
     assert json.loads(cli("policies", "show", "pi@deployed", "--json")[1])["version"] == "v2"
     assert cli("policies", "path", "pi@deployed~1")[1].strip().endswith("pi/v1")
     code, _, err = cli("policies", "rm", "pi@v2", "--force")

@@ -42,7 +42,8 @@ def register(subparsers, common) -> None:
     _, verbs = add_group(subparsers, "policies", help="trained policies and their cards",
                          example="flywheel policies show lstm_copilot --json", common=common)
     for name, help_text, handler in (("list", "every policy version", run_list),
-                                     ("show", "one policy's card", run_show),
+                                     ("show", "one policy's card: recipe, settings, data, losses (--json: all of it, config included)",
+                                      run_show),
                                      ("path", "the folder of a policy version", run_path)):
         parser = add_command(verbs, name, help=help_text, example=f"flywheel policies {name}"
                              + ("" if name == "list" else " lstm_copilot@v2"), common=common,
@@ -163,16 +164,11 @@ def run_list(ctx: Context) -> int:
 
 
 def run_show(ctx: Context) -> int:
-    import json
+    from flywheel.cli.policy_card import card_lines
 
     version = _registry(ctx).resolve(ctx.args.reference)
-
-    def human() -> None:
-        if version.tags:
-            print(f"{version.label} tagged {', '.join(version.tags)}")
-        print(json.dumps(version.card, indent=2))
-
-    ctx.emit({**version.card, "path": str(version.path), "tags": list(version.tags)}, human)
+    ctx.emit({**version.card, "path": str(version.path), "tags": list(version.tags)},
+             lambda: print("\n".join(card_lines(version))))
     return 0
 
 
