@@ -187,7 +187,7 @@ def _check_unset(unset: Sequence[str], values: Mapping[str, Any], chosen: Sequen
         if key in values:
             raise UsageError(f"{key!r} is both set and unset; give it once")
         if key in BUILTIN_EPISODE_FIELDS or key in RESERVED:
-            raise UsageError(f"{key}: {key} is computed from the data and cannot be removed")
+            raise UsageError(f"{key} is computed from the data and cannot be removed")
         if key in STANDARD_EPISODE_FIELDS:
             hint = "success=unknown" if key == "success" else f"{key}=null"
             raise UsageError(f"{key}: a standard field every episode has; `flywheel episodes set ... {hint}` clears it")

@@ -84,4 +84,3 @@ def untag_policy(registry: PolicyRegistry, name: str, tag: str) -> int:
         seq = tags.pop(tag)
         write_tags(registry.root, name, tags)
     return seq
-

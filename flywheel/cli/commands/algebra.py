@@ -147,7 +147,7 @@ def run_filter(ctx: Context) -> int:
 
     args = ctx.args
     report_created(ctx, filter_version(ctx.store, args.reference, where=args.where, into=args.into,
-                                 message=args.message, user=ctx.config.user))
+                                       message=args.message, user=ctx.config.user))
     return 0
 
 
@@ -156,7 +156,7 @@ def run_restat(ctx: Context) -> int:
 
     args = ctx.args
     report_created(ctx, restat_version(ctx.store, args.reference, into=args.into, message=args.message,
-                                 user=ctx.config.user))
+                                       user=ctx.config.user))
     return 0
 
 
@@ -165,7 +165,7 @@ def run_select(ctx: Context) -> int:
 
     args = ctx.args
     report_created(ctx, select_features(ctx.store, args.reference, keep=args.keep, drop=args.drop, into=args.into,
-                                  message=args.message, user=ctx.config.user))
+                                        message=args.message, user=ctx.config.user))
     return 0
 
 
@@ -206,7 +206,7 @@ def run_trim(ctx: Context) -> int:
                              "per --episode")
         cuts = dict(zip(args.episode, ranges))
     report_created(ctx, trim_version(ctx.store, args.reference, cuts=cuts, into=args.into, message=args.message,
-                               user=ctx.config.user))
+                                     user=ctx.config.user))
     return 0
 
 
@@ -215,7 +215,7 @@ def run_resample(ctx: Context) -> int:
 
     args = ctx.args
     report_created(ctx, resample_version(ctx.store, args.reference, fps=args.fps, into=args.into,
-                                   interpolate=args.interpolate, message=args.message, user=ctx.config.user))
+                                         interpolate=args.interpolate, message=args.message, user=ctx.config.user))
     return 0
 
 
