@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from flywheel.cli.formatting import SHORT_ID, human_bytes
+
+if TYPE_CHECKING:
+    from flywheel.policies.registry import PolicyVersion
 
 _LOSS_NAMES = {"l_main": "L_main", "l_arm": "L_arm", "l_hand": "L_hand", "l_object": "L_object", "mse": "MSE",
                "l2": "L2", "reconstruction": "reconstruction"}
 
 
-def card_lines(version) -> list[str]:
-    """The lines `policies show` prints for `version` (a PolicyVersion)."""
+def card_lines(version: PolicyVersion) -> list[str]:
+    """The lines `policies show` prints for `version`."""
     card = version.card
     start = "from a fresh start" if card.get("init", "fresh") == "fresh" else f"from {card['init']}"
     settings = ", ".join(part for part in (

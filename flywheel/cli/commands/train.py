@@ -150,11 +150,13 @@ def run_list(ctx: Context) -> int:
 
     registry = _registry(ctx)
     names = registry.expand(ctx.args.names)
+    held = registry.versions()
     for name in names:
         if any(character in name for character in "@~"):
             raise UsageError(f"{name!r}: policies list takes names; `flywheel policies show {name}` shows one version")
-        registry.resolve(name)  # an unknown name is an error, not an empty list
-    versions = [(version, version.bytes) for version in registry.versions() if not names or version.name in names]
+        if name not in {version.name for version in held}:
+            registry.resolve(name)  # raises the error for a name with no version here, not an empty list
+    versions = [(version, version.bytes) for version in held if not names or version.name in names]
     rows = [(v.label, v.card["recipe"], str(v.card["steps"]), ", ".join(d["ref"] for d in v.card["datasets"]),
              human_bytes(size), ",".join(v.tags) or "-", v.card["created"]) for v, size in versions]
     ctx.emit([{**v.card, "path": str(v.path), "bytes": size, "tags": list(v.tags)} for v, size in versions],
