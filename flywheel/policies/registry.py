@@ -23,7 +23,7 @@ from typing import Any
 
 from flywheel.atomic_files import sync_folder, sync_tree
 from flywheel.errors import ConflictError, IntegrityError, NotFoundError
-from flywheel.policies.tags import read_tags
+from flywheel.policies.tags import TAGS_FILE, read_tags
 from flywheel.store.manifest import FileEntry, hash_file, walk_files
 from flywheel.store.refs import Reference, count_back, parse_reference, sequence_number
 
@@ -236,6 +236,18 @@ class PolicyRegistry:
         """(kind, path) of each file of `version` that is not as its card records (changed, missing, extra);
         None when the card records no files (registered before cards did)."""
         return file_problems(manifest(version.path), version.card)
+
+    def tag_problems(self, name: str) -> list[tuple[str, str]]:
+        """(kind, what) for `name`'s tags file when it cannot be read, and for each tag naming a version that
+        is not here (a folder removed by hand); empty when every tag reaches its version."""
+        try:
+            tags = read_tags(self.root, name)
+        except IntegrityError as error:
+            return [("damaged", str(error))]
+        held = {version.seq for version in self.versions(name)}
+        return [("dangling", f"{self.root / name / TAGS_FILE}: {name}@{tag} names v{seq}, which is not here; "
+                             f"point it elsewhere with `flywheel policies tag` or `untag` it")
+                for tag, seq in sorted(tags.items()) if seq not in held]
 
     def retired(self, name: str) -> dict[int, str]:
         """The numbers of `name`'s removed versions, each with the fingerprint of the files it held ("" where

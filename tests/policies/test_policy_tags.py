@@ -64,6 +64,26 @@ def test_a_tag_left_on_a_missing_folder_says_so(registered_policies, tmp_path):
         registry.resolve("p@deployed")
 
 
+def test_verify_names_a_damaged_tags_file_and_a_tag_on_a_missing_version(registered_policies, cli, workspace):
+    registry = registered_policies(workspace / "policies", 3, name="pi")
+    registered_policies(workspace / "policies", 1, name="other")
+    tag_policy(registry, "pi@v1", "deployed")
+    tag_policy(registry, "pi@v3", "best")
+    assert registry.tag_problems("pi") == [] and cli("policies", "verify")[0] == 0
+    shutil.rmtree(registry.root / "pi" / "v1")  # by hand, not through `policies rm`
+    assert [kind for kind, _ in registry.tag_problems("pi")] == ["dangling"]
+    code, out, err = cli("policies", "verify", "--json")
+    report = json.loads(out)
+    assert code != 0 and err.count("\n") == 1 and not report["ok"]
+    assert [(p["version"], p["kind"]) for p in report["problems"]] == [("pi", "dangling")]
+    assert "pi@deployed names v1, which is not here" in report["problems"][0]["path"]
+    assert cli("policies", "verify", "other")[0] == 0  # only the names asked about
+    (registry.root / "pi" / TAGS_FILE).write_text("{bad")
+    code, out, _ = cli("policies", "verify", "pi@v3")
+    assert code != 0 and "damaged" in out and "damaged policy tags" in out
+    assert "verified 1 policy version(s): 1 problem(s)" in out
+
+
 def test_a_tagged_version_is_not_removed_even_with_force(registered_policies, tmp_path):
     registry = registered_policies(tmp_path / "policies", 2)
     tag_policy(registry, "p@v1", "deployed")

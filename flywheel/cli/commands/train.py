@@ -216,6 +216,9 @@ def run_verify(ctx: Context) -> int:
     checked = [(version, registry.problems(version)) for version in versions]
     problems = [{"version": v.label, "kind": kind, "path": path} for v, found in checked for kind, path in found or ()]
     unrecorded = [v.label for v, found in checked if found is None]
+    file_damage = bool(problems)
+    problems += [{"version": name, "kind": kind, "path": what}
+                 for name in sorted({v.name for v in versions}) for kind, what in registry.tag_problems(name)]
 
     def human() -> None:
         for problem in problems:
@@ -224,7 +227,7 @@ def run_verify(ctx: Context) -> int:
             print(f"{label}: its card records no files (registered before cards did); nothing to check it against")
         print(f"verified {len(checked) - len(unrecorded)} policy version(s): "
               + ("ok" if not problems else f"{len(problems)} problem(s)"))
-        if problems:
+        if file_damage:
             print("`flywheel policies pull REF --from DIR` restores a damaged version from a folder that holds it "
                   "intact (`policies push` filled)")
 
