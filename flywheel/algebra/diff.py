@@ -13,7 +13,7 @@ import numpy as np
 from flywheel.algebra.compat import VIDEO_PROPERTIES, value_names
 from flywheel.algebra.source import SourceVersion
 from flywheel.errors import NotFoundError
-from flywheel.store.records import EpisodeRecord, Version
+from flywheel.store.records import STANDARD_EPISODE_FIELDS, EpisodeRecord, Version
 from flywheel.store.store import Store
 
 COMPARED_STATS = ("mean", "std", "min", "max")
@@ -26,9 +26,10 @@ class EpisodeChange:
     left: int  # its index in the left version
     right: int  # and in the right one
     fields: dict[str, list[Any]]  # field -> [left value, right value]; a field one side lacks is null there
+    absent: dict[str, str] = field(default_factory=dict)  # free-form field -> the side ("left"/"right") lacking it
 
     def to_json(self) -> dict[str, Any]:
-        return {"left_episode": self.left, "right_episode": self.right, "fields": self.fields}
+        return {"left_episode": self.left, "right_episode": self.right, "fields": self.fields, "absent": self.absent}
 
 
 @dataclass
@@ -89,20 +90,27 @@ def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> 
             report.added.append(index)
             continue
         report.common += 1
-        fields = _changed_fields(left.records[waiting[0]], right.records[index])
+        before, after = left.records[waiting[0]], right.records[index]
+        fields = _changed_fields(before, after)
         if fields:
-            report.changed.append(EpisodeChange(waiting[0], index, fields))
+            absent = {key: side for key in fields if key != "tasks" and key not in STANDARD_EPISODE_FIELDS
+                      for side, record in (("left", before), ("right", after)) if key not in record.metadata}
+            report.changed.append(EpisodeChange(waiting[0], index, fields, absent))
         waiting.popleft()
     report.removed = sorted(index for waiting in unpaired.values() for index in waiting)
 
 
 def _changed_fields(before: EpisodeRecord, after: EpisodeRecord) -> dict[str, list[Any]]:
-    def spelled(value: Any) -> str:  # as stored: true is not 1, as in --where
-        return json.dumps(value, sort_keys=True)
+    def spelled(metadata: dict[str, Any], key: str) -> str | None:
+        """As stored (true is not 1, as in --where); None for a free-form field the episode lacks, which a
+        field set to null is not (a standard field always exists: null is its unknown)."""
+        if key not in metadata and key not in STANDARD_EPISODE_FIELDS:
+            return None
+        return json.dumps(metadata.get(key), sort_keys=True)
 
     fields = {key: [before.metadata.get(key), after.metadata.get(key)]
               for key in sorted(set(before.metadata) | set(after.metadata))
-              if spelled(before.metadata.get(key)) != spelled(after.metadata.get(key))}
+              if spelled(before.metadata, key) != spelled(after.metadata, key)}
     if before.tasks != after.tasks:
         fields["tasks"] = [list(before.tasks), list(after.tasks)]
     return fields
@@ -207,9 +215,13 @@ def describe_episode_changes(changes: list[EpisodeChange]) -> list[str]:
              + ", ".join(f"{name} ({count})" for name, count in sorted(counts.items()))]
     for change in changes[:SHOWN_CHANGES]:
         moved = "" if change.left == change.right else f" (episode {change.left} before)"
-        edits = "; ".join(f"{name} {json.dumps(before)} -> {json.dumps(after)}"
+        edits = "; ".join(f"{name} {_shown(change, name, 'left', before)} -> {_shown(change, name, 'right', after)}"
                           for name, (before, after) in change.fields.items())
         lines.append(f"  episode {change.right}{moved}: {edits}")
     if len(changes) > SHOWN_CHANGES:
         lines.append(f"  ... and {len(changes) - SHOWN_CHANGES} more (`--json` lists every one)")
     return lines
+
+
+def _shown(change: EpisodeChange, name: str, side: str, value: Any) -> str:
+    return "(absent)" if change.absent.get(name) == side else json.dumps(value)

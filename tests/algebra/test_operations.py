@@ -423,6 +423,23 @@ def test_diff_reports_episodes_schema_and_stats(algebra_store):
     assert all(same[stat]["max_abs_delta"] == 0.0 for stat in ("mean", "std", "min", "max"))
 
 
+def test_diff_tells_a_removed_field_from_one_set_to_null(algebra_store, cli):
+    from flywheel.algebra.diff import EpisodeChange
+
+    store = algebra_store
+    set_metadata(store, "D_b", episodes=[1], values={"reviewer": "ana"})
+    set_metadata(store, "D_b", episodes=[1], values={"reviewer": None})
+    set_metadata(store, "D_b", episodes=[1], values={}, unset=["reviewer"])
+    assert diff_versions(store, "D_b@v2", "D_b@v3").changed == [EpisodeChange(1, 1, {"reviewer": ["ana", None]})]
+    assert diff_versions(store, "D_b@v3", "D_b@v4").changed == [
+        EpisodeChange(1, 1, {"reviewer": [None, None]}, {"reviewer": "right"})]
+    assert diff_versions(store, "D_b@v1", "D_b@v4").changed == []  # removed again: as it was
+    code, out, _ = cli("--store", str(store.root), "diff", "D_b@v3", "D_b@v4")
+    assert code == 0 and "    episode 1: reviewer null -> (absent)" in out
+    code, out, _ = cli("--store", str(store.root), "diff", "D_b@v3", "D_b@v4", "--json")
+    assert json.loads(out)["changed"][0]["absent"] == {"reviewer": "right"}
+
+
 def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli):
     from flywheel.algebra.diff import EpisodeChange
 
@@ -431,8 +448,9 @@ def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli)
     set_metadata(store, "D_b", episodes=[2], values={"success": False})
     report = diff_versions(store, "D_b@v1", "D_b")
     assert (report.common, report.added, report.removed) == (3, [], [])
-    assert report.changed == [EpisodeChange(0, 0, {"reviewer": [None, "ana"], "success": [None, True]}),
-                              EpisodeChange(2, 2, {"reviewer": [None, "ana"], "success": [None, False]})]
+    left_lacks_reviewer = {"reviewer": "left"}  # a standard field (success) always exists: null is its unknown
+    assert report.changed == [EpisodeChange(0, 0, {"reviewer": [None, "ana"], "success": [None, True]}, left_lacks_reviewer),
+                              EpisodeChange(2, 2, {"reviewer": [None, "ana"], "success": [None, False]}, left_lacks_reviewer)]
     assert diff_versions(store, "D_b@v2", "D_b").changed == [EpisodeChange(2, 2, {"success": [True, False]})]
     alone = diff_versions(store, "D_b")  # one reference: what that version changed from the one before it
     assert (alone.left, alone.right, alone.changed) == ("D_b@v2", "D_b@v3", [EpisodeChange(2, 2, {"success": [True, False]})])
@@ -442,10 +460,10 @@ def test_diff_names_the_metadata_each_common_episode_changed(algebra_store, cli)
     merged = merge_versions(store, ["D_a", "D_b"], into="D_ab")
     assert merged.commit.version.summary.episodes == 5 and diff_versions(store, "D_b", "D_ab").changed == []
     assert diff_versions(store, "D_b@v1", "D_ab").changed[1] == EpisodeChange(
-        2, 4, {"reviewer": [None, "ana"], "success": [None, False]})
+        2, 4, {"reviewer": [None, "ana"], "success": [None, False]}, {"reviewer": "left"})
     code, out, _ = cli("--store", str(store.root), "diff", "D_b@v1", "D_ab")
     assert code == 0 and "metadata changed in 2 episodes: reviewer (2), success (2)" in out
-    assert '    episode 4 (episode 2 before): reviewer null -> "ana"; success null -> false' in out
+    assert '    episode 4 (episode 2 before): reviewer (absent) -> "ana"; success null -> false' in out
     code, out, _ = cli("--store", str(store.root), "diff", "D_b")
     assert code == 0 and out.startswith("D_b@v2 -> D_b@v3: 3 episodes in common, 0 added, 0 removed\n")
 
