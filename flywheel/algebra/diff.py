@@ -93,20 +93,22 @@ def _episodes(left: SourceVersion, right: SourceVersion, report: DiffReport) -> 
         before, after = left.records[waiting[0]], right.records[index]
         fields = _changed_fields(before, after)
         if fields:
-            absent = {key: side for key in fields if key != "tasks" and key not in STANDARD_EPISODE_FIELDS
-                      for side, record in (("left", before), ("right", after)) if key not in record.metadata}
+            absent = {key: side for key in fields if key != "tasks"
+                      for side, record in (("left", before), ("right", after)) if _lacks(record.metadata, key)}
             report.changed.append(EpisodeChange(waiting[0], index, fields, absent))
         waiting.popleft()
     report.removed = sorted(index for waiting in unpaired.values() for index in waiting)
 
 
+def _lacks(metadata: dict[str, Any], key: str) -> bool:
+    """Whether an episode lacks a free-form field, which one set to null does not (a standard field always
+    exists: null is its unknown)."""
+    return key not in metadata and key not in STANDARD_EPISODE_FIELDS
+
+
 def _changed_fields(before: EpisodeRecord, after: EpisodeRecord) -> dict[str, list[Any]]:
-    def spelled(metadata: dict[str, Any], key: str) -> str | None:
-        """As stored (true is not 1, as in --where); None for a free-form field the episode lacks, which a
-        field set to null is not (a standard field always exists: null is its unknown)."""
-        if key not in metadata and key not in STANDARD_EPISODE_FIELDS:
-            return None
-        return json.dumps(metadata.get(key), sort_keys=True)
+    def spelled(metadata: dict[str, Any], key: str) -> str | None:  # as stored: true is not 1, as in --where
+        return None if _lacks(metadata, key) else json.dumps(metadata.get(key), sort_keys=True)
 
     fields = {key: [before.metadata.get(key), after.metadata.get(key)]
               for key in sorted(set(before.metadata) | set(after.metadata))
