@@ -22,8 +22,9 @@ _VERSION_FOLDER = re.compile(r"v([0-9]+)")
 class RecoveryReport:
     """What recovery removed."""
 
-    staged: list[Path] = field(default_factory=list)
-    orphans: list[Path] = field(default_factory=list)
+    staged: list[Path] = field(default_factory=list)  # writers' unfinished folders
+    orphans: list[Path] = field(default_factory=list)  # version folders the catalog never got
+    trash: list[Path] = field(default_factory=list)  # removed versions' folders not yet deleted
 
 
 def recover_if_alone(store: Store) -> RecoveryReport | None:
@@ -34,17 +35,19 @@ def recover_if_alone(store: Store) -> RecoveryReport | None:
 
 def recover(store: Store) -> RecoveryReport:
     """Remove leftovers; the caller holds the store lock exclusively, so no writer is mid-flight."""
-    report = RecoveryReport()
-    for folder in (store.layout.staging, store.layout.trash):
-        for leftover in sorted(folder.iterdir()) if folder.exists() else ():
-            _remove(leftover)
-            if folder == store.layout.staging:
-                report.staged.append(leftover)
+    report = find_leftovers(store)
+    for leftover in (*report.staged, *report.trash, *report.orphans):
+        _remove(leftover)
+    return report
+
+
+def find_leftovers(store: Store) -> RecoveryReport:
+    """What `recover` would remove, removing nothing (the caller holds the store lock exclusively)."""
+    layout = store.layout
+    report = RecoveryReport(staged=sorted(layout.staging.iterdir()) if layout.staging.exists() else [],
+                            trash=sorted(layout.trash.iterdir()) if layout.trash.exists() else [])
     known = store.catalog.keys()
-    for candidate in version_folders(store.layout.root):
-        if candidate.key not in known:
-            _remove(candidate.path)
-            report.orphans.append(candidate.path)
+    report.orphans.extend(candidate.path for candidate in version_folders(layout.root) if candidate.key not in known)
     return report
 
 

@@ -64,8 +64,21 @@ def find_copies(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]
 
 def copied_bytes(store: Store, manifests: Mapping[VersionKey, Sequence[FileEntry]] | None = None) -> int:
     """Bytes on disk beyond one body per content: what `relink_copies` would free."""
-    return sum(copies.size * (len({inode_of(path) for path in copies.paths}) - 1)
-               for copies in find_copies(store, manifests))
+    return sum(_excess_bytes(copies) for copies in find_copies(store, manifests))
+
+
+def _excess_bytes(copies: Copies) -> int:
+    return copies.size * (len({inode_of(path) for path in copies.paths}) - 1)
+
+
+def estimate_relink(store: Store) -> RelinkReport:
+    """What `relink_copies` would do if every copy checked out (stat calls only: bytes are read when it runs)."""
+    files = freed = 0
+    for copies in find_copies(store):
+        first = inode_of(copies.paths[0])  # the object, or the file that becomes it
+        files += sum(inode_of(path) != first for path in copies.paths)
+        freed += _excess_bytes(copies)
+    return RelinkReport(files=files, freed_bytes=freed)
 
 
 def relink_copies(store: Store) -> RelinkReport:

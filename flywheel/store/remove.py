@@ -6,6 +6,7 @@ import os
 import shutil
 import uuid
 from dataclasses import dataclass
+from pathlib import Path
 
 from flywheel.atomic_files import abandoned_partials
 from flywheel.errors import ConflictError
@@ -14,8 +15,8 @@ from flywheel.policies.registry import PolicyRegistry, folder_bytes
 from flywheel.store.hash_state import HashState
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
-from flywheel.store.recovery import recover
-from flywheel.store.relink import RelinkReport, relink_copies
+from flywheel.store.recovery import RecoveryReport, find_leftovers, recover
+from flywheel.store.relink import RelinkReport, estimate_relink, relink_copies
 from flywheel.store.store import Store
 
 
@@ -70,7 +71,7 @@ def _uses(policies: PolicyRegistry, version: Version) -> list[str]:
 
 @dataclass(frozen=True)
 class GcReport:
-    """What garbage collection removed."""
+    """What garbage collection removed, or with `dry_run` what it would remove."""
 
     objects: int
     bytes: int
@@ -80,41 +81,68 @@ class GcReport:
     partial_files: int = 0  # half-written cache files of writers that were killed (`atomic_files`)
     partial_bytes: int = 0
     relinked: RelinkReport = RelinkReport()  # version files that were copies of their body, linked again
+    leftover_paths: tuple[Path, ...] = ()  # writers' unfinished folders and version folders never catalogued
+    dry_run: bool = False  # nothing was removed; `relinked` is then an estimate (copies are read when gc runs)
 
 
-def collect_garbage(store: Store) -> GcReport:
+@dataclass(frozen=True)
+class _Garbage:
+    """What a garbage collection finds, before it removes anything."""
+
+    leftovers: RecoveryReport
+    stale_cache: list[Path]
+    stale_cache_bytes: int
+    partials: list[tuple[Path, int]]
+    unused: list[tuple[Path, int]]  # stored bodies no catalogued version uses, with their sizes
+
+
+def collect_garbage(store: Store, *, dry_run: bool = False) -> GcReport:
     """Delete stored bodies that no catalogued version uses, the cache entries of removed versions, and
-    crashed writers' leftovers; link version files that became copies of their body (a copied store) again."""
-    store.refuse_if_read_only()
-    with store_lock(store.layout, exclusive=True):
-        recovered = recover(store)
-        catalogued = {version.id for version in store.catalog.versions()}
-        stale = [folder for version_id, folder in store.layout.cache_entries() if version_id not in catalogued]
-        cache_bytes = sum(folder_bytes(folder) for folder in stale)
-        for folder in stale:
-            shutil.rmtree(folder, ignore_errors=True)
-        partials = abandoned_partials(store.layout.cache)
-        for path, _ in partials:
-            path.unlink(missing_ok=True)
-        used = store.catalog.referenced_hashes()
-        count = freed = 0
-        for bucket in sorted(store.layout.objects.iterdir()):
-            for stored in sorted(bucket.iterdir()):
-                if bucket.name + stored.name in used:
-                    continue
-                size = stored.stat().st_size
-                stored.unlink()
-                count += 1
-                freed += size
-            try:
-                bucket.rmdir()
-            except OSError:
-                pass
-        relinked = relink_copies(store)
-        _forget_removed_bodies(store)
-    return GcReport(objects=count, bytes=freed, leftovers=len(recovered.staged) + len(recovered.orphans),
-                    cache_entries=len(stale), cache_bytes=cache_bytes, relinked=relinked,
-                    partial_files=len(partials), partial_bytes=sum(size for _, size in partials))
+    crashed writers' leftovers; link version files that became copies of their body (a copied store) again.
+
+    With `dry_run`, remove and link nothing and report what would be done (also on a read-only store)."""
+    if not dry_run:
+        store.refuse_if_read_only()
+    with store_lock(store.layout, exclusive=True):  # so that no live writer's staged folder counts as garbage
+        garbage = _find_garbage(store)
+        if dry_run:
+            relinked = estimate_relink(store)
+        else:
+            _remove_garbage(store, garbage)
+            relinked = relink_copies(store)
+            _forget_removed_bodies(store)
+    leftovers = (*garbage.leftovers.staged, *garbage.leftovers.orphans)
+    return GcReport(objects=len(garbage.unused), bytes=sum(size for _, size in garbage.unused),
+                    leftovers=len(leftovers), leftover_paths=leftovers, dry_run=dry_run,
+                    cache_entries=len(garbage.stale_cache),
+                    cache_bytes=garbage.stale_cache_bytes, relinked=relinked,
+                    partial_files=len(garbage.partials), partial_bytes=sum(size for _, size in garbage.partials))
+
+
+def _find_garbage(store: Store) -> _Garbage:
+    catalogued = {version.id for version in store.catalog.versions()}
+    used = store.catalog.referenced_hashes()
+    unused = [(stored, stored.stat().st_size)
+              for bucket in sorted(store.layout.objects.iterdir()) if bucket.is_dir()
+              for stored in sorted(bucket.iterdir()) if bucket.name + stored.name not in used]
+    stale = [folder for version_id, folder in store.layout.cache_entries() if version_id not in catalogued]
+    return _Garbage(leftovers=find_leftovers(store), partials=abandoned_partials(store.layout.cache), unused=unused,
+                    stale_cache=stale, stale_cache_bytes=sum(folder_bytes(folder) for folder in stale))
+
+
+def _remove_garbage(store: Store, garbage: _Garbage) -> None:
+    recover(store)  # finds what `garbage.leftovers` found: the lock keeps writers out meanwhile
+    for folder in garbage.stale_cache:
+        shutil.rmtree(folder, ignore_errors=True)
+    for path, _ in garbage.partials:
+        path.unlink(missing_ok=True)
+    for stored, _ in garbage.unused:
+        stored.unlink(missing_ok=True)
+    for bucket in store.layout.objects.iterdir():
+        try:
+            bucket.rmdir()  # only once empty
+        except OSError:
+            pass
 
 
 def _forget_removed_bodies(store: Store) -> None:

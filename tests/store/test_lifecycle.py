@@ -110,6 +110,40 @@ def test_gc_frees_only_bytes_no_version_uses(store, sample_source, tmp_path, var
     assert not [p for p in store.layout.objects.rglob("*") if p.is_file()]
 
 
+def _everything_on_disk(store) -> dict:
+    """Each path under the store with its inode and modification time (the lock's, which opening touches, aside)."""
+    return {path: (path.stat().st_ino, path.stat().st_mtime_ns) for path in store.root.rglob("*")
+            if path != store.layout.lock}
+
+
+def test_gc_dry_run_reports_what_gc_then_does_and_removes_nothing(store, sample_source, tmp_path, variant, cli):
+    a = add_dataset(store, "D_uni", variant(sample_source, tmp_path / "a", "a", extra_bytes=4096)).version
+    add_dataset(store, "D_uni", variant(sample_source, tmp_path / "b", "b", extra_bytes=8192))
+    remove_version(store, str(a.key))
+    staged = store.layout.staging / "killed-writer"
+    orphan = store.layout.root / "D_lost" / "v1"  # a version folder the catalog never got
+    for folder in (staged, orphan):
+        folder.mkdir(parents=True)
+        (folder / "part.bin").write_bytes(b"x" * 100)
+    before = _everything_on_disk(store)
+
+    dry = collect_garbage(store, dry_run=True)
+    assert _everything_on_disk(store) == before
+    assert (dry.objects, dry.bytes, dry.leftovers, dry.cache_entries) == (2, 4096 + 1, 2, 1) and dry.dry_run
+    assert set(dry.leftover_paths) == {staged, orphan}
+    code, out, _ = cli("--store", str(store.root), "datasets", "gc", "--dry-run")
+    assert code == 0 and out.startswith("would free 4.0 KiB in 2 stored file(s); ") and dry.cache_bytes > 0
+    assert " removed version(s); would remove 2 leftover(s)\n" in out
+    assert f"  leftover: {orphan}" in out and "nothing was removed" in out
+    assert _everything_on_disk(store) == before
+
+    done = collect_garbage(store)
+    assert [getattr(done, field) for field in ("objects", "bytes", "leftover_paths", "cache_entries", "cache_bytes")] \
+        == [getattr(dry, field) for field in ("objects", "bytes", "leftover_paths", "cache_entries", "cache_bytes")]
+    assert not staged.exists() and not orphan.exists() and verify(store).ok
+    assert collect_garbage(store, dry_run=True).objects == 0
+
+
 def test_export_is_a_plain_writable_copy_that_lerobot_loads(store, sample_source, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -46,7 +46,7 @@ def test_a_store_on_a_read_only_mount_is_read_and_every_write_refused(workspace,
         pytest.skip("mounting the store read-only needs a private mount namespace (`unshare --mount`, as root)")
     exported, cache = tmp_path / "exported", tmp_path / "cache"
     reads = [["datasets", "list", "--json"], ["episodes", "D_a", "--json"], ["datasets", "verify"],
-             ["datasets", "export", "D_a", str(exported)], ["diff", "D_a", "D_a", "--json"],
+             ["datasets", "export", "D_a", str(exported)], ["diff", "D_a", "D_a", "--json"], ["datasets", "gc", "--dry-run"],
              ["train", "hand-vla", "--data", "D_a", "--into", "pi", "--steps", "1", "--batch-size", "2", "-q"]]
     writes = [["merge", "D_a", "D_a", "--into", "D_x"], ["datasets", "gc"], ["datasets", "tag", "D_a", "good"],
               ["datasets", "rm", "D_a"], ["datasets", "add", "D_b", str(sample_source)],

@@ -43,6 +43,9 @@ def test_gc_links_a_copied_stores_files_again_and_frees_the_copies(algebra_store
         assert before.copied_bytes == _bodies_on_disk(store) - before.stored_bytes > 0
 
         files = len(list(_version_files(store)))  # every one is a copy now
+        estimate = collect_garbage(store, dry_run=True).relinked
+        assert (estimate.files, estimate.freed_bytes) == (files, before.copied_bytes)
+        assert disk_usage(store).copied_bytes == before.copied_bytes  # the dry run linked nothing
         code, out, _ = cli("--store", str(store.root), "datasets", "gc")
         assert code == 0 and f"linked {files} version file(s)" in out and "left " not in out
         for entry, path in _version_files(store):

@@ -89,8 +89,9 @@ def _add_maintenance_verbs(verb) -> None:
     rm.add_argument("--force", action="store_true", help="remove it even though a policy was trained on it or an "
                     "unfinished iterate turn needs it")
 
-    verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
-         "flywheel datasets gc --json", run_gc, True)
+    gc = verb("gc", "free stored bytes that no version uses, and clean crashed writers' leftovers",
+              "flywheel datasets gc --dry-run", run_gc, True)
+    gc.add_argument("--dry-run", action="store_true", help="say what gc would free and remove, removing nothing")
 
     verb("recover", "register the finished episodes of collection sessions whose process died (what the next "
          "collect does first), collecting nothing", "flywheel datasets recover --json", run_recover, True)
@@ -366,32 +367,43 @@ def run_rm(ctx: Context) -> int:
 def run_gc(ctx: Context) -> int:
     from flywheel.store.remove import collect_garbage
 
-    report = collect_garbage(ctx.store)
-    cache = (f"; {human_bytes(report.cache_bytes)} of cached frames and statistics of {report.cache_entries} "
-             "removed version(s)" if report.cache_entries else "")
+    report = collect_garbage(ctx.store, dry_run=ctx.args.dry_run)
     relinked = report.relinked
-    ctx.emit({"objects": report.objects, "bytes": report.bytes, "leftovers": report.leftovers,
+    ctx.emit({"dry_run": report.dry_run, "objects": report.objects, "bytes": report.bytes,
+              "leftovers": report.leftovers, "leftover_paths": [str(path) for path in report.leftover_paths],
               "cache_entries": report.cache_entries, "cache_bytes": report.cache_bytes,
               "partial_files": report.partial_files, "partial_bytes": report.partial_bytes,
               "relinked_files": relinked.files, "relinked_bytes": relinked.freed_bytes,
               "changed_copies": [str(path) for path in relinked.changed]},
-             lambda: _print_gc(report, cache))
+             lambda: _print_gc(report))
     return 0
 
 
-def _print_gc(report, cache: str) -> None:
-    print(f"freed {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
-          f"removed {report.leftovers} leftover(s)")
+def _print_gc(report) -> None:
+    freed, removed = ("would free", "would remove") if report.dry_run else ("freed", "removed")
+    cache = (f"; {human_bytes(report.cache_bytes)} of cached frames and statistics of {report.cache_entries} "
+             "removed version(s)" if report.cache_entries else "")
+    print(f"{freed} {human_bytes(report.bytes)} in {report.objects} stored file(s){cache}; "
+          f"{removed} {report.leftovers} leftover(s)")
+    if report.dry_run:
+        for path in report.leftover_paths:
+            print(f"  leftover: {path}")
     if report.partial_files:
-        print(f"removed {report.partial_files} half-written cache file(s) of killed writers, "
+        print(f"{removed} {report.partial_files} half-written cache file(s) of killed writers, "
               f"{human_bytes(report.partial_bytes)}")
     relinked = report.relinked
-    if relinked.files:
+    if relinked.files and report.dry_run:
+        print(f"would link {relinked.files} version file(s) that are copies of their stored body again (the store "
+              f"was copied without its hard links), freeing {human_bytes(relinked.freed_bytes)} if their bytes "
+              "check out (gc reads them first)")
+    elif relinked.files:
         print(f"linked {relinked.files} version file(s) that were copies of their stored body again "
               f"(the store was copied without its hard links), freeing {human_bytes(relinked.freed_bytes)}")
     for path in relinked.changed:
         print(f"left {path} as it is: its bytes are not the recorded content (`flywheel datasets verify` "
               "lists what changed)")
+    if report.dry_run:
+        print("nothing was removed (`flywheel datasets gc` does it)")
 
 
 def run_recover(ctx: Context) -> int:
