@@ -75,7 +75,7 @@ def test_verify_names_a_damaged_tags_file_and_a_tag_on_a_missing_version(registe
     code, out, err = cli("policies", "verify", "--json")
     report = json.loads(out)
     assert code != 0 and err.count("\n") == 1 and not report["ok"]
-    assert [(p["version"], p["kind"]) for p in report["problems"]] == [("pi", "dangling")]
+    assert [(p["name"], p["version"], p["kind"]) for p in report["problems"]] == [("pi", None, "dangling")]
     assert "pi@deployed names v1, which is not here" in report["problems"][0]["path"]
     assert cli("policies", "verify", "other")[0] == 0  # only the names asked about
     (registry.root / "pi" / TAGS_FILE).write_text("{bad")

@@ -214,15 +214,17 @@ def run_verify(ctx: Context) -> int:
     versions = [registry.resolve(r) for r in registry.expand(ctx.args.references)] if ctx.args.references \
         else registry.versions()
     checked = [(version, registry.problems(version)) for version in versions]
-    problems = [{"version": v.label, "kind": kind, "path": path} for v, found in checked for kind, path in found or ()]
+    problems = [{"name": v.name, "version": v.label, "kind": kind, "path": path}
+                for v, found in checked for kind, path in found or ()]
     unrecorded = [v.label for v, found in checked if found is None]
     file_damage = bool(problems)
-    problems += [{"version": name, "kind": kind, "path": what}
+    # a tags file belongs to a name, not to one of its versions
+    problems += [{"name": name, "version": None, "kind": kind, "path": what}
                  for name in sorted({v.name for v in versions}) for kind, what in registry.tag_problems(name)]
 
     def human() -> None:
         for problem in problems:
-            print(f"{problem['kind']:10s} {problem['version']}  {problem['path']}")
+            print(f"{problem['kind']:10s} {problem['version'] or problem['name']}  {problem['path']}")
         for label in unrecorded:
             print(f"{label}: its card records no files (registered before cards did); nothing to check it against")
         print(f"verified {len(checked) - len(unrecorded)} policy version(s): "
