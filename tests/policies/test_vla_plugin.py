@@ -137,6 +137,32 @@ def test_the_object_head_trains_the_cameras_and_is_not_needed_to_act(store, loca
     assert torch.isfinite(postprocess(policy.select_action(preprocess(frame)))).all()
 
 
+def test_teacher_forcing_gives_the_object_token_the_ground_truth_only_while_training(store, located_source):
+    from flywheel.rig.features import OBJECT_POSE
+
+    version = add_dataset(store, "D_uni", located_source).version
+    policy, preprocess, _, dataset = _policy_and_data(store.path(version), object_feature=OBJECT_POSE,
+                                                      object_token_truth_noise=0.0)
+    policy.train()
+    batch = preprocess(next(iter(torch.utils.data.DataLoader(dataset, batch_size=4))))
+    truth = batch[OBJECT_POSE][:, :3]
+    located = policy._locate(policy._camera_tokens(batch))
+    assert not torch.allclose(located, truth)
+    assert torch.equal(policy._object_token_input(batch, located), truth)
+    policy.config.object_token_truth_noise = 0.5
+    noised = policy._object_token_input(batch, located)
+    assert 0.2 < (noised - truth).std().item() < 1.0  # twelve draws of N(0, 0.5)
+    loss, info = policy.forward(batch)
+    loss.backward()
+    assert policy.object_head[0].weight.grad.abs().sum() > 0 and info["l_object"] > 0  # still supervised
+    policy.eval()  # validation and acting read the cameras' estimate
+    assert torch.equal(policy._object_token_input(batch, located), located)
+    with pytest.raises(ValueError, match="object_token_truth_noise needs object_feature"):
+        _policy_and_data(store.path(version), object_token_truth_noise=0.2)
+    with pytest.raises(ValueError, match="object_token_truth_noise -1 must be a number, at least 0"):
+        _policy_and_data(store.path(version), object_feature=OBJECT_POSE, object_token_truth_noise=-1)
+
+
 def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):
     version = add_dataset(store, "D_uni", vla_source).version
     with pytest.raises(ValueError, match="object_feature 'observation.sim.object_pose' is not a pose feature"):

@@ -78,7 +78,10 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     ground truth of the object's pose (the rig's observation.sim.object_pose): an auxiliary head estimates
     the position from the camera tokens, supervised by it (weighted by `object_weight`), and the estimate
     joins the expert's context; the ground truth is never read to act, so the policy runs where none
-    exists. `sample_average` executes the mean of that many flow samples per chunk. `temporal_ensemble`
+    exists. With `object_token_truth_noise` (standardised units, e.g. 0.2), training gives that token the
+    ground truth plus Gaussian noise of this size instead of the estimate (teacher forcing: the expert
+    learns to act on a position as exact as the noise allows; validation and acting read the estimate).
+    `sample_average` executes the mean of that many flow samples per chunk. `temporal_ensemble`
     (ACT's coefficient, e.g. 0.01; None for off) predicts a chunk every `n_action_steps` (ACT: 1) and executes,
     at each step, the weighted mean of what all live chunks predict for it."""
 
@@ -96,6 +99,7 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     relative_scale: list[float] | None = None
     object_feature: str | None = None
     object_weight: float = 1.0
+    object_token_truth_noise: float | None = None
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -116,6 +120,9 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
             raise ValueError(f"n_action_steps {self.n_action_steps} exceeds chunk_size {self.chunk_size}")
         if self.temporal_ensemble is not None:
             checked_coefficient(self.temporal_ensemble)
+        noise = self.object_token_truth_noise
+        if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float)) or not noise >= 0):
+            raise ValueError(f"object_token_truth_noise {noise!r} must be a number, at least 0 (or null for off)")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 
@@ -145,6 +152,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
                                  f"(it needs at least x, y, z)")
             if not self.used_image_keys:
                 raise ValueError("object_feature trains the image encoder, but the policy reads no camera")
+        elif self.object_token_truth_noise is not None:
+            raise ValueError("object_token_truth_noise needs object_feature (the ground truth it reads while training)")
 
     @property
     def training_features(self) -> list[str]:

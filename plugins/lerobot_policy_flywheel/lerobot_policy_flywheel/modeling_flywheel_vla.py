@@ -158,7 +158,8 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         tau = torch.rand(actions.shape[0], device=actions.device)
         cameras = self._camera_tokens(batch)
         located = self._locate(cameras) if self.object_head is not None else None
-        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, self._context(batch, cameras, located))
+        context = self._context(batch, cameras, self._object_token_input(batch, located))
+        predictions = self._velocity(noisy_actions(actions, noise, tau), tau, context)
         target = velocity_target(actions, noise)
         weights = self.action_weights  # padding slots (and unsupervised actions) carry no loss
         steps = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(target[..., :1])
@@ -176,6 +177,15 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             loss = loss + self.config.object_weight * l_object
             logs["l_object"] = l_object.item()
         return loss, {"loss": loss.item(), **logs}
+
+    def _object_token_input(self, batch: dict, located: torch.Tensor | None) -> torch.Tensor | None:
+        """What the object token reads: the estimate, or in training mode the noised ground truth (teacher
+        forcing; validation, in eval mode, reads the estimate as acting does)."""
+        noise = self.config.object_token_truth_noise
+        if located is None or noise is None or not self.training:
+            return located
+        truth = batch[self.config.object_feature][:, :3]
+        return truth + noise * torch.randn_like(truth)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **_: object) -> torch.Tensor:
