@@ -36,9 +36,14 @@ def recover_if_alone(store: Store) -> RecoveryReport | None:
 def recover(store: Store) -> RecoveryReport:
     """Remove leftovers; the caller holds the store lock exclusively, so no writer is mid-flight."""
     report = find_leftovers(store)
+    remove_leftovers(report)
+    return report
+
+
+def remove_leftovers(report: RecoveryReport) -> None:
+    """Remove what `find_leftovers` found (the caller still holds the lock it found them under)."""
     for leftover in (*report.staged, *report.trash, *report.orphans):
         _remove(leftover)
-    return report
 
 
 def find_leftovers(store: Store) -> RecoveryReport:

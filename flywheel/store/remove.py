@@ -15,7 +15,7 @@ from flywheel.policies.registry import PolicyRegistry, folder_bytes
 from flywheel.store.hash_state import HashState
 from flywheel.store.layout import store_lock
 from flywheel.store.records import Version
-from flywheel.store.recovery import RecoveryReport, find_leftovers, recover
+from flywheel.store.recovery import RecoveryReport, find_leftovers, remove_leftovers
 from flywheel.store.relink import RelinkReport, estimate_relink, relink_copies
 from flywheel.store.store import Store
 
@@ -131,7 +131,7 @@ def _find_garbage(store: Store) -> _Garbage:
 
 
 def _remove_garbage(store: Store, garbage: _Garbage) -> None:
-    recover(store)  # finds what `garbage.leftovers` found: the lock keeps writers out meanwhile
+    remove_leftovers(garbage.leftovers)
     for folder in garbage.stale_cache:
         shutil.rmtree(folder, ignore_errors=True)
     for path, _ in garbage.partials:

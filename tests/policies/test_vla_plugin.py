@@ -159,8 +159,9 @@ def test_teacher_forcing_gives_the_object_token_the_ground_truth_only_while_trai
     assert torch.equal(policy._object_token_input(batch, located), located)
     with pytest.raises(ValueError, match="object_token_truth_noise needs object_feature"):
         _policy_and_data(store.path(version), object_token_truth_noise=0.2)
-    with pytest.raises(ValueError, match="object_token_truth_noise -1 must be a number, at least 0"):
-        _policy_and_data(store.path(version), object_feature=OBJECT_POSE, object_token_truth_noise=-1)
+    for bad in (-1, float("inf"), True):
+        with pytest.raises(ValueError, match=f"object_token_truth_noise {bad!r} must be a finite number, at least 0"):
+            _policy_and_data(store.path(version), object_feature=OBJECT_POSE, object_token_truth_noise=bad)
 
 
 def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):

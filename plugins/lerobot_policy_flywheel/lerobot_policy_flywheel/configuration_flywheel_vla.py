@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
@@ -121,8 +122,9 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
         if self.temporal_ensemble is not None:
             checked_coefficient(self.temporal_ensemble)
         noise = self.object_token_truth_noise
-        if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float)) or not noise >= 0):
-            raise ValueError(f"object_token_truth_noise {noise!r} must be a number, at least 0 (or null for off)")
+        if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float))
+                                  or not math.isfinite(noise) or noise < 0):
+            raise ValueError(f"object_token_truth_noise {noise!r} must be a finite number, at least 0 (or null for off)")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 
