@@ -75,7 +75,6 @@ class GcReport:
 
     objects: int
     bytes: int
-    leftovers: int
     cache_entries: int = 0  # derived data (decoded frames) of versions no longer in the catalog
     cache_bytes: int = 0
     partial_files: int = 0  # half-written cache files of writers that were killed (`atomic_files`)
@@ -83,6 +82,10 @@ class GcReport:
     relinked: RelinkReport = RelinkReport()  # version files that were copies of their body, linked again
     leftover_paths: tuple[Path, ...] = ()  # writers' unfinished folders and version folders never catalogued
     dry_run: bool = False  # nothing was removed; `relinked` is then an estimate (copies are read when gc runs)
+
+    @property
+    def leftovers(self) -> int:
+        return len(self.leftover_paths)
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ def collect_garbage(store: Store, *, dry_run: bool = False) -> GcReport:
             _forget_removed_bodies(store)
     leftovers = (*garbage.leftovers.staged, *garbage.leftovers.orphans)
     return GcReport(objects=len(garbage.unused), bytes=sum(size for _, size in garbage.unused),
-                    leftovers=len(leftovers), leftover_paths=leftovers, dry_run=dry_run,
+                    leftover_paths=leftovers, dry_run=dry_run,
                     cache_entries=len(garbage.stale_cache),
                     cache_bytes=garbage.stale_cache_bytes, relinked=relinked,
                     partial_files=len(garbage.partials), partial_bytes=sum(size for _, size in garbage.partials))
