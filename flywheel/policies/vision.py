@@ -25,10 +25,11 @@ class SpatialSoftmax(nn.Module):
         return torch.cat([expected_x, expected_y], dim=-1)
 
 
-def image_encoder(width: int, *, keypoints: int = 64) -> nn.Sequential:
-    """RGB (B, 3, S, S) -> (B, width): two stride-2 convolutions, one at full resolution, keypoints, a projection."""
+def image_encoder(width: int, *, keypoints: int = 64, channels: int = 3) -> nn.Sequential:
+    """(B, channels, S, S) images (RGB, or RGB and more planes) -> (B, width): two stride-2 convolutions, one at
+    full resolution, keypoints, a projection."""
     return nn.Sequential(
-        nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(),
+        nn.Conv2d(channels, 32, 5, stride=2, padding=2), nn.GELU(),
         nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
         nn.Conv2d(64, keypoints, 3, stride=1, padding=1),
         SpatialSoftmax(), nn.Linear(2 * keypoints, width))

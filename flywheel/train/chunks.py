@@ -32,6 +32,9 @@ class ChunkSamples:
     frames: torch.Tensor  # the global indices that are samples
     chunk: int
     spans: dict[int, tuple[int, int]]  # episode index -> its global frames [start, stop)
+    episode_start: torch.Tensor | None = None  # per frame: the first frame of its episode
+    # feature -> N: the feature's value at the episode's first frame, and `<feature>_is_pad` for frames from N on
+    first_frames: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -54,13 +57,29 @@ class ChunkSamples:
         order = frames.numpy()
         for key, array in self.images.items():
             batch[key] = torch.from_numpy(np.ascontiguousarray(array[order])).float().div_(255.0)
+        if self.first_frames:
+            starts = self.episode_start[frames]
+            for key, supervising in self.first_frames.items():
+                batch[key] = self.numeric[key][starts]
+                batch[f"{key}_is_pad"] = (frames - starts) >= supervising
         batch["task"] = [self.tasks[i] for i in self.task_index[frames].tolist()]
         return batch
 
+    def median_images(self, *, count: int, seed: int) -> dict[str, torch.Tensor]:
+        """Per camera, the per-pixel median of up to `count` sample frames drawn with `seed`, in [0, 1]: where the
+        cameras are static, the scene without what moves between or within episodes."""
+        rng = np.random.default_rng(seed)
+        frames = self.frames.numpy()
+        order = np.sort(rng.choice(frames, size=min(count, len(frames)), replace=False))
+        return {key: torch.from_numpy(np.median(array[order], axis=0).astype(np.float32) / 255.0)
+                for key, array in self.images.items()}
+
 
 def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_size: int, chunk: int,
-                       episodes: Sequence[int], cache_root: Path, cache_id: str) -> ChunkSamples:
-    """Samples of `episodes`; `features` are the numeric observation features and the action to read."""
+                       episodes: Sequence[int], cache_root: Path, cache_id: str,
+                       first_frames: dict[str, int] | None = None) -> ChunkSamples:
+    """Samples of `episodes`; `features` are the numeric observation features and the action to read
+    (`first_frames`: see ChunkSamples)."""
     camera_keys = list(source.camera_keys)
     numeric_keys = [key for key in features if key not in camera_keys]
     columns = ["index", "episode_index", "task_index", *numeric_keys]
@@ -75,13 +94,15 @@ def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_
         joined = {key: value[order] for key, value in joined.items()}
     spans = {episode: (int(row["dataset_from_index"]), int(row["dataset_to_index"]))
              for episode, row in source.episodes.items()}
+    episode_start = np.zeros(len(joined["index"]), dtype=np.int64)
     episode_end = np.zeros(len(joined["index"]), dtype=np.int64)
     for start, stop in spans.values():
-        episode_end[start:stop] = stop
+        episode_start[start:stop], episode_end[start:stop] = start, stop
     images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id)
               for key in camera_keys if key in features}
     return ChunkSamples(
         numeric={key: torch.from_numpy(joined[key].astype(np.float32)) for key in numeric_keys},
-        images=images, episode_end=torch.from_numpy(episode_end),
+        images=images, episode_end=torch.from_numpy(episode_end), episode_start=torch.from_numpy(episode_start),
+        first_frames=dict(first_frames or {}),
         task_index=torch.from_numpy(joined["task_index"].astype(np.int64)), tasks=tuple(source.tasks),
         frames=torch.zeros(0, dtype=torch.int64), chunk=chunk, spans=spans).of_episodes(episodes)

@@ -184,7 +184,8 @@ def _train_vla(store, registry, name, version, *, into, settings: TrainSettings,
 # the VLA config values a policy card records (each where the policy type has it)
 CARD_SETTINGS = ("chunk_size", "n_action_steps", "dim", "heads", "layers", "image_size", "num_steps", "ahfe",
                  "ahfe_weight", "cameras", "action_indices", "tactile_encoder", "action_reference", "relative_scale",
-                 "object_feature", "object_weight", "object_token_truth_noise", "sample_average", "temporal_ensemble",
+                 "object_feature", "object_weight", "object_token_truth_noise", "object_first_frames",
+                 "background_residual", "sample_average", "temporal_ensemble",
                  "pretrained_path", "paligemma_variant", "action_expert_variant", "freeze_vision_encoder",
                  "num_inference_steps")
 

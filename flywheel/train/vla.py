@@ -195,14 +195,18 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
+    first = getattr(config, "object_first_frames", None)
     train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.cache,
-                                   cache_id=version.id)
+                                   cache_id=version.id, first_frames={config.object_feature: first} if first else None)
     if batch_size > len(train_set):  # drawn with replacement it repeats samples; at 100 000 the kernel killed it
         raise UsageError(f"--batch-size {batch_size}: more than the {len(train_set)} training samples of "
                          f"{version.key} (one per frame of its training episodes); use at most {len(train_set)}")
     if getattr(config, "action_reference", None) is not None:
         policy.set_relative_scale(_relative_scale(train_set, config.action_reference, meta.stats))
+    if getattr(config, "background_residual", False):
+        backgrounds = train_set.median_images(count=BACKGROUND_FRAMES, seed=seed)
+        policy.set_backgrounds(torch.stack([backgrounds[key] for key in config.used_image_keys]))
     # the vision encoder of π0 is frozen: only what trains gets optimizer state
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr,
                                   betas=getattr(config, "optimizer_betas", (0.9, 0.999)),
@@ -221,6 +225,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     return VlaRun(policy, preprocess, postprocess, losses, validation)
 
 
+BACKGROUND_FRAMES = 1000  # frames whose per-pixel median is a camera's background (a few seconds at 128 px)
 DATASET_RESOLVED = ("relative_hand", "relative_arm", "locate_object")  # recipe flags a dataset's features resolve
 
 

@@ -164,6 +164,72 @@ def test_teacher_forcing_gives_the_object_token_the_ground_truth_only_while_trai
             _policy_and_data(store.path(version), object_feature=OBJECT_POSE, object_token_truth_noise=bad)
 
 
+def test_first_frames_supervise_the_object_head_and_acting_keeps_the_first_estimate(store, located_source):
+    from flywheel.rig.features import OBJECT_POSE
+
+    version = add_dataset(store, "D_uni", located_source).version
+    policy, preprocess, _, dataset = _policy_and_data(store.path(version), object_feature=OBJECT_POSE,
+                                                      object_token_truth_noise=0.0, object_first_frames=2)
+    batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=4)))
+    batch[f"{OBJECT_POSE}_is_pad"] = torch.tensor([False, True, True, False])  # passes LeRobot's preprocessor
+    batch = preprocess(batch)
+    policy.eval()
+    located = policy._locate(policy._camera_tokens(batch))
+    errors = (located - batch[OBJECT_POSE][:, :3]).pow(2).mean(dim=-1)
+    assert policy._object_loss(batch, located).item() == pytest.approx(errors[[0, 3]].mean().item(), rel=1e-5)
+    del batch[f"{OBJECT_POSE}_is_pad"]  # LeRobotDataset batches: every frame supervises
+    assert policy._object_loss(batch, located).item() == pytest.approx(errors.mean().item(), rel=1e-5)
+
+    calls = []
+    locate = policy._locate
+    policy._locate = lambda cameras: calls.append(1) or locate(cameras)
+    frames = [{k: v for k, v in dataset[i].items() if not k.startswith("action") and k != OBJECT_POSE}
+              for i in range(5)]
+    policy.reset()
+    for frame in frames:  # n_action_steps 2: chunks at frames 0, 2 and 4, one estimate
+        policy.select_action(preprocess(frame))
+    assert len(calls) == 1
+    policy.reset()
+    policy.select_action(preprocess(frames[3]))
+    assert len(calls) == 2  # a new episode estimates again
+    for option, message in ((dict(), "object_first_frames needs object_feature"),
+                            (dict(object_feature=OBJECT_POSE), "object_first_frames needs object_token_truth_noise")):
+        with pytest.raises(ValueError, match=message):
+            _policy_and_data(store.path(version), object_first_frames=2, **option)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match=f"object_first_frames {bad!r} must be a whole number, at least 1"):
+            _policy_and_data(store.path(version), object_feature=OBJECT_POSE, object_token_truth_noise=0.1,
+                             object_first_frames=bad)
+
+
+def test_background_residual_reads_each_image_beside_its_difference_from_the_background(store, tmp_path,
+                                                                                       vla_source):
+    version = add_dataset(store, "D_uni", vla_source).version
+    policy, preprocess, _, dataset = _policy_and_data(store.path(version), background_residual=True)
+    assert policy.cnn[0].in_channels == 6 and policy.backgrounds.shape == (2, 3, 32, 32)
+    batch = preprocess(next(iter(torch.utils.data.DataLoader(dataset, batch_size=2))))
+    before = policy._camera_tokens(batch)
+    backgrounds = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    policy.set_backgrounds(backgrounds)
+    after = policy._camera_tokens(batch)
+    assert all(not torch.allclose(a, b) for a, b in zip(before, after))
+    # the residual planes are what changed: with their weights zeroed, the background no longer matters
+    with torch.no_grad():
+        policy.cnn[0].weight[:, 3:] = 0
+    policy.set_backgrounds(torch.zeros(2, 3, 32, 32))
+    unweighted = policy._camera_tokens(batch)
+    policy.set_backgrounds(backgrounds)
+    assert all(torch.allclose(a, b) for a, b in zip(unweighted, policy._camera_tokens(batch)))
+    policy.save_pretrained(tmp_path / "checkpoint")
+    assert torch.equal(type(policy).from_pretrained(tmp_path / "checkpoint").backgrounds, backgrounds)
+    with pytest.raises(ValueError, match=r"backgrounds of shape \(1, 3, 32, 32\); the policy reads \(2, 3, 32, 32\)"):
+        policy.set_backgrounds(torch.zeros(1, 3, 32, 32))
+    plain, *_ = _policy_and_data(store.path(version))
+    assert plain.cnn[0].in_channels == 3 and not hasattr(plain, "backgrounds")
+    with pytest.raises(ValueError, match="set_backgrounds needs a config with background_residual"):
+        plain.set_backgrounds(backgrounds)
+
+
 def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):
     version = add_dataset(store, "D_uni", vla_source).version
     with pytest.raises(ValueError, match="object_feature 'observation.sim.object_pose' is not a pose feature"):

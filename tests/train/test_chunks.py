@@ -92,3 +92,30 @@ def test_other_episodes_share_the_loaded_arrays(stored, store):
     assert samples.frames.tolist() == list(range(14, 28))
     assert held.frames.tolist() == [*range(0, 14), *range(28, 42)]
     assert held.numeric["action"] is samples.numeric["action"]  # read once, not again per subset
+
+
+def test_first_frame_features_read_the_episode_start_and_pad_the_later_frames(stored, store):
+    samples = load_chunk_samples(stored, features=["observation.state", "action"], image_size=32, chunk=2,
+                                 episodes=[0, 2], cache_root=store.layout.cache, cache_id=stored.version.id,
+                                 first_frames={"observation.state": 3})
+    picks = torch.tensor([0, 2, 3, 13, 14, 17])  # episode 0's frames 0, 2, 3, 13; episode 2's frames 0 and 3
+    batch = samples.batch(picks)
+    state = samples.numeric["observation.state"]
+    assert torch.equal(batch["observation.state"][:4], state[[0] * 4])
+    assert torch.equal(batch["observation.state"][4:], state[[28, 28]])
+    assert batch["observation.state_is_pad"].tolist() == [False, False, True, True, False, True]
+    assert samples.of_episodes([1]).first_frames == {"observation.state": 3}  # held-out sets pad alike
+    assert "observation.state_is_pad" not in load_chunk_samples(
+        stored, features=["observation.state", "action"], image_size=32, chunk=2, episodes=[0],
+        cache_root=store.layout.cache, cache_id=stored.version.id).batch(torch.tensor([3]))
+
+
+def test_median_images_are_the_per_pixel_median_of_the_sample_frames(stored, store):
+    samples = load_chunk_samples(stored, features=[WRIST, "observation.state", "action"], image_size=32, chunk=2,
+                                 episodes=[1, 2], cache_root=store.layout.cache, cache_id=stored.version.id)
+    every = samples.median_images(count=1000, seed=0)[WRIST]
+    frames = np.asarray(samples.images[WRIST][samples.frames.numpy()], dtype=np.float64)
+    assert every.shape == (3, 32, 32) and every.dtype == torch.float32
+    assert np.allclose(every.numpy(), np.median(frames, axis=0) / 255.0, atol=1e-6)
+    assert torch.equal(samples.median_images(count=5, seed=3)[WRIST], samples.median_images(count=5, seed=3)[WRIST])
+    assert not torch.equal(samples.median_images(count=5, seed=3)[WRIST], every)

@@ -216,6 +216,33 @@ def test_arm_recipes_learn_to_locate_the_object_where_the_rig_recorded_it(store,
                                                                policy_options=(("object_feature", None),))).card["losses"]
 
 
+def test_first_frame_supervision_and_backgrounds_are_set_up_by_training(store, tmp_path):
+    from flywheel.algebra.source import SourceVersion
+    from flywheel.train.chunks import load_chunk_samples
+    from flywheel.train.data import split_episodes
+    from flywheel.train.vla import BACKGROUND_FRAMES
+
+    with quiet_native_stderr():
+        source = create_sample_dataset(tmp_path / "src", SampleSpec(episodes=6, frames_per_episode=8, seed=6,
+                                                                    object_pose=True))
+    stored = add_dataset(store, "D_located", source).version
+    options = (("image_size", 32), ("object_token_truth_noise", 0.1), ("object_first_frames", 3),
+               ("background_residual", True))
+    version = train(store, PolicyRegistry(tmp_path / "p"), "uni-ahfe", ["D_located"], into="first",
+                    settings=TrainSettings(steps=2, batch_size=4, seed=1, policy_options=options))
+    config = version.card["config"]
+    assert config["object_first_frames"] == 3 and config["background_residual"] is True
+    assert version.card["losses"]["l_object_last"] >= 0
+    training, _ = split_episodes(6, seed=1)
+    readable = SourceVersion(store, stored)
+    samples = load_chunk_samples(readable, features=list(readable.camera_keys), image_size=32, chunk=2,
+                                 episodes=training, cache_root=store.cache, cache_id=stored.id)
+    medians = samples.median_images(count=BACKGROUND_FRAMES, seed=1)
+    assert len(medians) == len(readable.camera_keys) > 0
+    saved = load_file(str(version.path / "model.safetensors"))["backgrounds"]
+    assert torch.equal(saved, torch.stack([medians[key] for key in sorted(medians)]))
+
+
 def test_pi0_recipes_say_what_is_missing(store, tmp_path, sample_source):
     add_dataset(store, "D_uni", sample_source)
     with pytest.raises(UsageError, match=r"lerobot\[pi\]"):

@@ -82,6 +82,16 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     exists. With `object_token_truth_noise` (standardised units, e.g. 0.2), training gives that token the
     ground truth plus Gaussian noise of this size instead of the estimate (teacher forcing: the expert
     learns to act on a position as exact as the noise allows; validation and acting read the estimate).
+    `object_first_frames` N (with teacher forcing) supervises the head only on each episode's first N frames
+    and, when acting, keeps the estimate of the episode's first frame for the whole episode, the token reading
+    the object's starting position throughout (in training too). The object rests there until the grasp, and
+    a head supervised on later frames learns where the hand is, which is near the object in every
+    demonstration, instead of where the object is. Training batches give the start by `<object_feature>` at
+    the episode's first frame and `<object_feature>_is_pad` for the frames that do not supervise (Flywheel's
+    trainer; LeRobotDataset batches have neither, and then every frame supervises the current pose).
+    `background_residual` gives the encoder each image beside its difference from that camera's background
+    (the per-pixel median of training frames, set with `set_backgrounds` and saved with the weights): a small
+    object that covers a few pixels stands out of the residual where it does not out of the image.
     `sample_average` executes the mean of that many flow samples per chunk. `temporal_ensemble`
     (ACT's coefficient, e.g. 0.01; None for off) predicts a chunk every `n_action_steps` (ACT: 1) and executes,
     at each step, the weighted mean of what all live chunks predict for it."""
@@ -101,6 +111,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     object_feature: str | None = None
     object_weight: float = 1.0
     object_token_truth_noise: float | None = None
+    object_first_frames: int | None = None
+    background_residual: bool = False
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -125,6 +137,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
         if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float))
                                   or not math.isfinite(noise) or noise < 0):
             raise ValueError(f"object_token_truth_noise {noise!r} must be a finite number, at least 0 (or null for off)")
+        if self.object_first_frames is not None:
+            _check_whole("object_first_frames", self.object_first_frames, least=1, why=" (or null for every frame)")
         if self.dim % 2 or self.dim % self.heads:
             raise ValueError(f"dim {self.dim} must be even and divisible by heads {self.heads}")
 
@@ -154,8 +168,14 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
                                  f"(it needs at least x, y, z)")
             if not self.used_image_keys:
                 raise ValueError("object_feature trains the image encoder, but the policy reads no camera")
-        elif self.object_token_truth_noise is not None:
-            raise ValueError("object_token_truth_noise needs object_feature (the ground truth it reads while training)")
+            if self.object_first_frames is not None and self.object_token_truth_noise is None:
+                raise ValueError("object_first_frames needs object_token_truth_noise (while training, the token reads "
+                                 "the object's starting position, which only the ground truth gives every frame)")
+        elif self.object_token_truth_noise is not None or self.object_first_frames is not None:
+            option = "object_token_truth_noise" if self.object_token_truth_noise is not None else "object_first_frames"
+            raise ValueError(f"{option} needs object_feature (the ground truth it reads while training)")
+        if self.background_residual and not self.used_image_keys:
+            raise ValueError("background_residual changes the camera images, but the policy reads no camera")
 
     @property
     def training_features(self) -> list[str]:

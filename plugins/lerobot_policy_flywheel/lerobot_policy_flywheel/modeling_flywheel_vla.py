@@ -45,8 +45,11 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         d = config.dim
         self.image_keys = config.used_image_keys
         self.action_width = config.action_feature.shape[0]
-        self.cnn = image_encoder(d)
+        self.cnn = image_encoder(d, channels=6 if config.background_residual else 3)
         self.camera = nn.Parameter(torch.zeros(max(1, len(self.image_keys)), d))
+        if config.background_residual:
+            size = config.image_size
+            self.register_buffer("backgrounds", torch.zeros(len(self.image_keys), 3, size, size))
         self.text = nn.EmbeddingBag(256, d, mode="mean")
         state = config.robot_state_feature
         self.state = nn.Linear(state.shape[0], d) if state is not None else None
@@ -77,6 +80,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self.relative = (RelativeActions(config.action_reference, config.relative_scale)
                          if config.action_reference is not None else None)
         self._queue: deque[torch.Tensor] = deque()
+        self._start_estimate: torch.Tensor | None = None  # with object_first_frames: the episode's first estimate
         self._ensemble = (TemporalEnsemble(config.temporal_ensemble, interval=config.n_action_steps)
                           if config.temporal_ensemble is not None else None)
 
@@ -95,6 +99,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self._queue.clear()
+        self._start_estimate = None
         if self._ensemble is not None:
             self._ensemble.reset()
 
@@ -105,11 +110,22 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         self.relative.set_scale(scale)
         self.config.relative_scale = [float(v) for v in scale]
 
+    def set_backgrounds(self, backgrounds: torch.Tensor) -> None:
+        """Each camera's background image (cameras in `image_keys` order, values in [0, 1]), for background_residual."""
+        if not self.config.background_residual:
+            raise ValueError("set_backgrounds needs a config with background_residual")
+        if backgrounds.shape != self.backgrounds.shape:
+            raise ValueError(f"backgrounds of shape {tuple(backgrounds.shape)}; the policy reads "
+                             f"{tuple(self.backgrounds.shape)} (cameras, 3, image_size, image_size)")
+        self.backgrounds.copy_(backgrounds)
+
     def _camera_tokens(self, batch: dict) -> list[torch.Tensor]:
         size = self.config.image_size
         tokens = []
         for slot, key in enumerate(self.image_keys):
             images = nn.functional.interpolate(batch[key], size=(size, size), mode="bilinear", align_corners=False)
+            if self.config.background_residual:
+                images = torch.cat([images, images - self.backgrounds[slot]], dim=1)
             tokens.append(self.cnn(images) + self.camera[slot])
         return tokens
 
@@ -173,10 +189,31 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
             logs = {"l_main": loss.item()}
         if self.object_head is not None:
             # the preprocessor has standardised the target with the dataset's statistics
-            l_object = (located - batch[self.config.object_feature][:, :3]).pow(2).mean()
+            l_object = self._object_loss(batch, located)
             loss = loss + self.config.object_weight * l_object
             logs["l_object"] = l_object.item()
         return loss, {"loss": loss.item(), **logs}
+
+    def _object_loss(self, batch: dict, located: torch.Tensor) -> torch.Tensor:
+        """Mean squared error of the estimate over the frames that supervise it (`<object_feature>_is_pad` marks
+        the others, as `action_is_pad` marks padded actions)."""
+        key = self.config.object_feature
+        errors = (located - batch[key][:, :3]).pow(2).mean(dim=-1)
+        unsupervised = batch.get(f"{key}_is_pad")
+        if unsupervised is None:
+            return errors.mean()
+        supervised = (~unsupervised.reshape(-1)).float()
+        return (errors * supervised).sum() / supervised.sum().clamp_min(1.0)
+
+    def _acting_context(self, batch: dict) -> torch.Tensor:
+        """The context to act on; with object_first_frames, the object token keeps the episode's first estimate."""
+        if self.object_head is None or self.config.object_first_frames is None:
+            return self._context(batch)
+        if self._start_estimate is None:
+            cameras = self._camera_tokens(batch)
+            self._start_estimate = self._locate(cameras)
+            return self._context(batch, cameras, self._start_estimate)
+        return self._context(batch, located=self._start_estimate)
 
     def _object_token_input(self, batch: dict, located: torch.Tensor | None) -> torch.Tensor | None:
         """What the object token reads: the estimate, or in training mode the noised ground truth (teacher
@@ -190,7 +227,7 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **_: object) -> torch.Tensor:
         draws = self.config.sample_average
-        context = self._context(batch).repeat_interleave(draws, dim=0)
+        context = self._acting_context(batch).repeat_interleave(draws, dim=0)
         noise = torch.randn(context.shape[0], self.config.chunk_size, self.config.max_action_dim, device=context.device)
         sampled = euler_sample(lambda x, tau: self._velocity(x, tau, context)["main"], noise, steps=self.config.num_steps)
         sampled = sampled.reshape(-1, draws, *sampled.shape[1:]).mean(dim=1)[..., : self.action_width]
