@@ -26,13 +26,13 @@ class ChunkSamples:
 
     numeric: dict[str, torch.Tensor]  # per feature, (total frames, ...) in global frame order
     images: dict[str, np.ndarray]  # per camera, uint8 (total frames, 3, size, size), memory-mapped
+    episode_start: torch.Tensor  # per frame: the first frame of its episode
     episode_end: torch.Tensor  # per frame: one past the last frame of its episode
     task_index: torch.Tensor
     tasks: tuple[str, ...]
     frames: torch.Tensor  # the global indices that are samples
     chunk: int
     spans: dict[int, tuple[int, int]]  # episode index -> its global frames [start, stop)
-    episode_start: torch.Tensor | None = None  # per frame: the first frame of its episode
     # feature -> N: the feature's value at the episode's first frame, and `<feature>_is_pad` for frames from N on
     first_frames: dict[str, int] = dataclasses.field(default_factory=dict)
 

@@ -225,7 +225,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     return VlaRun(policy, preprocess, postprocess, losses, validation)
 
 
-BACKGROUND_FRAMES = 1000  # frames whose per-pixel median is a camera's background (a few seconds at 128 px)
+BACKGROUND_FRAMES = 1000  # frames whose per-pixel median is a camera's background: at any pixel, the arm and the
+# object are in few of them
 DATASET_RESOLVED = ("relative_hand", "relative_arm", "locate_object")  # recipe flags a dataset's features resolve
 
 

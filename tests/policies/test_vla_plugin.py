@@ -228,6 +228,8 @@ def test_background_residual_reads_each_image_beside_its_difference_from_the_bac
     assert plain.cnn[0].in_channels == 3 and not hasattr(plain, "backgrounds")
     with pytest.raises(ValueError, match="set_backgrounds needs a config with background_residual"):
         plain.set_backgrounds(backgrounds)
+    with pytest.raises(ValueError, match="background_residual 'yes' must be true or false"):
+        _policy_and_data(store.path(version), background_residual="yes")
 
 
 def test_an_object_feature_the_dataset_lacks_is_refused(store, vla_source):

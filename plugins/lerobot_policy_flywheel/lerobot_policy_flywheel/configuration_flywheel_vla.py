@@ -90,7 +90,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
     the episode's first frame and `<object_feature>_is_pad` for the frames that do not supervise (Flywheel's
     trainer; LeRobotDataset batches have neither, and then every frame supervises the current pose).
     `background_residual` gives the encoder each image beside its difference from that camera's background
-    (the per-pixel median of training frames, set with `set_backgrounds` and saved with the weights): a small
+    (the per-pixel median of training frames, set with `set_backgrounds` and saved with the weights; Flywheel's
+    trainer sets them, `lerobot-train` leaves them zero and the residual is then the image itself): a small
     object that covers a few pixels stands out of the residual where it does not out of the image.
     `sample_average` executes the mean of that many flow samples per chunk. `temporal_ensemble`
     (ACT's coefficient, e.g. 0.01; None for off) predicts a chunk every `n_action_steps` (ACT: 1) and executes,
@@ -137,6 +138,8 @@ class FlywheelVLAConfig(FlywheelOptions, PreTrainedConfig):
         if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float))
                                   or not math.isfinite(noise) or noise < 0):
             raise ValueError(f"object_token_truth_noise {noise!r} must be a finite number, at least 0 (or null for off)")
+        if not isinstance(self.background_residual, bool):
+            raise ValueError(f"background_residual {self.background_residual!r} must be true or false")
         if self.object_first_frames is not None:
             _check_whole("object_first_frames", self.object_first_frames, least=1, why=" (or null for every frame)")
         if self.dim % 2 or self.dim % self.heads:
