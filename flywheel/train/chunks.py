@@ -52,7 +52,7 @@ class ChunkSamples:
         end = self.episode_end[frames][:, None]
         batch: dict = {"action": self.numeric["action"][torch.minimum(ahead, end - 1)], "action_is_pad": ahead >= end}
         for key, values in self.numeric.items():
-            if key != "action":
+            if key != "action" and key not in self.first_frames:  # those are read at the episode's start below
                 batch[key] = values[frames]
         order = frames.numpy()
         for key, array in self.images.items():

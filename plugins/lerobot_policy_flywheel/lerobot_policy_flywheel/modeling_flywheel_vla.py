@@ -209,11 +209,10 @@ class FlywheelVLAPolicy(PreTrainedPolicy):
         """The context to act on; with object_first_frames, the object token keeps the episode's first estimate."""
         if self.object_head is None or self.config.object_first_frames is None:
             return self._context(batch)
+        cameras = self._camera_tokens(batch)
         if self._start_estimate is None:
-            cameras = self._camera_tokens(batch)
             self._start_estimate = self._locate(cameras)
-            return self._context(batch, cameras, self._start_estimate)
-        return self._context(batch, located=self._start_estimate)
+        return self._context(batch, cameras, self._start_estimate)
 
     def _object_token_input(self, batch: dict, located: torch.Tensor | None) -> torch.Tensor | None:
         """What the object token reads: the estimate, or in training mode the noised ground truth (teacher
