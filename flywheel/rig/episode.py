@@ -18,7 +18,7 @@ from flywheel.rig.operators.base import Operator
 from flywheel.rig.scenes import BOX_CENTRE, Scene
 from flywheel.rig.success import judge
 from flywheel.rig.teleop import Clutch
-from flywheel.rig.world import PHYSICS_HZ, World, matrix_quaternion
+from flywheel.rig.world import PHYSICS_HZ, World, command_precision, matrix_quaternion
 from flywheel.store.staging import crashpoint
 
 TELEOP_HZ, RECORD_HZ = 90, 30
@@ -68,6 +68,7 @@ class EpisodeSetup:
     max_seconds: float = 25.0
     record_grid: bool = True
     crash_label: str = ""  # names this episode to the crash tests' kill -9 hook
+    disturbance: Any = None  # flywheel.rig.disturbance.Disturbance: DART's offset on the executed arm target
     should_stop: Callable[[], bool] = lambda: False
 
 
@@ -98,13 +99,16 @@ def operate(setup: EpisodeSetup, *, seed: int, arm_source: str, intervention: bo
     copilot.reset(world.config.embodiment)
     if setup.ik is not None:
         setup.ik.reset(world.arm_q())
+    disturbance = setup.disturbance if setup.ik is not None else None
+    if disturbance is not None:
+        disturbance.reset(world.arm_q(), seed=seed)
     clutch = Clutch(world.tcp_pose())
     if not operator_started:
         operator.start(WorldView(world, first_tick / PHYSICS_HZ), seed=seed, task=setup.mode.script)
     arm_code = _code(arm_source)
     hand_code = _code("copilot" if copilot.autonomous else arm_source)
     flag = np.array([int(intervention or not copilot.autonomous)], dtype=np.int64)
-    grip, done_at, active, last_frame = 0.0, None, 0.0, None
+    grip, done_at, active, last_frame, arm_action = 0.0, None, 0.0, None, None
     copilot_every = round(PHYSICS_HZ / copilot.rate_hz)  # 50 Hz for the rule; a learned copilot at its data's rate
     tick = first_tick
     for tick in range(first_tick, first_tick + int(setup.max_seconds * PHYSICS_HZ)):
@@ -116,8 +120,11 @@ def operate(setup: EpisodeSetup, *, seed: int, arm_source: str, intervention: bo
             target = clutch.update(command.pose, command.clutch)
             if world.config.floating_hand:
                 world.set_hand_pose(target)
-            else:
+            elif disturbance is None:
                 world.set_arm_target(setup.ik.step(target))
+            else:  # recorded: the operator's joint targets; executed: the disturbed ones
+                arm_action = setup.ik.step(target)
+                world.set_arm_target(disturbance.executed(target, arm_action, hand_closed=grip > 0))
             if command.done and done_at is None:
                 done_at = t
         if tick % copilot_every == 0:
@@ -131,7 +138,7 @@ def operate(setup: EpisodeSetup, *, seed: int, arm_source: str, intervention: bo
             if frames == 10:
                 crashpoint(setup.crash_label)
             frame = last_frame = recorded_frame(world, clutch.target, arm_code, hand_code, flag, grip=grip,
-                                                grid=setup.record_grid)
+                                                grid=setup.record_grid, arm_action=arm_action)
             setup.writer.add(frame, where=f"t={t:.2f}s")
             frames += 1
         world.step()
@@ -170,7 +177,9 @@ class WorldView:
 
 
 def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, intervention, *, grip: float,
-           grid: bool) -> dict[str, Any]:
+           grid: bool, arm_action: np.ndarray | None = None) -> dict[str, Any]:
+    """One frame as recorded; `arm_action`: the arm's recorded action where it is not what the arm was sent
+    (a disturbed session), else `world.arm_target`."""
     positions, torques = world.hand_state()
     tactile = world.tactile(grid=grid)
     frame: dict[str, Any] = {}
@@ -182,7 +191,8 @@ def recorded_frame(world: World, tool_target: np.ndarray, arm_code, hand_code, i
         frame["action"] = np.concatenate([target, world.hand_target]).astype(np.float32)
     else:
         frame["observation.state"] = np.concatenate([world.arm_q(), positions]).astype(np.float32)
-        frame["action"] = np.concatenate([world.arm_target, world.hand_target]).astype(np.float32)
+        arm = world.arm_target if arm_action is None else command_precision(arm_action)
+        frame["action"] = np.concatenate([arm, world.hand_target]).astype(np.float32)
     frame["observation.effort"] = torques.astype(np.float32)
     frame["observation.grip"] = np.array([grip], dtype=np.float32)
     frame["observation.tactile.force"] = tactile.force

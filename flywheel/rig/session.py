@@ -53,6 +53,7 @@ class CollectRequest:
     policies: str | None = None  # where policies (--policy, --copilot lstm:NAME) are looked up
     policy: str | None = None  # corrective mode: the trained policy that drives until the corrector takes over
     takeover_after: float | None = None  # corrective mode: the policy's time alone (simulated s; default 20)
+    disturbance_m: float = 0.0  # DART: the executed arm target's offset during the reach (flywheel.rig.disturbance)
     message: str = ""
     user: str = ""
 
@@ -142,6 +143,7 @@ def resolved(request: CollectRequest) -> CollectRequest:
 def validate_request(request: CollectRequest) -> None:
     from flywheel.rig.cameras import CameraSetup
     from flywheel.rig.copilots import make_copilot
+    from flywheel.rig.disturbance import check_disturbance
     from flywheel.rig.embodiment import embodiment
     from flywheel.rig.episode import check_time_limit
     from flywheel.rig.objects import load_object_set
@@ -158,6 +160,7 @@ def validate_request(request: CollectRequest) -> None:
         raise UsageError(f"--workers {request.workers}: at least one worker")
     check_seed(request.seed)
     check_time_limit(request.max_seconds)
+    check_disturbance(request.disturbance_m, floating_hand=mode(request.mode).floating_hand)
     if request.scene not in SCENES:
         raise UsageError(f"unknown scene {request.scene!r}; choose one of {', '.join(SCENES)}")
     if request.gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):

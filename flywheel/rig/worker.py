@@ -91,7 +91,8 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
     world, chosen, operator, copilot, ik, features = build_rig(request)
     objects = load_object_set(request.objects, sim=Path(request.sim) if request.sim else None)
     setup = EpisodeSetup(world, chosen, operator, copilot, ik, None, max_seconds=request.max_seconds,
-                         record_grid=request.record_grid, should_stop=should_stop)
+                         record_grid=request.record_grid, should_stop=should_stop,
+                         disturbance=_disturbance(request, world))
     run = episode_runner(request, chosen)
     try:
         for index in indices:
@@ -129,6 +130,16 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
     return renderer
 
 
+def _disturbance(request, world):
+    """DART's disturbance of the executed arm target, where the session asks for one."""
+    if not request.disturbance_m or world.config.floating_hand:
+        return None
+    from flywheel.rig.disturbance import Disturbance
+    from flywheel.rig.episode import TELEOP_HZ
+
+    return Disturbance(world.config.ik_urdf(), sigma_m=request.disturbance_m, dt=1.0 / TELEOP_HZ)
+
+
 def _now() -> float:
     import time
 
@@ -145,6 +156,7 @@ def _metadata(request, chosen, operator, copilot, scene, seed, index, outcome, w
         "session_episode": index, "resolution": request.resolution, "occluded": sorted(request.occluded),
         "renderer": world.renderer.name, "operator_active_s": round(outcome.operator_active_s, 3),
         "failure_frames": None, "recovery_frames": None, **_corrective_metadata(request, chosen, outcome),
+        **({"disturbance_m": request.disturbance_m} if request.disturbance_m else {}),
     }
 
 

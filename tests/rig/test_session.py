@@ -103,6 +103,21 @@ def test_a_session_into_an_existing_name_appends(rig_session, rig_request, store
                         _episode_columns(reference_store, reference.commit.version, 1))
 
 
+def test_a_disturbed_session_records_the_operators_actions_while_the_arm_wanders(rig_session, rig_request, store):
+    """Same seed with and without: the operator's actions agree through the approach, the arm's joints do not."""
+    reference_store, reference = rig_session
+    request = CollectRequest(**{**rig_request, "episodes": 1, "into": "D_dart", "disturbance_m": 0.03})
+    with quiet_native_stderr():
+        version = collect(store, request).commit.version
+    assert store.catalog.episodes(version.key)[0].metadata["disturbance_m"] == 0.03
+    clean = _episode_columns(reference_store, reference.commit.version, 0)
+    disturbed = _episode_columns(store, version, 0)
+    approach = slice(0, 30)  # the first second: the operator heads for the hover point above the object
+    assert np.allclose(disturbed["action"][approach, :6], clean["action"][approach, :6], atol=1e-6)
+    gap = np.abs(disturbed["observation.state"][approach, :6] - clean["observation.state"][approach, :6]).max()
+    assert gap > 0.01, gap
+
+
 def test_a_session_the_existing_name_cannot_take_is_refused_before_it_runs(store, rig_request, tmp_path):
     from flywheel.errors import ConflictError
     from flywheel.samples import SampleSpec, create_sample_dataset
@@ -208,6 +223,8 @@ def test_collect_refuses_to_fork_from_a_process_that_used_egl(store, rig_request
     ({"max_seconds": -1.0}, "--max-seconds -1: give a positive time limit"),
     ({"max_seconds": float("inf")}, "--max-seconds inf"),
     ({"operator": "scripted:jittery"}, "scripted:steady"),
+    ({"disturbance_m": 0.5}, r"--disturbance 0.5: give the offset's standard deviation in metres, from 0 \(off\)"),
+    ({"mode": "handheld", "disturbance_m": 0.03}, "the free-floating hand .* has no arm: drop --disturbance"),
 ])
 def test_bad_requests_fail_before_anything_runs(store, rig_request, change, message):
     with pytest.raises(UsageError, match=message):
@@ -293,3 +310,10 @@ def test_a_scripted_session_imports_no_torch(workspace):
                            "32", "--renderer", "tiny", "--into", "D_light"], cwd=workspace, capture_output=True, text=True)
     assert "collected 1 episode(s)" in done.stdout, done.stderr
     assert done.stderr.rstrip().endswith("HEAVY="), done.stderr
+
+
+def test_the_collect_command_refuses_a_disturbance_out_of_range_in_one_line(cli, workspace):
+    code, _, err = cli("collect", "--mode", "shared-autonomy", "--episodes", "1", "--into", "D_x",
+                       "--disturbance", "-0.02")
+    assert code != 0 and "--disturbance -0.02: give the offset's standard deviation" in err
+    assert len(err.strip().splitlines()) == 1

@@ -49,6 +49,10 @@ def register(subparsers, common) -> None:
                           "av1 is LeRobot's default)")
     cmd.add_argument("--max-seconds", type=float, default=25.0, help="an episode's time limit (simulated); in corrective mode the corrector's, from the "
                           "takeover")
+    cmd.add_argument("--disturbance", type=float, default=0.0, metavar="METRES",
+                     help="DART: while the arm reaches for the object, its executed target wanders off the "
+                          "operator's by a horizontal offset of this standard deviation (e.g. 0.03); the recorded "
+                          "action stays the operator's, so the data shows the way back to the path")
     cmd.add_argument("--no-grid", action="store_true", help="do not record the raw taxel grids")
     cmd.add_argument("--gui", action="store_true", help="show pybullet's GUI (needs a display)")
     cmd.add_argument("-m", "--message", default="")
@@ -67,7 +71,7 @@ def run_collect(ctx: Context) -> int:
                              video_codec=args.video_codec, max_seconds=args.max_seconds,
                              record_grid=not args.no_grid, gui=args.gui, message=args.message,
                              policies=str(ctx.config.policies_root), policy=args.policy,
-                             takeover_after=args.takeover_after,
+                             takeover_after=args.takeover_after, disturbance_m=args.disturbance,
                              user=ctx.config.user)
 
     def progress(episode, stream) -> None:
