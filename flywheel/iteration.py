@@ -1,7 +1,8 @@
 """`flywheel iterate POLICY`: one turn of the flywheel, π^(k) → π^(k+1) (DESIGN.md §1.7), resumable.
 
     collect   a corrective session: π^(k) acts, the corrector takes over where it fails (D^(k))
-    merge     π^(k)'s exact training data ∪ D^(k), recorded as a version (so every turn accumulates)
+    merge     π^(k)'s exact training data ∪ D^(k) (with --keep, the session's episodes it keeps), recorded as a
+              version (so every turn accumulates)
     train     π^(k)'s recipe and settings on that union, from a fresh start, into π^(k+1)
     evaluate  π^(k) (unless an earlier turn already did, on the same benchmark) and π^(k+1)
     report    the two compared trial by trial, with the CI gates of `flywheel report`
@@ -59,10 +60,16 @@ class IterationPlan:
     pretrained: str | None = None
     device: str = "cpu"
     eval_options: tuple[tuple[str, Any], ...] = ()
+    keep: str | None = None  # an episode expression: the session's episodes that join the union (None: all)
 
     @property
     def name(self) -> str:
         return self.policy.partition("@")[0]
+
+    @property
+    def kept(self) -> str:
+        """The dataset the session's kept episodes are recorded as (with `keep`)."""
+        return f"{self.corrections}_kept"
 
     def to_json(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "options": [list(o) for o in self.options],
@@ -91,6 +98,7 @@ class IterationRequest:
     learning_rate: float | None = None
     options: tuple[tuple[str, Any], ...] | None = None
     eval_options: tuple[tuple[str, Any], ...] | None = None
+    keep: str | None = None  # e.g. "success == true": only those session episodes join the union
     device: str | None = None  # default: where π^(k) was trained
     workers: int = 1
     checkpoint_every: int = 100  # training steps between the checkpoints an interrupted turn resumes from
@@ -194,6 +202,13 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
     if request.learning_rate is not None and not request.learning_rate > 0:
         raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
     request = _with_previous_turn(request, registry, current)
+    if request.keep is not None:
+        from flywheel.algebra.expr import parse
+
+        try:
+            parse(request.keep)  # its fields are checked against the session's, once it is recorded
+        except UsageError as error:
+            raise keep_error(error) from None
     benchmark = benchmark_reference(request.benchmark or DEFAULT_BENCHMARK)
     load_benchmark(benchmark)  # refused now, not after collecting and training
     episodes = DEFAULT_EPISODES if request.episodes is None else request.episodes
@@ -216,7 +231,7 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
         options=tuple(options),
         tactile_encoder=card.get("tactile_encoder"), pretrained=_pretrained(card),
         device=request.device or card.get("device", "cpu"),
-        eval_options=tuple(request.eval_options or ()))
+        eval_options=tuple(request.eval_options or ()), keep=request.keep)
 
 
 def _check_settings(current: PolicyVersion, card: dict[str, Any], *, options, request: IterationRequest,
@@ -299,7 +314,7 @@ def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, fo
 
 # request fields that are plan fields of the same name; None (not given) agrees with any recorded value
 _PLANNED = ("benchmark", "episodes", "collect_seed", "takeover_after", "corrections", "union", "steps", "batch_size",
-            "seed", "learning_rate", "options", "eval_options", "device")
+            "seed", "learning_rate", "options", "eval_options", "device", "keep")
 
 
 def benchmark_reference(text: str) -> str:
@@ -324,10 +339,17 @@ def _check_same(asked: dict[str, Any], recorded: IterationState) -> None:
                                 f"{planned[key]!r}, not {value!r}; {then} (the versions it made stay in the store)")
 
 
+def keep_error(error: UsageError) -> UsageError:
+    """An episode expression's error, named as the flag that gave it."""
+    text = str(error)
+    return UsageError("--keep" + text[len("--where"):] if text.startswith("--where") else text)
+
+
 def describe_stage(stage: str, plan: IterationPlan) -> str:
     return {"collect": f"{plan.episodes} corrective episode{'s' if plan.episodes != 1 else ''} with {plan.policy} into {plan.corrections} "
                        f"(seeds {plan.collect_seed}..{plan.collect_seed + plan.episodes - 1})",
-            "merge": f"{plan.training_data} ∪ the session into {plan.union}",
+            "merge": f"{plan.training_data} ∪ the session"
+                     + (f" where {plan.keep} (as {plan.kept})" if plan.keep else "") + f" into {plan.union}",
             "train": f"{plan.recipe}, {plan.steps} steps, batch {plan.batch_size}, seed {plan.seed}, from a fresh start",
             "evaluate": f"benchmark {plan.benchmark}",
             "report": "the two iterations, trial by trial"}[stage]
@@ -335,7 +357,7 @@ def describe_stage(stage: str, plan: IterationPlan) -> str:
 
 # what a turn takes from the turn that made its policy, where the request leaves it open: so `flywheel iterate
 # NAME`, run again and again, keeps the session, the dataset names and the benchmark of the first turn
-INHERITED = ("benchmark", "episodes", "takeover_after", "corrections", "union", "eval_options")
+INHERITED = ("benchmark", "episodes", "takeover_after", "corrections", "union", "eval_options", "keep")
 
 
 def _with_previous_turn(request: IterationRequest, registry: PolicyRegistry, current: PolicyVersion) -> IterationRequest:

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from flywheel.atomic_files import replace_text
-from flywheel.errors import ConflictError
-from flywheel.iteration import IterationPlan, IterationRequest, IterationState
+from flywheel.errors import ConflictError, UsageError
+from flywheel.iteration import IterationPlan, IterationRequest, IterationState, keep_error
 from flywheel.policies.registry import PolicyRegistry, PolicyVersion
 from flywheel.store.records import Version
 from flywheel.store.store import Store
@@ -59,12 +59,27 @@ def merge_stage(store: Store, registry: PolicyRegistry, state: IterationState, r
 
     plan = state.plan
     session = state.done["collect"]["version"]
+    kept = _kept(store, plan, session, user=request.user) if plan.keep else None
     # on the features both hold, as `flywheel train` unions its --data (a session may record more, or less)
-    result = merge_versions(store, [plan.training_data, session], into=plan.union, user=request.user,
-                            shared_features=True, message=f"flywheel iterate: the training data after {plan.policy}")
+    result = merge_versions(store, [plan.training_data, str(kept.key) if kept else session], into=plan.union,
+                            user=request.user, shared_features=True,
+                            message=f"flywheel iterate: the training data after {plan.policy}")
     version = result.commit.version
     return {"version": str(version.key), "id": version.id, "episodes": version.summary.episodes,
-            "duplicates_skipped": len(result.skipped), "dropped_features": result.dropped}
+            "duplicates_skipped": len(result.skipped), "dropped_features": result.dropped,
+            **({"kept": str(kept.key), "kept_episodes": kept.summary.episodes} if kept else {})}
+
+
+def _kept(store: Store, plan: IterationPlan, session: str, *, user: str) -> Version:
+    """The session's episodes `plan.keep` holds for, recorded as a version of `plan.kept`."""
+    from flywheel.algebra.filter import filter_version
+
+    try:
+        return filter_version(store, session, where=plan.keep, into=plan.kept, user=user,
+                              message=f"flywheel iterate: the corrections of {plan.policy} that join the union").version
+    except UsageError as error:
+        raise UsageError(f"{keep_error(error)}; the session stays as {session}: give another --keep with --restart, "
+                         "and the turn goes on from it") from None
 
 
 def train_stage(store: Store, registry: PolicyRegistry, state: IterationState, request: IterationRequest,

@@ -196,3 +196,37 @@ def test_a_turn_unions_the_session_with_its_training_data_on_the_features_both_h
         union = store.resolve(merged["version"])
         assert "control.hand" not in union.summary.features and union.summary.episodes == 2 + 1
     assert registry.resolve(result.done["train"]["policy"]).card["datasets"][0]["id"] == union.id
+
+
+def test_a_turn_unions_only_the_session_episodes_its_keep_expression_holds_for(turn_workspace, cli):
+    ws = turn_workspace
+    with pytest.raises(UsageError, match=r"--keep 'success ==': expected a field, a literal or '\(' at the end"):
+        turn(ws, "pi_uni", keep="success ==")
+    with Store.open(ws / "datasets") as store:
+        assert store.catalog.versions("D_pi_uni_corr") == []  # refused before the session
+    # the fields are the session's, known once it is recorded: it stays, and a --restart goes on from it
+    for keep, message in (("sucess == true", r"unknown field 'sucess' \(did you mean 'success'\?\)"),
+                          ("session_episode == 9", "matches no episode of D_pi_uni_corr@v1")):
+        with pytest.raises(UsageError, match=rf"--keep '{keep}':? {message}.*; the session stays as D_pi_uni_corr@v1: "
+                                             r"give another --keep with --restart"):
+            turn(ws, "pi_uni", episodes=2, keep=keep, restart=True)
+    result = turn(ws, "pi_uni", episodes=2, keep="session_episode == 1", restart=True)
+    assert result.done["collect"] == {"version": "D_pi_uni_corr@v1", "id": result.done["collect"]["id"],
+                                      "adopted": True}
+    merged = result.done["merge"]
+    assert merged["kept"] == "D_pi_uni_corr_kept@v1" and merged["kept_episodes"] == 1
+    with Store.open(ws / "datasets") as store:
+        session, kept = store.resolve("D_pi_uni_corr@v1"), store.resolve(merged["kept"])
+        assert [r.metadata["session_episode"] for r in store.catalog.episodes(kept.key)] == [1]
+        assert [p.id for p in kept.parents] == [session.id] and kept.lineage.params["where"] == "session_episode == 1"
+        union = store.resolve(merged["version"])
+        assert union.summary.episodes == 2 + 1 and union.parents[1].id == kept.id
+    from flywheel.iteration import describe_stage
+
+    assert "∪ the session where session_episode == 1 (as D_pi_uni_corr_kept)" in describe_stage("merge", result.plan)
+    following = preview_turn(ws, "pi_uni")  # the next turn keeps what this one kept, unless told otherwise
+    assert following.plan.policy == "pi_uni@v2" and following.plan.keep == "session_episode == 1"
+    code, _, err = cli("--workspace", str(ws), "iterate", "pi_uni", "--keep", "success ==", "--dry-run")
+    assert code != 0 and "--keep 'success ==': expected" in err and len(err.strip().splitlines()) == 1
+    code, out, _ = cli("--workspace", str(ws), "iterate", "pi_uni", "--dry-run")
+    assert code == 0 and "the session where session_episode == 1 (as D_pi_uni_corr_kept)" in out
