@@ -6,9 +6,9 @@ closed loop (README, closed-loop table): it never saw a state off the path, nor 
 Here the tool's executed target is the operator's plus a horizontal Ornstein-Uhlenbeck offset during the
 reach, faded out as the operator's target comes down to the table and gone once the hand first closes, so
 the grasps still land where the operator aimed them (at full strength down to the grasp, 3 cm placed 2 of
-12 pilot episodes, undisturbed 5 of the same 12; faded, 7). The arm
-actually moves along the disturbed path (it is what `observation.state` and the cameras record), while
-`action` holds the joint targets the operator's own path asks for.
+12 pilot episodes, undisturbed 5 of the same 12; faded, 7). The arm actually moves along the disturbed
+path (it is what `observation.state` and the cameras record), while `action` holds the joint targets the
+operator's own path asks for.
 """
 
 from __future__ import annotations
