@@ -99,7 +99,7 @@ def operate(setup: EpisodeSetup, *, seed: int, arm_source: str, intervention: bo
     copilot.reset(world.config.embodiment)
     if setup.ik is not None:
         setup.ik.reset(world.arm_q())
-    disturbance = setup.disturbance if setup.ik is not None else None
+    disturbance = setup.disturbance  # None with the free-floating hand: validate_request refuses one there
     if disturbance is not None:
         disturbance.reset(world.arm_q(), seed=seed)
     clutch = Clutch(world.tcp_pose())

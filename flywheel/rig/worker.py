@@ -132,7 +132,7 @@ def run_part(request, indices: list[int], root: Path, *, should_stop: Callable[[
 
 def _disturbance(request, world):
     """DART's disturbance of the executed arm target, where the session asks for one."""
-    if not request.disturbance_m or world.config.floating_hand:
+    if not request.disturbance_m:
         return None
     from flywheel.rig.disturbance import Disturbance
     from flywheel.rig.episode import TELEOP_HZ
