@@ -50,13 +50,13 @@ def test_the_offset_fades_as_the_target_comes_down_to_the_table():
     assert 0.0 < fade((FULL_M + FADED_M) / 2) < 1.0
 
 
-def _reach(disturbance: Disturbance | None, target: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+def _reach(disturbance: Disturbance, target: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
     """(the operator's joints, the joints sent) after `ticks` ticks towards `target`."""
     operator = ArmIK(URDF, dt=DT, q=ARM_HOME)
     sent = operator_q = ARM_HOME
     for _ in range(ticks):
         operator_q = operator.step(target)
-        sent = operator_q if disturbance is None else disturbance.executed(target, operator_q, hand_closed=False)
+        sent = disturbance.executed(target, operator_q, hand_closed=False)
     return operator_q, sent
 
 
