@@ -99,6 +99,7 @@ class IterationRequest:
     options: tuple[tuple[str, Any], ...] | None = None
     eval_options: tuple[tuple[str, Any], ...] | None = None
     keep: str | None = None  # e.g. "success == true": only those session episodes join the union
+    keep_all: bool = False  # every session episode joins the union, whatever `keep` the turn before had
     device: str | None = None  # default: where π^(k) was trained
     workers: int = 1
     checkpoint_every: int = 100  # training steps between the checkpoints an interrupted turn resumes from
@@ -201,6 +202,8 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
             raise UsageError(f"{flag} {value}: must be at least 1")
     if request.learning_rate is not None and not request.learning_rate > 0:
         raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
+    if request.keep_all and request.keep is not None:
+        raise UsageError(f"--keep {request.keep!r} and --no-keep: give one of them")
     request = _with_previous_turn(request, registry, current)
     if request.keep is not None:
         from flywheel.algebra.expr import parse
@@ -324,6 +327,8 @@ def benchmark_reference(text: str) -> str:
 
 def _explicit(request: IterationRequest) -> dict[str, Any]:
     given = {key: getattr(request, key) for key in _PLANNED if getattr(request, key) is not None}
+    if request.keep_all:
+        given["keep"] = None
     if "benchmark" in given:
         given["benchmark"] = benchmark_reference(given["benchmark"])
     return {key: [list(o) for o in value] if key.endswith("options") else value for key, value in given.items()}
@@ -366,8 +371,9 @@ def _with_previous_turn(request: IterationRequest, registry: PolicyRegistry, cur
         earlier = IterationState.read(path)
         if earlier.done.get("train", {}).get("policy") == current.label:
             recorded = dataclasses.asdict(earlier.plan)
-            return dataclasses.replace(request, **{key: recorded[key] for key in INHERITED
-                                                   if getattr(request, key) is None})
+            taken = [key for key in INHERITED if getattr(request, key) is None
+                     and not (key == "keep" and request.keep_all)]
+            return dataclasses.replace(request, **{key: recorded[key] for key in taken})
     return request
 
 

@@ -230,3 +230,11 @@ def test_a_turn_unions_only_the_session_episodes_its_keep_expression_holds_for(t
     assert code != 0 and "--keep 'success ==': expected" in err and len(err.strip().splitlines()) == 1
     code, out, _ = cli("--workspace", str(ws), "iterate", "pi_uni", "--dry-run")
     assert code == 0 and "the session where session_episode == 1 (as D_pi_uni_corr_kept)" in out
+    assert preview_turn(ws, "pi_uni", keep_all=True).plan.keep is None  # --no-keep: the whole session again
+    with pytest.raises(UsageError, match="--keep 'success == true' and --no-keep: give one of them"):
+        preview_turn(ws, "pi_uni", keep="success == true", keep_all=True)
+    code, out, _ = cli("--workspace", str(ws), "iterate", "pi_uni", "--no-keep", "--dry-run")
+    assert code == 0 and "∪ the session into" in out and "where" not in out.split("∪ the session")[1].split("\n")[0]
+    with pytest.raises(SystemExit) as refused:  # argparse's own refusal, as for any two flags that exclude each other
+        cli("--workspace", str(ws), "iterate", "pi_uni", "--no-keep", "--keep", "success", "--dry-run")
+    assert refused.value.code == 2

@@ -23,9 +23,13 @@ def register(subparsers, common) -> None:
     cmd.add_argument("--takeover-after", type=float, metavar="SECONDS", help="the policy's time alone (default 20)")
     cmd.add_argument("--corrections", metavar="NAME", help="dataset the session records into (default D_<policy>_corr)")
     cmd.add_argument("--into", metavar="NAME", dest="union", help="dataset the union is recorded as (default D_<policy>)")
-    cmd.add_argument("--keep", metavar="EXPR",
-                     help="only the session's episodes EXPR holds for join the union, e.g. \"success == true\" "
-                          "(as `flywheel filter --where`; recorded as <corrections>_kept; default: all)")
+    kept = cmd.add_mutually_exclusive_group()
+    kept.add_argument("--keep", metavar="EXPR",
+                      help="only the session's episodes EXPR holds for join the union, e.g. \"success == true\" "
+                           "(as `flywheel filter --where`; recorded as <corrections>_kept; default: the turn "
+                           "before's, else all)")
+    kept.add_argument("--no-keep", action="store_true", dest="keep_all",
+                      help="every session episode joins the union, where the turn before had --keep")
     cmd.add_argument("--steps", type=int, help="training steps (default: π^(k)'s)")
     cmd.add_argument("--batch-size", type=int, help="default: π^(k)'s")
     cmd.add_argument("--seed", type=int, help="training seed (default: π^(k)'s)")
@@ -65,7 +69,7 @@ def run_iterate(ctx: Context) -> int:
         takeover_after=args.takeover_after, corrections=args.corrections, union=args.union, steps=args.steps,
         batch_size=args.batch_size, seed=args.seed, learning_rate=args.lr,
         options=assignments(args.options, "image_size=64"), eval_options=assignments(args.eval_options, "sample_average=8"),
-        keep=args.keep, device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every, renderer=args.renderer, restart=args.restart, user=ctx.config.user)
+        keep=args.keep, keep_all=args.keep_all, device=args.device, workers=args.workers, checkpoint_every=args.checkpoint_every, renderer=args.renderer, restart=args.restart, user=ctx.config.user)
     registry = PolicyRegistry(ctx.config.policies_root)
     if args.dry_run:
         planned = preview(ctx.store, registry, request)
