@@ -107,8 +107,8 @@ def _resumable(run: Path, identity: dict[str, Any], names: dict[str, str], *, in
                     if identity.get(key) is not None)
     flags += "".join(f" --set {key}={json.dumps(value)}" for key, value in identity.get("options", []))
     return Unfinished("training", "interrupted", f"{identity['recipe']} into {into} on {data}: checkpoint at step "
-                      f"{step}", f"flywheel train {identity['recipe']} --data {data} --into {into}{flags} --steps N "
-                      "--resume", str(run), size)
+                      f"{step}", f"flywheel train {identity['recipe']} --data {data} --into {into}{flags} "
+                      f"--steps {identity.get('steps', 'N')} --resume", str(run), size)
 
 
 def _json(path: Path) -> dict[str, Any]:

@@ -37,7 +37,13 @@ def test_an_interrupted_training_run_is_listed_with_the_command_that_resumes_it(
     assert run.what == "lstm into hand on D@v1: checkpoint at step 4" and run.bytes > 0
     shown = flywheel_process("status", cwd=workspace)
     assert f"at {run.path} (" in shown.stdout and "policies  0 (0 versions, 0 B)" in shown.stdout
-    command = shlex.split(run.finish.replace("--steps N", "--steps 6"))
+    command = shlex.split(run.finish)  # the run's own number of steps, recorded with its checkpoint
+    assert command[command.index("--steps") + 1] == "6"
+    recorded = Path(run.path) / (Path(run.path) / "latest").read_text().strip() / "run.json"
+    older = {k: v for k, v in json.loads(recorded.read_text()).items() if k != "steps"}
+    recorded.write_text(json.dumps(older))  # as runs before the steps were recorded
+    assert "--steps N --resume" in status(workspace).unfinished[0].finish
+    recorded.write_text(json.dumps({**older, "steps": 6}))
     fd = os.open(run_lock(Path(run.path)), os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX)  # as a live `flywheel train` of this run holds it
     try:

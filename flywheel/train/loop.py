@@ -30,13 +30,18 @@ StepFunction = Callable[[], tuple[torch.Tensor, dict[str, float]]]
 class RunCheckpoints:
     """The checkpoints of one training run."""
 
-    def __init__(self, folder: Path, *, every: int, identity: dict[str, Any] | None = None) -> None:
-        self.folder, self.every, self.identity = folder, every, identity
+    def __init__(self, folder: Path, *, every: int, identity: dict[str, Any] | None = None,
+                 steps: int | None = None) -> None:
+        self.folder, self.every, self.identity, self.steps = folder, every, identity, steps
 
     @classmethod
-    def for_run(cls, policies_root: Path, *, into: str, identity: dict[str, Any], every: int) -> RunCheckpoints:
+    def for_run(cls, policies_root: Path, *, into: str, identity: dict[str, Any], every: int,
+                steps: int | None = None) -> RunCheckpoints:
+        """`steps`, the run's target, is recorded beside `identity` but is not part of it: a resumed run may go on
+        to another number of steps."""
         key = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:12]
-        return cls(Path(policies_root) / RUNS / f"{into}-{key}", every=every, identity={"into": into, **identity})
+        return cls(Path(policies_root) / RUNS / f"{into}-{key}", every=every, identity={"into": into, **identity},
+                   steps=steps)
 
     def held(self):
         """Own this run for the duration: two processes training the same run would overwrite each other's
@@ -63,7 +68,8 @@ class RunCheckpoints:
         torch.save({"generator": generator.get_state(), "torch": torch.get_rng_state()}, target / "rng.pt")
         (target / "logs.json").write_text(json.dumps({"step": step, "logs": logs}), encoding="utf-8")
         if self.identity is not None:  # what `flywheel status` says the interrupted run was
-            (target / RUN_FILE).write_text(json.dumps(self.identity, default=str), encoding="utf-8")
+            recorded = {**self.identity, **({"steps": self.steps} if self.steps is not None else {})}
+            (target / RUN_FILE).write_text(json.dumps(recorded, default=str), encoding="utf-8")
         replace_text(self.folder / LATEST, name)  # the switch to the new checkpoint is atomic
         for old in self.folder.glob("step-*"):
             if old.name != name:

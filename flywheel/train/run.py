@@ -98,11 +98,13 @@ def _amount(text: str) -> str:
 def run_checkpoints(registry: PolicyRegistry, recipe_name: str, version, *, into: str,
                     settings: TrainSettings) -> RunCheckpoints:
     """Where a run of these settings on `version` keeps its checkpoints (`latest()` is None when none was cut short)."""
-    return RunCheckpoints.for_run(registry.root, into=into, every=settings.checkpoint_every, identity={
+    identity = {
         "recipe": recipe_name, "data": version.id, "batch_size": settings.batch_size, "seed": settings.seed,
         "learning_rate": settings.learning_rate, "device": settings.device, "tactile": settings.tactile_encoder,
         **({"pretrained": settings.pretrained} if settings.pretrained else {}),
-        "options": [list(option) for option in settings.policy_options]})
+        "options": [list(option) for option in settings.policy_options]}
+    return RunCheckpoints.for_run(registry.root, into=into, identity=identity, every=settings.checkpoint_every,
+                                  steps=settings.steps)
 
 
 def _train_recipe(store, registry, recipe, version, *, into, settings: TrainSettings, user, progress,
