@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flywheel.byte_sizes import parse_byte_size
 from flywheel.errors import WorkspaceError
 
 CONFIG_FILE = "flywheel.toml"
@@ -20,12 +21,14 @@ DEFAULTS: dict[str, Any] = {
     "ui.progress": True,
     "remote.path": "",
     "remote.policies": "",
+    "cache.frames_limit": "",
 }
 _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off", ""}
 
 
 REQUIRED_PATHS = ("store.path", "policies.path")
+BYTE_SIZES = ("cache.frames_limit",)
 
 
 CACHE_ENV = "FLYWHEEL_CACHE_DIR"
@@ -94,6 +97,12 @@ class Config:
     @property
     def progress(self) -> bool:
         return bool(self.value("ui.progress"))
+
+    @property
+    def frame_cache_limit(self) -> int | None:
+        """The bytes decoded training frames may take in the store's cache; None: no bound."""
+        text = str(self.value("cache.frames_limit")).strip()
+        return parse_byte_size(text) if text else None
 
 
 def find_workspace(start: Path) -> Path | None:
@@ -182,6 +191,11 @@ def _coerce(key: str, value: Any, *, origin: str) -> Any:
         raise WorkspaceError(f"{origin}: {key} must be true or false, not {value!r}")
     if not isinstance(value, str):
         raise WorkspaceError(f"{origin}: {key} must be a string, not {value!r}")
+    if key in BYTE_SIZES and value.strip():
+        try:
+            parse_byte_size(value)
+        except ValueError as invalid:
+            raise WorkspaceError(f"{origin}: {key}: {invalid}; empty means no bound") from None
     if key in REQUIRED_PATHS and not value.strip():  # "" named the workspace itself, store and all
         raise WorkspaceError(f"{origin}: {key} is empty; give a folder (the default is {DEFAULTS[key]!r})")
     return value
@@ -201,5 +215,8 @@ def default_config_text() -> str:
         "progress = true        # progress bars on a terminal\n\n"
         "[remote]\n"
         'path = ""              # the store `datasets push` / `pull` use without --to / --from (e.g. a shared mount)\n'
-        'policies = ""          # the policies folder `policies push` / `pull` use without --to / --from\n'
+        'policies = ""          # the policies folder `policies push` / `pull` use without --to / --from\n\n'
+        "[cache]\n"
+        'frames_limit = ""      # most bytes of frames `train` keeps decoded, e.g. "50GB" (least recently used '
+        "go first); empty: no bound\n"
     )

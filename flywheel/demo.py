@@ -65,7 +65,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     log("== recording sample LeRobot v3.0 datasets (data contract of DESIGN.md §3)")
     with quiet_native_stderr():
         folders = {label: create_sample_dataset(sources / label, spec, repo_id=f"demo/{label}") for label, spec in specs.items()}
-    with Store.open(config.store_root, progress=progress) as store:
+    with Store.open(config.store_root, progress=progress, frame_cache_limit=config.frame_cache_limit) as store:
         lstm, uni1, uni2 = _register_samples(store, folders, log=log)
         log("\n== flywheel datasets show D_uni@baseline")
         log(describe_version(store.resolve("D_uni@baseline"), store.path(uni1)))

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from flywheel.locks import is_held
+from flywheel.store.layout import FRAMES_FOLDER, frame_files
 from flywheel.store.store import Store
 
 
@@ -38,10 +39,13 @@ class WorkspaceStatus:
     policy_versions: int
     policy_bytes: int
     unfinished: list[Unfinished] = field(default_factory=list)
+    frame_cache_bytes: int = 0  # frames decoded for training, in the store's cache
+    frame_cache_limit: int | None = None  # cache.frames_limit (None: no bound)
 
     def to_json(self) -> dict[str, Any]:
         return {"datasets": self.datasets, "versions": self.versions, "bytes": self.bytes, "policies": self.policies,
                 "policy_versions": self.policy_versions, "policy_bytes": self.policy_bytes,
+                "frame_cache_bytes": self.frame_cache_bytes, "frame_cache_limit": self.frame_cache_limit,
                 "unfinished": [vars(u) for u in self.unfinished]}
 
 
@@ -56,7 +60,12 @@ def workspace_status(store: Store, policies_root: Path) -> WorkspaceStatus:
     return WorkspaceStatus(datasets=len({v.name for v in versions}), versions=len(versions),
                            bytes=sum(v.bytes for v in versions), policies=len({p.name for p in policies}),
                            policy_versions=len(policies), policy_bytes=sum(p.bytes for p in policies),
-                           unfinished=unfinished)
+                           unfinished=unfinished, frame_cache_bytes=_frame_cache_bytes(store),
+                           frame_cache_limit=store.frame_cache_limit)
+
+
+def _frame_cache_bytes(store: Store) -> int:
+    return sum(size for _, size, _ in frame_files(store.cache / FRAMES_FOLDER))
 
 
 def _sessions(store: Store) -> list[Unfinished]:

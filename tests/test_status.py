@@ -119,3 +119,16 @@ def test_a_running_evaluation_is_listed_and_a_dead_ones_mark_is_not(workspace):
         assert "flywheel policies rm pi_uni@v1" in item.finish and Path(item.path).parent == policies / RUNNING
     assert status(workspace).unfinished == []
     assert (policies / RUNNING / "pi_old@v2#0123").exists()  # status removes nothing
+
+
+def test_decoded_frames_and_their_bound_are_shown(workspace, cli, monkeypatch):
+    frames = workspace / "datasets" / ".flywheel" / "cache" / "frames" / "some_version"
+    frames.mkdir(parents=True)
+    (frames / "observation.images.wrist-64.npy").write_bytes(b"x" * 3000)
+    (frames / ".observation.images.wrist-64.npy.0a1b.partial").write_bytes(b"x" * 500)  # a writer's, not counted
+    assert status(workspace).frame_cache_bytes == 3000 and status(workspace).frame_cache_limit is None
+    assert "frames    2.9 KiB decoded for training, no bound (cache.frames_limit)" in cli("status")[1]
+    monkeypatch.setenv("FLYWHEEL_CACHE_FRAMES_LIMIT", "2GiB")
+    code, out, _ = cli("status", "--json")
+    assert code == 0 and json.loads(out)["frame_cache_limit"] == 2 ** 31
+    assert "at most 2.0 GiB (cache.frames_limit)" in cli("status")[1]

@@ -49,7 +49,8 @@ class Context:
     @property
     def store(self) -> Store:
         if self._store is None:
-            self._store = Store.open(self.config.store_root, progress=self.config.progress)
+            self._store = Store.open(self.config.store_root, progress=self.config.progress,
+                                     frame_cache_limit=self.config.frame_cache_limit)
         return self._store
 
     @property

@@ -23,6 +23,20 @@ from pathlib import Path
 from flywheel.store.records import VersionKey
 
 READ_ONLY_FILE = 0o444
+FRAMES_FOLDER = "frames"  # in a store's cache: <version id>/<camera>-<size>.npy, decoded for training
+
+
+def frame_files(frames_root: Path) -> list[tuple[float, int, Path]]:
+    """(modification time, size, path) of each decoded-frame file under `frames_root`; a file another run
+    removes while they are listed is left out."""
+    found = []
+    for path in frames_root.glob("*/*.npy"):
+        try:
+            stat = path.stat()
+        except FileNotFoundError:
+            continue
+        found.append((stat.st_mtime, stat.st_size, path))
+    return found
 
 
 @dataclass(frozen=True)

@@ -20,18 +20,21 @@ class Store:
     layout: StoreLayout
     catalog: Catalog
     progress: bool = field(default=False)
+    frame_cache_limit: int | None = None  # bytes of decoded training frames kept in `cache` (None: no bound)
 
     @classmethod
-    def open(cls, root: Path, *, progress: bool = False) -> Store:
+    def open(cls, root: Path, *, progress: bool = False, frame_cache_limit: int | None = None) -> Store:
         """Open the store at `root`, creating its folders and catalog on first use; an existing store this
         process cannot write to (a read-only mount) is opened for reading."""
         layout = StoreLayout(Path(root).resolve())
         if layout.root.exists() and not layout.root.is_dir():
             raise UsageError(f"{layout.root}: the dataset store path is a file, not a folder")
         if layout.read_only():
-            return cls(layout=layout, catalog=Catalog(layout.catalog, read_only=True), progress=progress)
+            return cls(layout=layout, catalog=Catalog(layout.catalog, read_only=True), progress=progress,
+                       frame_cache_limit=frame_cache_limit)
         layout.create()
-        return cls(layout=layout, catalog=Catalog(layout.catalog), progress=progress)
+        return cls(layout=layout, catalog=Catalog(layout.catalog), progress=progress,
+                   frame_cache_limit=frame_cache_limit)
 
     @property
     def read_only(self) -> bool:

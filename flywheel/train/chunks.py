@@ -76,7 +76,7 @@ class ChunkSamples:
 
 
 def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_size: int, chunk: int,
-                       episodes: Sequence[int], cache_root: Path, cache_id: str,
+                       episodes: Sequence[int], cache_root: Path, cache_id: str, cache_limit: int | None = None,
                        first_frames: dict[str, int] | None = None) -> ChunkSamples:
     """Samples of `episodes`; `features` are the numeric observation features and the action to read
     (`first_frames`: see ChunkSamples)."""
@@ -98,7 +98,8 @@ def load_chunk_samples(source: DatasetSource, *, features: Sequence[str], image_
     episode_end = np.zeros(len(joined["index"]), dtype=np.int64)
     for start, stop in spans.values():
         episode_start[start:stop], episode_end[start:stop] = start, stop
-    images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id)
+    images = {key: cached_frames(source, key, size=image_size, cache_root=cache_root, cache_id=cache_id,
+                                 limit=cache_limit)
               for key in camera_keys if key in features}
     return ChunkSamples(
         numeric={key: torch.from_numpy(joined[key].astype(np.float32)) for key in numeric_keys},

@@ -8,6 +8,7 @@ at full resolution for every batch. A version is immutable, so its frames can be
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import torch
 from flywheel.algebra.source import DatasetSource
 from flywheel.atomic_files import replaced
 from flywheel.errors import FlywheelError
+from flywheel.store.layout import FRAMES_FOLDER, frame_files
 
 RESIZE_BATCH = 256  # frames resized together: one interpolate call per batch, not per frame
 
@@ -29,17 +31,56 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
     return scaled.round().clamp(0, 255).to(torch.uint8).numpy()
 
 
-def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Path, cache_id: str) -> np.ndarray:
+def cached_frames(source: DatasetSource, key: str, *, size: int, cache_root: Path, cache_id: str,
+                  limit: int | None = None) -> np.ndarray:
     """Every frame of camera `key` (video, or images in the data files) in global frame order, resized; decoded
-    on first use only."""
-    path = cache_root / "frames" / cache_id / f"{key}-{size}.npy"
-    if path.exists():
-        return np.load(path, mmap_mode="r")
-    frames = decode_feature(source, key, size=size)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with replaced(path, "wb", durable=True) as handle:  # a concurrent or interrupted run never sees half an array
-        np.save(handle, frames)
-    return np.load(path, mmap_mode="r")
+    on first use only. With `limit`, the other versions' least recently used frame files are then removed until
+    the cached frames take at most `limit` bytes (this version's own are kept: a run needs all its cameras)."""
+    path = cache_root / FRAMES_FOLDER / cache_id / f"{key}-{size}.npy"
+    frames = _load(path)
+    if frames is None:
+        decoded = decode_feature(source, key, size=size)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with replaced(path, "wb", durable=True) as handle:  # a concurrent or interrupted run never sees half an array
+            np.save(handle, decoded)
+        frames = np.load(path, mmap_mode="r")
+    if limit is not None:
+        evict_frames(cache_root / FRAMES_FOLDER, limit=limit, keep=cache_id)
+    return frames
+
+
+def _load(path: Path) -> np.ndarray | None:
+    """The cached array, memory-mapped (and marked as just used), or None where there is none."""
+    try:
+        frames = np.load(path, mmap_mode="r")
+    except FileNotFoundError:  # never cached, or evicted by another run since
+        return None
+    try:
+        os.utime(path)  # the eviction order: a file's modification time is when a run last used it
+    except OSError:  # a cache this process may read but not write
+        pass
+    return frames
+
+
+def evict_frames(frames_root: Path, *, limit: int, keep: str) -> list[Path]:
+    """Remove the least recently used frame files of versions other than `keep` until what is cached takes at
+    most `limit` bytes; the removed files. A run that has one mapped keeps reading it (it is only unlinked)."""
+    cached = frame_files(frames_root)
+    total = sum(size for _, size, _ in cached)
+    removed = []
+    for _, size, path in sorted(cached):
+        if total <= limit:
+            break
+        if path.parent.name == keep:
+            continue
+        path.unlink(missing_ok=True)
+        removed.append(path)
+        total -= size
+        try:
+            path.parent.rmdir()  # once the version has no frames left
+        except OSError:
+            pass
+    return removed
 
 
 def decode_feature(source: DatasetSource, key: str, *, size: int) -> np.ndarray:

@@ -198,7 +198,8 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     first = getattr(config, "object_first_frames", None)
     train_set = load_chunk_samples(source, features=[*config.training_features, "action"], image_size=config.image_size,
                                    chunk=config.chunk_size, episodes=training, cache_root=store.cache,
-                                   cache_id=version.id, first_frames={config.object_feature: first} if first else None)
+                                   cache_id=version.id, cache_limit=store.frame_cache_limit,
+                                   first_frames={config.object_feature: first} if first else None)
     if batch_size > len(train_set):  # drawn with replacement it repeats samples; at 100 000 the kernel killed it
         raise UsageError(f"--batch-size {batch_size}: more than the {len(train_set)} training samples of "
                          f"{version.key} (one per frame of its training episodes); use at most {len(train_set)}")

@@ -157,6 +157,10 @@ def test_bad_config_is_named(cli, workspace):
     (workspace / "flywheel.toml").write_text('[store]\npath = ""\n')  # was the workspace folder itself
     code, _, err = cli("datasets", "list")
     assert code == EXIT_CODES[WorkspaceError] and "store.path is empty; give a folder (the default is 'datasets')" in err
+    (workspace / "flywheel.toml").write_text('[cache]\nframes_limit = "50 gigs"\n')
+    code, _, err = cli("datasets", "list")
+    assert code == EXIT_CODES[WorkspaceError] and err.count("\n") == 1
+    assert f"{workspace / 'flywheel.toml'}: cache.frames_limit: '50 gigs' is not a size" in err and "e.g. \"50GB\"" in err
 
 
 def test_init_refuses_an_existing_workspace(cli, tmp_path):

@@ -119,3 +119,48 @@ def test_median_images_are_the_per_pixel_median_of_the_sample_frames(stored, sto
     assert np.allclose(every.numpy(), np.median(frames, axis=0) / 255.0, atol=1e-6)
     assert torch.equal(samples.median_images(count=5, seed=3)[WRIST], samples.median_images(count=5, seed=3)[WRIST])
     assert not torch.equal(samples.median_images(count=5, seed=3)[WRIST], every)
+
+
+def _age(path, seconds_ago):
+    import os
+    import time
+
+    os.utime(path, (time.time() - seconds_ago,) * 2)
+
+
+def test_a_limit_removes_the_least_recently_used_frames_of_other_versions(stored, store):
+    frames_root = store.layout.cache / "frames"
+
+    def cache(cache_id, key=WRIST, limit=None):
+        return cached_frames(stored, key, size=16, cache_root=store.layout.cache, cache_id=cache_id, limit=limit)
+
+    first, second = cache("first"), cache("second")
+    one = (frames_root / "first" / f"{WRIST}-16.npy").stat().st_size
+    _age(frames_root / "first" / f"{WRIST}-16.npy", 200)
+    _age(frames_root / "second" / f"{WRIST}-16.npy", 100)
+    cache("first")  # used again: now the more recent of the two
+    mapped = cache("third", limit=2 * one)
+    assert sorted(p.name for p in frames_root.iterdir()) == ["first", "third"]  # "second"'s folder went with it
+    assert np.array_equal(np.asarray(second), np.asarray(mapped))  # a mapping of a removed file still reads
+    cache("third", key="observation.images.left", limit=one)  # this version alone takes twice the limit
+    assert sorted(p.name for p in (frames_root / "third").iterdir()) == ["observation.images.left-16.npy",
+                                                                         f"{WRIST}-16.npy"]
+    assert not (frames_root / "first").exists()
+    assert np.array_equal(np.asarray(cache("first")), np.asarray(first))  # decoded again where it was removed
+
+
+def test_without_a_limit_nothing_is_removed(stored, store):
+    for cache_id in ("a", "b", "c"):
+        cached_frames(stored, WRIST, size=16, cache_root=store.layout.cache, cache_id=cache_id)
+    assert len(list((store.layout.cache / "frames").glob("*/*.npy"))) == 3
+
+
+def test_the_workspace_frame_limit_reaches_the_store(cli, workspace):
+    import json
+
+    import flywheel
+
+    (workspace / "flywheel.toml").write_text('[cache]\nframes_limit = "1.5 GB"\n')
+    assert json.loads(cli("config", "--json")[1])["settings"]["cache.frames_limit"]["value"] == "1.5 GB"
+    with flywheel.open_store() as opened:
+        assert opened.frame_cache_limit == 1_500_000_000

@@ -306,6 +306,21 @@ def test_hand_vla_reads_the_wrist_and_tactile_latents_and_learns_only_the_hand(s
     assert not any("left" in k for k in policy.config.consumed_features)
 
 
+def test_training_keeps_decoded_frames_within_the_workspace_limit(cli, workspace, long_source, monkeypatch):
+    stale = workspace / "datasets" / ".flywheel" / "cache" / "frames" / "an_older_version"
+    stale.mkdir(parents=True)
+    (stale / "observation.images.wrist-40.npy").write_bytes(b"x" * 1000)
+    monkeypatch.setenv("FLYWHEEL_CACHE_FRAMES_LIMIT", "1kB")
+    assert cli("datasets", "add", "D_cli", str(long_source))[0] == 0
+    code, out, _ = cli("train", "uni", "--data", "D_cli", "--into", "cli", "--steps", "1", "--batch-size", "2",
+                       "--set", "image_size=16", "--json")
+    assert code == 0, out
+    frames = workspace / "datasets" / ".flywheel" / "cache" / "frames"
+    assert [p.name for p in frames.iterdir()] == [json.loads(out)["datasets"][0]["id"]]  # its own, over the limit, kept
+    assert json.loads(cli("datasets", "du", "--json")[1])["frame_cache_limit"] == 1000
+    assert "training keeps its decoded frames under 1000 B (cache.frames_limit)" in cli("datasets", "du")[1]
+
+
 def test_vla_settings_and_learning_rate_come_from_the_command_line(cli, workspace, store, tmp_path, long_source):
     add_dataset(store, "D_uni", long_source)
     version = train(store, PolicyRegistry(tmp_path / "p"), "uni", ["D_uni"], into="small",

@@ -23,6 +23,10 @@ def run_status(ctx: Context) -> int:
         print(f"datasets  {status.datasets} ({_versions(status.versions)}, {human_bytes(status.bytes)})  {ctx.store.root}")
         print(f"policies  {status.policies} ({_versions(status.policy_versions)}, {human_bytes(status.policy_bytes)})  "
               f"{ctx.config.policies_root}")
+        if status.frame_cache_bytes or status.frame_cache_limit is not None:
+            bound = ("no bound (cache.frames_limit)" if status.frame_cache_limit is None
+                     else f"at most {human_bytes(status.frame_cache_limit)} (cache.frames_limit)")
+            print(f"frames    {human_bytes(status.frame_cache_bytes)} decoded for training, {bound}")
         if not status.unfinished:
             print("nothing running or interrupted")
         for item in status.unfinished:

@@ -241,7 +241,7 @@ def run_verify(ctx: Context) -> int:
 
 
 def run_lineage(ctx: Context) -> int:
-    from flywheel.cli.commands.datasets import run_lineage as show_lineage
+    from flywheel.cli.commands.maintenance import run_lineage as show_lineage
 
     return show_lineage(ctx, policy=True)
 
