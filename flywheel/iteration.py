@@ -196,14 +196,7 @@ def plan_iteration(store: Store, registry: PolicyRegistry, request: IterationReq
 
         if (missing := running_unavailable(current.label, card["recipe"])) is not None:
             raise missing  # its corrective session runs it, and π^(k+1) is π0 fine-tuned: refused before either
-    for flag, value in (("--steps", request.steps), ("--batch-size", request.batch_size),
-                        ("--checkpoint-every", request.checkpoint_every)):
-        if value is not None and value < 1:
-            raise UsageError(f"{flag} {value}: must be at least 1")
-    if request.learning_rate is not None and not request.learning_rate > 0:
-        raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
-    if request.keep_all and request.keep is not None:
-        raise UsageError(f"--keep {request.keep!r} and --no-keep: give one of them")
+    _check_numbers(request)
     request = _with_previous_turn(request, registry, current)
     if request.keep is not None:
         from flywheel.algebra.expr import parse
@@ -318,6 +311,18 @@ def _state(store: Store, registry: PolicyRegistry, request: IterationRequest, fo
 # request fields that are plan fields of the same name; None (not given) agrees with any recorded value
 _PLANNED = ("benchmark", "episodes", "collect_seed", "takeover_after", "corrections", "union", "steps", "batch_size",
             "seed", "learning_rate", "options", "eval_options", "device", "keep")
+
+
+def _check_numbers(request: IterationRequest) -> None:
+    """Refuse training numbers no run could use, and --keep beside --no-keep."""
+    for flag, value in (("--steps", request.steps), ("--batch-size", request.batch_size),
+                        ("--checkpoint-every", request.checkpoint_every)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} {value}: must be at least 1")
+    if request.learning_rate is not None and not request.learning_rate > 0:
+        raise UsageError(f"--lr {request.learning_rate}: the learning rate must be positive")
+    if request.keep_all and request.keep is not None:
+        raise UsageError(f"--keep {request.keep!r} and --no-keep: give one of them")
 
 
 def benchmark_reference(text: str) -> str:

@@ -71,14 +71,7 @@ def add_dataset(
         if legacy:
             convert_legacy(legacy, area.path, scratch=area.path.with_name(area.path.name + ".convert"),
                            store_root=store.root, progress=store.progress)
-        with progress_bar(total=total, description=f"adding {name}", enabled=store.progress) as advance:
-            for relative in relatives:
-                try:
-                    area.ingest(source / relative, relative, advance=advance)
-                except OSError as error:
-                    if is_out_of_space(error):  # the store's disk, not the source
-                        raise disk_full(store.root, doing=f"adding {source}") from None
-                    raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None
+        _ingest(store, area, source, relatives=relatives, total=total, description=f"adding {name}")
         # validate the bytes we keep, not the source, which may change under us
         with FolderSummaries(read_info(area.path, shown_as=source)["features"], store.layout.staging) as summaries:
             try:
@@ -103,3 +96,15 @@ def add_dataset(
     if tags:
         result = CommitResult(store.resolve(str(result.version.key)), result.created)
     return result
+
+
+def _ingest(store: Store, area, source: Path, *, relatives: Sequence[str], total: int, description: str) -> None:
+    """Stage each of `source`'s files `relatives`, with a progress bar over their `total` bytes."""
+    with progress_bar(total=total, description=description, enabled=store.progress) as advance:
+        for relative in relatives:
+            try:
+                area.ingest(source / relative, relative, advance=advance)
+            except OSError as error:
+                if is_out_of_space(error):  # the store's disk, not the source
+                    raise disk_full(store.root, doing=f"adding {source}") from None
+                raise InvalidDatasetError(f"{source / relative}: unreadable ({error.strerror or error})") from None

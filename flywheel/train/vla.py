@@ -14,7 +14,7 @@ from flywheel.errors import UsageError
 from flywheel.rig.features import OBJECT_POSE
 from flywheel.train import HAND_ONLY
 from flywheel.train.loop import run_steps
-from flywheel.train.chunks import load_chunk_samples
+from flywheel.train.chunks import ChunkSamples, load_chunk_samples
 from flywheel.train.data import check_features, split_episodes
 
 VLA_RECIPES: dict[str, dict[str, Any]] = {
@@ -165,7 +165,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     """
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.policies.factory import make_pre_post_processors
     from lerobot.utils.import_utils import register_third_party_plugins
 
     from flywheel.algebra.source import SourceVersion
@@ -181,17 +181,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     options = _recipe_options(name, meta.features, pretrained=settings.pretrained, tactile_encoder=tactile_encoder)
     config = _config(PreTrainedConfig.get_choice_class(policy_type), name, settings, options)
     torch.manual_seed(seed)
-    try:
-        policy = make_policy(config, ds_meta=meta)
-    except ValueError as invalid:  # the config's own checks against the dataset's features
-        raise UsageError(f"recipe {name!r} on {version.key}: {invalid}") from None
-    if tactile_encoder is not None:
-        from safetensors.torch import load_file
-
-        from flywheel.policies.registry import loading
-
-        with loading(tactile_encoder.weights.parent):
-            policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
+    policy = _built_policy(config, meta, recipe=name, version=version, tactile_encoder=tactile_encoder)
     preprocess, postprocess = make_pre_post_processors(config, dataset_stats=meta.stats)
     training, held = split_episodes(meta.total_episodes, seed=seed)
     source = SourceVersion(store, version)
@@ -203,11 +193,7 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     if batch_size > len(train_set):  # drawn with replacement it repeats samples; at 100 000 the kernel killed it
         raise UsageError(f"--batch-size {batch_size}: more than the {len(train_set)} training samples of "
                          f"{version.key} (one per frame of its training episodes); use at most {len(train_set)}")
-    if getattr(config, "action_reference", None) is not None:
-        policy.set_relative_scale(_relative_scale(train_set, config.action_reference, meta.stats))
-    if getattr(config, "background_residual", False):
-        backgrounds = train_set.median_images(count=BACKGROUND_FRAMES, seed=seed)
-        policy.set_backgrounds(torch.stack([backgrounds[key] for key in config.used_image_keys]))
+    _fit_to_samples(policy, config, train_set, stats=meta.stats, seed=seed)
     # the vision encoder of π0 is frozen: only what trains gets optimizer state
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr,
                                   betas=getattr(config, "optimizer_betas", (0.9, 0.999)),
@@ -224,6 +210,33 @@ def train_vla(store, version, name: str, *, settings, progress: bool = False, ch
     validation = (_validation_loss(policy, preprocess, train_set.of_episodes(held), batch_size=batch_size, seed=seed)
                   if held else None)
     return VlaRun(policy, preprocess, postprocess, losses, validation)
+
+
+def _built_policy(config, meta, *, recipe: str, version, tactile_encoder: TactileEncoder | None):
+    """LeRobot's factory's policy for `config` on the version's features, with the pretrained tactile encoder."""
+    from lerobot.policies.factory import make_policy
+
+    try:
+        policy = make_policy(config, ds_meta=meta)
+    except ValueError as invalid:  # the config's own checks against the dataset's features
+        raise UsageError(f"recipe {recipe!r} on {version.key}: {invalid}") from None
+    if tactile_encoder is not None:
+        from safetensors.torch import load_file
+
+        from flywheel.policies.registry import loading
+
+        with loading(tactile_encoder.weights.parent):
+            policy.load_tactile_encoder(load_file(str(tactile_encoder.weights)))
+    return policy
+
+
+def _fit_to_samples(policy, config, train_set: ChunkSamples, *, stats, seed: int) -> None:
+    """What the policy takes from its training samples before the first step: action scale, camera backgrounds."""
+    if getattr(config, "action_reference", None) is not None:
+        policy.set_relative_scale(_relative_scale(train_set, config.action_reference, stats))
+    if getattr(config, "background_residual", False):
+        backgrounds = train_set.median_images(count=BACKGROUND_FRAMES, seed=seed)
+        policy.set_backgrounds(torch.stack([backgrounds[key] for key in config.used_image_keys]))
 
 
 BACKGROUND_FRAMES = 1000  # frames whose per-pixel median is a camera's background: at any pixel, the arm and the
