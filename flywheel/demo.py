@@ -47,14 +47,8 @@ def _register_samples(store: Store, folders: dict[str, Path], *, log: Log) -> tu
     return lstm, uni1, uni2
 
 
-def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
-    if not (workspace / CONFIG_FILE).exists():
-        init_workspace(workspace)
-        log(f"== created workspace {workspace}")
-    else:
-        log(f"== using workspace {workspace}")
-    config = load_config(workspace, env={})
-    sources = workspace / ".demo-sources"
+def _record_samples(sources: Path, *, log: Log) -> dict[str, Path]:
+    """The small LeRobot datasets the tour registers, written afresh under `sources`."""
     shutil.rmtree(sources, ignore_errors=True)
     specs = {
         "D_lstm": SampleSpec(episodes=3, frames_per_episode=20, seed=1, cameras=("wrist",)),
@@ -64,7 +58,18 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     }
     log("== recording sample LeRobot v3.0 datasets (data contract of DESIGN.md §3)")
     with quiet_native_stderr():
-        folders = {label: create_sample_dataset(sources / label, spec, repo_id=f"demo/{label}") for label, spec in specs.items()}
+        return {label: create_sample_dataset(sources / label, spec, repo_id=f"demo/{label}") for label, spec in specs.items()}
+
+
+def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
+    if not (workspace / CONFIG_FILE).exists():
+        init_workspace(workspace)
+        log(f"== created workspace {workspace}")
+    else:
+        log(f"== using workspace {workspace}")
+    config = load_config(workspace, env={})
+    sources = workspace / ".demo-sources"
+    folders = _record_samples(sources, log=log)
     with Store.open(config.store_root, progress=progress, frame_cache_limit=config.frame_cache_limit) as store:
         lstm, uni1, uni2 = _register_samples(store, folders, log=log)
         log("\n== flywheel datasets show D_uni@baseline")

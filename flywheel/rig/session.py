@@ -312,12 +312,7 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
                            (request.copilot or "").partition(":")[0] in LEARNED_COPILOTS)
     context = multiprocessing.get_context("fork")
     stop, results = context.Event(), context.Queue()
-    processes = {}
-    for worker in range(min(request.workers, request.episodes)):
-        indices = list(range(worker, request.episodes, request.workers))
-        processes[worker] = context.Process(target=_worker_main, args=(worker, request, indices, root, stop, results),
-                                            daemon=True)
-        processes[worker].start()
+    processes = _start_workers(context, request, root, stop=stop, results=results)
     parts, running = {}, set(processes)
     spare_core = len(os.sched_getaffinity(0)) > len(processes)
     previous = signal.getsignal(signal.SIGINT)
@@ -355,6 +350,17 @@ def _run_workers(request, root: Path, report: SessionReport, on_episode) -> list
             process.join()
     report.episodes.sort(key=lambda e: e.index)
     return [parts[index] for index in sorted(parts)]
+
+
+def _start_workers(context, request, root: Path, *, stop, results) -> dict:
+    """One started rig process per worker (at most one per episode), by worker number."""
+    processes = {}
+    for worker in range(min(request.workers, request.episodes)):
+        indices = list(range(worker, request.episodes, request.workers))
+        processes[worker] = context.Process(target=_worker_main, args=(worker, request, indices, root, stop, results),
+                                            daemon=True)
+        processes[worker].start()
+    return processes
 
 
 def _place(worker: int, workers: int) -> None:
