@@ -350,9 +350,11 @@ def _check_same(asked: dict[str, Any], recorded: IterationState) -> None:
 
 
 def keep_error(error: UsageError) -> UsageError:
-    """An episode expression's error, named as the flag that gave it."""
+    """An episode expression's error, named as the flag that gave it (its example too)."""
     text = str(error)
-    return UsageError("--keep" + text[len("--where"):] if text.startswith("--where") else text)
+    if not text.startswith("--where"):
+        return error
+    return UsageError(("--keep" + text[len("--where"):]).replace('; e.g. --where "', '; e.g. --keep "'))
 
 
 def describe_stage(stage: str, plan: IterationPlan) -> str:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from flywheel.errors import ConflictError, NotFoundError, UsageError
-from flywheel.iteration import STAGES, IterationRequest, iteration_folder, iterate
+from flywheel.iteration import STAGES, IterationRequest, iteration_folder, iterate, keep_error
 from flywheel.policies.registry import PolicyRegistry
 from flywheel.samples import quiet_native_stderr
 from flywheel.store.store import Store
@@ -196,6 +196,20 @@ def test_a_turn_unions_the_session_with_its_training_data_on_the_features_both_h
         union = store.resolve(merged["version"])
         assert "control.hand" not in union.summary.features and union.summary.episodes == 2 + 1
     assert registry.resolve(result.done["train"]["policy"]).card["datasets"][0]["id"] == union.id
+
+
+@pytest.mark.parametrize("keep, said", [
+    ("", '--keep: empty expression; e.g. --keep "success == true and length > 30"'),
+    ("success ==", "--keep 'success ==': expected a field, a literal or '(' at the end"),
+])
+def test_keep_errors_name_the_keep_flag_in_their_examples_too(keep, said):
+    from flywheel.algebra.expr import parse
+
+    with pytest.raises(UsageError) as raised:
+        parse(keep)
+    assert str(keep_error(raised.value)) == said
+    other = UsageError("D@v9: no such version")
+    assert keep_error(other) is other
 
 
 def test_a_turn_unions_only_the_session_episodes_its_keep_expression_holds_for(turn_workspace, cli):
