@@ -44,7 +44,7 @@ def open_store(*, workspace: Folder | None = None, store: Folder | None = None) 
     from flywheel.store.store import Store
 
     config = workspace_config(workspace=workspace, store=store)
-    return Store.open(config.store_root, progress=False, frame_cache_limit=config.frame_cache_limit)
+    return Store.of_workspace(config)
 
 
 def open_policies(*, workspace: Folder | None = None) -> PolicyRegistry:

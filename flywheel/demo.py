@@ -70,7 +70,7 @@ def _run(workspace: Path, *, log: Log, progress: bool) -> dict[str, Any]:
     config = load_config(workspace, env={})
     sources = workspace / ".demo-sources"
     folders = _record_samples(sources, log=log)
-    with Store.open(config.store_root, progress=progress, frame_cache_limit=config.frame_cache_limit) as store:
+    with Store.of_workspace(config, progress=progress) as store:
         lstm, uni1, uni2 = _register_samples(store, folders, log=log)
         log("\n== flywheel datasets show D_uni@baseline")
         log(describe_version(store.resolve("D_uni@baseline"), store.path(uni1)))

@@ -49,8 +49,7 @@ class Context:
     @property
     def store(self) -> Store:
         if self._store is None:
-            self._store = Store.open(self.config.store_root, progress=self.config.progress,
-                                     frame_cache_limit=self.config.frame_cache_limit)
+            self._store = Store.of_workspace(self.config, progress=self.config.progress)
         return self._store
 
     @property

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flywheel.config import user_cache_dir
+from flywheel.config import Config, user_cache_dir
 from flywheel.errors import NotFoundError, UsageError
 from flywheel.store.catalog import Catalog, read_only_store
 from flywheel.store.layout import StoreLayout
@@ -35,6 +35,11 @@ class Store:
         layout.create()
         return cls(layout=layout, catalog=Catalog(layout.catalog), progress=progress,
                    frame_cache_limit=frame_cache_limit)
+
+    @classmethod
+    def of_workspace(cls, config: Config, *, progress: bool = False) -> Store:
+        """The store a workspace's settings name, opened with the settings it applies itself (cache.frames_limit)."""
+        return cls.open(config.store_root, progress=progress, frame_cache_limit=config.frame_cache_limit)
 
     @property
     def read_only(self) -> bool:
